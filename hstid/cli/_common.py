@@ -1,0 +1,102 @@
+"""What every command shares: error mapping, consoles, progress, option types."""
+
+from __future__ import annotations
+
+import contextlib
+import enum
+import functools
+import json
+import os
+import shlex
+import sys
+from collections.abc import Callable, Iterator
+from pathlib import Path
+from typing import Any
+
+import typer
+
+from ..config import Config, load_config
+from ..errors import HstidError
+
+__all__ = ["guarded", "Gear", "Shaft", "load_user_config", "command_line", "progress", "print_json", "stdout", "stderr"]
+
+
+class Gear(str, enum.Enum):
+    low = "low"
+    high = "high"
+
+
+class Shaft(str, enum.Enum):
+    motor = "motor"
+    drive_shaft = "drive_shaft"
+
+
+def stdout():
+    from rich.console import Console
+
+    return Console(soft_wrap=True, highlight=False)
+
+
+def stderr():
+    from rich.console import Console
+
+    return Console(stderr=True, soft_wrap=True, highlight=False)
+
+
+def guarded(fn: Callable) -> Callable:
+    """Map a user's mistake (:class:`HstidError`) to one line on stderr and its exit code (2);
+    anything unexpected to one line and exit code 1 (``HSTID_DEBUG=1`` shows the traceback)."""
+
+    @functools.wraps(fn)
+    def wrapper(*args: Any, **kwargs: Any) -> Any:
+        try:
+            return fn(*args, **kwargs)
+        except HstidError as exc:
+            typer.echo(f"hstid: error: {_one_line(exc)}", err=True)
+            raise typer.Exit(exc.exit_code) from None
+        except (typer.Exit, typer.Abort):
+            raise
+        except KeyboardInterrupt:
+            typer.echo("hstid: interrupted", err=True)
+            raise typer.Exit(130) from None
+        except Exception as exc:
+            if os.environ.get("HSTID_DEBUG"):
+                raise
+            typer.echo(
+                f"hstid: internal error: {type(exc).__name__}: {_one_line(exc)} "
+                "(set HSTID_DEBUG=1 for the traceback, and please report it)",
+                err=True,
+            )
+            raise typer.Exit(1) from None
+
+    return wrapper
+
+
+def _one_line(exc: BaseException) -> str:
+    return " ".join(str(exc).split())
+
+
+def load_user_config(path: Path | None) -> Config:
+    """The config named by ``--config``, or the bundled default."""
+    return load_config(path)
+
+
+def command_line() -> str:
+    """This process's command line, as recorded in artifacts."""
+    return " ".join(shlex.quote(a) for a in ["hstid", *sys.argv[1:]])
+
+
+@contextlib.contextmanager
+def progress(total: int, description: str) -> Iterator[Callable[..., None]]:
+    """A progress bar on stderr when it is a terminal (silent otherwise); yields ``advance()``."""
+    from rich.progress import Progress
+
+    console = stderr()
+    with Progress(console=console, disable=not console.is_terminal, transient=True) as bar:
+        task = bar.add_task(description, total=total)
+        yield lambda *_: bar.advance(task)
+
+
+def print_json(data: Any) -> None:
+    """Machine-readable output on stdout."""
+    typer.echo(json.dumps(data, indent=2, sort_keys=True, default=str))

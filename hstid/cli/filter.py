@@ -1,0 +1,44 @@
+"""``hstid filter RUN... --workdir W``: ``W/<run>/ingest.h5`` -> ``W/<run>/filter.h5``."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated, Optional
+
+import typer
+
+from ..errors import InputError
+from ..stages.filter import filter_run, ingest_paths, list_runs
+from ._common import command_line, load_user_config, print_json, progress, stderr, stdout
+
+__all__ = ["filter_command"]
+
+
+def filter_command(
+    runs: Annotated[Optional[list[str]], typer.Argument(help="Run names (run_01 …); default: every ingested run in the workdir.", show_default=False)] = None,
+    workdir: Annotated[Path, typer.Option("--workdir", "-w", help="Folder of the artifacts.")] = Path("."),
+    config: Annotated[Optional[Path], typer.Option("--config", "-c", help="Machine config; default: the one each run was ingested with.")] = None,
+    force: Annotated[bool, typer.Option("--force", help="Recompute even where the artifact is up to date.")] = False,
+    json_out: Annotated[bool, typer.Option("--json", help="Print the results as JSON on stdout.")] = False,
+) -> None:
+    """Zero-phase Butterworth per channel, decimate and trim (thesis Appendix C.1, C.3)."""
+    cfg = load_user_config(config) if config else None
+    names = list(runs) if runs else list_runs(workdir)
+    if not names:
+        raise InputError(f"{workdir}: no ingested runs (run `hstid ingest FILE... --workdir {workdir}` first)")
+    paths = ingest_paths(names, workdir)
+    results = []
+    with progress(len(paths), "filter") as advance:
+        for p in paths:
+            results.append(filter_run(p, p.parent / "filter.h5", cfg, force=force, command=command_line()))
+            advance()
+    if json_out:
+        print_json([r.to_dict() for r in results])
+        return
+    out = stdout()
+    for r in results:
+        if r.skipped:
+            out.print(f"{r.run}: up to date, skipped ({r.path})")
+        else:
+            out.print(f"{r.run}: {r.summary['samples']} samples at {r.summary['fs_hz']:g} Hz -> {r.path}")
+    stderr().print(f"filtered {sum(not r.skipped for r in results)} run(s), {sum(r.skipped for r in results)} up to date")

@@ -1,0 +1,48 @@
+"""``hstid ingest FILE... --workdir W``: raw logger files -> ``W/<run>/ingest.h5``."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated, Optional
+
+import typer
+
+from ..stages.ingest import ingest_files
+from ._common import Gear, Shaft, command_line, load_user_config, print_json, progress, stderr, stdout
+
+__all__ = ["ingest"]
+
+
+def ingest(
+    files: Annotated[list[Path], typer.Argument(help="Run files: .csv, .csv.gz, .xlsx (one run each) or .mat (one run per N×7 variable).", show_default=False)],
+    workdir: Annotated[Path, typer.Option("--workdir", "-w", help="Folder of the artifacts: W/<run>/ingest.h5.")],
+    config: Annotated[Optional[Path], typer.Option("--config", "-c", help="Machine config (TOML); default: the bundled Valmet 840.2.")] = None,
+    gear: Annotated[Optional[Gear], typer.Option(help="Gear of every run given; default: the config's [campaign] lists, then [gearbox] gear.")] = None,
+    n_m_shaft: Annotated[Optional[Shaft], typer.Option("--n-m-shaft", help="Shaft the n_m column was measured on; default: [sensors] n_m_shaft.")] = None,
+    force: Annotated[bool, typer.Option("--force", help="Recompute even where the artifact is up to date.")] = False,
+    json_out: Annotated[bool, typer.Option("--json", help="Print the results as JSON on stdout.")] = False,
+) -> None:
+    """Check raw logger files and store each run in SI units, with missed reflexes repaired."""
+    cfg = load_user_config(config)
+    with progress(len(files), "ingest") as advance:
+        results = ingest_files(
+            files,
+            workdir,
+            cfg,
+            gear=gear.value if gear else None,
+            n_m_shaft=n_m_shaft.value if n_m_shaft else None,
+            force=force,
+            command=command_line(),
+            on_file=advance,
+        )
+    if json_out:
+        print_json([r.to_dict() for r in results])
+        return
+    out = stdout()
+    for r in results:
+        if r.skipped:
+            out.print(f"{r.run}: up to date, skipped ({r.path})")
+        else:
+            fixes = ", ".join(f"{c} {n}" for c, n in r.summary["reflexes_repaired"].items())
+            out.print(f"{r.run}: {r.summary['samples']} samples at {r.summary['fs_hz']:g} Hz, missed reflexes repaired: {fixes} -> {r.path}")
+    stderr().print(f"ingested {sum(not r.skipped for r in results)} run(s), {sum(r.skipped for r in results)} up to date")

@@ -1,0 +1,1 @@
+"""Everything that touches files: raw logger readers and versioned HDF5 artifacts."""

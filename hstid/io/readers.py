@@ -1,0 +1,265 @@
+"""Readers for the logger files a user of the thesis's workflow has.
+
+- CSV (``.csv``, ``.csv.gz``) with the canonical header ``t,p_return,p,i_p,i_m,n_p,n_m``
+  (s, bar, A, A, rpm, rpm), or other headers through ``[ingest.columns]`` of the config;
+- MATLAB ``.mat``, v4/v5 through :func:`scipy.io.loadmat` and v7.3 (HDF5) through h5py,
+  holding N×7 matrices in the canonical column order, one run per variable (the thesis's
+  ``umu_all_fix.mat`` with ``umu_01`` … ``umu_12``);
+- Excel ``.xlsx`` as exported from the Hydrotechnik MS5050 logger (§5.1): first sheet,
+  header row.
+
+A reader returns :class:`RawTable` objects (columns in the *file's* units, canonical
+names) and raises :class:`~hstid.errors.InputError` with one line naming the file, and
+where it applies the column and row, for anything it cannot read. Checking values
+(NaN, time, ranges) is :mod:`hstid.io.checks`'s job.
+
+Row numbers in messages are those a person sees when opening the file: for CSV and
+XLSX the header is row 1 and the first data row is row 2; for ``.mat`` the matrix row
+(1-based).
+"""
+
+from __future__ import annotations
+
+import gzip
+import zlib
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from ..config import CHANNELS, ColumnMap
+from ..errors import InputError, where
+
+__all__ = ["RawTable", "read_runs", "run_name_for", "SUPPORTED_SUFFIXES"]
+
+SUPPORTED_SUFFIXES = (".csv", ".csv.gz", ".mat", ".xlsx")
+
+
+@dataclass
+class RawTable:
+    """One run as read from a file, before checks and unit conversion.
+
+    Attributes
+    ----------
+    name : str
+        Run name: the file stem (CSV, XLSX) or the variable name (``.mat``).
+    source : Path
+    columns : dict of str -> ndarray (n,)
+        Canonical column name -> values in the file's units.
+    row_offset : int
+        Add to a 0-based data index to get the row number a person sees.
+    variable : str
+        ``.mat`` variable name ("" otherwise).
+    file_format : str
+        "csv", "mat-v5", "mat-v7.3" or "xlsx".
+    """
+
+    name: str
+    source: Path
+    columns: dict[str, np.ndarray]
+    row_offset: int
+    variable: str = ""
+    file_format: str = "csv"
+
+    @property
+    def n_rows(self) -> int:
+        return len(self.columns["t"])
+
+
+def run_name_for(path: Path) -> str:
+    """Run name of a CSV/XLSX file: its stem without ``.csv``/``.gz``/``.xlsx``."""
+    name = path.name
+    for suffix in (".csv.gz", ".csv", ".xlsx"):
+        if name.lower().endswith(suffix):
+            return name[: -len(suffix)]
+    return path.stem
+
+
+def read_runs(path: str | Path, columns: ColumnMap | None = None) -> list[RawTable]:
+    """Read every run in ``path`` (one for CSV/XLSX, one per N×7 variable for ``.mat``)."""
+    path = Path(path)
+    if not path.exists():
+        raise InputError(f"{path}: file not found")
+    if path.is_dir():
+        raise InputError(f"{path}: is a folder, not a data file")
+    lower = path.name.lower()
+    if lower.endswith((".csv", ".csv.gz")):
+        return [_read_csv(path, columns)]
+    if lower.endswith(".xlsx"):
+        return [_read_xlsx(path, columns)]
+    if lower.endswith(".mat"):
+        return _read_mat(path)
+    raise InputError(f"{path}: unsupported file type (hstid reads {', '.join(SUPPORTED_SUFFIXES)})")
+
+
+# --------------------------------------------------------------------------- CSV
+
+
+def _read_csv(path: Path, columns: ColumnMap | None) -> RawTable:
+    import pandas as pd
+
+    header_to_name = _header_map(columns)
+    try:
+        # Fast path: every cell numeric. A non-numeric cell makes the C parser raise
+        # ValueError without saying where; we then reread as text to locate it.
+        frame = _pandas_csv(path, dtype=np.float64)
+    except ValueError as exc:
+        if isinstance(exc, (pd.errors.ParserError, pd.errors.EmptyDataError, UnicodeDecodeError)):
+            raise _csv_error(path, exc) from None
+        try:
+            frame = _pandas_csv(path, dtype=str, keep_default_na=False)
+        except _CSV_FAILURES as exc2:
+            raise _csv_error(path, exc2) from None
+    except _CSV_FAILURES as exc:
+        raise _csv_error(path, exc) from None
+    return _table_from_frame(path, frame, header_to_name, row_offset=2, file_format="csv")
+
+
+#: What pandas and gzip raise for a file that is not a readable CSV.
+_CSV_FAILURES = (ValueError, Warning, EOFError, OSError, zlib.error, OverflowError, MemoryError)
+
+
+def _pandas_csv(path: Path, **kwargs):
+    import warnings
+
+    import pandas as pd
+
+    with warnings.catch_warnings():
+        # index_col=False: a row with more cells than the header must not silently turn the
+        # first column into an index; pandas then warns, and we make that an error.
+        warnings.simplefilter("error", pd.errors.ParserWarning)
+        return pd.read_csv(path, engine="c", index_col=False, **kwargs)
+
+
+def _csv_error(path: Path, exc: BaseException) -> InputError:
+    import pandas as pd
+
+    if isinstance(exc, pd.errors.EmptyDataError):
+        return InputError(f"{path}: file is empty (no header row)")
+    if isinstance(exc, UnicodeDecodeError):
+        return InputError(f"{path}: not a text file (cannot decode byte {exc.start} as UTF-8)")
+    if isinstance(exc, (EOFError, zlib.error, gzip.BadGzipFile)):
+        return InputError(f"{path}: compressed file is truncated or corrupt ({exc})")
+    if isinstance(exc, pd.errors.ParserWarning):
+        return InputError(f"{path}: rows have more cells than the header has columns")
+    msg = " ".join(str(exc).split())
+    # pandas: "Error tokenizing data. C error: Expected 7 fields in line 5, saw 8"
+    if "Expected" in msg and "fields in line" in msg:
+        detail = msg.split("C error:")[-1].strip()
+        return InputError(f"{path}: wrong number of cells ({detail})")
+    return InputError(f"{path}: cannot parse as CSV ({msg[:160]})")
+
+
+# --------------------------------------------------------------------------- XLSX
+
+
+def _read_xlsx(path: Path, columns: ColumnMap | None) -> RawTable:
+    import pandas as pd
+
+    try:
+        frame = pd.read_excel(path, sheet_name=0, engine="openpyxl")
+    except Exception as exc:  # openpyxl raises many kinds for a damaged workbook
+        raise InputError(f"{path}: cannot read as an Excel workbook ({type(exc).__name__}: {str(exc)[:120]})") from None
+    return _table_from_frame(path, frame, _header_map(columns), row_offset=2, file_format="xlsx")
+
+
+# --------------------------------------------------------------------------- shared table logic
+
+
+def _header_map(columns: ColumnMap | None) -> dict[str, str]:
+    if columns is None:
+        return {c: c for c in CHANNELS}
+    return {getattr(columns, c): c for c in CHANNELS}
+
+
+def _table_from_frame(path: Path, frame, header_to_name: dict[str, str], *, row_offset: int, file_format: str) -> RawTable:
+    headers = [str(h).strip() for h in frame.columns]
+    frame.columns = headers
+    expected = list(header_to_name)
+    missing = [h for h in expected if h not in headers]
+    if missing:
+        raise InputError(
+            f"{where(path, column=missing[0])}: missing column (header has {','.join(headers)[:120]}; "
+            f"expected {','.join(expected)})"
+        )
+    extra = [h for h in headers if h not in header_to_name]
+    if extra:
+        raise InputError(f"{where(path, column=extra[0])}: unexpected column (expected exactly {','.join(expected)})")
+    if len(frame) == 0:
+        raise InputError(f"{path}: no data rows after the header")
+    cols: dict[str, np.ndarray] = {}
+    for header, name in header_to_name.items():
+        cols[name] = _numeric_column(path, frame[header], header, row_offset)
+    return RawTable(run_name_for(path), path, cols, row_offset, file_format=file_format)
+
+
+def _numeric_column(path: Path, series, header: str, row_offset: int) -> np.ndarray:
+    import pandas as pd
+
+    if pd.api.types.is_numeric_dtype(series.dtype) and not pd.api.types.is_bool_dtype(series.dtype):
+        return series.to_numpy(dtype=np.float64, na_value=np.nan)
+    text = series.astype("string").str.strip()
+    values = pd.to_numeric(text, errors="coerce")
+    bad = values.isna() & text.notna() & (text != "") & ~text.str.lower().isin(["nan", "inf", "-inf", "+inf"])
+    if bad.any():
+        i = int(np.flatnonzero(bad.to_numpy())[0])
+        cell = str(text.iloc[i])[:40]
+        raise InputError(f"{where(path, column=header, row=i + row_offset)}: not a number: {cell!r}")
+    text_l = text.str.lower()
+    out = values.to_numpy(dtype=np.float64, na_value=np.nan)
+    out[(text_l == "inf").to_numpy(dtype=bool, na_value=False) | (text_l == "+inf").to_numpy(dtype=bool, na_value=False)] = np.inf
+    out[(text_l == "-inf").to_numpy(dtype=bool, na_value=False)] = -np.inf
+    return out
+
+
+# --------------------------------------------------------------------------- MAT
+
+
+def _read_mat(path: Path) -> list[RawTable]:
+    import h5py
+
+    if h5py.is_hdf5(path):
+        matrices, fmt = _mat73_matrices(path), "mat-v7.3"
+    else:
+        matrices, fmt = _mat5_matrices(path), "mat-v5"
+    runs, seen = [], []
+    for name, value in matrices:
+        arr = np.asarray(value)
+        seen.append(f"{name} [{'×'.join(str(s) for s in arr.shape)}]")
+        if arr.ndim == 2 and arr.shape[1] == len(CHANNELS) and arr.shape[0] > len(CHANNELS) and arr.dtype.kind in "fiu":
+            arr = arr.astype(np.float64)
+            cols = {c: arr[:, k].copy() for k, c in enumerate(CHANNELS)}
+            runs.append(RawTable(name, path, cols, row_offset=1, variable=name, file_format=fmt))
+    if not runs:
+        listed = ", ".join(seen[:8]) or "none"
+        raise InputError(f"{path}: no N×7 numeric matrix (t,p_return,p,i_p,i_m,n_p,n_m) in the file; variables: {listed}")
+    return runs
+
+
+def _mat5_matrices(path: Path):
+    import scipy.io
+
+    try:
+        data = scipy.io.loadmat(path)
+    except NotImplementedError:  # pragma: no cover - v7.3 is caught by is_hdf5 above
+        raise InputError(f"{path}: MATLAB v7.3 file that is not valid HDF5") from None
+    except Exception as exc:  # scipy raises ValueError, TypeError, struct.error ... for bad files
+        raise InputError(f"{path}: cannot read as a MATLAB file ({type(exc).__name__}: {str(exc)[:120]})") from None
+    return [(k, v) for k, v in sorted(data.items()) if not k.startswith("__") and isinstance(v, np.ndarray)]
+
+
+def _mat73_matrices(path: Path):
+    import h5py
+
+    out = []
+    try:
+        with h5py.File(path, "r") as f:
+            for name in sorted(f.keys()):
+                obj = f[name]
+                if name.startswith("#") or not isinstance(obj, h5py.Dataset) or obj.dtype.kind not in "fiu":
+                    continue
+                # MATLAB writes column-major: an N×7 matrix appears to h5py as 7×N.
+                out.append((name, np.asarray(obj[()]).T))
+    except OSError as exc:
+        raise InputError(f"{path}: cannot read as a MATLAB v7.3 file ({exc})") from None
+    return out

@@ -1,0 +1,57 @@
+"""Shared fixtures: small canonical runs written in every ingest format.
+
+The synthetic run is not a simulation (the virtual forwarder is): it is a deterministic,
+seeded signal with the logger's structure — 1 kHz pressures and currents with noise,
+speeds held at 10 Hz — so readers, checks and the filter can be tested in isolation.
+"""
+
+from __future__ import annotations
+
+import gzip
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+COLUMNS = ["t", "p_return", "p", "i_p", "i_m", "n_p", "n_m"]
+
+
+def synthetic_run(n: int = 5000, fs: float = 1000.0, seed: int = 0) -> pd.DataFrame:
+    """A canonical run in file units (s, bar, A, A, rpm, rpm)."""
+    rng = np.random.default_rng(seed)
+    t = np.arange(n) / fs
+    held = (np.arange(n) // int(fs / 10)) * int(fs / 10)  # 10 Hz sample-and-hold
+    n_p = np.round(1400 + 20 * np.sin(2 * np.pi * 0.2 * t[held]))
+    n_m = np.round(1000 + 100 * np.sin(2 * np.pi * 0.1 * t[held]))
+    return pd.DataFrame(
+        {
+            "t": t,
+            "p_return": 26 + 0.2 * rng.standard_normal(n),
+            "p": 100 + 30 * np.sin(2 * np.pi * 0.5 * t) + rng.standard_normal(n),
+            "i_p": 0.63 + 0.02 * np.sign(np.sin(2 * np.pi * 200 * t)),
+            "i_m": 0.43 + 0.01 * np.sign(np.sin(2 * np.pi * 200 * t)),
+            "n_p": n_p,
+            "n_m": n_m,
+        },
+        columns=COLUMNS,
+    )
+
+
+def write_csv(frame: pd.DataFrame, path: Path) -> Path:
+    if path.name.endswith(".gz"):
+        with gzip.open(path, "wt", newline="") as f:
+            frame.to_csv(f, index=False)
+    else:
+        frame.to_csv(path, index=False)
+    return path
+
+
+@pytest.fixture
+def run_frame() -> pd.DataFrame:
+    return synthetic_run()
+
+
+@pytest.fixture
+def csv_run(tmp_path: Path, run_frame: pd.DataFrame) -> Path:
+    return write_csv(run_frame, tmp_path / "run_01.csv")

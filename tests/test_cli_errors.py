@@ -1,0 +1,140 @@
+"""Every user mistake: one line on stderr naming file/column/row, exit code 2, nothing written."""
+
+from __future__ import annotations
+
+import gzip
+from pathlib import Path
+
+import numpy as np
+import pytest
+import scipy.io
+from typer.testing import CliRunner
+
+from conftest import synthetic_run, write_csv
+from hstid.cli import app
+
+runner = CliRunner()
+
+
+def _frame():
+    return synthetic_run(2000)
+
+
+def _csv(tmp_path: Path, frame=None, name="run_01.csv") -> Path:
+    return write_csv(_frame() if frame is None else frame, tmp_path / name)
+
+
+def _with(column: str, row: int, value):
+    frame = _frame()
+    frame[column] = frame[column].astype(object)
+    frame.loc[row, column] = value
+    return frame
+
+
+def _text(tmp_path: Path, text: str, name="run_01.csv") -> Path:
+    p = tmp_path / name
+    p.write_text(text)
+    return p
+
+
+def _bad_inputs():
+    """(id, make(tmp_path) -> path, expected fragment of the message)."""
+    header = "t,p_return,p,i_p,i_m,n_p,n_m\n"
+    return [
+        ("missing-column", lambda d: _csv(d, _frame().drop(columns="i_m")), "column 'i_m': missing column"),
+        ("extra-column", lambda d: _csv(d, _frame().assign(temp=1.0)), "column 'temp': unexpected column"),
+        ("non-numeric", lambda d: _csv(d, _with("p", 41, "12,5 bar")), "column 'p', row 43: not a number: '12,5 bar'"),
+        ("nan", lambda d: _csv(d, _with("i_p", 99, np.nan)), "column 'i_p', row 101: value is empty or NaN"),
+        ("inf", lambda d: _csv(d, _with("n_p", 5, "inf")), "column 'n_p', row 7: value is infinite"),
+        ("time-backwards", lambda d: _csv(d, _with("t", 500, 0.2)), "column 't', row 502: time not strictly increasing"),
+        ("irregular", lambda d: _csv(d, _frame().drop(index=[700]).reset_index(drop=True)), "column 't', row 702: irregular sample interval"),
+        ("pressure-range", lambda d: _csv(d, _with("p", 10, 9000.0)), "column 'p', row 12: 9000 bar is outside the physical range"),
+        ("current-range", lambda d: _csv(d, _with("i_m", 3, 80.0)), "column 'i_m', row 5: 80 A is outside"),
+        ("speed-range", lambda d: _csv(d, _with("n_m", 0, -90000.0)), "column 'n_m', row 2: -90000 rpm is outside"),
+        ("empty", lambda d: _text(d, ""), "file is empty"),
+        ("header-only", lambda d: _text(d, header), "no data rows after the header"),
+        ("too-short", lambda d: _text(d, header + "0,26,100,0.6,0.4,1400,1000\n"), "only 1 data rows"),
+        ("truncated-row", lambda d: _text(d, _frame().to_csv(index=False)[:-9]), "value is empty or NaN (truncated file?)"),
+        ("too-many-cells", lambda d: _text(d, header + "".join(f"{k},1,2,3,4,5,6,7\n" for k in range(200))), "more cells than the header"),
+        ("one-row-too-long", lambda d: _text(d, _frame().to_csv(index=False).replace("\n0.005,", "\n0.005,1,", 1)), "Expected 7 fields in line 7, saw 8"),
+        ("truncated-gz", lambda d: _truncated_gz(d), "compressed file is truncated or corrupt"),
+        ("binary", lambda d: _bytes(d, b"\xff\xfe\x00\x81" * 100), "not a text file"),
+        ("mat-without-matrix", lambda d: _mat(d, {"x": np.ones((3, 3))}), "no N×7 numeric matrix"),
+        ("bad-mat", lambda d: _bytes(d, b"MATLAB 5.0 garbage" * 20, "umu.mat"), "cannot read as a MATLAB file"),
+        ("bad-xlsx", lambda d: _bytes(d, b"PK\x03\x04 not a zip", "run_01.xlsx"), "cannot read as an Excel workbook"),
+        ("unsupported", lambda d: _text(d, "x", "run_01.txt"), "unsupported file type"),
+        ("not-found", lambda d: d / "nope.csv", "file not found"),
+    ]
+
+
+def _truncated_gz(d: Path) -> Path:
+    p = d / "run_01.csv.gz"
+    blob = gzip.compress(_frame().to_csv(index=False).encode())
+    p.write_bytes(blob[: len(blob) // 2])
+    return p
+
+
+def _bytes(d: Path, blob: bytes, name="run_01.csv") -> Path:
+    p = d / name
+    p.write_bytes(blob)
+    return p
+
+
+def _mat(d: Path, variables) -> Path:
+    p = d / "umu.mat"
+    scipy.io.savemat(p, variables)
+    return p
+
+
+@pytest.mark.parametrize(("make", "fragment"), [b[1:] for b in _bad_inputs()], ids=[b[0] for b in _bad_inputs()])
+def test_bad_input_gives_one_line_exit_2_and_writes_nothing(tmp_path, make, fragment):
+    data = tmp_path / "data"
+    data.mkdir()
+    path = make(data)
+    work = tmp_path / "work"
+    result = runner.invoke(app, ["ingest", str(path), "--workdir", str(work)])
+    assert result.exit_code == 2, result.output
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1, result.stderr
+    assert lines[0].startswith("hstid: error: ")
+    assert fragment in lines[0]
+    assert str(path) in lines[0]
+    assert "Traceback" not in result.output
+    assert not work.exists() or not any(work.rglob("*.h5"))
+
+
+def test_bad_config_is_one_line(tmp_path):
+    from hstid.config import default_config_path
+
+    cfg = tmp_path / "c.toml"
+    cfg.write_text(default_config_path().read_text().replace("length = 1.22", 'length = "long"'))
+    result = runner.invoke(app, ["ingest", str(_csv(tmp_path)), "-w", str(tmp_path / "w"), "--config", str(cfg)])
+    assert result.exit_code == 2
+    assert result.stderr.strip() == f"hstid: error: {cfg}: key 'hose.length' must be a number, got the string 'long'"
+
+
+def test_filter_of_an_unknown_run_and_inspect_of_a_non_artifact(tmp_path):
+    result = runner.invoke(app, ["filter", "run_77", "--workdir", str(tmp_path)])
+    assert result.exit_code == 2
+    assert "no ingest artifact for run 'run_77'" in result.stderr
+    p = _text(tmp_path, "hello", "x.h5")
+    result = runner.invoke(app, ["inspect", str(p)])
+    assert result.exit_code == 2 and "not an HDF5 file" in result.stderr
+
+
+def test_bad_option_exits_2(tmp_path):
+    result = runner.invoke(app, ["ingest", str(_csv(tmp_path)), "-w", str(tmp_path), "--gear", "reverse"])
+    assert result.exit_code == 2
+
+
+def test_internal_fault_exits_1_with_one_line(tmp_path, monkeypatch):
+    import hstid.cli.ingest as mod
+
+    def broken(*a, **k):
+        raise ZeroDivisionError("boom")
+
+    monkeypatch.setattr(mod, "ingest_files", broken)
+    monkeypatch.delenv("HSTID_DEBUG", raising=False)
+    result = runner.invoke(app, ["ingest", str(_csv(tmp_path)), "-w", str(tmp_path / "w")])
+    assert result.exit_code == 1
+    assert result.stderr.strip().splitlines() == ["hstid: internal error: ZeroDivisionError: boom (set HSTID_DEBUG=1 for the traceback, and please report it)"]

@@ -1,0 +1,145 @@
+"""Config loading: every number of hst-model.md present, every mistake one clear line."""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from pathlib import Path
+
+import pytest
+
+from hstid.config import Config, config_from_dict, default_config, default_config_path, load_config
+from hstid.errors import ConfigError
+
+REPO_CONFIG = Path(__file__).parents[1] / "configs" / "valmet-840.toml"
+
+
+def _data() -> dict:
+    return tomllib.loads(REPO_CONFIG.read_text())
+
+
+def _write(tmp_path: Path, text: str) -> Path:
+    p = tmp_path / "c.toml"
+    p.write_text(text)
+    return p
+
+
+def test_bundled_config_is_the_repo_config():
+    assert default_config_path().read_bytes() == REPO_CONFIG.read_bytes()
+    assert default_config().hash() == load_config(REPO_CONFIG).hash()
+
+
+def test_numbers_of_the_model_brief():
+    c = default_config()
+    assert c.hose.volume == pytest.approx(1.22 * math.pi * 0.0125**2)  # ≈ 600 cm³, eq 6.1
+    assert c.hose.volume * 1e6 == pytest.approx(599, abs=1)
+    assert (c.inertia.pump, c.inertia.engine, c.inertia.motor, c.inertia.wheels) == (0.0023, 0.17, 0.02, 5.0)
+    assert (c.friction.pump_viscous, c.friction.motor_viscous) == (10.0, 5.0)
+    assert (c.efficiency.torque_pump, c.efficiency.torque_motor) == (0.92, 0.97)
+    assert c.efficiency.volumetric_pump.values[2] == [0.90, 0.90, 0.92, 0.93, 0.93]
+    assert c.efficiency.volumetric_motor.speed_rpm == [0, 600, 1200, 2000, 4000]
+    assert c.motor.map.displacement_cm3_per_rev[2] == 145.0
+    assert c.pump.map_code.offset_cm3_per_rev == -82.0
+    assert (c.valves.relief_bar, c.valves.override_bar) == (415.0, 300.0)
+    assert (c.gearbox.ratio("low"), c.gearbox.ratio("high")) == (5.17, 1.67)
+    assert c.filter.channels.n_m.cutoff_hz == 2.5  # butter(1, 0.005) at 1 kHz
+    assert c.filter.channels.i_p.order == 3
+    assert (c.filter.decimation, c.filter.trim_end_samples) == (10, 1000)
+    assert c.campaign.gear_of("run_11", "low") == "high"
+    assert c.campaign.gear_of("run_05", "low") == "low"
+
+
+def test_hash_is_stable_under_key_order_comments_and_whitespace(tmp_path):
+    text = REPO_CONFIG.read_text()
+    # Move the [hose] table to the end and strip the comments: same config, same hash.
+    lines = [line.split("#")[0].rstrip() for line in text.splitlines()]
+    reordered = "\n".join(lines)
+    a = load_config(REPO_CONFIG)
+    b = load_config(_write(tmp_path, reordered + "\n\n"))
+    assert a.hash() == b.hash()
+    assert config_from_dict(dict(reversed(list(_data().items())))).hash() == a.hash()
+
+
+def test_hash_changes_with_a_value():
+    c = default_config()
+    d = c.replace(hose={"bulk_modulus": 3.8e8})
+    assert d.hose.bulk_modulus == 3.8e8
+    assert d.hash() != c.hash()
+    assert d.section_hash("filter") == c.section_hash("filter")
+    assert d.section_hash("hose") != c.section_hash("hose")
+
+
+def test_json_round_trip():
+    from hstid.config import config_from_json
+
+    c = default_config()
+    assert config_from_json(c.to_json()) == c
+
+
+@pytest.mark.parametrize(
+    ("change", "message"),
+    [
+        (lambda d: d["hose"].update(lenght=1.0), "unknown key 'hose.lenght'"),
+        (lambda d: d["hose"].pop("bulk_modulus"), "missing key 'hose.bulk_modulus'"),
+        (lambda d: d["hose"].update(bulk_modulus="stiff"), "key 'hose.bulk_modulus' must be a number, got the string 'stiff'"),
+        (lambda d: d["hose"].update(bulk_modulus=-1.0), "key 'hose.bulk_modulus' = -1.0 is out of range"),
+        (lambda d: d["pump"].update(map="datasheet"), "key 'pump.map' = 'datasheet' is not one of 'text', 'code'"),
+        (lambda d: d["filter"]["channels"]["p"].update(order=1.5), "key 'filter.channels.p.order' must be an integer"),
+        (lambda d: d["filter"].update(channels=[1, 2]), "key 'filter.channels' must be a table"),
+        (lambda d: d["motor"]["map"]["current_a"].pop(), "must have the same length"),
+        (lambda d: d["efficiency"]["volumetric_pump"]["values"].pop(), "must be 3 rows"),
+        (lambda d: d["efficiency"]["volumetric_motor"]["speed_rpm"].reverse(), "must be strictly increasing"),
+        (lambda d: d["valves"].update(override_bar=500.0), "charge_bar < override_bar < relief_bar"),
+        (lambda d: d["efficiency"]["volumetric_pump"]["values"][0].__setitem__(0, 1.5), "values[0][0]' = 1.5 is out of range"),
+        (lambda d: d.pop("filter"), "missing key 'filter'"),
+        (lambda d: d["sensors"].update(n_m_shaft=True), "is not one of 'motor', 'drive_shaft'"),
+    ],
+)
+def test_bad_config_gives_one_line_naming_key_and_file(tmp_path, change, message):
+    data = _data()
+    change(data)
+    path = _write(tmp_path, _dump_toml(data))
+    with pytest.raises(ConfigError) as err:
+        load_config(path)
+    text = str(err.value)
+    assert message in text
+    assert text.startswith(str(path))
+    assert "\n" not in text
+
+
+def test_writer_round_trips_the_real_config(tmp_path):
+    assert load_config(_write(tmp_path, _dump_toml(_data()))).hash() == default_config().hash()
+
+
+def test_unreadable_config_files(tmp_path):
+    with pytest.raises(ConfigError, match="config file not found"):
+        load_config(tmp_path / "nope.toml")
+    with pytest.raises(ConfigError, match="not valid TOML"):
+        load_config(_write(tmp_path, "[hose\nlength = 1"))
+
+
+def _dump_toml(d: dict, prefix: str = "") -> str:
+    """Minimal TOML writer for the config's shapes (tables, scalars, lists)."""
+    scalars, tables = [], []
+    for k, v in d.items():
+        if isinstance(v, dict):
+            tables.append((k, v))
+        else:
+            scalars.append(f"{k} = {_toml_value(v)}")
+    out = ""
+    if prefix and scalars:
+        out += f"[{prefix}]\n"
+    out += "".join(s + "\n" for s in scalars)
+    for k, v in tables:
+        out += _dump_toml(v, f"{prefix}.{k}" if prefix else k)
+    return out
+
+
+def _toml_value(v) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, str):
+        return '"' + v + '"'
+    if isinstance(v, list):
+        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+    return repr(v)
