@@ -308,6 +308,76 @@ class FilterConfig:
 
 
 @dataclass(frozen=True)
+class TorqueConfig:
+    """Probable-torque back-calculation (§6.4, eqs 6.3, 6.5)."""
+
+    inertia: bool
+    derivative_window: float = bounded(0.01, 60.0)
+    derivative_polyorder: int = bounded(1, 5)
+
+
+FitFamily = Literal["arx", "armax", "oe", "narx", "nn"]
+TorqueSignal = Literal["D_p", "D_m", "dp", "omega_p", "omega_m", "p_return"]
+
+
+@dataclass(frozen=True)
+class ArxOrders:
+    na: int = bounded(0, 50)
+    nb: int = bounded(1, 50)
+    nk: int = bounded(0, 50)
+
+
+@dataclass(frozen=True)
+class ArmaxOrders:
+    na: int = bounded(0, 50)
+    nb: int = bounded(1, 50)
+    nc: int = bounded(0, 50)
+    nk: int = bounded(0, 50)
+    focus: Literal["prediction", "simulation"] = "prediction"
+
+
+@dataclass(frozen=True)
+class OeOrders:
+    nb: int = bounded(1, 50)
+    nf: int = bounded(0, 50)
+    nk: int = bounded(0, 50)
+
+
+@dataclass(frozen=True)
+class NarxOrders:
+    ny: int = bounded(0, 20)
+    nu: int = bounded(1, 20)
+    nk: int = bounded(0, 20)
+    degree: int = bounded(1, 4)
+    max_terms: int = bounded(1, 200)
+
+
+@dataclass(frozen=True)
+class NeuralOrders:
+    ny: int = bounded(0, 20)
+    nu: int = bounded(1, 20)
+    nk: int = bounded(0, 20)
+    hidden: list[int] = bounded(1, 1024)
+    epochs: int = bounded(1, 100000)
+    seed: int = bounded(0, None)
+
+
+@dataclass(frozen=True)
+class FitConfig:
+    """Black-box models of Td and TL (§6.3, §6.4)."""
+
+    train: list[str]
+    models: list[FitFamily]
+    td_inputs: list[TorqueSignal]
+    tl_inputs: list[TorqueSignal]
+    arx: ArxOrders = field(default=None)  # type: ignore[assignment]
+    armax: ArmaxOrders = field(default=None)  # type: ignore[assignment]
+    oe: OeOrders = field(default=None)  # type: ignore[assignment]
+    narx: NarxOrders = field(default=None)  # type: ignore[assignment]
+    nn: NeuralOrders = field(default=None)  # type: ignore[assignment]
+
+
+@dataclass(frozen=True)
 class DatasheetConfig:
     """Appendix C.3's data-sheet vectors (reference only, not used by the model)."""
 
@@ -344,6 +414,8 @@ class Config:
     sensors: SensorConfig
     ingest: IngestConfig
     filter: FilterConfig
+    torque: TorqueConfig
+    fit: FitConfig
     datasheet: DatasheetConfig | None = None
     #: where the config was read from (not part of the hash)
     source: str = field(default="<dict>", compare=False)

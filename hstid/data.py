@@ -11,7 +11,7 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["Run", "SIGNAL_UNITS", "sample_rate", "sample_rate_of_interval"]
+__all__ = ["Run", "SIGNAL_UNITS", "TORQUE_UNITS", "UNITS", "sample_rate", "sample_rate_of_interval"]
 
 
 def sample_rate(t: np.ndarray) -> float:
@@ -32,6 +32,23 @@ SIGNAL_UNITS = {
     "omega_p": "rad/s",
     "omega_m": "rad/s",
 }
+
+#: Signals of the torque stage (eqs 6.3, 6.5), with units.
+TORQUE_UNITS = {
+    "T_d": "N*m",
+    "T_L": "N*m",
+    "D_p": "m^3/rad",
+    "D_m": "m^3/rad",
+    "dp": "Pa",
+    "omega_p": "rad/s",
+    "omega_m": "rad/s",
+    "p_return": "Pa",
+    "alpha_p": "rad/s^2",
+    "alpha_m": "rad/s^2",
+}
+
+#: Every named signal hstid knows, with its SI unit.
+UNITS = {**SIGNAL_UNITS, **TORQUE_UNITS}
 
 
 @dataclass
@@ -69,7 +86,7 @@ class Run:
         return self.t if name == "t" else self.signals[name]
 
     def units(self, name: str) -> str:
-        return "s" if name == "t" else SIGNAL_UNITS.get(name, "")
+        return "s" if name == "t" else UNITS.get(name, "")
 
     def to_pandas(self):
         """The run as a DataFrame indexed by time [s]; columns carry their unit: ``p [Pa]``."""

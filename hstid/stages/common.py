@@ -7,12 +7,12 @@ from pathlib import Path
 from typing import Any
 
 from .._version import __version__
-from ..config import canonical_hash
-from ..data import SIGNAL_UNITS, Run
-from ..errors import SchemaError
-from ..io.artifacts import read_artifact, read_header
+from ..config import Config, canonical_hash, config_from_json, load_config
+from ..data import SIGNAL_UNITS, TORQUE_UNITS, Run
+from ..errors import ConfigError, SchemaError
+from ..io.artifacts import Artifact, read_artifact, read_header
 
-__all__ = ["StageResult", "run_artifact_path", "skip_key", "is_up_to_date", "read_run", "results_to_pandas"]
+__all__ = ["StageResult", "run_artifact_path", "skip_key", "is_up_to_date", "recorded_config", "read_run", "results_to_pandas"]
 
 
 @dataclass(frozen=True)
@@ -74,10 +74,24 @@ def is_up_to_date(path: Path, stage: str, key: str) -> bool:
     return head.attrs.get("skip_key") == key
 
 
+#: Stages whose artifacts are time series of one run.
+RUN_STAGES = {"ingest": SIGNAL_UNITS, "filter": SIGNAL_UNITS, "torque": TORQUE_UNITS}
+
+
+def recorded_config(head: Artifact) -> Config:
+    """The config an artifact was made with, for the next stage when the user names none."""
+    if not head.config_json:
+        return load_config()
+    try:
+        return config_from_json(head.config_json, source=str(head.path))
+    except ConfigError as exc:
+        raise ConfigError(f"{exc} (the config recorded in the artifact is not valid for hstid {__version__}; pass --config)") from None
+
+
 def read_run(path: str | Path) -> Run:
-    """Read an ingest or filter artifact back as a :class:`~hstid.data.Run`."""
+    """Read an ingest, filter or torque artifact back as a :class:`~hstid.data.Run`."""
     art = read_artifact(path)
-    if art.stage not in ("ingest", "filter"):
-        raise SchemaError(f"{path}: is a '{art.stage}' artifact, expected 'ingest' or 'filter'")
-    signals = {k: art.datasets[k] for k in SIGNAL_UNITS}
+    if art.stage not in RUN_STAGES:
+        raise SchemaError(f"{path}: is a '{art.stage}' artifact, expected one of {', '.join(RUN_STAGES)}")
+    signals = {k: art.datasets[k] for k in RUN_STAGES[art.stage]}
     return Run(art.attrs["run"], art.datasets["t"], signals, dict(art.attrs))

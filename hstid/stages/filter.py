@@ -12,13 +12,13 @@ from pathlib import Path
 
 import numpy as np
 
-from ..config import Config, config_from_json, load_config
+from ..config import Config
 from ..data import SIGNAL_UNITS, Run
 from ..errors import InputError
 from ..io.artifacts import file_sha256, parent_record, read_header, write_artifact
 from ..preprocess import decimation_indices, design_lowpass, zero_phase
 from ..units import SI_UNITS
-from .common import StageResult, is_up_to_date, read_run, run_artifact_path, skip_key
+from .common import StageResult, is_up_to_date, read_run, recorded_config, run_artifact_path, skip_key
 
 __all__ = ["filter_run", "filter_runs", "filter_signals", "ingest_paths", "list_runs"]
 
@@ -78,7 +78,7 @@ def filter_run(
     ingest_path, out_path = Path(ingest_path), Path(out_path)
     head = read_header(ingest_path, "ingest")
     if config is None:
-        config = config_from_json(head.config_json, source=str(ingest_path)) if head.config_json else load_config()
+        config = recorded_config(head)
     ingest_sha = file_sha256(ingest_path)
     key = skip_key(ingest_sha256=ingest_sha, config=config.section_hash("filter"))
     run_name = head.attrs["run"]

@@ -1,0 +1,51 @@
+"""``hstid torque RUN... --workdir W``: ``W/<run>/filter.h5`` -> ``W/<run>/torque.h5``."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated, Optional
+
+import typer
+
+from ..errors import InputError
+from ..stages.common import run_artifact_path
+from ..stages.filter import list_runs
+from ..stages.torque import torque_run
+from ._common import command_line, load_user_config, print_json, progress, stderr, stdout
+
+__all__ = ["torque"]
+
+
+def torque(
+    runs: Annotated[Optional[list[str]], typer.Argument(help="Run names; default: every filtered run in the workdir.", show_default=False)] = None,
+    workdir: Annotated[Path, typer.Option("--workdir", "-w", help="Folder of the artifacts.")] = Path("."),
+    config: Annotated[Optional[Path], typer.Option("--config", "-c", help="Machine config; default: the one each run was filtered with.")] = None,
+    force: Annotated[bool, typer.Option("--force", help="Recompute even where the artifact is up to date.")] = False,
+    json_out: Annotated[bool, typer.Option("--json", help="Print the results as JSON on stdout.")] = False,
+) -> None:
+    """Back-calculate the probable torques Td and TL (thesis eqs 6.3, 6.5)."""
+    cfg = load_user_config(config) if config else None
+    names = list(runs) if runs else [r for r in list_runs(workdir) if run_artifact_path(workdir, r, "filter").exists()]
+    if not names:
+        raise InputError(f"{workdir}: no filtered runs (run `hstid filter --workdir {workdir}` first)")
+    paths = []
+    for name in names:
+        p = run_artifact_path(workdir, name, "filter")
+        if not p.exists():
+            raise InputError(f"{p}: no filter artifact for run '{name}'; run `hstid filter {name} --workdir {workdir}` first")
+        paths.append(p)
+    results = []
+    with progress(len(paths), "torque") as advance:
+        for p in paths:
+            results.append(torque_run(p, p.parent / "torque.h5", cfg, force=force, command=command_line()))
+            advance()
+    if json_out:
+        print_json([r.to_dict() for r in results])
+        return
+    out = stdout()
+    for r in results:
+        if r.skipped:
+            out.print(f"{r.run}: up to date, skipped ({r.path})")
+        else:
+            out.print(f"{r.run}: mean Td {r.summary['T_d_mean']:.0f} N·m, mean TL {r.summary['T_L_mean']:.0f} N·m -> {r.path}")
+    stderr().print(f"torques for {sum(not r.skipped for r in results)} run(s), {sum(r.skipped for r in results)} up to date")

@@ -1,0 +1,85 @@
+"""Torque stage: ``filter.h5`` -> ``torque.h5`` (schema ``hstid.torque/1``).
+
+Displacements from the currents (§6.1.1), Δp = p − p_return, then the probable torques of
+eqs 6.3 and 6.5 (:mod:`hstid.physics.torques`). Parameters come from the config; a grey-box
+artifact's estimates can be passed instead (``params``).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from ..config import Config
+from ..data import TORQUE_UNITS, Run
+from ..io.artifacts import file_sha256, parent_record, read_header, write_artifact
+from ..physics.maps import motor_map_from_config, pump_map_from_config
+from ..physics.torques import TorqueParams, probable_torques
+from .common import StageResult, is_up_to_date, read_run, recorded_config, skip_key
+
+__all__ = ["torque_run", "torque_signals"]
+
+
+
+def torque_signals(run: Run, config: Config, params: TorqueParams | None = None) -> dict[str, np.ndarray]:
+    """All signals of the torque artifact for one filtered run (SI, see :data:`TORQUE_UNITS`)."""
+    params = params or TorqueParams.from_config(config)
+    s = run.signals
+    D_p = pump_map_from_config(config)(s["i_p"])
+    D_m = motor_map_from_config(config)(s["i_m"])
+    dp = s["p"] - s["p_return"]
+    tq = config.torque
+    torques = probable_torques(
+        s["omega_p"], s["omega_m"], dp, D_p, D_m, params,
+        inertia=tq.inertia, fs=run.fs, derivative_window=tq.derivative_window, derivative_polyorder=tq.derivative_polyorder,
+    )  # fmt: skip
+    return {
+        "T_d": torques.T_d, "T_L": torques.T_L, "D_p": D_p, "D_m": D_m, "dp": dp,
+        "omega_p": s["omega_p"], "omega_m": s["omega_m"], "p_return": s["p_return"],
+        "alpha_p": torques.alpha_p, "alpha_m": torques.alpha_m,
+    }  # fmt: skip
+
+
+def torque_run(
+    filter_path: str | Path,
+    out_path: str | Path,
+    config: Config | None = None,
+    *,
+    params: TorqueParams | None = None,
+    force: bool = False,
+    command: str | None = None,
+    filtered: Run | None = None,
+) -> StageResult:
+    """Back-calculate the probable torques of one filtered run into ``out_path``."""
+    filter_path, out_path = Path(filter_path), Path(out_path)
+    head = read_header(filter_path, "filter")
+    if config is None:
+        config = recorded_config(head)
+    params = params or TorqueParams.from_config(config)
+    sha = file_sha256(filter_path)
+    key = skip_key(filter_sha256=sha, config=config.section_hash("pump", "motor", "torque"), params=params.to_dict())
+    if not force and is_up_to_date(out_path, "torque", key):
+        return StageResult(head.attrs["run"], "torque", out_path, True, {})
+    run = filtered if filtered is not None else read_run(filter_path)
+    signals = torque_signals(run, config, params)
+    datasets = {"t": (run.t, "s"), **{k: (v, TORQUE_UNITS[k]) for k, v in signals.items()}}
+    attrs = {
+        "run": run.name,
+        "gear": run.meta.get("gear", ""),
+        "fs_hz": run.fs,
+        "n_samples": run.n_samples,
+        "skip_key": key,
+        "params": params.to_dict(),
+        "inertia_terms": config.torque.inertia,
+        "pump_map": config.pump.map,
+        "equations": "Td = mu_p*omega_p + K_p + D_p*dp/eta_tp [+ J_pd*dω_p/dt]; TL = D_m*dp*eta_tm - mu_m*omega_m - K_m*sign(omega_m) [- J_mw*dω_m/dt] (Carlsson 2006, eqs 6.3, 6.5)",
+    }
+    parent = parent_record(filter_path, out_path, sha256=sha, schema=head.schema)
+    write_artifact(out_path, stage="torque", datasets=datasets, attrs=attrs, config=config, parents=[parent], command=command)
+    summary = {
+        "samples": run.n_samples,
+        "T_d_mean": float(np.mean(signals["T_d"])),
+        "T_L_mean": float(np.mean(signals["T_L"])),
+    }
+    return StageResult(run.name, "torque", out_path, False, summary, data=Run(run.name, run.t, signals, attrs))

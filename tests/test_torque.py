@@ -1,0 +1,79 @@
+"""Probable torques (eqs 6.3, 6.5): equations, inertia option, the stage and its artifact."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from conftest import synthetic_run, write_csv
+from hstid.cli import app
+from hstid.config import default_config
+from hstid.physics.torques import TorqueParams, probable_torques, smoothed_derivative
+from hstid.stages import prepare_runs, read_run
+from hstid.units import cm3_per_rev_to_m3_per_rad
+
+PARAMS = TorqueParams(mu_p=10.0, K_p=20.0, eta_tp=0.92, mu_m=5.0, K_m=30.0, eta_tm=0.97, J_pd=0.1723, J_mw=5.02)
+
+
+def test_equations_6_3_and_6_5_by_hand():
+    omega_p, omega_m = np.array([150.0]), np.array([-100.0])
+    dp, D_p, D_m = np.array([1e7]), np.array([2e-5]), np.array([1.5e-5])
+    out = probable_torques(omega_p, omega_m, dp, D_p, D_m, PARAMS)
+    assert out.T_d[0] == pytest.approx(10 * 150 + 20 + 2e-5 * 1e7 / 0.92)
+    assert out.T_L[0] == pytest.approx(1.5e-5 * 1e7 * 0.97 - 5 * -100 - 30 * -1)
+
+
+def test_thesis_defaults_are_the_config_values():
+    p = TorqueParams.from_config(default_config())
+    assert (p.mu_p, p.K_p, p.eta_tp, p.mu_m, p.K_m, p.eta_tm) == (10.0, 0.0, 0.92, 5.0, 0.0, 0.97)
+    assert p.J_pd == pytest.approx(0.1723) and p.J_mw == pytest.approx(5.02)
+
+
+def test_inertia_terms_use_a_smoothed_derivative():
+    fs = 100.0
+    t = np.arange(0, 20, 1 / fs)
+    omega_p = 150 + 5 * np.sin(t)
+    omega_m = 100 + 3 * np.sin(0.5 * t)
+    zero = np.zeros_like(t)
+    base = probable_torques(omega_p, omega_m, zero, zero, zero, PARAMS)
+    full = probable_torques(omega_p, omega_m, zero, zero, zero, PARAMS, inertia=True, fs=fs)
+    # A quadratic fit over 0.5 s: the derivative is within 1 % of its amplitude inside and
+    # 3 % at the ends (where the window cannot be centred).
+    inner = slice(50, -50)
+    for got, want in [(full.T_d - base.T_d, PARAMS.J_pd * 5 * np.cos(t)), (full.T_L - base.T_L, -PARAMS.J_mw * 1.5 * np.cos(0.5 * t))]:
+        amplitude = np.abs(want).max()
+        assert np.abs(got - want)[inner].max() < 0.01 * amplitude
+        assert np.abs(got - want).max() < 0.03 * amplitude
+    with pytest.raises(ValueError, match="sample rate"):
+        probable_torques(omega_p, omega_m, zero, zero, zero, PARAMS, inertia=True)
+
+
+def test_derivative_has_no_edge_spike_and_handles_short_signals():
+    fs = 100.0
+    x = 3.0 * np.arange(500) / fs  # ramp: slope 3 /s
+    np.testing.assert_allclose(smoothed_derivative(x, fs, 0.5), 3.0, rtol=1e-9)
+    np.testing.assert_allclose(smoothed_derivative(x[:6], fs, 0.5), 3.0, rtol=1e-9)
+
+
+def test_stage_writes_si_torques_with_units(tmp_path):
+    path = write_csv(synthetic_run(6000), tmp_path / "run_05.csv")
+    (chain,) = prepare_runs([path], tmp_path / "w", through="torque")
+    art = read_run(chain[2].path)
+    cfg = default_config()
+    filtered = read_run(chain[1].path)
+    i_p = filtered.signals["i_p"]
+    D_p = np.clip(cm3_per_rev_to_m3_per_rad(-82 + i_p * 147 / 0.550), 0, cm3_per_rev_to_m3_per_rad(147))
+    dp = filtered.signals["p"] - filtered.signals["p_return"]
+    np.testing.assert_allclose(art.signals["D_p"], D_p)
+    np.testing.assert_allclose(art.signals["T_d"], 10 * filtered.signals["omega_p"] + D_p * dp / 0.92)
+    assert art.units("T_L") == "N*m"
+    assert art.meta["params"]["mu_p"] == cfg.friction.pump_viscous
+    result = CliRunner().invoke(app, ["torque", "run_05", "-w", str(tmp_path / "w")])
+    assert result.exit_code == 0 and "up to date, skipped" in result.stdout
+
+
+def test_torque_of_an_unfiltered_run_is_a_clear_error(tmp_path):
+    result = CliRunner().invoke(app, ["torque", "run_01", "-w", str(tmp_path)])
+    assert result.exit_code == 2
+    assert "no filter artifact for run 'run_01'" in result.stderr
