@@ -39,6 +39,8 @@ __all__ = [
     "PumpConfig",
     "MotorConfig",
     "FilterChannel",
+    "Table1D",
+    "Table2D",
     "FilterConfig",
     "IngestConfig",
     "bounded",

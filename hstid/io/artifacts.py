@@ -150,6 +150,7 @@ def write_artifact(
     parents: Sequence[str | Path | ParentRecord] = (),
     command: str | None = None,
     compress: bool = False,
+    created_utc: str | None = None,
 ) -> Path:
     """Write an artifact atomically and return its path.
 
@@ -172,6 +173,9 @@ def write_artifact(
         What made it; defaults to this process's command line.
     compress : bool
         gzip-compress datasets (smaller, slower to write).
+    created_utc : str, optional
+        Time stamp to record instead of now (ISO 8601): a file regenerated from the same
+        inputs is then byte-identical (the committed dataset's truth file).
     """
     if stage not in SCHEMA_VERSIONS:
         raise ValueError(f"unknown artifact stage {stage!r}")
@@ -186,7 +190,7 @@ def write_artifact(
         with h5py.File(tmp, "w") as f:
             f.attrs["schema"] = f"hstid.{stage}/{SCHEMA_VERSIONS[stage]}"
             f.attrs["hstid_version"] = __version__
-            f.attrs["created_utc"] = datetime.now(timezone.utc).isoformat(timespec="seconds")
+            f.attrs["created_utc"] = created_utc or datetime.now(timezone.utc).isoformat(timespec="seconds")
             f.attrs["command"] = command if command is not None else " ".join(sys.argv)
             f.attrs["config_hash"] = config.hash() if config is not None else ""
             f.attrs["config_json"] = config.to_json() if config is not None else ""

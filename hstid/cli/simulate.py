@@ -1,0 +1,88 @@
+"""``hstid simulate``: write the thesis's test campaign from the virtual forwarder.
+
+Thin by design: parse options, call :func:`hstid.virtual.make_campaign`, print a summary.
+User mistakes raise :class:`~hstid.errors.HstidError` subclasses; the CLI maps them to exit codes.
+"""
+
+from __future__ import annotations
+
+import enum
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from ..config import load_config
+from ..errors import InputError
+from ..physics.effects import parse_effects
+from ..virtual import OutputFormat, load_settings, make_campaign
+
+__all__ = ["simulate", "Campaign", "NmShaft"]
+
+
+class Campaign(str, enum.Enum):
+    """Campaigns the simulator knows."""
+
+    thesis = "thesis"
+
+
+class NmShaft(str, enum.Enum):
+    """Which shaft the ``n_m`` column measures."""
+
+    motor = "motor"
+    drive_shaft = "drive_shaft"
+
+
+def simulate(
+    out: Annotated[Path, typer.Option("--out", help="Output folder for the runs and truth.h5.")],
+    campaign: Annotated[Campaign, typer.Option("--campaign", help="Test plan to simulate (thesis §5.2.2).")] = Campaign.thesis,
+    effect: Annotated[
+        list[str] | None,
+        typer.Option("--effect", help="Hidden effect NAME[:param=value,...]; repeatable."),
+    ] = None,
+    seed: Annotated[int, typer.Option("--seed", help="Random seed: same seed, same files.")] = 0,
+    fmt: Annotated[OutputFormat, typer.Option("--format", help="File format of the runs.")] = OutputFormat.csv,
+    config: Annotated[Path | None, typer.Option("--config", help="Machine config TOML (default: bundled Valmet 840.2).")] = None,
+    settings: Annotated[Path | None, typer.Option("--settings", help="Virtual forwarder settings TOML (default: bundled).")] = None,
+    n_m_shaft: Annotated[NmShaft, typer.Option("--n-m-shaft", help="n_m column: motor or drive-shaft speed.")] = NmShaft.motor,
+    duration_scale: Annotated[float, typer.Option("--duration-scale", help="Scale every run's duration (quick runs).")] = 1.0,
+    run: Annotated[list[str] | None, typer.Option("--run", help="Simulate only this run (repeatable).")] = None,
+) -> None:
+    """Simulate the virtual forwarder's test campaign and write it in an ingest format plus truth.h5."""
+    effects = parse_effects(effect or [])
+    if duration_scale <= 0:
+        raise InputError(f"--duration-scale must be positive, got {duration_scale}")
+    result = make_campaign(
+        load_config(config),
+        load_settings(settings),
+        out,
+        campaign=campaign.value,
+        effects=effects,
+        seed=seed,
+        fmt=fmt,
+        n_m_shaft=n_m_shaft.value,
+        duration_scale=duration_scale,
+        runs=run or None,
+    )
+    _print_summary(result, effects, out)
+
+
+def _print_summary(result, effects, out: Path) -> None:
+    from rich.console import Console
+    from rich.table import Table
+
+    table = Table(title=f"virtual forwarder → {out}")
+    for col in ("run", "gear", "s", "p [bar] p1–max", "n_m [rpm] median"):
+        table.add_column(col)
+    for r in result.results:
+        p, nm = r.table[:, 2], r.table[:, 6]
+        table.add_row(r.name, r.gear, f"{r.table[-1, 0] + 0.001:.0f}", f"{_pct(p, 1):.0f}–{p.max():.0f}", f"{_pct(nm, 50):.0f}")
+    console = Console()
+    console.print(table)
+    console.print(f"effects: {', '.join(e.spec() for e in effects) or 'none'}; files: {len(result.files)}; truth: {result.truth}")
+
+
+def _pct(x, q: float) -> float:
+    import numpy as np
+
+    return float(np.percentile(x, q))

@@ -1,0 +1,120 @@
+"""The virtual forwarder: what only the simulator has (control box, governor, driver, ground, sensors).
+
+The transmission physics itself lives in :mod:`hstid.physics` and is shared with the
+grey-box model. :func:`make_campaign` is the one call the CLI and the dataset script make:
+simulate the thesis's 12 runs, write them in an ingest format, and write ``truth.h5``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+from ..config import Config
+from ..physics.effects import Effect, parse_effects
+from .campaign import CAMPAIGNS, RunResult, prepare_run, run_plant, run_plant_batch, simulate_campaign, simulate_run
+from .settings import VirtualSettings, default_settings, load_settings, settings_hash, true_params
+from .writers import OutputFormat, write_runs, write_truth
+
+__all__ = [
+    "CAMPAIGNS",
+    "CampaignOutput",
+    "OutputFormat",
+    "RunResult",
+    "VirtualSettings",
+    "default_settings",
+    "load_settings",
+    "make_campaign",
+    "prepare_run",
+    "run_plant",
+    "run_plant_batch",
+    "settings_hash",
+    "simulate_campaign",
+    "simulate_run",
+    "true_params",
+]
+
+
+@dataclass(frozen=True)
+class CampaignOutput:
+    """What :func:`make_campaign` wrote and simulated."""
+
+    files: list[Path]
+    truth: Path | None
+    results: list[RunResult]
+
+
+def make_campaign(
+    config: Config,
+    settings: VirtualSettings,
+    out: str | Path,
+    *,
+    campaign: str = "thesis",
+    effects: Iterable[Effect | str] = (),
+    seed: int = 0,
+    fmt: OutputFormat | str = OutputFormat.csv,
+    n_m_shaft: str = "motor",
+    duration_scale: float = 1.0,
+    runs: Sequence[str] | None = None,
+    truth: bool = True,
+    truth_float32: bool = False,
+) -> CampaignOutput:
+    """Simulate a campaign and write its runs and its truth file to ``out``.
+
+    Parameters
+    ----------
+    config : Config
+        Machine config (gearbox ratios, machine motor table).
+    settings : VirtualSettings
+        True plant, governor, ground, sensors, campaign.
+    out : path
+        Output folder (created).
+    campaign : str
+        Campaign name; only ``"thesis"`` (§5.2.2).
+    effects : hidden effects switched on in the plant.
+    seed : int
+        Same seed → same files.
+    fmt : OutputFormat
+    n_m_shaft : {"motor", "drive_shaft"}
+    duration_scale : float
+        Shorten (or lengthen) every run, e.g. 0.1 for quick tests.
+    runs : names of the runs to simulate (default all).
+    truth : bool
+        Write ``truth.h5``.
+    truth_float32 : bool
+        Store the true series as float32 (the committed dataset does, to stay small).
+
+    Raises
+    ------
+    InputError
+        Unknown campaign or effect.
+    """
+    from ..errors import InputError
+
+    if campaign not in CAMPAIGNS:
+        raise InputError(f"unknown campaign '{campaign}' (known: {', '.join(CAMPAIGNS)})")
+    if n_m_shaft not in ("motor", "drive_shaft"):
+        raise InputError(f"n_m_shaft must be 'motor' or 'drive_shaft', got '{n_m_shaft}'")
+    if not duration_scale > 0:
+        raise InputError(f"duration scale must be positive, got {duration_scale}")
+    effects = parse_effects(effects)
+    results = simulate_campaign(config, settings, effects=effects, seed=seed, n_m_shaft=n_m_shaft, duration_scale=duration_scale, runs=runs)
+    if runs is not None and not results:
+        raise InputError(f"no run of campaign '{campaign}' is named {', '.join(runs)}")
+    files = write_runs(results, out, fmt, quantum_rpm=settings.sensors.speed_quantum_rpm)
+    truth_path = None
+    if truth:
+        truth_path = write_truth(
+            Path(out) / "truth.h5",
+            results,
+            params_by_gear={g: true_params(config, settings, g).to_dict() for g in sorted({r.gear for r in results})},
+            effects=[e.to_dict() for e in effects],
+            seed=seed,
+            settings_hash=settings_hash(settings),
+            settings=settings.to_dict(),
+            config=config,
+            extra={"campaign": campaign, "format": str(OutputFormat(fmt).value), "duration_scale": duration_scale, "files": [f.name for f in files]},
+            float32=truth_float32,
+        )
+    return CampaignOutput(files=files, truth=truth_path, results=results)

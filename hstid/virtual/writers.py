@@ -1,0 +1,224 @@
+"""Writers for the virtual campaign in the formats hstid's ingest reads, and the truth file.
+
+- ``csv`` / ``csv.gz``: one file per run (``run_01.csv``…), canonical header
+  ``t,p_return,p,i_p,i_m,n_p,n_m`` (s, bar, bar, A, A, rpm, rpm), fixed decimals (t 1 ms,
+  pressures 0.01 bar, currents 0.1 mA, speeds the sensor's quantum). gzip with ``mtime=0``
+  and no embedded file name: the same numbers give the same bytes.
+- ``mat``: one MATLAB v5 file ``campaign.mat`` holding ``run_01``…``run_12`` as N×7 matrices
+  in the canonical column order (the thesis's ``umu_all_fix.mat`` layout); the header's
+  creation-time text is replaced by a fixed one so the bytes are reproducible.
+- ``xlsx``: one workbook per run (``run_01.xlsx``), first sheet, header row, as the MS5050
+  export (§5.1); fixed document times and zip entry times.
+- ``truth.h5``: the truth artifact (stage ``"truth"``) that no identification stage reads.
+"""
+
+from __future__ import annotations
+
+import enum
+import gzip
+import io
+import re
+import zipfile
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ..config import CHANNELS, Config
+from .campaign import RunResult, column_decimals
+
+__all__ = ["OutputFormat", "write_runs", "write_csv", "write_mat", "write_xlsx", "write_truth", "HEADER", "MAT_FILE_NAME", "TRUTH_FILE_NAME"]
+
+HEADER = ",".join(CHANNELS)
+MAT_FILE_NAME = "campaign.mat"
+TRUTH_FILE_NAME = "truth.h5"
+_MAT_HEADER_TEXT = b"MATLAB 5.0 MAT-file, written by hstid virtual forwarder"
+_FIXED_ZIP_TIME = (1980, 1, 1, 0, 0, 0)
+_FIXED_DOC_TIME = "2006-01-01T00:00:00Z"
+
+
+class OutputFormat(str, enum.Enum):
+    """File format of the logged runs."""
+
+    csv = "csv"
+    csv_gz = "csv.gz"
+    mat = "mat"
+    xlsx = "xlsx"
+
+
+def write_runs(results: Sequence[RunResult], out: str | Path, fmt: OutputFormat | str, *, quantum_rpm: float) -> list[Path]:
+    """Write every run's logged table to ``out`` in ``fmt``; returns the files written."""
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    fmt = OutputFormat(fmt)
+    if fmt is OutputFormat.mat:
+        return [write_mat(out / MAT_FILE_NAME, {r.name: r.table for r in results})]
+    paths = []
+    for r in results:
+        if fmt is OutputFormat.xlsx:
+            paths.append(write_xlsx(out / f"{r.name}.xlsx", r.table, quantum_rpm=quantum_rpm))
+        else:
+            suffix = ".csv.gz" if fmt is OutputFormat.csv_gz else ".csv"
+            paths.append(write_csv(out / f"{r.name}{suffix}", r.table, quantum_rpm=quantum_rpm))
+    return paths
+
+
+def write_csv(path: str | Path, table: np.ndarray, *, quantum_rpm: float = 1.0) -> Path:
+    """Write one run as canonical CSV (gzip-compressed, reproducibly, if the name ends in ``.gz``).
+
+    Parameters
+    ----------
+    path : path
+    table : ndarray (n, 7)
+        Columns in file units (s, bar, bar, A, A, rpm, rpm).
+    quantum_rpm : float
+        Speed resolution [rpm]: sets the speed columns' decimals.
+    """
+    path = Path(path)
+    data = csv_bytes(table, quantum_rpm=quantum_rpm)
+    if path.name.endswith(".gz"):
+        buf = io.BytesIO()
+        with gzip.GzipFile(filename="", mode="wb", fileobj=buf, compresslevel=9, mtime=0) as gz:
+            gz.write(data)
+        data = buf.getvalue()
+    path.write_bytes(data)
+    return path
+
+
+def csv_bytes(table: np.ndarray, *, quantum_rpm: float = 1.0) -> bytes:
+    """The canonical CSV text of a table, as bytes (header line + one line per row)."""
+    table = np.asarray(table, dtype=float)
+    if table.ndim != 2 or table.shape[1] != len(CHANNELS):
+        raise ValueError(f"table must be (n, {len(CHANNELS)}), got {table.shape}")
+    decimals = column_decimals(quantum_rpm)
+    row = ",".join(f"%.{d}f" for d in decimals) + "\n"
+    # Negative zero would print as "-0.00": add 0.0 to turn it into +0.
+    clean = np.round(table, max(decimals)) + 0.0
+    parts = [HEADER + "\n"]
+    chunk = 20000
+    for start in range(0, clean.shape[0], chunk):
+        block = clean[start : start + chunk]
+        parts.append((row * block.shape[0]) % tuple(block.ravel()))
+    return "".join(parts).encode("ascii")
+
+
+def write_mat(path: str | Path, runs: dict[str, np.ndarray]) -> Path:
+    """Write runs as N×7 variables of one MATLAB v5 file (compressed), reproducibly."""
+    from scipy.io import savemat
+
+    path = Path(path)
+    savemat(path, {name: np.asarray(t, dtype=float) for name, t in runs.items()}, format="5", do_compression=True, oned_as="column")
+    # The first 116 bytes are free text holding the creation time: make them fixed.
+    with open(path, "r+b") as f:
+        f.seek(0)
+        f.write(_MAT_HEADER_TEXT.ljust(116, b" "))
+    return path
+
+
+def write_xlsx(path: str | Path, table: np.ndarray, *, quantum_rpm: float = 1.0) -> Path:
+    """Write one run as an Excel workbook: first sheet, header row, values in file units."""
+    from openpyxl import Workbook
+
+    path = Path(path)
+    wb = Workbook(write_only=True)
+    ws = wb.create_sheet("data")
+    ws.append(list(CHANNELS))
+    decimals = column_decimals(quantum_rpm)
+    for row in np.asarray(table, dtype=float):
+        ws.append([round(float(v), d) + 0.0 for v, d in zip(row, decimals)])
+    buf = io.BytesIO()
+    wb.save(buf)
+    path.write_bytes(_reproducible_zip(buf.getvalue()))
+    return path
+
+
+def write_truth(
+    path: str | Path,
+    results: Sequence[RunResult],
+    *,
+    params_by_gear: dict[str, Any],
+    effects: Sequence[Any],
+    seed: int,
+    settings_hash: str,
+    settings: dict,
+    config: Config,
+    extra: dict | None = None,
+    float32: bool = False,
+) -> Path:
+    """Write the truth artifact: per run the true series, and the true parameters and effects.
+
+    Parameters
+    ----------
+    path : path
+        Usually ``OUT/truth.h5``.
+    results : runs.
+    params_by_gear : dict
+        ``{"low": HstParams.to_dict(), "high": ...}`` true parameters (SI, with units).
+    effects : list of dict
+        Each effect's ``to_dict()``.
+    seed : int
+    settings_hash : str
+        SHA-256 of the virtual settings.
+    settings : dict
+        The virtual settings as plain data.
+    config : Config
+        Machine config (recorded by the artifact as hash and JSON).
+    extra : dict, optional
+        More attributes.
+    float32 : bool
+        Store series (not time) as float32 rounded to 16 mantissa bits (relative precision
+        2⁻¹⁷ ≈ 8e-6: 0.001 bar at 100 bar), which compresses well; for a committed dataset.
+    """
+    from ..io.artifacts import write_artifact
+
+    datasets: dict[str, tuple[np.ndarray, str]] = {}
+    runs_attrs = {}
+    for r in results:
+        for name, (arr, units) in r.truth.items():
+            a = np.asarray(arr)
+            if float32 and name != "t":
+                a = _float32_16bit(a)
+            datasets[f"{r.name}/{name}"] = (a, units)
+        runs_attrs[r.name] = r.attrs
+    attrs = {
+        "true_params": params_by_gear,
+        "effects": list(effects),
+        "seed": int(seed),
+        "settings_hash": settings_hash,
+        "settings": settings,
+        "runs": runs_attrs,
+        "sign_convention": "TL is the ground torque at the motor shaft, positive resisting motion (eq 3.14)",
+        **(extra or {}),
+    }
+    # No wall-clock time in the file: the same seed must give the same bytes.
+    return write_artifact(
+        path, stage="truth", datasets=datasets, attrs=attrs, config=config, compress=True,
+        command="hstid simulate", created_utc="unrecorded (byte-reproducible file)",
+    )  # fmt: skip
+
+
+def _float32_16bit(a: np.ndarray) -> np.ndarray:
+    """float32 with the 7 lowest mantissa bits rounded away (round half up on the bit pattern)."""
+    bits = np.asarray(a, dtype=np.float32).view(np.uint32)
+    keep = np.uint32(0xFFFFFF80)
+    rounded = (bits + np.uint32(0x40)) & keep
+    # Leave non-finite values (exponent all ones) untouched.
+    finite = (bits & np.uint32(0x7F800000)) != np.uint32(0x7F800000)
+    return np.where(finite, rounded, bits).view(np.float32)
+
+
+def _reproducible_zip(data: bytes) -> bytes:
+    """Rewrite a zip (xlsx) with fixed entry times and fixed document times."""
+    src = zipfile.ZipFile(io.BytesIO(data))
+    buf = io.BytesIO()
+    with zipfile.ZipFile(buf, "w", zipfile.ZIP_DEFLATED) as dst:
+        for info in src.infolist():
+            content = src.read(info.filename)
+            if info.filename == "docProps/core.xml":
+                content = re.sub(rb"(<dcterms:(created|modified)[^>]*>)[^<]*", rb"\g<1>" + _FIXED_DOC_TIME.encode(), content)
+            zi = zipfile.ZipInfo(info.filename, date_time=_FIXED_ZIP_TIME)
+            zi.compress_type = zipfile.ZIP_DEFLATED
+            zi.external_attr = info.external_attr
+            dst.writestr(zi, content)
+    return buf.getvalue()
