@@ -13,8 +13,10 @@ import typer
 
 from .._version import __version__
 from . import filter as filter_cmd
+from . import fit as fit_cmd
 from . import ingest as ingest_cmd
 from . import inspect as inspect_cmd
+from . import iofit as iofit_cmd
 from . import simulate as simulate_cmd
 from . import torque as torque_cmd
 from ._common import guarded
@@ -46,6 +48,8 @@ def _root(
 app.command("ingest")(guarded(ingest_cmd.ingest))
 app.command("filter")(guarded(filter_cmd.filter_command))
 app.command("torque")(guarded(torque_cmd.torque))
+app.command("fit")(guarded(fit_cmd.fit))
+app.command("io-fit")(guarded(iofit_cmd.io_fit_command))
 app.command("inspect")(guarded(inspect_cmd.inspect))
 app.command("simulate")(guarded(simulate_cmd.simulate))
 

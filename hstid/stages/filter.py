@@ -8,6 +8,7 @@ did (Appendix C.1, C.3). The design (sos, cut-offs) is stored in the artifact.
 from __future__ import annotations
 
 from collections.abc import Sequence
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -45,17 +46,24 @@ def filter_signals(run: Run, config: Config) -> tuple[Run, dict[str, dict]]:
             f"{fcfg.trim_start_samples} + {fcfg.trim_end_samples} samples ([filter] of the config)"
         )
     designs: dict[str, dict] = {}
-    out: dict[str, np.ndarray] = {}
-    for name, x in run.signals.items():
+    groups: dict[tuple[int, float], list[str]] = {}
+    for name in run.signals:
         spec = getattr(fcfg.channels, _CHANNEL_OF[name])
+        groups.setdefault((spec.order, spec.cutoff_hz), []).append(name)
+    out: dict[str, np.ndarray] = {}
+    for (order, cutoff_hz), names in groups.items():
         try:
-            sos = design_lowpass(spec.order, spec.cutoff_hz, fs)
+            sos = design_lowpass(order, cutoff_hz, fs)
         except ValueError as exc:
-            raise InputError(f"run '{run.name}': filter.channels.{_CHANNEL_OF[name]}: {exc}") from None
-        if x.size <= 3 * (2 * len(sos) + 1):
-            raise InputError(f"run '{run.name}': too short ({x.size} samples) to filter {name}")
-        out[name] = np.ascontiguousarray(zero_phase(x, sos)[keep])
-        designs[name] = {"order": spec.order, "cutoff_hz": spec.cutoff_hz, "fs_hz": fs, "sos": sos}
+            raise InputError(f"run '{run.name}': filter.channels.{_CHANNEL_OF[names[0]]}: {exc}") from None
+        if run.n_samples <= 3 * (2 * len(sos) + 1):
+            raise InputError(f"run '{run.name}': too short ({run.n_samples} samples) to filter {names[0]}")
+        # Channels sharing a design are filtered together, as columns of one array.
+        smooth = zero_phase(np.column_stack([run.signals[n] for n in names]), sos)[keep]
+        for k, name in enumerate(names):
+            out[name] = np.ascontiguousarray(smooth[:, k])
+            designs[name] = {"order": order, "cutoff_hz": cutoff_hz, "fs_hz": fs, "sos": sos}
+    out = {name: out[name] for name in run.signals}
     meta = dict(run.meta, fs_hz=fs / fcfg.decimation)
     return Run(run.name, np.ascontiguousarray(run.t[keep]), out, meta), designs
 
@@ -79,13 +87,20 @@ def filter_run(
     head = read_header(ingest_path, "ingest")
     if config is None:
         config = recorded_config(head)
-    ingest_sha = file_sha256(ingest_path)
-    key = skip_key(ingest_sha256=ingest_sha, config=config.section_hash("filter"))
     run_name = head.attrs["run"]
-    if not force and is_up_to_date(out_path, "filter", key):
-        return StageResult(run_name, "filter", out_path, True, {})
-    run = ingested if ingested is not None else read_run(ingest_path)
-    filtered, designs = filter_signals(run, config)
+    with ThreadPoolExecutor(max_workers=1) as pool:
+        # The parent's hash runs beside the filtering (hashlib releases the GIL) unless an
+        # up-to-date artifact may make the filtering unnecessary.
+        sha_job = pool.submit(file_sha256, ingest_path)
+        section = config.section_hash("filter")
+        if not force and out_path.exists():
+            key = skip_key(ingest_sha256=sha_job.result(), config=section)
+            if is_up_to_date(out_path, "filter", key):
+                return StageResult(run_name, "filter", out_path, True, {})
+        run = ingested if ingested is not None else read_run(ingest_path)
+        filtered, designs = filter_signals(run, config)
+        ingest_sha = sha_job.result()
+    key = skip_key(ingest_sha256=ingest_sha, config=section)
     datasets = {"t": (filtered.t, "s")}
     datasets.update({k: (filtered.signals[k], SIGNAL_UNITS[k]) for k in filtered.signals})
     datasets.update({f"design/{k}/sos": (d["sos"], "1") for k, d in designs.items()})

@@ -7,6 +7,7 @@ good ones leaves the workdir as it was.
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 from ..config import Config, load_config
@@ -61,35 +62,41 @@ def ingest_files(
     pending: list[tuple[Run, Path, str, str, Path]] = []
     results: list[StageResult | None] = []
     names: dict[str, Path] = {}
-    for f in map(Path, files):
-        if not f.exists():
-            raise InputError(f"{f}: file not found")
-        sha = file_sha256(f)
-        for_key = dict(source_sha256=sha, config=config.section_hash("ingest", "gearbox", "campaign", "sensors"), shaft=n_m_shaft)
-        if not f.name.lower().endswith(".mat"):
-            name = run_name_for(f)
-            _claim(names, name, f)
-            out = run_artifact_path(workdir, name, "ingest")
-            key = skip_key(**for_key, variable="", gear=_gear(config, name, gear))
-            if not force and is_up_to_date(out, "ingest", key):
-                results.append(StageResult(name, "ingest", out, True, {"source": str(f)}))
-                if on_file:
-                    on_file(f)
-                continue
-        for raw in read_runs(f, config.ingest.columns):
-            if raw.variable:
-                _claim(names, raw.name, f)
-            out = run_artifact_path(workdir, raw.name, "ingest")
-            run_gear = _gear(config, raw.name, gear)
-            key = skip_key(**for_key, variable=raw.variable, gear=run_gear)
-            if not force and is_up_to_date(out, "ingest", key):
-                results.append(StageResult(raw.name, "ingest", out, True, {"source": str(f)}))
-                continue
-            run = check_and_convert(raw, config, gear=run_gear, n_m_shaft=n_m_shaft)
-            pending.append((run, f, sha, key, out))
-            results.append(None)
-        if on_file:
-            on_file(f)
+    # Hashing a file costs about as much as parsing it; hashlib releases the GIL, so the
+    # hash runs beside the parser whenever no up-to-date artifact can make the parse moot.
+    with ThreadPoolExecutor(max_workers=1) as pool:
+        for f in map(Path, files):
+            if not f.exists():
+                raise InputError(f"{f}: file not found")
+            sha_job = pool.submit(file_sha256, f)
+            section = config.section_hash("ingest", "gearbox", "campaign", "sensors")
+            if not f.name.lower().endswith(".mat"):
+                name = run_name_for(f)
+                _claim(names, name, f)
+                out = run_artifact_path(workdir, name, "ingest")
+                if not force and out.exists():
+                    key = skip_key(source_sha256=sha_job.result(), config=section, shaft=n_m_shaft, variable="", gear=_gear(config, name, gear))
+                    if is_up_to_date(out, "ingest", key):
+                        results.append(StageResult(name, "ingest", out, True, {"source": str(f)}))
+                        if on_file:
+                            on_file(f)
+                        continue
+            tables = read_runs(f, config.ingest.columns)
+            sha = sha_job.result()
+            for raw in tables:
+                if raw.variable:
+                    _claim(names, raw.name, f)
+                out = run_artifact_path(workdir, raw.name, "ingest")
+                run_gear = _gear(config, raw.name, gear)
+                key = skip_key(source_sha256=sha, config=section, shaft=n_m_shaft, variable=raw.variable, gear=run_gear)
+                if not force and is_up_to_date(out, "ingest", key):
+                    results.append(StageResult(raw.name, "ingest", out, True, {"source": str(f)}))
+                    continue
+                run = check_and_convert(raw, config, gear=run_gear, n_m_shaft=n_m_shaft)
+                pending.append((run, f, sha, key, out))
+                results.append(None)
+            if on_file:
+                on_file(f)
     written = iter(
         write_ingest_artifact(run, out, config, parent=parent_record(src, out, sha256=sha, schema=""), key=key, command=command)
         for run, src, sha, key, out in pending

@@ -1,0 +1,123 @@
+"""``hstid fit FILE... --workdir W [--train NAME] [--models ...] [--json FILE] [--plots DIR]``.
+
+Raw run files -> ingest -> filter -> probable torques -> black-box models of Td and TL,
+estimated on the training run(s) and scored on every run (thesis §6.3-6.4).
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Annotated, Optional
+
+import typer
+
+from ..errors import InputError
+from ..stages.common import read_run
+from ..stages.fit import TARGETS, fit_run_name, fit_torque_models
+from ..stages.pipeline import prepare_runs
+from ._common import command_line, load_user_config, progress, stderr, stdout
+
+__all__ = ["fit"]
+
+_LABEL = {"T_d": ("Td", "engine torque Td"), "T_L": ("TL", "ground torque TL")}
+
+
+def split_names(text: str | None) -> list[str] | None:
+    """``"run_08,run_09"`` -> ``["run_08", "run_09"]``; None stays None."""
+    if text is None:
+        return None
+    names = [n.strip() for n in text.split(",") if n.strip()]
+    if not names:
+        raise InputError(f"empty list: {text!r}")
+    return names
+
+
+def fit(
+    files: Annotated[list[Path], typer.Argument(help="Raw run files (.csv, .csv.gz, .xlsx, .mat).", show_default=False)],
+    workdir: Annotated[Path, typer.Option("--workdir", "-w", help="Folder of the artifacts.")] = Path("work"),
+    config: Annotated[Optional[Path], typer.Option("--config", "-c", help="Machine config; default: the bundled Valmet 840.2.")] = None,
+    train: Annotated[Optional[str], typer.Option("--train", help="Training run name(s), comma-separated; default: [fit] train (run_09).")] = None,
+    models: Annotated[Optional[str], typer.Option("--models", help="Model families, comma-separated: arx, armax, oe, narx, nn; default: [fit] models.")] = None,
+    json_file: Annotated[Optional[Path], typer.Option("--json", help="Write the scores and models as JSON to this file.")] = None,
+    plots: Annotated[Optional[Path], typer.Option("--plots", help="Folder for the PNG plots; default: W/<train>/plots.")] = None,
+    plot_run: Annotated[Optional[str], typer.Option("--plot-run", help="Run to plot (the thesis validated on run_05); default: run_05 if given, else the first run not trained on.")] = None,
+) -> None:
+    """Estimate black-box models of the probable torques Td and TL and score them on every run."""
+    cfg = load_user_config(config)
+    families = split_names(models)
+    with progress(len(files), "ingest, filter, torques") as advance:
+        chains = prepare_runs(files, workdir, cfg, through="torque", command=command_line(), on_run=lambda _r: advance())
+    runs = {c[2].run: c[2].data if c[2].data is not None else read_run(c[2].path) for c in chains}
+    train_names = split_names(train) or list(cfg.fit.train)
+    out = workdir / fit_run_name(train_names) / "fit.h5"
+    n_models = len(TARGETS) * len(families or cfg.fit.models)
+    with progress(n_models, "fit") as advance:
+        report = fit_torque_models(
+            runs, cfg, train=train_names, families=families, out_path=out,
+            parents=[c[2].path for c in chains], command=command_line(), on_model=lambda *_: advance(),
+        )  # fmt: skip
+    _print_table(report)
+    plot_dir = plots or out.parent / "plots"
+    shown = _plots(report, runs, plot_dir, plot_run)
+    if json_file is not None:
+        data = report.to_dict()
+        data["plots"] = [str(p) for p in shown]
+        json_file.parent.mkdir(parents=True, exist_ok=True)
+        json_file.write_text(json.dumps(data, indent=2, sort_keys=True, default=str))
+    err = stderr()
+    err.print(f"fit artifact: {out}")
+    err.print(f"plots: {', '.join(str(p) for p in shown)}")
+
+
+def _print_table(report) -> None:
+    from rich.table import Table
+
+    out = stdout()
+    for target, fams in report.models.items():
+        label = _LABEL[target][0]
+        table = Table(title=f"{label}: free-run fit % (RMSE N·m), trained on {', '.join(report.train)} (*); initial state from the measurement")
+        table.add_column("run")
+        for fam in fams:
+            table.add_column(fam, justify="right")
+        for run in dict.fromkeys(s.run for s in report.scores):
+            cells = []
+            for fam in fams:
+                s = report.score(run, target, fam)
+                cells.append(f"{s.fit_percent:.1f} ({s.rmse:.0f})" if s.stable else "unstable")
+            table.add_row(run + (" *" if run in report.train else ""), *cells)
+        out.print(table)
+        for fam, checks in report.sanity[target].items():
+            bad = [c for c in checks if not c["passed"]]
+            if bad:
+                out.print(f"[yellow]sanity: {label} {fam}: a step in {', '.join(c['input'] for c in bad)} moves it the wrong way[/yellow]")
+
+
+def _plots(report, runs, folder: Path, plot_run: str | None) -> list[Path]:
+    from ..plots import measured_vs_simulated
+    from ..stages.fit import experiment_of
+
+    if plot_run is None:
+        others = [r for r in runs if r not in report.train]
+        plot_run = "run_05" if "run_05" in runs else (others[0] if others else report.train[0])
+    if plot_run not in runs:
+        raise InputError(f"--plot-run '{plot_run}' is not among the runs given")
+    run = runs[plot_run]
+    paths = []
+    for target, fams in report.fitted.items():
+        inputs = report.inputs[target]
+        e = experiment_of(run, inputs, target)
+        sims = {}
+        for fam, m in fams.items():
+            score = report.score(plot_run, target, fam)
+            if score.stable:  # an unstable free run has nothing to show
+                sims[f"{fam} ({score.fit_percent:.1f} %)"] = m.simulate(e.u, e.y)
+        figure = {"T_d": "Figure 6.13", "T_L": "Figure 6.15"}[target]
+        paths.append(
+            measured_vs_simulated(
+                folder / f"{target}_{plot_run}.png", run.t, e.y, sims,
+                title=f"{_LABEL[target][1]} on {plot_run}, models trained on {', '.join(report.train)} (cf. thesis {figure})",
+                ylabel=_LABEL[target][0], si_unit="N*m", measured_label="probable (eq 6.3)" if target == "T_d" else "probable (eq 6.5)",
+            )  # fmt: skip
+        )
+    return paths

@@ -1,0 +1,127 @@
+"""``hstid io-fit DATA --input COL[,COL] --output COL [--split N | --estimate A:B --test C:D]``.
+
+The estimators on any measured input-output data (a valve bench test, a benchmark set):
+fit on the estimation part, free-run simulate the test part, report simulation RMS and fit %.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Annotated, Optional
+
+import numpy as np
+import typer
+
+from ..errors import InputError
+from ..estimators._base import Experiment
+from ..io.tables import read_columns
+from ..stages.iofit import IoOrders, io_fit
+from ._common import stdout
+from .fit import split_names
+
+__all__ = ["io_fit_command"]
+
+
+def io_fit_command(
+    data: Annotated[Path, typer.Argument(help="Data file: .csv, .csv.gz or .mat (variables are columns).", show_default=False)],
+    input: Annotated[str, typer.Option("--input", help="Input column(s), comma-separated.")],
+    output: Annotated[str, typer.Option("--output", help="Output column.")],
+    split: Annotated[Optional[int], typer.Option("--split", help="Estimate on the first N samples, test on the rest.")] = None,
+    estimate: Annotated[Optional[str], typer.Option("--estimate", help="Estimation samples A:B (0-based, end excluded).")] = None,
+    test: Annotated[Optional[str], typer.Option("--test", help="Test samples C:D (0-based, end excluded).")] = None,
+    test_input: Annotated[Optional[str], typer.Option("--test-input", help="Test record's input column(s), where it sits in other columns.")] = None,
+    test_output: Annotated[Optional[str], typer.Option("--test-output", help="Test record's output column.")] = None,
+    models: Annotated[str, typer.Option("--models", help="Families, comma-separated: arx, armax, oe, narx, nn.")] = "arx,armax,oe,narx,nn",
+    na: Annotated[int, typer.Option(help="Output lags (ARX/ARMAX na; NARX/network ny).")] = 2,
+    nb: Annotated[int, typer.Option(help="Input coefficients per input (nb; NARX/network nu).")] = 2,
+    nk: Annotated[int, typer.Option(help="Input delay in samples.")] = 1,
+    nc: Annotated[int, typer.Option(help="ARMAX noise order.")] = 2,
+    nf: Annotated[int, typer.Option(help="OE denominator order.")] = 2,
+    degree: Annotated[int, typer.Option(help="NARX polynomial degree.")] = 2,
+    max_terms: Annotated[int, typer.Option("--max-terms", help="NARX largest number of terms.")] = 10,
+    hidden: Annotated[str, typer.Option(help="Network hidden layer sizes, comma-separated.")] = "16",
+    epochs: Annotated[int, typer.Option(help="Network training epochs (at most; early stopping).")] = 300,
+    seed: Annotated[int, typer.Option(help="Random seed of the network.")] = 0,
+    initial: Annotated[str, typer.Option(help="Initial state of the test simulation: measured (first samples from the data) or zero.")] = "measured",
+    json_file: Annotated[Optional[Path], typer.Option("--json", help="Write {model: {sim_rms, fit_percent, ...}} to this file.")] = None,
+    plot: Annotated[Optional[Path], typer.Option("--plot", help="PNG of the test record, measured vs each model's simulation.")] = None,
+) -> None:
+    """Fit the estimators on generic input-output data and score free-run simulation on a test part."""
+    inputs, out_name = split_names(input), output.strip()
+    families = split_names(models)
+    if initial not in ("measured", "zero"):
+        raise InputError(f"--initial must be 'measured' or 'zero', got {initial!r}")
+    try:
+        hidden_sizes = tuple(int(h) for h in split_names(hidden))
+    except ValueError:
+        raise InputError(f"--hidden must be integers separated by commas, got {hidden!r}") from None
+    t_in = split_names(test_input) if test_input else None
+    names = inputs + [out_name] + (t_in or []) + ([test_output] if test_output else [])
+    cols = read_columns(data, list(dict.fromkeys(names)))
+    est_exp, test_exp = _records(data, cols, inputs, out_name, split, estimate, test, t_in, test_output)
+    orders = IoOrders(na=na, nb=nb, nk=nk, nc=nc, nf=nf, degree=degree, max_terms=max_terms, hidden=hidden_sizes, epochs=epochs, seed=seed)
+    try:
+        report = io_fit(est_exp, test_exp, families, orders, input_names=inputs, output_name=out_name, initial=initial)
+    except ValueError as exc:
+        raise InputError(f"{data}: {exc}") from None
+    _print(report, data, len(est_exp.y), len(test_exp.y))
+    if json_file is not None:
+        json_file.parent.mkdir(parents=True, exist_ok=True)
+        json_file.write_text(json.dumps(report.to_dict(), indent=2, sort_keys=True))
+    if plot is not None:
+        from ..plots import measured_vs_simulated
+
+        sims = {f"{f} (RMS {s['sim_rms']:.3g})": report.simulations[f] for f, s in report.scores.items()}
+        measured_vs_simulated(plot, np.arange(len(test_exp.y)), test_exp.y, sims, title=f"{data.name}: test record, free-run simulation", ylabel=out_name, si_unit="")
+
+
+def _records(data, cols, inputs, out_name, split, estimate, test, t_in, t_out) -> tuple[Experiment, Experiment]:
+    u = np.column_stack([cols[c] for c in inputs])
+    y = cols[out_name]
+    if len(y) != len(u):
+        raise InputError(f"{data}: input and output columns differ in length ({len(u)} vs {len(y)})")
+    if t_in or t_out:
+        if not (t_in and t_out):
+            raise InputError("give both --test-input and --test-output")
+        if split is not None or test is not None:
+            raise InputError("--test-input/--test-output name the test record: do not also give --split or --test")
+        ut = np.column_stack([cols[c] for c in t_in])
+        yt = cols[t_out]
+        if len(ut) != len(yt) or ut.shape[1] != u.shape[1]:
+            raise InputError(f"{data}: test columns do not match (lengths {len(ut)} vs {len(yt)}, {ut.shape[1]} vs {u.shape[1]} inputs)")
+        e = _slice(data, estimate, len(y)) if estimate else slice(None)
+        return Experiment(u[e], y[e]), Experiment(ut, yt)
+    if split is not None:
+        if estimate or test:
+            raise InputError("give either --split or --estimate/--test, not both")
+        if not 0 < split < len(y):
+            raise InputError(f"--split {split} must lie between 1 and {len(y) - 1}")
+        return Experiment(u[:split], y[:split]), Experiment(u[split:], y[split:])
+    if estimate and test:
+        e, t = _slice(data, estimate, len(y)), _slice(data, test, len(y))
+        return Experiment(u[e], y[e]), Experiment(u[t], y[t])
+    raise InputError("say how to split the data: --split N, --estimate A:B --test C:D, or --test-input/--test-output")
+
+
+def _slice(data, text: str, n: int) -> slice:
+    try:
+        a, b = (int(x) if x else None for x in text.split(":"))
+    except ValueError:
+        raise InputError(f"sample range must look like A:B, got {text!r}") from None
+    s = slice(a, b)
+    length = len(range(*s.indices(n)))
+    if length < 10:
+        raise InputError(f"{data}: sample range {text} holds {length} samples of {n}")
+    return s
+
+
+def _print(report, data, n_est, n_test) -> None:
+    from rich.table import Table
+
+    table = Table(title=f"{data.name}: estimated on {n_est} samples, free-run simulation of the {n_test} test samples")
+    for col in ("model", "sim RMS", "fit %", "initial", "s"):
+        table.add_column(col, justify="right")
+    for fam, s in report.scores.items():
+        table.add_row(fam, f"{s['sim_rms']:.4g}", f"{s['fit_percent']:.1f}", s["initial"], f"{s['seconds']:.2f}")
+    stdout().print(table)

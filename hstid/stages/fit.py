@@ -1,0 +1,303 @@
+"""Fit stage: black-box models of the probable torques Td and TL (thesis §6.3–6.4).
+
+Estimate on the training run(s) (the thesis: run 9, "the most excited"), score on every
+run by free-run simulation with the first samples taken from the measurement (MATLAB
+``compare``'s default initial-state policy, stated in every score), check each model's
+physical sanity with step tests (Figures 6.4, 6.5, 6.7, 6.8), and analyse its residuals
+(``resid``). Writes ``WORKDIR/<train>/fit.h5`` (schema ``hstid.fit/1``) with every model's
+arrays, and returns a :class:`FitReport`.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ..config import Config
+from ..data import Run
+from ..errors import InputError
+from ..estimators._base import EstimationResult, Experiment
+from ..estimators.scaling import Normalisation, ScaledModel
+from ..io.artifacts import ParentRecord, write_artifact
+
+__all__ = ["TARGETS", "FitReport", "ModelScore", "fit_torque_models", "estimate_family", "experiment_of", "fit_run_name"]
+
+#: The two torque targets, their config key of inputs, and the sign a step in each input must
+#: give (§6.3.1: more displacement or pressure loads the engine, so Td rises; the motor side
+#: likewise gives more torque, so the probable TL rises).
+TARGETS = {"T_d": "td_inputs", "T_L": "tl_inputs"}
+EXPECTED_SIGN = {"T_d": {"D_p": +1, "dp": +1}, "T_L": {"D_m": +1, "dp": +1}}
+
+
+@dataclass(frozen=True)
+class ModelScore:
+    """One model scored on one run; an unstable free run has ``stable=False`` and NaN scores."""
+
+    run: str
+    target: str
+    family: str
+    fit_percent: float
+    rmse: float
+    mode: str
+    initial: str
+    samples: int
+    stable: bool = True
+
+    def to_dict(self) -> dict[str, Any]:
+        d = dict(self.__dict__)
+        if not self.stable:
+            d["fit_percent"] = d["rmse"] = None
+        return d
+
+    @classmethod
+    def of(cls, run: str, target: str, family: str, result) -> "ModelScore":
+        """From a :class:`~hstid.validation.metrics.CompareResult` of a free-run simulation."""
+        stable = bool(getattr(result, "stable", True)) and bool(np.isfinite(result.fit_percent)) and bool(np.isfinite(result.rmse))
+        fit = float(result.fit_percent) if stable else float("nan")
+        err = float(result.rmse) if stable else float("nan")
+        return cls(run, target, family, fit, err, "simulation", result.initial, int(result.n_scored), stable)
+
+
+@dataclass
+class FitReport:
+    """Everything ``hstid fit`` prints and writes.
+
+    Attributes
+    ----------
+    train : list of str
+    scores : list of ModelScore
+        Every model on every run (free-run simulation, measured initial state).
+    models : dict
+        ``models[target][family]`` -> EstimationResult (on normalised data).
+    fitted : dict
+        ``fitted[target][family]`` -> the model in SI (a :class:`ScaledModel`).
+    sanity : dict
+        ``sanity[target][family]`` -> list of step checks as dicts.
+    residuals : dict
+        ``residuals[target][family]`` -> resid summary on the training data.
+    path : Path or None
+        The artifact written.
+    """
+
+    train: list[str]
+    scores: list[ModelScore] = field(default_factory=list)
+    models: dict[str, dict[str, Any]] = field(default_factory=dict)
+    sanity: dict[str, dict[str, Any]] = field(default_factory=dict)
+    residuals: dict[str, dict[str, Any]] = field(default_factory=dict)
+    fitted: dict[str, dict[str, ScaledModel]] = field(default_factory=dict, repr=False)
+    inputs: dict[str, list[str]] = field(default_factory=dict)
+    timing: dict[str, float] = field(default_factory=dict)
+    path: Path | None = None
+
+    def to_pandas(self):
+        """Scores as a DataFrame: one row per (run, target, family)."""
+        import pandas as pd
+
+        return pd.DataFrame([s.to_dict() for s in self.scores])
+
+    def score(self, run: str, target: str, family: str) -> ModelScore:
+        for s in self.scores:
+            if (s.run, s.target, s.family) == (run, target, family):
+                return s
+        raise KeyError((run, target, family))
+
+    def to_dict(self) -> dict[str, Any]:
+        """The JSON a CI job compares: ``scores[run][target][family] = {fit_percent, rmse, ...}``."""
+        scores: dict[str, Any] = {}
+        for s in self.scores:
+            d = s.to_dict()
+            scores.setdefault(s.run, {}).setdefault(s.target, {})[s.family] = {k: d[k] for k in ("fit_percent", "rmse", "mode", "initial", "samples", "stable")}
+        return {
+            "train": self.train,
+            "scores": scores,
+            "models": {t: {f: _model_summary(r) for f, r in fams.items()} for t, fams in self.models.items()},
+            "sanity": self.sanity,
+            "residuals": self.residuals,
+            "timing_s": self.timing,
+            "artifact": str(self.path) if self.path else None,
+        }
+
+
+def fit_run_name(train: Sequence[str]) -> str:
+    """Folder name of a fit: the training run, or the training runs joined with ``+``."""
+    return "+".join(train)
+
+
+def fit_torque_models(
+    runs: Mapping[str, Run],
+    config: Config,
+    *,
+    train: Sequence[str] | None = None,
+    families: Sequence[str] | None = None,
+    out_path: str | Path | None = None,
+    parents: Sequence[ParentRecord | Path] = (),
+    command: str | None = None,
+    on_model: Callable[[str, str], None] | None = None,
+) -> FitReport:
+    """Fit Td and TL models on ``train`` and score them on every run of ``runs``.
+
+    Parameters
+    ----------
+    runs : mapping run name -> Run
+        Torque-stage runs (signals ``T_d``, ``T_L``, ``D_p``, ``D_m``, ``dp``, …, SI, 100 Hz).
+    config : Config
+        ``[fit]``: inputs per target, orders per family.
+    train : sequence of str, optional
+        Training runs; default ``[fit] train`` (the thesis: run_09).
+    families : sequence of str, optional
+        Subset of "arx", "armax", "oe", "narx", "nn"; default ``[fit] models``.
+    out_path : path, optional
+        Where to write the fit artifact (nothing is written if None).
+    """
+    from ..validation.metrics import compare
+    from ..validation.residuals import resid
+
+    fcfg = config.fit
+    train = list(train or fcfg.train)
+    families = list(families or fcfg.models)
+    missing = [r for r in train if r not in runs]
+    if missing:
+        raise InputError(f"training run '{missing[0]}' is not among the runs given ({', '.join(sorted(runs)) or 'none'})")
+    unknown = [f for f in families if f not in FAMILIES]
+    if unknown:
+        raise InputError(f"unknown model family '{unknown[0]}' (known: {', '.join(FAMILIES)})")
+    held_out = next((r for r in sorted(runs) if r not in train), None)
+    report = FitReport(train=train)
+    for target, inputs_key in TARGETS.items():
+        inputs = list(getattr(fcfg, inputs_key))
+        report.inputs[target] = inputs
+        est = [experiment_of(runs[r], inputs, target) for r in train]
+        norm = Normalisation.of(est)
+        validation = norm.apply([experiment_of(runs[held_out], inputs, target)])[0] if held_out else None
+        for family in families:
+            t0 = time.perf_counter()
+            result = estimate_family(family, norm.apply(est), getattr(fcfg, family), inputs, target, validation=validation)
+            report.timing[f"{target}/{family}"] = time.perf_counter() - t0
+            model = ScaledModel(result.model, norm)
+            report.models.setdefault(target, {})[family] = result
+            report.fitted.setdefault(target, {})[family] = model
+            for name, run in runs.items():
+                e = experiment_of(run, inputs, target)
+                with np.errstate(all="ignore"):  # an unstable model's free run overflows: it is reported, not warned
+                    c = compare(model, e.u, e.y, mode="simulation", initial="measured")
+                report.scores.append(ModelScore.of(name, target, family, c))
+            report.sanity.setdefault(target, {})[family] = _sanity(model, norm, inputs, target)
+            train_exp = est[0]
+            report.residuals.setdefault(target, {})[family] = resid(model, train_exp.u, train_exp.y).to_dict()
+            if on_model:
+                on_model(target, family)
+    if out_path is not None:
+        report.path = _write(report, config, Path(out_path), parents, command)
+    return report
+
+
+# --------------------------------------------------------------------------- estimation
+
+
+def _arx(data, o, inputs, target, validation):
+    from ..estimators.arx import arx
+
+    return arx(data, na=o.na, nb=[o.nb] * len(inputs), nk=[o.nk] * len(inputs))
+
+
+def _armax(data, o, inputs, target, validation):
+    from ..estimators.armax import armax
+
+    return armax(data, na=o.na, nb=[o.nb] * len(inputs), nc=o.nc, nk=[o.nk] * len(inputs), focus=o.focus)
+
+
+def _oe(data, o, inputs, target, validation):
+    from ..estimators.oe import oe
+
+    return oe(data, nb=[o.nb] * len(inputs), nf=[o.nf] * len(inputs), nk=[o.nk] * len(inputs))
+
+
+def _narx(data, o, inputs, target, validation):
+    from ..estimators.narx import narx
+
+    return narx(data, input_names=inputs, output_name=target, ny=o.ny, nu=o.nu, nk=o.nk, degree=o.degree, n_terms=o.max_terms, criterion="bic")
+
+
+def _nn(data, o, inputs, target, validation):
+    from ..estimators.neural import neural_narx
+
+    return neural_narx(data, ny=o.ny, nu=o.nu, nk=o.nk, hidden=tuple(o.hidden), epochs=o.epochs, seed=o.seed, validation=validation)
+
+
+FAMILIES: dict[str, Callable[..., EstimationResult]] = {"arx": _arx, "armax": _armax, "oe": _oe, "narx": _narx, "nn": _nn}
+
+
+def estimate_family(
+    family: str, data: list[Experiment], orders: Any, inputs: list[str], target: str, *, validation: Experiment | None = None
+) -> EstimationResult:
+    """Estimate one model family.
+
+    Parameters
+    ----------
+    family : {"arx", "armax", "oe", "narx", "nn"}
+    data : list of Experiment
+        Normalised estimation data.
+    orders : the family's orders (``config.fit.<family>``: ArxOrders, ArmaxOrders, ...)
+    inputs, target : names of the input signals and of the output (term names for NARX)
+    validation : Experiment, optional
+        Held-out data for the network's early stopping.
+    """
+    return FAMILIES[family](data, orders, inputs, target, validation)
+
+
+# --------------------------------------------------------------------------- helpers
+
+
+def experiment_of(run: Run, inputs: list[str], target: str) -> Experiment:
+    """The (u, y) pair of one torque run: the named input signals and the target torque."""
+    try:
+        u = np.column_stack([run.signals[i] for i in inputs])
+        y = run.signals[target]
+    except KeyError as exc:
+        raise InputError(f"run '{run.name}' has no signal {exc} (torque-stage signals: {', '.join(run.signals)})") from None
+    return Experiment(u, y)
+
+
+def _sanity(model: ScaledModel, norm: Normalisation, inputs: list[str], target: str) -> list[dict[str, Any]]:
+    """Step tests at the training data's mean operating point: a +1 standard-deviation step
+    in each input must move the output in the physically expected direction."""
+    from ..validation.sanity import check_signs
+
+    expected = {k: s for k, s in enumerate(EXPECTED_SIGN[target].get(i, 0) for i in inputs) if s}
+    checks = check_signs(model, norm.u_mean, expected, steps=norm.u_scale)
+    return [dict(c.to_dict(), input=inputs[c.input_index]) for c in checks]
+
+
+def _model_summary(result: EstimationResult) -> dict[str, Any]:
+    return {
+        "family": result.family,
+        "orders": result.orders,
+        "param_names": list(result.param_names),
+        "params": result.params.tolist(),
+        "std_errors": None if result.std_errors is None else result.std_errors.tolist(),
+        "noise_variance": result.noise_variance,
+        "criteria": result.criteria,
+        "info": {k: v for k, v in result.info.items() if isinstance(v, (int, float, str, bool))},
+    }
+
+
+def _write(report: FitReport, config: Config, out: Path, parents, command) -> Path:
+    datasets: dict[str, tuple[np.ndarray, str]] = {}
+    descriptions: dict[str, Any] = {}
+    for target, fams in report.fitted.items():
+        for family, model in fams.items():
+            for k, v in model.to_arrays().items():
+                datasets[f"models/{target}/{family}/{k}"] = (np.asarray(v), "1")
+            descriptions[f"{target}/{family}"] = model.describe()
+    attrs = report.to_dict()
+    attrs.pop("artifact")
+    attrs["descriptions"] = descriptions
+    attrs["inputs"] = {t: list(getattr(config.fit, k)) for t, k in TARGETS.items()}
+    attrs["score_policy"] = "free-run simulation; the first max_lag samples from the measurement (initial='measured'); fit % = 100(1 - |y - yhat| / |y - mean(y)|) over the samples after max_lag"
+    write_artifact(out, stage="fit", datasets=datasets, attrs=attrs, config=config, parents=list(parents), command=command)
+    return out
