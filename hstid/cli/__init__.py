@@ -12,6 +12,7 @@ from typing import Annotated, Optional
 import typer
 
 from .._version import __version__
+from . import compare as compare_cmd
 from . import filter as filter_cmd
 from . import fit as fit_cmd
 from . import ingest as ingest_cmd
@@ -51,6 +52,7 @@ app.command("torque")(guarded(torque_cmd.torque))
 app.command("fit")(guarded(fit_cmd.fit))
 app.command("io-fit")(guarded(iofit_cmd.io_fit_command))
 app.command("inspect")(guarded(inspect_cmd.inspect))
+app.command("compare")(guarded(compare_cmd.compare))
 app.command("simulate")(guarded(simulate_cmd.simulate))
 
 

@@ -1,0 +1,67 @@
+"""``hstid compare BASELINE.json NEW.json [--max-drop PERCENT]``: scores side by side; exit 1
+when any score drops by more than allowed (the CI job that guards the models)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Annotated, Optional
+
+import typer
+
+from ..errors import InputError
+from ..validation.baseline import compare_scores
+from ._common import print_json, stdout
+
+__all__ = ["compare"]
+
+
+def compare(
+    baseline: Annotated[Path, typer.Argument(help="Baseline score file (JSON written by hstid fit/validate/discover).", show_default=False)],
+    new: Annotated[Path, typer.Argument(help="New score file.", show_default=False)],
+    max_drop: Annotated[float, typer.Option("--max-drop", help="Largest allowed drop of a fit %, in percentage points.")] = 1.0,
+    json_out: Annotated[bool, typer.Option("--json", help="Print the comparison as JSON.")] = False,
+    only: Annotated[Optional[str], typer.Option("--only", help="Compare only scores whose path contains this text (e.g. /p).")] = None,
+) -> None:
+    """Print every score of BASELINE beside NEW; exit with 1 if any dropped by more than --max-drop."""
+    if max_drop < 0:
+        raise InputError(f"--max-drop must not be negative, got {max_drop}")
+    changes = compare_scores(_load(baseline), _load(new), max_drop=max_drop)
+    if only:
+        changes = [c for c in changes if only in c.path]
+    if not changes:
+        raise InputError(f"{baseline}: no scores to compare (fit_percent, p, n_p or n_m leaves)")
+    regressions = [c for c in changes if c.regression]
+    if json_out:
+        print_json({"max_drop": max_drop, "regressions": len(regressions), "changes": [c.to_dict() for c in changes]})
+    else:
+        _print(changes, max_drop)
+    if regressions:
+        raise typer.Exit(1)
+
+
+def _load(path: Path):
+    try:
+        return json.loads(path.read_text())
+    except FileNotFoundError:
+        raise InputError(f"{path}: file not found") from None
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise InputError(f"{path}: not valid JSON ({exc})") from None
+
+
+def _print(changes, max_drop: float) -> None:
+    from rich.table import Table
+
+    def show(x):
+        return "—" if x is None else f"{x:.2f}"
+
+    table = Table(title=f"fit % against the baseline (allowed drop {max_drop:g} points)")
+    for col in ("score", "baseline", "new", "change", ""):
+        table.add_column(col, justify="left" if col == "score" else "right")
+    for c in sorted(changes, key=lambda c: c.path):
+        verdict = "[red]REGRESSION[/red]" if c.regression else ("new" if c.baseline is None else "")
+        table.add_row(c.path, show(c.baseline), show(c.new), show(c.change), verdict)
+    out = stdout()
+    out.print(table)
+    n = sum(c.regression for c in changes)
+    out.print(f"{n} regression(s) among {len(changes)} scores" if n else f"no regression among {len(changes)} scores")
