@@ -9,6 +9,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 from scipy import signal
 
 __all__ = [
@@ -124,8 +125,59 @@ def zero_phase(x: np.ndarray, sos: np.ndarray) -> np.ndarray:
         Signal(s), time on axis 0.
     sos : ndarray (n_sections, 6)
     """
-    n = np.shape(x)[0]
-    return signal.sosfiltfilt(sos, x, axis=0, padlen=min(n - 1, settling_samples(sos)))
+    x = np.asarray(x, dtype=np.float64)
+    n = x.shape[0]
+    padlen = min(n - 1, settling_samples(sos))
+    columns = x.reshape(n, -1)
+    zi = signal.sosfilt_zi(sos)  # (n_sections, 2): steady state for a unit step
+    out = _sosfiltfilt_columns(np.ascontiguousarray(sos, dtype=np.float64), zi, np.ascontiguousarray(columns), padlen)
+    return out.reshape(x.shape)
+
+
+@njit(cache=True)
+def _sosfilt_rows(sos, zi, x, reverse):
+    """Direct-form II transposed cascade along axis 0 of ``x`` (n, m), in place (backwards in
+    time with ``reverse``), states starting at ``zi`` scaled by the first sample of each
+    column. All columns advance in the same loop: their recursions are independent, so the
+    CPU overlaps them."""
+    n, m = x.shape
+    z1 = np.empty(m)
+    z2 = np.empty(m)
+    # zi is the cascade's steady state per unit *cascade* input, so every section's state is
+    # scaled by the first sample entering the cascade, not by that section's own input.
+    x_first = x[n - 1].copy() if reverse else x[0].copy()
+    for s in range(sos.shape[0]):
+        b0, b1, b2, a1, a2 = sos[s, 0], sos[s, 1], sos[s, 2], sos[s, 4], sos[s, 5]
+        for c in range(m):
+            z1[c] = zi[s, 0] * x_first[c]
+            z2[c] = zi[s, 1] * x_first[c]
+        for k in range(n):
+            i = n - 1 - k if reverse else k
+            for c in range(m):
+                xi = x[i, c]
+                yi = b0 * xi + z1[c]
+                z1[c] = b1 * xi - a1 * yi + z2[c]
+                z2[c] = b2 * xi - a2 * yi
+                x[i, c] = yi
+    return x
+
+
+@njit(cache=True)
+def _sosfiltfilt_columns(sos, zi, x, padlen):
+    """``scipy.signal.sosfiltfilt(sos, x, axis=0, padtype="odd", padlen=padlen)``, compiled:
+    the same odd extension and edge-matched initial states (equal to rounding)."""
+    n, m = x.shape
+    ext = np.empty((n + 2 * padlen, m))
+    for c in range(m):
+        x0, xn = x[0, c], x[n - 1, c]
+        for i in range(padlen):
+            ext[i, c] = 2.0 * x0 - x[padlen - i, c]
+            ext[n + padlen + i, c] = 2.0 * xn - x[n - 2 - i, c]
+    ext[padlen : padlen + n] = x
+    # scipy scales the initial state of each pass by the first sample that pass sees.
+    _sosfilt_rows(sos, zi, ext, False)
+    _sosfilt_rows(sos, zi, ext, True)
+    return ext[padlen : padlen + n].copy()
 
 
 def settling_samples(sos: np.ndarray) -> int:

@@ -119,3 +119,15 @@ def test_reflex_repair_keeps_real_decelerations_and_stops():
     assert repair_missed_reflexes(slow, drop_fraction=0.2, max_samples=400, min_level=50).events == 0
     long_dip = _held([1000, 500, 500, 500, 500, 500, 1000])  # 0.5 s low: longer than a missed reflex
     assert repair_missed_reflexes(long_dip, drop_fraction=0.2, max_samples=400, min_level=50).events == 0
+
+
+def test_compiled_zero_phase_equals_scipy_sosfiltfilt():
+    rng = np.random.default_rng(11)
+    x = np.cumsum(rng.standard_normal((3000, 3)), axis=0)
+    for order, cutoff in [(1, 2.5), (3, 50.0), (2, 10.0)]:
+        sos = design_lowpass(order, cutoff, FS)
+        expected = signal.sosfiltfilt(sos, x, axis=0, padlen=settling_samples(sos))
+        np.testing.assert_allclose(zero_phase(x, sos), expected, rtol=0, atol=1e-12 * np.abs(x).max())
+        np.testing.assert_allclose(zero_phase(x[:, 1], sos), expected[:, 1], rtol=0, atol=1e-12 * np.abs(x).max())
+    short = np.array([1.0, 2.0, 4.0])
+    np.testing.assert_allclose(zero_phase(short, design_lowpass(1, 5.0, FS)), signal.sosfiltfilt(design_lowpass(1, 5.0, FS), short, padlen=2))
