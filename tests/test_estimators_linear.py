@@ -121,13 +121,15 @@ def test_simulate_measured_and_zero_policies_match_difference_equation():
 
 
 def test_oe_model_measured_start_reproduces_noise_free_output():
-    # Two inputs with different F: the common-denominator realisation must be exact.
+    # Two inputs with different F: the estimated initial state of each branch must be exact
+    # on noise-free data, from the whole record or from only max_lag samples of it.
     rng = np.random.default_rng(4)
     model = PolynomialModel([1.0], [[0.5, 0.2], [1.0]], [1, 2], f=[[1, -0.9], [1, -0.3, 0.1]])
     u = rng.standard_normal((300, 2))
     y = model.simulate(u)  # zero initial state
     m = model.max_lag
-    np.testing.assert_allclose(model.simulate(u[50:], y[50 : 50 + m]), y[50:], atol=1e-10)
+    np.testing.assert_allclose(model.simulate(u[50:], y[50:]), y[50:], atol=1e-10)
+    np.testing.assert_allclose(model.simulate(u[50:], y[50 : 50 + m]), y[50:], atol=1e-8)
     np.testing.assert_allclose(model.predict(u[50:], y[50:], horizon=1), y[50:], atol=1e-10)
 
 
@@ -168,6 +170,27 @@ def test_arrays_round_trip():
     np.testing.assert_array_equal(again.simulate(u), model.simulate(u))
     assert again.describe() == model.describe()
     np.testing.assert_array_equal(model.with_params(model.params).params, model.params)
+
+
+def test_is_stable_reports_poles_of_a_and_every_f():
+    assert PolynomialModel(A2, [[1.0]], [1]).is_stable()  # poles 0.75 ± 0.37i, |p| = 0.84
+    assert not PolynomialModel([1, -1.05], [[1.0]], [1]).is_stable()
+    assert not PolynomialModel([1, -1.0], [[1.0]], [1]).is_stable()  # integrator: not strictly inside
+    oe_model = PolynomialModel([1.0], [[1.0], [1.0]], [1, 1], f=[[1, -0.5], [1, -1.2]])
+    assert not oe_model.is_stable()  # second branch pole 1.2
+    np.testing.assert_allclose(np.sort(np.abs(oe_model.poles())), [0.5, 1.2])
+    assert PolynomialModel([1.0], [[1.0, 0.5]], [0]).is_stable()  # FIR: no poles
+    # A F pole of an input without B coefficients is not a pole of the simulation.
+    assert PolynomialModel([1.0], [[1.0], []], [1, 1], f=[[1, -0.5], [1, -3.0]]).is_stable()
+
+
+def test_arx_stability_from_oversampled_one_step_fit_is_reported():
+    # One-step least squares on a slow, noisy, oversampled output can put an ARX pole
+    # outside the unit circle (as on the forwarder's engine torque at 100 Hz, pole 1.077).
+    model = PolynomialModel(np.poly([1.077, 0.191]), [[0.1], [0.1]], [1, 1])  # 1 - 1.268 q^-1 + 0.2057 q^-2
+    assert not model.is_stable()
+    np.testing.assert_allclose(np.sort(np.abs(model.poles())), [0.191, 1.077], rtol=1e-12)
+    assert model.with_params(np.r_[np.poly([0.977, 0.191])[1:], 0.1, 0.1]).is_stable()
 
 
 def test_polynomial_rejects_bad_shapes():

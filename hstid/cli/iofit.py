@@ -72,7 +72,7 @@ def io_fit_command(
     if plot is not None:
         from ..plots import measured_vs_simulated
 
-        sims = {f"{f} (RMS {s['sim_rms']:.3g})": report.simulations[f] for f, s in report.scores.items()}
+        sims = {f"{f} (RMS {s['sim_rms']:.3g})": report.simulations[f] for f, s in report.scores.items() if s["stable"]}
         measured_vs_simulated(plot, np.arange(len(test_exp.y)), test_exp.y, sims, title=f"{data.name}: test record, free-run simulation", ylabel=out_name, si_unit="")
 
 
@@ -123,5 +123,8 @@ def _print(report, data, n_est, n_test) -> None:
     for col in ("model", "sim RMS", "fit %", "initial", "s"):
         table.add_column(col, justify="right")
     for fam, s in report.scores.items():
-        table.add_row(fam, f"{s['sim_rms']:.4g}", f"{s['fit_percent']:.1f}", s["initial"], f"{s['seconds']:.2f}")
+        if s["stable"]:
+            table.add_row(fam, f"{s['sim_rms']:.4g}", f"{s['fit_percent']:.1f}", s["initial"], f"{s['seconds']:.2f}")
+        else:
+            table.add_row(fam, "unstable", "—", s["initial"], f"{s['seconds']:.2f}")
     stdout().print(table)

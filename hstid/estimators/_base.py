@@ -79,9 +79,11 @@ class Model(Protocol):
     def simulate(self, u: np.ndarray, y_init: np.ndarray | None = None) -> np.ndarray:
         """Free-run simulation from inputs ``u`` (n, n_inputs).
 
-        ``y_init`` (at least ``max_lag`` samples) gives the initial outputs (the "measured"
-        policy); ``None`` starts from zero (the "zero" policy). The returned (n,) array
-        repeats ``y_init`` over its first ``max_lag`` samples.
+        ``y_init`` gives the measured outputs (the "measured" policy): models whose state is
+        fixed by past outputs (ARX, ARMAX, NARX, the network) take its first ``max_lag``
+        samples as they are; models with hidden states (OE, F ≠ 1) estimate their initial
+        state by least squares over an initial window of it, so pass the whole measured
+        record. ``None`` starts from zero (the "zero" policy).
         """
 
     def predict(self, u: np.ndarray, y: np.ndarray, horizon: int = 1) -> np.ndarray:

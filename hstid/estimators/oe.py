@@ -15,7 +15,11 @@ Method (Ljung 1999, §10.2; MATLAB ``oe``):
 
 Initial state: zero at the first sample of each experiment (inputs before it taken as zero),
 the criterion summed from ``max(nk_j + nb_j − 1, nf_j)`` on. Use detrended data (or data that
-start near rest) so that the start-up transient is small.
+start near rest) so that the start-up transient is small. That is the estimation criterion
+only: the fitted model, simulated or scored with measured outputs (``compare``'s default
+``initial="measured"``), *estimates* its initial state by least squares over an initial
+window (:meth:`hstid.estimators.PolynomialModel.simulate`) — it is never seeded with past
+outputs over a common denominator ``ΠF_j``.
 """
 
 from __future__ import annotations

@@ -172,7 +172,7 @@ def _scores(model, val, mode, m, err, ys, yh, fit_percent):
     for e in val:
         if e.y.shape[0] <= m:
             continue
-        y_hat = model.predict(e.u, e.y, 1) if mode == "prediction" else model.simulate(e.u, e.y[:m])
+        y_hat = model.predict(e.u, e.y, 1) if mode == "prediction" else model.simulate(e.u, e.y)
         err.append(e.y[m:] - y_hat[m:])
         ys.append(e.y[m:])
         yh.append(y_hat[m:])

@@ -17,12 +17,33 @@ Prediction modes (the data convention of :mod:`hstid.estimators._base`):
   structure (Ljung 1999, eqs. 3.31–3.33): with ``H = C/(A D)`` and ``ε`` the one-step
   prediction error, ``ŷ(t|t−k) = y(t) − Σ_{i<k} h_i ε(t−i)``, where ``h_0..h_{k−1}`` are
   the first ``k`` impulse-response coefficients of ``H``. ``k = 1`` gives the one-step
-  predictor ``ŷ = y − ε``; for ``k`` beyond the data length it equals :meth:`simulate` with
-  measured initial outputs exactly, and ``k = inf`` is simulation.
+  predictor ``ŷ = y − ε``; for ``k`` beyond the data length it equals ``simulate(u, y)``
+  (the same initial-state policy) exactly, and ``k = inf`` is simulation.
 
 Both start from the "measured" initial state: the first ``max_lag`` outputs are the
 measurement, prediction errors before ``max_lag`` are zero (the conditional start of
-Ljung 1999, §10.3), inputs are known from sample 0 on.
+Ljung 1999, §10.3), inputs are known from sample 0 on. How the measured outputs set the
+state depends on the structure:
+
+* ``F = 1`` (ARX, ARMAX): the difference equation ``A y = Σ B_j u_j`` is seeded with the
+  first ``max_lag`` measured outputs — exact, the state *is* the past outputs.
+* ``F ≠ 1`` (OE, BJ, general): the past outputs do not determine the internal state of the
+  input branches ``B_j/F_j``; seeding a common-denominator form ``A·ΠF_j`` with them is
+  numerically catastrophic when the ``F_j`` have roots near 1 (it amplifies the mismatch
+  between the measured outputs and the branches' unknown states). Instead the initial state
+  of every branch and of ``1/A`` is *estimated* (MATLAB ``compare(..., InitialCondition=
+  'estimate')``, ``findstates``): the free response is linear in the state, so one small
+  ridge-regularised least-squares problem makes the simulated output match the measurement
+  over an initial window of :attr:`PolynomialModel.initial_window` samples
+  (``max(10·max_lag, 50, 5·τ_slowest)``, or all of ``y_init`` when shorter: the window must
+  see the slowest mode decay, else near-integrator states are not observable). Each branch
+  is then simulated separately (its own ``lfilter`` and initial conditions) and the branches
+  summed — never over a common denominator, which is also better conditioned.
+
+Because the estimate uses the measured outputs of the whole window, the output at samples
+inside the window depends on measurements up to the window's end (as in MATLAB), and so do
+the k-step predictions of an ``F ≠ 1`` model (their one-step errors are taken against that
+simulation); the score of :func:`hstid.validation.compare` still starts at ``max_lag``.
 """
 
 from __future__ import annotations
@@ -34,6 +55,18 @@ import numpy as np
 from scipy.signal import lfilter, lfiltic
 
 __all__ = ["PolynomialModel"]
+
+#: Relative Tikhonov weight of the initial-state estimate: ``λ = RIDGE · σ_max²`` with
+#: ``σ_max`` the largest singular value of the free-response matrix. It only damps state
+#: directions with singular values below ~1e-7·σ_max (a rank-deficient or non-minimal
+#: realisation, e.g. the window shorter than the state), keeping them near zero instead of
+#: letting noise blow them up; a well-posed estimate is biased by ~``RIDGE·cond(Φ)²``
+#: (2e-7 relative at cond 5e3, the forwarder-like near-integrator test).
+INITIAL_STATE_RIDGE = 1e-14
+
+#: Upper bound of :attr:`PolynomialModel.initial_window` [samples] (memory: the free-response
+#: matrix is window × n_states).
+INITIAL_WINDOW_MAX = 200_000
 
 
 class PolynomialModel:
@@ -116,10 +149,16 @@ class PolynomialModel:
 
     @property
     def max_lag(self) -> int:
-        """Samples needed before simulation/prediction starts (the "measured" initial outputs).
+        """Samples copied from the measurement before simulation/prediction starts.
 
-        The free run uses the common-denominator form ``A·ΠF_i y = Σ_j B_j·Π_{i≠j}F_i u_j``,
-        whose output order is ``na + Σ nf_j``; the predictor also needs ``nc`` and ``nd``.
+        The order of the model's input-output difference equation: ``A·ΠF_i y =
+        Σ_j B_j·Π_{i≠j}F_i u_j`` has output order ``na + Σ nf_j`` and input orders
+        ``nk_j + nb_j − 1 + Σ_{i≠j} nf_i``; the predictor also needs ``nc`` and ``nd``.
+
+        For ``F = 1`` (ARX, ARMAX) these samples *are* the initial state of the simulation.
+        For ``F ≠ 1`` the state is estimated from the first :attr:`initial_window` measured
+        outputs instead (see :meth:`simulate`); ``max_lag`` keeps its meaning as the number
+        of leading samples that are the measurement and are not scored.
         """
         o = self.orders
         nf_total = sum(o["nf"])
@@ -176,13 +215,52 @@ class PolynomialModel:
         """Full numerator of input ``j`` in ``q⁻¹`` including the delay: ``[0]*nk_j + b_j``."""
         return np.r_[np.zeros(self.nk[j]), self.b[j]]
 
+    @property
+    def initial_window(self) -> int:
+        """Samples of measured output used to estimate the initial state when ``F ≠ 1``.
+
+        ``max(10·max_lag, 50, 5·τ)`` with ``τ = −1/ln|p|`` the time constant [samples] of the
+        slowest pole ``p`` (a pole on or outside the unit circle makes it unbounded), at most
+        ``INITIAL_WINDOW_MAX``; :meth:`simulate` caps it further at the length of the data.
+        The window must see the slowest mode decay: with F roots near 1 (0.9996, 0.99997 on
+        the forwarder's engine torque, τ ≈ 33 000 samples) a 50-sample window cannot tell the
+        near-integrator states of two branches apart, and the estimate extrapolates badly.
+        """
+        base = max(10 * self.max_lag, 50)
+        mag = np.abs(self.poles())
+        if mag.size == 0 or mag.max() == 0.0:
+            return base
+        r = float(mag.max())
+        if not np.isfinite(r) or r >= 1.0:
+            return INITIAL_WINDOW_MAX
+        return int(min(INITIAL_WINDOW_MAX, max(base, np.ceil(-5.0 / np.log(r)))))
+
+    @property
+    def n_states(self) -> int:
+        """Dimension of the per-branch realisation the simulation uses when ``F ≠ 1``:
+        ``na + Σ_j max(nf_j, nk_j + nb_j − 1)`` (branches with ``nb_j = 0`` count nothing)."""
+        return sum(self._state_sizes())
+
+    def poles(self) -> np.ndarray:
+        """Poles of the simulation, the roots of ``A`` and of every ``F_j`` whose ``B_j`` is
+        not empty (complex ndarray, in ``z``)."""
+        polys = [self.a] + [fj for fj, bj in zip(self.f, self.b) if len(bj)]
+        roots = [np.roots(p) for p in polys if len(p) > 1]
+        return np.concatenate(roots) if roots else np.zeros(0, dtype=complex)
+
+    def is_stable(self) -> bool:
+        """True if every pole of the simulation (roots of ``A·F_j``) lies strictly inside
+        the unit circle; an unstable model's free run grows without bound."""
+        poles = self.poles()
+        return bool(np.all(np.isfinite(poles)) and np.all(np.abs(poles) < 1.0))
+
     def static_gain(self) -> np.ndarray:
         """Steady-state gain per input, ``B_j(1) / (A(1) F_j(1))`` (n_inputs,) [output unit / input unit]."""
         a1 = self.a.sum()
         return np.array([bj.sum() / (a1 * fj.sum()) for bj, fj in zip(self.b, self.f)])
 
     # ------------------------------------------------------------------ Model protocol
-    def simulate(self, u: np.ndarray, y_init: np.ndarray | None = None) -> np.ndarray:
+    def simulate(self, u: np.ndarray, y_init: np.ndarray | None = None, *, window: int | None = None) -> np.ndarray:
         """Free-run (noise-free) output for inputs ``u``.
 
         Parameters
@@ -190,10 +268,17 @@ class PolynomialModel:
         u : ndarray (n, n_inputs) or (n,)
             Inputs, known from sample 0 on.
         y_init : ndarray (>= max_lag,), optional
-            Measured initial outputs ("measured" policy): the result repeats
-            ``y_init[:max_lag]`` and the recursion continues from them. ``None`` is the
-            "zero" policy: zero initial state, inputs before sample 0 taken as zero, and the
-            response computed from sample 0 on.
+            Measured outputs from sample 0 on ("measured" policy); the result repeats
+            ``y_init[:max_lag]``. With ``F = 1`` (ARX, ARMAX) the recursion continues exactly
+            from those ``max_lag`` outputs. With ``F ≠ 1`` the initial state of every branch
+            ``B_j/F_j`` and of ``1/A`` is estimated by least squares so that the simulated
+            output matches ``y_init`` over the first ``window`` samples — pass the whole
+            measured record (only the window is read). ``None`` is the "zero" policy: zero
+            initial state, inputs before sample 0 taken as zero, the response computed from
+            sample 0 on.
+        window : int, optional
+            Samples of ``y_init`` the state estimate uses (``F ≠ 1`` only); default
+            :attr:`initial_window`, always capped at ``len(y_init)`` and ``n``.
 
         Returns
         -------
@@ -211,22 +296,70 @@ class PolynomialModel:
         y_init = np.asarray(y_init, dtype=np.float64).reshape(-1)
         if y_init.shape[0] < m:
             raise ValueError(f"y_init has {y_init.shape[0]} samples, the model needs max_lag={m}")
+        if self._has_f:
+            z = self.initial_state(u, y_init, window=window)
+            y = self._branches(u, z)
+            y[: min(m, n)] = y_init[: min(m, n)]
+            return y
         y = np.empty(n)
         y[: min(m, n)] = y_init[: min(m, n)]
         if n <= m:
             return y
-        den, nums = self._common_denominator()
         x = np.zeros(n)
-        for j, num in enumerate(nums):
-            if num.any():
-                x += lfilter(num, [1.0], u[:, j])
-        nz = len(den) - 1
-        if nz == 0:
-            y[m:] = x[m:] / den[0]
+        for j in range(self.n_inputs):
+            if len(self.b[j]):
+                x += lfilter(self.b_poly(j), [1.0], u[:, j])
+        if m == 0 or len(self.a) == 1:
+            y[m:] = x[m:]
         else:
-            zi = lfiltic([1.0], den, y_init[:m][::-1][:nz])
-            y[m:] = lfilter([1.0], den, x[m:], zi=zi)[0]
+            # A y = x, seeded with the measured outputs: exact (the state is the past outputs).
+            zi = lfiltic([1.0], self.a, y_init[:m][::-1][: len(self.a) - 1])
+            y[m:] = lfilter([1.0], self.a, x[m:], zi=zi)[0]
         return y
+
+    def initial_state(self, u: np.ndarray, y: np.ndarray, *, window: int | None = None) -> np.ndarray:
+        """Least-squares initial state of the per-branch realisation (``F ≠ 1``), (n_states,).
+
+        The simulated output is ``ŷ = ŷ_forced + Φ z`` — forced response from zero state plus
+        the free response, linear in the state ``z`` (the ``lfilter`` initial conditions of
+        each branch ``B_j/F_j``, then of ``1/A``). ``z`` minimises
+        ``‖y − ŷ‖² + λ‖z‖²`` over the first ``window`` samples (MATLAB ``findstates``), with
+        the tiny ridge ``λ = INITIAL_STATE_RIDGE · σ_max(Φ)²`` against near-singular ``Φ``.
+
+        Parameters
+        ----------
+        u : ndarray (n, n_inputs) or (n,)
+            Inputs from sample 0 on.
+        y : ndarray (>= 1,)
+            Measured outputs from sample 0 on.
+        window : int, optional
+            Samples fitted; default :attr:`initial_window`, capped at ``len(y)`` and ``n``.
+        """
+        u = self._check_u(u)
+        y = np.asarray(y, dtype=np.float64).reshape(-1)
+        w = self.initial_window if window is None else int(window)
+        if w < 1:
+            raise ValueError(f"window must be >= 1, got {window}")
+        w = min(w, y.shape[0], u.shape[0])
+        p = self.n_states
+        if p == 0 or w == 0:
+            return np.zeros(p)
+        forced = self._branches(u[:w], np.zeros(p))
+        phi = np.empty((w, p))
+        zero_u = np.zeros((w, self.n_inputs))
+        for k in range(p):
+            e = np.zeros(p)
+            e[k] = 1.0
+            phi[:, k] = self._branches(zero_u, e)
+        if not (np.all(np.isfinite(phi)) and np.all(np.isfinite(forced)) and np.all(np.isfinite(y[:w]))):
+            return np.zeros(p)  # an unstable model overflowing inside the window: no estimate
+        r = y[:w] - forced
+        scale = np.linalg.norm(phi, 2)
+        if scale == 0.0:
+            return np.zeros(p)
+        lam = np.sqrt(INITIAL_STATE_RIDGE) * scale
+        z, *_ = np.linalg.lstsq(np.vstack([phi, lam * np.eye(p)]), np.r_[r, np.zeros(p)], rcond=None)
+        return z
 
     def predict(self, u: np.ndarray, y: np.ndarray, horizon: int | float = 1) -> np.ndarray:
         """``horizon``-step-ahead prediction (Ljung 1999, eq. 3.31; see the module docstring).
@@ -236,10 +369,11 @@ class PolynomialModel:
         u : ndarray (n, n_inputs) or (n,)
             Inputs.
         y : ndarray (n,)
-            Measured outputs; ``ŷ(t)`` uses ``y`` up to ``t − horizon`` only.
+            Measured outputs; ``ŷ(t)`` uses ``y`` up to ``t − horizon`` only — and, for
+            ``F ≠ 1``, the initial-state window of :meth:`simulate`.
         horizon : int >= 1 or inf
-            Prediction horizon [samples]; ``inf`` (or anything >= n − max_lag) is simulation
-            with measured initial outputs.
+            Prediction horizon [samples]; ``inf`` (or anything >= n − max_lag) is
+            ``simulate(u, y)``, the simulation with the "measured" initial-state policy.
 
         Returns
         -------
@@ -254,7 +388,7 @@ class PolynomialModel:
             raise ValueError(f"horizon must be >= 1, got {horizon}")
         m, n = self.max_lag, y.shape[0]
         if horizon >= max(n - m, 1):
-            return self.simulate(u, y[:m]) if n > m else y.copy()
+            return self.simulate(u, y) if n > m else y.copy()
         k = int(horizon)
         if k != horizon:
             raise ValueError(f"horizon must be an integer or inf, got {horizon}")
@@ -274,7 +408,7 @@ class PolynomialModel:
         v = np.zeros(n)
         if n <= m:
             return v
-        if all(len(fj) == 1 for fj in self.f):
+        if not self._has_f:
             # FIR in measured data: exact from max_lag on.
             w = lfilter(self.a, [1.0], y)
             for j in range(self.n_inputs):
@@ -282,8 +416,9 @@ class PolynomialModel:
                     w -= lfilter(self.b_poly(j), [1.0], u[:, j])
             v[m:] = w[m:]
         else:
-            # A·(y − y_sim) equals A y − Σ B_j/F_j u_j for the measured-start realisation.
-            v = lfilter(self.a, [1.0], y - self.simulate(u, y[:m]))
+            # A·(y − y_sim) equals A y − Σ B_j/F_j u_j for the simulation with the estimated
+            # initial state (same policy as simulate(u, y)); zero before max_lag.
+            v = lfilter(self.a, [1.0], y - self.simulate(u, y))
         if len(self.c) == 1 and len(self.d) == 1:
             return v
         return lfilter(self.d, self.c, v)
@@ -346,19 +481,33 @@ class PolynomialModel:
             raise ValueError(f"u must have shape (n, {self.n_inputs}), got {u.shape}")
         return u
 
-    def _common_denominator(self) -> tuple[np.ndarray, list[np.ndarray]]:
-        """``A·ΠF_i`` and the numerators ``B_j·Π_{i≠j}F_i`` (delay included)."""
-        den = self.a.copy()
-        for fj in self.f:
-            den = np.convolve(den, fj)
-        nums = []
+    @property
+    def _has_f(self) -> bool:
+        return any(len(fj) > 1 for fj, bj in zip(self.f, self.b) if len(bj))
+
+    def _state_sizes(self) -> list[int]:
+        """Initial-condition length of each branch ``B_j/F_j`` (lfilter's ``zi``), then of ``1/A``."""
+        sizes = [max(len(self.b_poly(j)), len(self.f[j])) - 1 if len(self.b[j]) else 0 for j in range(self.n_inputs)]
+        return [*sizes, len(self.a) - 1]
+
+    def _branches(self, u: np.ndarray, z: np.ndarray) -> np.ndarray:
+        """``y = (1/A) Σ_j (B_j/F_j) u_j`` from the initial conditions ``z`` (n,): each branch
+        filtered separately with its own state, the sum through ``1/A`` with its own."""
+        sizes = self._state_sizes()
+        n = u.shape[0]
+        x = np.zeros(n)
+        pos = 0
         for j in range(self.n_inputs):
-            num = self.b_poly(j) if len(self.b[j]) else np.zeros(1)
-            for i, fi in enumerate(self.f):
-                if i != j:
-                    num = np.convolve(num, fi)
-            nums.append(num)
-        return den, nums
+            k = sizes[j]
+            if len(self.b[j]):
+                if k:
+                    x += lfilter(self.b_poly(j), self.f[j], u[:, j], zi=z[pos : pos + k])[0]
+                else:
+                    x += self.b_poly(j)[0] * u[:, j]
+            pos += k
+        if len(self.a) == 1:
+            return x
+        return lfilter([1.0], self.a, x, zi=z[pos : pos + sizes[-1]])[0]
 
 
 def _monic(p: Sequence[float], name: str) -> np.ndarray:

@@ -34,6 +34,15 @@ TARGETS = {"T_d": "td_inputs", "T_L": "tl_inputs"}
 EXPECTED_SIGN = {"T_d": {"D_p": +1, "dp": +1}, "T_L": {"D_m": +1, "dp": +1}}
 
 
+#: How every score of the fit stage is computed (recorded in the artifact and the JSON).
+SCORE_POLICY = (
+    "free-run simulation from the inputs; initial state 'measured': models whose state is past outputs "
+    "(arx, armax, narx, nn) start from the first max_lag measured samples, output-error models (oe) "
+    "estimate their initial state by least squares over an initial window (MATLAB compare 'estimate'); "
+    "fit % = 100(1 - |y - yhat| / |y - mean(y)|) over the samples after max_lag"
+)
+
+
 @dataclass(frozen=True)
 class ModelScore:
     """One model scored on one run; an unstable free run has ``stable=False`` and NaN scores."""
@@ -114,6 +123,7 @@ class FitReport:
             scores.setdefault(s.run, {}).setdefault(s.target, {})[s.family] = {k: d[k] for k in ("fit_percent", "rmse", "mode", "initial", "samples", "stable")}
         return {
             "train": self.train,
+            "score_policy": SCORE_POLICY,
             "scores": scores,
             "models": {t: {f: _model_summary(r) for f, r in fams.items()} for t, fams in self.models.items()},
             "sanity": self.sanity,
@@ -298,6 +308,6 @@ def _write(report: FitReport, config: Config, out: Path, parents, command) -> Pa
     attrs.pop("artifact")
     attrs["descriptions"] = descriptions
     attrs["inputs"] = {t: list(getattr(config.fit, k)) for t, k in TARGETS.items()}
-    attrs["score_policy"] = "free-run simulation; the first max_lag samples from the measurement (initial='measured'); fit % = 100(1 - |y - yhat| / |y - mean(y)|) over the samples after max_lag"
+    attrs["score_policy"] = SCORE_POLICY
     write_artifact(out, stage="fit", datasets=datasets, attrs=attrs, config=config, parents=list(parents), command=command)
     return out

@@ -107,9 +107,11 @@ def io_fit(
         c = compare(model, test.u, test.y, mode="simulation", initial=initial)
         report.models[family] = model
         report.simulations[family] = c.y_hat
+        stable = bool(c.stable)
         report.scores[family] = {
-            "sim_rms": float(c.rmse),
-            "fit_percent": float(c.fit_percent),
+            "sim_rms": float(c.rmse) if stable else None,
+            "fit_percent": float(c.fit_percent) if stable else None,
+            "stable": stable,
             "initial": initial,
             "samples_scored": int(c.n_scored),
             "orders": result.orders,

@@ -11,6 +11,17 @@ turned into percent, the number ``compare`` prints):
 initial-state policy, and scores only the samples after the model's ``max_lag`` — those before
 are copied from the measurement (policy "measured") or are start-up transient (policy "zero"),
 so including them would flatter or penalise the model for something it did not predict.
+With ``initial="measured"`` the whole measured record is handed to the model: models with
+input denominators (``F ≠ 1``: OE, BJ) estimate their initial state from an initial window
+of it (MATLAB ``InitialCondition='estimate'``, see
+:meth:`hstid.estimators.PolynomialModel.simulate`); the others read its first ``max_lag``
+samples.
+
+An unstable model's free run overflows. :func:`compare` says so instead of returning
+``-inf``/``nan`` scores with overflow warnings: :attr:`CompareResult.stable` is False when
+the model output is not finite or grows without bound (``|ŷ| > 1e6·(range(y) + 1)``
+anywhere), the scores are ``nan``, and :meth:`CompareResult.to_dict` writes them as
+``None`` so the JSON stays valid.
 """
 
 from __future__ import annotations
@@ -20,7 +31,10 @@ from typing import Any, Literal
 
 import numpy as np
 
-__all__ = ["fit_percent", "rmse", "compare", "CompareResult"]
+__all__ = ["fit_percent", "rmse", "compare", "CompareResult", "is_bounded"]
+
+#: Model outputs beyond ``DIVERGENCE_FACTOR · (range(y) + 1)`` count as growing without bound.
+DIVERGENCE_FACTOR = 1e6
 
 
 def fit_percent(y: np.ndarray, y_hat: np.ndarray) -> float:
@@ -59,11 +73,12 @@ class CompareResult:
     Attributes
     ----------
     y_hat : ndarray (n,)
-        Model output over the whole record (the first ``start`` samples are not scored).
+        Model output over the whole record (the first ``start`` samples are not scored);
+        may hold ``inf``/``nan`` when ``stable`` is False.
     fit_percent : float
-        MATLAB fit [%] over samples ``start ..``.
+        MATLAB fit [%] over samples ``start ..``; ``nan`` when ``stable`` is False.
     rmse : float
-        RMS error over samples ``start ..`` [unit of y].
+        RMS error over samples ``start ..`` [unit of y]; ``nan`` when ``stable`` is False.
     mode : str
         ``"simulation"`` or ``"<k>-step prediction"``.
     horizon : int or None
@@ -74,6 +89,10 @@ class CompareResult:
         First scored sample (the model's ``max_lag``).
     n_scored : int
         Number of scored samples.
+    stable : bool
+        False when the model output is not finite or grows without bound (an unstable
+        model's free run; see :func:`is_bounded`). An output that stayed bounded over this
+        record says nothing about poles: see ``PolynomialModel.is_stable`` for those.
     """
 
     y_hat: np.ndarray
@@ -84,12 +103,15 @@ class CompareResult:
     initial: str
     start: int
     n_scored: int
+    stable: bool = True
 
     def to_dict(self) -> dict[str, Any]:
-        """The scores and how they were obtained (no arrays), JSON-able."""
+        """The scores and how they were obtained (no arrays), JSON-able: ``fit_percent``
+        and ``rmse`` are None when the output diverged (``stable`` False) or are not finite."""
         return {
-            "fit_percent": self.fit_percent,
-            "rmse": self.rmse,
+            "fit_percent": _finite_or_none(self.fit_percent),
+            "rmse": _finite_or_none(self.rmse),
+            "stable": bool(self.stable),
             "mode": self.mode,
             "horizon": self.horizon,
             "initial": self.initial,
@@ -120,12 +142,16 @@ def compare(
     mode : "simulation" or int >= 1
         Free-run simulation, or k-step-ahead prediction with horizon ``mode``.
     initial : {"measured", "zero"}
-        Initial-state policy: the first ``max_lag`` outputs from the measurement, or a zero
-        initial state (simulation only; k-step prediction always uses measured outputs).
+        Initial-state policy: from the measurement, or a zero initial state (simulation
+        only; k-step prediction always uses measured outputs). "measured" hands ``y`` to
+        ``model.simulate``: the first ``max_lag`` outputs seed ARX/ARMAX exactly; models with
+        ``F ≠ 1`` estimate their initial state by least squares over an initial window.
 
     Returns
     -------
     CompareResult
+        ``stable`` False, ``fit_percent`` and ``rmse`` ``nan`` if the model output is not
+        finite or grows without bound (no overflow warning escapes).
     """
     u = np.asarray(u, dtype=np.float64)
     if u.ndim == 1:
@@ -139,7 +165,6 @@ def compare(
     if y.shape[0] <= m:
         raise ValueError(f"{y.shape[0]} samples, the model needs more than max_lag={m}")
     if mode == "simulation":
-        y_hat = model.simulate(u, y[:m] if initial == "measured" else None)
         horizon, label = None, "simulation"
     else:
         if isinstance(mode, bool) or not isinstance(mode, (int, np.integer)) or mode < 1:
@@ -147,18 +172,52 @@ def compare(
         if initial != "measured":
             raise ValueError("k-step prediction uses measured past outputs: initial must be 'measured'")
         horizon, label = int(mode), f"{int(mode)}-step prediction"
-        y_hat = model.predict(u, y, horizon=horizon)
-    y_hat = np.asarray(y_hat, dtype=np.float64).reshape(-1)
+    with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+        if horizon is None:
+            y_hat = model.simulate(u, y if initial == "measured" else None)
+        else:
+            y_hat = model.predict(u, y, horizon=horizon)
+        y_hat = np.asarray(y_hat, dtype=np.float64).reshape(-1)
+        if y_hat.shape != y.shape:
+            raise ValueError(f"the model returned {y_hat.shape[0]} samples for {y.shape[0]}")
+        stable = is_bounded(y_hat, y)
     return CompareResult(
         y_hat=y_hat,
-        fit_percent=fit_percent(y[m:], y_hat[m:]),
-        rmse=rmse(y[m:], y_hat[m:]),
+        fit_percent=fit_percent(y[m:], y_hat[m:]) if stable else float("nan"),
+        rmse=rmse(y[m:], y_hat[m:]) if stable else float("nan"),
         mode=label,
         horizon=horizon,
         initial=initial,
         start=m,
         n_scored=y.shape[0] - m,
+        stable=stable,
     )
+
+
+def is_bounded(y_hat: np.ndarray, y: np.ndarray) -> bool:
+    """True if the model output ``y_hat`` is finite and ``|ŷ| <= DIVERGENCE_FACTOR·(range(y) + 1)``
+    everywhere — the test :func:`compare` uses for a diverging (unstable) simulation.
+
+    Parameters
+    ----------
+    y_hat : ndarray (n,)
+        Model output.
+    y : ndarray (n,)
+        Measured output (its range ``max − min`` sets the scale), same unit as ``y_hat``.
+    """
+    y_hat = np.asarray(y_hat, dtype=np.float64).reshape(-1)
+    y = np.asarray(y, dtype=np.float64).reshape(-1)
+    if not np.all(np.isfinite(y_hat)):
+        return False
+    if y_hat.size == 0:
+        return True
+    span = float(np.ptp(y)) if y.size and np.all(np.isfinite(y)) else 0.0
+    return bool(np.max(np.abs(y_hat)) <= DIVERGENCE_FACTOR * (span + 1.0))
+
+
+def _finite_or_none(x: float) -> float | None:
+    x = float(x)
+    return x if np.isfinite(x) else None
 
 
 def _pair(y, y_hat):
