@@ -352,6 +352,8 @@ class NarxOrders:
     nk: int = bounded(0, 20)
     degree: int = bounded(1, 4)
     max_terms: int = bounded(1, 200)
+    focus: Literal["prediction", "simulation"] = "simulation"
+    selection: Literal["frols", "simulation"] = "frols"
 
 
 @dataclass(frozen=True)

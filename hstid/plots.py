@@ -27,26 +27,32 @@ def measured_vs_simulated(
     ylabel: str,
     si_unit: str,
     measured_label: str = "measured",
-    window: tuple[float, float] | None = None,
+    zoom: tuple[float, float] | None = None,
 ) -> Path:
-    """One panel: the measured (or probable) signal and each model's simulation, like the
-    thesis's Figures 6.13, 6.15 and 6.19. ``window`` limits the time axis [s]."""
+    """The measured (or probable) signal and each model's simulation, like the thesis's
+    Figures 6.13, 6.15 and 6.19: the whole record, and below it the ``zoom`` window [s]
+    (default: 10 s from 5 s, as the thesis's figures show) where the detail is visible."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     unit, factor = DISPLAY.get(si_unit, (si_unit, 1.0))
-    fig, ax = plt.subplots(figsize=(9, 3.6), constrained_layout=True)
-    mask = slice(None) if window is None else (t >= window[0]) & (t <= window[1])
-    ax.plot(t[mask], measured[mask] * factor, color="black", lw=1.0, label=measured_label)
-    for name, y in simulated.items():
-        ax.plot(t[mask], y[mask] * factor, lw=0.9, label=name)
-    ax.set_xlabel("time [s]")
-    ax.set_ylabel(f"{ylabel} [{unit}]")
-    ax.set_title(title)
-    ax.grid(alpha=0.3)
-    ax.legend(loc="best", fontsize=8, ncol=min(3, 1 + len(simulated)))
+    if zoom is None:
+        start = float(t[0]) + (5.0 if t[-1] - t[0] > 15.0 else 0.0)
+        zoom = (start, min(start + 10.0, float(t[-1])))
+    fig, axes = plt.subplots(2, 1, figsize=(9, 6), constrained_layout=True)
+    for ax, window in zip(axes, (None, zoom)):
+        mask = np.ones(t.size, bool) if window is None else (t >= window[0]) & (t <= window[1])
+        ax.plot(t[mask], measured[mask] * factor, color="black", lw=1.2, label=measured_label)
+        for name, y in simulated.items():
+            ax.plot(t[mask], y[mask] * factor, lw=0.8, label=name)
+        ax.set_xlabel("time [s]")
+        ax.set_ylabel(f"{ylabel} [{unit}]")
+        ax.grid(alpha=0.3)
+    axes[0].set_title(title)
+    axes[1].set_title(f"detail, {zoom[0]:g}–{zoom[1]:g} s", fontsize=9)
+    axes[0].legend(loc="best", fontsize=8, ncol=min(3, 1 + len(simulated)))
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=110)

@@ -109,7 +109,8 @@ def test_simulation_loss_improves_free_run_with_output_noise():
 def test_early_stopping_triggers_and_keeps_best_weights(saturating_data):
     train, val, _ = saturating_data
     # Measured: stops after 101 of 200 epochs, best at epoch 97.
-    r = neural_narx(train, ny=2, nu=2, nk=1, hidden=(8,), validation=val, epochs=200, lr=0.03, patience=4)
+    kw = dict(ny=2, nu=2, nk=1, hidden=(8,), loss="one_step")  # early stopping of the one-step phase
+    r = neural_narx(train, validation=val, epochs=200, lr=0.03, patience=4, **kw)
     info = r.info
     assert info["stopped_early"] and 4 < info["epochs_run"] < 200
     assert info["epochs_run"] - info["best_epoch"] == 4
@@ -123,7 +124,7 @@ def test_early_stopping_triggers_and_keeps_best_weights(saturating_data):
     e = (r.model.simulate(u, y)[2:] - y[2:]) / r.model.y_std
     assert np.mean(e**2) == pytest.approx(info["validation_loss"], rel=1e-9)
     # Without a validation run nothing stops early.
-    r = neural_narx(train, ny=2, nu=2, nk=1, hidden=(8,), epochs=10, lr=0.05, patience=1)
+    r = neural_narx(train, epochs=10, lr=0.05, patience=1, **kw)
     assert not r.info["stopped_early"] and r.info["epochs_run"] == 10
 
 

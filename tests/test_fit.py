@@ -33,7 +33,7 @@ def test_fit_writes_scores_models_plots_and_lineage(tmp_path):
                 assert (score["fit_percent"] is None) == (not score["stable"])
     armax = data["scores"]["run_05"]["T_d"]["armax"]
     assert armax["stable"] and armax["fit_percent"] > 50
-    assert data["models"]["T_d"]["armax"]["orders"]["na"] == 2
+    assert data["models"]["T_d"]["armax"]["orders"]["na"] == 3  # [fit.armax] of the bundled config
     assert {c["input"] for c in data["sanity"]["T_d"]["armax"]} == {"D_p", "dp"}
     assert all(Path(p).exists() for p in data["plots"])
     art = read_artifact(tmp_path / "w" / "run_09" / "fit.h5", "fit")

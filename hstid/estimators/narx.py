@@ -13,7 +13,17 @@ the largest share of ``yᵀy`` — its error-reduction ratio (ERR) — enters (B
 *Nonlinear System Identification*, §3.2–3.4). Selection stops at ``n_terms``, when the
 error-to-signal ratio ``1 − Σ ERR`` falls to ``err_tol``, or when the next term would not
 lower the information criterion; the parameters are then re-estimated by ordinary least
-squares on the chosen terms over all experiments.
+squares on the chosen terms over all experiments (``focus="prediction"``).
+
+With ``focus="simulation"`` the parameters minimise the free-run simulation error instead
+(trust-region least squares, Jacobian from the sensitivity recursion), and by default the
+terms are chosen on it too: a forward search whose score is the Gauss–Newton reduction of
+the simulation error a candidate would bring (a simulation-error ERR, after Piroddi &
+Spinelli 2003), optionally followed by backward pruning. ``selection="frols"`` keeps the
+one-step FROLS terms and re-estimates only their parameters. On oversampled data (100 Hz
+torque) the one-step fit puts the output-lag coefficients on the stability edge and its
+free run diverges; the simulation fit does not. Candidates carry at most ``output_degree``
+(default 1) output factors. A diverging free run is NaN from its first runaway sample on.
 
 Term names: a factor is ``name(k-l)`` (``name(k)`` for lag 0); factors are written in
 regressor order (output first, then the inputs in order, lags ascending) and joined with
@@ -46,6 +56,13 @@ CONSTANT = "const"
 # dependent on the terms already chosen (e.g. u² of a ±1 binary signal is the constant).
 _DEPENDENCE_TOL = 1e-10
 
+# A free run more than this many output ranges outside the estimation output's range has
+# diverged (NarxModel.simulate returns NaN from there on).
+_DIVERGENCE_FACTOR = 1e6
+
+# Output-coefficient shrink factors tried as starting points of the simulation-error fit.
+_SHRINK = (0.95, 0.9, 0.8, 0.6, 0.3, 0.0)
+
 
 def narx(
     data: Experiment | tuple | Sequence[Experiment | tuple],
@@ -56,11 +73,16 @@ def narx(
     nu: int | Sequence[int],
     nk: int | Sequence[int] = 1,
     degree: int = 2,
+    output_degree: int = 1,
     n_terms: int | None = None,
     err_tol: float | None = None,
     criterion: Literal["aic", "bic"] | None = "bic",
     candidates: Sequence[str] | None = None,
     constant: bool = True,
+    focus: Literal["prediction", "simulation"] = "prediction",
+    selection: Literal["frols", "simulation"] | None = None,
+    prune: bool = False,
+    max_nfev: int = 200,
 ) -> EstimationResult:
     """Estimate a polynomial NARX model, terms chosen by FROLS.
 
@@ -83,6 +105,11 @@ def narx(
         ``u_j(k-nk_j) … u_j(k-nk_j-nu_j+1)``.
     degree : int
         Highest number of factors in a term (1 = linear ARX terms only).
+    output_degree : int
+        Highest number of *output* factors in a term (0 … ``degree``). The default 1 keeps
+        ``y(k-1)`` and ``y(k-1)*u(k-1)`` but drops ``y(k-1)^2`` and ``y(k-1)*y(k-2)``:
+        products of lagged outputs make free runs explode and are rarely physical. Pass
+        ``output_degree=degree`` for the full polynomial set.
     n_terms : int, optional
         Largest number of terms to select (default: all independent candidates).
     err_tol : float, optional
@@ -92,23 +119,57 @@ def narx(
         orthogonal residual). Pass ``None`` to select exactly ``n_terms`` terms. BIC is the
         default because a greedy search over many candidates makes AIC's penalty (2 per
         term) too weak: on 10⁴ samples with 165 degree-3 candidates and 5 true terms, AIC
-        kept 23 terms and BIC 6.
+        kept 23 terms and BIC 6. With ``focus="simulation"`` it also drives the pruning.
     candidates : sequence of str, optional
         Restrict the candidate set to these term names (order and factor order do not
-        matter, ``x*x`` equals ``x^2``); each must lie inside ``ny``/``nu``/``nk``/``degree``.
+        matter, ``x*x`` equals ``x^2``); each must lie inside
+        ``ny``/``nu``/``nk``/``degree``/``output_degree``.
     constant : bool
         Include the constant term among the candidates (ignored when ``candidates`` is given).
+    focus : {"prediction", "simulation"}
+        What the parameters are estimated for. ``"prediction"``: ordinary least squares of
+        the one-step error on the FROLS terms (the classical NARX fit). ``"simulation"``:
+        the FROLS terms, then their parameters re-estimated by minimising the free-run
+        simulation error over all experiments (measured initial outputs) with
+        :func:`scipy.optimize.least_squares` (trust-region reflective, analytic Jacobian
+        from the sensitivity recursion ∂ŷ(k)/∂θ). It starts from the one-step estimate;
+        when its free run diverges (usual on oversampled data, where the one-step output
+        coefficients sit on the stability edge) or is worse, from the one-step estimate
+        with every output term ``θ_i`` scaled by ``ρ^(sum of its output lags)`` — the
+        poles of the linear part scaled by ``ρ`` — for the ``ρ`` in 0.95 … 0 whose free
+        run has the smallest error. Use it when the model is meant to run free (the
+        one-step fit is biased by output noise and says little about the free run).
+    prune : bool
+        With ``focus="simulation"`` and a ``criterion``: after the re-estimation, remove
+        terms one at a time (backward elimination, each candidate removal re-estimated by
+        simulation error from the current parameters) while that lowers the criterion
+        computed from the simulation-error mean square. The FROLS ranking proposes the
+        terms, the simulation error decides which stay. Ignored otherwise.
+    max_nfev : int
+        Largest number of residual evaluations of each simulation-error optimisation.
 
     Returns
     -------
     EstimationResult
-        ``params`` and ``param_names`` in selection order (largest ERR first); covariance
-        ``σ²(XᵀX)⁻¹`` of the final least-squares fit with ``σ²`` the unbiased residual
-        variance, which is also ``noise_variance``; ``criteria`` from the mean squared
-        one-step residual. ``info`` holds ``err`` (ERR per term, selection order), ``esr``
-        (``1 − Σ ERR``), ``stopped_by`` (``"n_terms"``, ``"err_tol"``, ``"aic"``, ``"bic"``
-        or ``"candidates_exhausted"``), ``criterion_path`` (criterion after 0, 1, … terms),
-        ``n_candidates`` and ``time`` [s].
+        ``params`` and ``param_names`` in selection order (largest ERR first).
+        ``focus="prediction"``: covariance ``σ²(XᵀX)⁻¹`` of the final least-squares fit with
+        ``σ²`` the unbiased residual variance, which is also ``noise_variance``;
+        ``criteria`` from the mean squared one-step residual. ``focus="simulation"``:
+        covariance ``σ²(JᵀJ)⁻¹`` with ``J`` the Jacobian of the simulation error and ``σ²``
+        its unbiased variance (``noise_variance``); ``criteria`` from the mean squared
+        simulation error (the errors of a free run are correlated, so read the standard
+        errors as optimistic). ``info`` holds ``err`` (ERR per FROLS term, selection
+        order), ``esr`` (``1 − Σ ERR``), ``stopped_by`` (``"n_terms"``, ``"err_tol"``,
+        ``"aic"``, ``"bic"`` or ``"candidates_exhausted"``), ``criterion_path``
+        (criterion after 0, 1, … terms), ``n_candidates``, ``focus``,
+        ``simulation_bounded`` (whether the returned model's free run on every estimation
+        experiment stayed bounded — see :meth:`NarxModel.simulate`), ``simulation_loss``
+        (mean squared free-run error on the estimation data; inf when it diverges) and
+        ``time`` [s]. With ``focus="simulation"`` also ``one_step_bounded``,
+        ``one_step_simulation_loss``, ``start`` (``"one_step"`` or ``"shrunk rho=…"``),
+        ``nfev``, ``converged``, ``optimizer_message``, ``frols_terms`` (the terms before
+        pruning), ``pruned`` (removed terms, in order) and ``selection``
+        (``"frols"`` or ``"frols+simulation_pruning"``).
 
     Raises
     ------
@@ -122,6 +183,8 @@ def narx(
     ny, nu, nk = _check_orders(ny, nu, nk, n_inputs)
     if not isinstance(degree, (int, np.integer)) or degree < 1:
         raise ValueError(f"degree must be an integer >= 1, got {degree!r}")
+    if not isinstance(output_degree, (int, np.integer)) or not 0 <= output_degree <= degree:
+        raise ValueError(f"output_degree must be an integer in [0, degree={degree}], got {output_degree!r}")
     if criterion not in ("aic", "bic", None):
         raise ValueError(f"criterion must be 'aic', 'bic' or None, got {criterion!r}")
     if n_terms is not None and (not isinstance(n_terms, (int, np.integer)) or n_terms < 1):
@@ -130,15 +193,30 @@ def narx(
         raise ValueError(f"err_tol must lie in [0, 1), got {err_tol!r}")
     if n_terms is None and err_tol is None and criterion is None:
         raise ValueError("give a stopping rule: n_terms, err_tol or criterion")
+    if focus not in ("prediction", "simulation"):
+        raise ValueError(f"focus must be 'prediction' or 'simulation', got {focus!r}")
+    if selection is None:
+        selection = "simulation" if focus == "simulation" else "frols"
+    if selection not in ("frols", "simulation"):
+        raise ValueError(f"selection must be 'frols' or 'simulation', got {selection!r}")
+    if selection == "simulation" and focus != "simulation":
+        raise ValueError("selection='simulation' needs focus='simulation'")
+    if not isinstance(max_nfev, (int, np.integer)) or max_nfev < 1:
+        raise ValueError(f"max_nfev must be a positive integer, got {max_nfev!r}")
 
     regs = _regressors(ny, nu, nk)
     if not regs:
         raise ValueError("no regressor: ny and every nu are zero")
     max_lag = _max_lag(ny, nu, nk)
     names = _regressor_names(regs, input_names, output_name)
-    terms = _candidate_terms(len(regs), degree, constant)
+    terms = _candidate_terms(len(regs), degree, constant, ny, output_degree)
     if candidates is not None:
-        terms = _select_candidates(candidates, terms, regs, names)
+        terms = _select_candidates(candidates, _candidate_terms(len(regs), degree, True, ny, degree), regs, names)
+        bad = [_term_name([regs[r] for r in t], input_names, output_name) for t in terms if sum(r < ny for r in t) > output_degree]
+        if bad:
+            raise ValueError(f"candidates {bad} have more than output_degree={output_degree} output factors")
+    if not terms:
+        raise ValueError("no candidate term (output_degree=0 with ny only?)")
 
     X, y = _stack(exps, regs, terms, max_lag)
     n = y.shape[0]
@@ -154,47 +232,89 @@ def narx(
 
     Xs = X[:, chosen]
     theta, *_ = np.linalg.lstsq(Xs, y, rcond=None)
-    resid = y - Xs @ theta
-    rss = float(resid @ resid)
-    d = len(chosen)
-    sigma2 = rss / (n - d) if n > d else np.nan
-    covariance = sigma2 * np.linalg.pinv(Xs.T @ Xs)
+    y_all = np.concatenate([e.y for e in exps])
+    output_range = (float(y_all.min()), float(y_all.max()))
 
-    chosen_terms = [terms[i] for i in chosen]
-    term_vars, term_lags = _term_arrays(chosen_terms, regs, degree)
-    model = NarxModel(
-        theta,
-        term_vars,
-        term_lags,
-        ny=ny,
-        nu=nu,
-        nk=nk,
-        degree=degree,
-        input_names=input_names,
-        output_name=output_name,
-    )
+    def make_model(idx, th):
+        tv, tl = _term_arrays([terms[i] for i in idx], regs, degree)
+        return NarxModel(
+            th, tv, tl, ny=ny, nu=nu, nk=nk, degree=degree, input_names=input_names,
+            output_name=output_name, output_range=output_range,
+        )  # fmt: skip
+
+    info: dict[str, Any] = {
+        "selection": selection,
+        "focus": focus,
+        "output_degree": int(output_degree),
+        "err": tuple(float(e) for e in errs),
+        "esr": float(1.0 - sum(errs)),
+        "stopped_by": stopped_by,
+        "criterion": criterion,
+        "criterion_path": tuple(float(v) for v in ic_path),
+        "n_candidates": len(terms),
+        "n_experiments": len(exps),
+    }
+    if focus == "prediction":
+        model = make_model(chosen, theta)
+        sim_loss = _SimulationError(model, exps).loss(theta)
+        resid = y - Xs @ theta
+        rss = float(resid @ resid)
+        d = len(chosen)
+        sigma2 = rss / (n - d) if n > d else np.nan
+        covariance = sigma2 * np.linalg.pinv(Xs.T @ Xs)
+        loss = rss / n
+        info.update(simulation_bounded=bool(np.isfinite(sim_loss)), simulation_loss=sim_loss)
+    else:
+        full = _SimulationError(make_model(range(len(terms)), np.zeros(len(terms))), exps)
+        sim = full.subset(chosen)
+        one_step_loss = sim.loss(theta)
+        info.update(one_step_bounded=bool(np.isfinite(one_step_loss)), one_step_simulation_loss=one_step_loss)
+        if selection == "frols":
+            start, sol = _start_and_fit(sim, theta, one_step_loss, max_nfev)
+            x, nfev, step_err = sol.x, int(sol.nfev), dict(zip(chosen, errs))
+            info.update(start=start, converged=bool(sol.status > 0), optimizer_message=str(sol.message))
+        else:
+            sim, x, nfev, fwd = _forward_simulation(full, n_max, err_tol, criterion, max_nfev)
+            step_err = dict(zip(sim.cols.tolist(), fwd["err"]))
+            info.update(start="zero", stopped_by=fwd["stopped_by"], criterion_path=fwd["criterion_path"],
+                        esr=fwd["esr"], converged=fwd["converged"], optimizer_message=fwd["message"])  # fmt: skip
+        info["selected_terms"] = tuple(make_model(sim.cols, x).term_names)
+        pruned: list[str] = []
+        if prune and criterion is not None:
+            sim, x, n_prune, removed, path = _prune(sim, x, criterion, max_nfev)
+            nfev += n_prune
+            pruned = list(make_model(removed, np.zeros(len(removed))).term_names) if removed else []
+            info["pruning_path"] = tuple(float(v) for v in path)
+        chosen = sim.cols.tolist()
+        theta = np.asarray(x, dtype=np.float64)
+        model = make_model(chosen, theta)
+        r = sim.residuals(theta)
+        J = sim.jacobian(theta)
+        d = len(chosen)
+        rss = float(r @ r)
+        n = r.size
+        sigma2 = rss / (n - d) if n > d else np.nan
+        covariance = sigma2 * np.linalg.pinv(J.T @ J)
+        loss = rss / n
+        info.update(
+            err=tuple(float(step_err[i]) for i in chosen),
+            pruned=tuple(pruned),
+            nfev=nfev,
+            simulation_bounded=bool(np.all(np.isfinite(r))),
+            simulation_loss=float(loss) if np.isfinite(loss) else np.inf,
+        )
+    info["time"] = time.perf_counter() - t0
     return EstimationResult(
         model=model,
         family="narx",
-        orders={"ny": ny, "nu": list(nu), "nk": list(nk), "degree": degree, "n_terms": d},
+        orders={"ny": ny, "nu": list(nu), "nk": list(nk), "degree": degree, "output_degree": int(output_degree), "n_terms": d},
         params=theta,
         param_names=tuple(model.term_names),
         covariance=covariance,
         noise_variance=float(sigma2),
         n_samples=n,
-        criteria=information_criteria(rss / n, n, d),
-        info={
-            "selection": "frols",
-            "focus": "prediction",
-            "err": tuple(float(e) for e in errs),
-            "esr": float(1.0 - sum(errs)),
-            "stopped_by": stopped_by,
-            "criterion": criterion,
-            "criterion_path": tuple(float(v) for v in ic_path),
-            "n_candidates": len(terms),
-            "n_experiments": len(exps),
-            "time": time.perf_counter() - t0,
-        },
+        criteria=information_criteria(loss, n, d),
+        info=info,
     )
 
 
@@ -214,6 +334,10 @@ class NarxModel:
         The structure the terms were chosen from; ``max_lag`` follows from it.
     input_names, output_name :
         Signal names used in term names.
+    output_range : (float, float), optional
+        Smallest and largest output of the estimation data, in the model's output units.
+        A free run that leaves this range by more than ``1e6`` times its width counts as
+        diverged (see :meth:`simulate`). ``None``: only non-finite outputs count.
     """
 
     family = "narx"
@@ -230,6 +354,7 @@ class NarxModel:
         degree: int,
         input_names: Sequence[str],
         output_name: str,
+        output_range: tuple[float, float] | None = None,
     ) -> None:
         self.theta = np.asarray(theta, dtype=np.float64).reshape(-1)
         self.term_vars = np.asarray(term_vars, dtype=np.int64).reshape(len(self.theta), -1)
@@ -238,6 +363,8 @@ class NarxModel:
         self.degree = int(degree)
         self.input_names, self.output_name = _check_names(input_names, output_name, len(input_names))
         self._check_terms()
+        self.output_range = None if output_range is None else (float(output_range[0]), float(output_range[1]))
+        self._bounds = _divergence_bounds(self.output_range)
         # Output factors as a lag matrix (0 = no factor) for the simulation kernel.
         self._out_lags = np.where(self.term_vars == 0, self.term_lags, 0).astype(np.int64)
 
@@ -274,12 +401,17 @@ class NarxModel:
         Returns
         -------
         ndarray (n,)
-            Simulated output; the first ``max_lag`` samples repeat ``y_init``.
+            Simulated output; the first ``max_lag`` samples repeat ``y_init``. A free run
+            that diverges is cut: from the first sample that is not finite or lies more
+            than ``1e6`` times the width of ``output_range`` outside it (in normalised
+            units: a million times the training output's range) every sample is NaN. No
+            overflow warning is raised and no inf is returned.
         """
         u = self._check_u(u)
         y = _initial_outputs(u.shape[0], self.max_lag, y_init)
         P = self._input_part(u)
-        return _simulate_kernel(P, self._out_lags, self.theta, y, self.max_lag)
+        _simulate_kernel(P, self._out_lags, self.theta, y, self.max_lag, *self._bounds, _NO_JAC, False)
+        return y
 
     def predict(self, u: np.ndarray, y: np.ndarray, horizon: int = 1) -> np.ndarray:
         """``horizon``-step-ahead prediction ŷ(k | k − horizon).
@@ -317,8 +449,12 @@ class NarxModel:
         return _kstep_predict(y, self.max_lag, self.ny, horizon, one_step, lambda: self.simulate(u, y))
 
     def to_arrays(self) -> dict[str, np.ndarray]:
-        """``theta`` (n_terms,), ``term_vars`` and ``term_lags`` (n_terms, degree)."""
-        return {"theta": self.theta.copy(), "term_vars": self.term_vars.copy(), "term_lags": self.term_lags.copy()}
+        """``theta`` (n_terms,), ``term_vars`` and ``term_lags`` (n_terms, degree), and
+        ``output_range`` (2,) when known."""
+        out = {"theta": self.theta.copy(), "term_vars": self.term_vars.copy(), "term_lags": self.term_lags.copy()}
+        if self.output_range is not None:
+            out["output_range"] = np.array(self.output_range)
+        return out
 
     def describe(self) -> dict[str, Any]:
         """Orders, names and term names (JSON-able)."""
@@ -349,6 +485,7 @@ class NarxModel:
             degree=description["degree"],
             input_names=description["input_names"],
             output_name=description["output_name"],
+            output_range=tuple(arrays["output_range"]) if "output_range" in arrays else None,
         )
         if "terms" in description and list(description["terms"]) != model.term_names:
             raise ValueError("term names in the description do not match the term arrays")
@@ -478,11 +615,12 @@ def _term_name(factors: list[tuple[int, int]], input_names, output_name) -> str:
     return "*".join(parts)
 
 
-def _candidate_terms(n_regs: int, degree: int, constant: bool) -> list[tuple[int, ...]]:
-    """Every monomial as a sorted tuple of regressor indices; () is the constant."""
+def _candidate_terms(n_regs: int, degree: int, constant: bool, ny: int, output_degree: int) -> list[tuple[int, ...]]:
+    """Every monomial with at most ``output_degree`` output factors (regressors ``< ny``) as a
+    sorted tuple of regressor indices; () is the constant."""
     terms: list[tuple[int, ...]] = [()] if constant else []
     for d in range(1, degree + 1):
-        terms += list(combinations_with_replacement(range(n_regs), d))
+        terms += [t for t in combinations_with_replacement(range(n_regs), d) if sum(r < ny for r in t) <= output_degree]
     return terms
 
 
@@ -668,19 +806,265 @@ def _kstep_predict(
     return out
 
 
+class _SimulationError:
+    """Free-run simulation error of a fixed term set over all experiments, with its Jacobian.
+
+    ``residuals(θ)`` is ŷ − y on the rows k >= max_lag of every experiment (measured
+    initial outputs), NaN from where a run diverged; ``jacobian(θ)`` the sensitivities
+    ∂ŷ/∂θ of the same rows. Both come from one kernel pass, cached for the last θ.
+    """
+
+    def __init__(self, model: NarxModel, exps: Sequence[Experiment], cols: Sequence[int] | None = None) -> None:
+        self.max_lag = model.max_lag
+        self.bounds = model._bounds
+        cols = np.arange(len(model.theta)) if cols is None else np.asarray(cols, dtype=np.int64)
+        self.cols = cols
+        self.out_lags = np.ascontiguousarray(model._out_lags[cols])
+        self.exps = [(np.ascontiguousarray(model._input_part(e.u)[:, cols]), e.y) for e in exps if e.y.shape[0] > self.max_lag]
+        self._key: bytes | None = None
+
+    def subset(self, keep: Sequence[int]) -> _SimulationError:
+        """The same data on the terms ``keep`` (positions in this term set)."""
+        out = object.__new__(_SimulationError)
+        keep = np.asarray(keep, dtype=np.int64)
+        out.max_lag, out.bounds, out.cols = self.max_lag, self.bounds, self.cols[keep]
+        out.out_lags = np.ascontiguousarray(self.out_lags[keep])
+        out.exps = [(np.ascontiguousarray(P[:, keep]), y) for P, y in self.exps]
+        out._key = None
+        return out
+
+    def _run(self, theta: np.ndarray) -> None:
+        theta = np.ascontiguousarray(theta, dtype=np.float64)
+        key = theta.tobytes()
+        if key == self._key:
+            return
+        m, L = theta.size, self.max_lag
+        res, jac = [], []
+        for P, y in self.exps:
+            ys = np.zeros(y.shape[0])
+            ys[:L] = y[:L]
+            S = np.zeros((y.shape[0], m))
+            _simulate_kernel(P, self.out_lags, theta, ys, L, *self.bounds, S, True)
+            res.append(ys[L:] - y[L:])
+            jac.append(S[L:])
+        self._res, self._jac, self._key = np.concatenate(res), np.vstack(jac), key
+
+    def residuals(self, theta: np.ndarray) -> np.ndarray:
+        self._run(theta)
+        return self._res
+
+    def jacobian(self, theta: np.ndarray) -> np.ndarray:
+        self._run(theta)
+        return self._jac
+
+    def loss(self, theta: np.ndarray) -> float:
+        """Mean squared simulation error; inf when a run diverged."""
+        r = self.residuals(theta)
+        return float(np.mean(r * r)) if np.all(np.isfinite(r)) else np.inf
+
+    def fit(self, theta0: np.ndarray, max_nfev: int):
+        """Minimise the simulation error from ``theta0`` (trust-region reflective).
+
+        If the free run from ``theta0`` diverges, the output terms are shrunk first (see
+        :func:`_start_and_fit`); ``None`` if even the model without them diverges.
+        """
+        from scipy.optimize import least_squares  # lazily: scipy.optimize is slow to import
+
+        theta0 = np.asarray(theta0, dtype=np.float64)
+        if not np.isfinite(self.loss(theta0)):
+            out_lag_sum = self.out_lags.sum(axis=1)
+            for rho in _SHRINK:
+                if np.isfinite(self.loss(theta0 * rho**out_lag_sum)):
+                    theta0 = theta0 * rho**out_lag_sum
+                    break
+            else:
+                return None
+        return least_squares(
+            self.residuals, theta0, jac=self.jacobian, method="trf", x_scale="jac", max_nfev=max_nfev
+        )
+
+
+def _start_and_fit(sim: _SimulationError, theta: np.ndarray, theta_loss: float, max_nfev: int):
+    """Simulation-error fit of the one-step estimate ``theta`` (free-run loss ``theta_loss``).
+
+    It starts from ``theta`` or, when that is worse or diverges, from ``theta`` with its
+    output terms shrunk towards zero (each by ``rho^(sum of its output lags)``: the poles
+    of the linear part scaled by ``rho``), whichever of them runs free best.
+    """
+    out_lag_sum = sim.out_lags.sum(axis=1)
+    starts = [("one_step", theta, theta_loss)]
+    for rho in _SHRINK:
+        th = theta * rho**out_lag_sum
+        starts.append((f"shrunk rho={rho:g}", th, sim.loss(th)))
+    start, x0, _ = min(starts, key=lambda s: s[2])  # the first of equals: one_step wins ties
+    return start, sim.fit(x0, max_nfev)
+
+
+def _forward_simulation(full: _SimulationError, n_max, err_tol, criterion, max_nfev):
+    """Forward selection on the simulation error (a simulation-error ERR, after Piroddi &
+    Spinelli 2003, with the score of a candidate computed from sensitivities).
+
+    From the empty model (ŷ = 0 after the initial outputs), each step scores every
+    candidate by the Gauss–Newton reduction of the simulation error it would bring if its
+    coefficient were freed jointly with the current ones: ``(q_cᵀ r)² / q_cᵀ q_c``, with
+    ``r`` the current simulation error and ``q_c`` the candidate's sensitivity ∂ŷ/∂θ_c
+    (at θ_c = 0, through the current model's recursion) orthogonalised against the
+    current terms' sensitivities (a score test). The best candidate enters and all
+    coefficients are re-estimated by simulation error from the current ones. Stops at
+    ``n_max`` terms, when the simulation error-to-signal ratio ``‖r‖²/‖y‖²`` reaches
+    ``err_tol``, or when the re-estimated model does not lower the criterion (that last
+    term is then dropped).
+    """
+    M = full.out_lags.shape[0]
+    keep: list[int] = []
+    x = np.zeros(0)
+    r0 = full.residuals(np.zeros(M))  # -y: the empty model
+    n = r0.size
+    yy = float(r0 @ r0) / n
+    cur_loss = yy
+
+    def ic(loss, d):
+        return information_criteria(loss, n, d)[criterion] if criterion else np.nan
+
+    path = [ic(cur_loss, 0)] if criterion else []
+    errs: list[float] = []
+    stopped_by, nfev, converged, message = "n_terms", 0, True, ""
+    while len(keep) < n_max:
+        th = np.zeros(M)
+        th[keep] = x
+        r, S = full.residuals(th), full.jacobian(th)
+        if keep:
+            Q, _ = np.linalg.qr(S[:, keep])
+            R = S - Q @ (Q.T @ S)
+        else:
+            R = S
+        norms0 = np.einsum("ij,ij->j", S, S)
+        qq = np.einsum("ij,ij->j", R, R)
+        valid = (qq > _DEPENDENCE_TOL * norms0) & (norms0 > 0)
+        valid[keep] = False
+        if not valid.any():
+            stopped_by = "candidates_exhausted"
+            break
+        score = np.where(valid, (R.T @ r) ** 2 / np.where(valid, qq, 1.0), -1.0)
+        best = int(np.argmax(score))
+        trial = full.subset(keep + [best])
+        sol = trial.fit(np.append(x, 0.0), max_nfev)
+        if sol is None:  # cannot happen from a bounded model and θ_c = 0; kept defensive
+            stopped_by = "diverged"
+            break
+        nfev += int(sol.nfev)
+        new_loss = trial.loss(sol.x)
+        if criterion:
+            v = ic(new_loss, len(keep) + 1) if np.isfinite(new_loss) else np.inf
+            if not v < path[-1]:
+                stopped_by = criterion
+                break
+            path.append(v)
+        elif not new_loss < cur_loss:
+            stopped_by = "no_improvement"
+            break
+        keep.append(best)
+        x, converged, message = sol.x, bool(sol.status > 0), str(sol.message)
+        errs.append((cur_loss - new_loss) / yy)
+        cur_loss = new_loss
+        if err_tol is not None and cur_loss / yy <= err_tol:
+            stopped_by = "err_tol"
+            break
+    if not keep:
+        raise ValueError("no candidate term lowers the simulation error of the empty model")
+    return full.subset(keep), x, nfev, {
+        "err": errs, "esr": cur_loss / yy, "stopped_by": stopped_by,
+        "criterion_path": tuple(float(v) for v in path), "converged": converged, "message": message,
+    }  # fmt: skip
+
+
+def _prune(sim: _SimulationError, x: np.ndarray, criterion: str, max_nfev: int):
+    """Backward elimination on the simulation error: remove the term whose removal (the
+    rest re-estimated from the current parameters) lowers the criterion most, while one
+    does. Returns the pruned error object, parameters, evaluations, removed term indices
+    (``cols``) in order and the criterion path."""
+    n = sim.residuals(x).size
+
+    def ic(s, th):
+        loss = s.loss(th)
+        return information_criteria(loss, n, th.size)[criterion] if np.isfinite(loss) else np.inf
+
+    path = [ic(sim, x)]
+    removed: list[int] = []
+    nfev = 0
+    while sim.cols.size > 1:
+        best = None
+        for j in range(sim.cols.size):
+            rest = [i for i in range(sim.cols.size) if i != j]
+            trial = sim.subset(rest)
+            sol = trial.fit(x[rest], max_nfev)
+            if sol is None:
+                continue
+            nfev += int(sol.nfev)
+            v = ic(trial, sol.x)
+            if best is None or v < best[0]:
+                best = (v, j, trial, sol.x)
+        if best is None:
+            break
+        v, j, trial, xt = best
+        if not v < path[-1]:
+            break
+        removed.append(int(sim.cols[j]))
+        sim, x = trial, xt
+        path.append(v)
+    return sim, x, nfev, removed, path
+
+
+def _divergence_bounds(output_range: tuple[float, float] | None) -> tuple[float, float]:
+    """Interval outside which a simulated output counts as diverged."""
+    if output_range is None:
+        return -np.inf, np.inf
+    lo, hi = output_range
+    width = hi - lo
+    if not width > 0:
+        width = max(abs(hi), 1.0)
+    return lo - _DIVERGENCE_FACTOR * width, hi + _DIVERGENCE_FACTOR * width
+
+
+_NO_JAC = np.zeros((1, 1))
+
+
 @njit(cache=True)
-def _simulate_kernel(P, out_lags, theta, y, start):  # pragma: no cover - compiled
-    """y(k) = Σ_i θ_i P[k, i] Π_j y(k − out_lags[i, j]) for k >= start (in place)."""
+def _simulate_kernel(P, out_lags, theta, y, start, lo, hi, S, jac):  # pragma: no cover - compiled
+    """Free run y(k) = Σ_i θ_i P[k, i] Π_j y(k − out_lags[i, j]) for k >= start, in place.
+
+    With ``jac`` also the sensitivities S[k, q] = ∂y(k)/∂θ_q (S zero before ``start``:
+    the initial outputs are measured). From the first k whose output is not finite or
+    lies outside [lo, hi], y (and S) are NaN. Returns that k, or -1 if the run stayed
+    bounded.
+    """
     n, m = P.shape
     d = out_lags.shape[1]
     for k in range(start, n):
         acc = 0.0
         for i in range(m):
-            v = theta[i] * P[k, i]
+            base = theta[i] * P[k, i]
+            prod = 1.0
             for j in range(d):
                 lag = out_lags[i, j]
                 if lag > 0:
-                    v *= y[k - lag]
-            acc += v
+                    prod *= y[k - lag]
+            acc += base * prod
+            if jac:
+                S[k, i] += P[k, i] * prod
+                for j in range(d):
+                    lag = out_lags[i, j]
+                    if lag > 0 and k - lag >= start:
+                        other = base
+                        for j2 in range(d):
+                            if j2 != j and out_lags[i, j2] > 0:
+                                other *= y[k - out_lags[i, j2]]
+                        for q in range(m):
+                            S[k, q] += other * S[k - lag, q]
+        if not (np.isfinite(acc) and lo <= acc <= hi):
+            y[k:] = np.nan
+            if jac:
+                S[k:, :] = np.nan
+            return k
         y[k] = acc
-    return y
+    return -1

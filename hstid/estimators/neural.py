@@ -58,6 +58,8 @@ ACTIVATIONS = ("tanh", "relu", "sigmoid")
 
 # A signal whose standard deviation is below this (relative to its mean) is not scaled.
 _STD_FLOOR = 1e-12
+# |normalised output| beyond which a free run counts as diverged (1e6 x a 10-std range).
+_DIVERGED = 1e7
 # Kept lengths of the loss history in ``info`` (evenly thinned beyond this).
 _HISTORY_MAX = 100
 
@@ -70,7 +72,7 @@ def neural_narx(
     nk: int | Sequence[int] = 1,
     hidden: Sequence[int] = (16,),
     activation: Literal["tanh", "relu", "sigmoid"] = "tanh",
-    loss: Literal["one_step", "simulation"] = "one_step",
+    loss: Literal["one_step", "simulation"] = "simulation",
     validation: Experiment | tuple | None = None,
     epochs: int = 200,
     lr: float = 1e-2,
@@ -103,9 +105,13 @@ def neural_narx(
         Width of each hidden layer, e.g. ``(16,)`` or ``(32, 16)``.
     activation : {"tanh", "relu", "sigmoid"}
         Hidden-layer activation.
-    loss : {"one_step", "simulation"}
-        Teacher-forced one-step error only, or the one-step fit followed by windowed
-        free-run (simulation) training.
+    loss : {"simulation", "one_step"}
+        The one-step fit followed by windowed free-run (simulation) training (default), or
+        the teacher-forced one-step error only. The default was ``"one_step"``; on the
+        100 Hz torque data (run 9 estimates, run 8 stops early, ny = nu = 2) that fit
+        learns little more than ``y(k) ≈ y(k-1)`` — oversampled data make the one-step
+        error small for any model that copies the last output — and its free run on run 5
+        scored 13 % against 54 % with ``"simulation"``.
     validation : Experiment or (u, y), optional
         Held-out experiment for early stopping on its free-run simulation error (measured
         initial outputs). Without it every epoch runs and the last weights are kept.
@@ -324,14 +330,18 @@ class NeuralNarxModel:
         Returns
         -------
         ndarray (n,)
-            Simulated output; the first ``max_lag`` samples repeat ``y_init``.
+            Simulated output; the first ``max_lag`` samples repeat ``y_init``. A run that
+            diverges (possible with ``relu``; a tanh/sigmoid network's output is bounded)
+            is NaN from its first sample that is not finite or more than ``1e7`` in
+            normalised units (a million times a ten-standard-deviation range) on; no
+            overflow warning is raised.
         """
         u = self._check_u(u)
         y = _initial_outputs(u.shape[0], self.max_lag, y_init)
         yn = (y - self.y_mean) / self.y_std
         U = self._input_regressors(u)
         act = ACTIVATIONS.index(self.activation)
-        yn = _mlp_simulate_kernel(U, yn, self.ny, self._flat, self._sizes, act, self.max_lag)
+        yn = _mlp_simulate_kernel(U, yn, self.ny, self._flat, self._sizes, act, self.max_lag, _DIVERGED)
         out = yn * self.y_std + self.y_mean
         out[: self.max_lag] = y[: self.max_lag]  # exact initial state, no round trip through the scaling
         return out
@@ -704,7 +714,7 @@ def _flatten(weights, biases) -> tuple[np.ndarray, tuple[str, ...]]:
 
 
 @njit(cache=True)
-def _mlp_simulate_kernel(U, y, ny, flat, sizes, act, start):  # pragma: no cover - compiled
+def _mlp_simulate_kernel(U, y, ny, flat, sizes, act, start, limit):  # pragma: no cover - compiled
     """Free-run of the MLP in normalised units, in place in ``y`` from sample ``start``.
 
     ``flat`` holds each layer's W (row-major, (n_out, n_in)) then b; ``act`` indexes
@@ -741,5 +751,8 @@ def _mlp_simulate_kernel(U, y, ny, flat, sizes, act, start):  # pragma: no cover
             off += nin * nout + nout
             for o in range(nout):
                 a[o] = b[o]
+        if not (np.isfinite(a[0]) and abs(a[0]) <= limit):
+            y[k:] = np.nan
+            return y
         y[k] = a[0]
     return y

@@ -230,7 +230,10 @@ def _oe(data, o, inputs, target, validation):
 def _narx(data, o, inputs, target, validation):
     from ..estimators.narx import narx
 
-    return narx(data, input_names=inputs, output_name=target, ny=o.ny, nu=o.nu, nk=o.nk, degree=o.degree, n_terms=o.max_terms, criterion="bic")
+    return narx(
+        data, input_names=inputs, output_name=target, ny=o.ny, nu=o.nu, nk=o.nk, degree=o.degree,
+        n_terms=o.max_terms, criterion="bic", focus=o.focus, selection=o.selection,
+    )  # fmt: skip
 
 
 def _nn(data, o, inputs, target, validation):

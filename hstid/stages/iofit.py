@@ -40,6 +40,8 @@ class IoOrders:
     epochs: int = 300
     seed: int = 0
     focus: str = "prediction"
+    narx_focus: str = "simulation"
+    narx_selection: str = "frols"
 
     def of(self, family: str) -> Any:
         """The orders object the family's estimator takes."""
@@ -47,7 +49,7 @@ class IoOrders:
             "arx": lambda: ArxOrders(self.na, self.nb, self.nk),
             "armax": lambda: ArmaxOrders(self.na, self.nb, self.nc, self.nk, self.focus),
             "oe": lambda: OeOrders(self.nb, self.nf, self.nk),
-            "narx": lambda: NarxOrders(self.na, self.nb, self.nk, self.degree, self.max_terms),
+            "narx": lambda: NarxOrders(self.na, self.nb, self.nk, self.degree, self.max_terms, self.narx_focus, self.narx_selection),
             "nn": lambda: NeuralOrders(self.na, self.nb, self.nk, list(self.hidden), self.epochs, self.seed),
         }[family]()
 
