@@ -382,6 +382,25 @@ class FitConfig:
 
 
 @dataclass(frozen=True)
+class GreyBoxConfig:
+    """The complete model and its parameter estimation (§6.5)."""
+
+    train: list[str]
+    td_model: Literal["arx", "armax", "oe", "narx"]
+    free: list[str]
+    lower: list[float]
+    upper: list[float]
+    max_evaluations: int = bounded(1, 100000)
+    substeps: int = bounded(1, 100)
+
+    def check(self, key: str) -> None:
+        for name in ("lower", "upper"):
+            values = getattr(self, name)
+            if values and len(values) != len(self.free):
+                raise ValueError(f"{key}.{name} must be empty or have one entry per free parameter ({len(self.free)})")
+
+
+@dataclass(frozen=True)
 class DatasheetConfig:
     """Appendix C.3's data-sheet vectors (reference only, not used by the model)."""
 
@@ -420,6 +439,7 @@ class Config:
     filter: FilterConfig
     torque: TorqueConfig
     fit: FitConfig
+    greybox: GreyBoxConfig
     datasheet: DatasheetConfig | None = None
     #: where the config was read from (not part of the hash)
     source: str = field(default="<dict>", compare=False)

@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["measured_vs_simulated", "DISPLAY"]
+__all__ = ["measured_vs_simulated", "complete_model_figure", "DISPLAY"]
 
 #: SI unit -> (display unit, factor) for axis labels.
 DISPLAY = {"Pa": ("bar", 1e-5), "rad/s": ("rpm", 60 / (2 * np.pi)), "N*m": ("N·m", 1.0), "m^3/rad": ("cm³/rev", 2 * np.pi * 1e6)}
@@ -53,6 +53,32 @@ def measured_vs_simulated(
     axes[0].set_title(title)
     axes[1].set_title(f"detail, {zoom[0]:g}–{zoom[1]:g} s", fontsize=9)
     axes[0].legend(loc="best", fontsize=8, ncol=min(3, 1 + len(simulated)))
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def complete_model_figure(path: str | Path, t: np.ndarray, measured: Mapping[str, np.ndarray], simulated: Mapping[str, np.ndarray], *, title: str, scores: Mapping[str, str]) -> Path:
+    """Pressure, pump speed and motor speed, measured and simulated, like the thesis's
+    Figure 6.19. ``measured``/``simulated`` keys: ``p`` [Pa], ``n_p``, ``n_m`` [rad/s]."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    panels = [("p", "pressure p", "Pa"), ("n_p", "pump speed", "rad/s"), ("n_m", "motor speed", "rad/s")]
+    fig, axes = plt.subplots(3, 1, figsize=(9, 8), sharex=True, constrained_layout=True)
+    for ax, (key, label, si) in zip(axes, panels):
+        unit, factor = DISPLAY[si]
+        ax.plot(t, measured[key] * factor, color="black", lw=0.9, label="measured")
+        ax.plot(t, simulated[key] * factor, color="tab:red", lw=0.8, label=f"simulated ({scores.get(key, '')})")
+        ax.set_ylabel(f"{label} [{unit}]")
+        ax.grid(alpha=0.3)
+        ax.legend(loc="best", fontsize=8)
+    axes[0].set_title(title)
+    axes[-1].set_xlabel("time [s]")
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=110)

@@ -40,9 +40,9 @@ def main(argv: list[str] | None = None) -> int:
             generate(Path(tmp))
             return compare(Path(tmp), args.out)
     generate(args.out)
-    for f in sorted(args.out.iterdir()):
+    for f in sorted(p for p in args.out.iterdir() if p.is_file()):
         print(f"{f.name:16s} {f.stat().st_size / 1e6:7.2f} MB  sha256 {_sha(f)[:16]}")
-    total = sum(f.stat().st_size for f in args.out.iterdir())
+    total = sum(f.stat().st_size for f in args.out.iterdir() if f.is_file())
     print(f"total {total / 1e6:.2f} MB")
     return 0
 

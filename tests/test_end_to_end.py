@@ -60,3 +60,26 @@ def test_bundled_campaign_regenerates_byte_for_byte():
     done = subprocess.run([sys.executable, str(script), "--check"], capture_output=True, text=True, timeout=600)
     assert done.returncode == 0, done.stdout + done.stderr
     assert "identical" in done.stdout
+
+
+def test_campaign_fit_and_validate_reach_the_reported_numbers(tmp_path):
+    """The numbers the README reports for the bundled campaign (estimated on run 9)."""
+    work = tmp_path / "work"
+    files = [str(DATA / f"{r}.csv.gz") for r in RUNS]
+    fit_json, val_json = tmp_path / "fit.json", tmp_path / "validate.json"
+    result = runner.invoke(app, ["fit", *files, "-w", str(work), "--json", str(fit_json)])
+    assert result.exit_code == 0, result.output
+    scores = json.loads(fit_json.read_text())["scores"]
+    # Issue 4: the Td model estimated on run 9 scores > 80 % on run 5 (thesis Figure 6.13: "good").
+    best_td = max(v["fit_percent"] for v in scores["run_05"]["T_d"].values() if v["stable"])
+    assert best_td > 80.0
+    assert scores["run_05"]["T_d"]["armax"]["fit_percent"] > 80.0
+    # TL stays poor, as in the thesis (Figure 6.15): no model reaches 75 % on run 5.
+    assert max(v["fit_percent"] for v in scores["run_05"]["T_L"].values() if v["stable"]) < 75.0
+    result = runner.invoke(app, ["validate", *files, "--train", "run_09", "-w", str(work), "--json", str(val_json)])
+    assert result.exit_code == 0, result.output
+    val = json.loads(val_json.read_text())
+    held = [v for r, v in val.items() if r != "run_09"]
+    assert all(v["stable"] for v in val.values())
+    median_p = float(np.median([v["p"] for v in held]))
+    assert median_p > 50.0  # measured 68.7 % (README); the issue aims at 85 %

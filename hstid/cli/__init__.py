@@ -20,6 +20,7 @@ from . import inspect as inspect_cmd
 from . import iofit as iofit_cmd
 from . import simulate as simulate_cmd
 from . import torque as torque_cmd
+from . import validate as validate_cmd
 from ._common import guarded
 
 __all__ = ["app", "main"]
@@ -52,6 +53,8 @@ app.command("torque")(guarded(torque_cmd.torque))
 app.command("fit")(guarded(fit_cmd.fit))
 app.command("io-fit")(guarded(iofit_cmd.io_fit_command))
 app.command("inspect")(guarded(inspect_cmd.inspect))
+app.command("greybox")(guarded(validate_cmd.greybox))
+app.command("validate")(guarded(validate_cmd.validate))
 app.command("compare")(guarded(compare_cmd.compare))
 app.command("simulate")(guarded(simulate_cmd.simulate))
 

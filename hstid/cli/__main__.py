@@ -1,0 +1,5 @@
+"""``python -m hstid.cli``: the same as the ``hstid`` command."""
+
+from . import main
+
+main()

@@ -1,0 +1,153 @@
+"""``hstid greybox`` and ``hstid validate``: the complete model of §6.5, estimated and scored.
+
+``hstid validate FILE... --train run_09 [--workdir W] [--json FILE] [--plots DIR] [--matrix]``
+estimates on the training run(s), free-run simulates every run and prints a runs × signals
+table of fit % (p, ωp, ωm) with RMSE in bar and rpm beside each.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Annotated, Optional
+
+import numpy as np
+import typer
+
+from ..stages.common import read_run
+from ..stages.fit import fit_run_name
+from ..stages.greybox import INITIAL_STATE_POLICY, estimate_complete_model, validate_runs, write_greybox_artifact, write_validate_artifact
+from ..stages.pipeline import prepare_runs
+from ._common import command_line, load_user_config, progress, stderr, stdout
+from .fit import split_names
+
+__all__ = ["greybox", "validate"]
+
+
+def _prepared(files, workdir, cfg):
+    with progress(len(files), "ingest, filter, torques") as advance:
+        chains = prepare_runs(files, workdir, cfg, through="torque", command=command_line(), on_run=lambda _r: advance())
+    runs = {c[2].run: c[2].data if c[2].data is not None else read_run(c[2].path) for c in chains}
+    return runs, [c[2].path for c in chains]
+
+
+def _estimate(runs, cfg, train, torque_paths, workdir):
+    with progress(cfg.greybox.max_evaluations, "grey-box estimation") as advance:
+        model = estimate_complete_model(runs, cfg, train=train, on_iteration=lambda *_: advance())
+    folder = workdir / fit_run_name(model.train)
+    train_paths = [p for p in torque_paths if p.parent.name in model.train]
+    write_greybox_artifact(model, cfg, folder / "greybox.h5", parents=train_paths, command=command_line())
+    return model, folder
+
+
+def greybox(
+    files: Annotated[list[Path], typer.Argument(help="Raw run files.", show_default=False)],
+    workdir: Annotated[Path, typer.Option("--workdir", "-w", help="Folder of the artifacts.")] = Path("work"),
+    config: Annotated[Optional[Path], typer.Option("--config", "-c", help="Machine config; default: the bundled Valmet 840.2.")] = None,
+    train: Annotated[Optional[str], typer.Option("--train", help="Training run(s), comma-separated; default: [greybox] train.")] = None,
+    json_file: Annotated[Optional[Path], typer.Option("--json", help="Write the estimates as JSON to this file.")] = None,
+) -> None:
+    """Estimate the complete model's free parameters (simulation error on p, ωp, ωm)."""
+    cfg = load_user_config(config)
+    runs, torque_paths = _prepared(files, workdir, cfg)
+    model, folder = _estimate(runs, cfg, split_names(train), torque_paths, workdir)
+    _print_estimates(model)
+    if json_file is not None:
+        json_file.parent.mkdir(parents=True, exist_ok=True)
+        json_file.write_text(json.dumps(model.result.to_dict(), indent=2, sort_keys=True, default=str))
+    stderr().print(f"grey-box artifact: {folder / 'greybox.h5'}")
+
+
+def validate(
+    files: Annotated[list[Path], typer.Argument(help="Raw run files.", show_default=False)],
+    train: Annotated[Optional[str], typer.Option("--train", help="Training run(s), comma-separated; default: [greybox] train (run_09).")] = None,
+    workdir: Annotated[Path, typer.Option("--workdir", "-w", help="Folder of the artifacts.")] = Path("work"),
+    config: Annotated[Optional[Path], typer.Option("--config", "-c", help="Machine config; default: the bundled Valmet 840.2.")] = None,
+    json_file: Annotated[Optional[Path], typer.Option("--json", help="Write {run: {p, n_p, n_m, rmse, ...}} to this file.")] = None,
+    plots: Annotated[Optional[Path], typer.Option("--plots", help="Folder for the PNG plots (Figure 6.19 per run); default: W/<train>/plots.")] = None,
+    matrix: Annotated[bool, typer.Option("--matrix", help="Also train on every run and score on every run (p fit %).")] = False,
+) -> None:
+    """Estimate the complete model on the training run(s) and free-run simulate every run."""
+    cfg = load_user_config(config)
+    runs, torque_paths = _prepared(files, workdir, cfg)
+    model, folder = _estimate(runs, cfg, split_names(train), torque_paths, workdir)
+    results = validate_runs(model, runs)
+    write_validate_artifact(results, cfg, folder / "validate.h5", parents=[folder / "greybox.h5", *torque_paths], command=command_line())
+    _print_scores(model, results)
+    plot_dir = plots or folder / "plots"
+    shown = [_figure(plot_dir, v, model) for v in results]
+    if json_file is not None:
+        json_file.parent.mkdir(parents=True, exist_ok=True)
+        json_file.write_text(json.dumps({v.run: v.to_dict() for v in results}, indent=2, sort_keys=True))
+    if matrix:
+        _matrix(runs, cfg, plot_dir)
+    stderr().print(f"artifacts: {folder / 'greybox.h5'}, {folder / 'validate.h5'}; plots: {plot_dir} ({len(shown)} PNG)")
+
+
+def _print_estimates(model) -> None:
+    from rich.table import Table
+
+    r = model.result
+    table = Table(title=f"grey-box estimates on {', '.join(model.train)} ({r.n_iterations} iterations, {r.time:.1f} s)")
+    for col in ("parameter", "estimate", "std error", "unit", "start"):
+        table.add_column(col, justify="right")
+    for name, unit in zip(r.names, r.units):
+        table.add_row(name, f"{r.estimates[name]:.5g}", f"{r.std_errors[name]:.2g}", unit, f"{r.initial[name]:.5g}")
+    out = stdout()
+    out.print(table)
+    for w in r.warnings:
+        out.print(f"[yellow]warning: {w}[/yellow]")
+
+
+def _print_scores(model, results) -> None:
+    from rich.table import Table
+
+    _print_estimates(model)
+    table = Table(title=f"complete model, trained on {', '.join(model.train)} (*): free-run fit % (RMSE)")
+    for col in ("run", "p", "n_p", "n_m", f"Td model ({model.td_family})"):
+        table.add_column(col, justify="right")
+    for v in results:
+        def cell(k, unit):
+            return f"{v.fit_percent[k]:.1f} ({v.rmse[k]:.1f} {unit})" if v.stable else "unstable"
+
+        td = "—" if v.td_fit_percent is None else f"{v.td_fit_percent:.1f}"
+        table.add_row(v.run + (" *" if v.run in model.train else ""), cell("p", "bar"), cell("n_p", "rpm"), cell("n_m", "rpm"), td)
+    held = [v for v in results if v.run not in model.train and v.stable]
+    if held:
+        med = {k: np.median([v.fit_percent[k] for v in held]) for k in ("p", "n_p", "n_m")}
+        err = {k: np.median([v.rmse[k] for v in held]) for k in ("p", "n_p", "n_m")}
+        table.add_row("median (held out)", f"{med['p']:.1f} ({err['p']:.1f} bar)", f"{med['n_p']:.1f} ({err['n_p']:.1f} rpm)", f"{med['n_m']:.1f} ({err['n_m']:.1f} rpm)", "")
+    out = stdout()
+    out.print(table)
+    out.print(f"initial state: {INITIAL_STATE_POLICY}")
+
+
+def _figure(folder: Path, v, model) -> Path:
+    from ..plots import complete_model_figure
+
+    scores = {k: (f"{v.fit_percent[k]:.1f} %" if v.stable else "unstable") for k in ("p", "n_p", "n_m")}
+    return complete_model_figure(
+        folder / f"complete_{v.run}.png", v.t, v.measured, v.simulated, scores=scores,
+        title=f"complete model on {v.run}, estimated on {', '.join(model.train)} (cf. thesis Figure 6.19)",
+    )  # fmt: skip
+
+
+def _matrix(runs, cfg, folder: Path) -> None:
+    from rich.table import Table
+
+    names = list(runs)
+    table = Table(title="cross-run matrix: pressure fit % (rows: trained on, columns: scored on)")
+    table.add_column("train \\ score")
+    for n in names:
+        table.add_column(n[-2:], justify="right")
+    matrix = {}
+    with progress(len(names), "cross-run matrix") as advance:
+        for i in names:
+            model = estimate_complete_model(runs, cfg, train=[i])
+            row = {v.run: v.to_dict()["p"] for v in validate_runs(model, runs)}
+            matrix[i] = row
+            table.add_row(i, *("—" if row[j] is None else f"{row[j]:.0f}" for j in names))
+            advance()
+    stdout().print(table)
+    folder.mkdir(parents=True, exist_ok=True)
+    (folder / "matrix.json").write_text(json.dumps(matrix, indent=2, sort_keys=True))

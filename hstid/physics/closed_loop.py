@@ -1,0 +1,758 @@
+"""The complete grey-box model (thesis §6.5, Figure 6.18): the HST with the engine torque in the loop.
+
+The transmission (eqs 3.13–3.15, erratum ``Qm = Dm ωm / ηvm``) is integrated with the
+existing per-substep physics (:func:`hstid.physics.kernels.hst_substep`); the engine
+torque ``Td`` is either
+
+(a) a given series (open loop, e.g. the simulator's true Td or the probable Td), or
+(b) produced **inside the time loop** by a black-box Td model driven by the *simulated*
+    Δp = p − p_return (and ωp, ωm, p if the model uses them) and by the measured inputs
+    (Figure 6.12: "the measured values for Δp will be exchanged to the simulated values").
+
+Time axis (style habit 3): sample ``k`` at ``t = k·dt``; inputs are held over
+``[k dt, (k+1) dt)``. ``Td(k)`` is computed at the *start* of interval ``k`` from the
+simulated state at sample ``k`` (so a model with input delay ``nk = 0`` sees the pressure at
+the start of the step, ``nk >= 1`` the pressure of earlier samples) and then held over the
+interval, like every other input.
+
+Initial-state policy (style habit 7), stated once:
+
+- the state at sample 0 is the measured ``(ωp, ωm, p)`` (``Dp`` = the clipped command) unless
+  ``x0`` is given;
+- the Td model's first ``max_lag`` outputs are the *probable* Td (``GreyBoxInputs.T_d``, or
+  eq 6.3 ``μp ωp + Kp + Dp Δp / ηtp`` from the measured states with the model's parameters
+  when not given), so the model starts from measured history (MATLAB ``compare``'s
+  "measured" policy); its simulated inputs (Δp, ωp, …) are the simulated states from sample 0
+  on (sample 0 is the measured state);
+- optional re-initialisation (multiple shooting, used by the estimator): every
+  ``reinit`` samples the states are reset to the measurement after the sample has been
+  recorded, while the Td model keeps its own history.
+
+Supported Td models (optionally wrapped in :class:`~hstid.estimators.scaling.ScaledModel`,
+whose normalisation is applied inside the loop): every :class:`PolynomialModel` family
+(ARX, ARMAX, OE, BJ — the noise part is dropped, the input branches ``B_j/F_j`` are brought
+to the common denominator ``A·ΠF_j``) and polynomial NARX (:class:`NarxModel`). Both are
+compiled to one representation: ``y(k) = Σ_i θ_i Π_q s_iq(k − l_iq)`` with ``s = 0`` the
+(normalised) output and ``s = j + 1`` input ``j``. The neural network family is not
+supported in the loop (``ValueError``).
+
+Example::
+
+    inputs = GreyBoxInputs(t, D_p_cmd, D_m, p_return, T_L, omega_p=wp, omega_m=wm, p=p, T_d=td_probable)
+    traj = simulate_greybox(params, inputs, td_model=fitted["T_d"]["armax"], td_inputs=["D_p", "dp"])
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from numba import njit, prange
+
+from .effects import EFFECTS, N_EFFECT_PARAMS, Effect, delayed_sample, effect_vector
+from .kernels import I_DPMAX, I_ETP, I_KP, I_MUP, hst_substep
+from .params import HstParams
+
+__all__ = [
+    "SIMULATED_SIGNALS",
+    "EXTERNAL_SIGNALS",
+    "GreyBoxInputs",
+    "GreyBoxTrajectory",
+    "TdLoopModel",
+    "td_loop_model",
+    "GreyBoxSetup",
+    "prepare_greybox",
+    "simulate_greybox",
+    "simulate_greybox_batch",
+    "greybox_kernel",
+    "greybox_batch_kernel",
+]
+
+# Source codes of the Td model's inputs in the kernel.
+_SRC_EXT, _SRC_DP, _SRC_P, _SRC_WP, _SRC_WM = -1, 0, 1, 2, 3
+
+#: Td-model input names taken from the *simulated* state: Δp = p − p_return [Pa], p [Pa],
+#: ωp [rad/s], ωm [rad/s].
+SIMULATED_SIGNALS = {"dp": _SRC_DP, "p": _SRC_P, "omega_p": _SRC_WP, "omega_m": _SRC_WM}
+#: Td-model input names taken from the given inputs (``D_p`` is the *uncorrected* command
+#: the Td model was fitted on, i.e. ``GreyBoxInputs.D_p_cmd`` before ``pump_gain``/``pump_offset``).
+EXTERNAL_SIGNALS = ("D_p", "D_p_cmd", "D_m", "p_return", "T_L")
+
+_DEFAULT_SUBSTEPS = 4
+# Slot of the delay effect's time in the effect vector.
+_E_DELAY = EFFECTS["delay"].slot
+
+
+# --------------------------------------------------------------------------- inputs / outputs
+
+
+@dataclass(frozen=True)
+class GreyBoxInputs:
+    """One run's inputs to the grey-box model (and, optionally, its measured states).
+
+    Attributes
+    ----------
+    t : ndarray (n,)
+        Time [s], uniformly sampled (100 Hz in the pipeline).
+    D_p_cmd : ndarray (n,)
+        Pump displacement from the pump map of the current, ``Dp(ip)`` [m³/rad].
+    D_m : ndarray (n,)
+        Motor displacement ``Dm(im)`` [m³/rad].
+    p_return : ndarray (n,)
+        Return (low-side) pressure [Pa].
+    T_L : ndarray (n,)
+        Probable ground torque at the motor shaft, eq 6.5 [N·m] (an input, Figure 6.16).
+    omega_p, omega_m, p : ndarray (n,), optional
+        Measured pump speed [rad/s], motor speed [rad/s], high-side pressure [Pa]: the
+        initial state, the estimator's targets and the multiple-shooting nodes.
+    T_d : ndarray (n,), optional
+        Probable engine torque, eq 6.3 [N·m]: the Td model's initial history (first
+        ``max_lag`` samples), and the default open-loop Td of the estimator.
+    name : str
+        Run name (for messages).
+    """
+
+    t: np.ndarray
+    D_p_cmd: np.ndarray
+    D_m: np.ndarray
+    p_return: np.ndarray
+    T_L: np.ndarray
+    omega_p: np.ndarray | None = None
+    omega_m: np.ndarray | None = None
+    p: np.ndarray | None = None
+    T_d: np.ndarray | None = None
+    name: str = ""
+
+    def __post_init__(self) -> None:
+        t = np.ascontiguousarray(self.t, dtype=float).reshape(-1)
+        n = t.shape[0]
+        if n < 2:
+            raise ValueError("GreyBoxInputs needs at least two samples")
+        steps = np.diff(t)
+        dt = float(np.median(steps))
+        if not dt > 0 or np.max(np.abs(steps - dt)) > 1e-6 * dt + 1e-12:
+            raise ValueError(f"GreyBoxInputs {self.name!r}: t must be uniformly sampled and increasing")
+        object.__setattr__(self, "t", t)
+        for key in ("D_p_cmd", "D_m", "p_return", "T_L", "omega_p", "omega_m", "p", "T_d"):
+            v = getattr(self, key)
+            if v is None:
+                continue
+            v = np.ascontiguousarray(v, dtype=float).reshape(-1)
+            if v.shape != (n,):
+                raise ValueError(f"GreyBoxInputs {self.name!r}: {key} has {v.shape[0]} samples, t has {n}")
+            if not np.all(np.isfinite(v)):
+                raise ValueError(f"GreyBoxInputs {self.name!r}: {key} has non-finite values")
+            object.__setattr__(self, key, v)
+
+    @property
+    def n(self) -> int:
+        """Number of samples."""
+        return self.t.shape[0]
+
+    @property
+    def dt(self) -> float:
+        """Sample interval [s]."""
+        return float((self.t[-1] - self.t[0]) / (self.n - 1))
+
+    @property
+    def has_states(self) -> bool:
+        """Whether the measured ωp, ωm and p are all present."""
+        return self.omega_p is not None and self.omega_m is not None and self.p is not None
+
+    def measured_states(self) -> np.ndarray:
+        """Measured (ωp, ωm, p), shape (n, 3) [rad/s, rad/s, Pa]; ``ValueError`` if absent."""
+        if not self.has_states:
+            raise ValueError(f"GreyBoxInputs {self.name!r} has no measured omega_p, omega_m and p")
+        return np.column_stack([self.omega_p, self.omega_m, self.p])
+
+    def segment(self, start: int, stop: int) -> "GreyBoxInputs":
+        """Samples ``start:stop`` as new inputs (time restarted at 0)."""
+        kw = {k: (None if getattr(self, k) is None else getattr(self, k)[start:stop]) for k in
+              ("D_p_cmd", "D_m", "p_return", "T_L", "omega_p", "omega_m", "p", "T_d")}  # fmt: skip
+        return GreyBoxInputs(self.t[start:stop] - self.t[start], name=self.name, **kw)
+
+
+@dataclass(frozen=True)
+class GreyBoxTrajectory:
+    """A closed-loop (or open-loop) grey-box simulation.
+
+    Attributes
+    ----------
+    t : ndarray (n,)
+        Time [s].
+    x : ndarray (n, 4)
+        States ωp [rad/s], ωm [rad/s], p [Pa], Dp [m³/rad] (:data:`hstid.physics.STATE_NAMES`).
+    T_d : ndarray (n,)
+        Engine torque used over each interval [N·m] (the Td model's output, or the series).
+    p_return : ndarray (n,)
+        Return pressure [Pa] (to form Δp).
+    """
+
+    t: np.ndarray
+    x: np.ndarray
+    T_d: np.ndarray
+    p_return: np.ndarray
+
+    @property
+    def omega_p(self) -> np.ndarray:
+        """Pump speed [rad/s]."""
+        return self.x[:, 0]
+
+    @property
+    def omega_m(self) -> np.ndarray:
+        """Motor speed [rad/s]."""
+        return self.x[:, 1]
+
+    @property
+    def p(self) -> np.ndarray:
+        """High-side pressure [Pa]."""
+        return self.x[:, 2]
+
+    @property
+    def dp(self) -> np.ndarray:
+        """Simulated pressure difference p − p_return [Pa]."""
+        return self.x[:, 2] - self.p_return
+
+    @property
+    def D_p(self) -> np.ndarray:
+        """Actual pump displacement [m³/rad]."""
+        return self.x[:, 3]
+
+    def to_pandas(self):
+        """The trajectory as a DataFrame indexed by time (pandas imported only here)."""
+        import pandas as pd
+
+        cols = {"omega_p": self.omega_p, "omega_m": self.omega_m, "p": self.p, "D_p": self.D_p, "dp": self.dp, "T_d": self.T_d}
+        return pd.DataFrame(cols, index=pd.Index(self.t, name="t"))
+
+
+# --------------------------------------------------------------------------- the Td model in the loop
+
+
+@dataclass(frozen=True)
+class TdLoopModel:
+    """A Td model compiled for the loop: ``yn(k) = Σ_i θ_i Π_q s_iq(k − l_iq)`` on normalised signals.
+
+    Attributes
+    ----------
+    family : str
+        Family of the source model.
+    theta : ndarray (n_terms,)
+        Term coefficients.
+    term_vars, term_lags : int ndarray (n_terms, n_factors)
+        Signal (0 output, ``j+1`` input ``j``, -1 none) and lag [samples] of each factor.
+    max_lag : int
+        Samples of measured (probable) Td history before the model takes over.
+    input_names : tuple of str
+        Name of each input (:data:`SIMULATED_SIGNALS` or :data:`EXTERNAL_SIGNALS`).
+    u_mean, u_scale : ndarray (n_inputs,)
+        Input normalisation ``(u − u_mean) / u_scale`` (SI units).
+    y_mean, y_scale : float
+        Output normalisation: ``Td = yn · y_scale + y_mean`` [N·m].
+    """
+
+    family: str
+    theta: np.ndarray
+    term_vars: np.ndarray
+    term_lags: np.ndarray
+    max_lag: int
+    input_names: tuple[str, ...]
+    u_mean: np.ndarray
+    u_scale: np.ndarray
+    y_mean: float
+    y_scale: float
+
+    @property
+    def sources(self) -> np.ndarray:
+        """Kernel source code of each input (-1 given series, 0.. simulated signals)."""
+        return np.array([SIMULATED_SIGNALS.get(n, _SRC_EXT) for n in self.input_names], dtype=np.int64)
+
+    def external(self, inputs: GreyBoxInputs) -> np.ndarray:
+        """The given-series inputs (n, n_inputs) in SI; columns of simulated inputs are 0."""
+        u = np.zeros((inputs.n, len(self.input_names)))
+        for j, name in enumerate(self.input_names):
+            if name in SIMULATED_SIGNALS:
+                continue
+            key = "D_p_cmd" if name == "D_p" else name
+            u[:, j] = getattr(inputs, key)
+        return u
+
+
+def td_loop_model(model: Any, input_names: Sequence[str] | None = None) -> TdLoopModel:
+    """Compile a fitted Td model (ScaledModel or bare polynomial / NARX model) for the loop.
+
+    Parameters
+    ----------
+    model : ScaledModel, PolynomialModel or NarxModel
+        The Td model, in SI through its normalisation (a bare model is taken as fitted on SI).
+    input_names : sequence of str, optional
+        Name of each model input, each one of :data:`SIMULATED_SIGNALS` (``dp``, ``p``,
+        ``omega_p``, ``omega_m``: fed with the simulated states) or :data:`EXTERNAL_SIGNALS`
+        (``D_p``, ``D_m``, ``p_return``, ``T_L``: the given series). Default: the model's own
+        ``input_names`` (``describe()["input_names"]``).
+
+    Raises
+    ------
+    ValueError
+        Unsupported family (the neural network), unknown or missing input names.
+    """
+    inner, norm = (model.inner, model.norm) if hasattr(model, "inner") and hasattr(model, "norm") else (model, None)
+    family = str(getattr(inner, "family", "?"))
+    desc = inner.describe()
+    arrays = inner.to_arrays()
+    if family == "narx" or "term_vars" in arrays:
+        theta = np.asarray(arrays["theta"], dtype=float).reshape(-1)
+        tvars = np.asarray(arrays["term_vars"], dtype=np.int64).reshape(len(theta), -1)
+        tlags = np.asarray(arrays["term_lags"], dtype=np.int64).reshape(len(theta), -1)
+        n_inputs = len(desc["input_names"])
+    elif "a" in arrays and "nk" in arrays:
+        theta, tvars, tlags, n_inputs = _linear_terms(arrays, desc)
+    else:
+        raise ValueError(
+            f"a Td model of family {family!r} cannot run inside the grey-box loop: only polynomial "
+            "(arx, armax, oe, bj) and polynomial NARX models are supported"
+        )
+    names = tuple(input_names) if input_names is not None else desc.get("input_names")
+    if names is None:
+        raise ValueError("the Td model does not name its inputs: give td_inputs (e.g. ['D_p', 'dp'])")
+    names = tuple(str(s) for s in names)
+    if len(names) != n_inputs:
+        raise ValueError(f"{len(names)} Td-model input names for a model with {n_inputs} inputs")
+    known = set(SIMULATED_SIGNALS) | set(EXTERNAL_SIGNALS)
+    for s in names:
+        if s not in known:
+            raise ValueError(f"unknown Td-model input {s!r}; known: {sorted(known)}")
+    if norm is None:
+        u_mean, u_scale, y_mean, y_scale = np.zeros(n_inputs), np.ones(n_inputs), 0.0, 1.0
+    else:
+        u_mean = np.asarray(norm.u_mean, dtype=float).reshape(-1)
+        u_scale = np.asarray(norm.u_scale, dtype=float).reshape(-1)
+        y_mean, y_scale = float(norm.y_mean), float(norm.y_scale)
+        if u_mean.shape != (n_inputs,) or u_scale.shape != (n_inputs,):
+            raise ValueError(f"normalisation has {u_mean.shape[0]} inputs, the model {n_inputs}")
+    max_lag = int(model.max_lag)
+    if tlags.size and tlags.max() > max_lag:
+        raise ValueError(f"a term lag {int(tlags.max())} exceeds the model's max_lag {max_lag}")
+    return TdLoopModel(family, theta, tvars, tlags, max_lag, names, u_mean, u_scale, y_mean, y_scale)
+
+
+# --------------------------------------------------------------------------- setup and entry points
+
+
+@dataclass
+class GreyBoxSetup:
+    """Everything the kernel needs for one run except the parameter sets (built once, run often).
+
+    Use :meth:`run` with parameter vectors (``HstParams.to_vector`` layout), effect vectors
+    and pump-map corrections; :func:`prepare_greybox` builds it.
+    """
+
+    n: int
+    dt: float
+    substeps: int
+    grid: tuple[np.ndarray, ...]
+    dp_cmd: np.ndarray
+    dm: np.ndarray
+    p_ret: np.ndarray
+    tl: np.ndarray
+    td_init: np.ndarray
+    m_start: int
+    tm_theta: np.ndarray
+    tm_vars: np.ndarray
+    tm_lags: np.ndarray
+    in_src: np.ndarray
+    u_ext: np.ndarray
+    u_mean: np.ndarray
+    u_scale: np.ndarray
+    y_mean: float
+    y_scale: float
+    x0: np.ndarray
+    reinit: int
+    x_meas: np.ndarray
+    t: np.ndarray
+
+    def run(self, thetas, effs, pumps) -> tuple[np.ndarray, np.ndarray]:
+        """Simulate parameter sets in parallel.
+
+        Parameters
+        ----------
+        thetas : ndarray (m, n_params)
+            Parameter vectors.
+        effs : ndarray (m, N_EFFECT_PARAMS)
+            Effect vectors.
+        pumps : ndarray (m, 2)
+            ``pump_gain`` [1] and ``pump_offset`` [m³/rad] (absolute) per set.
+
+        Returns
+        -------
+        x : ndarray (m, n, 4)
+        td : ndarray (m, n)
+        """
+        thetas = np.ascontiguousarray(np.atleast_2d(thetas), dtype=float)
+        m = thetas.shape[0]
+        effs = np.ascontiguousarray(np.broadcast_to(effs, (m, N_EFFECT_PARAMS)), dtype=float)
+        pumps = np.ascontiguousarray(np.broadcast_to(pumps, (m, 2)), dtype=float)
+        out = np.empty((m, self.n, 4))
+        td = np.empty((m, self.n))
+        greybox_batch_kernel(
+            thetas, effs, pumps, *self.grid, self.dp_cmd, self.dm, self.p_ret, self.tl, self.td_init, self.m_start,
+            self.tm_theta, self.tm_vars, self.tm_lags, self.in_src, self.u_ext, self.u_mean, self.u_scale,
+            self.y_mean, self.y_scale, self.x0, self.dt, self.substeps, self.reinit, self.x_meas, out, td,
+        )  # fmt: skip
+        return out, td
+
+
+def prepare_greybox(
+    params: HstParams,
+    inputs: GreyBoxInputs,
+    *,
+    td_model: Any = None,
+    td=None,
+    td_inputs: Sequence[str] | None = None,
+    x0=None,
+    substeps: int = _DEFAULT_SUBSTEPS,
+    reinit_interval: float | None = None,
+) -> GreyBoxSetup:
+    """Build the kernel arguments for one run (see :func:`simulate_greybox` for the parameters).
+
+    ``params`` supplies the table axes and, when ``inputs.T_d`` is absent, the friction and
+    efficiency of eq 6.3 for the probable Td history.
+    """
+    n, dt = inputs.n, inputs.dt
+    substeps = int(substeps)
+    if substeps < 1:
+        raise ValueError("substeps must be at least 1")
+    if td_model is not None and td is not None:
+        raise ValueError("give either td_model (closed loop) or td (a series), not both")
+    if td_model is None and td is None:
+        if inputs.T_d is None:
+            raise ValueError("no engine torque: give td_model, a td series or GreyBoxInputs.T_d")
+        td = inputs.T_d
+    x_meas = inputs.measured_states() if inputs.has_states else np.zeros((n, 3))
+    x0 = _initial_state(x0, inputs, params)
+    if td is not None:
+        td = np.ascontiguousarray(td, dtype=float).reshape(-1)
+        if td.shape != (n,):
+            raise ValueError(f"td has {td.shape[0]} samples, the inputs {n}")
+        loop = None
+        td_init, m_start = td, n
+    else:
+        loop = td_model if isinstance(td_model, TdLoopModel) else td_loop_model(td_model, td_inputs)
+        m_start = loop.max_lag
+        td_init = _probable_td(params, inputs, m_start)
+    if loop is None:
+        tm_theta, tm_vars, tm_lags = np.zeros(0), np.zeros((0, 1), np.int64), np.zeros((0, 1), np.int64)
+        in_src, u_ext = np.zeros(0, np.int64), np.zeros((n, 0))
+        u_mean, u_scale, y_mean, y_scale = np.zeros(0), np.ones(0), 0.0, 1.0
+    else:
+        tm_theta, tm_vars, tm_lags = loop.theta, loop.term_vars, loop.term_lags
+        in_src, u_ext = loop.sources, loop.external(inputs)
+        u_mean, u_scale, y_mean, y_scale = loop.u_mean, loop.u_scale, loop.y_mean, loop.y_scale
+    reinit = 0
+    if reinit_interval is not None:
+        if not inputs.has_states:
+            raise ValueError("re-initialisation needs the measured states")
+        reinit = max(int(round(float(reinit_interval) / dt)), 1)
+    c = np.ascontiguousarray
+    return GreyBoxSetup(
+        n=n, dt=dt, substeps=substeps, grid=params.grid(), dp_cmd=c(inputs.D_p_cmd), dm=c(inputs.D_m),
+        p_ret=c(inputs.p_return), tl=c(inputs.T_L), td_init=c(td_init, dtype=float), m_start=int(m_start),
+        tm_theta=c(tm_theta, dtype=float), tm_vars=c(tm_vars, dtype=np.int64), tm_lags=c(tm_lags, dtype=np.int64),
+        in_src=c(in_src, dtype=np.int64), u_ext=c(u_ext, dtype=float), u_mean=c(u_mean, dtype=float),
+        u_scale=c(u_scale, dtype=float), y_mean=float(y_mean), y_scale=float(y_scale), x0=x0, reinit=reinit,
+        x_meas=c(x_meas, dtype=float), t=inputs.t - inputs.t[0],
+    )  # fmt: skip
+
+
+def simulate_greybox(
+    params: HstParams,
+    inputs: GreyBoxInputs,
+    *,
+    td_model: Any = None,
+    td=None,
+    td_inputs: Sequence[str] | None = None,
+    effects: Iterable[Effect | str] | np.ndarray = (),
+    x0=None,
+    substeps: int = _DEFAULT_SUBSTEPS,
+    pump_gain: float = 1.0,
+    pump_offset: float = 0.0,
+    reinit_interval: float | None = None,
+) -> GreyBoxTrajectory:
+    """Free-run simulation of the complete grey-box model (Figure 6.18).
+
+    Parameters
+    ----------
+    params : HstParams
+        Transmission parameters (SI).
+    inputs : GreyBoxInputs
+        Inputs of the run (Dp(ip), Dm(im), p_return, TL; measured states optional).
+    td_model : ScaledModel, PolynomialModel, NarxModel or TdLoopModel, optional
+        Black-box Td model run inside the loop on the simulated Δp (closed loop).
+    td : array_like (n,), optional
+        Engine torque series [N·m] (open loop). With neither ``td_model`` nor ``td``,
+        ``inputs.T_d`` is the series.
+    td_inputs : sequence of str, optional
+        Names of the Td model's inputs (default the model's ``input_names``); see
+        :func:`td_loop_model`.
+    effects : iterable of Effect or spec str, or ndarray (N_EFFECT_PARAMS,)
+        Hidden effects switched on in the model.
+    x0 : array_like (3,) or (4,), optional
+        Initial (ωp [rad/s], ωm [rad/s], p [Pa][, Dp [m³/rad]]); default the measurement at
+        sample 0 and the clipped corrected command.
+    substeps : int
+        Integration substeps per sample (step ``dt / substeps``).
+    pump_gain : float
+        Gain [1] of the current→displacement map correction: the model uses
+        ``pump_gain · D_p_cmd + pump_offset · D_p_max``.
+    pump_offset : float
+        Offset of that correction as a fraction of ``D_p_max`` [1].
+    reinit_interval : float, optional
+        Reset the states to the measurement every this many seconds (multiple shooting).
+
+    Returns
+    -------
+    GreyBoxTrajectory
+    """
+    setup = prepare_greybox(params, inputs, td_model=td_model, td=td, td_inputs=td_inputs, x0=x0, substeps=substeps, reinit_interval=reinit_interval)
+    pumps = np.array([[float(pump_gain), float(pump_offset) * params.D_p_max]])
+    x, tdo = setup.run(params.to_vector()[None, :], _effects(effects)[None, :], pumps)
+    return GreyBoxTrajectory(t=setup.t, x=x[0], T_d=tdo[0], p_return=setup.p_ret)
+
+
+def simulate_greybox_batch(
+    params: HstParams,
+    inputs: GreyBoxInputs,
+    thetas,
+    *,
+    pumps=None,
+    td_model: Any = None,
+    td=None,
+    td_inputs: Sequence[str] | None = None,
+    effects: Iterable[Effect | str] | np.ndarray = (),
+    x0=None,
+    substeps: int = _DEFAULT_SUBSTEPS,
+    reinit_interval: float | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`simulate_greybox` for many parameter vectors at once (parallel, ``prange``).
+
+    Parameters
+    ----------
+    params : HstParams
+        Template (table axes; probable-Td history when ``inputs.T_d`` is absent).
+    thetas : array_like (m, n_params)
+        Parameter vectors (:meth:`HstParams.to_vector` layout).
+    pumps : array_like (m, 2) or (2,), optional
+        ``pump_gain`` [1] and ``pump_offset`` [fraction of D_p_max] per set (default 1, 0).
+    effects : as in :func:`simulate_greybox`, or ndarray (m, N_EFFECT_PARAMS)
+    (the rest as in :func:`simulate_greybox`, shared by every set)
+
+    Returns
+    -------
+    x : ndarray (m, n, 4)
+        States of every set.
+    td : ndarray (m, n)
+        Engine torque of every set [N·m].
+    """
+    thetas = np.ascontiguousarray(np.atleast_2d(np.asarray(thetas, dtype=float)))
+    m = thetas.shape[0]
+    if thetas.shape[1] != len(params.to_vector()):
+        raise ValueError(f"thetas must have {len(params.to_vector())} columns, got {thetas.shape[1]}")
+    if isinstance(effects, np.ndarray) and effects.ndim == 2:
+        effs = np.ascontiguousarray(effects, dtype=float)
+        if effs.shape != (m, N_EFFECT_PARAMS):
+            raise ValueError(f"effects must be ({m}, {N_EFFECT_PARAMS}), got {effs.shape}")
+    else:
+        effs = np.tile(_effects(effects), (m, 1))
+    pumps = np.broadcast_to(np.array([1.0, 0.0]) if pumps is None else np.asarray(pumps, dtype=float), (m, 2)).copy()
+    pumps[:, 1] *= thetas[:, I_DPMAX]
+    setup = prepare_greybox(params, inputs, td_model=td_model, td=td, td_inputs=td_inputs, x0=x0, substeps=substeps, reinit_interval=reinit_interval)
+    return setup.run(thetas, effs, pumps)
+
+
+# --------------------------------------------------------------------------- kernels
+
+
+@njit(cache=True)
+def greybox_kernel(theta, eff, pump_gain, pump_offset, vpd, vps, vmd, vms, dp_cmd, dm, p_ret, tl, td_init, m_start,
+                   tm_theta, tm_vars, tm_lags, in_src, u_ext, u_mean, u_scale, y_mean, y_scale, x0, dt, n_sub,
+                   reinit, x_meas, out, td_out):  # fmt: skip
+    """One closed-loop run (see the module docstring for the timing and initial-state policy).
+
+    Parameters
+    ----------
+    theta, eff : ndarray
+        Parameter and effect vectors.
+    pump_gain, pump_offset : float
+        Displacement used = ``pump_gain · dp_cmd + pump_offset`` [1], [m³/rad].
+    vpd, vps, vmd, vms : ndarray
+        Efficiency-table axes.
+    dp_cmd, dm, p_ret, tl : ndarray (n,)
+        Pump command [m³/rad], motor displacement [m³/rad], return pressure [Pa], TL [N·m].
+    td_init : ndarray (n,)
+        Td [N·m] for samples ``k < m_start`` (the whole series in open loop, ``m_start = n``).
+    tm_theta, tm_vars, tm_lags : ndarray
+        Td-model terms (:class:`TdLoopModel`).
+    in_src : int ndarray (n_in,)
+        Source of each Td-model input: -1 ``u_ext`` column, 0 Δp, 1 p, 2 ωp, 3 ωm (simulated).
+    u_ext : ndarray (n, n_in)
+        Given-series inputs [SI].
+    u_mean, u_scale, y_mean, y_scale :
+        Normalisation of the Td model.
+    x0 : ndarray (4,)
+        Initial state.
+    dt : float
+        Sample interval [s].
+    n_sub : int
+        Substeps per sample.
+    reinit : int
+        Reset the states to ``x_meas`` every ``reinit`` samples (0: never).
+    x_meas : ndarray (n, 3)
+        Measured (ωp, ωm, p).
+    out : ndarray (n, 4)
+        Filled with the states (before any reset at that sample).
+    td_out : ndarray (n,)
+        Filled with Td [N·m].
+    """
+    n = dp_cmd.shape[0]
+    n_in = in_src.shape[0]
+    n_terms = tm_theta.shape[0]
+    n_fac = tm_vars.shape[1]
+    un = np.zeros((n, n_in))
+    yn = np.zeros(n)
+    x = x0.copy()
+    if x[3] < 0.0:  # "not given": the clipped corrected command
+        x[3] = min(max(pump_gain * dp_cmd[0] + pump_offset, 0.0), theta[I_DPMAX])
+    h = dt / n_sub
+    delay = eff[_E_DELAY]
+    d_max = theta[I_DPMAX]
+    for j in range(4):
+        out[0, j] = x[j]
+    for k in range(n):
+        # Td-model inputs at sample k: the simulated state at the start of the interval.
+        for j in range(n_in):
+            src = in_src[j]
+            if src == _SRC_EXT:
+                v = u_ext[k, j]
+            elif src == _SRC_DP:
+                v = x[2] - p_ret[k]
+            elif src == _SRC_P:
+                v = x[2]
+            elif src == _SRC_WP:
+                v = x[0]
+            else:
+                v = x[1]
+            un[k, j] = (v - u_mean[j]) / u_scale[j]
+        if k < m_start:
+            td_k = td_init[k]
+            yn[k] = (td_k - y_mean) / y_scale
+        else:
+            acc = 0.0
+            for i in range(n_terms):
+                v = tm_theta[i]
+                for q in range(n_fac):
+                    var = tm_vars[i, q]
+                    if var == 0:
+                        v *= yn[k - tm_lags[i, q]]
+                    elif var > 0:
+                        v *= un[k - tm_lags[i, q], var - 1]
+                acc += v
+            yn[k] = acc
+            td_k = acc * y_scale + y_mean
+        td_out[k] = td_k
+        if k == n - 1:
+            break
+        for s in range(n_sub):
+            raw = dp_cmd[k] if delay <= 0.0 else delayed_sample(dp_cmd, k * dt + s * h, delay, dt)
+            hst_substep(x, pump_gain * raw + pump_offset, dm[k], p_ret[k], td_k, tl[k], theta, eff, vpd, vps, vmd, vms, h)
+        for j in range(4):
+            out[k + 1, j] = x[j]
+        if reinit > 0 and (k + 1) % reinit == 0:
+            x[0] = x_meas[k + 1, 0]
+            x[1] = x_meas[k + 1, 1]
+            x[2] = x_meas[k + 1, 2]
+            x[3] = min(max(pump_gain * dp_cmd[k + 1] + pump_offset, 0.0), d_max)
+
+
+@njit(cache=True, parallel=True)
+def greybox_batch_kernel(thetas, effs, pumps, vpd, vps, vmd, vms, dp_cmd, dm, p_ret, tl, td_init, m_start,
+                         tm_theta, tm_vars, tm_lags, in_src, u_ext, u_mean, u_scale, y_mean, y_scale, x0, dt, n_sub,
+                         reinit, x_meas, out, td_out):  # fmt: skip
+    """:func:`greybox_kernel` for many parameter sets (``thetas`` (m, P), ``effs`` (m, E),
+    ``pumps`` (m, 2)), parallel over sets; ``out`` (m, n, 4), ``td_out`` (m, n)."""
+    for i in prange(thetas.shape[0]):
+        greybox_kernel(thetas[i], effs[i], pumps[i, 0], pumps[i, 1], vpd, vps, vmd, vms, dp_cmd, dm, p_ret, tl, td_init,
+                       m_start, tm_theta, tm_vars, tm_lags, in_src, u_ext, u_mean, u_scale, y_mean, y_scale, x0, dt,
+                       n_sub, reinit, x_meas, out[i], td_out[i])  # fmt: skip
+
+
+# --------------------------------------------------------------------------- helpers
+
+
+def _effects(effects) -> np.ndarray:
+    if isinstance(effects, np.ndarray):
+        if effects.shape != (N_EFFECT_PARAMS,):
+            raise ValueError(f"an effect vector must have {N_EFFECT_PARAMS} elements, got {effects.shape}")
+        return np.ascontiguousarray(effects, dtype=float)
+    return effect_vector(list(effects))
+
+
+def _initial_state(x0, inputs: GreyBoxInputs, params: HstParams) -> np.ndarray:
+    """Initial state; a Dp of -1 tells the kernel to use the clipped corrected command."""
+    d0 = -1.0
+    if x0 is None:
+        if not inputs.has_states:
+            raise ValueError("no initial state: give x0 or the measured omega_p, omega_m and p")
+        return np.array([inputs.omega_p[0], inputs.omega_m[0], inputs.p[0], d0])
+    x0 = np.asarray(x0, dtype=float).ravel()
+    if x0.shape == (3,):
+        x0 = np.append(x0, d0)
+    if x0.shape != (4,):
+        raise ValueError(f"x0 must be (ωp, ωm, p) or (ωp, ωm, p, Dp), got {x0.shape}")
+    return np.ascontiguousarray(x0)
+
+
+def _probable_td(params: HstParams, inputs: GreyBoxInputs, m: int) -> np.ndarray:
+    """The Td model's initial history: ``inputs.T_d``, else eq 6.3 from the measured states."""
+    if inputs.T_d is not None:
+        return inputs.T_d
+    if m == 0:
+        return np.zeros(inputs.n)
+    if not inputs.has_states:
+        raise ValueError("the Td model needs an initial history: give GreyBoxInputs.T_d or the measured states")
+    theta = params.to_vector()
+    dpress = inputs.p - inputs.p_return
+    return theta[I_MUP] * inputs.omega_p + theta[I_KP] + inputs.D_p_cmd * dpress / theta[I_ETP]
+
+
+def _linear_terms(arrays: dict, desc: dict) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
+    """Common-denominator difference equation of ``A y = Σ B_j/F_j u_j(t−nk_j)`` as loop terms."""
+    nk = [int(k) for k in np.asarray(arrays["nk"]).reshape(-1)]
+    n_inputs = int(desc.get("n_inputs", len(nk)))
+    a = np.asarray(arrays["a"], dtype=float).reshape(-1)
+    b = [np.asarray(arrays[f"b{j + 1}"], dtype=float).reshape(-1) for j in range(n_inputs)]
+    f = [np.asarray(arrays.get(f"f{j + 1}", [1.0]), dtype=float).reshape(-1) for j in range(n_inputs)]
+    den = a.copy()
+    for fj in f:
+        den = np.convolve(den, fj)
+    theta, tvars, tlags = [], [], []
+    for i in range(1, len(den)):
+        if den[i] != 0.0:
+            theta.append(-den[i] / den[0])
+            tvars.append(0)
+            tlags.append(i)
+    for j in range(n_inputs):
+        if not len(b[j]):
+            continue
+        num = np.r_[np.zeros(nk[j]), b[j]]
+        for i, fi in enumerate(f):
+            if i != j:
+                num = np.convolve(num, fi)
+        for lag, c in enumerate(num):
+            if c != 0.0:
+                theta.append(c / den[0])
+                tvars.append(j + 1)
+                tlags.append(lag)
+    th = np.array(theta, dtype=float)
+    return th, np.array(tvars, dtype=np.int64).reshape(-1, 1), np.array(tlags, dtype=np.int64).reshape(-1, 1), n_inputs

@@ -1,0 +1,172 @@
+"""Grey-box stage and validation: the complete model of §6.5 with estimated parameters.
+
+``estimate_complete_model`` fits the Td model on the training run(s) (Figure 6.11), runs it in
+the loop on the *simulated* Δp (Figures 6.12, 6.18), drives the motor with the probable TL
+(Figure 6.16), and estimates the free parameters of ``[greybox]`` by the simulation error on
+p, ωp and ωm (:func:`hstid.estimators.greybox.estimate_greybox`). ``validate_runs`` then
+free-run simulates every run and scores it (Figure 6.19). The artifacts are
+``W/<train>/greybox.h5`` (schema ``hstid.greybox/1``) and ``W/<train>/validate.h5``
+(``hstid.validate/1``).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ..config import Config
+from ..data import Run
+from ..errors import InputError
+from ..estimators.scaling import Normalisation, ScaledModel
+from ..io.artifacts import ParentRecord, write_artifact
+from ..units import RAD_S_PER_RPM, PA_PER_BAR
+from .fit import estimate_family, experiment_of
+
+__all__ = ["CompleteModel", "RunValidation", "INITIAL_STATE_POLICY", "estimate_complete_model", "greybox_inputs", "validate_runs", "write_greybox_artifact", "write_validate_artifact"]
+
+#: How every validation simulation starts (stated in every score).
+INITIAL_STATE_POLICY = (
+    "free-run simulation of the complete model; states (omega_p, omega_m, p) from the measurement at the first "
+    "sample; the Td model's first max_lag outputs from the probable Td (eq 6.3), then driven by the simulated dp"
+)
+
+#: Signal key in scores -> (trajectory attribute, measured signal, display unit, SI per display unit).
+SIGNALS = {"p": ("p", "p", "bar", PA_PER_BAR), "n_p": ("omega_p", "omega_p", "rpm", RAD_S_PER_RPM), "n_m": ("omega_m", "omega_m", "rpm", RAD_S_PER_RPM)}
+
+
+@dataclass
+class CompleteModel:
+    """The estimated complete model: HST parameters, the Td model, the estimation record."""
+
+    result: Any  # GreyBoxResult
+    td_model: ScaledModel
+    td_family: str
+    td_inputs: list[str]
+    train: list[str]
+
+    def simulate(self, run: Run, **kw):
+        """Free-run simulation of one torque-stage run (see :data:`INITIAL_STATE_POLICY`)."""
+        from ..physics.closed_loop import simulate_greybox
+
+        return simulate_greybox(
+            self.result.params, greybox_inputs(run), td_model=self.td_model, td_inputs=self.td_inputs,
+            pump_gain=self.result.pump.get("pump_gain", 1.0), pump_offset=self.result.pump.get("pump_offset", 0.0), **kw,
+        )  # fmt: skip
+
+
+@dataclass
+class RunValidation:
+    """Scores of the complete model on one run, and the simulated signals."""
+
+    run: str
+    fit_percent: dict[str, float]
+    rmse: dict[str, float]
+    stable: bool
+    td_fit_percent: float | None
+    t: np.ndarray = field(repr=False)
+    simulated: dict[str, np.ndarray] = field(repr=False)
+    measured: dict[str, np.ndarray] = field(repr=False)
+
+    def to_dict(self) -> dict[str, Any]:
+        """``{"p": fit %, "n_p": ..., "n_m": ..., "rmse": {"p_bar": ...}, ...}`` (None if unstable)."""
+        d: dict[str, Any] = {k: (round(v, 3) if self.stable and np.isfinite(v) else None) for k, v in self.fit_percent.items()}
+        d["rmse"] = {f"{k}_{SIGNALS[k][2]}": (round(v, 3) if self.stable and np.isfinite(v) else None) for k, v in self.rmse.items()}
+        d["T_d_model_fit_percent"] = None if self.td_fit_percent is None else round(self.td_fit_percent, 3)
+        d["stable"] = self.stable
+        d["initial_state"] = INITIAL_STATE_POLICY
+        return d
+
+
+def greybox_inputs(run: Run):
+    """The complete model's inputs and measured outputs for one torque-stage run (SI)."""
+    from ..physics.closed_loop import GreyBoxInputs
+
+    s = run.signals
+    return GreyBoxInputs(
+        run.t - run.t[0], s["D_p"], s["D_m"], s["p_return"], s["T_L"],
+        omega_p=s["omega_p"], omega_m=s["omega_m"], p=s["dp"] + s["p_return"], T_d=s["T_d"], name=run.name,
+    )  # fmt: skip
+
+
+def estimate_complete_model(
+    runs: Mapping[str, Run], config: Config, *, train: Sequence[str] | None = None, on_iteration=None
+) -> CompleteModel:
+    """Fit the Td model and estimate the free parameters on the training runs."""
+    from ..estimators.greybox import GreyBoxSpec, estimate_greybox
+    from ..physics.params import HstParams
+
+    gcfg = config.greybox
+    train = list(train or gcfg.train)
+    missing = [r for r in train if r not in runs]
+    if missing:
+        raise InputError(f"training run '{missing[0]}' is not among the runs given ({', '.join(sorted(runs)) or 'none'})")
+    inputs = list(config.fit.td_inputs)
+    est = [experiment_of(runs[r], inputs, "T_d") for r in train]
+    norm = Normalisation.of(est)
+    td_result = estimate_family(gcfg.td_model, norm.apply(est), getattr(config.fit, gcfg.td_model), inputs, "T_d")
+    td_model = ScaledModel(td_result.model, norm)
+    try:
+        spec = GreyBoxSpec(tuple(gcfg.free), lower=gcfg.lower or None, upper=gcfg.upper or None)
+    except ValueError as exc:
+        raise InputError(f"{config.source}: [greybox] {exc}") from None
+    result = estimate_greybox(
+        [greybox_inputs(runs[r]) for r in train], HstParams.from_config(config), spec,
+        td_model=td_model, td_inputs=inputs, max_nfev=gcfg.max_evaluations, substeps=gcfg.substeps, on_iteration=on_iteration,
+    )  # fmt: skip
+    return CompleteModel(result, td_model, gcfg.td_model, inputs, train)
+
+
+def validate_runs(model: CompleteModel, runs: Mapping[str, Run]) -> list[RunValidation]:
+    """Free-run simulate every run with the complete model and score p, ωp, ωm."""
+    from ..validation.metrics import compare, fit_percent, is_bounded, rmse
+
+    out = []
+    for name, run in runs.items():
+        with np.errstate(all="ignore"):
+            traj = model.simulate(run)
+        measured = {"p": run.signals["dp"] + run.signals["p_return"], "n_p": run.signals["omega_p"], "n_m": run.signals["omega_m"]}
+        simulated = {k: np.asarray(getattr(traj, SIGNALS[k][0])) for k in SIGNALS}
+        stable = all(is_bounded(simulated[k], measured[k]) for k in SIGNALS)
+        fits = {k: float(fit_percent(measured[k], simulated[k])) if stable else float("nan") for k in SIGNALS}
+        errors = {k: float(rmse(measured[k], simulated[k])) / SIGNALS[k][3] if stable else float("nan") for k in SIGNALS}
+        e = experiment_of(run, model.td_inputs, "T_d")
+        td = compare(model.td_model, e.u, e.y, mode="simulation", initial="measured")
+        out.append(RunValidation(name, fits, errors, stable, float(td.fit_percent) if td.stable else None, run.t, simulated, measured))
+    return out
+
+
+def write_greybox_artifact(model: CompleteModel, config: Config, out: Path, *, parents: Sequence[ParentRecord | Path], command: str | None) -> Path:
+    """``greybox.h5``: estimates with uncertainty, correlations, cost history, the Td model."""
+    r = model.result
+    datasets = {
+        "covariance": (np.asarray(r.covariance), "mixed (parameter units)"),
+        "correlation": (np.asarray(r.correlation), "1"),
+        "cost_history": (np.asarray(r.cost_history, dtype=float), "1"),
+    }
+    datasets.update({f"td_model/{k}": (np.asarray(v), "1") for k, v in model.td_model.to_arrays().items()})
+    attrs = {
+        "train": model.train,
+        "estimation": r.to_dict(),
+        "td_model": {"family": model.td_family, "inputs": model.td_inputs, "description": model.td_model.describe()},
+        "free": list(config.greybox.free),
+        "initial_state": INITIAL_STATE_POLICY,
+    }
+    write_artifact(out, stage="greybox", datasets=datasets, attrs=attrs, config=config, parents=list(parents), command=command)
+    return out
+
+
+def write_validate_artifact(results: list[RunValidation], config: Config, out: Path, *, parents: Sequence[ParentRecord | Path], command: str | None) -> Path:
+    """``validate.h5``: per run the simulated p, ωp, ωm beside the scores."""
+    datasets: dict[str, tuple[np.ndarray, str]] = {}
+    for v in results:
+        datasets[f"{v.run}/t"] = (v.t, "s")
+        datasets[f"{v.run}/p"] = (v.simulated["p"], "Pa")
+        datasets[f"{v.run}/omega_p"] = (v.simulated["n_p"], "rad/s")
+        datasets[f"{v.run}/omega_m"] = (v.simulated["n_m"], "rad/s")
+    attrs = {"scores": {v.run: v.to_dict() for v in results}, "initial_state": INITIAL_STATE_POLICY}
+    write_artifact(out, stage="validate", datasets=datasets, attrs=attrs, config=config, parents=list(parents), command=command, compress=True)
+    return out
