@@ -14,7 +14,7 @@ from hstid.io.artifacts import read_artifact
 
 ROOT = Path(__file__).resolve().parents[1]
 DATA = ROOT / "datasets" / "virtual-840"
-TANKS = ROOT.parent / "shared" / "data" / "cascaded_tanks" / "dataBenchmark.mat"
+TANKS = ROOT / "datasets" / "cascaded_tanks" / "dataBenchmark.mat"
 runner = CliRunner()
 
 
@@ -51,6 +51,9 @@ def test_fit_refuses_an_unknown_training_run_or_family(tmp_path):
 
 
 def test_io_fit_on_the_cascaded_tanks_benchmark(tmp_path):
+    from hstid.io.artifacts import file_sha256
+
+    assert file_sha256(TANKS) == "cb2f88d4388be4d3f2a24c6402fba804976aac5f2e1f26cda59ea0a38d016eab"
     out = tmp_path / "tanks.json"
     args = ["io-fit", str(TANKS), "--input", "uEst", "--output", "yEst", "--test-input", "uVal", "--test-output", "yVal"]
     result = runner.invoke(app, [*args, "--models", "arx", "--na", "3", "--nb", "3", "--json", str(out)])
