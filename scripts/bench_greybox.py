@@ -112,7 +112,22 @@ def main(argv: list[str] | None = None) -> int:
         best = min(best, time.perf_counter() - t0)
     print(f"closed-loop simulation (ARX Td model in the loop), {args.sim_duration:g} s at 100 Hz, substeps 4: "
           f"{best * 1e3:.1f} ms ({args.sim_duration / best:.0f}x real time)")  # fmt: skip
+    print(f"hstid validate on the bundled 12-run campaign (ingest..validate, fresh workdir): {_validate_seconds():.1f} s (target < 120 s)")
     return 0
+
+
+def _validate_seconds() -> float:
+    """Wall time of the whole ``hstid validate`` command on ``datasets/virtual-840`` (one process)."""
+    import subprocess
+    import sys
+    import tempfile
+
+    files = sorted(str(p) for p in (Path(__file__).resolve().parents[1] / "datasets" / "virtual-840").glob("run_*.csv.gz"))
+    with tempfile.TemporaryDirectory() as work:
+        t0 = time.perf_counter()
+        subprocess.run([sys.executable, "-m", "hstid.cli", "validate", *files, "--train", "run_09", "--workdir", work],
+                       check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)  # fmt: skip
+        return time.perf_counter() - t0
 
 
 if __name__ == "__main__":
