@@ -18,7 +18,7 @@ import typer
 from ..config import Config, load_config
 from ..errors import HstidError
 
-__all__ = ["guarded", "Gear", "Shaft", "load_user_config", "command_line", "progress", "print_json", "stdout", "stderr"]
+__all__ = ["guarded", "Gear", "Shaft", "load_user_config", "command_line", "progress", "run_over", "report_results", "print_json", "stdout", "stderr"]
 
 
 class Gear(str, enum.Enum):
@@ -95,6 +95,27 @@ def progress(total: int, description: str) -> Iterator[Callable[..., None]]:
     with Progress(console=console, disable=not console.is_terminal, transient=True) as bar:
         task = bar.add_task(description, total=total)
         yield lambda *_: bar.advance(task)
+
+
+def run_over(paths: list[Path], stage: Callable[[Path], Any], label: str) -> list:
+    """Run a per-run stage over ``paths`` with a progress bar; the results in order."""
+    results = []
+    with progress(len(paths), label) as advance:
+        for p in paths:
+            results.append(stage(p))
+            advance()
+    return results
+
+
+def report_results(results: list, json_out: bool, describe: Callable[[Any], str], verb: str) -> None:
+    """Print per-run stage results (or JSON), saying which were up to date and skipped."""
+    if json_out:
+        print_json([r.to_dict() for r in results])
+        return
+    out = stdout()
+    for r in results:
+        out.print(f"{r.run}: up to date, skipped ({r.path})" if r.skipped else f"{r.run}: {describe(r)} -> {r.path}")
+    stderr().print(f"{verb} {sum(not r.skipped for r in results)} run(s), {sum(r.skipped for r in results)} up to date")
 
 
 def print_json(data: Any) -> None:

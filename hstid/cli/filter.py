@@ -9,7 +9,7 @@ import typer
 
 from ..errors import InputError
 from ..stages.filter import filter_run, ingest_paths, list_runs
-from ._common import command_line, load_user_config, print_json, progress, stderr, stdout
+from ._common import command_line, load_user_config, report_results, run_over
 
 __all__ = ["filter_command"]
 
@@ -27,18 +27,5 @@ def filter_command(
     if not names:
         raise InputError(f"{workdir}: no ingested runs (run `hstid ingest FILE... --workdir {workdir}` first)")
     paths = ingest_paths(names, workdir)
-    results = []
-    with progress(len(paths), "filter") as advance:
-        for p in paths:
-            results.append(filter_run(p, p.parent / "filter.h5", cfg, force=force, command=command_line()))
-            advance()
-    if json_out:
-        print_json([r.to_dict() for r in results])
-        return
-    out = stdout()
-    for r in results:
-        if r.skipped:
-            out.print(f"{r.run}: up to date, skipped ({r.path})")
-        else:
-            out.print(f"{r.run}: {r.summary['samples']} samples at {r.summary['fs_hz']:g} Hz -> {r.path}")
-    stderr().print(f"filtered {sum(not r.skipped for r in results)} run(s), {sum(r.skipped for r in results)} up to date")
+    results = run_over(paths, lambda p: filter_run(p, p.parent / "filter.h5", cfg, force=force, command=command_line()), "filter")
+    report_results(results, json_out, lambda r: f"{r.summary['samples']} samples at {r.summary['fs_hz']:g} Hz", "filtered")

@@ -8,7 +8,7 @@ from typing import Annotated, Optional
 import typer
 
 from ..stages.ingest import ingest_files
-from ._common import Gear, Shaft, command_line, load_user_config, print_json, progress, stderr, stdout
+from ._common import Gear, Shaft, command_line, load_user_config, progress, report_results
 
 __all__ = ["ingest"]
 
@@ -35,14 +35,8 @@ def ingest(
             command=command_line(),
             on_file=advance,
         )
-    if json_out:
-        print_json([r.to_dict() for r in results])
-        return
-    out = stdout()
-    for r in results:
-        if r.skipped:
-            out.print(f"{r.run}: up to date, skipped ({r.path})")
-        else:
-            fixes = ", ".join(f"{c} {n}" for c, n in r.summary["reflexes_repaired"].items())
-            out.print(f"{r.run}: {r.summary['samples']} samples at {r.summary['fs_hz']:g} Hz, missed reflexes repaired: {fixes} -> {r.path}")
-    stderr().print(f"ingested {sum(not r.skipped for r in results)} run(s), {sum(r.skipped for r in results)} up to date")
+    def describe(r) -> str:
+        fixes = ", ".join(f"{c} {n}" for c, n in r.summary["reflexes_repaired"].items())
+        return f"{r.summary['samples']} samples at {r.summary['fs_hz']:g} Hz, missed reflexes repaired: {fixes}"
+
+    report_results(results, json_out, describe, "ingested")

@@ -11,7 +11,7 @@ from ..errors import InputError
 from ..stages.common import run_artifact_path
 from ..stages.filter import list_runs
 from ..stages.torque import torque_run
-from ._common import command_line, load_user_config, print_json, progress, stderr, stdout
+from ._common import command_line, load_user_config, report_results, run_over
 
 __all__ = ["torque"]
 
@@ -34,18 +34,5 @@ def torque(
         if not p.exists():
             raise InputError(f"{p}: no filter artifact for run '{name}'; run `hstid filter {name} --workdir {workdir}` first")
         paths.append(p)
-    results = []
-    with progress(len(paths), "torque") as advance:
-        for p in paths:
-            results.append(torque_run(p, p.parent / "torque.h5", cfg, force=force, command=command_line()))
-            advance()
-    if json_out:
-        print_json([r.to_dict() for r in results])
-        return
-    out = stdout()
-    for r in results:
-        if r.skipped:
-            out.print(f"{r.run}: up to date, skipped ({r.path})")
-        else:
-            out.print(f"{r.run}: mean Td {r.summary['T_d_mean']:.0f} N·m, mean TL {r.summary['T_L_mean']:.0f} N·m -> {r.path}")
-    stderr().print(f"torques for {sum(not r.skipped for r in results)} run(s), {sum(r.skipped for r in results)} up to date")
+    results = run_over(paths, lambda p: torque_run(p, p.parent / "torque.h5", cfg, force=force, command=command_line()), "torque")
+    report_results(results, json_out, lambda r: f"mean Td {r.summary['T_d_mean']:.0f} N·m, mean TL {r.summary['T_L_mean']:.0f} N·m", "torques for")
