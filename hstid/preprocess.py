@@ -8,6 +8,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import functools
+
 import numpy as np
 from numba import njit
 from scipy import signal
@@ -106,6 +108,12 @@ def design_lowpass(order: int, cutoff_hz: float, fs_hz: float) -> np.ndarray:
     """
     if not 0.0 < cutoff_hz < fs_hz / 2.0:
         raise ValueError(f"cut-off {cutoff_hz} Hz must lie between 0 and the Nyquist frequency {fs_hz / 2.0} Hz")
+    return _butter_sos(int(order), float(cutoff_hz), float(fs_hz)).copy()
+
+
+@functools.lru_cache(maxsize=64)
+def _butter_sos(order: int, cutoff_hz: float, fs_hz: float) -> np.ndarray:
+    # scipy's design costs about a millisecond; every run of a campaign asks for the same few.
     return signal.butter(order, cutoff_hz, btype="low", output="sos", fs=fs_hz)
 
 
