@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["measured_vs_simulated", "complete_model_figure", "DISPLAY"]
+__all__ = ["measured_vs_simulated", "complete_model_figure", "worst_segment", "before_after_figure", "DISPLAY"]
 
 #: SI unit -> (display unit, factor) for axis labels.
 DISPLAY = {"Pa": ("bar", 1e-5), "rad/s": ("rpm", 60 / (2 * np.pi)), "N*m": ("N·m", 1.0), "m^3/rad": ("cm³/rev", 2 * np.pi * 1e6)}
@@ -82,5 +82,49 @@ def complete_model_figure(path: str | Path, t: np.ndarray, measured: Mapping[str
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+# --------------------------------------------------------------------------- discovery (issue 5)
+
+_DISPLAY = {"p": ("pressure p", "bar", 1e-5), "n_p": ("pump speed", "rpm", 60 / (2 * np.pi)), "n_m": ("motor speed", "rpm", 60 / (2 * np.pi))}
+
+
+def worst_segment(t: np.ndarray, error: np.ndarray, length: float = 10.0) -> tuple[int, int]:
+    """Sample range ``[i0, i1)`` of the window of ``length`` [s] with the largest RMS of ``error``."""
+    dt = float(np.median(np.diff(t)))
+    w = max(int(round(length / dt)), 1)
+    e2 = np.nan_to_num(np.asarray(error, dtype=float) ** 2, nan=0.0, posinf=0.0)
+    if w >= e2.size:
+        return 0, e2.size
+    c = np.convolve(e2, np.ones(w), mode="valid")
+    i0 = int(np.argmax(c))
+    return i0, i0 + w
+
+
+def before_after_figure(path: str | Path, trace: dict, *, title: str, length: float = 10.0) -> Path:
+    """Measured, nominal (before) and discovered (after) p, ωp, ωm over the pressure's worst window."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    t = np.asarray(trace["t"])
+    i0, i1 = worst_segment(t, trace["p/before"] - trace["p/measured"], length)
+    fig, axes = plt.subplots(3, 1, figsize=(9, 8), sharex=True, constrained_layout=True)
+    for ax, key in zip(axes, ("p", "n_p", "n_m")):
+        label, unit, f = _DISPLAY[key]
+        ax.plot(t[i0:i1], trace[f"{key}/measured"][i0:i1] * f, color="black", lw=0.9, label="measured")
+        ax.plot(t[i0:i1], trace[f"{key}/before"][i0:i1] * f, color="tab:blue", lw=0.8, label="before (nominal)")
+        ax.plot(t[i0:i1], trace[f"{key}/after"][i0:i1] * f, color="tab:red", lw=0.8, label="after (discovered)")
+        ax.set_ylabel(f"{label} [{unit}]")
+        ax.grid(alpha=0.3)
+        ax.legend(loc="best", fontsize=8)
+    axes[0].set_title(title)
+    axes[-1].set_xlabel("time [s]")
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=100)
     plt.close(fig)
     return path

@@ -13,6 +13,7 @@ import typer
 
 from .._version import __version__
 from . import compare as compare_cmd
+from . import discover as discover_cmd
 from . import filter as filter_cmd
 from . import fit as fit_cmd
 from . import ingest as ingest_cmd
@@ -56,6 +57,7 @@ app.command("inspect")(guarded(inspect_cmd.inspect))
 app.command("greybox")(guarded(validate_cmd.greybox))
 app.command("validate")(guarded(validate_cmd.validate))
 app.command("compare")(guarded(compare_cmd.compare))
+app.command("discover")(guarded(discover_cmd.discover))
 app.command("simulate")(guarded(simulate_cmd.simulate))
 
 

@@ -1,0 +1,91 @@
+"""``hstid discover``: which physical effect the complete model is missing (issue 5).
+
+``hstid discover FILE... --train NAME[,NAME] [--workdir W] [--json FILE] [--plots DIR]`` runs
+ingest → filter → torque → nominal complete model → residual localisation → screen → refit
+→ held-out acceptance, repeated until nothing more is accepted, and prints the ranked
+candidate table and the fit % before and after per run and signal.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Annotated, Optional
+
+import typer
+
+from ..errors import InputError
+from ..stages.common import read_run
+from ..stages.discover import run_discover
+from ..stages.pipeline import prepare_runs
+from ..validation.discovery import ACCEPTANCE_CRITERION, DiscoveryOptions
+from ._common import command_line, load_user_config, progress, stderr, stdout
+from .fit import split_names
+
+__all__ = ["discover"]
+
+
+def discover(
+    files: Annotated[list[Path], typer.Argument(help="Raw run files (training and held-out).", show_default=False)],
+    train: Annotated[Optional[str], typer.Option("--train", help="Training run(s), comma-separated; default: [greybox] train.")] = None,
+    workdir: Annotated[Path, typer.Option("--workdir", "-w", help="Folder of the artifacts.")] = Path("work"),
+    config: Annotated[Optional[Path], typer.Option("--config", "-c", help="Machine config; default: the bundled Valmet 840.2.")] = None,
+    json_file: Annotated[Optional[Path], typer.Option("--json", help="Write the report as JSON to this file.")] = None,
+    plots: Annotated[Optional[Path], typer.Option("--plots", help="Folder for before/after PNGs of the worst segments.")] = None,
+    min_improvement: Annotated[float, typer.Option("--min-improvement", help="Least relative held-out improvement to accept [1].")] = 0.05,
+    alpha: Annotated[float, typer.Option("--alpha", help="Level of the held-out F-test [1].")] = 0.01,
+) -> None:
+    """Find the missing physical effect(s), add them, re-estimate, and show how much of the gap closed."""
+    if not 0 < alpha < 1:
+        raise InputError(f"--alpha must lie in (0, 1), got {alpha}")
+    if not 0 <= min_improvement < 1:
+        raise InputError(f"--min-improvement must lie in [0, 1), got {min_improvement}")
+    cfg = load_user_config(config)
+    with progress(len(files), "ingest, filter, torques") as advance:
+        chains = prepare_runs(files, workdir, cfg, through="torque", command=command_line(), on_run=lambda _r: advance())
+    runs = {c[2].run: c[2].data if c[2].data is not None else read_run(c[2].path) for c in chains}
+    paths = [c[2].path for c in chains]
+    err = stderr()
+    report, artifact = run_discover(
+        runs, cfg, workdir, train=split_names(train), options=DiscoveryOptions(alpha=alpha, min_improvement=min_improvement),
+        parents=paths, command=command_line(), on_progress=lambda m: err.print(f"[dim]{m}[/dim]") if err.is_terminal else None,
+    )  # fmt: skip
+    _print(report)
+    shown = []
+    if plots is not None:
+        from ..plots import before_after_figure
+
+        for run in report.held_out:
+            shown.append(before_after_figure(plots / f"discover_{run}.png", report.traces[run],
+                                             title=f"{run}: worst 10 s of the nominal pressure; effects {', '.join(report.accepted) or 'none'}"))  # fmt: skip
+    if json_file is not None:
+        json_file.parent.mkdir(parents=True, exist_ok=True)
+        json_file.write_text(json.dumps(report.to_dict(), indent=2, sort_keys=True))
+    err.print(f"artifact: {artifact}" + (f"; plots: {plots} ({len(shown)} PNG)" if plots is not None else "") + f" ({report.time:.0f} s)")
+
+
+def _print(report) -> None:
+    from rich.table import Table
+
+    out = stdout()
+    table = Table(title=f"candidate effects (trained on {', '.join(report.train)}; held out {', '.join(report.held_out)})")
+    for col in ("candidate", "round", "screen ρ²", "held-out gain", "p-value", "ΔBIC", "parameters", "accepted"):
+        table.add_column(col, justify="right")
+    for c in sorted(report.candidates, key=lambda c: (not c.accepted, -(c.test.improvement if c.test and c.test.improvement == c.test.improvement else -9e9), -c.score)):
+        t = c.test
+        params = ", ".join(f"{k}={v['value']:.4g}±{v['std_error']:.2g} {v['unit']}" for k, v in c.params.items())
+        status = "yes" if c.accepted else ("not identifiable" if not c.identifiable else "no")
+        table.add_row(c.name, str(c.round), f"{c.score:.3f}", "—" if t is None else f"{100 * t.improvement:.1f} %",
+                      "—" if t is None else f"{t.p_value:.2g}", "—" if t is None else f"{t.delta_bic:+.0f}", params or "—", status)  # fmt: skip
+    out.print(table)
+    fits = Table(title="free-run fit % before → after (held-out runs marked)")
+    for col in ("run", "p", "n_p", "n_m"):
+        fits.add_column(col, justify="right")
+    for run in report.fit_before:
+        b, a = report.fit_before[run], report.fit_after[run]
+        fits.add_row(run + ("" if run in report.train else " (held out)"), *(f"{b[k]:.1f} → {a[k]:.1f}" for k in ("p", "n_p", "n_m")))
+    out.print(fits)
+    out.print(f"accepted: {', '.join(report.accepted) or 'none'}" + (f" ({'; '.join(report.effects)})" if report.effects else ""))
+    for n in report.notes:
+        out.print(f"note: {n}")
+    out.print(f"criterion: {ACCEPTANCE_CRITERION}")

@@ -1,0 +1,48 @@
+"""Discover stage: torque-stage runs → :func:`hstid.validation.discovery.discover` → ``W/<train>/discover.h5``.
+
+The artifact (schema ``hstid.discover/1``) stores per run the measured and the simulated
+(before/after) p [Pa], ωp, ωm [rad/s] and, as attributes, the whole report
+(:meth:`~hstid.validation.discovery.DiscoveryReport.to_dict`).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+
+import numpy as np
+
+from ..config import Config
+from ..data import Run
+from ..io.artifacts import ParentRecord, write_artifact
+from ..validation.discovery import DiscoveryOptions, DiscoveryReport, discover
+
+__all__ = ["run_discover", "write_discover_artifact"]
+
+_UNITS = {"p": "Pa", "n_p": "rad/s", "n_m": "rad/s"}
+
+
+def run_discover(
+    runs: Mapping[str, Run], config: Config, out_dir: Path, *, train: Sequence[str] | None = None,
+    options: DiscoveryOptions | None = None, parents: Sequence[ParentRecord | Path] = (), command: str | None = None,
+    on_progress=None,
+) -> tuple[DiscoveryReport, Path]:  # fmt: skip
+    """Run discovery on ``runs`` and write ``out_dir/<train>/discover.h5``; return the report and the path."""
+    from .fit import fit_run_name
+
+    report = discover(runs, config, train=train, options=options, on_progress=on_progress)
+    path = Path(out_dir) / fit_run_name(report.train) / "discover.h5"
+    write_discover_artifact(report, config, path, parents=parents, command=command)
+    return report, path
+
+
+def write_discover_artifact(report: DiscoveryReport, config: Config, out: Path, *, parents: Sequence[ParentRecord | Path], command: str | None) -> Path:
+    """``discover.h5``: traces before/after per run, the report as attributes."""
+    datasets: dict[str, tuple[np.ndarray, str]] = {}
+    for run, tr in report.traces.items():
+        datasets[f"{run}/t"] = (np.asarray(tr["t"]), "s")
+        for key, unit in _UNITS.items():
+            for which in ("measured", "before", "after"):
+                datasets[f"{run}/{key}_{which}"] = (np.asarray(tr[f"{key}/{which}"]), unit)
+    write_artifact(out, stage="discover", datasets=datasets, attrs=report.to_dict(), config=config, parents=list(parents), command=command, compress=True)
+    return out

@@ -1,0 +1,147 @@
+"""Discovery benchmark: hide effects in virtual-forwarder campaigns, run ``hstid discover``, score it.
+
+    /work/venv/bin/python scripts/bench_discover.py [--seeds 1 2 3] [--effects ...] [--duration-scale 0.4] [--out DIR]
+
+Per hidden effect and seed: simulate a four-run campaign (run_09, run_05 low gear; run_11,
+run_12 high gear), run discovery through the CLI (trained on run_09 and run_12), then read
+the truth (only this script and the tests may) and print whether the effect was named, the
+error of its first parameter, and the held-out pressure gap shrink
+``(fit_after − fit_before) / (fit_truth − fit_before)`` where ``fit_truth`` is the median
+held-out p fit of the complete model estimated with the true effects switched on (fixed at
+their true values). Summary: identification rate, false-positive rate (an effect accepted
+that is not hidden, or anything accepted when nothing identifiable is hidden), median gap shrink.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+RUNS = ("run_09", "run_05", "run_11", "run_12")
+TRAIN = "run_09,run_12"
+#: Hidden effect specs (the first parameter is the one scored).
+DEFAULT_EFFECTS = (
+    "pressure_override:p_set_bar=250",
+    "relief_valve:p_crack_bar=260",
+    "swashplate_lag:tau=0.15,rate=1e12",
+    "leakage:coeff=3e-11",
+    "delay:time=0.08",
+    "displacement_sag:per_bar=5e-4",
+    "air_in_oil:fraction=0.05",
+    "coulomb_friction:motor=80",
+    "none",
+)
+
+
+def hstid(*args: str) -> None:
+    """Run an ``hstid`` command in-process."""
+    from typer.testing import CliRunner
+
+    from hstid.cli import app
+
+    r = CliRunner().invoke(app, list(args))
+    if r.exit_code != 0:
+        raise RuntimeError(f"hstid {' '.join(args)} failed ({r.exit_code}): {r.output[-500:]}")
+
+
+def truth_fit(folder: Path, work: Path, effects: list[str]) -> float:
+    """Median held-out p fit of the complete model estimated with the true effects fixed."""
+    from hstid.config import load_config
+    from hstid.estimators.greybox import GreyBoxSpec, estimate_greybox
+    from hstid.physics.closed_loop import simulate_greybox
+    from hstid.physics.params import HstParams
+    from hstid.stages.common import read_run
+    from hstid.stages.greybox import estimate_complete_model, greybox_inputs
+    from hstid.stages.pipeline import prepare_runs
+    from hstid.validation.metrics import fit_percent
+
+    cfg = load_config()
+    chains = prepare_runs(sorted(folder.glob("run_*.csv")), work, cfg, through="torque")
+    runs = {c[2].run: c[2].data if c[2].data is not None else read_run(c[2].path) for c in chains}
+    train = TRAIN.split(",")
+    nominal = estimate_complete_model(runs, cfg, train=train)
+    res = estimate_greybox([greybox_inputs(runs[r]) for r in train], HstParams.from_config(cfg), GreyBoxSpec(tuple(cfg.greybox.free)),
+                           td_model=nominal.td_model, td_inputs=nominal.td_inputs, effects=effects,
+                           max_nfev=cfg.greybox.max_evaluations, substeps=cfg.greybox.substeps)  # fmt: skip
+    fits = []
+    for name, run in runs.items():
+        if name in train:
+            continue
+        with np.errstate(all="ignore"):
+            tr = simulate_greybox(res.params, greybox_inputs(run), td_model=nominal.td_model, td_inputs=nominal.td_inputs, effects=effects)
+        fits.append(fit_percent(run.signals["dp"] + run.signals["p_return"], tr.p))
+    return float(np.median(fits))
+
+
+def one(spec: str, seed: int, scale: float, root: Path) -> dict:
+    from hstid.io.artifacts import read_artifact
+
+    name = spec.split(":")[0]
+    folder = root / f"{name}_{seed}"
+    args = ["simulate", "--campaign", "thesis", "--seed", str(seed), "--out", str(folder), "--duration-scale", str(scale)]
+    if spec != "none":
+        args += ["--effect", spec]
+    for r in RUNS:
+        args += ["--run", r]
+    hstid(*args)
+    t0 = time.perf_counter()
+    out = folder / "report.json"
+    hstid("discover", *map(str, sorted(folder.glob("run_*.csv"))), "--train", TRAIN, "--workdir", str(folder / "work"), "--json", str(out))
+    elapsed = time.perf_counter() - t0
+    rep = json.loads(out.read_text())
+    truth = read_artifact(folder / "truth.h5").attrs
+    hidden = [e["name"] for e in truth.get("effects", [])]
+    specs = [f"{e['name']}:" + ",".join(f"{k}={v:.12g}" for k, v in e["values"].items()) for e in truth.get("effects", [])]
+    row = {"effect": spec, "seed": seed, "accepted": rep["accepted"], "time": elapsed, "named": None, "param_error": None, "gap_shrink": None}
+    identifiable = [h for h in hidden if h != "coulomb_friction"]
+    row["false_positive"] = any(a not in hidden for a in rep["accepted"]) or (not identifiable and bool(rep["accepted"]))
+    if identifiable:
+        h = identifiable[0]
+        row["named"] = h in rep["accepted"]
+        truth_vals = truth["effects"][hidden.index(h)]["values"]
+        cand = next(c for c in rep["candidates"] if c["name"] == h)
+        if cand["params"]:
+            p = spec.split(":")[1].split("=")[0] if ":" in spec else next(iter(cand["params"]))
+            row["param_error"] = cand["params"][p]["value"] / truth_vals[p] - 1.0
+        fit_t = truth_fit(folder, folder / "work", specs)
+        b, a = rep["fit_before"]["p"], rep["fit_after"]["p"]
+        row.update(fit_before=b, fit_after=a, fit_truth=fit_t, gap_shrink=(a - b) / (fit_t - b) if fit_t - b > 1e-6 else None)
+    return row
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--seeds", type=int, nargs="+", default=[1, 2, 3])
+    ap.add_argument("--effects", nargs="+", default=list(DEFAULT_EFFECTS))
+    ap.add_argument("--duration-scale", type=float, default=0.4)
+    ap.add_argument("--out", type=Path, default=None)
+    a = ap.parse_args()
+    root = a.out or Path(tempfile.mkdtemp(prefix="bench_discover_"))
+    rows = []
+    for spec in a.effects:
+        for seed in a.seeds:
+            r = one(spec, seed, a.duration_scale, root)
+            rows.append(r)
+            pe = "—" if r["param_error"] is None else f"{100 * r['param_error']:+.0f} %"
+            gs = "—" if r["gap_shrink"] is None else f"{100 * r['gap_shrink']:.0f} %"
+            print(f"{spec:40s} seed {seed}: accepted {r['accepted'] or 'none'}; named {r['named']}; param error {pe}; gap shrink {gs}; "
+                  f"false positive {r['false_positive']}; {r['time']:.0f} s", flush=True)  # fmt: skip
+    ident = [r for r in rows if r["named"] is not None]
+    print(f"identification rate: {np.mean([r['named'] for r in ident]) if ident else float('nan'):.2f} ({len(ident)} cases)")
+    print(f"false-positive rate: {np.mean([r['false_positive'] for r in rows]):.2f} ({len(rows)} cases)")
+    gs = [r["gap_shrink"] for r in ident if r["gap_shrink"] is not None]
+    print(f"median gap shrink: {np.median(gs) if gs else float('nan'):.2f}")
+    (root / "bench.json").write_text(json.dumps(rows, indent=2, default=str))
+    print(f"results: {root / 'bench.json'}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,94 @@
+"""Campaign proofs of ``hstid discover``: effects hidden in the virtual forwarder, found through the CLI.
+
+Four short runs (run_09, run_05 low gear; run_11, run_12 high gear, 40 % of their length),
+trained on run_09 and run_12, seed fixed. The truth is read here only, never by discovery.
+Tolerance of a recovered parameter: ±25 % (the issue's). Gap shrink: the held-out median
+pressure fit must close at least half the gap to the complete model estimated with the
+true effects switched on.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+import pytest
+from typer.testing import CliRunner
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "scripts"))
+
+pytestmark = pytest.mark.slow
+
+RUNS = ("run_09", "run_05", "run_11", "run_12")
+
+
+def _app():
+    from hstid.cli import app
+
+    return app
+
+
+def _campaign(tmp_path: Path, effects: list[str], seed: int = 1) -> Path:
+    from hstid.cli import app
+
+    args = ["simulate", "--campaign", "thesis", "--seed", str(seed), "--out", str(tmp_path / "c"), "--duration-scale", "0.4"]
+    for e in effects:
+        args += ["--effect", e]
+    for r in RUNS:
+        args += ["--run", r]
+    r = CliRunner().invoke(app, args)
+    assert r.exit_code == 0, r.output
+    return tmp_path / "c"
+
+
+def _discover(tmp_path: Path, folder: Path) -> dict:
+    out = tmp_path / "report.json"
+    files = [str(p) for p in sorted(folder.glob("run_*.csv"))]
+    r = CliRunner().invoke(_app(), ["discover", *files, "--train", "run_09,run_12", "--workdir", str(tmp_path / "w"),
+                                    "--json", str(out), "--plots", str(tmp_path / "plots")])  # fmt: skip
+    assert r.exit_code == 0, r.output
+    assert (tmp_path / "w" / "run_09+run_12" / "discover.h5").exists()
+    assert sorted(p.name for p in (tmp_path / "plots").glob("*.png")) == ["discover_run_05.png", "discover_run_11.png"]
+    return json.loads(out.read_text())
+
+
+def _param(report: dict, name: str, param: str) -> float:
+    return next(c for c in report["candidates"] if c["name"] == name)["params"][param]["value"]
+
+
+@pytest.mark.parametrize(
+    "spec, param, true",
+    [
+        ("leakage:coeff=3e-11", "coeff", 3e-11),
+        ("relief_valve:p_crack_bar=260", "p_crack_bar", 260.0),
+    ],
+)
+def test_hidden_effect_is_named_recovered_and_closes_the_gap(tmp_path, spec, param, true):
+    from bench_discover import truth_fit
+
+    folder = _campaign(tmp_path, [spec])
+    rep = _discover(tmp_path, folder)
+    name = spec.split(":")[0]
+    assert rep["accepted"] == [name]
+    assert _param(rep, name, param) == pytest.approx(true, rel=0.25)
+    fit_truth = truth_fit(folder, tmp_path / "w", [spec])
+    before, after = rep["fit_before"]["p"], rep["fit_after"]["p"]
+    assert fit_truth - before > 2.0  # the effect matters in this data
+    assert after - before >= 0.5 * (fit_truth - before)
+
+
+def test_nothing_hidden_nothing_accepted(tmp_path):
+    rep = _discover(tmp_path, _campaign(tmp_path, []))
+    assert rep["accepted"] == []
+    assert rep["signature"] and "no candidate explains the residual" in rep["signature"]
+    assert rep["fit_after"] == rep["fit_before"]
+
+
+def test_motor_coulomb_friction_is_reported_not_identifiable(tmp_path):
+    rep = _discover(tmp_path, _campaign(tmp_path, ["coulomb_friction:motor=80"]))
+    assert rep["accepted"] == []
+    cf = next(c for c in rep["candidates"] if c["name"] == "coulomb_friction")
+    assert cf["identifiable"] is False and not cf["accepted"] and "6.4.2" in cf["reason"]
+    assert any("coulomb_friction" in n and "not identifiable" in n for n in rep["notes"])
+

@@ -1,0 +1,137 @@
+"""Fast tests of the discovery core: statistics, signatures, acceptance logic, report shape."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from hstid.validation.discovery import (
+    CANDIDATES,
+    NOT_IDENTIFIABLE,
+    AcceptanceTest,
+    CandidateRecord,
+    DiscoveryReport,
+    acceptance_test,
+    describe_signature,
+    effective_samples,
+    integrated_time,
+    signature_score,
+)
+from hstid.physics.effects import EFFECTS
+
+
+def _ar1(n, phi, seed=0):
+    rng = np.random.default_rng(seed)
+    e = rng.standard_normal(n)
+    x = np.empty(n)
+    x[0] = e[0]
+    for k in range(1, n):
+        x[k] = phi * x[k - 1] + e[k]
+    return x
+
+
+def test_vocabulary_covers_every_effect():
+    assert set(CANDIDATES) == set(EFFECTS)
+    for c in CANDIDATES.values():
+        names = {p.name for p in EFFECTS[c.name].params}
+        assert set(c.free) <= names
+        for probe in c.probes(np.linspace(100.0, 300.0, 100)):
+            EFFECTS[c.name](**probe)  # inside the effect's bounds
+
+
+def test_coulomb_friction_is_not_identifiable_with_reason():
+    assert not CANDIDATES["coulomb_friction"].identifiable
+    assert "6.4.2" in NOT_IDENTIFIABLE["coulomb_friction"]
+    assert all(c.identifiable for n, c in CANDIDATES.items() if n != "coulomb_friction")
+
+
+def test_integrated_time_white_and_ar1():
+    assert integrated_time(np.random.default_rng(1).standard_normal(20000)) < 1.2
+    # AR(1): tau = (1 + phi) / (1 - phi) = 19 for phi = 0.9 (sum to the first negative lag: a bit less)
+    tau = integrated_time(_ar1(200000, 0.9))
+    assert 15 < tau < 21
+
+
+def test_effective_samples_adds_runs():
+    a, b = _ar1(50000, 0.5, 1), _ar1(50000, 0.5, 2)
+    n1 = effective_samples([a])
+    assert effective_samples([a, b]) == pytest.approx(n1 + effective_samples([b]))
+    assert 50000 / 3.5 < n1 < 50000 / 2.5  # tau = 3 for phi = 0.5
+
+
+def test_signature_score_sign_and_scale():
+    rng = np.random.default_rng(3)
+    s = rng.standard_normal(1000)
+    r = -2.0 * s + 0.1 * rng.standard_normal(1000)  # sim - meas = -2 s: adding the effect closes it
+    assert signature_score(r, s) > 0.99
+    assert signature_score(r, 10 * s) == pytest.approx(signature_score(r, s))
+    assert signature_score(-r, s) == 0.0  # effect would have to act backwards
+    assert signature_score(r, np.zeros(1000)) == 0.0
+    assert signature_score(rng.standard_normal(1000), s) < 0.02
+
+
+def _test(v0, v1, n_eff=200, q=1, **kw):
+    return acceptance_test(v0, v1, n_eff, q, v0_train=kw.pop("v0t", v0), v1_train=kw.pop("v1t", v1), n_eff_train=n_eff, **kw)
+
+
+def test_acceptance_large_improvement_passes():
+    t = _test(100.0, 60.0)
+    assert isinstance(t, AcceptanceTest)
+    assert t.accepted and t.improvement == pytest.approx(0.4) and t.p_value < 1e-6 and t.delta_bic < 0
+
+
+def test_acceptance_small_improvement_fails_even_if_significant():
+    t = _test(100.0, 97.0, n_eff=1e6)  # F-test significant with a huge N_eff, but 3 % < 5 %
+    assert t.p_value < 0.01 and not t.accepted
+    assert any("improvement" in r for r in t.reasons)
+
+
+def test_acceptance_needs_significance_with_few_effective_samples():
+    t = _test(100.0, 90.0, n_eff=20, q=2)
+    assert not t.accepted and t.p_value > 0.01
+
+
+def test_acceptance_worse_fit_fails_and_bic_rule():
+    assert not _test(100.0, 120.0).accepted
+    t = _test(100.0, 60.0, v0t=100.0, v1t=99.9)  # training barely improves: BIC rises
+    assert not t.accepted and t.delta_bic > 0
+
+
+def test_acceptance_never_for_not_identifiable():
+    t = _test(100.0, 10.0, identifiable=False)
+    assert not t.accepted and "not identifiable" in t.reasons[0]
+
+
+def test_acceptance_nonfinite():
+    assert not _test(100.0, float("nan")).accepted
+
+
+def _report(accepted):
+    rec = CandidateRecord("leakage", 1, 0.5, 0.3, True, params={"coeff": {"value": 1e-11, "std_error": 1e-12, "unit": "m3/(s*Pa)"}},
+                          test=_test(100.0, 50.0), accepted=accepted)  # fmt: skip
+    cf = CandidateRecord("coulomb_friction", 1, 0.1, float("nan"), False, reason=NOT_IDENTIFIABLE["coulomb_friction"])
+    fits = {"run_09": {"p": 70.0, "n_p": 60.0, "n_m": 50.0}, "run_05": {"p": 60.0, "n_p": 50.0, "n_m": 40.0}, "run_11": {"p": 50.0, "n_p": 30.0, "n_m": 20.0}}
+    return DiscoveryReport(["leakage"] if accepted else [], [], [cf, rec], [[cf, rec]], fits, fits, ["run_09"], ["run_05", "run_11"],
+                           {}, {}, None, [], 1.0)  # fmt: skip
+
+
+def test_report_json_keys_and_ranking():
+    d = _report(True).to_dict()
+    assert d["accepted"] == ["leakage"]
+    assert d["fit_before"] == {"p": 55.0, "n_p": 40.0, "n_m": 30.0}  # median over held-out runs only
+    assert [c["name"] for c in d["candidates"]] == ["leakage", "coulomb_friction"]
+    for c in d["candidates"]:
+        assert {"name", "score", "params", "accepted", "identifiable"} <= set(c)
+    assert d["candidates"][1]["identifiable"] is False and "6.4.2" in d["candidates"][1]["reason"]
+    table = _report(False).to_pandas()
+    assert list(table.index) == ["leakage", "coulomb_friction"] and not table["accepted"].any()
+
+
+def test_describe_signature_names_region_and_input():
+    rec = {"rms": 10.0, "unit": "bar", "stable": True, "whiteness_pass": False, "autocorr_lag1": 0.9,
+           "regions": {"pressure": {"low": 5.0, "mid": 8.0, "high": 25.0}, "motor_speed": {"low": 9.0}, "displacement": {},
+                       "dip_dt": {}, "stumps": {"stump": None}},
+           "cross": {"D_p": {"max_abs": 0.2, "lag_s": 0.1}, "T_L": {"max_abs": 0.6, "lag_s": 0.0}}}  # fmt: skip
+    loc = {"run_05": {"p": rec, "n_p": rec, "n_m": {"stable": False}}}
+    text = describe_signature(loc)
+    assert "pressure=high" in text and "T_L" in text and "outside" in text and "unstable" in text
