@@ -63,6 +63,7 @@ from ..physics.closed_loop import GreyBoxInputs, GreyBoxSetup, prepare_greybox, 
 from ..physics.effects import EFFECTS, N_EFFECT_PARAMS, effect_vector, parse_effects
 from ..physics.kernels import I_BETA, I_DPMAX, I_V, N_SCALARS
 from ..physics.params import SCALAR_BOUNDS, SCALAR_NAMES, SCALAR_UNITS, HstParams
+from .._json import jsonable
 
 __all__ = ["DERIVED", "TARGETS", "GreyBoxSpec", "GreyBoxResult", "estimate_greybox", "greybox_residuals"]
 
@@ -310,7 +311,7 @@ class GreyBoxResult:
             "n_residuals": int(self.n_residuals),
             "scales": dict(self.scales),
             "fit": {k: dict(v) for k, v in self.fit.items()},
-            "info": _jsonable(self.info),
+            "info": jsonable(self.info),
         }
 
     def to_pandas(self):
@@ -758,15 +759,3 @@ def _free_run_fit(params0, runs, loop, td, substeps, mapper, x_hat, scales) -> d
             "initial": "measured",
         }
     return out
-
-
-def _jsonable(x):
-    if isinstance(x, dict):
-        return {str(k): _jsonable(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [_jsonable(v) for v in x]
-    if isinstance(x, np.ndarray):
-        return x.tolist()
-    if isinstance(x, (np.floating, np.integer)):
-        return x.item()
-    return x

@@ -43,6 +43,7 @@ import numpy as np
 
 from .._version import __version__
 from ..errors import InputError, LineageError, SchemaError
+from .._json import jsonable
 
 __all__ = [
     "Artifact",
@@ -182,7 +183,7 @@ def write_artifact(
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     parent_records = [_parent_record(p, path) for p in parents]
-    attrs_json = json.dumps(_jsonable(dict(attrs or {})), sort_keys=True)
+    attrs_json = json.dumps(jsonable(dict(attrs or {})), sort_keys=True)
     fd, tmp_name = tempfile.mkstemp(prefix=f".{path.name}.tmp-", dir=path.parent)
     os.close(fd)
     tmp = Path(tmp_name)
@@ -363,19 +364,6 @@ def _parse_schema(path: Path, schema: str) -> tuple[str, int]:
         raise SchemaError(f"{path}: invalid schema version in '{schema}'")
     return name, version
 
-
-def _jsonable(x: Any) -> Any:
-    if isinstance(x, dict):
-        return {str(k): _jsonable(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [_jsonable(v) for v in x]
-    if isinstance(x, np.ndarray):
-        return x.tolist()
-    if isinstance(x, np.generic):
-        return x.item()
-    if isinstance(x, Path):
-        return str(x)
-    return x
 
 
 def _fsync(path: Path) -> None:

@@ -65,6 +65,7 @@ from scipy import stats
 from ..errors import InputError
 from ..physics.effects import RATE_NEVER
 from ..units import PA_PER_BAR, RAD_S_PER_RPM
+from .._json import jsonable
 
 __all__ = [
     "Candidate",
@@ -255,7 +256,7 @@ class CandidateRecord:
             "name": self.name, "round": self.round, "score": _f(self.score), "regressor": REGRESSORS.get(self.name, ""),
             "regressor_corr": _f(self.regressor_corr), "identifiable": self.identifiable, "reason": self.reason,
             "probe": self.probe, "params": self.params, "accepted": self.accepted,
-            "test": None if self.test is None else _jsonable(self.test.to_dict()), "refit_time": self.refit_time,
+            "test": None if self.test is None else jsonable(self.test.to_dict()), "refit_time": self.refit_time,
             "v_all_signals": None if self.v_all is None else list(self.v_all),
         }  # fmt: skip
 
@@ -317,7 +318,7 @@ class DiscoveryReport:
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready: ``accepted``, ``candidates``, ``fit_before``/``fit_after`` (median held-out fit %), ..."""
         ranked = sorted(self.candidates, key=_rank_key)
-        return _jsonable({
+        return jsonable({
             "accepted": list(self.accepted),
             "effects": list(self.effects),
             "candidates": [c.to_dict() for c in ranked],
@@ -886,20 +887,3 @@ def _rank_key(c: CandidateRecord):
 
 def _f(x):
     return None if x is None or not np.isfinite(x) else float(x)
-
-
-def _jsonable(x):
-    if isinstance(x, dict):
-        return {str(k): _jsonable(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [_jsonable(v) for v in x]
-    if isinstance(x, np.ndarray):
-        return _jsonable(x.tolist())
-    if isinstance(x, (np.floating, float)):
-        v = float(x)
-        return v if math.isfinite(v) else None
-    if isinstance(x, (np.integer,)):
-        return int(x)
-    if isinstance(x, np.bool_):
-        return bool(x)
-    return x
