@@ -380,6 +380,10 @@ class FitConfig:
     narx: NarxOrders = field(default=None)  # type: ignore[assignment]
     nn: NeuralOrders = field(default=None)  # type: ignore[assignment]
 
+    def check(self, key: str) -> None:
+        for name in ("train", "models", "td_inputs", "tl_inputs"):
+            if not getattr(self, name):
+                raise ValueError(f"{key}.{name} must not be empty")
 
 @dataclass(frozen=True)
 class GreyBoxConfig:
@@ -394,10 +398,16 @@ class GreyBoxConfig:
     substeps: int = bounded(1, 100)
 
     def check(self, key: str) -> None:
+        if not self.train or not self.free:
+            raise ValueError(f"{key}.train and {key}.free must not be empty")
         for name in ("lower", "upper"):
             values = getattr(self, name)
             if values and len(values) != len(self.free):
                 raise ValueError(f"{key}.{name} must be empty or have one entry per free parameter ({len(self.free)})")
+        if self.lower and self.upper:
+            for n, lo, hi in zip(self.free, self.lower, self.upper):
+                if not lo < hi:
+                    raise ValueError(f"{key}: bounds of '{n}' must have lower < upper, got [{lo}, {hi}]")
 
 
 @dataclass(frozen=True)

@@ -138,3 +138,55 @@ def test_internal_fault_exits_1_with_one_line(tmp_path, monkeypatch):
     result = runner.invoke(app, ["ingest", str(_csv(tmp_path)), "-w", str(tmp_path / "w")])
     assert result.exit_code == 1
     assert result.stderr.strip().splitlines() == ["hstid: internal error: ZeroDivisionError: boom (set HSTID_DEBUG=1 for the traceback, and please report it)"]
+
+
+ROOT = Path(__file__).resolve().parents[1]
+RUN_09 = str(ROOT / "datasets" / "virtual-840" / "run_09.csv.gz")
+
+
+def _config_with(tmp_path: Path, *changes: tuple[str, str]) -> str:
+    from hstid.config import default_config_path
+
+    text = default_config_path().read_text()
+    for old, new in changes:
+        assert old in text
+        text = text.replace(old, new)
+    path = tmp_path / "c.toml"
+    path.write_text(text)
+    return str(path)
+
+
+@pytest.mark.parametrize(
+    ("args", "fragment"),
+    [
+        (lambda d: ["ingest", str(_csv(d)), "--workdir", str(_csv(d, name="w.csv"))], "exists and is not a folder"),
+        (lambda d: ["fit", RUN_09, "-w", str(d / "w"), "--json", str(d)], "is a folder; give a file name"),
+        (lambda d: ["fit", RUN_09, "-w", str(d / "w"), "--plots", str(_csv(d))], "exists and is not a folder"),
+        (lambda d: ["fit", RUN_09, "-w", str(d / "w"), "--train", "run_09,run_09"], "'run_09' is named twice"),
+        (lambda d: ["validate", RUN_09, "-w", str(d / "w"), "--train", "run_09, run_09"], "'run_09' is named twice"),
+        (lambda d: ["fit", RUN_09, "-w", str(d / "w"), "-c", _config_with(d, ('train = ["run_09"]\nmodels', "train = []\nmodels"))], "fit.train must not be empty"),
+        (lambda d: ["validate", RUN_09, "-w", str(d / "w"), "-c", _config_with(d, ("lower = []", "lower = [1e-13, 0.5, 10.0, 0.1]"), ("upper = []", "upper = [1e-11, 1.5, 1.0, 1.0]"))], "bounds of 'J_mw' must have lower < upper"),
+        (lambda d: ["simulate", "--seed", "-1", "--out", str(d / "s")], "greater than or equal to 0"),
+        (lambda d: ["simulate", "--out", str(_csv(d))], "exists and is not a folder"),
+        (lambda d: ["ingest", str(_csv(d, name="..csv")), "-w", str(d / "w")], "cannot name a folder of the workdir"),
+    ],
+    ids=["workdir-is-file", "json-is-folder", "plots-is-file", "train-twice", "train-twice-validate", "empty-train", "bad-bounds", "negative-seed", "out-is-file", "dot-dot-run"],
+)
+def test_bad_options_are_user_mistakes_and_write_nothing(tmp_path, args, fragment):
+    result = runner.invoke(app, args(tmp_path))
+    assert result.exit_code == 2, result.output
+    assert fragment in result.output
+    assert "internal error" not in result.output
+    assert not list(tmp_path.rglob("*.h5"))
+
+
+def test_artifacts_are_readable_like_any_file(tmp_path):
+    import os
+    import stat
+
+    result = runner.invoke(app, ["ingest", str(_csv(tmp_path)), "-w", str(tmp_path / "w")])
+    assert result.exit_code == 0
+    mode = stat.S_IMODE(os.stat(tmp_path / "w" / "run_01" / "ingest.h5").st_mode)
+    umask = os.umask(0)
+    os.umask(umask)
+    assert mode == 0o666 & ~umask

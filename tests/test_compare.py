@@ -46,10 +46,30 @@ def test_cli_exit_codes(tmp_path):
     ok = runner.invoke(app, ["compare", str(base), str(same)])
     assert ok.exit_code == 0 and "no regression among 3 scores" in ok.stdout
     bad = runner.invoke(app, ["compare", str(base), str(worse), "--max-drop", "2"])
-    assert bad.exit_code == 1 and "REGRESSION" in bad.stdout and "run_05/n_p" in bad.stdout
+    assert bad.exit_code == 3 and "REGRESSION" in bad.stdout and "run_05/n_p" in bad.stdout
     assert runner.invoke(app, ["compare", str(base), str(worse), "--max-drop", "20"]).exit_code == 0
     result = runner.invoke(app, ["compare", str(base), str(worse), "--json"])
     assert json.loads(result.stdout)["regressions"] == 1
     (tmp_path / "bad.json").write_text("{not json")
     err = runner.invoke(app, ["compare", str(base), str(tmp_path / "bad.json")])
     assert err.exit_code == 2 and "not valid JSON" in err.stderr
+
+
+def test_compare_refuses_what_cannot_be_compared(tmp_path):
+    base, empty, other = (tmp_path / f"{n}.json" for n in ("base", "empty", "other"))
+    base.write_text(json.dumps(VALIDATE))
+    empty.write_text("{}")
+    other.write_text(json.dumps(FIT))
+    for args, message in [
+        ([str(empty), str(base)], "the baseline holds no score"),
+        ([str(base), str(other)], "share no score"),
+        ([str(base), str(base), "--max-drop", "nan"], "finite number"),
+        ([str(base), str(base), "--max-drop", "-1"], "finite number"),
+    ]:
+        result = runner.invoke(app, ["compare", *args])
+        assert result.exit_code == 2 and message in result.stderr, result.stderr
+
+
+def test_a_nan_score_is_a_regression():
+    changes = {c.path: c for c in compare_scores(VALIDATE, {"run_05": {"p": float("nan"), "n_p": 60.0, "n_m": 85.0}})}
+    assert changes["run_05/p"].regression and not changes["run_05/n_p"].regression

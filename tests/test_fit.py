@@ -38,6 +38,8 @@ def test_fit_writes_scores_models_plots_and_lineage(tmp_path):
     assert all(Path(p).exists() for p in data["plots"])
     art = read_artifact(tmp_path / "w" / "run_09" / "fit.h5", "fit")
     assert any(k.startswith("models/T_d/armax/") for k in art.datasets)
+    assert art.units["models/T_d/armax/normalisation/u_mean"] == "m^3/rad,Pa"  # one SI unit per input
+    assert art.units["models/T_d/armax/normalisation/y_scale"] == "N*m"
     assert sorted(Path(p.path).name for p in art.parents) == ["torque.h5", "torque.h5"]
     assert "Td: free-run fit %" in result.stdout
 

@@ -9,16 +9,16 @@ import json
 import os
 import shlex
 import sys
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterable, Iterator
 from pathlib import Path
 from typing import Any
 
 import typer
 
 from ..config import Config, load_config
-from ..errors import HstidError
+from ..errors import HstidError, InputError
 
-__all__ = ["guarded", "Gear", "Shaft", "load_user_config", "command_line", "progress", "run_over", "report_results", "print_json", "stdout", "stderr"]
+__all__ = ["guarded", "Gear", "Shaft", "load_user_config", "command_line", "progress", "run_over", "report_results", "check_outputs", "write_json", "print_json", "stdout", "stderr"]
 
 
 class Gear(str, enum.Enum):
@@ -116,6 +116,46 @@ def report_results(results: list, json_out: bool, describe: Callable[[Any], str]
     for r in results:
         out.print(f"{r.run}: up to date, skipped ({r.path})" if r.skipped else f"{r.run}: {describe(r)} -> {r.path}")
     stderr().print(f"{verb} {sum(not r.skipped for r in results)} run(s), {sum(r.skipped for r in results)} up to date")
+
+
+def check_outputs(*, folders: Iterable[Path | None] = (), files: Iterable[Path | None] = ()) -> None:
+    """Refuse, before any work, output paths that cannot be written: a folder option naming an
+    existing file, or a file option naming an existing folder."""
+    for d in folders:
+        if d is not None and d.exists() and not d.is_dir():
+            raise InputError(f"{d}: exists and is not a folder")
+    for f in files:
+        if f is None:
+            continue
+        if f.is_dir():
+            raise InputError(f"{f}: is a folder; give a file name")
+        parent = next((p for p in f.parents if p.exists()), None)
+        if parent is not None and not parent.is_dir():
+            raise InputError(f"{f}: {parent} is a file, not a folder")
+
+
+def write_json(path: Path, data: Any) -> None:
+    """Write JSON atomically (temporary file, fsync, rename): a CI job never reads half a file."""
+    import tempfile
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.tmp-", dir=path.parent)
+    try:
+        with os.fdopen(fd, "w") as f:
+            f.write(json.dumps(data, indent=2, sort_keys=True, default=str))
+            f.flush()
+            os.fsync(f.fileno())
+        os.chmod(tmp, 0o666 & ~_umask())
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
 
 
 def print_json(data: Any) -> None:

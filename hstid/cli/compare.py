@@ -1,5 +1,6 @@
-"""``hstid compare BASELINE.json NEW.json [--max-drop PERCENT]``: scores side by side; exit 1
-when any score drops by more than allowed (the CI job that guards the models)."""
+"""``hstid compare BASELINE.json NEW.json [--max-drop PERCENT]``: scores side by side; exit 3
+when any score drops by more than allowed (the CI job that guards the models). Exit 3, not 1,
+so that a regression is never mistaken for an internal fault (1) or a bad option (2)."""
 
 from __future__ import annotations
 
@@ -13,7 +14,10 @@ from ..errors import InputError
 from ..validation.baseline import compare_scores
 from ._common import print_json, stdout
 
-__all__ = ["compare"]
+__all__ = ["compare", "REGRESSION_EXIT_CODE"]
+
+#: Exit code of ``hstid compare`` when a score regressed.
+REGRESSION_EXIT_CODE = 3
 
 
 def compare(
@@ -23,10 +27,11 @@ def compare(
     json_out: Annotated[bool, typer.Option("--json", help="Print the comparison as JSON.")] = False,
     only: Annotated[Optional[str], typer.Option("--only", help="Compare only scores whose path contains this text (e.g. /p).")] = None,
 ) -> None:
-    """Print every score of BASELINE beside NEW; exit with 1 if any dropped by more than --max-drop."""
-    if max_drop < 0:
-        raise InputError(f"--max-drop must not be negative, got {max_drop}")
-    changes = compare_scores(_load(baseline), _load(new), max_drop=max_drop)
+    """Print every score of BASELINE beside NEW; exit with 3 if any dropped by more than --max-drop."""
+    try:
+        changes = compare_scores(_load(baseline), _load(new), max_drop=max_drop)
+    except ValueError as exc:
+        raise InputError(f"{baseline} vs {new}: {exc}") from None
     if only:
         changes = [c for c in changes if only in c.path]
     if not changes:
@@ -37,7 +42,7 @@ def compare(
     else:
         _print(changes, max_drop)
     if regressions:
-        raise typer.Exit(1)
+        raise typer.Exit(REGRESSION_EXIT_CODE)
 
 
 def _load(path: Path):

@@ -8,7 +8,6 @@ candidate table and the fit % before and after per run and signal.
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 from typing import Annotated, Optional
 
@@ -19,7 +18,7 @@ from ..stages.common import read_run
 from ..stages.discover import run_discover
 from ..stages.pipeline import prepare_runs
 from ..validation.discovery import ACCEPTANCE_CRITERION, DiscoveryOptions
-from ._common import command_line, load_user_config, progress, stderr, stdout
+from ._common import check_outputs, command_line, load_user_config, progress, stderr, stdout, write_json
 from .fit import split_names
 
 __all__ = ["discover"]
@@ -40,6 +39,8 @@ def discover(
         raise InputError(f"--alpha must lie in (0, 1), got {alpha}")
     if not 0 <= min_improvement < 1:
         raise InputError(f"--min-improvement must lie in [0, 1), got {min_improvement}")
+    check_outputs(folders=[workdir, plots], files=[json_file])
+    train_names = split_names(train)
     cfg = load_user_config(config)
     with progress(len(files), "ingest, filter, torques") as advance:
         chains = prepare_runs(files, workdir, cfg, through="torque", command=command_line(), on_run=lambda _r: advance())
@@ -47,7 +48,7 @@ def discover(
     paths = [c[2].path for c in chains]
     err = stderr()
     report, artifact = run_discover(
-        runs, cfg, workdir, train=split_names(train), options=DiscoveryOptions(alpha=alpha, min_improvement=min_improvement),
+        runs, cfg, workdir, train=train_names, options=DiscoveryOptions(alpha=alpha, min_improvement=min_improvement),
         parents=paths, command=command_line(), on_progress=lambda m: err.print(f"[dim]{m}[/dim]") if err.is_terminal else None,
     )  # fmt: skip
     _print(report)
@@ -59,8 +60,7 @@ def discover(
             shown.append(before_after_figure(plots / f"discover_{run}.png", report.traces[run],
                                              title=f"{run}: worst 10 s of the nominal pressure; effects {', '.join(report.accepted) or 'none'}"))  # fmt: skip
     if json_file is not None:
-        json_file.parent.mkdir(parents=True, exist_ok=True)
-        json_file.write_text(json.dumps(report.to_dict(), indent=2, sort_keys=True))
+        write_json(json_file, report.to_dict())
     err.print(f"artifact: {artifact}" + (f"; plots: {plots} ({len(shown)} PNG)" if plots is not None else "") + f" ({report.time:.0f} s)")
 
 

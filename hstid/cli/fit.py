@@ -6,7 +6,6 @@ estimated on the training run(s) and scored on every run (thesis §6.3-6.4).
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 from typing import Annotated, Optional
 
@@ -16,7 +15,7 @@ from ..errors import InputError
 from ..stages.common import read_run
 from ..stages.fit import TARGETS, fit_run_name, fit_torque_models
 from ..stages.pipeline import prepare_runs
-from ._common import command_line, load_user_config, progress, stderr, stdout
+from ._common import check_outputs, command_line, load_user_config, progress, stderr, stdout, write_json
 
 __all__ = ["fit"]
 
@@ -30,6 +29,9 @@ def split_names(text: str | None) -> list[str] | None:
     names = [n.strip() for n in text.split(",") if n.strip()]
     if not names:
         raise InputError(f"empty list: {text!r}")
+    twice = sorted({n for n in names if names.count(n) > 1})
+    if twice:
+        raise InputError(f"'{twice[0]}' is named twice in {text!r}: a run would count double")
     return names
 
 
@@ -44,12 +46,15 @@ def fit(
     plot_run: Annotated[Optional[str], typer.Option("--plot-run", help="Run to plot (the thesis validated on run_05); default: run_05 if given, else the first run not trained on.")] = None,
 ) -> None:
     """Estimate black-box models of the probable torques Td and TL and score them on every run."""
+    check_outputs(folders=[workdir, plots], files=[json_file])
     cfg = load_user_config(config)
     families = split_names(models)
+    train_names = split_names(train) or list(cfg.fit.train)
     with progress(len(files), "ingest, filter, torques") as advance:
         chains = prepare_runs(files, workdir, cfg, through="torque", command=command_line(), on_run=lambda _r: advance())
     runs = {c[2].run: c[2].data if c[2].data is not None else read_run(c[2].path) for c in chains}
-    train_names = split_names(train) or list(cfg.fit.train)
+    if plot_run is not None and plot_run not in runs:
+        raise InputError(f"--plot-run '{plot_run}' is not among the runs given ({', '.join(runs)})")
     out = workdir / fit_run_name(train_names) / "fit.h5"
     n_models = len(TARGETS) * len(families or cfg.fit.models)
     with progress(n_models, "fit") as advance:
@@ -63,8 +68,7 @@ def fit(
     if json_file is not None:
         data = report.to_dict()
         data["plots"] = [str(p) for p in shown]
-        json_file.parent.mkdir(parents=True, exist_ok=True)
-        json_file.write_text(json.dumps(data, indent=2, sort_keys=True, default=str))
+        write_json(json_file, data)
     err = stderr()
     err.print(f"fit artifact: {out}")
     err.print(f"plots: {', '.join(str(p) for p in shown)}")

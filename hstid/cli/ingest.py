@@ -8,7 +8,7 @@ from typing import Annotated, Optional
 import typer
 
 from ..stages.ingest import ingest_files
-from ._common import Gear, Shaft, command_line, load_user_config, progress, report_results
+from ._common import Gear, Shaft, check_outputs, command_line, load_user_config, progress, report_results
 
 __all__ = ["ingest"]
 
@@ -23,6 +23,7 @@ def ingest(
     json_out: Annotated[bool, typer.Option("--json", help="Print the results as JSON on stdout.")] = False,
 ) -> None:
     """Check raw logger files and store each run in SI units, with missed reflexes repaired."""
+    check_outputs(folders=[workdir])
     cfg = load_user_config(config)
     with progress(len(files), "ingest") as advance:
         results = ingest_files(

@@ -6,7 +6,6 @@ fit on the estimation part, free-run simulate the test part, report simulation R
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 from typing import Annotated, Optional
 
@@ -17,7 +16,7 @@ from ..errors import InputError
 from ..estimators._base import Experiment
 from ..io.tables import read_columns
 from ..stages.iofit import IoOrders, io_fit
-from ._common import stdout
+from ._common import check_outputs, stdout, write_json
 from .fit import split_names
 
 __all__ = ["io_fit_command"]
@@ -48,6 +47,7 @@ def io_fit_command(
     plot: Annotated[Optional[Path], typer.Option("--plot", help="PNG of the test record, measured vs each model's simulation.")] = None,
 ) -> None:
     """Fit the estimators on generic input-output data and score free-run simulation on a test part."""
+    check_outputs(files=[json_file, plot])
     inputs, out_name = split_names(input), output.strip()
     families = split_names(models)
     if initial not in ("measured", "zero"):
@@ -67,8 +67,7 @@ def io_fit_command(
         raise InputError(f"{data}: {exc}") from None
     _print(report, data, len(est_exp.y), len(test_exp.y))
     if json_file is not None:
-        json_file.parent.mkdir(parents=True, exist_ok=True)
-        json_file.write_text(json.dumps(report.to_dict(), indent=2, sort_keys=True))
+        write_json(json_file, report.to_dict())
     if plot is not None:
         from ..plots import measured_vs_simulated
 

@@ -40,7 +40,7 @@ def simulate(
         list[str] | None,
         typer.Option("--effect", help="Hidden effect NAME[:param=value,...]; repeatable."),
     ] = None,
-    seed: Annotated[int, typer.Option("--seed", help="Random seed: same seed, same files.")] = 0,
+    seed: Annotated[int, typer.Option("--seed", min=0, help="Random seed (>= 0): same seed, same files.")] = 0,
     fmt: Annotated[OutputFormat, typer.Option("--format", help="File format of the runs.")] = OutputFormat.csv,
     config: Annotated[Path | None, typer.Option("--config", help="Machine config TOML (default: bundled Valmet 840.2).")] = None,
     settings: Annotated[Path | None, typer.Option("--settings", help="Virtual forwarder settings TOML (default: bundled).")] = None,
@@ -49,6 +49,8 @@ def simulate(
     run: Annotated[list[str] | None, typer.Option("--run", help="Simulate only this run (repeatable).")] = None,
 ) -> None:
     """Simulate the virtual forwarder's test campaign and write it in an ingest format plus truth.h5."""
+    if out.exists() and not out.is_dir():
+        raise InputError(f"{out}: exists and is not a folder")
     effects = parse_effects(effect or [])
     if duration_scale <= 0:
         raise InputError(f"--duration-scale must be positive, got {duration_scale}")

@@ -7,7 +7,6 @@ table of fit % (p, ωp, ωm) with RMSE in bar and rpm beside each.
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 from typing import Annotated, Optional
 
@@ -18,7 +17,7 @@ from ..stages.common import read_run
 from ..stages.fit import fit_run_name
 from ..stages.greybox import INITIAL_STATE_POLICY, estimate_complete_model, validate_runs, write_greybox_artifact, write_validate_artifact
 from ..stages.pipeline import prepare_runs
-from ._common import command_line, load_user_config, progress, stderr, stdout
+from ._common import check_outputs, command_line, load_user_config, progress, stderr, stdout, write_json
 from .fit import split_names
 
 __all__ = ["greybox", "validate"]
@@ -48,13 +47,14 @@ def greybox(
     json_file: Annotated[Optional[Path], typer.Option("--json", help="Write the estimates as JSON to this file.")] = None,
 ) -> None:
     """Estimate the complete model's free parameters (simulation error on p, ωp, ωm)."""
+    check_outputs(folders=[workdir], files=[json_file])
+    train_names = split_names(train)
     cfg = load_user_config(config)
     runs, torque_paths = _prepared(files, workdir, cfg)
-    model, folder = _estimate(runs, cfg, split_names(train), torque_paths, workdir)
+    model, folder = _estimate(runs, cfg, train_names, torque_paths, workdir)
     _print_estimates(model)
     if json_file is not None:
-        json_file.parent.mkdir(parents=True, exist_ok=True)
-        json_file.write_text(json.dumps(model.result.to_dict(), indent=2, sort_keys=True, default=str))
+        write_json(json_file, model.result.to_dict())
     stderr().print(f"grey-box artifact: {folder / 'greybox.h5'}")
 
 
@@ -68,17 +68,18 @@ def validate(
     matrix: Annotated[bool, typer.Option("--matrix", help="Also train on every run and score on every run (p fit %).")] = False,
 ) -> None:
     """Estimate the complete model on the training run(s) and free-run simulate every run."""
+    check_outputs(folders=[workdir, plots], files=[json_file])
+    train_names = split_names(train)
     cfg = load_user_config(config)
     runs, torque_paths = _prepared(files, workdir, cfg)
-    model, folder = _estimate(runs, cfg, split_names(train), torque_paths, workdir)
+    model, folder = _estimate(runs, cfg, train_names, torque_paths, workdir)
     results = validate_runs(model, runs)
     write_validate_artifact(results, cfg, folder / "validate.h5", parents=[folder / "greybox.h5", *torque_paths], command=command_line())
     _print_scores(model, results)
     plot_dir = plots or folder / "plots"
     shown = [_figure(plot_dir, v, model) for v in results]
     if json_file is not None:
-        json_file.parent.mkdir(parents=True, exist_ok=True)
-        json_file.write_text(json.dumps({v.run: v.to_dict() for v in results}, indent=2, sort_keys=True))
+        write_json(json_file, {v.run: v.to_dict() for v in results})
     if matrix:
         _matrix(runs, cfg, plot_dir)
     stderr().print(f"artifacts: {folder / 'greybox.h5'}, {folder / 'validate.h5'}; plots: {plot_dir} ({len(shown)} PNG)")
@@ -150,4 +151,4 @@ def _matrix(runs, cfg, folder: Path) -> None:
             advance()
     stdout().print(table)
     folder.mkdir(parents=True, exist_ok=True)
-    (folder / "matrix.json").write_text(json.dumps(matrix, indent=2, sort_keys=True))
+    write_json(folder / "matrix.json", matrix)

@@ -201,6 +201,7 @@ def write_artifact(
                 _write_dataset(f, name, array, units, compress)
             f.flush()
         _fsync(tmp)
+        os.chmod(tmp, 0o666 & ~_umask())  # mkstemp makes 0600; an artifact is as readable as any file
         os.replace(tmp, path)
     except BaseException:
         tmp.unlink(missing_ok=True)
@@ -364,6 +365,12 @@ def _parse_schema(path: Path, schema: str) -> tuple[str, int]:
         raise SchemaError(f"{path}: invalid schema version in '{schema}'")
     return name, version
 
+
+
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
 
 
 def _fsync(path: Path) -> None:

@@ -30,7 +30,7 @@ import numpy as np
 from ..config import CHANNELS, ColumnMap
 from ..errors import InputError, where
 
-__all__ = ["RawTable", "read_runs", "run_name_for", "SUPPORTED_SUFFIXES"]
+__all__ = ["RawTable", "read_runs", "run_name_for", "check_run_name", "SUPPORTED_SUFFIXES"]
 
 SUPPORTED_SUFFIXES = (".csv", ".csv.gz", ".mat", ".xlsx")
 
@@ -71,8 +71,16 @@ def run_name_for(path: Path) -> str:
     name = path.name
     for suffix in (".csv.gz", ".csv", ".xlsx"):
         if name.lower().endswith(suffix):
-            return name[: -len(suffix)]
-    return path.stem
+            return check_run_name(name[: -len(suffix)], path)
+    return check_run_name(path.stem, path)
+
+
+def check_run_name(name: str, source: object) -> str:
+    """A run name becomes a folder of the workdir (and ``+`` joins training runs): refuse the
+    names that would escape it or collide."""
+    if name in ("", ".", "..") or any(c in name for c in "/\\+") or name.startswith("."):
+        raise InputError(f"{source}: run name {name!r} cannot name a folder of the workdir (no '/', '\\', '+', leading '.')")
+    return name
 
 
 def read_runs(path: str | Path, columns: ColumnMap | None = None) -> list[RawTable]:
@@ -229,7 +237,7 @@ def _read_mat(path: Path) -> list[RawTable]:
         if arr.ndim == 2 and arr.shape[1] == len(CHANNELS) and arr.shape[0] > len(CHANNELS) and arr.dtype.kind in "fiu":
             arr = arr.astype(np.float64)
             cols = {c: arr[:, k].copy() for k, c in enumerate(CHANNELS)}
-            runs.append(RawTable(name, path, cols, row_offset=1, variable=name, file_format=fmt))
+            runs.append(RawTable(check_run_name(name, path), path, cols, row_offset=1, variable=name, file_format=fmt))
     if not runs:
         listed = ", ".join(seen[:8]) or "none"
         raise InputError(f"{path}: no N×7 numeric matrix (t,p_return,p,i_p,i_m,n_p,n_m) in the file; variables: {listed}")

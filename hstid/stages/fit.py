@@ -25,7 +25,7 @@ from ..estimators._base import EstimationResult, Experiment
 from ..estimators.scaling import Normalisation, ScaledModel
 from ..io.artifacts import ParentRecord, write_artifact
 
-__all__ = ["TARGETS", "FitReport", "ModelScore", "fit_torque_models", "estimate_family", "experiment_of", "fit_run_name"]
+__all__ = ["TARGETS", "FitReport", "ModelScore", "fit_torque_models", "estimate_family", "experiment_of", "fit_run_name", "split_for_early_stopping", "model_array_units"]
 
 #: The two torque targets, their config key of inputs, and the sign a step in each input must
 #: give (§6.3.1: more displacement or pressure loads the engine, so Td rises; the motor side
@@ -88,7 +88,7 @@ class FitReport:
     sanity : dict
         ``sanity[target][family]`` -> list of step checks as dicts.
     residuals : dict
-        ``residuals[target][family]`` -> resid summary on the training data.
+        ``residuals[target][family]`` -> resid summary on the first training run (named in it).
     path : Path or None
         The artifact written.
     """
@@ -176,17 +176,16 @@ def fit_torque_models(
     unknown = [f for f in families if f not in FAMILIES]
     if unknown:
         raise InputError(f"unknown model family '{unknown[0]}' (known: {', '.join(FAMILIES)})")
-    held_out = next((r for r in sorted(runs) if r not in train), None)
     report = FitReport(train=train)
     for target, inputs_key in TARGETS.items():
         inputs = list(getattr(fcfg, inputs_key))
         report.inputs[target] = inputs
         est = [experiment_of(runs[r], inputs, target) for r in train]
         norm = Normalisation.of(est)
-        validation = norm.apply([experiment_of(runs[held_out], inputs, target)])[0] if held_out else None
         for family in families:
             t0 = time.perf_counter()
-            result = estimate_family(family, norm.apply(est), getattr(fcfg, family), inputs, target, validation=validation)
+            data, validation = split_for_early_stopping(norm.apply(est)) if family == "nn" else (norm.apply(est), None)
+            result = estimate_family(family, data, getattr(fcfg, family), inputs, target, validation=validation)
             report.timing[f"{target}/{family}"] = time.perf_counter() - t0
             model = ScaledModel(result.model, norm)
             report.models.setdefault(target, {})[family] = result
@@ -198,7 +197,7 @@ def fit_torque_models(
                 report.scores.append(ModelScore.of(name, target, family, c))
             report.sanity.setdefault(target, {})[family] = _sanity(model, norm, inputs, target)
             train_exp = est[0]
-            report.residuals.setdefault(target, {})[family] = resid(model, train_exp.u, train_exp.y).to_dict()
+            report.residuals.setdefault(target, {})[family] = {"run": train[0], **resid(model, train_exp.u, train_exp.y).to_dict()}
             if on_model:
                 on_model(target, family)
     if out_path is not None:
@@ -266,6 +265,14 @@ def estimate_family(
 # --------------------------------------------------------------------------- helpers
 
 
+def split_for_early_stopping(experiments: list[Experiment], fraction: float = 0.2) -> tuple[list[Experiment], Experiment]:
+    """The network stops early on the last ``fraction`` of the last *training* record and trains
+    on the rest: never on a run that is then scored as held out, whose score would be biased."""
+    *head, last = experiments
+    cut = int(round(len(last.y) * (1 - fraction)))
+    return [*head, Experiment(last.u[:cut], last.y[:cut])], Experiment(last.u[cut:], last.y[cut:])
+
+
 def experiment_of(run: Run, inputs: list[str], target: str) -> Experiment:
     """The (u, y) pair of one torque run: the named input signals and the target torque."""
     try:
@@ -284,6 +291,19 @@ def _sanity(model: ScaledModel, norm: Normalisation, inputs: list[str], target: 
     expected = {k: s for k, s in enumerate(EXPECTED_SIGN[target].get(i, 0) for i in inputs) if s}
     checks = check_signs(model, norm.u_mean, expected, steps=norm.u_scale)
     return [dict(c.to_dict(), input=inputs[c.input_index]) for c in checks]
+
+
+def model_array_units(key: str, inputs: Sequence[str], target: str) -> str:
+    """Units of a stored model array: the normalisation's offsets and scales are SI (one unit
+    per input column, comma-separated); the coefficients act on normalised signals ("1")."""
+    from ..data import UNITS
+
+    name = key.rsplit("/", 1)[-1]
+    if key.startswith("normalisation/") and name in ("u_mean", "u_scale"):
+        return ",".join(UNITS.get(i, "") for i in inputs)
+    if key.startswith("normalisation/") and name in ("y_mean", "y_scale"):
+        return UNITS.get(target, "")
+    return "1"
 
 
 def _model_summary(result: EstimationResult) -> dict[str, Any]:
@@ -305,7 +325,7 @@ def _write(report: FitReport, config: Config, out: Path, parents, command) -> Pa
     for target, fams in report.fitted.items():
         for family, model in fams.items():
             for k, v in model.to_arrays().items():
-                datasets[f"models/{target}/{family}/{k}"] = (np.asarray(v), "1")
+                datasets[f"models/{target}/{family}/{k}"] = (np.asarray(v), model_array_units(k, report.inputs[target], target))
             descriptions[f"{target}/{family}"] = model.describe()
     attrs = report.to_dict()
     attrs.pop("artifact")

@@ -24,7 +24,7 @@ from ..errors import InputError
 from ..estimators.scaling import Normalisation, ScaledModel
 from ..io.artifacts import ParentRecord, write_artifact
 from ..units import RAD_S_PER_RPM, PA_PER_BAR
-from .fit import estimate_family, experiment_of
+from .fit import estimate_family, experiment_of, model_array_units
 
 __all__ = ["CompleteModel", "RunValidation", "INITIAL_STATE_POLICY", "estimate_complete_model", "greybox_inputs", "validate_runs", "write_greybox_artifact", "write_validate_artifact"]
 
@@ -147,7 +147,7 @@ def write_greybox_artifact(model: CompleteModel, config: Config, out: Path, *, p
         "correlation": (np.asarray(r.correlation), "1"),
         "cost_history": (np.asarray(r.cost_history, dtype=float), "1"),
     }
-    datasets.update({f"td_model/{k}": (np.asarray(v), "1") for k, v in model.td_model.to_arrays().items()})
+    datasets.update({f"td_model/{k}": (np.asarray(v), model_array_units(k, model.td_inputs, "T_d")) for k, v in model.td_model.to_arrays().items()})
     attrs = {
         "train": model.train,
         "estimation": r.to_dict(),

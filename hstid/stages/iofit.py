@@ -20,7 +20,7 @@ import numpy as np
 from ..config import ArmaxOrders, ArxOrders, NarxOrders, NeuralOrders, OeOrders
 from ..estimators._base import Experiment
 from ..estimators.scaling import Normalisation, ScaledModel
-from .fit import FAMILIES, estimate_family
+from .fit import FAMILIES, estimate_family, split_for_early_stopping
 
 __all__ = ["IoOrders", "IoFitReport", "io_fit"]
 
@@ -103,7 +103,7 @@ def io_fit(
     report = IoFitReport()
     for family in families:
         t0 = time.perf_counter()
-        data, held_out = _split_for_early_stopping(norm.apply([estimate])[0]) if family == "nn" else (norm.apply([estimate]), None)
+        data, held_out = split_for_early_stopping(norm.apply([estimate])) if family == "nn" else (norm.apply([estimate]), None)
         result = estimate_family(family, data, orders.of(family), names, output_name, validation=held_out)
         model = ScaledModel(result.model, norm)
         c = compare(model, test.u, test.y, mode="simulation", initial=initial)
@@ -120,10 +120,3 @@ def io_fit(
             "seconds": round(time.perf_counter() - t0, 3),
         }
     return report
-
-
-def _split_for_early_stopping(e: Experiment, fraction: float = 0.2) -> tuple[list[Experiment], Experiment]:
-    """The network stops early on the last ``fraction`` of the *estimation* record (never on
-    the test record, whose score would then be biased) and trains on the rest."""
-    cut = int(round(len(e.y) * (1 - fraction)))
-    return [Experiment(e.u[:cut], e.y[:cut])], Experiment(e.u[cut:], e.y[cut:])

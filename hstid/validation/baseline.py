@@ -11,6 +11,7 @@ disappears is a regression.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Any
 
@@ -61,14 +62,20 @@ def compare_scores(baseline: Any, new: Any, *, max_drop: float = 1.0) -> list[Sc
     """Every baseline score beside its new value; a drop of more than ``max_drop``
     percentage points, a new null or a missing score is a regression. Scores only in the new
     file are listed as improvements (never regressions)."""
+    if not math.isfinite(max_drop) or max_drop < 0:
+        raise ValueError(f"the allowed drop must be a finite number >= 0, got {max_drop}")
     base, fresh = collect_scores(baseline), collect_scores(new)
+    if not base:
+        raise ValueError("the baseline holds no score (fit_percent, p, n_p or n_m)")
+    if not base.keys() & fresh.keys():
+        raise ValueError("the two files share no score: they are not of the same kind (fit, validate, discover)")
     changes = []
     for path, b in base.items():
         n = fresh.get(path)
-        if b is None:
+        if b is None or not math.isfinite(b):
             regression = False
-        elif n is None:
-            regression = True
+        elif n is None or not math.isfinite(n):
+            regression = True  # unstable, NaN or missing where the baseline had a score
         else:
             regression = n < b - max_drop
         changes.append(ScoreChange(path, b, n, regression))
