@@ -229,6 +229,12 @@ class ColumnMap:
     n_p: str
     n_m: str
 
+    def check(self, key: str) -> None:
+        headers = [getattr(self, c) for c in CHANNELS]
+        twice = sorted({h for h in headers if headers.count(h) > 1})
+        if twice:
+            raise ValueError(f"{key}: two channels are mapped to the same header {twice[0]!r}")
+
 
 @dataclass(frozen=True)
 class ColumnUnits:
@@ -277,6 +283,7 @@ class ReflexConfig:
 class IngestConfig:
     max_interval_jitter: float = bounded(0.0, 0.99)
     min_samples: int = bounded(2, None)
+    expected_sample_rate_hz: float = bounded(0.0, 1e7)
     columns: ColumnMap = field(default=None)  # type: ignore[assignment]
     column_units: ColumnUnits = field(default=None)  # type: ignore[assignment]
     ranges: RangeConfig = field(default=None)  # type: ignore[assignment]

@@ -64,6 +64,8 @@ def _bad_inputs():
         ("bad-xlsx", lambda d: _bytes(d, b"PK\x03\x04 not a zip", "run_01.xlsx"), "cannot read as an Excel workbook"),
         ("unsupported", lambda d: _text(d, "x", "run_01.txt"), "unsupported file type"),
         ("not-found", lambda d: d / "nope.csv", "file not found"),
+        ("semicolons", lambda d: _text(d, _frame().to_csv(index=False, sep=";")), "looks separated by ';'"),
+        ("time-in-ms", lambda d: _csv(d, _frame().assign(t=_frame().t * 1000)), "sample rate 1 Hz, expected 1000 Hz (is time in ms?)"),
     ]
 
 

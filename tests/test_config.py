@@ -93,6 +93,7 @@ def test_json_round_trip():
         (lambda d: d["efficiency"]["volumetric_pump"]["values"][0].__setitem__(0, 1.5), "values[0][0]' = 1.5 is out of range"),
         (lambda d: d.pop("filter"), "missing key 'filter'"),
         (lambda d: d["sensors"].update(n_m_shaft=True), "is not one of 'motor', 'drive_shaft'"),
+        (lambda d: d["ingest"]["columns"].update(p="p_return"), "two channels are mapped to the same header 'p_return'"),
     ],
 )
 def test_bad_config_gives_one_line_naming_key_and_file(tmp_path, change, message):

@@ -144,3 +144,18 @@ def test_to_pandas_names_units(csv_run):
     df = _ingest_one(csv_run).to_pandas()
     assert list(df.columns) == ["p_return [Pa]", "p [Pa]", "i_p [A]", "i_m [A]", "omega_p [rad/s]", "omega_m [rad/s]"]
     assert df.index.name == "t [s]"
+
+
+def test_same_bytes_under_another_path_are_reingested_so_lineage_stays_true(tmp_path, run_frame):
+    from hstid.io.artifacts import lineage
+
+    (tmp_path / "a").mkdir()
+    (tmp_path / "b").mkdir()
+    first = write_csv(run_frame, tmp_path / "a" / "run_01.csv")
+    work = tmp_path / "w"
+    ingest_files([first], work)
+    moved = first.rename(tmp_path / "b" / "run_01.csv")
+    (r,) = ingest_files([moved], work)
+    assert not r.skipped
+    assert [n["status"] for n in lineage(r.path)] == ["root", "ok"]
+    assert read_run(r.path).meta["source"] == str(moved)

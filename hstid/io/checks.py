@@ -47,6 +47,13 @@ def check_and_convert(raw: RawTable, config: Config, *, gear: str | None = None,
     for c in CHANNELS:
         _check_finite(raw, label, header[c], cols[c])
     fs = _check_time(raw, label, header["t"], cols["t"], icfg.max_interval_jitter)
+    expected = icfg.expected_sample_rate_hz
+    if expected > 0 and abs(fs - expected) > 0.01 * expected:
+        hint = " (is time in ms?)" if abs(fs * 1000 - expected) < 0.01 * expected else ""
+        raise InputError(
+            f"{where(label, column=header['t'])}: sample rate {fs:g} Hz, expected {expected:g} Hz{hint} "
+            "([ingest] expected_sample_rate_hz of the config; [filter] decimation assumes it)"
+        )
     for c in CHANNELS[1:]:
         values = cols[c] * 1e-3 if units[c] == "mA" else cols[c]
         _check_range(raw, label, header[c], values, *icfg.ranges.limits(c))

@@ -185,6 +185,9 @@ def _table_from_frame(path: Path, frame, header_to_name: dict[str, str], *, row_
     frame.columns = headers
     expected = list(header_to_name)
     missing = [h for h in expected if h not in headers]
+    if missing and len(headers) == 1 and any(sep in headers[0] for sep in ";\t"):
+        sep = "';'" if ";" in headers[0] else "a tab"
+        raise InputError(f"{path}: the header looks separated by {sep}; hstid reads comma-separated files (export with ',')")
     if missing:
         raise InputError(
             f"{where(path, column=missing[0])}: missing column (header has {','.join(headers)[:120]}; "

@@ -70,12 +70,15 @@ def ingest_files(
                 raise InputError(f"{f}: file not found")
             sha_job = pool.submit(file_sha256, f)
             section = config.section_hash("ingest", "gearbox", "campaign", "sensors")
+            # The path is part of the key: the artifact records where its parent is, so the same
+            # bytes under another path are re-ingested rather than left pointing at the old one.
+            where = str(f.resolve())
             if not f.name.lower().endswith(".mat"):
                 name = run_name_for(f)
                 _claim(names, name, f)
                 out = run_artifact_path(workdir, name, "ingest")
                 if not force and out.exists():
-                    key = skip_key(source_sha256=sha_job.result(), config=section, shaft=n_m_shaft, variable="", gear=_gear(config, name, gear))
+                    key = skip_key(source_sha256=sha_job.result(), source=where, config=section, shaft=n_m_shaft, variable="", gear=_gear(config, name, gear))
                     if is_up_to_date(out, "ingest", key):
                         results.append(StageResult(name, "ingest", out, True, {"source": str(f)}))
                         if on_file:
@@ -88,7 +91,7 @@ def ingest_files(
                     _claim(names, raw.name, f)
                 out = run_artifact_path(workdir, raw.name, "ingest")
                 run_gear = _gear(config, raw.name, gear)
-                key = skip_key(source_sha256=sha, config=section, shaft=n_m_shaft, variable=raw.variable, gear=run_gear)
+                key = skip_key(source_sha256=sha, source=where, config=section, shaft=n_m_shaft, variable=raw.variable, gear=run_gear)
                 if not force and is_up_to_date(out, "ingest", key):
                     results.append(StageResult(raw.name, "ingest", out, True, {"source": str(f)}))
                     continue
