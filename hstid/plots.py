@@ -53,11 +53,7 @@ def measured_vs_simulated(
     axes[0].set_title(title)
     axes[1].set_title(f"detail, {zoom[0]:g}–{zoom[1]:g} s", fontsize=9)
     axes[0].legend(loc="best", fontsize=8, ncol=min(3, 1 + len(simulated)))
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return _save(fig, path, dpi=110)
 
 
 def complete_model_figure(path: str | Path, t: np.ndarray, measured: Mapping[str, np.ndarray], simulated: Mapping[str, np.ndarray], *, title: str, scores: Mapping[str, str]) -> Path:
@@ -79,11 +75,7 @@ def complete_model_figure(path: str | Path, t: np.ndarray, measured: Mapping[str
         ax.legend(loc="best", fontsize=8)
     axes[0].set_title(title)
     axes[-1].set_xlabel("time [s]")
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return _save(fig, path, dpi=110)
 
 
 # --------------------------------------------------------------------------- discovery (issue 5)
@@ -123,8 +115,15 @@ def before_after_figure(path: str | Path, trace: dict, *, title: str, length: fl
         ax.legend(loc="best", fontsize=8)
     axes[0].set_title(title)
     axes[-1].set_xlabel("time [s]")
+    return _save(fig, path, dpi=100)
+
+
+def _save(fig, path: str | Path, dpi: int = 110) -> Path:
+    """Write ``fig`` as PNG (folders created) and free it."""
+    import matplotlib.pyplot as plt
+
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=100)
+    fig.savefig(path, dpi=dpi)
     plt.close(fig)
     return path

@@ -51,6 +51,7 @@ from typing import Any
 import numpy as np
 from numba import njit, prange
 
+from .hst import HstTrajectory
 from .effects import EFFECTS, N_EFFECT_PARAMS, Effect, delayed_sample, effect_vector
 from .kernels import I_DPMAX, I_ETP, I_KP, I_MUP, hst_substep
 from .params import HstParams
@@ -175,8 +176,9 @@ class GreyBoxInputs:
 
 
 @dataclass(frozen=True)
-class GreyBoxTrajectory:
-    """A closed-loop (or open-loop) grey-box simulation.
+class GreyBoxTrajectory(HstTrajectory):
+    """A closed-loop (or open-loop) grey-box simulation: the HST states of
+    :class:`~hstid.physics.hst.HstTrajectory` plus the engine torque that drove them.
 
     Attributes
     ----------
@@ -190,42 +192,20 @@ class GreyBoxTrajectory:
         Return pressure [Pa] (to form Δp).
     """
 
-    t: np.ndarray
-    x: np.ndarray
     T_d: np.ndarray
     p_return: np.ndarray
-
-    @property
-    def omega_p(self) -> np.ndarray:
-        """Pump speed [rad/s]."""
-        return self.x[:, 0]
-
-    @property
-    def omega_m(self) -> np.ndarray:
-        """Motor speed [rad/s]."""
-        return self.x[:, 1]
-
-    @property
-    def p(self) -> np.ndarray:
-        """High-side pressure [Pa]."""
-        return self.x[:, 2]
 
     @property
     def dp(self) -> np.ndarray:
         """Simulated pressure difference p − p_return [Pa]."""
         return self.x[:, 2] - self.p_return
 
-    @property
-    def D_p(self) -> np.ndarray:
-        """Actual pump displacement [m³/rad]."""
-        return self.x[:, 3]
-
     def to_pandas(self):
         """The trajectory as a DataFrame indexed by time (pandas imported only here)."""
-        import pandas as pd
-
-        cols = {"omega_p": self.omega_p, "omega_m": self.omega_m, "p": self.p, "D_p": self.D_p, "dp": self.dp, "T_d": self.T_d}
-        return pd.DataFrame(cols, index=pd.Index(self.t, name="t"))
+        frame = super().to_pandas()
+        frame["dp"] = self.dp
+        frame["T_d"] = self.T_d
+        return frame
 
 
 # --------------------------------------------------------------------------- the Td model in the loop
