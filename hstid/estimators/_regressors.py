@@ -309,3 +309,19 @@ def reflect_into_unit_circle(p: np.ndarray, *, margin: float = 1e-6) -> np.ndarr
     mag = np.abs(out)
     out = np.where(mag >= 1.0 - margin, out * (1.0 - margin) / np.maximum(mag, 1e-300), out)
     return np.real(np.poly(out))
+
+
+def check_sample_count(exps, max_lag: int, n_params: int) -> int:
+    """Rows usable after ``max_lag`` in every experiment; refuse too few for ``n_params``."""
+    n = sum(max(0, e.y.shape[0] - max_lag) for e in exps)
+    if n <= n_params:
+        raise ValueError(f"{n} usable samples for {n_params} parameters (orders too high or experiments too short)")
+    return n
+
+
+def given_start(init, n_params: int) -> np.ndarray:
+    """A user-given start vector, checked against the structure's parameter count."""
+    theta0 = np.asarray(init, dtype=np.float64).reshape(-1)
+    if theta0.shape[0] != n_params:
+        raise ValueError(f"init has {theta0.shape[0]} values, the structure has {n_params} parameters")
+    return theta0

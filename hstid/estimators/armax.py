@@ -36,7 +36,7 @@ import numpy as np
 from scipy.signal import lfilter
 
 from ._base import EstimationResult, Experiment, as_experiments, information_criteria
-from ._regressors import gauss_newton, lag_matrix, lstsq_qr, r_factor, reflect_into_unit_circle, scalar_order, solve_upper
+from ._regressors import gauss_newton, lag_matrix, lstsq_qr, r_factor, reflect_into_unit_circle, scalar_order, solve_upper, check_sample_count, given_start
 from .arx import _check_orders, arx_terms
 from .polynomial import PolynomialModel
 
@@ -95,14 +95,10 @@ def armax(
     nc = scalar_order(nc, "nc")
     d = na + sum(nb) + nc
     m = max(arx_terms(na, nb, nk)[0], nc)
-    n = sum(max(0, e.y.shape[0] - m) for e in exps)
-    if n <= d:
-        raise ValueError(f"{n} usable samples for {d} parameters (orders too high or experiments too short)")
+    n = check_sample_count(exps, m, d)
 
     if init is not None:
-        theta0 = np.asarray(init, dtype=np.float64).reshape(-1)
-        if theta0.shape[0] != d:
-            raise ValueError(f"init has {theta0.shape[0]} values, the structure has {d} parameters")
+        theta0 = given_start(init, d)
         start = "init"
     else:
         theta0 = _hannan_rissanen(exps, na, nb, nc, nk, m, n_high)

@@ -32,7 +32,7 @@ import numpy as np
 from scipy.signal import lfilter
 
 from ._base import EstimationResult, Experiment, as_experiments, information_criteria
-from ._regressors import gauss_newton, lag_matrix, per_input, r_factor, reflect_into_unit_circle
+from ._regressors import gauss_newton, lag_matrix, per_input, r_factor, reflect_into_unit_circle, check_sample_count, given_start
 from .arx import arx
 
 __all__ = ["oe", "fit_simulation_error", "SimulationFit"]
@@ -86,13 +86,9 @@ def oe(
     nk = per_input(nk, n_inputs, "nk")
     d = sum(nb) + sum(nf)
     m = max(max(k + b - 1 for k, b in zip(nk, nb)), max(nf))
-    n = sum(max(0, e.y.shape[0] - m) for e in exps)
-    if n <= d:
-        raise ValueError(f"{n} usable samples for {d} parameters (orders too high or experiments too short)")
+    n = check_sample_count(exps, m, d)
     if init is not None:
-        theta0 = np.asarray(init, dtype=np.float64).reshape(-1)
-        if theta0.shape[0] != d:
-            raise ValueError(f"init has {theta0.shape[0]} values, the structure has {d} parameters")
+        theta0 = given_start(init, d)
         start = "init"
     else:
         theta0 = _steiglitz_mcbride(exps, nb, nf, nk, sm_iter)
