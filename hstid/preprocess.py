@@ -1,24 +1,25 @@
 """Signal conditioning, pure numerics: missed-reflex repair, zero-phase Butterworth,
 decimation and trimming (thesis §5.2.3, Appendix C.1 and C.3).
 
-Nothing here knows files or configs; :mod:`hstid.stages` wires it to artifacts.
+Nothing here knows files or configs; :mod:`hstid.stages` wires it to artifacts. scipy and
+numba are imported on first use, so importing this module (``hstid ingest``, ``--help``)
+stays cheap.
 """
 
 from __future__ import annotations
 
+import functools
+from collections.abc import Sequence
 from dataclasses import dataclass
 
-import functools
-
 import numpy as np
-from numba import njit
-from scipy import signal
 
 __all__ = [
     "ReflexRepair",
     "repair_missed_reflexes",
     "design_lowpass",
     "zero_phase",
+    "zero_phase_columns",
     "settling_samples",
     "decimation_indices",
 ]
@@ -114,6 +115,8 @@ def design_lowpass(order: int, cutoff_hz: float, fs_hz: float) -> np.ndarray:
 @functools.lru_cache(maxsize=64)
 def _butter_sos(order: int, cutoff_hz: float, fs_hz: float) -> np.ndarray:
     # scipy's design costs about a millisecond; every run of a campaign asks for the same few.
+    from scipy import signal
+
     return signal.butter(order, cutoff_hz, btype="low", output="sos", fs=fs_hz)
 
 
@@ -134,58 +137,69 @@ def zero_phase(x: np.ndarray, sos: np.ndarray) -> np.ndarray:
     sos : ndarray (n_sections, 6)
     """
     x = np.asarray(x, dtype=np.float64)
-    n = x.shape[0]
-    padlen = min(n - 1, settling_samples(sos))
-    columns = x.reshape(n, -1)
-    zi = signal.sosfilt_zi(sos)  # (n_sections, 2): steady state for a unit step
-    out = _sosfiltfilt_columns(np.ascontiguousarray(sos, dtype=np.float64), zi, np.ascontiguousarray(columns), padlen)
-    return out.reshape(x.shape)
+    columns = x.reshape(x.shape[0], -1)
+    return zero_phase_columns(columns, [sos] * columns.shape[1]).reshape(x.shape)
 
 
-@njit(cache=True)
-def _sosfilt_rows(sos, zi, x, reverse):
-    """Direct-form II transposed cascade along axis 0 of ``x`` (n, m), in place (backwards in
-    time with ``reverse``), states starting at ``zi`` scaled by the first sample of each
-    column. All columns advance in the same loop: their recursions are independent, so the
-    CPU overlaps them."""
-    n, m = x.shape
-    z1 = np.empty(m)
-    z2 = np.empty(m)
-    # zi is the cascade's steady state per unit *cascade* input, so every section's state is
-    # scaled by the first sample entering the cascade, not by that section's own input.
-    x_first = x[n - 1].copy() if reverse else x[0].copy()
-    for s in range(sos.shape[0]):
-        b0, b1, b2, a1, a2 = sos[s, 0], sos[s, 1], sos[s, 2], sos[s, 4], sos[s, 5]
-        for c in range(m):
-            z1[c] = zi[s, 0] * x_first[c]
-            z2[c] = zi[s, 1] * x_first[c]
-        for k in range(n):
-            i = n - 1 - k if reverse else k
-            for c in range(m):
-                xi = x[i, c]
-                yi = b0 * xi + z1[c]
-                z1[c] = b1 * xi - a1 * yi + z2[c]
-                z2[c] = b2 * xi - a2 * yi
-                x[i, c] = yi
-    return x
+def zero_phase_columns(columns: Sequence[np.ndarray], designs: Sequence[np.ndarray], rows: np.ndarray | None = None) -> np.ndarray:
+    """:func:`zero_phase` of every column with its own design, in one compiled pass.
+
+    Parameters
+    ----------
+    columns : sequence of m ndarrays (n,)
+        Signals over the same time axis (or an array (n, m)).
+    designs : sequence of m ndarrays (n_sections, 6)
+        Second-order sections of each column.
+    rows : ndarray of int, optional
+        Samples to return, ascending (e.g. :func:`decimation_indices`); default all.
+        Filtering runs over every sample either way; only the output is smaller.
+
+    Returns
+    -------
+    ndarray (len(rows), m)
+    """
+    from ._zero_phase import sosfiltfilt_columns
+
+    if isinstance(columns, np.ndarray) and columns.ndim == 2:
+        columns = list(columns.T)
+    cols = tuple(np.ascontiguousarray(c, dtype=np.float64) for c in columns)
+    m = len(cols)
+    if m == 0 or len(designs) != m or any(c.shape != cols[0].shape or c.ndim != 1 for c in cols):
+        raise ValueError(f"need one design per column and columns of equal length ({m} columns, {len(designs)} designs)")
+    n = cols[0].size
+    prepared = [_prepared(np.asarray(sos, dtype=np.float64)) for sos in designs]
+    s_max = max(len(sos) for sos, _, _ in prepared)
+    sos_all = np.zeros((m, s_max, 6))
+    zi_all = np.zeros((m, s_max, 2))
+    n_sections = np.empty(m, dtype=np.int64)
+    padlen = np.empty(m, dtype=np.int64)
+    for c, (sos, zi, settle) in enumerate(prepared):
+        sos_all[c, : len(sos)] = sos
+        zi_all[c, : len(sos)] = zi
+        n_sections[c] = len(sos)
+        padlen[c] = min(n - 1, settle)
+    rows = np.arange(n, dtype=np.int64) if rows is None else np.ascontiguousarray(rows, dtype=np.int64)
+    if rows.size and (rows[0] < 0 or rows[-1] >= n or np.any(np.diff(rows) <= 0)):
+        raise ValueError("rows must be ascending sample indices inside the signal")
+    return sosfiltfilt_columns(cols, sos_all, n_sections, zi_all, padlen, rows)
 
 
-@njit(cache=True)
-def _sosfiltfilt_columns(sos, zi, x, padlen):
-    """``scipy.signal.sosfiltfilt(sos, x, axis=0, padtype="odd", padlen=padlen)``, compiled:
-    the same odd extension and edge-matched initial states (equal to rounding)."""
-    n, m = x.shape
-    ext = np.empty((n + 2 * padlen, m))
-    for c in range(m):
-        x0, xn = x[0, c], x[n - 1, c]
-        for i in range(padlen):
-            ext[i, c] = 2.0 * x0 - x[padlen - i, c]
-            ext[n + padlen + i, c] = 2.0 * xn - x[n - 2 - i, c]
-    ext[padlen : padlen + n] = x
-    # scipy scales the initial state of each pass by the first sample that pass sees.
-    _sosfilt_rows(sos, zi, ext, False)
-    _sosfilt_rows(sos, zi, ext, True)
-    return ext[padlen : padlen + n].copy()
+def _prepared(sos: np.ndarray) -> tuple[np.ndarray, np.ndarray, int]:
+    """``(sos, sosfilt_zi(sos), settling_samples(sos))``, computed once per design."""
+    key = (sos.shape, sos.tobytes())
+    hit = _PREPARED.get(key)
+    if hit is None:
+        from scipy import signal
+
+        hit = (sos.copy(), signal.sosfilt_zi(sos), settling_samples(sos))
+        if len(_PREPARED) > 256:
+            _PREPARED.clear()
+        _PREPARED[key] = hit
+    return hit
+
+
+#: ``_prepared`` results by design: every run of a campaign uses the same few designs.
+_PREPARED: dict[tuple, tuple[np.ndarray, np.ndarray, int]] = {}
 
 
 def settling_samples(sos: np.ndarray) -> int:

@@ -2,7 +2,13 @@
 ``pandas.read_csv`` of the same file, both measured in this run (machines here are noisy,
 so only the ratio means something). Target (issue 2): ratio <= 2.0.
 
-    python scripts/bench_ingest.py [--repeat 5]
+Each repeat times, back to back, a bare read, the pipeline's ingest+filter
+(:func:`hstid.stages.prepare_runs`, what ``fit``/``validate``/``discover`` run) and
+:func:`hstid.stages.ingest_files` then :func:`hstid.stages.filter_run` reading the
+artifact back (what ``hstid ingest`` then ``hstid filter`` do); every artifact is written
+(atomic, fsync'ed, with lineage). Printed: the median of the repeats (and the best).
+
+    python scripts/bench_ingest.py [--repeat 11]
 """
 
 from __future__ import annotations
@@ -42,7 +48,7 @@ def make_csv(path: Path, seconds: float = 120.0, fs: float = 1000.0, seed: int =
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--repeat", type=int, default=5)
+    ap.add_argument("--repeat", type=int, default=11)
     args = ap.parse_args()
     cfg = default_config()
     with tempfile.TemporaryDirectory() as d:
@@ -62,11 +68,15 @@ def main() -> None:
             filter_run(r.path, r.path.parent / "filter.h5", cfg, force=True)
             stages.append(time.perf_counter() - t0)
         size_mb = path.stat().st_size / 1e6
-    b, p, s = min(bare), min(pipeline), min(stages)
-    print(f"file: 120 s x 7 channels at 1 kHz, {size_mb:.1f} MB CSV; best of {args.repeat}, same run")
-    print(f"bare pandas.read_csv                      : {b * 1e3:7.1f} ms")
-    print(f"hstid pipeline (fit/validate): ingest+filter : {p * 1e3:7.1f} ms   ratio {p / b:5.2f}  (target <= 2.0)")
-    print(f"hstid ingest, then filter reading it back  : {s * 1e3:7.1f} ms   ratio {s / b:5.2f}")
+    print(f"file: 120 s x 7 channels at 1 kHz, {size_mb:.1f} MB CSV; median (best) of {args.repeat} repeats, same run")
+    b, b_best = float(np.median(bare)), min(bare)
+    print(f"bare pandas.read_csv                          : {b * 1e3:6.1f} ms ({b_best * 1e3:5.1f})")
+    for label, times, note in (
+        ("hstid pipeline (fit/validate): ingest+filter", pipeline, "  (target <= 2.0)"),
+        ("hstid ingest, then filter reading it back  ", stages, ""),
+    ):
+        m = float(np.median(times))
+        print(f"{label} : {m * 1e3:6.1f} ms ({min(times) * 1e3:5.1f})   ratio {m / b:5.2f} ({min(times) / b_best:4.2f}){note}")
 
 
 if __name__ == "__main__":

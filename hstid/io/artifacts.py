@@ -32,7 +32,8 @@ import json
 import os
 import sys
 import tempfile
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from datetime import datetime, timezone
 from pathlib import Path
@@ -51,6 +52,7 @@ __all__ = [
     "parent_record",
     "SCHEMA_VERSIONS",
     "write_artifact",
+    "write_hashed_artifact",
     "read_artifact",
     "read_header",
     "file_sha256",
@@ -178,35 +180,82 @@ def write_artifact(
         Time stamp to record instead of now (ISO 8601): a file regenerated from the same
         inputs is then byte-identical (the committed dataset's truth file).
     """
+    return _write(path, stage, datasets, attrs, config, parents, command, compress, created_utc, with_sha256=False)[0]
+
+
+def write_hashed_artifact(
+    path: str | Path,
+    *,
+    stage: str,
+    datasets: Mapping[str, tuple[np.ndarray, str]],
+    attrs: Mapping[str, Any] | Callable[[], Mapping[str, Any]] | None = None,
+    config: Any = None,
+    parents: Sequence[str | Path | ParentRecord | Callable[[], ParentRecord]] = (),
+    command: str | None = None,
+    compress: bool = False,
+    created_utc: str | None = None,
+) -> tuple[Path, str]:
+    """:func:`write_artifact`, also returning the SHA-256 of the bytes written.
+
+    The hash is taken from the finished temporary file (still in the page cache) while it
+    is fsync'ed, so the next stage can record this artifact as its parent without reading
+    it again. Same parameters as :func:`write_artifact`, except that ``attrs`` and each
+    parent may also be a callable returning them: these are called after the arrays are
+    written (the root attributes then follow the arrays in the file), so a parent that
+    another thread is still writing and hashing does not hold this write up.
+    """
+    return _write(path, stage, datasets, attrs, config, parents, command, compress, created_utc, with_sha256=True)
+
+
+def _write(path, stage, datasets, attrs, config, parents, command, compress, created_utc, *, with_sha256: bool) -> tuple[Path, str | None]:
     if stage not in SCHEMA_VERSIONS:
         raise ValueError(f"unknown artifact stage {stage!r}")
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    parent_records = [_parent_record(p, path) for p in parents]
-    attrs_json = json.dumps(jsonable(dict(attrs or {})), sort_keys=True)
+    late = callable(attrs) or any(callable(p) for p in parents)
+    parent_records = [] if late else [_parent_record(p, path) for p in parents]
+
+    def root_attrs() -> dict[str, str]:
+        records = [_parent_record(p() if callable(p) else p, path) for p in parents] if late else parent_records
+        own = attrs() if callable(attrs) else attrs
+        return {
+            "schema": f"hstid.{stage}/{SCHEMA_VERSIONS[stage]}",
+            "hstid_version": __version__,
+            "created_utc": created_utc or datetime.now(timezone.utc).isoformat(timespec="seconds"),
+            "command": command if command is not None else " ".join(sys.argv),
+            "config_hash": config.hash() if config is not None else "",
+            "config_json": config.to_json() if config is not None else "",
+            "parents_json": json.dumps([r.__dict__ for r in records]),
+            "attrs_json": json.dumps(jsonable(dict(own or {})), sort_keys=True),
+        }
+
     fd, tmp_name = tempfile.mkstemp(prefix=f".{path.name}.tmp-", dir=path.parent)
     os.close(fd)
     tmp = Path(tmp_name)
+    sha = None
     try:
         with h5py.File(tmp, "w") as f:
-            f.attrs["schema"] = f"hstid.{stage}/{SCHEMA_VERSIONS[stage]}"
-            f.attrs["hstid_version"] = __version__
-            f.attrs["created_utc"] = created_utc or datetime.now(timezone.utc).isoformat(timespec="seconds")
-            f.attrs["command"] = command if command is not None else " ".join(sys.argv)
-            f.attrs["config_hash"] = config.hash() if config is not None else ""
-            f.attrs["config_json"] = config.to_json() if config is not None else ""
-            f.attrs["parents_json"] = json.dumps([p.__dict__ for p in parent_records])
-            f.attrs["attrs_json"] = attrs_json
+            if not late:  # the usual order: a file regenerated from the same inputs is byte-identical
+                _set_attrs(f, root_attrs())
             for name, (array, units) in datasets.items():
                 _write_dataset(f, name, array, units, compress)
-            f.flush()
-        _fsync(tmp)
+            if late:
+                _set_attrs(f, root_attrs())
+        if with_sha256:
+            # Hash the finished bytes beside the fsync (both release the GIL); the rename
+            # below does not change them.
+            with ThreadPoolExecutor(max_workers=1) as pool:
+                job = pool.submit(file_sha256, tmp)
+                _fsync(tmp)
+                sha = job.result()
+        else:
+            _fsync(tmp)
         os.chmod(tmp, 0o666 & ~_umask())  # mkstemp makes 0600; an artifact is as readable as any file
         os.replace(tmp, path)
     except BaseException:
         tmp.unlink(missing_ok=True)
         raise
-    return path
+    return path, sha
 
 
 def read_header(path: str | Path, stage: str | None = None) -> Artifact:
@@ -290,6 +339,11 @@ def parent_record(parent: str | Path, artifact_path: str | Path, *, sha256: str 
 
 def _parent_record(p: str | Path | ParentRecord, artifact_path: Path) -> ParentRecord:
     return p if isinstance(p, ParentRecord) else parent_record(p, artifact_path)
+
+
+def _set_attrs(f: h5py.File, values: Mapping[str, str]) -> None:
+    for key, value in values.items():
+        f.attrs[key] = value
 
 
 def _write_dataset(f: h5py.File, name: str, array: Any, units: str, compress: bool) -> None:

@@ -32,6 +32,9 @@ class StageResult:
     data : Run, optional
         The run just computed, kept in memory so that the next stage of a pipeline need not
         read it back (None when skipped).
+    sha256 : str
+        SHA-256 of the artifact just written, for the next stage's lineage ("" when skipped
+        or not known).
     """
 
     run: str
@@ -40,6 +43,7 @@ class StageResult:
     skipped: bool
     summary: dict[str, Any] = field(default_factory=dict)
     data: Run | None = field(default=None, repr=False, compare=False)
+    sha256: str = ""
 
     def to_dict(self) -> dict[str, Any]:
         return {"run": self.run, "stage": self.stage, "path": str(self.path), "skipped": self.skipped, **self.summary}

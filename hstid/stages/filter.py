@@ -7,7 +7,7 @@ did (Appendix C.1, C.3). The design (sos, cut-offs) is stored in the artifact.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
@@ -16,12 +16,12 @@ import numpy as np
 from ..config import Config
 from ..data import SIGNAL_UNITS, Run
 from ..errors import InputError
-from ..io.artifacts import file_sha256, parent_record, read_header, write_artifact
-from ..preprocess import decimation_indices, design_lowpass, zero_phase
+from ..io.artifacts import SCHEMA_VERSIONS, file_sha256, parent_record, read_header, write_hashed_artifact
+from ..preprocess import decimation_indices, design_lowpass, zero_phase_columns
 from ..units import SI_UNITS
 from .common import StageResult, is_up_to_date, read_run, recorded_config, run_artifact_path, skip_key
 
-__all__ = ["filter_run", "filter_runs", "filter_signals", "ingest_paths", "list_runs"]
+__all__ = ["filter_run", "filter_written", "filter_runs", "filter_signals", "ingest_paths", "list_runs"]
 
 #: Config channel name (raw column) for each SI signal.
 _CHANNEL_OF = {si: raw for raw, (si, _) in SI_UNITS.items() if raw != "t"}
@@ -46,24 +46,19 @@ def filter_signals(run: Run, config: Config) -> tuple[Run, dict[str, dict]]:
             f"{fcfg.trim_start_samples} + {fcfg.trim_end_samples} samples ([filter] of the config)"
         )
     designs: dict[str, dict] = {}
-    groups: dict[tuple[int, float], list[str]] = {}
     for name in run.signals:
         spec = getattr(fcfg.channels, _CHANNEL_OF[name])
-        groups.setdefault((spec.order, spec.cutoff_hz), []).append(name)
-    out: dict[str, np.ndarray] = {}
-    for (order, cutoff_hz), names in groups.items():
         try:
-            sos = design_lowpass(order, cutoff_hz, fs)
+            sos = design_lowpass(spec.order, spec.cutoff_hz, fs)
         except ValueError as exc:
-            raise InputError(f"run '{run.name}': filter.channels.{_CHANNEL_OF[names[0]]}: {exc}") from None
+            raise InputError(f"run '{run.name}': filter.channels.{_CHANNEL_OF[name]}: {exc}") from None
         if run.n_samples <= 3 * (2 * len(sos) + 1):
-            raise InputError(f"run '{run.name}': too short ({run.n_samples} samples) to filter {names[0]}")
-        # Channels sharing a design are filtered together, as columns of one array.
-        smooth = zero_phase(np.column_stack([run.signals[n] for n in names]), sos)[keep]
-        for k, name in enumerate(names):
-            out[name] = np.ascontiguousarray(smooth[:, k])
-            designs[name] = {"order": order, "cutoff_hz": cutoff_hz, "fs_hz": fs, "sos": sos}
-    out = {name: out[name] for name in run.signals}
+            raise InputError(f"run '{run.name}': too short ({run.n_samples} samples) to filter {name}")
+        designs[name] = {"order": spec.order, "cutoff_hz": spec.cutoff_hz, "fs_hz": fs, "sos": sos}
+    # Every channel in one compiled pass, each with its own design; only the kept rows come out.
+    names = list(run.signals)
+    smooth = zero_phase_columns([run.signals[n] for n in names], [designs[n]["sos"] for n in names], keep)
+    out = {name: np.ascontiguousarray(smooth[:, k]) for k, name in enumerate(names)}
     meta = dict(run.meta, fs_hz=fs / fcfg.decimation)
     return Run(run.name, np.ascontiguousarray(run.t[keep]), out, meta), designs
 
@@ -76,14 +71,19 @@ def filter_run(
     force: bool = False,
     command: str | None = None,
     ingested: Run | None = None,
+    ingest_sha256: str | None = None,
 ) -> StageResult:
     """Filter one ingest artifact into ``out_path``.
 
     ``config`` defaults to the config recorded in the ingest artifact, so a run filtered
     after ``hstid ingest --config C`` uses C. ``ingested`` is the run the ingest stage just
-    wrote to ``ingest_path``, if the caller still has it (saves reading it back).
+    wrote to ``ingest_path``, if the caller still has it (saves reading it back); with its
+    ``ingest_sha256`` (:attr:`StageResult.sha256`) and a ``config``, the artifact is not
+    opened at all.
     """
     ingest_path, out_path = Path(ingest_path), Path(out_path)
+    if ingested is not None and ingest_sha256 and config is not None:
+        return filter_written(ingest_path, out_path, config, ingested=ingested, ingest_sha256=ingest_sha256, force=force, command=command)
     head = read_header(ingest_path, "ingest")
     if config is None:
         config = recorded_config(head)
@@ -92,33 +92,90 @@ def filter_run(
         # The parent's hash runs beside the filtering (hashlib releases the GIL) unless an
         # up-to-date artifact may make the filtering unnecessary.
         sha_job = pool.submit(file_sha256, ingest_path)
-        section = config.section_hash("filter")
         if not force and out_path.exists():
-            key = skip_key(ingest_sha256=sha_job.result(), config=section)
-            if is_up_to_date(out_path, "filter", key):
-                return StageResult(run_name, "filter", out_path, True, {})
+            skipped = _up_to_date(out_path, run_name, sha_job.result(), config)
+            if skipped:
+                return skipped
         run = ingested if ingested is not None else read_run(ingest_path)
-        filtered, designs = filter_signals(run, config)
+        filtered = filter_signals(run, config)
         ingest_sha = sha_job.result()
-    key = skip_key(ingest_sha256=ingest_sha, config=section)
+    return _write_filtered(ingest_path, out_path, config, filtered, ingest_sha=ingest_sha, ingest_schema=head.schema, command=command)
+
+
+def filter_written(
+    ingest_path: Path,
+    out_path: Path,
+    config: Config,
+    *,
+    ingested: Run,
+    ingest_sha256: str | Callable[[], str],
+    filtered: tuple[Run, dict[str, dict]] | None = None,
+    force: bool = False,
+    command: str | None = None,
+) -> StageResult:
+    """:func:`filter_run` of an ingest artifact this process writes: ``ingested`` is its run
+    and ``ingest_sha256`` its hash, so the file is not read again. The hash may be a callable
+    that waits for it (the artifact still being written by another thread): then this
+    artifact's arrays are written first and its lineage when the hash is known. ``filtered``
+    is :func:`filter_signals` of the run if already computed."""
+    if not force and out_path.exists():
+        ingest_sha256 = ingest_sha256() if callable(ingest_sha256) else ingest_sha256
+        skipped = _up_to_date(out_path, ingested.name, ingest_sha256, config)
+        if skipped:
+            return skipped
+    filtered = filtered if filtered is not None else filter_signals(ingested, config)
+    schema = f"hstid.ingest/{SCHEMA_VERSIONS['ingest']}"
+    return _write_filtered(ingest_path, out_path, config, filtered, ingest_sha=ingest_sha256, ingest_schema=schema, command=command)
+
+
+def _key(ingest_sha: str, config: Config) -> str:
+    return skip_key(ingest_sha256=ingest_sha, config=config.section_hash("filter"))
+
+
+def _up_to_date(out_path: Path, run_name: str, ingest_sha: str, config: Config) -> StageResult | None:
+    if is_up_to_date(out_path, "filter", _key(ingest_sha, config)):
+        return StageResult(run_name, "filter", out_path, True, {})
+    return None
+
+
+def _write_filtered(
+    ingest_path: Path,
+    out_path: Path,
+    config: Config,
+    result: tuple[Run, dict[str, dict]],
+    *,
+    ingest_sha: str | Callable[[], str],
+    ingest_schema: str,
+    command: str | None,
+) -> StageResult:
+    filtered, designs = result
     datasets = {"t": (filtered.t, "s")}
     datasets.update({k: (filtered.signals[k], SIGNAL_UNITS[k]) for k in filtered.signals})
     datasets.update({f"design/{k}/sos": (d["sos"], "1") for k, d in designs.items()})
     fcfg = config.filter
     attrs = {
         **filtered.meta,
-        "run": run_name,
+        "run": filtered.name,
         "n_samples": filtered.n_samples,
-        "skip_key": key,
         "decimation": fcfg.decimation,
         "trim_start_samples": fcfg.trim_start_samples,
         "trim_end_samples": fcfg.trim_end_samples,
         "filters": {k: {kk: vv for kk, vv in d.items() if kk != "sos"} for k, d in designs.items()},
     }
-    parent = parent_record(ingest_path, out_path, sha256=ingest_sha, schema=head.schema)
-    write_artifact(out_path, stage="filter", datasets=datasets, attrs=attrs, config=config, parents=[parent], command=command)
+    # The skip key and the lineage need the parent's hash; if it is still being computed,
+    # the arrays are written first and these when it is known.
+    sha_of_parent = ingest_sha if callable(ingest_sha) else lambda: ingest_sha
+    _, sha = write_hashed_artifact(
+        out_path,
+        stage="filter",
+        datasets=datasets,
+        attrs=lambda: {**attrs, "skip_key": _key(sha_of_parent(), config)},
+        config=config,
+        parents=[lambda: parent_record(ingest_path, out_path, sha256=sha_of_parent(), schema=ingest_schema)],
+        command=command,
+    )
     summary = {"samples": filtered.n_samples, "fs_hz": round(filtered.meta["fs_hz"], 6)}
-    return StageResult(run_name, "filter", out_path, False, summary, data=filtered)
+    return StageResult(filtered.name, "filter", out_path, False, summary, data=filtered, sha256=sha)
 
 
 def filter_runs(

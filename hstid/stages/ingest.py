@@ -7,18 +7,19 @@ good ones leaves the workdir as it was.
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
-from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures import Future, ThreadPoolExecutor
+from dataclasses import dataclass
 from pathlib import Path
 
 from ..config import Config, load_config
 from ..data import SIGNAL_UNITS, Run
 from ..errors import InputError
-from ..io.artifacts import ParentRecord, file_sha256, parent_record, write_artifact
+from ..io.artifacts import ParentRecord, file_sha256, parent_record, write_hashed_artifact
 from ..io.checks import check_and_convert
 from ..io.readers import read_runs, run_name_for
 from .common import StageResult, is_up_to_date, run_artifact_path, skip_key
 
-__all__ = ["ingest_files", "write_ingest_artifact"]
+__all__ = ["ingest_files", "plan_ingest", "PendingIngest", "write_ingest_artifact"]
 
 
 def ingest_files(
@@ -58,64 +59,115 @@ def ingest_files(
         One per run, in input order.
     """
     config = config or load_config()
+    planned = plan_ingest(files, workdir, config, gear=gear, n_m_shaft=n_m_shaft, force=force, on_file=on_file)
+    return [p if isinstance(p, StageResult) else p.write(config, command) for p in planned]
+
+
+@dataclass
+class PendingIngest:
+    """A run read and checked by :func:`plan_ingest`, not yet written.
+
+    Attributes
+    ----------
+    run : Run
+        The checked run in SI units.
+    out : Path
+        Where its artifact goes.
+    source : Path
+    source_sha256 : Future or str
+        SHA-256 of the source file (a future while it is being computed).
+    source_key : dict
+        Everything but that hash that the artifact's skip key depends on.
+    """
+
+    run: Run
+    out: Path
+    source: Path
+    source_sha256: Future | str
+    source_key: dict
+
+    def write(self, config: Config, command: str | None) -> StageResult:
+        """Write the artifact (atomically, lineage to the source file)."""
+        sha = self.source_sha256 if isinstance(self.source_sha256, str) else self.source_sha256.result()
+        key = skip_key(source_sha256=sha, **self.source_key)
+        parent = parent_record(self.source, self.out, sha256=sha, schema="")
+        return write_ingest_artifact(self.run, self.out, config, parent=parent, key=key, command=command)
+
+
+def plan_ingest(
+    files: Sequence[str | Path],
+    workdir: str | Path,
+    config: Config,
+    *,
+    gear: str | None = None,
+    n_m_shaft: str | None = None,
+    force: bool = False,
+    on_file: Callable[[Path], None] | None = None,
+) -> list[StageResult | PendingIngest]:
+    """Read and check every file (so a bad file among good ones writes nothing); per run,
+    the up-to-date result or a :class:`PendingIngest` to write. Same parameters as
+    :func:`ingest_files`."""
     n_m_shaft = n_m_shaft or config.sensors.n_m_shaft
-    pending: list[tuple[Run, Path, str, str, Path]] = []
-    results: list[StageResult | None] = []
+    section = config.section_hash("ingest", "gearbox", "campaign", "sensors")
+    planned: list[StageResult | PendingIngest] = []
     names: dict[str, Path] = {}
-    # Hashing a file costs about as much as parsing it; hashlib releases the GIL, so the
-    # hash runs beside the parser whenever no up-to-date artifact can make the parse moot.
-    with ThreadPoolExecutor(max_workers=1) as pool:
+    # Hashing a file costs about a fifth of parsing it; hashlib releases the GIL, so the hash
+    # runs beside the parser (which leaves part of a second core idle) and the checks.
+    pool = ThreadPoolExecutor(max_workers=1)
+    done = False
+    try:
         for f in map(Path, files):
             if not f.exists():
                 raise InputError(f"{f}: file not found")
-            sha_job = pool.submit(file_sha256, f)
-            section = config.section_hash("ingest", "gearbox", "campaign", "sensors")
             # The path is part of the key: the artifact records where its parent is, so the same
             # bytes under another path are re-ingested rather than left pointing at the old one.
-            where = str(f.resolve())
+            source_key = {"source": str(f.resolve()), "config": section, "shaft": n_m_shaft}
+            sha: Future | str = pool.submit(file_sha256, f)
             if not f.name.lower().endswith(".mat"):
                 name = run_name_for(f)
                 _claim(names, name, f)
                 out = run_artifact_path(workdir, name, "ingest")
                 if not force and out.exists():
-                    key = skip_key(source_sha256=sha_job.result(), source=where, config=section, shaft=n_m_shaft, variable="", gear=_gear(config, name, gear))
+                    sha = sha.result()
+                    key = skip_key(source_sha256=sha, variable="", gear=_gear(config, name, gear), **source_key)
                     if is_up_to_date(out, "ingest", key):
-                        results.append(StageResult(name, "ingest", out, True, {"source": str(f)}))
+                        planned.append(StageResult(name, "ingest", out, True, {"source": str(f)}))
                         if on_file:
                             on_file(f)
                         continue
             tables = read_runs(f, config.ingest.columns)
-            sha = sha_job.result()
             for raw in tables:
                 if raw.variable:
                     _claim(names, raw.name, f)
                 out = run_artifact_path(workdir, raw.name, "ingest")
-                run_gear = _gear(config, raw.name, gear)
-                key = skip_key(source_sha256=sha, source=where, config=section, shaft=n_m_shaft, variable=raw.variable, gear=run_gear)
-                if not force and is_up_to_date(out, "ingest", key):
-                    results.append(StageResult(raw.name, "ingest", out, True, {"source": str(f)}))
-                    continue
-                run = check_and_convert(raw, config, gear=run_gear, n_m_shaft=n_m_shaft)
-                pending.append((run, f, sha, key, out))
-                results.append(None)
+                run_key = {**source_key, "variable": raw.variable, "gear": _gear(config, raw.name, gear)}
+                if not force and out.exists():
+                    sha = sha if isinstance(sha, str) else sha.result()
+                    if is_up_to_date(out, "ingest", skip_key(source_sha256=sha, **run_key)):
+                        planned.append(StageResult(raw.name, "ingest", out, True, {"source": str(f)}))
+                        continue
+                run = check_and_convert(raw, config, gear=run_key["gear"], n_m_shaft=n_m_shaft)
+                planned.append(PendingIngest(run, out, f, sha, run_key))
             if on_file:
                 on_file(f)
-    written = iter(
-        write_ingest_artifact(run, out, config, parent=parent_record(src, out, sha256=sha, schema=""), key=key, command=command)
-        for run, src, sha, key, out in pending
-    )
-    return [r if r is not None else next(written) for r in results]
+        done = True
+    finally:
+        # A hash still running finishes beside the next stage's work (PendingIngest.write
+        # waits for it); after an error nothing more is started.
+        pool.shutdown(wait=False, cancel_futures=not done)
+    return planned
 
 
 def write_ingest_artifact(run: Run, out: Path, config: Config, *, parent: ParentRecord, key: str, command: str | None) -> StageResult:
-    """Write one checked run as an ingest artifact; the result carries the run (``.data``)."""
+    """Write one checked run as an ingest artifact; the result carries the run (``.data``) and
+    the artifact's SHA-256."""
     datasets = {"t": (run.t, "s")}
     datasets.update({k: (run.signals[k], SIGNAL_UNITS[k]) for k in SIGNAL_UNITS})
     attrs = {"run": run.name, "n_samples": run.n_samples, "skip_key": key, **run.meta}
-    write_artifact(out, stage="ingest", datasets=datasets, attrs=attrs, config=config, parents=[parent], command=command)
+    _, sha = write_hashed_artifact(out, stage="ingest", datasets=datasets, attrs=attrs, config=config, parents=[parent], command=command)
     repairs = {c: r["events"] for c, r in run.meta["reflex_repairs"].items()}
     summary = {"source": run.meta["source"], "samples": run.n_samples, "fs_hz": round(run.meta["fs_hz"], 6), "reflexes_repaired": repairs}
-    return StageResult(run.name, "ingest", out, False, summary, data=run)
+    return StageResult(run.name, "ingest", out, False, summary, data=run, sha256=sha)
 
 
 def _gear(config: Config, run: str, explicit: str | None) -> str:

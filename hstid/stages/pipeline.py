@@ -4,14 +4,14 @@ filtered runs (and probable torques) out, reusing whatever in the workdir is up 
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import Literal
 
 from ..config import Config, load_config
 from .common import StageResult, run_artifact_path
-from .filter import filter_run
-from .ingest import ingest_files
-from .torque import torque_run
+from .filter import filter_run, filter_signals, filter_written
+from .ingest import PendingIngest, plan_ingest
 
 __all__ = ["prepare_runs"]
 
@@ -30,18 +30,48 @@ def prepare_runs(
 ) -> list[list[StageResult]]:
     """Ingest, filter (and back-calculate torques for) ``files``; per run, the stage results.
 
-    Artifacts that are up to date are reused; a run computed now is handed to the next stage
-    in memory rather than read back.
+    Artifacts that are up to date are reused. As with :func:`~hstid.stages.ingest_files`,
+    every file is read and checked before any artifact is written. A run ingested now is
+    filtered while its ingest artifact is being written, and handed to the next stage in
+    memory rather than read back.
     """
+    from .torque import torque_run
+
     config = config or load_config()
-    ingested = ingest_files(files, workdir, config, gear=gear, n_m_shaft=n_m_shaft, force=force, command=command)
+    planned = plan_ingest(files, workdir, config, gear=gear, n_m_shaft=n_m_shaft, force=force)
     out = []
-    for r in ingested:
-        f = filter_run(r.path, run_artifact_path(workdir, r.run, "filter"), config, force=force, command=command, ingested=r.data)
-        chain = [r, f]
-        if through == "torque":
-            chain.append(torque_run(f.path, run_artifact_path(workdir, r.run, "torque"), config, force=force, command=command, filtered=f.data))
-        out.append(chain)
-        if on_run:
-            on_run(r.run)
+    with ThreadPoolExecutor(max_workers=1) as writer:
+        for k, item in enumerate(planned):
+            try:
+                chain = _ingest_and_filter(item, writer, workdir, config, force, command)
+                if through == "torque":
+                    r, f = chain
+                    chain.append(torque_run(f.path, run_artifact_path(workdir, r.run, "torque"), config, force=force, command=command, filtered=f.data))
+            except Exception:
+                # Leave the workdir as ingesting every file, then filtering run by run, would:
+                # every ingest artifact written.
+                for rest in planned[k + 1 :]:
+                    if isinstance(rest, PendingIngest):
+                        rest.write(config, command)
+                raise
+            out.append(chain)
+            if on_run:
+                on_run(chain[0].run)
     return out
+
+
+def _ingest_and_filter(item: StageResult | PendingIngest, writer: ThreadPoolExecutor, workdir, config: Config, force: bool, command: str | None) -> list[StageResult]:
+    """Ingest result and filter result of one planned run."""
+    if isinstance(item, StageResult):  # ingest up to date: filter from the artifact
+        return [item, filter_run(item.path, run_artifact_path(workdir, item.run, "filter"), config, force=force, command=command)]
+    written = writer.submit(item.write, config, command)
+    try:
+        # The numba cascade releases the GIL: filtering overlaps the ingest write and fsync.
+        filtered = filter_signals(item.run, config)
+    except BaseException:
+        written.result()  # the ingest artifact is still written, then the error stands
+        raise
+    # The filter artifact's arrays are written while the ingest artifact is fsync'ed and
+    # hashed; its lineage waits for that hash.
+    f = filter_written(item.out, run_artifact_path(workdir, item.run.name, "filter"), config, ingested=item.run, ingest_sha256=lambda: written.result().sha256, filtered=filtered, force=force, command=command)
+    return [written.result(), f]
