@@ -192,3 +192,34 @@ def test_artifacts_are_readable_like_any_file(tmp_path):
     umask = os.umask(0)
     os.umask(umask)
     assert mode == 0o666 & ~umask
+
+
+def _with_blank_lines(d: Path, bad_row: int, bad_cell: str, name="run_01.csv") -> tuple[Path, int]:
+    """A CSV with blank lines (before the header, empty, spaces, CRLF) ahead of a bad cell in
+    column p of data row ``bad_row`` (0-based); returns the file and the bad cell's line."""
+    lines = ["", "t,p_return,p,i_p,i_m,n_p,n_m"]
+    for k in range(600):
+        lines.append(f"{k / 1000:.3f},26,{bad_cell if k == bad_row else 100},0.6,0.4,1400,1000")
+        if k in (3, 40, 41):
+            lines.append("   " if k == 40 else "")
+    text = "\n".join(lines) + "\n"
+    text = text.replace("\n\n   \n", "\r\n\r\n   \r\n", 1)
+    line = 1 + next(i for i, s in enumerate(text.replace("\r\n", "\n").split("\n")) if f",{bad_cell}," in s)
+    p = d / name
+    p.write_bytes(gzip.compress(text.encode()) if name.endswith(".gz") else text.encode())
+    return p, line
+
+
+@pytest.mark.parametrize(
+    ("cell", "message", "name"),
+    [("12,5", "wrong number of cells", "run_01.csv"), ("abc", "not a number: 'abc'", "run_01.csv"), ("9000", "9000 bar is outside", "run_01.csv"), ("abc", "not a number", "run_01.csv.gz"), ("nan", "value is empty or NaN", "run_01.csv.gz")],
+    ids=["cells", "non-numeric", "range", "gz-non-numeric", "gz-nan"],
+)
+def test_rows_in_messages_are_file_lines_despite_blank_lines(tmp_path, cell, message, name):
+    # pandas skips blank lines, so its row index alone would name an earlier line.
+    path, line = _with_blank_lines(tmp_path, 200, cell, name)
+    result = runner.invoke(app, ["ingest", str(path), "--workdir", str(tmp_path / "w")])
+    assert result.exit_code == 2, result.output
+    assert message in result.stderr
+    assert f"row {line}:" in result.stderr or f"line {line}," in result.stderr, result.stderr
+    assert line == 200 + 2 + 4  # header on line 2 after one blank line; four blank lines before the row

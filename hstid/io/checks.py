@@ -111,7 +111,7 @@ def _check_finite(raw: RawTable, label: str, header: str, x: np.ndarray) -> None
         i = _first(bad)
         what = "empty or NaN" if np.isnan(x[i]) else "infinite"
         hint = " (truncated file?)" if i == raw.n_rows - 1 else ""
-        raise InputError(f"{where(label, column=header, row=i + raw.row_offset)}: value is {what}{hint}")
+        raise InputError(f"{where(label, column=header, row=raw.row(i))}: value is {what}{hint}")
 
 
 def _check_time(raw: RawTable, label: str, header: str, t: np.ndarray, jitter: float) -> float:
@@ -121,7 +121,7 @@ def _check_time(raw: RawTable, label: str, header: str, t: np.ndarray, jitter: f
     if bad.any():
         i = _first(bad) + 1
         raise InputError(
-            f"{where(label, column=header, row=i + raw.row_offset)}: time not strictly increasing "
+            f"{where(label, column=header, row=raw.row(i))}: time not strictly increasing "
             f"({t[i - 1]:.6g} s then {t[i]:.6g} s)"
         )
     median = float(np.median(dt))
@@ -129,7 +129,7 @@ def _check_time(raw: RawTable, label: str, header: str, t: np.ndarray, jitter: f
     if bad.any():
         i = _first(bad) + 1
         raise InputError(
-            f"{where(label, column=header, row=i + raw.row_offset)}: irregular sample interval "
+            f"{where(label, column=header, row=raw.row(i))}: irregular sample interval "
             f"({dt[i - 1]:.6g} s where the median is {median:.6g} s)"
         )
     return sample_rate_of_interval(median)
@@ -140,6 +140,6 @@ def _check_range(raw: RawTable, label: str, header: str, x: np.ndarray, lo: floa
     if bad.any():
         i = _first(bad)
         raise InputError(
-            f"{where(label, column=header, row=i + raw.row_offset)}: {x[i]:.6g} {unit} is outside the physical "
+            f"{where(label, column=header, row=raw.row(i))}: {x[i]:.6g} {unit} is outside the physical "
             f"range [{lo:g}, {hi:g}] {unit} ([ingest.ranges] of the config)"
         )

@@ -21,8 +21,10 @@ XLSX the header is row 1 and the first data row is row 2; for ``.mat`` the matri
 from __future__ import annotations
 
 import gzip
+import re
 import zlib
-from dataclasses import dataclass
+from collections.abc import Callable
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -47,7 +49,8 @@ class RawTable:
     columns : dict of str -> ndarray (n,)
         Canonical column name -> values in the file's units.
     row_offset : int
-        Add to a 0-based data index to get the row number a person sees.
+        Add to a 0-based data index to get the row number a person sees when the file has
+        no blank lines (see :meth:`row`, which counts them).
     variable : str
         ``.mat`` variable name ("" otherwise).
     file_format : str
@@ -60,10 +63,24 @@ class RawTable:
     row_offset: int
     variable: str = ""
     file_format: str = "csv"
+    _lines: np.ndarray | None = field(default=None, init=False, repr=False, compare=False)
 
     @property
     def n_rows(self) -> int:
         return len(self.columns["t"])
+
+    def row(self, index: int, *, n_rows: int | None = None) -> int:
+        """The row a person sees for the 0-based data index ``index``: for a CSV its line in
+        the file, counting the blank lines the parser skipped (found by reading the file
+        again, so only when a message needs it). ``n_rows``: the parsed row count, while
+        the columns are still being filled."""
+        if self.file_format == "csv":
+            if self._lines is None:
+                lines = _csv_data_lines(self.source, self.n_rows if n_rows is None else n_rows)
+                self._lines = np.empty(0, dtype=np.int64) if lines is None else lines
+            if 0 <= index < self._lines.size:
+                return int(self._lines[index])
+        return index + self.row_offset
 
 
 def run_name_for(path: Path) -> str:
@@ -158,6 +175,29 @@ def _csv_error(path: Path, exc: BaseException) -> InputError:
     return InputError(f"{path}: cannot parse as CSV ({msg[:160]})")
 
 
+def _csv_data_lines(path: Path, n_rows: int) -> np.ndarray | None:
+    """Line number in the file (1-based) of each of the ``n_rows`` data rows pandas parsed.
+
+    pandas skips blank lines (empty, or only spaces and tabs) before and after the header,
+    so its row index undercounts the lines after each one. None if the file cannot be
+    re-read or does not split into exactly a header and ``n_rows`` rows (quoted cells
+    spanning lines); the caller then counts as if there were no blank lines.
+    """
+    try:
+        opener = gzip.open if path.name.lower().endswith(".gz") else open
+        with opener(path, "rb") as f:
+            text = f.read()
+    except (OSError, EOFError, zlib.error):
+        return None
+    lines = re.split(rb"\r\n|\r|\n", text)
+    if lines and lines[-1] == b"":
+        lines.pop()
+    numbers = [k + 1 for k, line in enumerate(lines) if line.strip(b" \t")]
+    if len(numbers) != n_rows + 1:
+        return None
+    return np.asarray(numbers[1:], dtype=np.int64)
+
+
 # --------------------------------------------------------------------------- XLSX
 
 
@@ -198,13 +238,14 @@ def _table_from_frame(path: Path, frame, header_to_name: dict[str, str], *, row_
         raise InputError(f"{where(path, column=extra[0])}: unexpected column (expected exactly {','.join(expected)})")
     if len(frame) == 0:
         raise InputError(f"{path}: no data rows after the header")
-    cols: dict[str, np.ndarray] = {}
+    table = RawTable(run_name_for(path), path, {}, row_offset, file_format=file_format)
+    n_rows = len(frame)
     for header, name in header_to_name.items():
-        cols[name] = _numeric_column(path, frame[header], header, row_offset)
-    return RawTable(run_name_for(path), path, cols, row_offset, file_format=file_format)
+        table.columns[name] = _numeric_column(path, frame[header], header, lambda i: table.row(i, n_rows=n_rows))
+    return table
 
 
-def _numeric_column(path: Path, series, header: str, row_offset: int) -> np.ndarray:
+def _numeric_column(path: Path, series, header: str, row_of: Callable[[int], int]) -> np.ndarray:
     import pandas as pd
 
     if pd.api.types.is_numeric_dtype(series.dtype) and not pd.api.types.is_bool_dtype(series.dtype):
@@ -215,7 +256,7 @@ def _numeric_column(path: Path, series, header: str, row_offset: int) -> np.ndar
     if bad.any():
         i = int(np.flatnonzero(bad.to_numpy())[0])
         cell = str(text.iloc[i])[:40]
-        raise InputError(f"{where(path, column=header, row=i + row_offset)}: not a number: {cell!r}")
+        raise InputError(f"{where(path, column=header, row=row_of(i))}: not a number: {cell!r}")
     text_l = text.str.lower()
     out = values.to_numpy(dtype=np.float64, na_value=np.nan)
     out[(text_l == "inf").to_numpy(dtype=bool, na_value=False) | (text_l == "+inf").to_numpy(dtype=bool, na_value=False)] = np.inf
