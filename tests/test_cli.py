@@ -94,3 +94,24 @@ def test_inspect_strict_fails_on_a_changed_parent(workdir):
     result = runner.invoke(app, ["inspect", str(work / "run_09" / "ingest.h5"), "--strict"])
     assert result.exit_code == 2
     assert "CHANGED" in result.stdout
+
+
+def test_help_lists_every_command_without_importing_them():
+    """``hstid --help`` is answered from hstid.cli.COMMANDS; each summary there is the first
+    paragraph of the command's docstring, and the listed commands are the registered ones."""
+    import importlib
+    import inspect
+    import subprocess
+    import sys
+
+    from hstid.cli import COMMANDS
+
+    for name, (module, function, summary) in COMMANDS.items():
+        doc = inspect.getdoc(getattr(importlib.import_module(f"hstid.cli.{module}"), function))
+        assert summary == doc.split("\n\n")[0], name
+    result = runner.invoke(app, ["--help"])
+    assert result.exit_code == 0
+    assert all(name in result.stdout for name in COMMANDS)
+    code = "import sys; from hstid.cli import main; sys.argv = ['hstid', '--help']\ntry:\n    main()\nexcept SystemExit:\n    pass\nprint(sorted(m for m in ('hstid.cli.fit', 'hstid.cli.simulate', 'hstid.cli.validate') if m in sys.modules))"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert out.strip().splitlines()[-1] == "[]"

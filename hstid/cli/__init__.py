@@ -7,27 +7,74 @@ fault into exit code 1.
 
 from __future__ import annotations
 
-from typing import Annotated, Optional
+import importlib
+from typing import Annotated, Any, Optional
 
 import typer
+from typer.core import TyperCommand, TyperGroup
 
 from .._version import __version__
-from . import compare as compare_cmd
-from . import discover as discover_cmd
-from . import filter as filter_cmd
-from . import fit as fit_cmd
-from . import ingest as ingest_cmd
-from . import inspect as inspect_cmd
-from . import iofit as iofit_cmd
-from . import simulate as simulate_cmd
-from . import torque as torque_cmd
-from . import validate as validate_cmd
-from ._common import guarded
 
-__all__ = ["app", "main"]
+__all__ = ["app", "main", "COMMANDS"]
+
+#: Every command: name -> (module of hstid.cli, function, the one-line summary ``--help``
+#: lists). A command's module (and so numpy, scipy, torch ...) is imported only when that
+#: command runs or shows its own help; tests/test_cli.py checks each summary is the first
+#: line of its function's docstring.
+COMMANDS: dict[str, tuple[str, str, str]] = {
+    "ingest": ("ingest", "ingest", "Check raw logger files and store each run in SI units, with missed reflexes repaired."),
+    "filter": ("filter", "filter_command", "Zero-phase Butterworth per channel, decimate and trim (thesis Appendix C.1, C.3)."),
+    "torque": ("torque", "torque", "Back-calculate the probable torques Td and TL (thesis eqs 6.3, 6.5)."),
+    "fit": ("fit", "fit", "Estimate black-box models of the probable torques Td and TL and score them on every run."),
+    "io-fit": ("iofit", "io_fit_command", "Fit the estimators on generic input-output data and score free-run simulation on a test part."),
+    "inspect": ("inspect", "inspect", "Show an artifact's schema, provenance, lineage (parents' hashes checked) and datasets."),
+    "greybox": ("validate", "greybox", "Estimate the complete model's free parameters (simulation error on p, ωp, ωm)."),
+    "validate": ("validate", "validate", "Estimate the complete model on the training run(s) and free-run simulate every run."),
+    "compare": ("compare", "compare", "Print every score of BASELINE beside NEW; exit with 3 if any dropped by more than --max-drop."),
+    "discover": ("discover", "discover", "Find the missing physical effect(s), add them, re-estimate, and show how much of the gap closed."),
+    "simulate": ("simulate", "simulate", "Simulate the virtual forwarder's test campaign and write it in an ingest format plus truth.h5."),
+}
+
+
+class _LazyGroup(TyperGroup):
+    """The command group, loading a command's module on first use. Listing the commands
+    (``hstid --help``, typo suggestions) uses :data:`COMMANDS` alone."""
+
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__(**kwargs)
+        self._listing = False
+        for name, (_, _, summary) in COMMANDS.items():
+            self.commands.setdefault(name, TyperCommand(name, help=summary))
+        self._loaded: set[str] = set()
+
+    def get_command(self, ctx: typer.Context, cmd_name: str) -> Any:
+        if cmd_name in COMMANDS and cmd_name not in self._loaded and not self._listing:
+            self.commands[cmd_name] = _load(cmd_name)
+            self._loaded.add(cmd_name)
+        return super().get_command(ctx, cmd_name)
+
+    def format_help(self, ctx: typer.Context, formatter: Any) -> None:
+        self._listing = True
+        try:
+            super().format_help(ctx, formatter)
+        finally:
+            self._listing = False
+
+
+def _load(name: str) -> Any:
+    """The click command of ``name``, built by typer from its function in its module."""
+    from ._common import guarded
+
+    module, function, _ = COMMANDS[name]
+    fn = getattr(importlib.import_module(f"{__name__}.{module}"), function)
+    one = typer.Typer(add_completion=False)
+    one.command(name)(guarded(fn))
+    return typer.main.get_command(one)
+
 
 app = typer.Typer(
     name="hstid",
+    cls=_LazyGroup,
     help="System identification for hydrostatic transmissions: raw logger files to a validated physical model.",
     no_args_is_help=True,
     add_completion=True,
@@ -46,19 +93,6 @@ def _root(
     version: Annotated[Optional[bool], typer.Option("--version", callback=_version, is_eager=True, help="Print the version and exit.")] = None,
 ) -> None:
     """hstid: ingest → filter → torque → fit → grey-box → validate → discover."""
-
-
-app.command("ingest")(guarded(ingest_cmd.ingest))
-app.command("filter")(guarded(filter_cmd.filter_command))
-app.command("torque")(guarded(torque_cmd.torque))
-app.command("fit")(guarded(fit_cmd.fit))
-app.command("io-fit")(guarded(iofit_cmd.io_fit_command))
-app.command("inspect")(guarded(inspect_cmd.inspect))
-app.command("greybox")(guarded(validate_cmd.greybox))
-app.command("validate")(guarded(validate_cmd.validate))
-app.command("compare")(guarded(compare_cmd.compare))
-app.command("discover")(guarded(discover_cmd.discover))
-app.command("simulate")(guarded(simulate_cmd.simulate))
 
 
 def main() -> None:
