@@ -292,10 +292,16 @@ class IngestConfig:
 
 @dataclass(frozen=True)
 class FilterChannel:
-    """One Butterworth low-pass: ``order`` and cut-off [Hz] (−3 dB of one pass)."""
+    """One Butterworth low-pass: ``order`` and cut-off [Hz] (−3 dB of one pass).
+
+    ``hold_rate_hz`` > 0 marks a sample-and-hold channel (a sensor updating at that rate,
+    logged faster): its staircase is first replaced by straight lines through the readings
+    (:func:`hstid.held.interpolate_held`), then filtered. 0: filter as logged.
+    """
 
     order: int = bounded(1, 12)
     cutoff_hz: float = bounded(1e-6, 1e6)
+    hold_rate_hz: float = bounded(0.0, 1e6)
 
 
 @dataclass(frozen=True)
@@ -398,6 +404,7 @@ class GreyBoxConfig:
 
     train: list[str]
     td_model: Literal["arx", "armax", "oe", "narx"]
+    tl_source: Literal["probable", "consistent"]
     free: list[str]
     lower: list[float]
     upper: list[float]

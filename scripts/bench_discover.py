@@ -59,7 +59,7 @@ def truth_fit(folder: Path, work: Path, effects: list[str]) -> float:
     from hstid.physics.closed_loop import simulate_greybox
     from hstid.physics.params import HstParams
     from hstid.stages.common import read_run
-    from hstid.stages.greybox import estimate_complete_model, greybox_inputs
+    from hstid.stages.greybox import estimate_complete_model
     from hstid.stages.pipeline import prepare_runs
     from hstid.validation.metrics import fit_percent
 
@@ -68,7 +68,7 @@ def truth_fit(folder: Path, work: Path, effects: list[str]) -> float:
     runs = {c[2].run: c[2].data if c[2].data is not None else read_run(c[2].path) for c in chains}
     train = TRAIN.split(",")
     nominal = estimate_complete_model(runs, cfg, train=train)
-    res = estimate_greybox([greybox_inputs(runs[r]) for r in train], HstParams.from_config(cfg), GreyBoxSpec(tuple(cfg.greybox.free)),
+    res = estimate_greybox([nominal.inputs(runs[r]) for r in train], HstParams.from_config(cfg), GreyBoxSpec(tuple(cfg.greybox.free)),
                            td_model=nominal.td_model, td_inputs=nominal.td_inputs, effects=effects,
                            max_nfev=cfg.greybox.max_evaluations, substeps=cfg.greybox.substeps)  # fmt: skip
     fits = []
@@ -76,7 +76,7 @@ def truth_fit(folder: Path, work: Path, effects: list[str]) -> float:
         if name in train:
             continue
         with np.errstate(all="ignore"):
-            tr = simulate_greybox(res.params, greybox_inputs(run), td_model=nominal.td_model, td_inputs=nominal.td_inputs, effects=effects)
+            tr = simulate_greybox(res.params, nominal.inputs(run), td_model=nominal.td_model, td_inputs=nominal.td_inputs, effects=effects)
         fits.append(fit_percent(run.signals["dp"] + run.signals["p_return"], tr.p))
     return float(np.median(fits))
 

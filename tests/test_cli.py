@@ -41,12 +41,12 @@ def test_ingest_filter_inspect(workdir):
     result = runner.invoke(app, ["filter", "run_09", "run_10", "--workdir", str(work), "--json"])
     assert result.exit_code == 0, result.output
     rows = json.loads(result.stdout)
-    assert [(r["run"], r["skipped"], r["samples"]) for r in rows] == [("run_09", False, 500), ("run_10", False, 500)]
+    assert [(r["run"], r["skipped"], r["samples"]) for r in rows] == [("run_09", False, 450), ("run_10", False, 450)]
     run = read_run(work / "run_10" / "filter.h5")
     assert run.fs == pytest.approx(100.0) and run.meta["gear"] == "high"
     art = read_artifact(work / "run_10" / "filter.h5", "filter")
-    assert art.attrs["filters"]["omega_m"] == {"order": 1, "cutoff_hz": 2.5, "fs_hz": 1000.0}
-    assert art["design/i_p/sos"].shape == (2, 6)
+    assert art.attrs["filters"]["omega_m"] == {"order": 2, "cutoff_hz": 4.0, "hold_rate_hz": 10.0, "fs_hz": 1000.0}
+    assert art["design/i_p/sos"].shape == (1, 6)  # order 2: one second-order section
 
     result = runner.invoke(app, ["inspect", str(work / "run_10" / "filter.h5"), "--json"])
     assert result.exit_code == 0
@@ -85,7 +85,7 @@ def test_filter_uses_the_config_the_run_was_ingested_with(tmp_path):
     work = tmp_path / "w"
     assert runner.invoke(app, ["ingest", str(path), "-w", str(work), "-c", str(cfg)]).exit_code == 0
     assert runner.invoke(app, ["filter", "-w", str(work)]).exit_code == 0
-    assert read_run(work / "run_01" / "filter.h5").n_samples == 300
+    assert read_run(work / "run_01" / "filter.h5").n_samples == 250  # 3000 samples, 500 trimmed at the start
 
 
 def test_inspect_strict_fails_on_a_changed_parent(workdir):

@@ -42,8 +42,9 @@ def test_numbers_of_the_model_brief():
     assert c.pump.map_code.offset_cm3_per_rev == -82.0
     assert (c.valves.relief_bar, c.valves.override_bar) == (415.0, 300.0)
     assert (c.gearbox.ratio("low"), c.gearbox.ratio("high")) == (5.17, 1.67)
-    assert c.filter.channels.n_m.cutoff_hz == 2.5  # butter(1, 0.005) at 1 kHz
-    assert c.filter.channels.i_p.order == 3
+    assert c.filter.channels.p.cutoff_hz == 25.0  # butter(1, 0.05) at 1 kHz
+    # The current and speed filters are hstid's, not the thesis's (the config's comments give both).
+    assert (c.filter.channels.n_m.hold_rate_hz, c.filter.channels.i_p.cutoff_hz) == (10.0, 2.0)
     assert (c.filter.decimation, c.filter.trim_end_samples) == (10, 1000)
     assert c.campaign.gear_of("run_11", "low") == "high"
     assert c.campaign.gear_of("run_05", "low") == "low"

@@ -217,7 +217,12 @@ def test_forwarder_unstable_arx_is_flagged(forwarder_torque):
     from hstid.estimators import ScaledModel
 
     _, e, norm, val = forwarder_torque
-    model = arx([e], 2, [2, 2], [1, 1]).model  # one-step LS on oversampled data: pole ~1.08
+    from hstid.estimators import PolynomialModel
+
+    fitted = arx([e], 2, [2, 2], [1, 1]).model
+    # The same input part with poles at 1.08 and 0.5: what one-step least squares on
+    # oversampled, badly filtered data can return (it did on the thesis's filter settings).
+    model = PolynomialModel([1.0, -1.58, 0.54], fitted.b, fitted.nk, input_names=fitted.input_names)
     assert not model.is_stable()
     with warnings.catch_warnings():
         warnings.simplefilter("error")

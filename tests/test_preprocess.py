@@ -90,13 +90,19 @@ def test_filter_stage_core_on_a_run():
     cfg = default_config()
     t = np.arange(20000) / FS
     rng = np.random.default_rng(3)
-    signals = {name: 1.0 + 0.1 * rng.standard_normal(t.size) for name in ("p_return", "p", "i_p", "i_m", "omega_p", "omega_m")}
+    signals = {name: 1.0 + 0.1 * rng.standard_normal(t.size) for name in ("p_return", "p", "i_p", "i_m")}
+    # The speeds are 10 Hz sample-and-hold channels in the config: give them staircases.
+    signals |= {name: _held(1.0 + 0.1 * rng.standard_normal(t.size // 100)) for name in ("omega_p", "omega_m")}
     out, designs = filter_signals(Run("run_01", t, signals, {}), cfg)
-    assert out.n_samples == len(range(0, 20000 - 1000, 10))
+    assert out.n_samples == len(range(cfg.filter.trim_start_samples, 20000 - 1000, 10))
     assert out.fs == pytest.approx(100.0)
-    assert designs["omega_m"]["cutoff_hz"] == 2.5 and designs["i_p"]["order"] == 3
-    for name, limit in [("p", 0.3), ("i_p", 0.4), ("omega_p", 0.15), ("omega_m", 0.1)]:
+    assert designs["omega_m"]["cutoff_hz"] == 4.0 and designs["i_p"]["order"] == 2 and designs["omega_m"]["hold_rate_hz"] == 10.0
+    for name, limit in [("p", 0.3), ("i_p", 0.1)]:
         assert np.std(out.signals[name]) < limit * np.std(signals[name])  # white noise, cut to the pass band
+    for name in ("omega_p", "omega_m"):
+        # No 10 Hz steps left: the largest change per 10 ms output sample is a fraction of a step.
+        steps = np.abs(np.diff(signals[name][::100]))
+        assert np.max(np.abs(np.diff(out.signals[name]))) < 0.3 * np.max(steps)
 
 
 def _held(levels, hold=100):

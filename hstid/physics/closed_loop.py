@@ -53,7 +53,7 @@ from numba import njit, prange
 
 from .hst import HstTrajectory
 from .effects import EFFECTS, N_EFFECT_PARAMS, Effect, delayed_sample, effect_vector
-from .kernels import I_DPMAX, I_ETP, I_KP, I_MUP, hst_substep
+from .kernels import I_DPMAX, I_ETM, I_ETP, I_JMW, I_KM, I_KP, I_MUM, I_MUP, hst_substep
 from .params import HstParams
 
 __all__ = [
@@ -82,6 +82,8 @@ SIMULATED_SIGNALS = {"dp": _SRC_DP, "p": _SRC_P, "omega_p": _SRC_WP, "omega_m": 
 EXTERNAL_SIGNALS = ("D_p", "D_p_cmd", "D_m", "p_return", "T_L")
 
 _DEFAULT_SUBSTEPS = 4
+# The per-sample series of GreyBoxInputs.
+_SERIES = ("D_p_cmd", "D_m", "p_return", "T_L", "omega_p", "omega_m", "p", "T_d", "alpha_m")
 # Slot of the delay effect's time in the effect vector.
 _E_DELAY = EFFECTS["delay"].slot
 
@@ -111,6 +113,18 @@ class GreyBoxInputs:
     T_d : ndarray (n,), optional
         Probable engine torque, eq 6.3 [N·m]: the Td model's initial history (first
         ``max_lag`` samples), and the default open-loop Td of the estimator.
+    alpha_m : ndarray (n,), optional
+        Measured motor acceleration dωm/dt [rad/s²] (a smoothed derivative of ``omega_m``);
+        needed with ``consistent_T_L``.
+    consistent_T_L : bool
+        Recompute the probable TL inside the model with the model's *own* parameters,
+        ``TL = Dm Δp ηtm − μm ωm − Km sign(ωm) − Jmw dωm/dt`` from the measured Δp, ωm and
+        ``alpha_m`` (eq 6.5 with its inertia term, §6.4.2), instead of using ``T_L``. A TL
+        back-calculated with other parameters than the model's contradicts the motor
+        equation the model integrates (with the thesis's inertia-free TL the motor can
+        only accelerate through a pressure error); recomputed, the measured trajectory
+        satisfies the motor equation for every parameter set, and the estimator is free to
+        find the inertia and friction. ``T_L`` is then only reported.
     name : str
         Run name (for messages).
     """
@@ -124,6 +138,8 @@ class GreyBoxInputs:
     omega_m: np.ndarray | None = None
     p: np.ndarray | None = None
     T_d: np.ndarray | None = None
+    alpha_m: np.ndarray | None = None
+    consistent_T_L: bool = False
     name: str = ""
 
     def __post_init__(self) -> None:
@@ -136,7 +152,7 @@ class GreyBoxInputs:
         if not dt > 0 or np.max(np.abs(steps - dt)) > 1e-6 * dt + 1e-12:
             raise ValueError(f"GreyBoxInputs {self.name!r}: t must be uniformly sampled and increasing")
         object.__setattr__(self, "t", t)
-        for key in ("D_p_cmd", "D_m", "p_return", "T_L", "omega_p", "omega_m", "p", "T_d"):
+        for key in _SERIES:
             v = getattr(self, key)
             if v is None:
                 continue
@@ -146,6 +162,8 @@ class GreyBoxInputs:
             if not np.all(np.isfinite(v)):
                 raise ValueError(f"GreyBoxInputs {self.name!r}: {key} has non-finite values")
             object.__setattr__(self, key, v)
+        if self.consistent_T_L and (not self.has_states or self.alpha_m is None):
+            raise ValueError(f"GreyBoxInputs {self.name!r}: consistent_T_L needs the measured omega_p, omega_m, p and alpha_m")
 
     @property
     def n(self) -> int:
@@ -170,9 +188,19 @@ class GreyBoxInputs:
 
     def segment(self, start: int, stop: int) -> "GreyBoxInputs":
         """Samples ``start:stop`` as new inputs (time restarted at 0)."""
-        kw = {k: (None if getattr(self, k) is None else getattr(self, k)[start:stop]) for k in
-              ("D_p_cmd", "D_m", "p_return", "T_L", "omega_p", "omega_m", "p", "T_d")}  # fmt: skip
-        return GreyBoxInputs(self.t[start:stop] - self.t[start], name=self.name, **kw)
+        kw = {k: (None if getattr(self, k) is None else getattr(self, k)[start:stop]) for k in _SERIES}
+        return GreyBoxInputs(self.t[start:stop] - self.t[start], name=self.name, consistent_T_L=self.consistent_T_L, **kw)
+
+    def torque_terms(self) -> tuple[np.ndarray, np.ndarray]:
+        """TL as ``tl + tl_terms · (ηtm, −μm, −Km, −Jmw)`` for the kernel: (tl (n,), tl_terms (n, 4)).
+
+        Given TL: ``tl = T_L`` and no terms. Consistent TL (eq 6.5 with inertia): ``tl = 0`` and
+        the terms ``Dm Δp``, ``ωm``, ``sign(ωm)``, ``dωm/dt`` of the measurement.
+        """
+        if not self.consistent_T_L:
+            return self.T_L, np.zeros((self.n, 4))
+        terms = np.column_stack([self.D_m * (self.p - self.p_return), self.omega_m, np.sign(self.omega_m), self.alpha_m])
+        return np.zeros(self.n), terms
 
 
 @dataclass(frozen=True)
@@ -337,6 +365,7 @@ class GreyBoxSetup:
     dm: np.ndarray
     p_ret: np.ndarray
     tl: np.ndarray
+    tl_terms: np.ndarray
     td_init: np.ndarray
     m_start: int
     tm_theta: np.ndarray
@@ -377,7 +406,7 @@ class GreyBoxSetup:
         out = np.empty((m, self.n, 4))
         td = np.empty((m, self.n))
         greybox_batch_kernel(
-            thetas, effs, pumps, *self.grid, self.dp_cmd, self.dm, self.p_ret, self.tl, self.td_init, self.m_start,
+            thetas, effs, pumps, *self.grid, self.dp_cmd, self.dm, self.p_ret, self.tl, self.tl_terms, self.td_init, self.m_start,
             self.tm_theta, self.tm_vars, self.tm_lags, self.in_src, self.u_ext, self.u_mean, self.u_scale,
             self.y_mean, self.y_scale, self.x0, self.dt, self.substeps, self.reinit, self.x_meas, out, td,
         )  # fmt: skip
@@ -412,6 +441,7 @@ def prepare_greybox(
         td = inputs.T_d
     x_meas = inputs.measured_states() if inputs.has_states else np.zeros((n, 3))
     x0 = _initial_state(x0, inputs, params)
+    tl, tl_terms = inputs.torque_terms()
     if td is not None:
         td = np.ascontiguousarray(td, dtype=float).reshape(-1)
         if td.shape != (n,):
@@ -438,7 +468,7 @@ def prepare_greybox(
     c = np.ascontiguousarray
     return GreyBoxSetup(
         n=n, dt=dt, substeps=substeps, grid=params.grid(), dp_cmd=c(inputs.D_p_cmd), dm=c(inputs.D_m),
-        p_ret=c(inputs.p_return), tl=c(inputs.T_L), td_init=c(td_init, dtype=float), m_start=int(m_start),
+        p_ret=c(inputs.p_return), tl=c(tl), tl_terms=c(tl_terms, dtype=float), td_init=c(td_init, dtype=float), m_start=int(m_start),
         tm_theta=c(tm_theta, dtype=float), tm_vars=c(tm_vars, dtype=np.int64), tm_lags=c(tm_lags, dtype=np.int64),
         in_src=c(in_src, dtype=np.int64), u_ext=c(u_ext, dtype=float), u_mean=c(u_mean, dtype=float),
         u_scale=c(u_scale, dtype=float), y_mean=float(y_mean), y_scale=float(y_scale), x0=x0, reinit=reinit,
@@ -555,7 +585,7 @@ def simulate_greybox_batch(
 
 
 @njit(cache=True)
-def greybox_kernel(theta, eff, pump_gain, pump_offset, vpd, vps, vmd, vms, dp_cmd, dm, p_ret, tl, td_init, m_start,
+def greybox_kernel(theta, eff, pump_gain, pump_offset, vpd, vps, vmd, vms, dp_cmd, dm, p_ret, tl, tl_terms, td_init, m_start,
                    tm_theta, tm_vars, tm_lags, in_src, u_ext, u_mean, u_scale, y_mean, y_scale, x0, dt, n_sub,
                    reinit, x_meas, out, td_out):  # fmt: skip
     """One closed-loop run (see the module docstring for the timing and initial-state policy).
@@ -570,6 +600,9 @@ def greybox_kernel(theta, eff, pump_gain, pump_offset, vpd, vps, vmd, vms, dp_cm
         Efficiency-table axes.
     dp_cmd, dm, p_ret, tl : ndarray (n,)
         Pump command [m³/rad], motor displacement [m³/rad], return pressure [Pa], TL [N·m].
+    tl_terms : ndarray (n, 4)
+        The TL used is ``tl + ηtm·T0 − μm·T1 − Km·T2 − Jmw·T3`` with this theta's parameters
+        (:meth:`GreyBoxInputs.torque_terms`; zeros for a given TL).
     td_init : ndarray (n,)
         Td [N·m] for samples ``k < m_start`` (the whole series in open loop, ``m_start = n``).
     tm_theta, tm_vars, tm_lags : ndarray
@@ -643,9 +676,11 @@ def greybox_kernel(theta, eff, pump_gain, pump_offset, vpd, vps, vmd, vms, dp_cm
         td_out[k] = td_k
         if k == n - 1:
             break
+        tl_k = (tl[k] + theta[I_ETM] * tl_terms[k, 0] - theta[I_MUM] * tl_terms[k, 1] - theta[I_KM] * tl_terms[k, 2]
+                - theta[I_JMW] * tl_terms[k, 3])  # fmt: skip
         for s in range(n_sub):
             raw = dp_cmd[k] if delay <= 0.0 else delayed_sample(dp_cmd, k * dt + s * h, delay, dt)
-            hst_substep(x, pump_gain * raw + pump_offset, dm[k], p_ret[k], td_k, tl[k], theta, eff, vpd, vps, vmd, vms, h)
+            hst_substep(x, pump_gain * raw + pump_offset, dm[k], p_ret[k], td_k, tl_k, theta, eff, vpd, vps, vmd, vms, h)
         for j in range(4):
             out[k + 1, j] = x[j]
         if reinit > 0 and (k + 1) % reinit == 0:
@@ -656,13 +691,13 @@ def greybox_kernel(theta, eff, pump_gain, pump_offset, vpd, vps, vmd, vms, dp_cm
 
 
 @njit(cache=True, parallel=True)
-def greybox_batch_kernel(thetas, effs, pumps, vpd, vps, vmd, vms, dp_cmd, dm, p_ret, tl, td_init, m_start,
+def greybox_batch_kernel(thetas, effs, pumps, vpd, vps, vmd, vms, dp_cmd, dm, p_ret, tl, tl_terms, td_init, m_start,
                          tm_theta, tm_vars, tm_lags, in_src, u_ext, u_mean, u_scale, y_mean, y_scale, x0, dt, n_sub,
                          reinit, x_meas, out, td_out):  # fmt: skip
     """:func:`greybox_kernel` for many parameter sets (``thetas`` (m, P), ``effs`` (m, E),
     ``pumps`` (m, 2)), parallel over sets; ``out`` (m, n, 4), ``td_out`` (m, n)."""
     for i in prange(thetas.shape[0]):
-        greybox_kernel(thetas[i], effs[i], pumps[i, 0], pumps[i, 1], vpd, vps, vmd, vms, dp_cmd, dm, p_ret, tl, td_init,
+        greybox_kernel(thetas[i], effs[i], pumps[i, 0], pumps[i, 1], vpd, vps, vmd, vms, dp_cmd, dm, p_ret, tl, tl_terms, td_init,
                        m_start, tm_theta, tm_vars, tm_lags, in_src, u_ext, u_mean, u_scale, y_mean, y_scale, x0, dt,
                        n_sub, reinit, x_meas, out[i], td_out[i])  # fmt: skip
 

@@ -16,6 +16,7 @@ import numpy as np
 from ..config import Config
 from ..data import SIGNAL_UNITS, Run
 from ..errors import InputError
+from ..held import interpolate_held
 from ..io.artifacts import SCHEMA_VERSIONS, file_sha256, parent_record, read_header, write_hashed_artifact
 from ..preprocess import decimation_indices, design_lowpass, zero_phase_columns
 from ..units import SI_UNITS
@@ -25,6 +26,11 @@ __all__ = ["filter_run", "filter_written", "filter_runs", "filter_signals", "ing
 
 #: Config channel name (raw column) for each SI signal.
 _CHANNEL_OF = {si: raw for raw, (si, _) in SI_UNITS.items() if raw != "t"}
+
+
+def _unheld(x: np.ndarray, spec, fs: float) -> np.ndarray:
+    """A sample-and-hold channel's staircase as straight lines through its readings (else as is)."""
+    return interpolate_held(x, fs, spec.hold_rate_hz) if spec.hold_rate_hz > 0 else x
 
 
 def filter_signals(run: Run, config: Config) -> tuple[Run, dict[str, dict]]:
@@ -54,10 +60,10 @@ def filter_signals(run: Run, config: Config) -> tuple[Run, dict[str, dict]]:
             raise InputError(f"run '{run.name}': filter.channels.{_CHANNEL_OF[name]}: {exc}") from None
         if run.n_samples <= 3 * (2 * len(sos) + 1):
             raise InputError(f"run '{run.name}': too short ({run.n_samples} samples) to filter {name}")
-        designs[name] = {"order": spec.order, "cutoff_hz": spec.cutoff_hz, "fs_hz": fs, "sos": sos}
+        designs[name] = {"order": spec.order, "cutoff_hz": spec.cutoff_hz, "hold_rate_hz": spec.hold_rate_hz, "fs_hz": fs, "sos": sos}
     # Every channel in one compiled pass, each with its own design; only the kept rows come out.
     names = list(run.signals)
-    smooth = zero_phase_columns([run.signals[n] for n in names], [designs[n]["sos"] for n in names], keep)
+    smooth = zero_phase_columns([_unheld(run.signals[n], getattr(fcfg.channels, _CHANNEL_OF[n]), fs) for n in names], [designs[n]["sos"] for n in names], keep)
     out = {name: np.ascontiguousarray(smooth[:, k]) for k, name in enumerate(names)}
     meta = dict(run.meta, fs_hz=fs / fcfg.decimation)
     return Run(run.name, np.ascontiguousarray(run.t[keep]), out, meta), designs

@@ -47,13 +47,21 @@ class CompleteModel:
     td_family: str
     td_inputs: list[str]
     train: list[str]
+    consistent_T_L: bool = False
+    derivative_window: float = 0.5
+    derivative_polyorder: int = 2
+
+    def inputs(self, run: Run):
+        """The model's inputs for one torque-stage run, with this model's TL policy."""
+        return greybox_inputs(run, consistent_T_L=self.consistent_T_L, derivative_window=self.derivative_window,
+                              derivative_polyorder=self.derivative_polyorder)  # fmt: skip
 
     def simulate(self, run: Run, **kw):
         """Free-run simulation of one torque-stage run (see :data:`INITIAL_STATE_POLICY`)."""
         from ..physics.closed_loop import simulate_greybox
 
         return simulate_greybox(
-            self.result.params, greybox_inputs(run), td_model=self.td_model, td_inputs=self.td_inputs,
+            self.result.params, self.inputs(run), td_model=self.td_model, td_inputs=self.td_inputs,
             pump_gain=self.result.pump.get("pump_gain", 1.0), pump_offset=self.result.pump.get("pump_offset", 0.0), **kw,
         )  # fmt: skip
 
@@ -81,14 +89,23 @@ class RunValidation:
         return d
 
 
-def greybox_inputs(run: Run):
-    """The complete model's inputs and measured outputs for one torque-stage run (SI)."""
+def greybox_inputs(run: Run, *, consistent_T_L: bool = False, derivative_window: float = 0.5, derivative_polyorder: int = 2):
+    """The complete model's inputs and measured outputs for one torque-stage run (SI).
+
+    With ``consistent_T_L`` the model recomputes TL from the measurement with its own
+    parameters (``[greybox] tl_source = "consistent"``, see
+    :class:`~hstid.physics.closed_loop.GreyBoxInputs`); the motor acceleration it needs is
+    the Savitzky–Golay derivative of the measured ωm over ``derivative_window`` seconds.
+    """
     from ..physics.closed_loop import GreyBoxInputs
+    from ..physics.torques import smoothed_derivative
 
     s = run.signals
+    alpha_m = smoothed_derivative(s["omega_m"], run.fs, derivative_window, derivative_polyorder) if consistent_T_L else None
     return GreyBoxInputs(
         run.t - run.t[0], s["D_p"], s["D_m"], s["p_return"], s["T_L"],
-        omega_p=s["omega_p"], omega_m=s["omega_m"], p=s["dp"] + s["p_return"], T_d=s["T_d"], name=run.name,
+        omega_p=s["omega_p"], omega_m=s["omega_m"], p=s["dp"] + s["p_return"], T_d=s["T_d"],
+        alpha_m=alpha_m, consistent_T_L=consistent_T_L, name=run.name,
     )  # fmt: skip
 
 
@@ -113,11 +130,13 @@ def estimate_complete_model(
         spec = GreyBoxSpec(tuple(gcfg.free), lower=gcfg.lower or None, upper=gcfg.upper or None)
     except ValueError as exc:
         raise InputError(f"{config.source}: [greybox] {exc}") from None
-    result = estimate_greybox(
-        [greybox_inputs(runs[r]) for r in train], HstParams.from_config(config), spec,
+    model = CompleteModel(None, td_model, gcfg.td_model, inputs, train, gcfg.tl_source == "consistent",
+                          config.torque.derivative_window, config.torque.derivative_polyorder)  # fmt: skip
+    model.result = estimate_greybox(
+        [model.inputs(runs[r]) for r in train], HstParams.from_config(config), spec,
         td_model=td_model, td_inputs=inputs, max_nfev=gcfg.max_evaluations, substeps=gcfg.substeps, on_iteration=on_iteration,
     )  # fmt: skip
-    return CompleteModel(result, td_model, gcfg.td_model, inputs, train)
+    return model
 
 
 def validate_runs(model: CompleteModel, runs: Mapping[str, Run]) -> list[RunValidation]:
@@ -143,7 +162,8 @@ def write_greybox_artifact(model: CompleteModel, config: Config, out: Path, *, p
     """``greybox.h5``: estimates with uncertainty, correlations, cost history, the Td model."""
     r = model.result
     datasets = {
-        "covariance": (np.asarray(r.covariance), "mixed (parameter units)"),
+        # Entry (i, j) has the unit of parameter i times that of parameter j (attribute parameter_units).
+        "covariance": (np.asarray(r.covariance), "unit_i*unit_j"),
         "correlation": (np.asarray(r.correlation), "1"),
         "cost_history": (np.asarray(r.cost_history, dtype=float), "1"),
     }
@@ -153,6 +173,9 @@ def write_greybox_artifact(model: CompleteModel, config: Config, out: Path, *, p
         "estimation": r.to_dict(),
         "td_model": {"family": model.td_family, "inputs": model.td_inputs, "description": model.td_model.describe()},
         "free": list(config.greybox.free),
+        "parameter_units": dict(zip(r.names, r.units)),
+        "T_L": ("eq 6.5 recomputed with the model's own parameters, inertia term included" if model.consistent_T_L
+                else "the torque stage's probable TL (eq 6.5 with the config's parameters)"),
         "initial_state": INITIAL_STATE_POLICY,
     }
     write_artifact(out, stage="greybox", datasets=datasets, attrs=attrs, config=config, parents=list(parents), command=command)

@@ -725,10 +725,8 @@ class _Context:
     """The data and the nominal model, shared by every step of the loop."""
 
     def __init__(self, runs, config, nominal, train, held, opt: DiscoveryOptions) -> None:
-        from ..stages.greybox import greybox_inputs
-
         self.runs, self.config, self.nominal, self.train, self.held, self.opt = runs, config, nominal, train, held, opt
-        self.inputs = {n: greybox_inputs(r) for n, r in runs.items()}
+        self.inputs = {n: nominal.inputs(r) for n, r in runs.items()}
         self.scales = dict(nominal.result.scales)  # p, omega_p, omega_m on the training runs
         self.meas = {n: self.inputs[n].measured_states() for n in runs}  # (n, 3): ωp, ωm, p
         self.p_bar = np.concatenate([self.meas[n][:, 2] for n in train]) / PA_PER_BAR
