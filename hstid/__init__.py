@@ -22,15 +22,35 @@ artifact out), :mod:`hstid.cli` (the command).
 """
 
 from ._version import __version__
-from .config import Config, default_config, load_config
-from .data import Run
-from .errors import ConfigError, HstidError, InputError, LineageError, SchemaError
-from .io.artifacts import Artifact, describe, read_artifact, write_artifact
-from .stages import StageResult, filter_run, filter_runs, ingest_files, prepare_runs, read_run, results_to_pandas
-from .stages.fit import FitReport, fit_torque_models
-from .stages.greybox import CompleteModel, estimate_complete_model, validate_runs
-from .stages.iofit import IoOrders, io_fit
-from .stages.torque import torque_run
+
+#: Public name -> module that defines it; imported on first use (PEP 562), so that
+#: ``import hstid`` and ``hstid --help`` do not load scipy, numba, torch.
+_LAZY = {
+    "Config": "config", "default_config": "config", "load_config": "config",
+    "Run": "data",
+    "ConfigError": "errors", "HstidError": "errors", "InputError": "errors", "LineageError": "errors", "SchemaError": "errors",
+    "Artifact": "io.artifacts", "describe": "io.artifacts", "read_artifact": "io.artifacts", "write_artifact": "io.artifacts",
+    "StageResult": "stages", "filter_run": "stages", "filter_runs": "stages", "ingest_files": "stages", "prepare_runs": "stages", "read_run": "stages", "results_to_pandas": "stages",
+    "FitReport": "stages.fit", "fit_torque_models": "stages.fit",
+    "CompleteModel": "stages.greybox", "estimate_complete_model": "stages.greybox", "validate_runs": "stages.greybox",
+    "IoOrders": "stages.iofit", "io_fit": "stages.iofit",
+    "torque_run": "stages.torque",
+}
+
+
+def __getattr__(name: str):
+    if name in _LAZY:
+        import importlib
+
+        value = getattr(importlib.import_module(f".{_LAZY[name]}", __name__), name)
+        globals()[name] = value
+        return value
+    raise AttributeError(f"module 'hstid' has no attribute {name!r}")
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(_LAZY))
+
 
 __all__ = [
     "__version__",

@@ -48,7 +48,7 @@ def test_bundled_campaign_through_ingest_filter_torque(tmp_path):
     for run in RUNS:
         filtered = read_run(work / run / "filter.h5")
         assert filtered.fs == pytest.approx(100.0)
-        assert filtered.n_samples == len(range(0, ingested[run]["samples"] - 1000, 10))
+        assert filtered.n_samples == len(range(500, ingested[run]["samples"] - 1000, 10))  # [filter] trims 500 + 1000
         torque = read_run(work / run / "torque.h5")
         assert np.all(np.isfinite(torque.signals["T_d"]))
     info = json.loads(runner.invoke(app, ["inspect", str(work / "run_09" / "torque.h5"), "--json"]).stdout)
