@@ -326,7 +326,7 @@ class FilterConfig:
 class TorqueConfig:
     """Probable-torque back-calculation (§6.4, eqs 6.3, 6.5)."""
 
-    inertia: bool
+    inertia: Literal["none", "pump", "both"]
     derivative_window: float = bounded(0.01, 60.0)
     derivative_polyorder: int = bounded(1, 5)
 

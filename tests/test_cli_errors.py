@@ -167,7 +167,7 @@ def _config_with(tmp_path: Path, *changes: tuple[str, str]) -> str:
         (lambda d: ["fit", RUN_09, "-w", str(d / "w"), "--train", "run_09,run_09"], "'run_09' is named twice"),
         (lambda d: ["validate", RUN_09, "-w", str(d / "w"), "--train", "run_09, run_09"], "'run_09' is named twice"),
         (lambda d: ["fit", RUN_09, "-w", str(d / "w"), "-c", _config_with(d, ('train = ["run_09"]\nmodels', "train = []\nmodels"))], "fit.train must not be empty"),
-        (lambda d: ["validate", RUN_09, "-w", str(d / "w"), "-c", _config_with(d, ("lower = []", "lower = [1e-13, 0.5, 10.0, 0.1, 0.01]"), ("upper = []", "upper = [1e-11, 1.5, 1.0, 1.0, 10.0]"))], "bounds of 'J_mw' must have lower < upper"),
+        (lambda d: ["validate", RUN_09, "-w", str(d / "w"), "-c", _config_with(d, ("lower = []", "lower = [1e-13, 0.5, -0.1, 0.5, 10.0, 0.01]"), ("upper = []", "upper = [1e-11, 1.5, 0.1, 1.5, 1.0, 10.0]"))], "bounds of 'J_mw' must have lower < upper"),
         (lambda d: ["simulate", "--seed", "-1", "--out", str(d / "s")], "greater than or equal to 0"),
         (lambda d: ["simulate", "--out", str(_csv(d))], "exists and is not a folder"),
         (lambda d: ["ingest", str(_csv(d, name="..csv")), "-w", str(d / "w")], "cannot name a folder of the workdir"),

@@ -160,9 +160,10 @@ def test_simulation_focus_beats_one_step_on_torque_data(torque_slices):
         sim = narx(est, focus="simulation", **kw)
         f_one = fit_percent(val.y, one.model.simulate(val.u, val.y), 2)
         f_sim = fit_percent(val.y, sim.model.simulate(val.u, val.y), 2)
-    # Measured: one-step NaN (its free run diverges), simulation focus 64 % on the run-5
-    # slice and 86 % on the run-9 slice, 1.3 s.
-    assert not (f_one > f_sim - 10.0)  # also true when f_one is NaN
+    # Measured with the thesis's filters: one-step NaN (its free run diverged), simulation focus
+    # 64 % on the run-5 slice. With the 2 Hz current filter and the held-speed reconstruction
+    # (2026-12-16): one-step 94.6 %, simulation focus 96.7 %.
+    assert not (f_one > f_sim)  # also true when f_one is NaN
     assert f_sim > 50.0
     assert sim.info["simulation_bounded"] and sim.info["time"] < 5.0
     assert fit_percent(est.y, sim.model.simulate(est.u, est.y), 2) > 70.0

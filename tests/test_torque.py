@@ -47,6 +47,13 @@ def test_inertia_terms_use_a_smoothed_derivative():
         assert np.abs(got - want).max() < 0.03 * amplitude
     with pytest.raises(ValueError, match="sample rate"):
         probable_torques(omega_p, omega_m, zero, zero, zero, PARAMS, inertia=True)
+    # "pump": the Td term only; TL keeps the thesis's inertia-free form.
+    pump = probable_torques(omega_p, omega_m, zero, zero, zero, PARAMS, inertia="pump", fs=fs)
+    np.testing.assert_array_equal(pump.T_d, full.T_d)
+    np.testing.assert_array_equal(pump.T_L, base.T_L)
+    assert not pump.alpha_m.any() and pump.alpha_p.any()
+    with pytest.raises(ValueError, match="inertia must be"):
+        probable_torques(omega_p, omega_m, zero, zero, zero, PARAMS, inertia="wheels", fs=fs)
 
 
 def test_derivative_has_no_edge_spike_and_handles_short_signals():
@@ -66,7 +73,14 @@ def test_stage_writes_si_torques_with_units(tmp_path):
     D_p = np.clip(cm3_per_rev_to_m3_per_rad(-82 + i_p * 147 / 0.550), 0, cm3_per_rev_to_m3_per_rad(147))
     dp = filtered.signals["p"] - filtered.signals["p_return"]
     np.testing.assert_allclose(art.signals["D_p"], D_p)
-    np.testing.assert_allclose(art.signals["T_d"], 10 * filtered.signals["omega_p"] + D_p * dp / 0.92)
+    # eq 6.3 with its inertia term ([torque] inertia = "pump"): Jpd dωp/dt by an independent
+    # Savitzky-Golay derivative over the configured window (0.1 s = 11 samples at 100 Hz).
+    from scipy.signal import savgol_filter
+
+    assert cfg.torque.inertia == "pump" and cfg.torque.derivative_window == 0.1
+    alpha_p = savgol_filter(filtered.signals["omega_p"], 11, 2, deriv=1, delta=0.01, mode="interp")
+    J_pd = cfg.inertia.pump + cfg.inertia.engine
+    np.testing.assert_allclose(art.signals["T_d"], 10 * filtered.signals["omega_p"] + D_p * dp / 0.92 + J_pd * alpha_p)
     assert art.units("T_L") == "N*m"
     assert art.meta["params"]["mu_p"] == cfg.friction.pump_viscous
     result = CliRunner().invoke(app, ["torque", "run_05", "-w", str(tmp_path / "w")])

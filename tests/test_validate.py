@@ -31,7 +31,7 @@ def test_validate_scores_every_run_and_writes_artifacts(tmp_path):
     assert scores["run_09"]["p"] > 0 and scores["run_09"]["n_m"] > 0
     greybox = read_artifact(tmp_path / "w" / "run_09" / "greybox.h5", "greybox")
     est = greybox.attrs["estimation"]["estimates"]
-    assert set(est) == {"V_over_beta", "eta_vp_scale", "J_mw", "J_pd", "mu_m"}
+    assert set(est) == {"V_over_beta", "pump_gain", "pump_offset", "eta_vm_scale", "J_mw", "mu_m"}
     assert all(v["std_error"] >= 0 for v in est.values())
     assert greybox["cost_history"][-1] <= greybox["cost_history"][0]
     validate = read_artifact(tmp_path / "w" / "run_09" / "validate.h5", "validate")

@@ -84,7 +84,7 @@ def probable_torques(
     D_m: np.ndarray,
     params: TorqueParams,
     *,
-    inertia: bool = False,
+    inertia: bool | str = False,
     fs: float | None = None,
     derivative_window: float = 0.5,
     derivative_polyorder: int = 2,
@@ -100,8 +100,10 @@ def probable_torques(
     D_p, D_m : ndarray (n,)
         Pump and motor displacement [m³/rad].
     params : TorqueParams
-    inertia : bool
-        Keep the inertia terms ``Jpd dωp/dt`` and ``Jmw dωm/dt`` (the thesis drops them).
+    inertia : {"none", "pump", "both"} or bool
+        Which inertia terms to keep: none (the thesis), ``Jpd dωp/dt`` in Td only, or also
+        ``Jmw dωm/dt`` in TL (True means "both", False "none"). The accelerations returned
+        are zero for a term left out.
     fs : float
         Sample rate [Hz]; needed with ``inertia``.
     derivative_window : float
@@ -111,14 +113,25 @@ def probable_torques(
     """
     T_d = params.mu_p * omega_p + params.K_p + D_p * dp / params.eta_tp
     T_L = D_m * dp * params.eta_tm - params.mu_m * omega_m - params.K_m * np.sign(omega_m)
+    terms = _inertia_terms(inertia)
     zeros = np.zeros_like(omega_p)
-    if not inertia:
+    if not terms:
         return ProbableTorques(T_d, T_L, zeros, zeros)
     if fs is None:
         raise ValueError("the inertia terms need the sample rate fs")
     alpha_p = smoothed_derivative(omega_p, fs, derivative_window, derivative_polyorder)
-    alpha_m = smoothed_derivative(omega_m, fs, derivative_window, derivative_polyorder)
+    alpha_m = smoothed_derivative(omega_m, fs, derivative_window, derivative_polyorder) if "motor" in terms else zeros
     return ProbableTorques(T_d + params.J_pd * alpha_p, T_L - params.J_mw * alpha_m, alpha_p, alpha_m)
+
+
+def _inertia_terms(inertia: bool | str) -> tuple[str, ...]:
+    if inertia is True or inertia == "both":
+        return ("pump", "motor")
+    if inertia is False or inertia == "none":
+        return ()
+    if inertia == "pump":
+        return ("pump",)
+    raise ValueError(f"inertia must be 'none', 'pump', 'both' or a bool, got {inertia!r}")
 
 
 def smoothed_derivative(x: np.ndarray, fs: float, window: float, polyorder: int = 2) -> np.ndarray:
