@@ -2,6 +2,7 @@
 
 import gzip
 import hashlib
+import json
 
 import numpy as np
 import pytest
@@ -12,7 +13,8 @@ from typer.testing import CliRunner
 from hstid.config import default_config
 from hstid.errors import ConfigError, InputError
 from hstid.io.artifacts import read_artifact
-from hstid.virtual import default_settings, load_settings, make_campaign, simulate_run
+from hstid.virtual import default_settings, load_settings, make_campaign, simulate_run, true_params
+from hstid.virtual.writers import SIMULATED_SECTIONS
 
 SCALE = 0.06  # ~5 s runs: quick, yet every run type
 
@@ -170,7 +172,51 @@ def test_truth_file_records_series_parameters_effects_and_seed(tmp_path, cfg, se
     assert a["runs"]["run_11"]["gear"] == "high"
     assert a["runs"]["run_11"]["J_mw"] > 5 * a["runs"]["run_02"]["J_mw"]
     assert a["true_params"]["low"]["mu_p"]["value"] == settings.plant.pump_viscous
-    assert art.config_hash == cfg.hash()
+    # Only the config sections the simulator reads: named, hashed, and their JSON.
+    assert a["config_sections"] == list(SIMULATED_SECTIONS) == ["gearbox", "motor"]
+    assert art.config_hash == cfg.section_hash("gearbox", "motor") != cfg.hash()
+    assert hashlib.sha256(art.config_json.encode()).hexdigest() == art.config_hash
+    assert json.loads(art.config_json) == {s: cfg.to_dict()[s] for s in ("gearbox", "motor")}
+
+
+class _OnlySections:
+    """A config that refuses to give any section but the named ones."""
+
+    def __init__(self, cfg, names):
+        self._cfg, self._names = cfg, names
+
+    def __getattr__(self, name):
+        if name not in self._names:
+            raise AssertionError(f"the simulator read config.{name}, which truth.h5 does not record")
+        return getattr(self._cfg, name)
+
+
+def test_the_simulator_reads_only_the_config_sections_truth_records(cfg, settings):
+    only = _OnlySections(cfg, SIMULATED_SECTIONS)
+    for name in ("run_02", "run_11"):  # low and high gear
+        full = _run(cfg, settings, name, seed=4, duration_scale=0.02)
+        part = _run(only, settings, name, seed=4, duration_scale=0.02)
+        np.testing.assert_array_equal(part.table, full.table)
+        np.testing.assert_array_equal(part.truth["TL"][0], full.truth["TL"][0])
+        assert true_params(only, settings, full.gear) == true_params(cfg, settings, full.gear)
+
+
+def test_editing_config_sections_the_simulator_ignores_leaves_truth_bytes_alone(tmp_path, cfg, settings):
+    def truth_bytes(config, name):
+        out = make_campaign(config, settings, tmp_path / name, seed=5, fmt="csv.gz", duration_scale=0.02, runs=["run_11"], truth_float32=True)
+        return out.truth.read_bytes(), (tmp_path / name / "run_11.csv.gz").read_bytes()
+
+    base = truth_bytes(cfg, "base")
+    assert cfg.greybox.max_evaluations != 7 and cfg.filter.decimation != 5
+    edited = cfg.replace(greybox={"max_evaluations": 7}, filter={"decimation": 5}, torque={"derivative_window": cfg.torque.derivative_window * 2},
+                         fit={"models": ["arx"], "arx": {"na": 1}}, pump={"map": "code" if cfg.pump.map == "text" else "text"})  # fmt: skip
+    assert edited.hash() != cfg.hash()
+    assert truth_bytes(edited, "edited") == base
+    # A section it reads does change the truth (and what the truth records of it).
+    geared = cfg.replace(gearbox={"ratio_high": cfg.gearbox.ratio_high * 1.1})
+    changed = truth_bytes(geared, "geared")
+    assert changed[0] != base[0] and changed[1] != base[1]
+    assert read_artifact(tmp_path / "geared" / "truth.h5", "truth").config_hash == geared.section_hash("gearbox", "motor")
 
 
 def test_settings_errors_are_one_line(tmp_path):

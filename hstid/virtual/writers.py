@@ -9,7 +9,9 @@
   creation-time text is replaced by a fixed one so the bytes are reproducible.
 - ``xlsx``: one workbook per run (``run_01.xlsx``), first sheet, header row, as the MS5050
   export (§5.1); fixed document times and zip entry times.
-- ``truth.h5``: the truth artifact (stage ``"truth"``) that no identification stage reads.
+- ``truth.h5``: the truth artifact (stage ``"truth"``) that no identification stage reads. It
+  records only the machine-config sections the simulator reads (:data:`SIMULATED_SECTIONS`),
+  so an edit of ``[filter]``, ``[fit]``, ``[greybox]``, ``[torque]``, … leaves its bytes alone.
 """
 
 from __future__ import annotations
@@ -17,9 +19,11 @@ from __future__ import annotations
 import enum
 import gzip
 import io
+import json
 import re
 import zipfile
 from collections.abc import Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -28,7 +32,10 @@ import numpy as np
 from ..config import CHANNELS, Config
 from .campaign import RunResult, column_decimals
 
-__all__ = ["OutputFormat", "write_runs", "write_csv", "write_mat", "write_xlsx", "write_truth", "HEADER", "MAT_FILE_NAME", "TRUTH_FILE_NAME"]
+__all__ = [
+    "OutputFormat", "write_runs", "write_csv", "write_mat", "write_xlsx", "write_truth", "ConfigSections",
+    "HEADER", "MAT_FILE_NAME", "TRUTH_FILE_NAME", "SIMULATED_SECTIONS",
+]  # fmt: skip
 
 HEADER = ",".join(CHANNELS)
 MAT_FILE_NAME = "campaign.mat"
@@ -36,6 +43,34 @@ TRUTH_FILE_NAME = "truth.h5"
 _MAT_HEADER_TEXT = b"MATLAB 5.0 MAT-file, written by hstid virtual forwarder"
 _FIXED_ZIP_TIME = (1980, 1, 1, 0, 0, 0)
 _FIXED_DOC_TIME = "2006-01-01T00:00:00Z"
+
+#: The machine-config sections the simulator reads (everything else of the plant is in the
+#: virtual settings): ``[gearbox]`` for the gear ratios (:func:`~hstid.virtual.settings.overall_ratio`,
+#: the drive-shaft speed) and ``[motor]`` for the machine table the true motor map is derived
+#: from (:func:`~hstid.virtual.settings.true_motor_table`). ``tests/test_virtual_campaign.py``
+#: simulates with a config that has only these sections.
+SIMULATED_SECTIONS = ("gearbox", "motor")
+
+
+@dataclass(frozen=True)
+class ConfigSections:
+    """Some sections of a machine config, recorded by an artifact as its ``config_hash`` and
+    ``config_json`` (the interface :func:`~hstid.io.artifacts.write_artifact` uses).
+
+    The hash is :meth:`Config.section_hash <hstid.config.Config.section_hash>` of the sections,
+    which is also the SHA-256 of :meth:`to_json`; the JSON is ``{section: table}`` for exactly
+    these sections (not a loadable config).
+    """
+
+    config: Config
+    sections: tuple[str, ...]
+
+    def to_json(self) -> str:
+        d = self.config.to_dict()
+        return json.dumps({s: d.get(s) for s in self.sections}, sort_keys=True, separators=(",", ":"))
+
+    def hash(self) -> str:
+        return self.config.section_hash(*self.sections)
 
 
 class OutputFormat(str, enum.Enum):
@@ -163,7 +198,8 @@ def write_truth(
     settings : dict
         The virtual settings as plain data.
     config : Config
-        Machine config (recorded by the artifact as hash and JSON).
+        Machine config; the artifact records only its :data:`SIMULATED_SECTIONS` (hash and
+        JSON, and their names in the ``config_sections`` attribute).
     extra : dict, optional
         More attributes.
     float32 : bool
@@ -189,11 +225,13 @@ def write_truth(
         "settings": settings,
         "runs": runs_attrs,
         "sign_convention": "TL is the ground torque at the motor shaft, positive resisting motion (eq 3.14)",
+        "config_sections": list(SIMULATED_SECTIONS),
         **(extra or {}),
     }
-    # No wall-clock time in the file: the same seed must give the same bytes.
+    # No wall-clock time in the file: the same seed must give the same bytes; and no config
+    # section the simulation does not read, so that editing one leaves the bytes alone.
     return write_artifact(
-        path, stage="truth", datasets=datasets, attrs=attrs, config=config, compress=True,
+        path, stage="truth", datasets=datasets, attrs=attrs, config=ConfigSections(config, SIMULATED_SECTIONS), compress=True,
         command="hstid simulate", created_utc="unrecorded (byte-reproducible file)",
     )  # fmt: skip
 
