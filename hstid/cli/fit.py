@@ -1,7 +1,9 @@
-"""``hstid fit FILE... --workdir W [--train NAME] [--models ...] [--json FILE] [--plots DIR]``.
+"""``hstid fit FILE... --workdir W [--train NAME] [--models ...] [--json FILE] [--plots DIR] [--force]``.
 
 Raw run files -> ingest -> filter -> probable torques -> black-box models of Td and TL,
-estimated on the training run(s) and scored on every run (thesis §6.3-6.4).
+estimated on the training run(s) and scored on every run (thesis §6.3-6.4). The fit goes
+to ``W/<train>/fit.h5`` for the config's ``[fit] models``, ``W/<train>/fit-<families>.h5``
+for another ``--models`` set; an up-to-date fit is reused and said so.
 """
 
 from __future__ import annotations
@@ -13,7 +15,7 @@ import typer
 
 from ..errors import InputError
 from ..stages.common import read_run
-from ..stages.fit import TARGETS, fit_run_name, fit_torque_models
+from ..stages.fit import TARGETS, check_families, fit_artifact_name, fit_run_name, fit_torque_models
 from ..stages.pipeline import prepare_runs
 from ._common import check_outputs, command_line, load_user_config, progress, stderr, stdout, write_json
 
@@ -22,8 +24,9 @@ __all__ = ["fit"]
 _LABEL = {"T_d": ("Td", "engine torque Td"), "T_L": ("TL", "ground torque TL")}
 
 
-def split_names(text: str | None) -> list[str] | None:
-    """``"run_08,run_09"`` -> ``["run_08", "run_09"]``; None stays None."""
+def split_names(text: str | None, what: str = "a run would count double") -> list[str] | None:
+    """``"run_08,run_09"`` -> ``["run_08", "run_09"]``; None stays None. A name given twice
+    is refused, the message ending in ``what``."""
     if text is None:
         return None
     names = [n.strip() for n in text.split(",") if n.strip()]
@@ -31,7 +34,7 @@ def split_names(text: str | None) -> list[str] | None:
         raise InputError(f"empty list: {text!r}")
     twice = sorted({n for n in names if names.count(n) > 1})
     if twice:
-        raise InputError(f"'{twice[0]}' is named twice in {text!r}: a run would count double")
+        raise InputError(f"'{twice[0]}' is named twice in {text!r}: {what}")
     return names
 
 
@@ -39,38 +42,51 @@ def fit(
     files: Annotated[list[Path], typer.Argument(help="Raw run files (.csv, .csv.gz, .xlsx, .mat).", show_default=False)],
     workdir: Annotated[Path, typer.Option("--workdir", "-w", help="Folder of the artifacts.")] = Path("work"),
     config: Annotated[Optional[Path], typer.Option("--config", "-c", help="Machine config; default: the bundled Valmet 840.2.")] = None,
-    train: Annotated[Optional[str], typer.Option("--train", help="Training run name(s), comma-separated; default: [fit] train (run_09).")] = None,
-    models: Annotated[Optional[str], typer.Option("--models", help="Model families, comma-separated: arx, armax, oe, narx, nn; default: [fit] models.")] = None,
+    train: Annotated[Optional[str], typer.Option("--train", help="Training run name(s), comma-separated; default: \\[fit] train (run_09).")] = None,
+    models: Annotated[
+        Optional[str],
+        typer.Option("--models", help="Model families, comma-separated: arx, armax, oe, narx, nn; default: \\[fit] models. Another set is stored beside that fit, as W/<train>/fit-<families>.h5 (e.g. fit-arx.h5)."),
+    ] = None,
     json_file: Annotated[Optional[Path], typer.Option("--json", help="Write the scores and models as JSON to this file.")] = None,
-    plots: Annotated[Optional[Path], typer.Option("--plots", help="Folder for the PNG plots; default: W/<train>/plots.")] = None,
+    plots: Annotated[Optional[Path], typer.Option("--plots", help="Folder for the PNG plots; default: W/<train>/plots, or plots-<families> beside fit-<families>.h5.")] = None,
     plot_run: Annotated[Optional[str], typer.Option("--plot-run", help="Run to plot (the thesis validated on run_05); default: run_05 if given, else the first run not trained on.")] = None,
+    force: Annotated[bool, typer.Option("--force", help="Recompute even where the artifacts (ingest, filter, torque, fit) are up to date.")] = False,
 ) -> None:
-    """Estimate black-box models of the probable torques Td and TL and score them on every run."""
+    """Estimate black-box models of the probable torques Td and TL and score them on every run.
+
+    The fit is stored as W/<train>/fit.h5 for the families of \\[fit] models, and as W/<train>/fit-<families>.h5 for another --models set (families in the order arx, armax, oe, narx, nn: --models narx,arx writes fit-arx-narx.h5), so a fit of some families never replaces a fit of others.
+
+    A fit whose torque artifacts, \\[fit] settings of its families, families, training runs and hstid version are unchanged is reused, not recomputed (the output and the JSON's "skipped" say so); --force recomputes.
+    """
     check_outputs(folders=[workdir, plots], files=[json_file])
     cfg = load_user_config(config)
-    families = split_names(models)
+    families = split_names(models, "list each family once")
+    check_families(families or [])  # before any work: nothing written for a bad option
     train_names = split_names(train) or list(cfg.fit.train)
     with progress(len(files), "ingest, filter, torques") as advance:
-        chains = prepare_runs(files, workdir, cfg, through="torque", command=command_line(), on_run=lambda _r: advance())
+        chains = prepare_runs(files, workdir, cfg, through="torque", force=force, command=command_line(), on_run=lambda _r: advance())
     runs = {c[2].run: c[2].data if c[2].data is not None else read_run(c[2].path) for c in chains}
     if plot_run is not None and plot_run not in runs:
         raise InputError(f"--plot-run '{plot_run}' is not among the runs given ({', '.join(runs)})")
-    out = workdir / fit_run_name(train_names) / "fit.h5"
+    name = fit_artifact_name(families or cfg.fit.models, cfg)
+    out = workdir / fit_run_name(train_names) / name
     n_models = len(TARGETS) * len(families or cfg.fit.models)
     with progress(n_models, "fit") as advance:
         report = fit_torque_models(
-            runs, cfg, train=train_names, families=families, out_path=out,
-            parents=[c[2].path for c in chains], command=command_line(), on_model=lambda *_: advance(),
+            runs, cfg, train=train_names, families=families, out_path=out, parents=[c[2].path for c in chains],
+            force=force, command=command_line(), on_model=lambda *_: advance(),
         )  # fmt: skip
+    if report.skipped:
+        stdout().print(f"fit: up to date, skipped ({out}; --force recomputes)")
     _print_table(report)
-    plot_dir = plots or out.parent / "plots"
+    plot_dir = plots or out.parent / ("plots" + name[len("fit") : -len(".h5")])
     shown = _plots(report, runs, plot_dir, plot_run)
     if json_file is not None:
         data = report.to_dict()
         data["plots"] = [str(p) for p in shown]
         write_json(json_file, data)
     err = stderr()
-    err.print(f"fit artifact: {out}")
+    err.print(f"fit artifact: {out}" + (" (up to date, reused)" if report.skipped else ""))
     err.print(f"plots: {', '.join(str(p) for p in shown)}")
 
 
@@ -78,7 +94,7 @@ def _print_table(report) -> None:
     from rich.table import Table
 
     out = stdout()
-    for target, fams in report.models.items():
+    for target, fams in report.fitted.items():
         label = _LABEL[target][0]
         table = Table(title=f"{label}: free-run fit % (RMSE N·m), trained on {', '.join(report.train)} (*); initial state from the measurement")
         table.add_column("run")

@@ -6,6 +6,12 @@ run by free-run simulation with the first samples taken from the measurement (MA
 physical sanity with step tests (Figures 6.4, 6.5, 6.7, 6.8), and analyse its residuals
 (``resid``). Writes ``WORKDIR/<train>/fit.h5`` (schema ``hstid.fit/1``) with every model's
 arrays, and returns a :class:`FitReport`.
+
+The artifact is named by the family set (:func:`fit_artifact_name`): ``fit.h5`` for the
+config's ``[fit] models``, ``fit-<families>.h5`` for another set, so a fit of some families
+never replaces a fit of others. It records a skip key (:func:`fit_skip_key`: the torque
+artifacts' SHA-256, the ``[fit]`` settings the families use, families, targets, training runs,
+hstid version); an artifact whose key matches is reused, its models rebuilt from its arrays.
 """
 
 from __future__ import annotations
@@ -23,9 +29,13 @@ from ..data import Run
 from ..errors import InputError
 from ..estimators._base import EstimationResult, Experiment
 from ..estimators.scaling import Normalisation, ScaledModel
-from ..io.artifacts import ParentRecord, write_artifact
+from ..io.artifacts import ParentRecord, parent_record, read_artifact, write_artifact
+from .common import is_up_to_date, skip_key
 
-__all__ = ["TARGETS", "FitReport", "ModelScore", "fit_torque_models", "estimate_family", "experiment_of", "fit_run_name", "split_for_early_stopping", "model_array_units"]
+__all__ = [
+    "TARGETS", "FitReport", "ModelScore", "fit_torque_models", "estimate_family", "experiment_of", "fit_run_name",
+    "fit_artifact_name", "fit_skip_key", "check_families", "split_for_early_stopping", "model_array_units",
+]  # fmt: skip
 
 #: The two torque targets, their config key of inputs, and the sign a step in each input must
 #: give (§6.3.1: more displacement or pressure loads the engine, so Td rises; the motor side
@@ -83,25 +93,36 @@ class FitReport:
         Every model on every run (free-run simulation, measured initial state).
     models : dict
         ``models[target][family]`` -> EstimationResult (on normalised data).
+        Empty when the report was reused from an up-to-date artifact (``skipped``): the
+        artifact keeps each model's arrays and summary, not the estimator's whole result.
+    summaries : dict
+        ``summaries[target][family]`` -> the JSON summary of the model (orders, parameters,
+        standard errors, criteria), fresh or as stored.
     fitted : dict
-        ``fitted[target][family]`` -> the model in SI (a :class:`ScaledModel`).
+        ``fitted[target][family]`` -> the model in SI (a :class:`ScaledModel`), fresh or
+        rebuilt from the artifact's arrays.
     sanity : dict
         ``sanity[target][family]`` -> list of step checks as dicts.
     residuals : dict
         ``residuals[target][family]`` -> resid summary on the first training run (named in it).
     path : Path or None
-        The artifact written.
+        The artifact written (or found up to date).
+    skipped : bool
+        True if ``path`` was up to date and nothing was estimated (timings are then the
+        stored ones).
     """
 
     train: list[str]
     scores: list[ModelScore] = field(default_factory=list)
     models: dict[str, dict[str, Any]] = field(default_factory=dict)
+    summaries: dict[str, dict[str, Any]] = field(default_factory=dict)
     sanity: dict[str, dict[str, Any]] = field(default_factory=dict)
     residuals: dict[str, dict[str, Any]] = field(default_factory=dict)
     fitted: dict[str, dict[str, ScaledModel]] = field(default_factory=dict, repr=False)
     inputs: dict[str, list[str]] = field(default_factory=dict)
     timing: dict[str, float] = field(default_factory=dict)
     path: Path | None = None
+    skipped: bool = False
 
     def to_pandas(self):
         """Scores as a DataFrame: one row per (run, target, family)."""
@@ -125,17 +146,48 @@ class FitReport:
             "train": self.train,
             "score_policy": SCORE_POLICY,
             "scores": scores,
-            "models": {t: {f: _model_summary(r) for f, r in fams.items()} for t, fams in self.models.items()},
+            "models": self.summaries,
             "sanity": self.sanity,
             "residuals": self.residuals,
             "timing_s": self.timing,
             "artifact": str(self.path) if self.path else None,
+            "skipped": self.skipped,
         }
 
 
 def fit_run_name(train: Sequence[str]) -> str:
     """Folder name of a fit: the training run, or the training runs joined with ``+``."""
     return "+".join(train)
+
+
+def fit_artifact_name(families: Sequence[str], config: Config) -> str:
+    """File name of a fit of ``families``: ``fit.h5`` for the set of ``[fit] models`` (what
+    ``hstid fit`` fits without ``--models``), else ``fit-<families>.h5`` with the families in
+    the order arx, armax, oe, narx, nn (``fit-arx.h5``, ``fit-armax-narx.h5``), so that fits
+    of different sets sit side by side."""
+    chosen = set(families)
+    if chosen == set(config.fit.models):
+        return "fit.h5"
+    return "fit-" + "-".join(f for f in FAMILIES if f in chosen) + ".h5"
+
+
+def check_families(families: Sequence[str]) -> None:
+    """Raise :class:`InputError` naming the first family that is not one of :data:`FAMILIES`."""
+    unknown = [f for f in families if f not in FAMILIES]
+    if unknown:
+        raise InputError(f"unknown model family '{unknown[0]}' (known: {', '.join(FAMILIES)})")
+
+
+def fit_skip_key(parents: Sequence[ParentRecord], runs: Sequence[str], config: Config, *, train: Sequence[str], families: Sequence[str]) -> str:
+    """Hash of everything a fit depends on: the torque artifacts' SHA-256 and the runs they
+    hold, the targets and their inputs, the ``[fit]`` orders of the families fitted (an edit
+    of another family's orders reruns nothing), families and training runs in order, and the
+    hstid version (:func:`~hstid.stages.common.skip_key`)."""
+    fit = config.to_dict()["fit"]
+    return skip_key(
+        parents_sha256=[p.sha256 for p in parents], runs=list(runs), train=list(train), families=list(families),
+        targets={t: fit[k] for t, k in TARGETS.items()}, orders={f: fit[f] for f in families}, score_policy=SCORE_POLICY,
+    )  # fmt: skip
 
 
 def fit_torque_models(
@@ -146,10 +198,12 @@ def fit_torque_models(
     families: Sequence[str] | None = None,
     out_path: str | Path | None = None,
     parents: Sequence[ParentRecord | Path] = (),
+    force: bool = False,
     command: str | None = None,
     on_model: Callable[[str, str], None] | None = None,
 ) -> FitReport:
-    """Fit Td and TL models on ``train`` and score them on every run of ``runs``.
+    """Fit Td and TL models on ``train`` and score them on every run of ``runs``, or reuse
+    the artifact at ``out_path`` if it is up to date.
 
     Parameters
     ----------
@@ -162,7 +216,19 @@ def fit_torque_models(
     families : sequence of str, optional
         Subset of "arx", "armax", "oe", "narx", "nn"; default ``[fit] models``.
     out_path : path, optional
-        Where to write the fit artifact (nothing is written if None).
+        Where to write the fit artifact (nothing is written if None); usually
+        ``WORKDIR/<train>/`` + :func:`fit_artifact_name`.
+    parents : sequence of path or ParentRecord
+        The torque artifacts ``runs`` were read from. With ``out_path``, their SHA-256 enter
+        the skip key (:func:`fit_skip_key`): if ``out_path`` holds a fit with the same key,
+        it is read back instead of recomputed (``report.skipped``). Without parents nothing
+        identifies the inputs, and the fit is always recomputed.
+    force : bool
+        Recompute even if ``out_path`` is up to date.
+    command : str, optional
+        Recorded in the artifact.
+    on_model : callable (target, family), optional
+        Called after each model is estimated and scored (a progress bar).
     """
     from ..validation.metrics import compare
     from ..validation.residuals import resid
@@ -173,9 +239,15 @@ def fit_torque_models(
     missing = [r for r in train if r not in runs]
     if missing:
         raise InputError(f"training run '{missing[0]}' is not among the runs given ({', '.join(sorted(runs)) or 'none'})")
-    unknown = [f for f in families if f not in FAMILIES]
-    if unknown:
-        raise InputError(f"unknown model family '{unknown[0]}' (known: {', '.join(FAMILIES)})")
+    check_families(families)
+    key, records = None, []
+    if out_path is not None:
+        out_path = Path(out_path)
+        records = [p if isinstance(p, ParentRecord) else parent_record(p, out_path) for p in parents]
+        if records:
+            key = fit_skip_key(records, list(runs), config, train=train, families=families)
+            if not force and is_up_to_date(out_path, "fit", key):
+                return _reuse(out_path)
     report = FitReport(train=train)
     for target, inputs_key in TARGETS.items():
         inputs = list(getattr(fcfg, inputs_key))
@@ -189,6 +261,7 @@ def fit_torque_models(
             report.timing[f"{target}/{family}"] = time.perf_counter() - t0
             model = ScaledModel(result.model, norm)
             report.models.setdefault(target, {})[family] = result
+            report.summaries.setdefault(target, {})[family] = _model_summary(result)
             report.fitted.setdefault(target, {})[family] = model
             for name, run in runs.items():
                 e = experiment_of(run, inputs, target)
@@ -201,7 +274,7 @@ def fit_torque_models(
             if on_model:
                 on_model(target, family)
     if out_path is not None:
-        report.path = _write(report, config, Path(out_path), parents, command)
+        report.path = _write(report, config, out_path, records, command, key, families, list(runs))
     return report
 
 
@@ -319,7 +392,7 @@ def _model_summary(result: EstimationResult) -> dict[str, Any]:
     }
 
 
-def _write(report: FitReport, config: Config, out: Path, parents, command) -> Path:
+def _write(report: FitReport, config: Config, out: Path, parents, command, key: str | None, families: list[str], runs: list[str]) -> Path:
     datasets: dict[str, tuple[np.ndarray, str]] = {}
     descriptions: dict[str, Any] = {}
     for target, fams in report.fitted.items():
@@ -329,8 +402,43 @@ def _write(report: FitReport, config: Config, out: Path, parents, command) -> Pa
             descriptions[f"{target}/{family}"] = model.describe()
     attrs = report.to_dict()
     attrs.pop("artifact")
+    attrs.pop("skipped")
     attrs["descriptions"] = descriptions
     attrs["inputs"] = {t: list(getattr(config.fit, k)) for t, k in TARGETS.items()}
     attrs["score_policy"] = SCORE_POLICY
+    attrs["families"] = families  # the order of the tables, which the JSON objects do not keep
+    attrs["runs"] = runs
+    if key is not None:
+        attrs["skip_key"] = key
     write_artifact(out, stage="fit", datasets=datasets, attrs=attrs, config=config, parents=list(parents), command=command)
     return out
+
+
+def _reuse(path: Path) -> FitReport:
+    """The report of an up-to-date fit artifact, its models rebuilt from the stored arrays."""
+    from ..estimators import MODEL_CLASSES
+
+    art = read_artifact(path, "fit")
+    a = art.attrs
+    report = FitReport(train=list(a["train"]), path=path, skipped=True, timing=dict(a["timing_s"]), inputs={t: list(v) for t, v in a["inputs"].items()})
+    for target in TARGETS:
+        for family in a["families"]:
+            for run in a["runs"]:
+                d = a["scores"][run][target][family]
+                nan = float("nan")
+                fit, err = (nan, nan) if d["fit_percent"] is None else (float(d["fit_percent"]), float(d["rmse"]))
+                report.scores.append(ModelScore(run, target, family, fit, err, d["mode"], d["initial"], int(d["samples"]), bool(d["stable"])))
+            prefix = f"models/{target}/{family}/"
+            inner = MODEL_CLASSES[family].from_arrays(_group(art.datasets, prefix + "model/"), a["descriptions"][f"{target}/{family}"])
+            n = _group(art.datasets, prefix + "normalisation/")
+            norm = Normalisation(np.asarray(n["u_mean"]), np.asarray(n["u_scale"]), float(n["y_mean"]), float(n["y_scale"]))
+            report.fitted.setdefault(target, {})[family] = ScaledModel(inner, norm)
+            report.summaries.setdefault(target, {})[family] = a["models"][target][family]
+            report.sanity.setdefault(target, {})[family] = a["sanity"][target][family]
+            report.residuals.setdefault(target, {})[family] = a["residuals"][target][family]
+    return report
+
+
+def _group(datasets: Mapping[str, np.ndarray], prefix: str) -> dict[str, np.ndarray]:
+    """The datasets under ``prefix``, named without it."""
+    return {k.removeprefix(prefix): v for k, v in datasets.items() if k.startswith(prefix)}
