@@ -404,7 +404,8 @@ class GreyBoxConfig:
 
     train: list[str]
     td_model: Literal["arx", "armax", "oe", "narx"]
-    tl_source: Literal["probable", "consistent"]
+    tl_source: Literal["probable", "consistent", "model"]
+    tl_model: Literal["arx", "armax", "oe", "narx"]
     free: list[str]
     lower: list[float]
     upper: list[float]

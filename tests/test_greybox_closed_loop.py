@@ -130,3 +130,42 @@ def test_unsupported_family_and_names(run):
         td_loop_model(PolynomialModel([1.0], [[1.0]], [1]), ["pressure"])
     with pytest.raises(ValueError, match="td_inputs"):
         td_loop_model(PolynomialModel([1.0], [[1.0]], [1]))
+
+
+def test_tl_model_that_returns_the_given_tl_changes_nothing(run):
+    """TL(k) = T_L(k) as a loop model reproduces the given-TL simulation exactly."""
+    data, truth, _ = run
+    identity = PolynomialModel([1.0], [[1.0]], [0], input_names=["T_L"])
+    ref = simulate_greybox(truth, data, td=data.T_d)
+    got = simulate_greybox(truth, data, td=data.T_d, tl_model=identity)
+    np.testing.assert_allclose(got.x, ref.x, rtol=1e-12, atol=1e-6)
+
+
+def test_tl_model_on_the_simulated_pressure_settles_where_the_equations_balance(run):
+    """TL = g·Δp in the loop (Td given): the steady state of eqs 3.13–3.15 with that load."""
+    _, truth, _ = run
+    params = truth.replace(K_p=0.0, K_m=0.0, eta_vp=np.full_like(truth.eta_vp, 0.9), eta_vm=np.full_like(truth.eta_vm, 0.95))
+    n, dp_c, dm, p_ret, td = 8000, 1.5e-5, 2.0e-5, 27e5, 300.0
+    g = 1.0e-5
+    tl_model = PolynomialModel([1.0], [[g]], [0], input_names=["dp"])
+    inputs = GreyBoxInputs(np.arange(n) * 0.01, np.full(n, dp_c), np.full(n, dm), np.full(n, p_ret), np.full(n, 150.0))
+    traj = simulate_greybox(params, inputs, td=np.full(n, td), tl_model=tl_model, x0=(140.0, 100.0, 100e5))
+    A = np.array([
+        [params.mu_p, 0.0, dp_c / params.eta_tp],
+        [0.0, -params.mu_m, dm * params.eta_tm - g],
+        [dp_c * 0.9, -dm / 0.95, 0.0],
+    ])  # fmt: skip
+    wp, wm, dpress = np.linalg.solve(A, [td, 0.0, 0.0])
+    assert wp > 10 and wm > 5 and dpress > 1e5
+    assert traj.omega_p[-1] == pytest.approx(wp, rel=1e-5)
+    assert traj.omega_m[-1] == pytest.approx(wm, rel=1e-5)
+    assert traj.dp[-1] == pytest.approx(dpress, rel=1e-5)
+
+
+def test_tl_model_and_consistent_tl_exclude_each_other(run):
+    import dataclasses
+
+    data, truth, _ = run
+    consistent = dataclasses.replace(data, alpha_m=np.zeros(data.n), consistent_T_L=True)
+    with pytest.raises(ValueError, match="exclude each other"):
+        simulate_greybox(truth, consistent, tl_model=PolynomialModel([1.0], [[1.0]], [0], input_names=["T_L"]))

@@ -44,3 +44,25 @@ def test_validate_with_an_unknown_training_run_is_a_clear_error(tmp_path):
     result = runner.invoke(app, ["validate", str(DATA / "run_05.csv.gz"), "--train", "run_09", "-w", str(tmp_path)])
     assert result.exit_code == 2
     assert "training run 'run_09' is not among the runs given" in result.stderr
+
+
+def test_a_tl_model_in_the_loop_replaces_the_back_calculated_tl(tmp_path):
+    """``tl_source = "model"``: the TL model is fitted, stored and run in the loop."""
+    from hstid.config import default_config_path
+
+    cfg = tmp_path / "tl.toml"
+    text = default_config_path().read_text()
+    assert 'tl_source = "consistent"' in text
+    cfg.write_text(text.replace('tl_source = "consistent"', 'tl_source = "model"').replace("max_evaluations = 60", "max_evaluations = 8"))
+    files = [str(DATA / f"run_{k:02d}.csv.gz") for k in (5, 9)]
+    out = tmp_path / "v.json"
+    result = runner.invoke(app, ["validate", *files, "--train", "run_09", "-w", str(tmp_path / "w"), "-c", str(cfg), "--json", str(out)])
+    assert result.exit_code == 0, result.output
+    greybox = read_artifact(tmp_path / "w" / "run_09" / "greybox.h5", "greybox")
+    assert greybox.attrs["estimation"]["info"]["tl"] == "model"
+    assert greybox.attrs["T_L"]["inputs"] == ["D_m", "dp"] and "armax" in greybox.attrs["T_L"]["source"]
+    assert "tl_model/model/a" in greybox.datasets and "tl_model/normalisation/u_mean" in greybox.datasets
+    consistent = runner.invoke(app, ["validate", *files, "--train", "run_09", "-w", str(tmp_path / "w2"), "--json", str(tmp_path / "c.json")])
+    assert consistent.exit_code == 0
+    # Without the measured Δp reaching the model through TL, the held-out pressure is far worse.
+    assert json.loads(out.read_text())["run_05"]["p"] < json.loads((tmp_path / "c.json").read_text())["run_05"]["p"] - 20

@@ -334,6 +334,8 @@ def estimate_greybox(
     td_model: Any = None,
     td: Sequence[np.ndarray] | None = None,
     td_inputs: Sequence[str] | None = None,
+    tl_model: Any = None,
+    tl_inputs: Sequence[str] | None = None,
     effects=(),
     weights: str | Mapping[str, float] = "std",
     method: str = "trf",
@@ -365,6 +367,8 @@ def estimate_greybox(
         ``T_d`` (the probable Td) is the series.
     td_inputs : sequence of str, optional
         Names of the Td model's inputs (see :func:`~hstid.physics.closed_loop.td_loop_model`).
+    tl_model, tl_inputs : optional
+        A black-box TL model run in the loop instead of the given TL, and its input names.
     effects : iterable of Effect or spec str
         Hidden effects switched on in the model.
     weights : "std" or mapping
@@ -436,6 +440,7 @@ def estimate_greybox(
     z0 = tr.z0
 
     loop = None if td_model is None else td_loop_model(td_model, td_inputs)
+    tl_loop = None if tl_model is None else td_loop_model(tl_model, tl_inputs)
     reinit = None if multiple_shooting is None else float(multiple_shooting)
     if reinit is not None and not reinit > 0:
         raise ValueError(f"multiple_shooting must be a positive segment length [s], got {multiple_shooting}")
@@ -457,7 +462,9 @@ def estimate_greybox(
             x, _ = setup.run(thetas, effs, pumps)
             parts.append(((x[:, 1:, :][:, :, cols] - y[None, :, :]) * inv).reshape(Z.shape[0], -1))
         r = np.concatenate(parts, axis=1)
-        return np.nan_to_num(r, nan=1e6, posinf=1e6, neginf=-1e6)
+        # A diverging simulation (a loop model gone unstable) gives huge but finite errors that
+        # overflow the Jacobian products: cap every normalised residual at 1e6.
+        return np.clip(np.nan_to_num(r, nan=1e6, posinf=1e6, neginf=-1e6), -1e6, 1e6)
 
     def fun(z: np.ndarray) -> np.ndarray:
         r = residuals(z[None, :])[0]
@@ -482,7 +489,8 @@ def estimate_greybox(
 
     def solve(z_init: np.ndarray, reinit_s: float | None, stage: str):
         state["setups"] = [
-            prepare_greybox(params0, r, td_model=loop, td=None if td is None else td[i], substeps=substeps, reinit_interval=reinit_s)
+            prepare_greybox(params0, r, td_model=loop, td=None if td is None else td[i], tl_model=tl_loop, substeps=substeps,
+                            reinit_interval=reinit_s)  # fmt: skip
             for i, r in enumerate(runs)
         ]
         state["cache"], state["stage"] = None, stage
@@ -525,7 +533,7 @@ def estimate_greybox(
             warnings.append(f"{n} = {v:g} is at its bound [{a:g}, {b:g}]: the optimum may lie outside and its standard error is not meaningful")
 
     params_hat, eff_hat, pump = spec.apply(params0, x_hat, effects)
-    fit = _free_run_fit(params0, runs, loop, td, substeps, mapper, x_hat, scales)
+    fit = _free_run_fit(params0, runs, loop, tl_loop, td, substeps, mapper, x_hat, scales)
     return GreyBoxResult(
         params=params_hat,
         estimates=dict(zip(names, map(float, x_hat))),
@@ -553,6 +561,7 @@ def estimate_greybox(
             "method": method, "criterion": "simulation error on p, omega_p, omega_m (normalised)",
             "weights": weights if isinstance(weights, str) else dict(weights), "multiple_shooting": reinit,
             "substeps": int(substeps), "td": "model" if loop is not None else ("series" if td is not None else "probable"),
+            "tl": "model" if tl_loop is not None else ("consistent" if any(r.consistent_T_L for r in runs) else "given"),
             "td_family": None if loop is None else loop.family, "n_runs": len(runs), "nfev": int(sol.nfev),
             "njev": None if sol.njev is None else int(sol.njev), "singular_values_scaled_jacobian": sv_scaled.tolist(),
             "initial_state": "measured at sample 0 of every run; Td model history from the probable Td",
@@ -568,6 +577,8 @@ def greybox_residuals(
     td_model: Any = None,
     td: Sequence[np.ndarray] | None = None,
     td_inputs: Sequence[str] | None = None,
+    tl_model: Any = None,
+    tl_inputs: Sequence[str] | None = None,
     effects=(),
     substeps: int = 4,
     scales: Mapping[str, float] | None = None,
@@ -582,7 +593,8 @@ def greybox_residuals(
     eff = _effect_vec(effects)
     out = {s: [] for s in TARGETS}
     for i, r in enumerate(runs):
-        setup = prepare_greybox(params, r, td_model=td_model, td=None if td is None else td[i], td_inputs=td_inputs, substeps=substeps)
+        setup = prepare_greybox(params, r, td_model=td_model, td=None if td is None else td[i], td_inputs=td_inputs,
+                                tl_model=tl_model, tl_inputs=tl_inputs, substeps=substeps)  # fmt: skip
         x, _ = setup.run(params.to_vector()[None, :], eff[None, :], np.array([[1.0, 0.0]]))
         y = r.measured_states()
         for s, c in TARGETS.items():
@@ -737,12 +749,12 @@ def _identifiability_warnings(names, corr, sv, vt, col_norm) -> list[str]:
     return out
 
 
-def _free_run_fit(params0, runs, loop, td, substeps, mapper, x_hat, scales) -> dict[str, dict[str, float]]:
+def _free_run_fit(params0, runs, loop, tl_loop, td, substeps, mapper, x_hat, scales) -> dict[str, dict[str, float]]:
     thetas, effs, pumps = mapper(x_hat[None, :])
     err = {s: [] for s in TARGETS}
     ys = {s: [] for s in TARGETS}
     for i, r in enumerate(runs):
-        setup = prepare_greybox(params0, r, td_model=loop, td=None if td is None else td[i], substeps=substeps)
+        setup = prepare_greybox(params0, r, td_model=loop, td=None if td is None else td[i], tl_model=tl_loop, substeps=substeps)
         x, _ = setup.run(thetas, effs, pumps)
         y = r.measured_states()
         for s, c in TARGETS.items():

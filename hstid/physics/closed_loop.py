@@ -377,6 +377,7 @@ class GreyBoxSetup:
     u_scale: np.ndarray
     y_mean: float
     y_scale: float
+    tl_loop: tuple
     x0: np.ndarray
     reinit: int
     x_meas: np.ndarray
@@ -408,7 +409,7 @@ class GreyBoxSetup:
         greybox_batch_kernel(
             thetas, effs, pumps, *self.grid, self.dp_cmd, self.dm, self.p_ret, self.tl, self.tl_terms, self.td_init, self.m_start,
             self.tm_theta, self.tm_vars, self.tm_lags, self.in_src, self.u_ext, self.u_mean, self.u_scale,
-            self.y_mean, self.y_scale, self.x0, self.dt, self.substeps, self.reinit, self.x_meas, out, td,
+            self.y_mean, self.y_scale, self.tl_loop, self.x0, self.dt, self.substeps, self.reinit, self.x_meas, out, td,
         )  # fmt: skip
         return out, td
 
@@ -420,6 +421,8 @@ def prepare_greybox(
     td_model: Any = None,
     td=None,
     td_inputs: Sequence[str] | None = None,
+    tl_model: Any = None,
+    tl_inputs: Sequence[str] | None = None,
     x0=None,
     substeps: int = _DEFAULT_SUBSTEPS,
     reinit_interval: float | None = None,
@@ -452,14 +455,15 @@ def prepare_greybox(
         loop = td_model if isinstance(td_model, TdLoopModel) else td_loop_model(td_model, td_inputs)
         m_start = loop.max_lag
         td_init = _probable_td(params, inputs, m_start)
-    if loop is None:
-        tm_theta, tm_vars, tm_lags = np.zeros(0), np.zeros((0, 1), np.int64), np.zeros((0, 1), np.int64)
-        in_src, u_ext = np.zeros(0, np.int64), np.zeros((n, 0))
-        u_mean, u_scale, y_mean, y_scale = np.zeros(0), np.ones(0), 0.0, 1.0
+    m_start, td_init, tm_theta, tm_vars, tm_lags, in_src, u_ext, u_mean, u_scale, y_mean, y_scale = _loop_arrays(loop, inputs, td_init, m_start)
+    if tl_model is None:
+        tl_loop = _loop_arrays(None, inputs, tl, n)
     else:
-        tm_theta, tm_vars, tm_lags = loop.theta, loop.term_vars, loop.term_lags
-        in_src, u_ext = loop.sources, loop.external(inputs)
-        u_mean, u_scale, y_mean, y_scale = loop.u_mean, loop.u_scale, loop.y_mean, loop.y_scale
+        if inputs.consistent_T_L:
+            raise ValueError("a TL model and consistent_T_L exclude each other: the model replaces the back-calculated TL")
+        tloop = tl_model if isinstance(tl_model, TdLoopModel) else td_loop_model(tl_model, tl_inputs)
+        # Before the model takes over, TL is the probable TL (the model's measured history).
+        tl_loop = _loop_arrays(tloop, inputs, inputs.T_L, tloop.max_lag)
     reinit = 0
     if reinit_interval is not None:
         if not inputs.has_states:
@@ -468,10 +472,9 @@ def prepare_greybox(
     c = np.ascontiguousarray
     return GreyBoxSetup(
         n=n, dt=dt, substeps=substeps, grid=params.grid(), dp_cmd=c(inputs.D_p_cmd), dm=c(inputs.D_m),
-        p_ret=c(inputs.p_return), tl=c(tl), tl_terms=c(tl_terms, dtype=float), td_init=c(td_init, dtype=float), m_start=int(m_start),
-        tm_theta=c(tm_theta, dtype=float), tm_vars=c(tm_vars, dtype=np.int64), tm_lags=c(tm_lags, dtype=np.int64),
-        in_src=c(in_src, dtype=np.int64), u_ext=c(u_ext, dtype=float), u_mean=c(u_mean, dtype=float),
-        u_scale=c(u_scale, dtype=float), y_mean=float(y_mean), y_scale=float(y_scale), x0=x0, reinit=reinit,
+        p_ret=c(inputs.p_return), tl=c(tl), tl_terms=c(tl_terms, dtype=float), td_init=td_init, m_start=m_start,
+        tm_theta=tm_theta, tm_vars=tm_vars, tm_lags=tm_lags, in_src=in_src, u_ext=u_ext, u_mean=u_mean,
+        u_scale=u_scale, y_mean=y_mean, y_scale=y_scale, tl_loop=tl_loop, x0=x0, reinit=reinit,
         x_meas=c(x_meas, dtype=float), t=inputs.t - inputs.t[0],
     )  # fmt: skip
 
@@ -483,6 +486,8 @@ def simulate_greybox(
     td_model: Any = None,
     td=None,
     td_inputs: Sequence[str] | None = None,
+    tl_model: Any = None,
+    tl_inputs: Sequence[str] | None = None,
     effects: Iterable[Effect | str] | np.ndarray = (),
     x0=None,
     substeps: int = _DEFAULT_SUBSTEPS,
@@ -506,6 +511,12 @@ def simulate_greybox(
     td_inputs : sequence of str, optional
         Names of the Td model's inputs (default the model's ``input_names``); see
         :func:`td_loop_model`.
+    tl_model : ScaledModel, PolynomialModel, NarxModel or TdLoopModel, optional
+        Black-box TL model run inside the loop instead of the given TL (§6.4.2, Figure 6.15:
+        "or a TL model when the user asks"): its simulated inputs (Δp, ωm, …) are the
+        simulated states, its first ``max_lag`` outputs the probable TL ``inputs.T_L``.
+    tl_inputs : sequence of str, optional
+        Names of the TL model's inputs (e.g. ``["D_m", "dp"]``).
     effects : iterable of Effect or spec str, or ndarray (N_EFFECT_PARAMS,)
         Hidden effects switched on in the model.
     x0 : array_like (3,) or (4,), optional
@@ -525,7 +536,8 @@ def simulate_greybox(
     -------
     GreyBoxTrajectory
     """
-    setup = prepare_greybox(params, inputs, td_model=td_model, td=td, td_inputs=td_inputs, x0=x0, substeps=substeps, reinit_interval=reinit_interval)
+    setup = prepare_greybox(params, inputs, td_model=td_model, td=td, td_inputs=td_inputs, tl_model=tl_model, tl_inputs=tl_inputs,
+                            x0=x0, substeps=substeps, reinit_interval=reinit_interval)  # fmt: skip
     pumps = np.array([[float(pump_gain), float(pump_offset) * params.D_p_max]])
     x, tdo = setup.run(params.to_vector()[None, :], _effects(effects)[None, :], pumps)
     return GreyBoxTrajectory(t=setup.t, x=x[0], T_d=tdo[0], p_return=setup.p_ret)
@@ -540,6 +552,8 @@ def simulate_greybox_batch(
     td_model: Any = None,
     td=None,
     td_inputs: Sequence[str] | None = None,
+    tl_model: Any = None,
+    tl_inputs: Sequence[str] | None = None,
     effects: Iterable[Effect | str] | np.ndarray = (),
     x0=None,
     substeps: int = _DEFAULT_SUBSTEPS,
@@ -577,7 +591,8 @@ def simulate_greybox_batch(
         effs = np.tile(_effects(effects), (m, 1))
     pumps = np.broadcast_to(np.array([1.0, 0.0]) if pumps is None else np.asarray(pumps, dtype=float), (m, 2)).copy()
     pumps[:, 1] *= thetas[:, I_DPMAX]
-    setup = prepare_greybox(params, inputs, td_model=td_model, td=td, td_inputs=td_inputs, x0=x0, substeps=substeps, reinit_interval=reinit_interval)
+    setup = prepare_greybox(params, inputs, td_model=td_model, td=td, td_inputs=td_inputs, tl_model=tl_model, tl_inputs=tl_inputs,
+                            x0=x0, substeps=substeps, reinit_interval=reinit_interval)  # fmt: skip
     return setup.run(thetas, effs, pumps)
 
 
@@ -586,7 +601,7 @@ def simulate_greybox_batch(
 
 @njit(cache=True)
 def greybox_kernel(theta, eff, pump_gain, pump_offset, vpd, vps, vmd, vms, dp_cmd, dm, p_ret, tl, tl_terms, td_init, m_start,
-                   tm_theta, tm_vars, tm_lags, in_src, u_ext, u_mean, u_scale, y_mean, y_scale, x0, dt, n_sub,
+                   tm_theta, tm_vars, tm_lags, in_src, u_ext, u_mean, u_scale, y_mean, y_scale, tl_loop, x0, dt, n_sub,
                    reinit, x_meas, out, td_out):  # fmt: skip
     """One closed-loop run (see the module docstring for the timing and initial-state policy).
 
@@ -613,6 +628,10 @@ def greybox_kernel(theta, eff, pump_gain, pump_offset, vpd, vps, vmd, vms, dp_cm
         Given-series inputs [SI].
     u_mean, u_scale, y_mean, y_scale :
         Normalisation of the Td model.
+    tl_loop : tuple
+        The TL model's arrays in the same order (start, history, terms, sources, inputs,
+        normalisation; :func:`_loop_arrays`); with no TL model its start is ``n`` and TL is
+        ``tl`` + ``tl_terms`` as above.
     x0 : ndarray (4,)
         Initial state.
     dt : float
@@ -629,11 +648,11 @@ def greybox_kernel(theta, eff, pump_gain, pump_offset, vpd, vps, vmd, vms, dp_cm
         Filled with Td [N·m].
     """
     n = dp_cmd.shape[0]
-    n_in = in_src.shape[0]
-    n_terms = tm_theta.shape[0]
-    n_fac = tm_vars.shape[1]
-    un = np.zeros((n, n_in))
+    un = np.zeros((n, in_src.shape[0]))
     yn = np.zeros(n)
+    l_start, tl_init, lm_theta, lm_vars, lm_lags, l_src, lu_ext, lu_mean, lu_scale, ly_mean, ly_scale = tl_loop
+    l_un = np.zeros((n, l_src.shape[0]))
+    l_yn = np.zeros(n)
     x = x0.copy()
     if x[3] < 0.0:  # "not given": the clipped corrected command
         x[3] = min(max(pump_gain * dp_cmd[0] + pump_offset, 0.0), theta[I_DPMAX])
@@ -643,41 +662,17 @@ def greybox_kernel(theta, eff, pump_gain, pump_offset, vpd, vps, vmd, vms, dp_cm
     for j in range(4):
         out[0, j] = x[j]
     for k in range(n):
-        # Td-model inputs at sample k: the simulated state at the start of the interval.
-        for j in range(n_in):
-            src = in_src[j]
-            if src == _SRC_EXT:
-                v = u_ext[k, j]
-            elif src == _SRC_DP:
-                v = x[2] - p_ret[k]
-            elif src == _SRC_P:
-                v = x[2]
-            elif src == _SRC_WP:
-                v = x[0]
-            else:
-                v = x[1]
-            un[k, j] = (v - u_mean[j]) / u_scale[j]
-        if k < m_start:
-            td_k = td_init[k]
-            yn[k] = (td_k - y_mean) / y_scale
-        else:
-            acc = 0.0
-            for i in range(n_terms):
-                v = tm_theta[i]
-                for q in range(n_fac):
-                    var = tm_vars[i, q]
-                    if var == 0:
-                        v *= yn[k - tm_lags[i, q]]
-                    elif var > 0:
-                        v *= un[k - tm_lags[i, q], var - 1]
-                acc += v
-            yn[k] = acc
-            td_k = acc * y_scale + y_mean
+        td_k = _loop_step(k, x, p_ret[k], m_start, td_init, tm_theta, tm_vars, tm_lags, in_src, u_ext, u_mean, u_scale,
+                          y_mean, y_scale, un, yn)  # fmt: skip
         td_out[k] = td_k
         if k == n - 1:
             break
-        tl_k = (tl[k] + theta[I_ETM] * tl_terms[k, 0] - theta[I_MUM] * tl_terms[k, 1] - theta[I_KM] * tl_terms[k, 2]
-                - theta[I_JMW] * tl_terms[k, 3])  # fmt: skip
+        if l_start < n:
+            tl_k = _loop_step(k, x, p_ret[k], l_start, tl_init, lm_theta, lm_vars, lm_lags, l_src, lu_ext, lu_mean,
+                              lu_scale, ly_mean, ly_scale, l_un, l_yn)  # fmt: skip
+        else:
+            tl_k = (tl[k] + theta[I_ETM] * tl_terms[k, 0] - theta[I_MUM] * tl_terms[k, 1] - theta[I_KM] * tl_terms[k, 2]
+                    - theta[I_JMW] * tl_terms[k, 3])  # fmt: skip
         for s in range(n_sub):
             raw = dp_cmd[k] if delay <= 0.0 else delayed_sample(dp_cmd, k * dt + s * h, delay, dt)
             hst_substep(x, pump_gain * raw + pump_offset, dm[k], p_ret[k], td_k, tl_k, theta, eff, vpd, vps, vmd, vms, h)
@@ -690,19 +685,65 @@ def greybox_kernel(theta, eff, pump_gain, pump_offset, vpd, vps, vmd, vms, dp_cm
             x[3] = min(max(pump_gain * dp_cmd[k + 1] + pump_offset, 0.0), d_max)
 
 
+@njit(cache=True)
+def _loop_step(k, x, p_ret_k, start, init, theta, tvars, tlags, src, u_ext, u_mean, u_scale, y_mean, y_scale, un, yn):
+    """Output of a loop model at sample k [SI]: its inputs from the simulated state at the start
+    of the interval (or the given series), the history ``init`` before ``start``."""
+    for j in range(src.shape[0]):
+        s = src[j]
+        if s == _SRC_EXT:
+            v = u_ext[k, j]
+        elif s == _SRC_DP:
+            v = x[2] - p_ret_k
+        elif s == _SRC_P:
+            v = x[2]
+        elif s == _SRC_WP:
+            v = x[0]
+        else:
+            v = x[1]
+        un[k, j] = (v - u_mean[j]) / u_scale[j]
+    if k < start:
+        yn[k] = (init[k] - y_mean) / y_scale
+        return init[k]
+    acc = 0.0
+    for i in range(theta.shape[0]):
+        v = theta[i]
+        for q in range(tvars.shape[1]):
+            var = tvars[i, q]
+            if var == 0:
+                v *= yn[k - tlags[i, q]]
+            elif var > 0:
+                v *= un[k - tlags[i, q], var - 1]
+        acc += v
+    yn[k] = acc
+    return acc * y_scale + y_mean
+
+
 @njit(cache=True, parallel=True)
 def greybox_batch_kernel(thetas, effs, pumps, vpd, vps, vmd, vms, dp_cmd, dm, p_ret, tl, tl_terms, td_init, m_start,
-                         tm_theta, tm_vars, tm_lags, in_src, u_ext, u_mean, u_scale, y_mean, y_scale, x0, dt, n_sub,
-                         reinit, x_meas, out, td_out):  # fmt: skip
+                         tm_theta, tm_vars, tm_lags, in_src, u_ext, u_mean, u_scale, y_mean, y_scale, tl_loop, x0, dt,
+                         n_sub, reinit, x_meas, out, td_out):  # fmt: skip
     """:func:`greybox_kernel` for many parameter sets (``thetas`` (m, P), ``effs`` (m, E),
     ``pumps`` (m, 2)), parallel over sets; ``out`` (m, n, 4), ``td_out`` (m, n)."""
     for i in prange(thetas.shape[0]):
         greybox_kernel(thetas[i], effs[i], pumps[i, 0], pumps[i, 1], vpd, vps, vmd, vms, dp_cmd, dm, p_ret, tl, tl_terms, td_init,
-                       m_start, tm_theta, tm_vars, tm_lags, in_src, u_ext, u_mean, u_scale, y_mean, y_scale, x0, dt,
-                       n_sub, reinit, x_meas, out[i], td_out[i])  # fmt: skip
+                       m_start, tm_theta, tm_vars, tm_lags, in_src, u_ext, u_mean, u_scale, y_mean, y_scale, tl_loop,
+                       x0, dt, n_sub, reinit, x_meas, out[i], td_out[i])  # fmt: skip
 
 
 # --------------------------------------------------------------------------- helpers
+
+
+def _loop_arrays(loop: "TdLoopModel | None", inputs: GreyBoxInputs, init, start: int) -> tuple:
+    """Kernel arrays of one loop model: (start, init, theta, vars, lags, sources, u_ext, u_mean,
+    u_scale, y_mean, y_scale); with no model, ``init`` is the series for every sample."""
+    c = np.ascontiguousarray
+    if loop is None:
+        return (int(start), c(init, dtype=float), np.zeros(0), np.zeros((0, 1), np.int64), np.zeros((0, 1), np.int64),
+                np.zeros(0, np.int64), np.zeros((inputs.n, 0)), np.zeros(0), np.ones(0), 0.0, 1.0)  # fmt: skip
+    return (int(start), c(init, dtype=float), c(loop.theta, dtype=float), c(loop.term_vars, dtype=np.int64),
+            c(loop.term_lags, dtype=np.int64), c(loop.sources, dtype=np.int64), c(loop.external(inputs), dtype=float),
+            c(loop.u_mean, dtype=float), c(loop.u_scale, dtype=float), float(loop.y_mean), float(loop.y_scale))  # fmt: skip
 
 
 def _effects(effects) -> np.ndarray:

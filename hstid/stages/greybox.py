@@ -50,6 +50,9 @@ class CompleteModel:
     consistent_T_L: bool = False
     derivative_window: float = 0.5
     derivative_polyorder: int = 2
+    tl_model: ScaledModel | None = None
+    tl_family: str | None = None
+    tl_inputs: list[str] | None = None
 
     def inputs(self, run: Run):
         """The model's inputs for one torque-stage run, with this model's TL policy."""
@@ -62,7 +65,7 @@ class CompleteModel:
 
         return simulate_greybox(
             self.result.params, self.inputs(run), td_model=self.td_model, td_inputs=self.td_inputs,
-            pump_gain=self.result.pump.get("pump_gain", 1.0), pump_offset=self.result.pump.get("pump_offset", 0.0), **kw,
+            tl_model=self.tl_model, tl_inputs=self.tl_inputs, pump_gain=self.result.pump.get("pump_gain", 1.0), pump_offset=self.result.pump.get("pump_offset", 0.0), **kw,
         )  # fmt: skip
 
 
@@ -122,21 +125,31 @@ def estimate_complete_model(
     if missing:
         raise InputError(f"training run '{missing[0]}' is not among the runs given ({', '.join(sorted(runs)) or 'none'})")
     inputs = list(config.fit.td_inputs)
-    est = [experiment_of(runs[r], inputs, "T_d") for r in train]
-    norm = Normalisation.of(est)
-    td_result = estimate_family(gcfg.td_model, norm.apply(est), getattr(config.fit, gcfg.td_model), inputs, "T_d")
-    td_model = ScaledModel(td_result.model, norm)
+    td_model = _torque_model(runs, train, config, gcfg.td_model, inputs, "T_d")
     try:
         spec = GreyBoxSpec(tuple(gcfg.free), lower=gcfg.lower or None, upper=gcfg.upper or None)
     except ValueError as exc:
         raise InputError(f"{config.source}: [greybox] {exc}") from None
     model = CompleteModel(None, td_model, gcfg.td_model, inputs, train, gcfg.tl_source == "consistent",
                           config.torque.derivative_window, config.torque.derivative_polyorder)  # fmt: skip
+    if gcfg.tl_source == "model":
+        model.tl_inputs = list(config.fit.tl_inputs)
+        model.tl_family = gcfg.tl_model
+        model.tl_model = _torque_model(runs, train, config, gcfg.tl_model, model.tl_inputs, "T_L")
     model.result = estimate_greybox(
         [model.inputs(runs[r]) for r in train], HstParams.from_config(config), spec,
-        td_model=td_model, td_inputs=inputs, max_nfev=gcfg.max_evaluations, substeps=gcfg.substeps, on_iteration=on_iteration,
+        td_model=td_model, td_inputs=inputs, tl_model=model.tl_model, tl_inputs=model.tl_inputs,
+        max_nfev=gcfg.max_evaluations, substeps=gcfg.substeps, on_iteration=on_iteration,
     )  # fmt: skip
     return model
+
+
+def _torque_model(runs: Mapping[str, Run], train: Sequence[str], config: Config, family: str, inputs: list[str], target: str) -> ScaledModel:
+    """A black-box model of ``target`` (``T_d`` or ``T_L``) fitted on the training runs, in SI."""
+    est = [experiment_of(runs[r], inputs, target) for r in train]
+    norm = Normalisation.of(est)
+    result = estimate_family(family, norm.apply(est), getattr(config.fit, family), inputs, target)
+    return ScaledModel(result.model, norm)
 
 
 def validate_runs(model: CompleteModel, runs: Mapping[str, Run]) -> list[RunValidation]:
@@ -168,18 +181,28 @@ def write_greybox_artifact(model: CompleteModel, config: Config, out: Path, *, p
         "cost_history": (np.asarray(r.cost_history, dtype=float), "1"),
     }
     datasets.update({f"td_model/{k}": (np.asarray(v), model_array_units(k, model.td_inputs, "T_d")) for k, v in model.td_model.to_arrays().items()})
+    if model.tl_model is not None:
+        datasets.update({f"tl_model/{k}": (np.asarray(v), model_array_units(k, model.tl_inputs, "T_L")) for k, v in model.tl_model.to_arrays().items()})
     attrs = {
         "train": model.train,
         "estimation": r.to_dict(),
         "td_model": {"family": model.td_family, "inputs": model.td_inputs, "description": model.td_model.describe()},
         "free": list(config.greybox.free),
         "parameter_units": dict(zip(r.names, r.units)),
-        "T_L": ("eq 6.5 recomputed with the model's own parameters, inertia term included" if model.consistent_T_L
-                else "the torque stage's probable TL (eq 6.5 with the config's parameters)"),
+        "T_L": _tl_description(model),
         "initial_state": INITIAL_STATE_POLICY,
     }
     write_artifact(out, stage="greybox", datasets=datasets, attrs=attrs, config=config, parents=list(parents), command=command)
     return out
+
+
+def _tl_description(model: CompleteModel) -> str | dict[str, Any]:
+    if model.tl_model is not None:
+        return {"source": f"a {model.tl_family} TL model in the loop on the simulated states", "inputs": model.tl_inputs,
+                "description": model.tl_model.describe()}  # fmt: skip
+    if model.consistent_T_L:
+        return "eq 6.5 recomputed with the model's own parameters, inertia term included"
+    return "the torque stage's probable TL (eq 6.5 with the config's parameters)"
 
 
 def write_validate_artifact(results: list[RunValidation], config: Config, out: Path, *, parents: Sequence[ParentRecord | Path], command: str | None) -> Path:
