@@ -8,7 +8,7 @@ from pathlib import Path
 from typer.testing import CliRunner
 
 from hstid.cli import app
-from hstid.io.artifacts import read_artifact
+from hstid.io.artifacts import read_artifact, read_header
 
 ROOT = Path(__file__).resolve().parents[1]
 DATA = ROOT / "datasets" / "virtual-840"
@@ -38,6 +38,54 @@ def test_validate_scores_every_run_and_writes_artifacts(tmp_path):
     assert validate.units["run_05/p"] == "Pa"
     assert (tmp_path / "w" / "run_09" / "plots" / "complete_run_05.png").exists()
     assert "median (held" in result.stdout  # the table row of held-out medians
+    assert all(s["greybox_skipped"] is False for s in scores.values())
+    # Called again: greybox.h5 is up to date, so the model is read back, not estimated, and
+    # every score (and the printed table) is the same to the last digit.
+    again = tmp_path / "again.json"
+    second = runner.invoke(app, ["validate", *files, "--train", "run_09", "-w", str(tmp_path / "w"), "--json", str(again)])
+    assert second.exit_code == 0, second.output
+    assert "greybox: up to date, skipped" in second.stderr
+    assert read_header(tmp_path / "w" / "run_09" / "greybox.h5").header == greybox.header  # not rewritten
+    rescored = json.loads(again.read_text())
+    assert all(s.pop("greybox_skipped") is True for s in rescored.values())
+    assert rescored == {run: {k: v for k, v in s.items() if k != "greybox_skipped"} for run, s in scores.items()}
+    assert second.stdout == result.stdout
+
+
+def _small_config(tmp_path, max_evaluations: int) -> str:
+    from hstid.config import default_config_path
+
+    cfg = tmp_path / f"max{max_evaluations}.toml"
+    text = default_config_path().read_text()
+    assert "max_evaluations = 60" in text
+    cfg.write_text(text.replace("max_evaluations = 60", f"max_evaluations = {max_evaluations}"))
+    return str(cfg)
+
+
+def test_greybox_reuses_its_artifact_until_the_config_changes_or_force(tmp_path):
+    files = [str(DATA / f"run_{k:02d}.csv.gz") for k in (5, 9)]
+    work = tmp_path / "w"
+
+    def greybox(config: str, *extra: str) -> tuple[str, dict]:
+        out = tmp_path / "g.json"
+        result = runner.invoke(app, ["greybox", *files, "--train", "run_09", "-w", str(work), "-c", config, "--json", str(out), *extra])
+        assert result.exit_code == 0, result.output
+        return result.stderr, json.loads(out.read_text())
+
+    first_err, first = greybox(_small_config(tmp_path, 6))
+    assert first["skipped"] is False and "skipped" not in first_err
+    err, again = greybox(_small_config(tmp_path, 6))
+    assert again["skipped"] is True and "greybox: up to date, skipped" in err
+    assert {**again, "skipped": False} == first  # the stored estimation record, unchanged
+    # An edit of [greybox] max_evaluations estimates again ...
+    err, changed = greybox(_small_config(tmp_path, 5))
+    assert changed["skipped"] is False and "skipped" not in err
+    # ... and so does --force, on a config the artifact is up to date with.
+    out = tmp_path / "v.json"
+    validated = runner.invoke(app, ["validate", *files, "--train", "run_09", "-w", str(work), "-c", _small_config(tmp_path, 5), "--force", "--json", str(out)])
+    assert validated.exit_code == 0, validated.output
+    assert not any(s["greybox_skipped"] for s in json.loads(out.read_text()).values())
+    assert "skipped" not in validated.stderr
 
 
 def test_validate_with_an_unknown_training_run_is_a_clear_error(tmp_path):

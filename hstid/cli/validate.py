@@ -2,7 +2,8 @@
 
 ``hstid validate FILE... --train run_09 [--workdir W] [--json FILE] [--plots DIR] [--matrix]``
 estimates on the training run(s), free-run simulates every run and prints a runs × signals
-table of fit % (p, ωp, ωm) with RMSE in bar and rpm beside each.
+table of fit % (p, ωp, ωm) with RMSE in bar and rpm beside each. Both commands reuse an
+up-to-date ``W/<train>/greybox.h5`` instead of estimating again (``--force`` estimates).
 """
 
 from __future__ import annotations
@@ -15,7 +16,7 @@ import typer
 
 from ..stages.common import read_run
 from ..stages.fit import fit_run_name
-from ..stages.greybox import INITIAL_STATE_POLICY, estimate_complete_model, validate_runs, write_greybox_artifact, write_validate_artifact
+from ..stages.greybox import INITIAL_STATE_POLICY, build_complete_model, estimate_complete_model, validate_runs, write_validate_artifact
 from ..stages.pipeline import prepare_runs
 from ._common import check_outputs, command_line, load_user_config, progress, stderr, stdout, write_json
 from .fit import split_names
@@ -23,66 +24,98 @@ from .fit import split_names
 __all__ = ["greybox", "validate"]
 
 
-def _prepared(files, workdir, cfg):
+#: What an up-to-date greybox.h5 depends on (the --help texts).
+_REUSE = (
+    "A W/<train>/greybox.h5 whose training runs' torque artifacts, config sections (\\[greybox], \\[torque], \\[pump], \\[efficiency], "
+    "\\[inertia], \\[friction], \\[hose], \\[valves], and of \\[fit] the Td/TL inputs and the orders of the families in the loop) "
+    "and hstid version are unchanged is reused, not estimated again (says 'up to date, skipped'); --force estimates."
+)
+_FORCE = "Recompute even where the artifacts (ingest, filter, torque, greybox) are up to date."
+
+
+def _prepared(files, workdir, cfg, force):
     with progress(len(files), "ingest, filter, torques") as advance:
-        chains = prepare_runs(files, workdir, cfg, through="torque", command=command_line(), on_run=lambda _r: advance())
+        chains = prepare_runs(files, workdir, cfg, through="torque", force=force, command=command_line(), on_run=lambda _r: advance())
     runs = {c[2].run: c[2].data if c[2].data is not None else read_run(c[2].path) for c in chains}
-    return runs, [c[2].path for c in chains]
+    return runs, {c[2].run: c[2].path for c in chains}
 
 
-def _estimate(runs, cfg, train, torque_paths, workdir):
+def _estimate(runs, cfg, train, torque_paths, workdir, force):
+    train = list(train or cfg.greybox.train)
+    out = workdir / fit_run_name(train) / "greybox.h5"
+    parents = [torque_paths[r] for r in train if r in torque_paths]
     with progress(cfg.greybox.max_evaluations, "grey-box estimation") as advance:
-        model = estimate_complete_model(runs, cfg, train=train, on_iteration=lambda *_: advance())
-    folder = workdir / fit_run_name(model.train)
-    train_paths = [p for p in torque_paths if p.parent.name in model.train]
-    write_greybox_artifact(model, cfg, folder / "greybox.h5", parents=train_paths, command=command_line())
-    return model, folder
+        model = build_complete_model(runs, cfg, train=train, out_path=out, parents=parents, force=force, command=command_line(),
+                                     on_iteration=lambda *_: advance())  # fmt: skip
+    if model.skipped:
+        stderr().print(f"greybox: up to date, skipped ({out}; --force re-estimates)")
+    return model, out.parent
 
 
 def greybox(
     files: Annotated[list[Path], typer.Argument(help="Raw run files.", show_default=False)],
     workdir: Annotated[Path, typer.Option("--workdir", "-w", help="Folder of the artifacts.")] = Path("work"),
     config: Annotated[Optional[Path], typer.Option("--config", "-c", help="Machine config; default: the bundled Valmet 840.2.")] = None,
-    train: Annotated[Optional[str], typer.Option("--train", help="Training run(s), comma-separated; default: [greybox] train.")] = None,
-    json_file: Annotated[Optional[Path], typer.Option("--json", help="Write the estimates as JSON to this file.")] = None,
+    train: Annotated[Optional[str], typer.Option("--train", help="Training run(s), comma-separated; default: \\[greybox] train.")] = None,
+    json_file: Annotated[Optional[Path], typer.Option("--json", help="Write the estimates as JSON to this file (\"skipped\": true when greybox.h5 was reused).")] = None,
+    force: Annotated[bool, typer.Option("--force", help=_FORCE)] = False,
 ) -> None:
-    """Estimate the complete model's free parameters (simulation error on p, ωp, ωm)."""
+    """Estimate the complete model's free parameters (simulation error on p, ωp, ωm).
+
+    {reuse}
+    """
     check_outputs(folders=[workdir], files=[json_file])
     train_names = split_names(train)
     cfg = load_user_config(config)
-    runs, torque_paths = _prepared(files, workdir, cfg)
-    model, folder = _estimate(runs, cfg, train_names, torque_paths, workdir)
+    runs, torque_paths = _prepared(files, workdir, cfg, force)
+    model, folder = _estimate(runs, cfg, train_names, torque_paths, workdir, force)
     _print_estimates(model)
     if json_file is not None:
-        write_json(json_file, model.result.to_dict())
-    stderr().print(f"grey-box artifact: {folder / 'greybox.h5'}")
+        write_json(json_file, {**model.result.to_dict(), "skipped": model.skipped})
+    stderr().print(f"grey-box artifact: {folder / 'greybox.h5'}" + (" (up to date, reused)" if model.skipped else ""))
 
 
 def validate(
     files: Annotated[list[Path], typer.Argument(help="Raw run files.", show_default=False)],
-    train: Annotated[Optional[str], typer.Option("--train", help="Training run(s), comma-separated; default: [greybox] train (run_09).")] = None,
+    train: Annotated[Optional[str], typer.Option("--train", help="Training run(s), comma-separated; default: \\[greybox] train (run_09).")] = None,
     workdir: Annotated[Path, typer.Option("--workdir", "-w", help="Folder of the artifacts.")] = Path("work"),
     config: Annotated[Optional[Path], typer.Option("--config", "-c", help="Machine config; default: the bundled Valmet 840.2.")] = None,
-    json_file: Annotated[Optional[Path], typer.Option("--json", help="Write {run: {p, n_p, n_m, rmse, ...}} to this file.")] = None,
+    json_file: Annotated[
+        Optional[Path],
+        typer.Option("--json", help="Write {run: {p, n_p, n_m, rmse, ..., greybox_skipped}} to this file (greybox_skipped: true when the model was read from an up-to-date greybox.h5)."),
+    ] = None,
     plots: Annotated[Optional[Path], typer.Option("--plots", help="Folder for the PNG plots (Figure 6.19 per run); default: W/<train>/plots.")] = None,
-    matrix: Annotated[bool, typer.Option("--matrix", help="Also train on every run and score on every run (p fit %).")] = False,
+    matrix: Annotated[
+        bool,
+        typer.Option("--matrix", help="Also train on every run and score on every run (p fit %); these models are estimated again on every call and not stored."),
+    ] = False,
+    force: Annotated[bool, typer.Option("--force", help=_FORCE)] = False,
 ) -> None:
-    """Estimate the complete model on the training run(s) and free-run simulate every run."""
+    """Estimate the complete model on the training run(s) and free-run simulate every run.
+
+    {reuse} The runs are simulated and scored on every call.
+    """
     check_outputs(folders=[workdir, plots], files=[json_file])
     train_names = split_names(train)
     cfg = load_user_config(config)
-    runs, torque_paths = _prepared(files, workdir, cfg)
-    model, folder = _estimate(runs, cfg, train_names, torque_paths, workdir)
+    runs, torque_paths = _prepared(files, workdir, cfg, force)
+    model, folder = _estimate(runs, cfg, train_names, torque_paths, workdir, force)
     results = validate_runs(model, runs)
-    write_validate_artifact(results, cfg, folder / "validate.h5", parents=[folder / "greybox.h5", *torque_paths], command=command_line())
+    write_validate_artifact(results, cfg, folder / "validate.h5", parents=[folder / "greybox.h5", *torque_paths.values()], command=command_line(),
+                            greybox_skipped=model.skipped)  # fmt: skip
     _print_scores(model, results)
     plot_dir = plots or folder / "plots"
     shown = [_figure(plot_dir, v, model) for v in results]
     if json_file is not None:
-        write_json(json_file, {v.run: v.to_dict() for v in results})
+        write_json(json_file, {v.run: {**v.to_dict(), "greybox_skipped": model.skipped} for v in results})
     if matrix:
         _matrix(runs, cfg, plot_dir)
-    stderr().print(f"artifacts: {folder / 'greybox.h5'}, {folder / 'validate.h5'}; plots: {plot_dir} ({len(shown)} PNG)")
+    reused = " (up to date, reused)" if model.skipped else ""
+    stderr().print(f"artifacts: {folder / 'greybox.h5'}{reused}, {folder / 'validate.h5'}; plots: {plot_dir} ({len(shown)} PNG)")
+
+
+greybox.__doc__ = greybox.__doc__.format(reuse=_REUSE)
+validate.__doc__ = validate.__doc__.format(reuse=_REUSE)
 
 
 def _print_estimates(model) -> None:

@@ -7,6 +7,12 @@ p, ωp and ωm (:func:`hstid.estimators.greybox.estimate_greybox`). ``validate_r
 free-run simulates every run and scores it (Figure 6.19). The artifacts are
 ``W/<train>/greybox.h5`` (schema ``hstid.greybox/1``) and ``W/<train>/validate.h5``
 (``hstid.validate/1``).
+
+``build_complete_model`` is the stage: it records a skip key in ``greybox.h5``
+(:func:`greybox_skip_key`: the training runs' torque artifacts, the config sections the
+complete model reads, the hstid version) and reuses an artifact whose key matches, the model
+rebuilt from its arrays (:func:`read_complete_model`) so that it simulates bit for bit like
+the model that was estimated.
 """
 
 from __future__ import annotations
@@ -22,11 +28,15 @@ from ..config import Config
 from ..data import Run
 from ..errors import InputError
 from ..estimators.scaling import Normalisation, ScaledModel
-from ..io.artifacts import ParentRecord, write_artifact
+from ..io.artifacts import ParentRecord, parent_record, read_artifact, write_artifact
 from ..units import RAD_S_PER_RPM, PA_PER_BAR
+from .common import is_up_to_date, skip_key
 from .fit import estimate_family, experiment_of, model_array_units
 
-__all__ = ["CompleteModel", "RunValidation", "INITIAL_STATE_POLICY", "estimate_complete_model", "greybox_inputs", "validate_runs", "write_greybox_artifact", "write_validate_artifact"]
+__all__ = [
+    "CompleteModel", "RunValidation", "INITIAL_STATE_POLICY", "GREYBOX_SECTIONS", "build_complete_model", "estimate_complete_model",
+    "greybox_inputs", "greybox_skip_key", "read_complete_model", "validate_runs", "write_greybox_artifact", "write_validate_artifact",
+]  # fmt: skip
 
 #: How every validation simulation starts (stated in every score).
 INITIAL_STATE_POLICY = (
@@ -34,13 +44,24 @@ INITIAL_STATE_POLICY = (
     "sample; the Td model's first max_lag outputs from the probable Td (eq 6.3), then driven by the simulated dp"
 )
 
+#: Config sections the complete model reads whole (besides some keys of ``[fit]``): ``[greybox]``
+#: (estimate_complete_model), ``[torque]`` (the consistent TL's derivative), and what
+#: ``HstParams.from_config`` reads: ``[pump]`` (max displacement), ``[efficiency]``, ``[inertia]``,
+#: ``[friction]``, ``[hose]``, ``[valves]``. ``[motor]`` is not read here: the motor map reaches
+#: the model through the torque artifacts' Dm, whose SHA-256 are in the skip key.
+GREYBOX_SECTIONS = ("greybox", "torque", "pump", "efficiency", "inertia", "friction", "hose", "valves")
+
 #: Signal key in scores -> (trajectory attribute, measured signal, display unit, SI per display unit).
 SIGNALS = {"p": ("p", "p", "bar", PA_PER_BAR), "n_p": ("omega_p", "omega_p", "rpm", RAD_S_PER_RPM), "n_m": ("omega_m", "omega_m", "rpm", RAD_S_PER_RPM)}
 
 
 @dataclass
 class CompleteModel:
-    """The estimated complete model: HST parameters, the Td model, the estimation record."""
+    """The estimated complete model: HST parameters, the Td model, the estimation record.
+
+    ``skipped`` is True for a model read back from an up-to-date ``greybox.h5`` (``path``)
+    instead of estimated (:func:`build_complete_model`).
+    """
 
     result: Any  # GreyBoxResult
     td_model: ScaledModel
@@ -53,6 +74,8 @@ class CompleteModel:
     tl_model: ScaledModel | None = None
     tl_family: str | None = None
     tl_inputs: list[str] | None = None
+    skipped: bool = False
+    path: Path | None = None
 
     def inputs(self, run: Run):
         """The model's inputs for one torque-stage run, with this model's TL policy."""
@@ -121,9 +144,7 @@ def estimate_complete_model(
 
     gcfg = config.greybox
     train = list(train or gcfg.train)
-    missing = [r for r in train if r not in runs]
-    if missing:
-        raise InputError(f"training run '{missing[0]}' is not among the runs given ({', '.join(sorted(runs)) or 'none'})")
+    _check_train(runs, train)
     inputs = list(config.fit.td_inputs)
     td_model = _torque_model(runs, train, config, gcfg.td_model, inputs, "T_d")
     try:
@@ -142,6 +163,132 @@ def estimate_complete_model(
         max_nfev=gcfg.max_evaluations, substeps=gcfg.substeps, on_iteration=on_iteration,
     )  # fmt: skip
     return model
+
+
+def greybox_skip_key(parents: Sequence[ParentRecord], config: Config, *, train: Sequence[str]) -> str:
+    """Hash of everything :func:`estimate_complete_model` depends on: the training runs' names
+    and their torque artifacts' SHA-256 (``parents``, in the order of ``train``), the config
+    sections of :data:`GREYBOX_SECTIONS`, ``[fit] td_inputs`` and the orders of the Td family,
+    ``[fit] tl_inputs`` and the TL family's orders when a TL model runs in the loop, and the
+    hstid version (:func:`~hstid.stages.common.skip_key`)."""
+    fit, gcfg = config.to_dict()["fit"], config.greybox
+    used = {"td_inputs": fit["td_inputs"], gcfg.td_model: fit[gcfg.td_model]}
+    if gcfg.tl_source == "model":
+        used.update({"tl_inputs": fit["tl_inputs"], gcfg.tl_model: fit[gcfg.tl_model]})
+    return skip_key(
+        train=list(train), parents_sha256=[p.sha256 for p in parents], sections=config.section_hash(*GREYBOX_SECTIONS),
+        fit=used, initial_state=INITIAL_STATE_POLICY,
+    )  # fmt: skip
+
+
+def build_complete_model(
+    runs: Mapping[str, Run],
+    config: Config,
+    *,
+    train: Sequence[str] | None = None,
+    out_path: str | Path | None = None,
+    parents: Sequence[ParentRecord | Path] = (),
+    force: bool = False,
+    command: str | None = None,
+    on_iteration=None,
+) -> CompleteModel:
+    """Estimate the complete model and write ``out_path``, or reuse ``out_path`` if up to date.
+
+    Parameters
+    ----------
+    runs : mapping of str -> Run
+        Torque-stage runs, including the training runs.
+    config : Config
+    train : sequence of str, optional
+        Training runs; default ``[greybox] train``.
+    out_path : path, optional
+        The ``greybox.h5`` to write (nothing is written if None), usually ``W/<train>/greybox.h5``.
+    parents : sequence of path or ParentRecord
+        The training runs' torque artifacts, in the order of ``train``. Their SHA-256 enter
+        the skip key (:func:`greybox_skip_key`); without them the model is always estimated.
+    force : bool
+        Estimate even if ``out_path`` is up to date.
+    command : str, optional
+        Recorded in the artifact.
+    on_iteration : callable, optional
+        Called at every optimiser iteration (not at all when the artifact is reused).
+
+    Returns
+    -------
+    CompleteModel
+        With ``skipped`` True when it was read back from ``out_path``.
+    """
+    train = list(train or config.greybox.train)
+    _check_train(runs, train)
+    key = None
+    if out_path is not None:
+        out_path = Path(out_path)
+        parents = [p if isinstance(p, ParentRecord) else parent_record(p, out_path) for p in parents]
+        if parents:
+            key = greybox_skip_key(parents, config, train=train)
+            if not force and is_up_to_date(out_path, "greybox", key):
+                return read_complete_model(out_path)
+    model = estimate_complete_model(runs, config, train=train, on_iteration=on_iteration)
+    if out_path is not None:
+        model.path = write_greybox_artifact(model, config, out_path, parents=parents, command=command, key=key)
+    return model
+
+
+def read_complete_model(path: str | Path) -> CompleteModel:
+    """The complete model stored in a ``greybox.h5``: the estimated HstParams, the pump-map
+    correction, the Td and (optional) TL models rebuilt from their arrays, the TL policy; it
+    simulates bit for bit like the model that was written. ``skipped`` is True."""
+    from ..estimators.greybox import GreyBoxResult
+    from ..physics.effects import effect_vector
+    from ..physics.params import HstParams
+
+    path = Path(path)
+    art = read_artifact(path, "greybox")
+    a, est = art.attrs, art.attrs["estimation"]
+    if "tl_policy" not in a:
+        raise InputError(f"{path}: written by an older hstid without the TL policy; run with --force to re-estimate")
+
+    def num(x) -> float:  # NaN is stored as null (strict JSON)
+        return float("nan") if x is None else float(x)
+
+    params = HstParams(**{k: (np.asarray(v["value"], dtype=float) if isinstance(v["value"], list) else float(v["value"])) for k, v in est["params"].items()})
+    names = tuple(est["names"])
+    e = est["estimates"]
+    result = GreyBoxResult(
+        params=params, estimates={n: float(e[n]["value"]) for n in names}, std_errors={n: num(e[n]["std_error"]) for n in names},
+        names=names, units=tuple(e[n]["unit"] for n in names), initial={n: float(e[n]["initial"]) for n in names},
+        bounds={n: (float(e[n]["bounds"][0]), float(e[n]["bounds"][1])) for n in names},
+        covariance=np.asarray(art["covariance"]), correlation=np.asarray(art["correlation"]), pump=dict(est["pump"]),
+        effect_vector=effect_vector(),  # the complete model switches no effect on
+        cost_history=[float(c) for c in art["cost_history"]], n_evaluations=int(est["n_evaluations"]),
+        n_iterations=int(est["n_iterations"]), time=float(est["time"]), success=bool(est["success"]), message=str(est["message"]),
+        warnings=list(est["warnings"]), noise_variance=num(est["noise_variance"]), n_residuals=int(est["n_residuals"]),
+        scales=dict(est["scales"]), fit={k: dict(v) for k, v in est["fit"].items()}, info=dict(est["info"]),
+    )  # fmt: skip
+    td, tl, policy = a["td_model"], a.get("tl_model"), a["tl_policy"]
+    return CompleteModel(
+        result, _stored_model(art.datasets, "td_model/", td["family"], td["description"]), td["family"], list(td["inputs"]), list(a["train"]),
+        bool(policy["consistent_T_L"]), float(policy["derivative_window"]), int(policy["derivative_polyorder"]),
+        tl_model=None if tl is None else _stored_model(art.datasets, "tl_model/", tl["family"], tl["description"]),
+        tl_family=None if tl is None else tl["family"], tl_inputs=None if tl is None else list(tl["inputs"]),
+        skipped=True, path=path,
+    )  # fmt: skip
+
+
+def _stored_model(datasets: Mapping[str, np.ndarray], prefix: str, family: str, description: Mapping[str, Any]) -> ScaledModel:
+    """A :class:`ScaledModel` from the arrays under ``prefix`` (``model/…``, ``normalisation/…``)."""
+    from ..estimators import MODEL_CLASSES
+
+    arrays = {k.removeprefix(prefix): v for k, v in datasets.items() if k.startswith(prefix)}
+    inner = MODEL_CLASSES[family].from_arrays({k.removeprefix("model/"): v for k, v in arrays.items() if k.startswith("model/")}, description)
+    n = {k.removeprefix("normalisation/"): v for k, v in arrays.items() if k.startswith("normalisation/")}
+    return ScaledModel(inner, Normalisation(np.asarray(n["u_mean"]), np.asarray(n["u_scale"]), float(n["y_mean"]), float(n["y_scale"])))
+
+
+def _check_train(runs: Mapping[str, Run], train: Sequence[str]) -> None:
+    missing = [r for r in train if r not in runs]
+    if missing:
+        raise InputError(f"training run '{missing[0]}' is not among the runs given ({', '.join(sorted(runs)) or 'none'})")
 
 
 def _torque_model(runs: Mapping[str, Run], train: Sequence[str], config: Config, family: str, inputs: list[str], target: str) -> ScaledModel:
@@ -171,8 +318,11 @@ def validate_runs(model: CompleteModel, runs: Mapping[str, Run]) -> list[RunVali
     return out
 
 
-def write_greybox_artifact(model: CompleteModel, config: Config, out: Path, *, parents: Sequence[ParentRecord | Path], command: str | None) -> Path:
-    """``greybox.h5``: estimates with uncertainty, correlations, cost history, the Td model."""
+def write_greybox_artifact(
+    model: CompleteModel, config: Config, out: Path, *, parents: Sequence[ParentRecord | Path], command: str | None, key: str | None = None
+) -> Path:
+    """``greybox.h5``: estimates with uncertainty, correlations, cost history, the Td model (and
+    the TL model), the TL policy, and the skip key ``key`` (:func:`greybox_skip_key`) if given."""
     r = model.result
     datasets = {
         # Entry (i, j) has the unit of parameter i times that of parameter j (attribute parameter_units).
@@ -190,8 +340,13 @@ def write_greybox_artifact(model: CompleteModel, config: Config, out: Path, *, p
         "free": list(config.greybox.free),
         "parameter_units": dict(zip(r.names, r.units)),
         "T_L": _tl_description(model),
+        "tl_model": None if model.tl_model is None else {"family": model.tl_family, "inputs": model.tl_inputs, "description": model.tl_model.describe()},
+        "tl_policy": {"consistent_T_L": model.consistent_T_L, "derivative_window": model.derivative_window,
+                      "derivative_polyorder": model.derivative_polyorder},  # fmt: skip
         "initial_state": INITIAL_STATE_POLICY,
     }
+    if key is not None:
+        attrs["skip_key"] = key
     write_artifact(out, stage="greybox", datasets=datasets, attrs=attrs, config=config, parents=list(parents), command=command)
     return out
 
@@ -205,14 +360,17 @@ def _tl_description(model: CompleteModel) -> str | dict[str, Any]:
     return "the torque stage's probable TL (eq 6.5 with the config's parameters)"
 
 
-def write_validate_artifact(results: list[RunValidation], config: Config, out: Path, *, parents: Sequence[ParentRecord | Path], command: str | None) -> Path:
-    """``validate.h5``: per run the simulated p, ωp, ωm beside the scores."""
+def write_validate_artifact(
+    results: list[RunValidation], config: Config, out: Path, *, parents: Sequence[ParentRecord | Path], command: str | None, greybox_skipped: bool = False
+) -> Path:
+    """``validate.h5``: per run the simulated p, ωp, ωm beside the scores; ``greybox_skipped``
+    records that the model was read from an up-to-date ``greybox.h5``."""
     datasets: dict[str, tuple[np.ndarray, str]] = {}
     for v in results:
         datasets[f"{v.run}/t"] = (v.t, "s")
         datasets[f"{v.run}/p"] = (v.simulated["p"], "Pa")
         datasets[f"{v.run}/omega_p"] = (v.simulated["n_p"], "rad/s")
         datasets[f"{v.run}/omega_m"] = (v.simulated["n_m"], "rad/s")
-    attrs = {"scores": {v.run: v.to_dict() for v in results}, "initial_state": INITIAL_STATE_POLICY}
+    attrs = {"scores": {v.run: v.to_dict() for v in results}, "initial_state": INITIAL_STATE_POLICY, "greybox_skipped": bool(greybox_skipped)}
     write_artifact(out, stage="validate", datasets=datasets, attrs=attrs, config=config, parents=list(parents), command=command, compress=True)
     return out
