@@ -35,7 +35,8 @@ leakage        coeff=1e-11 m³/(s·Pa)        laminar leakage ``Ql = coeff·Δp`
                                             side (eq 3.8, set to zero in §6.1.2)
 air_in_oil     fraction=0.05, kappa=1.4     entrained air (volume fraction at 1 bar) makes
                                             the effective bulk modulus pressure dependent
-delay          time=0.05 s                  transport delay of the pump command
+delay          time=0.05 s                  transport delay of the pump command (read
+                                            between samples by linear interpolation)
 displacement_  per_bar=5e-4 /bar            pump displacement falls by ``per_bar`` of itself
  sag                                        per bar of Δp (swashplate pushed back by load)
 ============== ============================ ==================================================
@@ -379,7 +380,17 @@ def air_bulk_modulus(p, beta, fraction, kappa):
 
 @njit(cache=True)
 def delayed_sample(u, t, delay, dt):
-    """Value of a sampled input ``u`` (zero-order hold at step ``dt``) at time ``t - delay``.
+    """Value of a sampled input ``u`` at time ``t - delay``, joined linearly between samples.
+
+    The samples are taken as values of a continuous signal at ``k·dt`` and joined by straight
+    lines, so the delayed value is continuous (and piecewise linear) in ``delay``: a delay that
+    is not a whole number of samples acts, and its gradient is not zero (a zero-order-hold
+    lookup would make it a staircase in ``delay``, with zero slope almost everywhere). Before
+    the first sample the first value holds, after the last the last.
+
+    The callers use ``u[k]`` (a zero-order hold over ``[k·dt, (k+1)·dt)``) when ``delay`` is
+    0, so the input steps from held to interpolated as ``delay`` leaves 0: a tiny delay reads
+    the straight line, which leads the hold by half a sample on average.
 
     Parameters
     ----------
@@ -395,14 +406,17 @@ def delayed_sample(u, t, delay, dt):
     Returns
     -------
     float
-        ``u`` held at ``t - delay`` (the first sample before the start).
+        ``u`` interpolated linearly at ``t - delay``.
     """
-    k = int(math.floor((t - delay) / dt + 1e-9))
-    if k < 0:
-        k = 0
-    elif k >= u.shape[0]:
-        k = u.shape[0] - 1
-    return u[k]
+    n = u.shape[0]
+    f = (t - delay) / dt
+    if f <= 0.0:
+        return u[0]
+    k = int(math.floor(f))
+    if k >= n - 1:
+        return u[n - 1]
+    w = f - k
+    return u[k] + w * (u[k + 1] - u[k])
 
 
 # --------------------------------------------------------------------------- the effects
