@@ -19,6 +19,7 @@ import json
 import sys
 import tempfile
 import time
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 import numpy as np
@@ -52,8 +53,14 @@ def hstid(*args: str) -> None:
         raise RuntimeError(f"hstid {' '.join(args)} failed ({r.exit_code}): {r.output[-500:]}")
 
 
-def truth_fit(folder: Path, work: Path, effects: list[str]) -> float:
-    """Median held-out p fit of the complete model estimated with the true effects fixed."""
+def truth_fit(folder: Path, work: Path, effects: list[str], starts: Sequence[Mapping[str, float]] = ()) -> float:
+    """Median held-out p fit of the complete model estimated with the true effects fixed.
+
+    Estimated as discovery refits (criterion over its fit signals, p and ωm by default), from
+    the config's values, from the nominal estimate (the start discovery's refits have) and from
+    ``starts`` (e.g. the estimates of discovery's final model); the one with the lowest
+    training cost is kept. One start alone can stop in a poorer valley than the nominal model
+    found, and the truth would then look worse than the model without the effect."""
     from hstid.config import load_config
     from hstid.estimators.greybox import GreyBoxSpec, estimate_greybox
     from hstid.physics.closed_loop import simulate_greybox
@@ -61,6 +68,7 @@ def truth_fit(folder: Path, work: Path, effects: list[str]) -> float:
     from hstid.stages.common import read_run
     from hstid.stages.greybox import estimate_complete_model
     from hstid.stages.pipeline import prepare_runs
+    from hstid.validation.discovery import DiscoveryOptions
     from hstid.validation.metrics import fit_percent
 
     cfg = load_config()
@@ -68,15 +76,26 @@ def truth_fit(folder: Path, work: Path, effects: list[str]) -> float:
     runs = {c[2].run: c[2].data if c[2].data is not None else read_run(c[2].path) for c in chains}
     train = TRAIN.split(",")
     nominal = estimate_complete_model(runs, cfg, train=train)
-    res = estimate_greybox([nominal.inputs(runs[r]) for r in train], HstParams.from_config(cfg), GreyBoxSpec(tuple(cfg.greybox.free)),
-                           td_model=nominal.td_model, td_inputs=nominal.td_inputs, effects=effects,
-                           max_nfev=cfg.greybox.max_evaluations, substeps=cfg.greybox.substeps)  # fmt: skip
+    fit_signals = DiscoveryOptions().fit_signals
+    keys = {"p": "p", "n_p": "omega_p", "n_m": "omega_m"}
+    weights = {keys[k]: (nominal.result.scales[keys[k]] if k in fit_signals else float("inf")) for k in keys}
+    spec = GreyBoxSpec(tuple(cfg.greybox.free), lower=cfg.greybox.lower or None, upper=cfg.greybox.upper or None)
+    lo, hi = spec.bounds(HstParams.from_config(cfg))
+    results = []
+    for given in (None, nominal.result.estimates, *starts):
+        start = None if given is None else {k: float(np.clip(given[k], a, b)) for k, a, b in zip(spec.free, lo, hi) if k in given}
+        with np.errstate(all="ignore"):
+            results.append(estimate_greybox([nominal.inputs(runs[r]) for r in train], HstParams.from_config(cfg), spec,
+                                            td_model=nominal.td_model, td_inputs=nominal.td_inputs, effects=effects, start=start, weights=weights,
+                                            max_nfev=cfg.greybox.max_evaluations, substeps=cfg.greybox.substeps))  # fmt: skip
+    res = min(results, key=lambda r: r.cost_history[-1])
     fits = []
     for name, run in runs.items():
         if name in train:
             continue
         with np.errstate(all="ignore"):
-            tr = simulate_greybox(res.params, nominal.inputs(run), td_model=nominal.td_model, td_inputs=nominal.td_inputs, effects=effects)
+            tr = simulate_greybox(res.params, nominal.inputs(run), td_model=nominal.td_model, td_inputs=nominal.td_inputs, effects=effects,
+                                  pump_gain=res.pump.get("pump_gain", 1.0), pump_offset=res.pump.get("pump_offset", 0.0))  # fmt: skip
         fits.append(fit_percent(run.signals["dp"] + run.signals["p_return"], tr.p))
     return float(np.median(fits))
 
@@ -111,7 +130,7 @@ def one(spec: str, seed: int, scale: float, root: Path) -> dict:
         if cand["params"]:
             p = spec.split(":")[1].split("=")[0] if ":" in spec else next(iter(cand["params"]))
             row["param_error"] = cand["params"][p]["value"] / truth_vals[p] - 1.0
-        fit_t = truth_fit(folder, folder / "work", specs)
+        fit_t = truth_fit(folder, folder / "work", specs, starts=[rep["final"]["estimates"]])
         b, a = rep["fit_before"]["p"], rep["fit_after"]["p"]
         row.update(fit_before=b, fit_after=a, fit_truth=fit_t, gap_shrink=(a - b) / (fit_t - b) if fit_t - b > 1e-6 else None)
     return row

@@ -7,6 +7,8 @@ import pytest
 
 from hstid.validation.discovery import (
     CANDIDATES,
+    FIT_SIGNALS_REASON,
+    DiscoveryOptions,
     NOT_IDENTIFIABLE,
     AcceptanceTest,
     CandidateRecord,
@@ -135,3 +137,23 @@ def test_describe_signature_names_region_and_input():
     loc = {"run_05": {"p": rec, "n_p": rec, "n_m": {"stable": False}}}
     text = describe_signature(loc)
     assert "pressure=high" in text and "T_L" in text and "outside" in text and "unstable" in text
+
+
+def test_fit_signals_leave_the_pump_speed_out_and_say_why():
+    opt = DiscoveryOptions()
+    assert opt.signals == ("p",) and opt.fit_signals == ("p", "n_m")
+    assert "Td" in FIT_SIGNALS_REASON and "6.3" in FIT_SIGNALS_REASON
+
+
+def test_effect_only_transform_round_trips_inside_the_box():
+    from hstid.estimators.greybox import _Transform  # the scaling of the effect-only fit
+
+    x0 = np.array([260.0, 1.5e-9, 0.0, 0.08])  # a positive box (log), a zero start, a linear box
+    lo = np.array([50.0, 1e-12, 0.0, 0.0])
+    hi = np.array([600.0, 1e-6, 1e-9, 1.0])
+    tr = _Transform(x0, lo, hi)
+    np.testing.assert_allclose(tr.x(tr.z0), x0, rtol=1e-8, atol=1e-15)
+    np.testing.assert_allclose(tr.x(tr.z_lo), lo, rtol=1e-12)
+    np.testing.assert_allclose(tr.x(tr.z_hi), hi, rtol=1e-12)
+    z = tr.z0 + 1e-6
+    np.testing.assert_allclose((tr.x(z) - tr.x(tr.z0)) / 1e-6, tr.dxdz(tr.z0), rtol=1e-4)

@@ -1,9 +1,10 @@
 """``hstid discover``: which physical effect the complete model is missing (issue 5).
 
 ``hstid discover FILE... --train NAME[,NAME] [--workdir W] [--json FILE] [--plots DIR]`` runs
-ingest → filter → torque → nominal complete model → residual localisation → screen → refit
-→ held-out acceptance, repeated until nothing more is accepted, and prints the ranked
-candidate table and the fit % before and after per run and signal.
+ingest → filter → torque → nominal complete model → residual localisation → screen →
+effect-only fits → refit of the leaders beside a paired reference → held-out acceptance,
+repeated until nothing more is accepted, and prints the ranked candidate table (with each
+candidate's training gain alone) and the fit % before and after per run and signal.
 """
 
 from __future__ import annotations
@@ -69,13 +70,14 @@ def _print(report) -> None:
 
     out = stdout()
     table = Table(title=f"candidate effects (trained on {', '.join(report.train)}; held out {', '.join(report.held_out)})")
-    for col in ("candidate", "round", "screen ρ²", "held-out gain", "p-value", "ΔBIC", "parameters", "accepted"):
+    for col in ("candidate", "round", "screen ρ²", "gain alone", "held-out gain", "p-value", "ΔBIC", "parameters", "accepted"):
         table.add_column(col, justify="right")
     for c in sorted(report.candidates, key=lambda c: (not c.accepted, -(c.test.improvement if c.test and c.test.improvement == c.test.improvement else -9e9), -c.score)):
         t = c.test
         params = ", ".join(f"{k}={v['value']:.4g}±{v['std_error']:.2g} {v['unit']}" for k, v in c.params.items())
         status = "yes" if c.accepted else ("not identifiable" if not c.identifiable else "no")
-        table.add_row(c.name, str(c.round), f"{c.score:.3f}", "—" if t is None else f"{100 * t.improvement:.1f} %",
+        alone = f"{100 * c.effect_only_gain:.1f} %" if c.effect_only else "—"
+        table.add_row(c.name, str(c.round), f"{c.score:.3f}", alone, "—" if t is None else f"{100 * t.improvement:.1f} %",
                       "—" if t is None else f"{t.p_value:.2g}", "—" if t is None else f"{t.delta_bic:+.0f}", params or "—", status)  # fmt: skip
     out.print(table)
     fits = Table(title="free-run fit % before → after (held-out runs marked)")

@@ -11,19 +11,29 @@ The workflow, on torque-stage runs split into *training* and *held-out* runs:
    D_p, D_m, T_L; 99 % bounds). These tests run on *simulation* errors, not one-step
    prediction errors, so "not white" is expected of any imperfect model; they describe,
    they do not decide.
-3. Screen every candidate of :data:`CANDIDATES` cheaply (:func:`screen_candidates`): its
-   *signature* is the change of the simulated p, ωp, ωm when the effect is switched on in the
+3. Screen every candidate of :data:`CANDIDATES` cheaply (``_Context.screen``): its
+   *signature* is the change of the simulated signals when the effect is switched on in the
    current model at a few probe values (one parallel batch simulation per run); the screen
    score is the squared correlation ``ρ²`` of the training residual with that signature,
    counted only when the signature points the right way (the least-squares step along it is
-   positive). A hand-made regressor correlation is reported beside it for reading
-   (:data:`REGRESSORS`: dDp/dt for the lag, (p − p_q)+ for an override, Δp for leakage, ...).
-4. Refit the leaders (:func:`refit_candidate`): the grey-box estimate on the training runs with
-   the effect switched on and its parameters free (starting from the best probe value),
-   the nominal free parameters and every effect accepted so far free as well.
-5. Accept (:func:`acceptance_test`) only when, on the *held-out* runs, with
+   positive). Screen, fits and refits use the *fit signals* (default p and ωm, not ωp: see
+   :data:`FIT_SIGNALS_REASON`). A hand-made regressor correlation is reported beside it for
+   reading (:data:`REGRESSORS`: dDp/dt for the lag, (p − p_q)+ for an override, Δp for leakage, ...).
+4. Fit each screened candidate alone (``_Context.fit_effect_only``): its free parameters by
+   least squares on the training runs, from the best probe, the rest of the model fixed. This
+   ranks the candidates (relative fall of the training V) and gives each refit its start: a
+   threshold or a time constant started at a probe far from the truth otherwise walks into
+   the nominal parameters' valley (an override set at 89 bar, a lag at 0 s).
+5. Refit the leaders (``_Context.refit``): the grey-box estimate on the training runs with
+   the effect switched on and its parameters free (from the effect-only fit), the nominal free
+   parameters and every effect accepted so far free as well. The *paired reference* is the
+   current model re-estimated the same way (same criterion, same start, no new effect): a
+   refit that only finds a better optimum of the nominal parameters is not credited to the
+   effect.
+6. Accept (:func:`acceptance_test`) only when, on the *held-out* runs, with
    ``V = Σ_runs Σ_signals Σ_k (e/σ_s)²`` the normalised simulation-error sum of squares
-   (σ_s the training scales), all three hold:
+   (σ_s the training scales) and V0 the smaller of the current model's and the paired
+   reference's, all of these hold:
 
    - likelihood-ratio F-test: ``F = ((V0 − V1)/q) / (V1/N_eff)`` exceeds the
      ``1 − alpha`` quantile of F(q, N_eff) (alpha = 1 %), q the effect's free parameters
@@ -32,19 +42,22 @@ The workflow, on torque-stage runs split into *training* and *held-out* runs:
      and using N would make any change "significant");
    - relative improvement ``(V0 − V1)/V0 ≥ min_improvement`` (5 %): the nominal model is
      imperfect, and a flexible effect can always soak up a little of what is really missing;
-   - BIC on the estimation (training) data with the same effective sample size:
-     ``N_eff ln(V1/V0) + q ln N_eff < 0``;
-   - and the held-out V over all three signals (p, ωp, ωm) falls too (an effect that buys a
-     better pressure with worse speeds is compensating for something else).
+   - BIC on the estimation (training) data against the paired reference, with the same
+     effective sample size: ``N_eff ln(V1/V0) + q ln N_eff < 0``;
+   - and the held-out V of no fit signal rises (an effect that buys a better pressure with a
+     worse motor speed is compensating for something else).
 
-   Among the candidates that pass, the one with the lowest all-signal held-out V is accepted.
+   Each leader is tested twice, as its effect-only fit (the current model plus the effect) and
+   as its refit, both against that V0 (the BIC against the model each is nested in); the
+   better of the two that passes stands for the candidate. Among the candidates that pass, the
+   one with the lowest held-out V is accepted.
 
    Effects whose action lies inside a back-calculated torque equation
    (:data:`NOT_IDENTIFIABLE`: Coulomb friction on the motor shaft, absorbed by the probable
    TL of eq 6.5; on the pump shaft, absorbed by the probable Td of eq 6.3) are screened and
    reported as ``identifiable: false`` with the reason (thesis §6.4.2), never refitted or
    accepted.
-6. Repeat with the accepted effect in the model until nothing more passes.
+7. Repeat with the accepted effect in the model until nothing more passes.
 
 :func:`discover` runs the loop and returns a :class:`DiscoveryReport`. Every score is a
 free-run simulation from the measured state at sample 0 (see
@@ -73,6 +86,7 @@ __all__ = [
     "NOT_IDENTIFIABLE",
     "REGRESSORS",
     "DiscoveryOptions",
+    "FIT_SIGNALS_REASON",
     "AcceptanceTest",
     "CandidateRecord",
     "DiscoveryReport",
@@ -199,6 +213,9 @@ class DiscoveryOptions:
         Signals (``p``, ``n_p``, ``n_m``) in the acceptance criterion V (default the pressure:
         the speeds of held-out runs in the other gear carry the nominal model's own gear
         mismatch, which a flexible effect can soak up).
+    fit_signals : tuple of str
+        Signals of the screen, the effect-only fits, the refits and the paired reference
+        (default p and ωm, see :data:`FIT_SIGNALS_REASON`).
     """
 
     alpha: float = 0.01
@@ -209,6 +226,17 @@ class DiscoveryOptions:
     max_tau: int = 1000
     candidates: tuple[str, ...] | None = None
     signals: tuple[str, ...] = ("p",)
+    fit_signals: tuple[str, ...] = ("p", "n_m")
+
+
+#: Why the screen and the refits leave the pump speed out by default.
+FIT_SIGNALS_REASON = (
+    "the pump speed of the complete model is set by the black-box Td model, fitted on the probable Td of eq 6.3, "
+    "which is computed with the commanded displacement Dp(ip); an effect that changes the displacement in use "
+    "(override, sag, lag, delay) makes the model's pump torque Dp_used*dp/eta_tp depart from what that Td model "
+    "was fitted to balance, so the simulated omega_p moves by the torque difference over the pump friction even "
+    "when the effect is the right one; omega_p then measures the Td model's basis, not the effect"
+)
 
 
 @dataclass(frozen=True)
@@ -250,6 +278,10 @@ class CandidateRecord:
     accepted: bool = False
     refit_time: float = 0.0
     v_all: tuple[float, float] | None = None
+    effect_only: dict[str, float] = field(default_factory=dict)
+    effect_only_gain: float = 0.0
+    effect_only_state: Any = field(default=None, repr=False)
+    stage: str = ""
 
     def to_dict(self) -> dict[str, Any]:
         return {
@@ -257,7 +289,8 @@ class CandidateRecord:
             "regressor_corr": _f(self.regressor_corr), "identifiable": self.identifiable, "reason": self.reason,
             "probe": self.probe, "params": self.params, "accepted": self.accepted,
             "test": None if self.test is None else jsonable(self.test.to_dict()), "refit_time": self.refit_time,
-            "v_all_signals": None if self.v_all is None else list(self.v_all),
+            "v_fit_signals": None if self.v_all is None else list(self.v_all),
+            "effect_only": self.effect_only, "effect_only_gain": _f(self.effect_only_gain), "stage": self.stage,
         }  # fmt: skip
 
 
@@ -362,7 +395,9 @@ ACCEPTANCE_CRITERION = (
     "(by default of p, over its training standard deviation) falls from V0 to V1 with (a) an F-test "
     "F = ((V0-V1)/q)/(V1/N_eff) significant at alpha (1 %) against F(q, N_eff), N_eff = sum n/tau_int; (b) a "
     "relative improvement (V0-V1)/V0 >= min_improvement (5 %); (c) BIC on the training data "
-    "N_eff ln(V1/V0) + q ln(N_eff) < 0; (d) the held-out V over all three signals falls; effects inside a back-calculated torque are never accepted"
+    "N_eff ln(V1/V0) + q ln(N_eff) < 0; (d) the held-out V of no fit signal (p, omega_m) rises; V0 is the smaller of the "
+    "current model's and of the current model re-estimated like the candidate (the paired reference); effects inside a "
+    "back-calculated torque are never accepted"
 )
 
 
@@ -622,29 +657,60 @@ def discover(
             break
         say(f"round {rnd + 1}: screening {len(pool)} candidates")
         records = [ctx.screen(n, current, sims, rnd) for n in pool]
-        leaders = sorted((r for r in records if r.identifiable and r.score > 0), key=lambda r: -r.score)[: opt.n_leaders]
-        v0_h, v0_t = ctx.criterion(sims, held), ctx.criterion(sims, train)
-        n_eff_h, n_eff_t = ctx.n_eff(sims, held), ctx.n_eff(sims, train)
+        say(f"round {rnd + 1}: effect-only fits")
+        for rec in records:
+            if rec.identifiable and rec.score > 0:
+                ctx.fit_effect_only(rec, current, sims)
+        ranked = sorted((r for r in records if r.identifiable and r.score > 0), key=lambda r: (-r.effect_only_gain, -r.score))
+        leaders = [r for r in ranked if r.effect_only_gain > 0][: opt.n_leaders]
+        # The paired reference: the current model re-estimated the way every candidate is refitted
+        # (same criterion, same start), so that a gain is the effect's and not a new optimum of the rest.
+        say(f"round {rnd + 1}: paired reference")
+        ref, _ = ctx.estimate(current.effects, current) if leaders else (None, 0.0)
+        sims_ref = ctx.simulate_all(ref) if ref is not None else sims
+        v0_h = min(ctx.criterion(sims, held), ctx.criterion(sims_ref, held))
+        v0_t = ctx.criterion(sims_ref, train)
+        w0_h = {c: min(ctx.criterion(sims, held, [c]), ctx.criterion(sims_ref, held, [c])) for c in ctx.fit_cols}
+        n_eff_h, n_eff_t = ctx.n_eff(sims, held), ctx.n_eff(sims_ref, train)
         best = None
+        v_cur_t = ctx.criterion(sims, train)
         for rec in leaders:
             say(f"round {rnd + 1}: refitting {rec.name}")
+            q = len(CANDIDATES[rec.name].free)
             state, dt_fit = ctx.refit(rec, current)
             rec.refit_time = dt_fit
-            if state is None:
-                rec.test = AcceptanceTest(v0_h, float("nan"), float("nan"), n_eff_h, len(CANDIDATES[rec.name].free), float("nan"), 1.0, float("nan"), False, ("refit failed",))
+            # Two tests: the effect alone added to the current model, and the refit with the other
+            # parameters free; both against the better of the current model and the paired
+            # reference on the held-out runs (a model this stiff moves its held-out V by 10 % for a
+            # leakage of 3e-14 m³/(s·Pa), so beating only the current model proves nothing), the
+            # training BIC against the model each one is nested in. The one that passes with the
+            # lower held-out V decides.
+            trials = []
+            if rec.effect_only_state is not None:
+                trials.append(("effect_only", rec.effect_only_state, v0_h, v_cur_t, w0_h))
+            if state is not None:
+                trials.append(("refit", state, v0_h, v0_t, w0_h))
+            chosen = None
+            for stage, st1, a_h, a_t, w_ref in trials:
+                s1 = ctx.simulate_all(st1)
+                test = acceptance_test(
+                    a_h, ctx.criterion(s1, held), n_eff_h, q, v0_train=a_t, v1_train=ctx.criterion(s1, train), n_eff_train=n_eff_t,
+                    alpha=opt.alpha, min_improvement=opt.min_improvement,
+                )  # fmt: skip
+                w1_h = {c: ctx.criterion(s1, held, [c]) for c in ctx.fit_cols}
+                worse = [k for k in opt.fit_signals if w1_h[SIGNAL_KEYS[k][0]] > w_ref[SIGNAL_KEYS[k][0]]]
+                if test.accepted and worse:
+                    test = replace(test, accepted=False, reasons=(f"held-out V of {', '.join(worse)} rises",))
+                key = (not test.accepted, test.v1 if np.isfinite(test.v1) else np.inf)
+                if chosen is None or key < chosen[0]:
+                    chosen = (key, stage, st1, s1, test, (sum(w_ref.values()), sum(w1_h.values())))
+            if chosen is None:
+                rec.test = AcceptanceTest(v0_h, float("nan"), float("nan"), n_eff_h, q, float("nan"), 1.0, float("nan"), False, ("refit failed",))
                 continue
-            rec.params = state.effect_params(rec.name)
-            s1 = ctx.simulate_all(state)
-            q = len(CANDIDATES[rec.name].free)
-            rec.test = acceptance_test(
-                v0_h, ctx.criterion(s1, held), n_eff_h, q, v0_train=v0_t, v1_train=ctx.criterion(s1, train), n_eff_train=n_eff_t,
-                alpha=opt.alpha, min_improvement=opt.min_improvement,
-            )  # fmt: skip
-            rec.v_all = (ctx.criterion(sims, held, all_signals=True), ctx.criterion(s1, held, all_signals=True))
-            if rec.test.accepted and not rec.v_all[1] < rec.v_all[0]:
-                rec.test = replace(rec.test, accepted=False, reasons=("held-out V over p, omega_p, omega_m rises",))
-            if rec.test.accepted and (best is None or rec.v_all[1] < best[0].v_all[1]):
-                best = (rec, state, s1)
+            _, rec.stage, st1, s1, rec.test, rec.v_all = chosen
+            rec.params = st1.effect_params(rec.name)
+            if rec.test.accepted and (best is None or rec.test.v1 < best[0].test.v1):
+                best = (rec, st1, s1)
         for rec in records:
             if not rec.identifiable:
                 rec.test = None
@@ -732,6 +798,10 @@ class _Context:
         self.p_bar = np.concatenate([self.meas[n][:, 2] for n in train]) / PA_PER_BAR
         self.inv = np.array([1.0 / self.scales["omega_p"], 1.0 / self.scales["omega_m"], 1.0 / self.scales["p"]])
         self.cols = [SIGNAL_KEYS[k][0] for k in opt.signals]
+        self.fit_cols = [SIGNAL_KEYS[k][0] for k in opt.fit_signals]
+        # Scales for the refits: the nominal estimate's, infinite (dropped) for a signal left out.
+        keys = {"p": "p", "n_p": "omega_p", "n_m": "omega_m"}
+        self.weights = {keys[k]: (self.scales[keys[k]] if k in opt.fit_signals else math.inf) for k in SIGNAL_KEYS}
 
     # simulation ------------------------------------------------------------
     def _setup(self, name: str):
@@ -761,8 +831,9 @@ class _Context:
         e = (x[1:] - self.meas[name][1:]) * self.inv[None, :]
         return np.nan_to_num(e, nan=1e3, posinf=1e3, neginf=-1e3)
 
-    def criterion(self, sims, names, all_signals: bool = False) -> float:
-        cols = [0, 1, 2] if all_signals else self.cols
+    def criterion(self, sims, names, cols: Sequence[int] | None = None) -> float:
+        """V of ``names`` over the state columns ``cols`` (default: the acceptance signals)."""
+        cols = self.cols if cols is None else list(cols)
         return float(sum(np.sum(self.normalised_error(sims[n], n)[:, cols] ** 2) for n in names))
 
     def n_eff(self, sims, names) -> float:
@@ -806,14 +877,15 @@ class _Context:
         r = state.result
         thetas = np.tile(r.params.to_vector(), (len(probes), 1))
         pumps = np.tile(self._pump(r), (len(probes), 1))
-        resid = np.concatenate([self.normalised_error(sims[n], n).ravel() for n in self.train])
+        fc = self.fit_cols
+        resid = np.concatenate([self.normalised_error(sims[n], n)[:, fc].ravel() for n in self.train])
         scores, costs = [], []
         sig_parts = [[] for _ in probes]
         for n in self.train:
             with np.errstate(all="ignore"):
                 x, _ = self._setup(n).run(np.ascontiguousarray(thetas), np.ascontiguousarray(effs), np.ascontiguousarray(pumps))
             for i in range(len(probes)):
-                sig_parts[i].append(((x[i, 1:, :3] - sims[n][1:]) * self.inv[None, :]).ravel())
+                sig_parts[i].append(((x[i, 1:, :3] - sims[n][1:]) * self.inv[None, :])[:, fc].ravel())
         for i in range(len(probes)):
             sig = np.nan_to_num(np.concatenate(sig_parts[i]), nan=0.0, posinf=0.0, neginf=0.0)
             scores.append(signature_score(resid, sig))
@@ -831,39 +903,105 @@ class _Context:
             identifiable=cand.identifiable, reason=cand.reason, probe={k: float(v) for k, v in probes[best].items()},
         )  # fmt: skip
 
+    # effect-only fit --------------------------------------------------------
+    def fit_effect_only(self, rec: CandidateRecord, state: _State, sims) -> None:
+        """The effect's free parameters alone, by least squares on the training fit signals, the
+        rest of the model fixed at ``state``; from the best probe. Sets ``rec.effect_only`` (the
+        values) and ``rec.effect_only_gain`` (relative fall of the training V over the fit signals)."""
+        from scipy.optimize import least_squares
+
+        from ..estimators.greybox import _Transform
+        from ..physics.effects import effect_vector
+
+        cls = _effect_cls(rec.name)
+        free = CANDIDATES[rec.name].free
+        spec = {p.name: p for p in cls.params}
+        fixed = {**_defaults(rec.name), **rec.probe}
+        x0 = np.array([fixed[k] for k in free], dtype=float)
+        lo, hi = np.array([spec[k].lo for k in free]), np.array([spec[k].hi for k in free])
+        tr = _Transform(x0, lo, hi)  # the grey-box estimator's scaling: log on a positive box
+        base = state.effect_objects()
+        r = state.result
+        theta, pump = r.params.to_vector()[None, :], self._pump(r)
+        setups = [self._setup(n) for n in self.train]
+        fc = self.fit_cols
+
+        def values(z):
+            return {**fixed, **dict(zip(free, np.clip(tr.x(z), lo, hi).tolist()))}
+
+        def residuals(z):
+            eff = effect_vector([*base, cls(**values(z))])[None, :]
+            parts = []
+            for n, setup in zip(self.train, setups):
+                with np.errstate(all="ignore"):
+                    x, _ = setup.run(theta, eff, pump)
+                parts.append(self.normalised_error(x[0, :, :3], n)[:, fc].ravel())
+            return np.concatenate(parts)
+
+        v0 = self.criterion(sims, self.train, fc)
+        try:
+            sol = least_squares(residuals, tr.z0, bounds=(tr.z_lo, tr.z_hi), method="trf", diff_step=1e-3, max_nfev=40, x_scale=1.0)
+        except (ValueError, InputError):
+            return
+        rec.effect_only = {k: float(v) for k, v in values(sol.x).items() if k in free}
+        rec.effect_only_gain = float((v0 - 2.0 * sol.cost) / v0) if v0 > 0 else 0.0
+        # Standard errors from the Jacobian (white-residual assumption, optimistic as in the refit).
+        J = sol.jac * tr.dxdz(sol.x)[None, :]
+        sigma2 = 2.0 * sol.cost / max(sol.fun.size - len(free), 1)
+        try:
+            se = np.sqrt(np.clip(np.diag(np.linalg.pinv(J.T @ J)) * sigma2, 0.0, None))
+        except np.linalg.LinAlgError:
+            se = np.full(len(free), np.nan)
+        keys = [f"{rec.name}.{k}" for k in free]
+        result = _FixedResult(r.params, dict(r.pump), {**state.estimates, **dict(zip(keys, tr.x(sol.x).tolist()))},
+                              {**dict(r.std_errors), **dict(zip(keys, se.tolist()))})  # fmt: skip
+        rec.effect_only_state = _State({**state.effects, rec.name: values(sol.x)}, dict(result.estimates), result)
+
     # refit -----------------------------------------------------------------
-    def refit(self, rec: CandidateRecord, state: _State) -> tuple[_State | None, float]:
-        """Grey-box estimate on the training runs with ``rec``'s effect added and free."""
+    def estimate(self, effects: Mapping[str, Mapping[str, float]], state: _State, start: Mapping[str, float] | None = None) -> tuple[_State | None, float]:
+        """Grey-box estimate on the training runs (criterion over the fit signals) with ``effects``
+        switched on and their free parameters free, with the configured free parameters, from
+        ``state``'s estimates (``start`` overrides)."""
         from ..estimators.greybox import GreyBoxSpec, estimate_greybox
         from ..physics.params import HstParams
 
         t0 = time.perf_counter()
         cfg = self.config.greybox
-        effects = {**state.effects, rec.name: {**_defaults(rec.name), **rec.probe}}
-        base_free = list(cfg.free)
+        effects = {n: dict(v) for n, v in effects.items()}
         eff_free = [f"{n}.{p}" for n in effects for p in CANDIDATES[n].free]
         lower = list(cfg.lower) + [None] * len(eff_free) if cfg.lower else None
         upper = list(cfg.upper) + [None] * len(eff_free) if cfg.upper else None
-        spec = GreyBoxSpec(tuple(base_free + eff_free), lower=lower, upper=upper)
-        start = {k: v for k, v in state.estimates.items() if k in spec.free}
+        spec = GreyBoxSpec(tuple(list(cfg.free) + eff_free), lower=lower, upper=upper)
+        given = {**state.estimates, **{f"{n}.{p}": v[p] for n, v in effects.items() for p in CANDIDATES[n].free}, **(start or {})}
         lo, hi = spec.bounds(HstParams.from_config(self.config))
-        for j, k in enumerate(spec.free):
-            if k in start:
-                start[k] = float(np.clip(start[k], lo[j], hi[j]))
+        start = {k: float(np.clip(given[k], lo[j], hi[j])) for j, k in enumerate(spec.free) if k in given}
         objs = [_effect_cls(n)(**v) for n, v in effects.items()]
         try:
             with np.errstate(all="ignore"):
                 res = estimate_greybox(
                     [self.inputs[n] for n in self.train], HstParams.from_config(self.config), spec, td_model=self.nominal.td_model,
                     td_inputs=self.nominal.td_inputs, effects=objs, max_nfev=self.opt.max_nfev or cfg.max_evaluations,
-                    substeps=cfg.substeps, start=start,
+                    substeps=cfg.substeps, start=start, weights=self.weights,
                 )  # fmt: skip
         except (ValueError, FloatingPointError, InputError):
             return None, time.perf_counter() - t0
         new_eff = {n: {**v, **{p: float(np.clip(res.estimates[f"{n}.{p}"], *_bounds(n, p))) for p in CANDIDATES[n].free}} for n, v in effects.items()}
-        est = {k: v for k, v in res.estimates.items() if "." not in k}
-        est.update({k: v for k, v in res.estimates.items() if "." in k})
-        return _State(new_eff, est, res), time.perf_counter() - t0
+        return _State(new_eff, dict(res.estimates), res), time.perf_counter() - t0
+
+    def refit(self, rec: CandidateRecord, state: _State) -> tuple[_State | None, float]:
+        """:meth:`estimate` with ``rec``'s effect added, from its effect-only fit (else its best probe)."""
+        values = {**_defaults(rec.name), **rec.probe, **rec.effect_only}
+        return self.estimate({**state.effects, rec.name: values}, state)
+
+
+@dataclass(frozen=True)
+class _FixedResult:
+    """What the loop reads of a grey-box result, for a model whose other parameters stayed fixed."""
+
+    params: Any
+    pump: dict[str, float]
+    estimates: dict[str, float]
+    std_errors: dict[str, float]
 
 
 _STATE_COLS = {"p": (2, "bar", PA_PER_BAR), "n_p": (0, "rpm", RAD_S_PER_RPM), "n_m": (1, "rpm", RAD_S_PER_RPM)}
