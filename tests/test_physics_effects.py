@@ -143,7 +143,12 @@ def test_air_in_oil_slows_the_pressure_response():
 def test_delay_shifts_the_displacement_by_the_delay():
     plant, base = _run("run_08")
     _, dl = _run("run_08", ["delay:time=0.08"])
-    np.testing.assert_allclose(dl[80:, 3], plant.dp_cmd[plant.n_warmup : -80], rtol=0, atol=1e-12)
+    # The delay reads the command between samples (linear interpolation, continuous in the
+    # delay): 80 samples later the displacement lies between the command at k and at k + 1.
+    delayed, cmd = dl[80:, 3], plant.dp_cmd[plant.n_warmup :]
+    lo, hi = np.minimum(cmd[: delayed.size], cmd[1 : delayed.size + 1]), np.maximum(cmd[: delayed.size], cmd[1 : delayed.size + 1])
+    assert np.all(delayed >= lo - 1e-12) and np.all(delayed <= hi + 1e-12)
+    assert np.max(np.abs(delayed - cmd[: delayed.size])) > 0  # not the zero-order hold any more
     assert not np.allclose(base[80:, 3], dl[80:, 3])
 
 
