@@ -809,6 +809,7 @@ class _Context:
 
         r = self.nominal.result
         return prepare_greybox(r.params, self.inputs[name], td_model=self.nominal.td_model, td_inputs=self.nominal.td_inputs,
+                               tl_model=self.nominal.tl_model, tl_inputs=self.nominal.tl_inputs,
                                substeps=self.config.greybox.substeps)  # fmt: skip
 
     def _pump(self, result) -> np.ndarray:
@@ -980,7 +981,8 @@ class _Context:
             with np.errstate(all="ignore"):
                 res = estimate_greybox(
                     [self.inputs[n] for n in self.train], HstParams.from_config(self.config), spec, td_model=self.nominal.td_model,
-                    td_inputs=self.nominal.td_inputs, effects=objs, max_nfev=self.opt.max_nfev or cfg.max_evaluations,
+                    td_inputs=self.nominal.td_inputs, tl_model=self.nominal.tl_model, tl_inputs=self.nominal.tl_inputs,
+                    effects=objs, max_nfev=self.opt.max_nfev or cfg.max_evaluations,
                     substeps=cfg.substeps, start=start, weights=self.weights,
                 )  # fmt: skip
         except (ValueError, FloatingPointError, InputError):
