@@ -366,17 +366,7 @@ class GreyBoxSetup:
     p_ret: np.ndarray
     tl: np.ndarray
     tl_terms: np.ndarray
-    td_init: np.ndarray
-    m_start: int
-    tm_theta: np.ndarray
-    tm_vars: np.ndarray
-    tm_lags: np.ndarray
-    in_src: np.ndarray
-    u_ext: np.ndarray
-    u_mean: np.ndarray
-    u_scale: np.ndarray
-    y_mean: float
-    y_scale: float
+    td_loop: tuple
     tl_loop: tuple
     x0: np.ndarray
     reinit: int
@@ -407,9 +397,8 @@ class GreyBoxSetup:
         out = np.empty((m, self.n, 4))
         td = np.empty((m, self.n))
         greybox_batch_kernel(
-            thetas, effs, pumps, *self.grid, self.dp_cmd, self.dm, self.p_ret, self.tl, self.tl_terms, self.td_init, self.m_start,
-            self.tm_theta, self.tm_vars, self.tm_lags, self.in_src, self.u_ext, self.u_mean, self.u_scale,
-            self.y_mean, self.y_scale, self.tl_loop, self.x0, self.dt, self.substeps, self.reinit, self.x_meas, out, td,
+            thetas, effs, pumps, *self.grid, self.dp_cmd, self.dm, self.p_ret, self.tl, self.tl_terms, self.td_loop,
+            self.tl_loop, self.x0, self.dt, self.substeps, self.reinit, self.x_meas, out, td,
         )  # fmt: skip
         return out, td
 
@@ -455,7 +444,7 @@ def prepare_greybox(
         loop = td_model if isinstance(td_model, TdLoopModel) else td_loop_model(td_model, td_inputs)
         m_start = loop.max_lag
         td_init = _probable_td(params, inputs, m_start)
-    m_start, td_init, tm_theta, tm_vars, tm_lags, in_src, u_ext, u_mean, u_scale, y_mean, y_scale = _loop_arrays(loop, inputs, td_init, m_start)
+    td_loop = _loop_arrays(loop, inputs, td_init, m_start)
     if tl_model is None:
         tl_loop = _loop_arrays(None, inputs, tl, n)
     else:
@@ -472,9 +461,8 @@ def prepare_greybox(
     c = np.ascontiguousarray
     return GreyBoxSetup(
         n=n, dt=dt, substeps=substeps, grid=params.grid(), dp_cmd=c(inputs.D_p_cmd), dm=c(inputs.D_m),
-        p_ret=c(inputs.p_return), tl=c(tl), tl_terms=c(tl_terms, dtype=float), td_init=td_init, m_start=m_start,
-        tm_theta=tm_theta, tm_vars=tm_vars, tm_lags=tm_lags, in_src=in_src, u_ext=u_ext, u_mean=u_mean,
-        u_scale=u_scale, y_mean=y_mean, y_scale=y_scale, tl_loop=tl_loop, x0=x0, reinit=reinit,
+        p_ret=c(inputs.p_return), tl=c(tl), tl_terms=c(tl_terms, dtype=float), td_loop=td_loop, tl_loop=tl_loop,
+        x0=x0, reinit=reinit,
         x_meas=c(x_meas, dtype=float), t=inputs.t - inputs.t[0],
     )  # fmt: skip
 
@@ -600,9 +588,8 @@ def simulate_greybox_batch(
 
 
 @njit(cache=True)
-def greybox_kernel(theta, eff, pump_gain, pump_offset, vpd, vps, vmd, vms, dp_cmd, dm, p_ret, tl, tl_terms, td_init, m_start,
-                   tm_theta, tm_vars, tm_lags, in_src, u_ext, u_mean, u_scale, y_mean, y_scale, tl_loop, x0, dt, n_sub,
-                   reinit, x_meas, out, td_out):  # fmt: skip
+def greybox_kernel(theta, eff, pump_gain, pump_offset, vpd, vps, vmd, vms, dp_cmd, dm, p_ret, tl, tl_terms, td_loop, tl_loop,
+                   x0, dt, n_sub, reinit, x_meas, out, td_out):  # fmt: skip
     """One closed-loop run (see the module docstring for the timing and initial-state policy).
 
     Parameters
@@ -618,20 +605,14 @@ def greybox_kernel(theta, eff, pump_gain, pump_offset, vpd, vps, vmd, vms, dp_cm
     tl_terms : ndarray (n, 4)
         The TL used is ``tl + ηtm·T0 − μm·T1 − Km·T2 − Jmw·T3`` with this theta's parameters
         (:meth:`GreyBoxInputs.torque_terms`; zeros for a given TL).
-    td_init : ndarray (n,)
-        Td [N·m] for samples ``k < m_start`` (the whole series in open loop, ``m_start = n``).
-    tm_theta, tm_vars, tm_lags : ndarray
-        Td-model terms (:class:`TdLoopModel`).
-    in_src : int ndarray (n_in,)
-        Source of each Td-model input: -1 ``u_ext`` column, 0 Δp, 1 p, 2 ωp, 3 ωm (simulated).
-    u_ext : ndarray (n, n_in)
-        Given-series inputs [SI].
-    u_mean, u_scale, y_mean, y_scale :
-        Normalisation of the Td model.
-    tl_loop : tuple
-        The TL model's arrays in the same order (start, history, terms, sources, inputs,
-        normalisation; :func:`_loop_arrays`); with no TL model its start is ``n`` and TL is
-        ``tl`` + ``tl_terms`` as above.
+    td_loop, tl_loop : tuple
+        The Td and the TL loop model (:func:`_loop_arrays`): ``(start, history, theta,
+        term_vars, term_lags, sources, u_ext, u_mean, u_scale, y_mean, y_scale)`` — the
+        output is the given history for samples ``k < start`` (the whole series for a given
+        Td, ``start = n``), then the model's terms (:class:`TdLoopModel`) on its inputs:
+        source -1 a ``u_ext`` column [SI], 0 Δp, 1 p, 2 ωp, 3 ωm (simulated), normalised by
+        ``u_mean``/``u_scale``, output ``yn · y_scale + y_mean``. With no TL model its start is
+        ``n`` and TL is ``tl`` + ``tl_terms`` as above.
     x0 : ndarray (4,)
         Initial state.
     dt : float
@@ -648,6 +629,7 @@ def greybox_kernel(theta, eff, pump_gain, pump_offset, vpd, vps, vmd, vms, dp_cm
         Filled with Td [N·m].
     """
     n = dp_cmd.shape[0]
+    m_start, td_init, tm_theta, tm_vars, tm_lags, in_src, u_ext, u_mean, u_scale, y_mean, y_scale = td_loop
     un = np.zeros((n, in_src.shape[0]))
     yn = np.zeros(n)
     l_start, tl_init, lm_theta, lm_vars, lm_lags, l_src, lu_ext, lu_mean, lu_scale, ly_mean, ly_scale = tl_loop
@@ -720,15 +702,13 @@ def _loop_step(k, x, p_ret_k, start, init, theta, tvars, tlags, src, u_ext, u_me
 
 
 @njit(cache=True, parallel=True)
-def greybox_batch_kernel(thetas, effs, pumps, vpd, vps, vmd, vms, dp_cmd, dm, p_ret, tl, tl_terms, td_init, m_start,
-                         tm_theta, tm_vars, tm_lags, in_src, u_ext, u_mean, u_scale, y_mean, y_scale, tl_loop, x0, dt,
-                         n_sub, reinit, x_meas, out, td_out):  # fmt: skip
+def greybox_batch_kernel(thetas, effs, pumps, vpd, vps, vmd, vms, dp_cmd, dm, p_ret, tl, tl_terms, td_loop, tl_loop, x0,
+                         dt, n_sub, reinit, x_meas, out, td_out):  # fmt: skip
     """:func:`greybox_kernel` for many parameter sets (``thetas`` (m, P), ``effs`` (m, E),
     ``pumps`` (m, 2)), parallel over sets; ``out`` (m, n, 4), ``td_out`` (m, n)."""
     for i in prange(thetas.shape[0]):
-        greybox_kernel(thetas[i], effs[i], pumps[i, 0], pumps[i, 1], vpd, vps, vmd, vms, dp_cmd, dm, p_ret, tl, tl_terms, td_init,
-                       m_start, tm_theta, tm_vars, tm_lags, in_src, u_ext, u_mean, u_scale, y_mean, y_scale, tl_loop,
-                       x0, dt, n_sub, reinit, x_meas, out[i], td_out[i])  # fmt: skip
+        greybox_kernel(thetas[i], effs[i], pumps[i, 0], pumps[i, 1], vpd, vps, vmd, vms, dp_cmd, dm, p_ret, tl, tl_terms,
+                       td_loop, tl_loop, x0, dt, n_sub, reinit, x_meas, out[i], td_out[i])  # fmt: skip
 
 
 # --------------------------------------------------------------------------- helpers
