@@ -108,7 +108,8 @@ def test_a_tl_model_in_the_loop_replaces_the_back_calculated_tl(tmp_path):
     assert result.exit_code == 0, result.output
     greybox = read_artifact(tmp_path / "w" / "run_09" / "greybox.h5", "greybox")
     assert greybox.attrs["estimation"]["info"]["tl"] == "model"
-    assert greybox.attrs["T_L"]["inputs"] == ["D_m", "dp"] and "armax" in greybox.attrs["T_L"]["source"]
+    assert greybox.attrs["tl_model"]["inputs"] == ["D_m", "dp"] and greybox.attrs["tl_model"]["family"] == "armax"
+    assert "armax TL model in the loop" in greybox.attrs["T_L"]
     assert "tl_model/model/a" in greybox.datasets and "tl_model/normalisation/u_mean" in greybox.datasets
     consistent = runner.invoke(app, ["validate", *files, "--train", "run_09", "-w", str(tmp_path / "w2"), "--json", str(tmp_path / "c.json")])
     assert consistent.exit_code == 0

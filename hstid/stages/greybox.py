@@ -351,10 +351,10 @@ def write_greybox_artifact(
     return out
 
 
-def _tl_description(model: CompleteModel) -> str | dict[str, Any]:
+def _tl_description(model: CompleteModel) -> str:
+    """Where the model's TL comes from, in words (the TL model itself is the ``tl_model`` attribute)."""
     if model.tl_model is not None:
-        return {"source": f"a {model.tl_family} TL model in the loop on the simulated states", "inputs": model.tl_inputs,
-                "description": model.tl_model.describe()}  # fmt: skip
+        return f"a {model.tl_family} TL model in the loop on the simulated states (attribute tl_model)"
     if model.consistent_T_L:
         return "eq 6.5 recomputed with the model's own parameters, inertia term included"
     return "the torque stage's probable TL (eq 6.5 with the config's parameters)"
