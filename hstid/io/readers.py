@@ -100,8 +100,15 @@ def check_run_name(name: str, source: object) -> str:
     return name
 
 
-def read_runs(path: str | Path, columns: ColumnMap | None = None) -> list[RawTable]:
-    """Read every run in ``path`` (one for CSV/XLSX, one per N×7 variable for ``.mat``)."""
+def read_runs(path: str | Path, columns: ColumnMap | None = None, *, data: bytes | None = None, compiled: bool = False) -> list[RawTable]:
+    """Read every run in ``path`` (one for CSV/XLSX, one per N×7 variable for ``.mat``).
+
+    ``data``: the file's bytes if the caller has already read them (to hash them), so a CSV
+    is not read again. ``compiled``: try the compiled parser of :mod:`hstid.io._fast_csv`
+    on a CSV first (about twice as fast as pandas on a logger file, but the first use in a
+    process imports and starts numba, some 0.5 s); a file it does not accept is read by
+    pandas as without it, so the values and every message are the same either way.
+    """
     path = Path(path)
     if not path.exists():
         raise InputError(f"{path}: file not found")
@@ -109,7 +116,8 @@ def read_runs(path: str | Path, columns: ColumnMap | None = None) -> list[RawTab
         raise InputError(f"{path}: is a folder, not a data file")
     lower = path.name.lower()
     if lower.endswith((".csv", ".csv.gz")):
-        return [_read_csv(path, columns)]
+        table = _read_plain_csv(path, columns, data) if compiled else None
+        return [table or _read_csv(path, columns)]
     if lower.endswith(".xlsx"):
         return [_read_xlsx(path, columns)]
     if lower.endswith(".mat"):
@@ -138,6 +146,27 @@ def _read_csv(path: Path, columns: ColumnMap | None) -> RawTable:
     except _CSV_FAILURES as exc:
         raise _csv_error(path, exc) from None
     return _table_from_frame(path, frame, header_to_name, row_offset=2, file_format="csv")
+
+
+def _read_plain_csv(path: Path, columns: ColumnMap | None, data: bytes | None) -> RawTable | None:
+    """The run of a CSV in the plain canonical form, parsed by the compiled parser; None
+    for any other file (pandas then reads it, and reports what is wrong)."""
+    from ._fast_csv import parse_numeric_csv
+
+    try:
+        if data is None:
+            data = path.read_bytes()
+        if path.name.lower().endswith(".gz"):
+            data = gzip.decompress(data)
+    except (OSError, EOFError, zlib.error):
+        return None
+    header_to_name = _header_map(columns)
+    parsed = parse_numeric_csv(data, list(header_to_name))
+    if parsed is None:
+        return None
+    table = RawTable(run_name_for(path), path, {name: parsed[h] for h, name in header_to_name.items()}, row_offset=2)
+    table._lines = np.empty(0, dtype=np.int64)  # no blank line: a row's line is its index + 2
+    return table
 
 
 #: What pandas and gzip raise for a file that is not a readable CSV.

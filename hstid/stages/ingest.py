@@ -6,6 +6,8 @@ good ones leaves the workdir as it was.
 
 from __future__ import annotations
 
+import hashlib
+import sys
 from collections.abc import Callable, Sequence
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass
@@ -32,6 +34,7 @@ def ingest_files(
     force: bool = False,
     command: str | None = None,
     on_file: Callable[[Path], None] | None = None,
+    compiled_csv: bool | None = None,
 ) -> list[StageResult]:
     """Ingest raw run files into ``workdir``.
 
@@ -52,6 +55,11 @@ def ingest_files(
         Recorded in the artifacts.
     on_file : callable, optional
         Called after each file is read (progress display).
+    compiled_csv : bool, optional
+        Parse CSVs with the compiled parser first (``compiled`` of
+        :func:`~hstid.io.readers.read_runs`: same values and messages, about twice as fast,
+        but numba's start-up, some 0.5 s, on first use in a process). Default: when numba is
+        already loaded, so its start-up is paid.
 
     Returns
     -------
@@ -59,7 +67,7 @@ def ingest_files(
         One per run, in input order.
     """
     config = config or load_config()
-    planned = plan_ingest(files, workdir, config, gear=gear, n_m_shaft=n_m_shaft, force=force, on_file=on_file)
+    planned = plan_ingest(files, workdir, config, gear=gear, n_m_shaft=n_m_shaft, force=force, on_file=on_file, compiled_csv=compiled_csv)
     return [p if isinstance(p, StageResult) else p.write(config, command) for p in planned]
 
 
@@ -103,11 +111,14 @@ def plan_ingest(
     n_m_shaft: str | None = None,
     force: bool = False,
     on_file: Callable[[Path], None] | None = None,
+    compiled_csv: bool | None = None,
 ) -> list[StageResult | PendingIngest]:
     """Read and check every file (so a bad file among good ones writes nothing); per run,
     the up-to-date result or a :class:`PendingIngest` to write. Same parameters as
     :func:`ingest_files`."""
     n_m_shaft = n_m_shaft or config.sensors.n_m_shaft
+    if compiled_csv is None:
+        compiled_csv = "numba" in sys.modules
     section = config.section_hash("ingest", "gearbox", "campaign", "sensors")
     planned: list[StageResult | PendingIngest] = []
     names: dict[str, Path] = {}
@@ -122,7 +133,9 @@ def plan_ingest(
             # The path is part of the key: the artifact records where its parent is, so the same
             # bytes under another path are re-ingested rather than left pointing at the old one.
             source_key = {"source": str(f.resolve()), "config": section, "shaft": n_m_shaft}
-            sha: Future | str = pool.submit(file_sha256, f)
+            # The compiled parser reads the bytes it hashes; pandas reads the file itself.
+            data = f.read_bytes() if compiled_csv and f.name.lower().endswith((".csv", ".csv.gz")) else None
+            sha: Future | str = pool.submit(file_sha256, f) if data is None else pool.submit(_sha256, data)
             if not f.name.lower().endswith(".mat"):
                 name = run_name_for(f)
                 _claim(names, name, f)
@@ -135,7 +148,8 @@ def plan_ingest(
                         if on_file:
                             on_file(f)
                         continue
-            tables = read_runs(f, config.ingest.columns)
+            tables = read_runs(f, config.ingest.columns, data=data, compiled=compiled_csv)
+            del data
             for raw in tables:
                 if raw.variable:
                     _claim(names, raw.name, f)
@@ -168,6 +182,10 @@ def write_ingest_artifact(run: Run, out: Path, config: Config, *, parent: Parent
     repairs = {c: r["events"] for c, r in run.meta["reflex_repairs"].items()}
     summary = {"source": run.meta["source"], "samples": run.n_samples, "fs_hz": round(run.meta["fs_hz"], 6), "reflexes_repaired": repairs}
     return StageResult(run.name, "ingest", out, False, summary, data=run, sha256=sha)
+
+
+def _sha256(data: bytes) -> str:
+    return hashlib.sha256(data).hexdigest()
 
 
 def _gear(config: Config, run: str, explicit: str | None) -> str:
