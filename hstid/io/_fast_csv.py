@@ -57,25 +57,25 @@ def _parse_rows(buf, start, stop, out, row0, pow10):  # pragma: no cover - compi
                 pos += 1
             # The digits, accumulated into an integer: written out three times (whole part,
             # fraction, exponent) because a shared helper measured twice as slow.
-            m = 0
+            m = np.uint64(0)
             digits = 0
-            d = np.int64(buf[pos]) - 48
-            while 0 <= d <= 9:
-                m = m * 10 + d
+            d = np.uint64(buf[pos]) - np.uint64(48)
+            while d < 10:
+                m = m * np.uint64(10) + d
                 digits += 1
                 pos += 1
-                d = np.int64(buf[pos]) - 48
+                d = np.uint64(buf[pos]) - np.uint64(48)
             if digits == 0:
                 return -1
             exp = 0
-            if d == -2:  # '.'
+            if buf[pos] == 46:  # '.'
                 pos += 1
-                d = np.int64(buf[pos]) - 48
-                while 0 <= d <= 9:
-                    m = m * 10 + d
+                d = np.uint64(buf[pos]) - np.uint64(48)
+                while d < 10:
+                    m = m * np.uint64(10) + d
                     exp -= 1
                     pos += 1
-                    d = np.int64(buf[pos]) - 48
+                    d = np.uint64(buf[pos]) - np.uint64(48)
             if digits - exp > 15:
                 return -1
             ch = buf[pos]
@@ -84,17 +84,17 @@ def _parse_rows(buf, start, stop, out, row0, pow10):  # pragma: no cover - compi
                 eneg = buf[pos] == 45
                 if eneg or buf[pos] == 43:
                     pos += 1
-                e = 0
+                e = np.uint64(0)
                 edigits = 0
-                d = np.int64(buf[pos]) - 48
-                while 0 <= d <= 9:
-                    e = e * 10 + d
+                d = np.uint64(buf[pos]) - np.uint64(48)
+                while d < 10:
+                    e = e * np.uint64(10) + d
                     edigits += 1
                     pos += 1
-                    d = np.int64(buf[pos]) - 48
+                    d = np.uint64(buf[pos]) - np.uint64(48)
                 if edigits == 0 or edigits > 3:
                     return -1
-                exp += -e if eneg else e
+                exp += -np.int64(e) if eneg else np.int64(e)
                 ch = buf[pos]
             if exp > 22 or exp < -22:
                 return -1

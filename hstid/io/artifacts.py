@@ -341,9 +341,24 @@ def _parent_record(p: str | Path | ParentRecord, artifact_path: Path) -> ParentR
     return p if isinstance(p, ParentRecord) else parent_record(p, artifact_path)
 
 
+# The writes below use h5py's low-level API: the files are byte for byte those of
+# ``f.attrs[k] = v`` and ``f.create_dataset(name, data=arr).attrs["units"] = u`` (same
+# property lists: no time stamps, default fill, contiguous), in about two thirds of the time
+# (1.5-2 ms less per ingest+filter pair of artifacts, measured).
+_STR = h5py.string_dtype()
+
+
+def _set_str_attr(obj: h5py.h5o.ObjectID, key: str, value: str) -> None:
+    attr = h5py.h5a.create(obj, key.encode(), h5py.h5t.py_create(_STR, logical=True), h5py.h5s.create_simple(()))
+    try:
+        attr.write(np.asarray(value, dtype=_STR), mtype=h5py.h5t.py_create(_STR))
+    finally:
+        attr.close()
+
+
 def _set_attrs(f: h5py.File, values: Mapping[str, str]) -> None:
     for key, value in values.items():
-        f.attrs[key] = value
+        _set_str_attr(f.id, key, value)
 
 
 def _write_dataset(f: h5py.File, name: str, array: Any, units: str, compress: bool) -> None:
@@ -354,9 +369,21 @@ def _write_dataset(f: h5py.File, name: str, array: Any, units: str, compress: bo
         raise TypeError(f"dataset {name!r}: only numeric or string arrays can be stored")
     if arr.dtype.kind == "U":
         arr = arr.astype(h5py.string_dtype())
-    kwargs = {"compression": "gzip", "compression_opts": 4, "shuffle": True} if compress and arr.size > 1024 else {}
-    ds = f.create_dataset(name, data=arr, **kwargs)
-    ds.attrs["units"] = units
+    if compress and arr.size > 1024:
+        ds = f.create_dataset(name, data=arr, compression="gzip", compression_opts=4, shuffle=True)
+        ds.attrs["units"] = units
+        return
+    parent, _, leaf = name.rpartition("/")
+    group = f.require_group(parent) if parent else f
+    arr = np.asarray(arr, order="C")  # (not ascontiguousarray: it makes a 0-d array 1-d)
+    dcpl = h5py.h5p.create(h5py.h5p.DATASET_CREATE)
+    dcpl.set_obj_track_times(False)
+    dsid = h5py.h5d.create(group.id, leaf.encode(), h5py.h5t.py_create(arr.dtype, logical=True), h5py.h5s.create_simple(arr.shape), dcpl=dcpl)
+    try:
+        dsid.write(h5py.h5s.ALL, h5py.h5s.ALL, arr)
+        _set_str_attr(dsid, "units", units)
+    finally:
+        dsid.close()
 
 
 def _read(path: Path, stage: str | None, with_data: bool) -> Artifact:
