@@ -16,12 +16,11 @@ exact integer ``m < 2**53`` and ``10**|e|`` an exact double, and pandas' ``m * 1
 outside those bounds sends the whole file to pandas.
 
 The kernel is compiled by numba on first use and cached on disk (``cache=True``), and
-releases the GIL: a large file is parsed in two halves on two threads (as pandas does).
+releases the GIL (the file's hash runs beside it). One thread: two halves on two threads
+measured no faster on the 2-core machine, the hash taking the other core.
 """
 
 from __future__ import annotations
-
-from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 from numba import njit
@@ -30,10 +29,6 @@ __all__ = ["parse_numeric_csv"]
 
 #: Exact doubles 10**0 … 10**22.
 _POW10 = np.array([10.0**k for k in range(23)], dtype=np.float64)
-#: Below this many bytes one thread parses the whole file.
-_SPLIT_BYTES = 1 << 20
-
-_LF = 10
 
 
 @njit(cache=True, nogil=True)
@@ -146,31 +141,10 @@ def parse_numeric_csv(data: bytes, expected: list[str]) -> dict[str, np.ndarray]
     buf = np.frombuffer(data, dtype=np.uint8)
     stop = len(buf)
     ncols = len(names)
-    nmax = int(np.count_nonzero(buf[start:] == _LF))  # every row ends in '\n'
-    out = np.empty((ncols, nmax), dtype=np.float64)
-    if stop - start < _SPLIT_BYTES:
-        n = _parse_rows(buf, start, stop, out, 0, _POW10)
-    else:
-        n = _parse_halves(buf, start, stop, out)
+    # A row has at least a digit and a separator per cell: room for every row (the pages
+    # past the last row are never touched, so never allocated; counting lines costs more).
+    out = np.empty((ncols, (stop - start) // (2 * ncols) + 1), dtype=np.float64)
+    n = _parse_rows(buf, start, stop, out, 0, _POW10)
     if n <= 0:
         return None
     return {name: out[k, :n] for k, name in enumerate(names)}
-
-
-def _parse_halves(buf: np.ndarray, start: int, stop: int, out: np.ndarray) -> int:
-    """Rows parsed from two halves of ``buf[start:stop]`` on two threads; -1 if either
-    refuses."""
-    mid = start + (stop - start) // 2
-    nl = int(np.argmax(buf[mid:stop] == _LF))
-    if buf[mid + nl] != _LF:
-        return _parse_rows(buf, start, stop, out, 0, _POW10)
-    mid += nl + 1
-    # Rows in the first half: one per '\n' in it.
-    rows_first = int(np.count_nonzero(buf[start:mid] == _LF))
-    with ThreadPoolExecutor(max_workers=1) as pool:
-        second = pool.submit(_parse_rows, buf, mid, stop, out, rows_first, _POW10)
-        n1 = _parse_rows(buf, start, mid, out, 0, _POW10)
-        n2 = second.result()
-    if n1 != rows_first or n2 < 0:
-        return -1
-    return n1 + n2
