@@ -169,3 +169,36 @@ def test_tl_model_and_consistent_tl_exclude_each_other(run):
     consistent = dataclasses.replace(data, alpha_m=np.zeros(data.n), consistent_T_L=True)
     with pytest.raises(ValueError, match="exclude each other"):
         simulate_greybox(truth, consistent, tl_model=PolynomialModel([1.0], [[1.0]], [0], input_names=["T_L"]))
+
+
+def test_d_p_input_is_the_displacement_in_use(run):
+    """A loop model's D_p input is the simulated displacement in use (in command units): cut by an
+    override, lagged by the swashplate, read through the pump-map correction; "command" keeps the series."""
+    from hstid.physics.effects import override_factor
+
+    data, truth, _ = run
+    g = 1.5e7  # Td = g·D_p [N·m per m³/rad]: of the order of Dp·Δp at 150 bar
+    model = PolynomialModel([1.0], [[g]], [0], input_names=["D_p"])
+    p_set = round(float(np.quantile(data.p, 0.6)) / 1e5) * 1e5
+    override = [f"pressure_override:p_set_bar={p_set / 1e5:g},band_bar=40"]
+
+    traj = simulate_greybox(truth, data, td_model=model, effects=override)
+    factor = np.array([override_factor(p, p_set, 40e5)[0] for p in traj.p])
+    cmd = np.clip(data.D_p_cmd, 0.0, truth.D_p_max)
+    assert np.mean(factor < 0.99) > 0.05  # the override does act
+    np.testing.assert_allclose(traj.T_d, g * cmd * factor, rtol=1e-9, atol=1e-9)
+
+    fixed = simulate_greybox(truth, data, td_model=td_loop_model(model, displacement="command"), effects=override)
+    np.testing.assert_allclose(fixed.T_d, g * data.D_p_cmd, rtol=1e-12)
+
+    lagged = simulate_greybox(truth, data, td_model=model, effects=["swashplate_lag:tau=0.2"])
+    np.testing.assert_allclose(lagged.T_d, g * lagged.x[:, 3], rtol=1e-9, atol=1e-9)
+    assert np.max(np.abs(lagged.x[:, 3] - cmd)) > 0.05 * truth.D_p_max  # the lag does lag
+
+    gain, offset = 1.1, 0.02
+    corrected = simulate_greybox(truth, data, td_model=model, pump_gain=gain, pump_offset=offset)
+    used = np.clip(gain * data.D_p_cmd + offset * truth.D_p_max, 0.0, truth.D_p_max)
+    np.testing.assert_allclose(corrected.T_d, g * (used - offset * truth.D_p_max) / gain, rtol=1e-9, atol=1e-9)
+
+    with pytest.raises(ValueError, match="displacement must be one of"):
+        td_loop_model(model, displacement="measured")

@@ -8,6 +8,9 @@ torque ``Td`` is either
 (b) produced **inside the time loop** by a black-box Td model driven by the *simulated*
     Δp = p − p_return (and ωp, ωm, p if the model uses them) and by the measured inputs
     (Figure 6.12: "the measured values for Δp will be exchanged to the simulated values").
+    Its ``D_p`` input is, by default, the simulated displacement *in use* (the command after
+    the model's delay, override, sag and lag; equal to the clipped command without them):
+    the engine is loaded by the displacement the pump really has.
 
 Time axis (style habit 3): sample ``k`` at ``t = k·dt``; inputs are held over
 ``[k dt, (k+1) dt)``. ``Td(k)`` is computed at the *start* of interval ``k`` from the
@@ -53,12 +56,13 @@ from numba import njit, prange
 
 from .hst import HstTrajectory
 from .effects import EFFECTS, N_EFFECT_PARAMS, Effect, delayed_sample, effect_vector
-from .kernels import I_DPMAX, I_ETM, I_ETP, I_JMW, I_KM, I_KP, I_MUM, I_MUP, hst_substep
+from .kernels import I_DPMAX, I_ETM, I_ETP, I_JMW, I_KM, I_KP, I_MUM, I_MUP, displacement_in_use, hst_substep
 from .params import HstParams
 
 __all__ = [
     "SIMULATED_SIGNALS",
     "EXTERNAL_SIGNALS",
+    "DISPLACEMENT_SOURCES",
     "GreyBoxInputs",
     "GreyBoxTrajectory",
     "TdLoopModel",
@@ -72,14 +76,20 @@ __all__ = [
 ]
 
 # Source codes of the Td model's inputs in the kernel.
-_SRC_EXT, _SRC_DP, _SRC_P, _SRC_WP, _SRC_WM = -1, 0, 1, 2, 3
+_SRC_EXT, _SRC_DP, _SRC_P, _SRC_WP, _SRC_WM, _SRC_DU = -1, 0, 1, 2, 3, 4
 
 #: Td-model input names taken from the *simulated* state: Δp = p − p_return [Pa], p [Pa],
-#: ωp [rad/s], ωm [rad/s].
-SIMULATED_SIGNALS = {"dp": _SRC_DP, "p": _SRC_P, "omega_p": _SRC_WP, "omega_m": _SRC_WM}
+#: ωp [rad/s], ωm [rad/s], and ``D_p_used`` [m³/rad]: the pump displacement in use (after
+#: delay, override, sag and lag; :func:`~hstid.physics.kernels.displacement_in_use`) in the
+#: command's units, ``(D_used − pump_offset) / pump_gain``, so that a model fitted on the
+#: command sees what the pump really does.
+SIMULATED_SIGNALS = {"dp": _SRC_DP, "p": _SRC_P, "omega_p": _SRC_WP, "omega_m": _SRC_WM, "D_p_used": _SRC_DU}
 #: Td-model input names taken from the given inputs (``D_p`` is the *uncorrected* command
 #: the Td model was fitted on, i.e. ``GreyBoxInputs.D_p_cmd`` before ``pump_gain``/``pump_offset``).
 EXTERNAL_SIGNALS = ("D_p", "D_p_cmd", "D_m", "p_return", "T_L")
+#: How a loop model's ``D_p`` input is fed: ``"in_use"`` (default) the simulated displacement in
+#: use (``D_p_used``), ``"command"`` the given command series.
+DISPLACEMENT_SOURCES = ("in_use", "command")
 
 _DEFAULT_SUBSTEPS = 4
 # The per-sample series of GreyBoxInputs.
@@ -259,6 +269,12 @@ class TdLoopModel:
         Input normalisation ``(u − u_mean) / u_scale`` (SI units).
     y_mean, y_scale : float
         Output normalisation: ``Td = yn · y_scale + y_mean`` [N·m].
+    displacement : str
+        How an input named ``D_p`` is fed (:data:`DISPLACEMENT_SOURCES`). ``"in_use"``: the
+        simulated displacement in use — the engine is loaded by the displacement the pump
+        really has, so an effect that cuts or delays it (override, sag, lag, delay) changes the
+        model's Td as it changes the pump torque; without such effects it is the clipped
+        command. ``"command"``: the given command series, as the model was fitted.
     """
 
     family: str
@@ -271,24 +287,34 @@ class TdLoopModel:
     u_scale: np.ndarray
     y_mean: float
     y_scale: float
+    displacement: str = "in_use"
+
+    def __post_init__(self) -> None:
+        if self.displacement not in DISPLACEMENT_SOURCES:
+            raise ValueError(f"displacement must be one of {DISPLACEMENT_SOURCES}, got {self.displacement!r}")
+
+    def _source(self, name: str) -> int:
+        if name == "D_p" and self.displacement == "in_use":
+            return _SRC_DU
+        return SIMULATED_SIGNALS.get(name, _SRC_EXT)
 
     @property
     def sources(self) -> np.ndarray:
         """Kernel source code of each input (-1 given series, 0.. simulated signals)."""
-        return np.array([SIMULATED_SIGNALS.get(n, _SRC_EXT) for n in self.input_names], dtype=np.int64)
+        return np.array([self._source(n) for n in self.input_names], dtype=np.int64)
 
     def external(self, inputs: GreyBoxInputs) -> np.ndarray:
         """The given-series inputs (n, n_inputs) in SI; columns of simulated inputs are 0."""
         u = np.zeros((inputs.n, len(self.input_names)))
         for j, name in enumerate(self.input_names):
-            if name in SIMULATED_SIGNALS:
+            if self._source(name) != _SRC_EXT:
                 continue
             key = "D_p_cmd" if name == "D_p" else name
             u[:, j] = getattr(inputs, key)
         return u
 
 
-def td_loop_model(model: Any, input_names: Sequence[str] | None = None) -> TdLoopModel:
+def td_loop_model(model: Any, input_names: Sequence[str] | None = None, *, displacement: str = "in_use") -> TdLoopModel:
     """Compile a fitted Td model (ScaledModel or bare polynomial / NARX model) for the loop.
 
     Parameters
@@ -297,9 +323,12 @@ def td_loop_model(model: Any, input_names: Sequence[str] | None = None) -> TdLoo
         The Td model, in SI through its normalisation (a bare model is taken as fitted on SI).
     input_names : sequence of str, optional
         Name of each model input, each one of :data:`SIMULATED_SIGNALS` (``dp``, ``p``,
-        ``omega_p``, ``omega_m``: fed with the simulated states) or :data:`EXTERNAL_SIGNALS`
-        (``D_p``, ``D_m``, ``p_return``, ``T_L``: the given series). Default: the model's own
-        ``input_names`` (``describe()["input_names"]``).
+        ``omega_p``, ``omega_m``, ``D_p_used``: fed with the simulated states) or
+        :data:`EXTERNAL_SIGNALS` (``D_p``, ``D_m``, ``p_return``, ``T_L``: the given series).
+        Default: the model's own ``input_names`` (``describe()["input_names"]``).
+    displacement : str
+        How an input named ``D_p`` is fed: ``"in_use"`` (the simulated displacement in use)
+        or ``"command"`` (see :class:`TdLoopModel`).
 
     Raises
     ------
@@ -343,7 +372,7 @@ def td_loop_model(model: Any, input_names: Sequence[str] | None = None) -> TdLoo
     max_lag = int(model.max_lag)
     if tlags.size and tlags.max() > max_lag:
         raise ValueError(f"a term lag {int(tlags.max())} exceeds the model's max_lag {max_lag}")
-    return TdLoopModel(family, theta, tvars, tlags, max_lag, names, u_mean, u_scale, y_mean, y_scale)
+    return TdLoopModel(family, theta, tvars, tlags, max_lag, names, u_mean, u_scale, y_mean, y_scale, displacement)
 
 
 # --------------------------------------------------------------------------- setup and entry points
@@ -612,7 +641,8 @@ def greybox_kernel(theta, eff, pump_gain, pump_offset, vpd, vps, vmd, vms, dp_cm
         Td, ``start = n``), then the model's terms (:class:`TdLoopModel`) on its inputs:
         source -1 a ``u_ext`` column [SI], 0 Δp, 1 p, 2 ωp, 3 ωm (simulated), normalised by
         ``u_mean``/``u_scale``, output ``yn · y_scale + y_mean``. With no TL model its start is
-        ``n`` and TL is ``tl`` + ``tl_terms`` as above.
+        ``n`` and TL is ``tl`` + ``tl_terms`` as above. Source 4 is the displacement in use
+        in the command's units (``D_p_used``, :data:`SIMULATED_SIGNALS`).
     x0 : ndarray (4,)
         Initial state.
     dt : float
@@ -644,14 +674,16 @@ def greybox_kernel(theta, eff, pump_gain, pump_offset, vpd, vps, vmd, vms, dp_cm
     for j in range(4):
         out[0, j] = x[j]
     for k in range(n):
-        td_k = _loop_step(k, x, p_ret[k], m_start, td_init, tm_theta, tm_vars, tm_lags, in_src, u_ext, u_mean, u_scale,
-                          y_mean, y_scale, un, yn)  # fmt: skip
+        raw0 = dp_cmd[k] if delay <= 0.0 else delayed_sample(dp_cmd, k * dt, delay, dt)
+        d_used = (displacement_in_use(x, pump_gain * raw0 + pump_offset, p_ret[k], theta, eff) - pump_offset) / pump_gain
+        td_k = _loop_step(k, x, p_ret[k], d_used, m_start, td_init, tm_theta, tm_vars, tm_lags, in_src, u_ext, u_mean,
+                          u_scale, y_mean, y_scale, un, yn)  # fmt: skip
         td_out[k] = td_k
         if k == n - 1:
             break
         if l_start < n:
-            tl_k = _loop_step(k, x, p_ret[k], l_start, tl_init, lm_theta, lm_vars, lm_lags, l_src, lu_ext, lu_mean,
-                              lu_scale, ly_mean, ly_scale, l_un, l_yn)  # fmt: skip
+            tl_k = _loop_step(k, x, p_ret[k], d_used, l_start, tl_init, lm_theta, lm_vars, lm_lags, l_src, lu_ext,
+                              lu_mean, lu_scale, ly_mean, ly_scale, l_un, l_yn)  # fmt: skip
         else:
             tl_k = (tl[k] + theta[I_ETM] * tl_terms[k, 0] - theta[I_MUM] * tl_terms[k, 1] - theta[I_KM] * tl_terms[k, 2]
                     - theta[I_JMW] * tl_terms[k, 3])  # fmt: skip
@@ -668,9 +700,10 @@ def greybox_kernel(theta, eff, pump_gain, pump_offset, vpd, vps, vmd, vms, dp_cm
 
 
 @njit(cache=True)
-def _loop_step(k, x, p_ret_k, start, init, theta, tvars, tlags, src, u_ext, u_mean, u_scale, y_mean, y_scale, un, yn):
+def _loop_step(k, x, p_ret_k, d_used_k, start, init, theta, tvars, tlags, src, u_ext, u_mean, u_scale, y_mean, y_scale, un, yn):
     """Output of a loop model at sample k [SI]: its inputs from the simulated state at the start
-    of the interval (or the given series), the history ``init`` before ``start``."""
+    of the interval (``d_used_k`` the displacement in use in command units) or the given series,
+    the history ``init`` before ``start``."""
     for j in range(src.shape[0]):
         s = src[j]
         if s == _SRC_EXT:
@@ -681,8 +714,10 @@ def _loop_step(k, x, p_ret_k, start, init, theta, tvars, tlags, src, u_ext, u_me
             v = x[2]
         elif s == _SRC_WP:
             v = x[0]
-        else:
+        elif s == _SRC_WM:
             v = x[1]
+        else:
+            v = d_used_k
         un[k, j] = (v - u_mean[j]) / u_scale[j]
     if k < start:
         yn[k] = (init[k] - y_mean) / y_scale

@@ -48,6 +48,7 @@ __all__ = [
     "hst_substep",
     "hst_derivatives",
     "hst_flows",
+    "displacement_in_use",
     "simulate_kernel",
     "simulate_batch_kernel",
     "hose_only_kernel",
@@ -164,14 +165,8 @@ def hst_flows(x, dp_cmd, dm, p_ret, theta, eff, vpd, vps, vmd, vms):
         (frictions), ``Dp`` [m³/rad] (the displacement in use).
     """
     wp, wm, p = x[0], x[1], x[2]
-    d_max = theta[I_DPMAX]
     dpress = p - p_ret
-    if eff[_E_TAU] > 0.0 or eff[_E_RATE] < 0.5 * RATE_NEVER:
-        d = x[3]
-    else:
-        f_ov, _ = override_factor(p, eff[_E_OVP], eff[_E_OVB])
-        f_sag, _ = sag_factor(dpress, eff[_E_SAG])
-        d = min(max(dp_cmd, 0.0), d_max) * f_ov * f_sag
+    d = displacement_in_use(x, dp_cmd, p_ret, theta, eff)
     nvp, nvm = len(vpd), len(vps)
     tab_vp = theta[N_SCALARS : N_SCALARS + nvp * nvm].reshape((nvp, nvm))
     off = N_SCALARS + nvp * nvm
@@ -188,6 +183,17 @@ def hst_flows(x, dp_cmd, dm, p_ret, theta, eff, vpd, vps, vmd, vms):
     t_fp = theta[I_MUP] * wp + coulomb_torque(wp, theta[I_KP] + eff[_E_KP], theta[I_WEPS])
     t_fm = theta[I_MUM] * wm + coulomb_torque(wm, theta[I_KM] + eff[_E_KM], theta[I_WEPS])
     return q_p, q_m, q_l, q_v, q_c, t_pump, t_motor, t_fp, t_fm, d
+
+
+@njit(cache=True)
+def displacement_in_use(x, dp_cmd, p_ret, theta, eff):
+    """The pump displacement [m³/rad] at state ``x``: the state ``x[3]`` when a swashplate lag
+    or rate limit makes it one, else the clipped command cut by override and sag at ``x[2]``."""
+    if eff[_E_TAU] > 0.0 or eff[_E_RATE] < 0.5 * RATE_NEVER:
+        return x[3]
+    f_ov, _ = override_factor(x[2], eff[_E_OVP], eff[_E_OVB])
+    f_sag, _ = sag_factor(x[2] - p_ret, eff[_E_SAG])
+    return min(max(dp_cmd, 0.0), theta[I_DPMAX]) * f_ov * f_sag
 
 
 @njit(cache=True)
