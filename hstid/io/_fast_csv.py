@@ -40,13 +40,15 @@ def _parse_rows(buf, start, stop, out, row0, pow10):  # pragma: no cover - compi
     form (the caller then leaves the file to pandas)."""
     ncols = out.shape[0]
     nmax = out.shape[1]
+    # ``buf[np.uint64(pos)]``: an unsigned index spares numba's negative-index wraparound
+    # on every byte read (15-20 % of the kernel's time, measured).
     pos = start
     row = row0
     while pos < stop:
         if row >= nmax:
             return -1
         for c in range(ncols):
-            ch = buf[pos]
+            ch = buf[np.uint64(pos)]
             neg = ch == 45  # '-'
             if neg or ch == 43:  # '+'
                 pos += 1
@@ -54,43 +56,43 @@ def _parse_rows(buf, start, stop, out, row0, pow10):  # pragma: no cover - compi
             # fraction, exponent) because a shared helper measured twice as slow.
             m = np.uint64(0)
             digits = 0
-            d = np.uint64(buf[pos]) - np.uint64(48)
+            d = np.uint64(buf[np.uint64(pos)]) - np.uint64(48)
             while d < 10:
                 m = m * np.uint64(10) + d
                 digits += 1
                 pos += 1
-                d = np.uint64(buf[pos]) - np.uint64(48)
+                d = np.uint64(buf[np.uint64(pos)]) - np.uint64(48)
             if digits == 0:
                 return -1
             exp = 0
-            if buf[pos] == 46:  # '.'
+            if buf[np.uint64(pos)] == 46:  # '.'
                 pos += 1
-                d = np.uint64(buf[pos]) - np.uint64(48)
+                d = np.uint64(buf[np.uint64(pos)]) - np.uint64(48)
                 while d < 10:
                     m = m * np.uint64(10) + d
                     exp -= 1
                     pos += 1
-                    d = np.uint64(buf[pos]) - np.uint64(48)
+                    d = np.uint64(buf[np.uint64(pos)]) - np.uint64(48)
             if digits - exp > 15:
                 return -1
-            ch = buf[pos]
+            ch = buf[np.uint64(pos)]
             if ch == 101 or ch == 69:  # 'e', 'E'
                 pos += 1
-                eneg = buf[pos] == 45
-                if eneg or buf[pos] == 43:
+                eneg = buf[np.uint64(pos)] == 45
+                if eneg or buf[np.uint64(pos)] == 43:
                     pos += 1
                 e = np.uint64(0)
                 edigits = 0
-                d = np.uint64(buf[pos]) - np.uint64(48)
+                d = np.uint64(buf[np.uint64(pos)]) - np.uint64(48)
                 while d < 10:
                     e = e * np.uint64(10) + d
                     edigits += 1
                     pos += 1
-                    d = np.uint64(buf[pos]) - np.uint64(48)
+                    d = np.uint64(buf[np.uint64(pos)]) - np.uint64(48)
                 if edigits == 0 or edigits > 3:
                     return -1
                 exp += -np.int64(e) if eneg else np.int64(e)
-                ch = buf[pos]
+                ch = buf[np.uint64(pos)]
             if exp > 22 or exp < -22:
                 return -1
             v = float(m)
@@ -106,7 +108,7 @@ def _parse_rows(buf, start, stop, out, row0, pow10):  # pragma: no cover - compi
                 if ch != 44:  # ','
                     return -1
             elif ch == 13:  # '\\r\\n'
-                if buf[pos] != 10:
+                if buf[np.uint64(pos)] != 10:
                     return -1
                 pos += 1
             elif ch != 10:
