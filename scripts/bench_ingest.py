@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from hstid.config import default_config
+from hstid.config import CHANNELS, default_config
 from hstid.stages import filter_run, ingest_files, prepare_runs
 
 
@@ -68,7 +68,13 @@ def main() -> None:
             filter_run(r.path, r.path.parent / "filter.h5", cfg, force=True)
             stages.append(time.perf_counter() - t0)
         size_mb = path.stat().st_size / 1e6
+        # The pipeline parses with the compiled parser once numba is loaded (the warm-up's
+        # filter loads it); say whether it takes this file, so a regression shows here.
+        from hstid.io._fast_csv import parse_numeric_csv
+
+        compiled = parse_numeric_csv(path.read_bytes(), list(CHANNELS)) is not None
     print(f"file: 120 s x 7 channels at 1 kHz, {size_mb:.1f} MB CSV; median (best) of {args.repeat} repeats, same run")
+    print(f"CSV parser: {'compiled (hstid.io._fast_csv)' if compiled else 'pandas (the compiled parser refuses the file)'}")
     b, b_best = float(np.median(bare)), min(bare)
     print(f"bare pandas.read_csv                          : {b * 1e3:6.1f} ms ({b_best * 1e3:5.1f})")
     for label, times, note in (
