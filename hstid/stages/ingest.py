@@ -134,7 +134,7 @@ def plan_ingest(
             # bytes under another path are re-ingested rather than left pointing at the old one.
             source_key = {"source": str(f.resolve()), "config": section, "shaft": n_m_shaft}
             # The compiled parser reads the bytes it hashes; pandas reads the file itself.
-            data = f.read_bytes() if compiled_csv and f.name.lower().endswith((".csv", ".csv.gz")) else None
+            data = _read_bytes(f) if compiled_csv and f.name.lower().endswith((".csv", ".csv.gz")) else None
             sha: Future | str = pool.submit(file_sha256, f) if data is None else pool.submit(_sha256, data)
             if not f.name.lower().endswith(".mat"):
                 name = run_name_for(f)
@@ -182,6 +182,14 @@ def write_ingest_artifact(run: Run, out: Path, config: Config, *, parent: Parent
     repairs = {c: r["events"] for c, r in run.meta["reflex_repairs"].items()}
     summary = {"source": run.meta["source"], "samples": run.n_samples, "fs_hz": round(run.meta["fs_hz"], 6), "reflexes_repaired": repairs}
     return StageResult(run.name, "ingest", out, False, summary, data=run, sha256=sha)
+
+
+def _read_bytes(f: Path) -> bytes | None:
+    """The file's bytes; None if they cannot be read (the reader then says why)."""
+    try:
+        return f.read_bytes()
+    except OSError:
+        return None
 
 
 def _sha256(data: bytes) -> str:
