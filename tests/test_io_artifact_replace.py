@@ -13,8 +13,7 @@ from hstid.io.artifacts import read_artifact, write_artifact
 
 
 def _flush_discards() -> None:
-    if artifacts._DISCARDS is not None:
-        artifacts._DISCARDS.submit(lambda: None).result()
+    artifacts._pool("discard", 1).submit(lambda: None).result()
 
 
 def test_rewrite_replaces_and_leaves_no_hidden_file(tmp_path):

@@ -35,7 +35,7 @@ import sys
 import tempfile
 import threading
 from collections.abc import Callable, Mapping, Sequence
-from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
 from datetime import datetime, timezone
 from pathlib import Path
@@ -58,6 +58,7 @@ __all__ = [
     "read_artifact",
     "read_header",
     "file_sha256",
+    "sha256_in_background",
     "lineage",
     "verify_parents",
     "describe",
@@ -246,10 +247,9 @@ def _write(path, stage, datasets, attrs, config, parents, command, compress, cre
         if with_sha256:
             # Hash the finished bytes beside the fsync (both release the GIL); the rename
             # below does not change them.
-            with ThreadPoolExecutor(max_workers=1) as pool:
-                job = pool.submit(file_sha256, tmp)
-                _fsync(tmp)
-                sha = job.result()
+            job = sha256_in_background(tmp)
+            _fsync(tmp)
+            sha = job.result()
         else:
             _fsync(tmp)
         os.chmod(tmp, 0o666 & ~_umask())  # mkstemp makes 0600; an artifact is as readable as any file
@@ -263,10 +263,6 @@ def _write(path, stage, datasets, attrs, config, parents, command, compress, cre
         tmp.unlink(missing_ok=True)
         raise
     return path, sha
-
-
-#: Unlinks of replaced artifacts, off the writer's path (joined at interpreter exit).
-_DISCARDS: ThreadPoolExecutor | None = None
 
 
 def _set_aside(path: Path) -> Path | None:
@@ -284,15 +280,40 @@ def _set_aside(path: Path) -> Path | None:
 
 
 _ASIDE_COUNT = itertools.count()
-_DISCARDS_LOCK = threading.Lock()
 
 
 def _discard(aside: Path) -> None:
-    global _DISCARDS
-    with _DISCARDS_LOCK:
-        if _DISCARDS is None:
-            _DISCARDS = ThreadPoolExecutor(max_workers=1, thread_name_prefix="hstid-discard")
-    _DISCARDS.submit(aside.unlink, missing_ok=True)
+    _pool("discard", 1).submit(aside.unlink, missing_ok=True)
+
+
+def sha256_in_background(source: str | Path | bytes) -> Future:
+    """A future of the SHA-256 hex digest of a file, or of bytes already read, computed on a
+    thread kept for the process: hashlib releases the GIL, so the hash runs beside a
+    parser, a filter or an fsync, and no thread is started per file (0.1-0.3 ms each)."""
+    if isinstance(source, (bytes, bytearray, memoryview)):
+        return _pool("hash", 2).submit(_bytes_sha256, source)
+    return _pool("hash", 2).submit(file_sha256, source)
+
+
+def _bytes_sha256(data: bytes) -> str:
+    return hashlib.sha256(data).hexdigest()
+
+
+_POOLS: dict[str, ThreadPoolExecutor] = {}
+_POOLS_LOCK = threading.Lock()
+
+
+def _pool(name: str, workers: int) -> ThreadPoolExecutor:
+    """The process's pool ``name`` (its threads are joined at interpreter exit; a forked
+    child makes its own)."""
+    with _POOLS_LOCK:
+        pool = _POOLS.get(name)
+        if pool is None:
+            pool = _POOLS[name] = ThreadPoolExecutor(max_workers=workers, thread_name_prefix=f"hstid-{name}")
+    return pool
+
+
+os.register_at_fork(after_in_child=_POOLS.clear)
 
 
 def read_header(path: str | Path, stage: str | None = None) -> Artifact:

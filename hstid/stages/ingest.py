@@ -6,17 +6,16 @@ good ones leaves the workdir as it was.
 
 from __future__ import annotations
 
-import hashlib
 import sys
 from collections.abc import Callable, Sequence
-from concurrent.futures import Future, ThreadPoolExecutor
+from concurrent.futures import Future
 from dataclasses import dataclass
 from pathlib import Path
 
 from ..config import Config, load_config
 from ..data import SIGNAL_UNITS, Run
 from ..errors import InputError
-from ..io.artifacts import ParentRecord, file_sha256, parent_record, write_hashed_artifact
+from ..io.artifacts import ParentRecord, parent_record, sha256_in_background, write_hashed_artifact
 from ..io.checks import check_and_convert
 from ..io.readers import read_runs, run_name_for
 from .common import StageResult, is_up_to_date, run_artifact_path, skip_key
@@ -122,9 +121,9 @@ def plan_ingest(
     section = config.section_hash("ingest", "gearbox", "campaign", "sensors")
     planned: list[StageResult | PendingIngest] = []
     names: dict[str, Path] = {}
-    # Hashing a file costs about a fifth of parsing it; hashlib releases the GIL, so the hash
-    # runs beside the parser (which leaves part of a second core idle) and the checks.
-    pool = ThreadPoolExecutor(max_workers=1)
+    # Hashing a file costs about as much as parsing it with the compiled parser; hashlib
+    # releases the GIL, so the hash runs beside the parser and the checks.
+    hashes: list[Future] = []
     done = False
     try:
         for f in map(Path, files):
@@ -135,7 +134,8 @@ def plan_ingest(
             source_key = {"source": str(f.resolve()), "config": section, "shaft": n_m_shaft}
             # The compiled parser reads the bytes it hashes; pandas reads the file itself.
             data = _read_bytes(f) if compiled_csv and f.name.lower().endswith((".csv", ".csv.gz")) else None
-            sha: Future | str = pool.submit(file_sha256, f) if data is None else pool.submit(_sha256, data)
+            sha: Future | str = sha256_in_background(f if data is None else data)
+            hashes.append(sha)
             if not f.name.lower().endswith(".mat"):
                 name = run_name_for(f)
                 _claim(names, name, f)
@@ -167,8 +167,10 @@ def plan_ingest(
         done = True
     finally:
         # A hash still running finishes beside the next stage's work (PendingIngest.write
-        # waits for it); after an error nothing more is started.
-        pool.shutdown(wait=False, cancel_futures=not done)
+        # waits for it); after an error the ones not started are dropped.
+        if not done:
+            for job in hashes:
+                job.cancel()
     return planned
 
 
@@ -190,10 +192,6 @@ def _read_bytes(f: Path) -> bytes | None:
         return f.read_bytes()
     except OSError:
         return None
-
-
-def _sha256(data: bytes) -> str:
-    return hashlib.sha256(data).hexdigest()
 
 
 def _gear(config: Config, run: str, explicit: str | None) -> str:
