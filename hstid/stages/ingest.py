@@ -56,9 +56,9 @@ def ingest_files(
         Called after each file is read (progress display).
     compiled_csv : bool, optional
         Parse CSVs with the compiled parser first (``compiled`` of
-        :func:`~hstid.io.readers.read_runs`: same values and messages, about twice as fast,
-        but numba's start-up, some 0.5 s, on first use in a process). Default: when numba is
-        already loaded, so its start-up is paid.
+        :func:`~hstid.io.readers.read_runs`: same values and messages, two to three times as
+        fast, but numba's start-up, some 0.4-0.7 s, on first use in a process). Default: when
+        numba is already loaded, so its start-up is paid.
 
     Returns
     -------
