@@ -134,6 +134,8 @@ VARIANTS = {
     "extra column": (HEADER + ",x\n" + "\n".join(r + ",1" for r in ROWS) + "\n", False),
     "missing column": (HEADER.rsplit(",", 1)[0] + "\n" + "\n".join(r.rsplit(",", 1)[0] for r in ROWS) + "\n", False),
     "repeated column": (HEADER.replace("n_m", "n_p") + "\n" + BODY, False),
+    "spaces in the header": (HEADER.replace(",", ", ") + "\n" + BODY, False),
+    "quoted header": (",".join(f'"{h}"' for h in HEADER.split(",")) + "\n" + BODY, False),
     "byte order mark": ("\ufeff" + HEADER + "\n" + BODY, False),
     "lone carriage returns": (HEADER + "\r" + BODY.replace("\n", "\r"), False),
     "16 digits": (HEADER + "\n" + ROWS[0].replace("26.44", "26.44000000000001") + "\n" + "\n".join(ROWS[1:]) + "\n", False),
