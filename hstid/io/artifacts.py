@@ -313,7 +313,8 @@ def _pool(name: str, workers: int) -> ThreadPoolExecutor:
     return pool
 
 
-os.register_at_fork(after_in_child=_POOLS.clear)
+if hasattr(os, "register_at_fork"):  # POSIX
+    os.register_at_fork(after_in_child=_POOLS.clear)
 
 
 def read_header(path: str | Path, stage: str | None = None) -> Artifact:
