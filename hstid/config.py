@@ -36,6 +36,8 @@ from .errors import ConfigError
 
 __all__ = [
     "Config",
+    "GovernorTdConfig",
+    "DEFAULT_GOVERNOR",
     "PumpConfig",
     "MotorConfig",
     "FilterChannel",
@@ -399,11 +401,32 @@ class FitConfig:
                 raise ValueError(f"{key}.{name} must not be empty")
 
 @dataclass(frozen=True)
+class GovernorTdConfig:
+    """The governor Td model (``[greybox] td_model = "governor"``, :mod:`hstid.estimators.governor`):
+    PI on the simulated pump speed toward a reference map of the pump current (§3.2)."""
+
+    knots: int = bounded(1, 10)
+    friction: Literal["fixed", "fit"]
+    lag: bool
+    droop: bool
+    torque_min: float = bounded(-1e5, 0.0)
+    torque_max: float = bounded(1.0, 1e5)
+
+    def check(self, key: str) -> None:
+        if not self.torque_min < self.torque_max:
+            raise ValueError(f"{key}: torque_min must be below torque_max")
+
+
+#: The governor Td model's settings when ``[greybox.governor]`` is absent.
+DEFAULT_GOVERNOR = GovernorTdConfig(knots=3, friction="fixed", lag=True, droop=True, torque_min=-1e5, torque_max=1e5)
+
+
+@dataclass(frozen=True)
 class GreyBoxConfig:
     """The complete model and its parameter estimation (§6.5)."""
 
     train: list[str]
-    td_model: Literal["arx", "armax", "oe", "narx"]
+    td_model: Literal["arx", "armax", "oe", "narx", "governor"]
     tl_source: Literal["probable", "consistent", "model"]
     tl_model: Literal["arx", "armax", "oe", "narx"]
     free: list[str]
@@ -411,6 +434,12 @@ class GreyBoxConfig:
     upper: list[float]
     max_evaluations: int = bounded(1, 100000)
     substeps: int = bounded(1, 100)
+    governor: GovernorTdConfig | None = None
+
+    @property
+    def governor_settings(self) -> GovernorTdConfig:
+        """``[greybox.governor]``, or :data:`DEFAULT_GOVERNOR` when the table is absent."""
+        return self.governor if self.governor is not None else DEFAULT_GOVERNOR
 
     def check(self, key: str) -> None:
         if not self.train or not self.free:
@@ -486,7 +515,9 @@ class Config:
         # The config is frozen, so its canonical form is computed once per object.
         d = dataclasses.asdict(self)
         d.pop("source")
-        return json.dumps({k: v for k, v in d.items() if v is not None}, sort_keys=True, separators=(",", ":"))
+        # An absent optional table (None) is left out, at any depth: adding one leaves the
+        # hash of every config without it unchanged.
+        return json.dumps(_drop_none(d), sort_keys=True, separators=(",", ":"))
 
     @functools.cached_property
     def _hash(self) -> str:
@@ -592,6 +623,10 @@ def _build(cls: type, data: Any, file: object, prefix: str, *, source: str | Non
         except ValueError as exc:
             raise ConfigError(f"{file}: {exc}") from None
     return obj
+
+
+def _drop_none(d: dict) -> dict:
+    return {k: (_drop_none(v) if isinstance(v, dict) else v) for k, v in d.items() if v is not None}
 
 
 def _is_optional(tp: Any) -> bool:

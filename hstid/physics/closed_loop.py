@@ -39,6 +39,12 @@ compiled to one representation: ``y(k) = Σ_i θ_i Π_q s_iq(k − l_iq)`` with 
 (normalised) output and ``s = j + 1`` input ``j``. The neural network family is not
 supported in the loop (``ValueError``).
 
+A third loop-model kind carries state: the governor (:class:`GovernorLoopModel`, fitted by
+:mod:`hstid.estimators.governor`), a PI speed governor on the *simulated* ωp toward a reference
+map of the pump current (``GreyBoxInputs.i_p``, or read back from ``D_p_cmd``), with droop,
+limits and a first-order torque lag (:func:`governor_step`); it starts at sample 0 from the
+probable Td (:func:`governor_init`).
+
 Example::
 
     inputs = GreyBoxInputs(t, D_p_cmd, D_m, p_return, T_L, omega_p=wp, omega_m=wm, p=p, T_d=td_probable)
@@ -52,6 +58,8 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+import math
+
 from numba import njit, prange
 
 from .hst import HstTrajectory
@@ -67,6 +75,11 @@ __all__ = [
     "GreyBoxTrajectory",
     "TdLoopModel",
     "td_loop_model",
+    "GovernorLoopModel",
+    "governor_reference",
+    "governor_init",
+    "governor_step",
+    "governor_series",
     "GreyBoxSetup",
     "prepare_greybox",
     "simulate_greybox",
@@ -93,7 +106,7 @@ DISPLACEMENT_SOURCES = ("in_use", "command")
 
 _DEFAULT_SUBSTEPS = 4
 # The per-sample series of GreyBoxInputs.
-_SERIES = ("D_p_cmd", "D_m", "p_return", "T_L", "omega_p", "omega_m", "p", "T_d", "alpha_m")
+_SERIES = ("D_p_cmd", "D_m", "p_return", "T_L", "omega_p", "omega_m", "p", "T_d", "alpha_m", "i_p")
 # Slot of the delay effect's time in the effect vector.
 _E_DELAY = EFFECTS["delay"].slot
 
@@ -126,6 +139,10 @@ class GreyBoxInputs:
     alpha_m : ndarray (n,), optional
         Measured motor acceleration dωm/dt [rad/s²] (a smoothed derivative of ``omega_m``);
         needed with ``consistent_T_L``.
+    i_p : ndarray (n,), optional
+        Measured pump current [A]: the input of a governor Td model's speed reference
+        (:class:`GovernorLoopModel`). Without it the governor reads the current back from
+        ``D_p_cmd`` through the inverse of the pump map it was fitted with.
     consistent_T_L : bool
         Recompute the probable TL inside the model with the model's *own* parameters,
         ``TL = Dm Δp ηtm − μm ωm − Km sign(ωm) − Jmw dωm/dt`` from the measured Δp, ωm and
@@ -150,6 +167,7 @@ class GreyBoxInputs:
     T_d: np.ndarray | None = None
     alpha_m: np.ndarray | None = None
     consistent_T_L: bool = False
+    i_p: np.ndarray | None = None
     name: str = ""
 
     def __post_init__(self) -> None:
@@ -314,13 +332,17 @@ class TdLoopModel:
         return u
 
 
-def td_loop_model(model: Any, input_names: Sequence[str] | None = None, *, displacement: str = "in_use") -> TdLoopModel:
+def td_loop_model(model: Any, input_names: Sequence[str] | None = None, *, displacement: str = "in_use") -> "TdLoopModel | GovernorLoopModel":
     """Compile a fitted Td model (ScaledModel or bare polynomial / NARX model) for the loop.
 
     Parameters
     ----------
-    model : ScaledModel, PolynomialModel or NarxModel
+    model : ScaledModel, PolynomialModel, NarxModel, or a governor
         The Td model, in SI through its normalisation (a bare model is taken as fitted on SI).
+        A governor (:class:`GovernorLoopModel`, or an object with ``governor_loop()`` such as
+        :class:`hstid.estimators.governor.GovernorTdModel`) is returned as its
+        :class:`GovernorLoopModel`; its inputs are fixed (simulated ωp, the pump current) and
+        ``input_names`` is ignored.
     input_names : sequence of str, optional
         Name of each model input, each one of :data:`SIMULATED_SIGNALS` (``dp``, ``p``,
         ``omega_p``, ``omega_m``, ``D_p_used``: fed with the simulated states) or
@@ -335,6 +357,10 @@ def td_loop_model(model: Any, input_names: Sequence[str] | None = None, *, displ
     ValueError
         Unsupported family (the neural network), unknown or missing input names.
     """
+    if isinstance(model, GovernorLoopModel):
+        return model
+    if hasattr(model, "governor_loop"):
+        return model.governor_loop()
     inner, norm = (model.inner, model.norm) if hasattr(model, "inner") and hasattr(model, "norm") else (model, None)
     family = str(getattr(inner, "family", "?"))
     desc = inner.describe()
@@ -375,6 +401,77 @@ def td_loop_model(model: Any, input_names: Sequence[str] | None = None, *, displ
     return TdLoopModel(family, theta, tvars, tlags, max_lag, names, u_mean, u_scale, y_mean, y_scale, displacement)
 
 
+@dataclass(frozen=True)
+class GovernorLoopModel:
+    """A governor Td model compiled for the loop: a loop model *with state* (integral, torque).
+
+    The engine torque is a PI speed governor on the **simulated** pump speed (§3.2: the
+    engine's control box regulates toward the speed Komatsu's box asks for), with the
+    reference a piecewise-linear map of the pump current, droop, torque limits and a
+    first-order torque lag (:func:`governor_step`). Fitted by
+    :func:`hstid.estimators.governor.fit_governor`.
+
+    Attributes
+    ----------
+    params : ndarray (N_GOV_PARAMS,)
+        ``kp`` [N·m·s/rad], ``ki`` [N·m/rad], ``tau`` [s], ``droop`` [1/(N·m)], ``t_min``,
+        ``t_max`` [N·m], ``shift`` [N·m·s/rad] (layout ``GOV_*``). The loop's Td is the
+        governor's engine torque plus ``shift·ωp``: with ``shift = μp_model − μp_governor``
+        the pump equation the model integrates with its own μp carries the friction the
+        governor was fitted with (eq 3.13: ``Td − μp ωp`` is what acts), so a governor fitted
+        with its own μp runs unchanged in a model whose μp is the config's.
+    knots_i, knots_w : ndarray (K,)
+        Knots of the speed reference: pump current [A] (increasing) and speed [rad/s].
+    current_map : (float, float, float)
+        ``(i0, di_dD, D_max)``: the pump current read back from the displacement command,
+        ``i = i0 + di_dD·D`` for ``0 < D``, ``i0`` at ``D <= 0`` (the zero-current point of the
+        affine pump map, §6.1.1), used when :class:`GreyBoxInputs` carries no ``i_p``.
+    family : str
+        ``"governor"``.
+    """
+
+    params: np.ndarray
+    knots_i: np.ndarray
+    knots_w: np.ndarray
+    current_map: tuple[float, float, float]
+    family: str = "governor"
+    max_lag: int = 0
+
+    def __post_init__(self) -> None:
+        gp = np.ascontiguousarray(self.params, dtype=float).reshape(-1)
+        ki = np.ascontiguousarray(self.knots_i, dtype=float).reshape(-1)
+        kw = np.ascontiguousarray(self.knots_w, dtype=float).reshape(-1)
+        if gp.shape != (N_GOV_PARAMS,):
+            raise ValueError(f"a governor has {N_GOV_PARAMS} parameters, got {gp.shape[0]}")
+        if ki.shape != kw.shape or ki.size < 1 or np.any(np.diff(ki) <= 0.0):
+            raise ValueError("governor knots: as many currents as speeds, at least one, currents strictly increasing")
+        if not (np.all(np.isfinite(gp[:4])) and gp[GOV_TMIN] < gp[GOV_TMAX] and gp[GOV_TAU] >= 0.0):
+            raise ValueError(f"governor parameters must be finite with tau >= 0 and t_min < t_max, got {gp.tolist()}")
+        object.__setattr__(self, "params", gp)
+        object.__setattr__(self, "knots_i", ki)
+        object.__setattr__(self, "knots_w", kw)
+        object.__setattr__(self, "current_map", tuple(float(v) for v in self.current_map))
+
+    def current(self, D_p_cmd) -> np.ndarray:
+        """Pump current [A] read back from the displacement command [m³/rad] (:attr:`current_map`)."""
+        i0, slope, _ = self.current_map
+        d = np.asarray(D_p_cmd, dtype=float)
+        return np.where(d > 0.0, i0 + slope * d, i0)
+
+    def pump_current(self, inputs: GreyBoxInputs) -> np.ndarray:
+        """The reference's input: ``inputs.i_p`` when given, else :meth:`current` of the command."""
+        return inputs.i_p if inputs.i_p is not None else self.current(inputs.D_p_cmd)
+
+    def arrays(self, inputs: GreyBoxInputs) -> tuple:
+        """Kernel tuple ``(1, params, knots_i, knots_w, i_p series)``."""
+        c = np.ascontiguousarray
+        return (1, c(self.params), c(self.knots_i), c(self.knots_w), c(self.pump_current(inputs), dtype=float))
+
+
+def _no_governor(n: int) -> tuple:
+    return (0, np.zeros(N_GOV_PARAMS), np.zeros(1), np.zeros(1), np.zeros(n))
+
+
 # --------------------------------------------------------------------------- setup and entry points
 
 
@@ -401,6 +498,7 @@ class GreyBoxSetup:
     reinit: int
     x_meas: np.ndarray
     t: np.ndarray
+    gov_loop: tuple = ()
 
     def run(self, thetas, effs, pumps) -> tuple[np.ndarray, np.ndarray]:
         """Simulate parameter sets in parallel.
@@ -427,7 +525,7 @@ class GreyBoxSetup:
         td = np.empty((m, self.n))
         greybox_batch_kernel(
             thetas, effs, pumps, *self.grid, self.dp_cmd, self.dm, self.p_ret, self.tl, self.tl_terms, self.td_loop,
-            self.tl_loop, self.x0, self.dt, self.substeps, self.reinit, self.x_meas, out, td,
+            self.tl_loop, self.gov_loop or _no_governor(self.n), self.x0, self.dt, self.substeps, self.reinit, self.x_meas, out, td,
         )  # fmt: skip
         return out, td
 
@@ -470,9 +568,16 @@ def prepare_greybox(
         loop = None
         td_init, m_start = td, n
     else:
-        loop = td_model if isinstance(td_model, TdLoopModel) else td_loop_model(td_model, td_inputs)
+        loop = td_model if isinstance(td_model, (TdLoopModel, GovernorLoopModel)) else td_loop_model(td_model, td_inputs)
         m_start = loop.max_lag
         td_init = _probable_td(params, inputs, m_start)
+    gov_loop = _no_governor(n)
+    if isinstance(loop, GovernorLoopModel):
+        # The governor starts from the probable Td at sample 0 (governor_init); the polynomial
+        # loop slot then only carries that history and never takes over.
+        gov_loop = loop.arrays(inputs)
+        td_init = _probable_td(params, inputs, 1)
+        loop, m_start = None, n
     td_loop = _loop_arrays(loop, inputs, td_init, m_start)
     if tl_model is None:
         tl_loop = _loop_arrays(None, inputs, tl, n)
@@ -480,6 +585,8 @@ def prepare_greybox(
         if inputs.consistent_T_L:
             raise ValueError("a TL model and consistent_T_L exclude each other: the model replaces the back-calculated TL")
         tloop = tl_model if isinstance(tl_model, TdLoopModel) else td_loop_model(tl_model, tl_inputs)
+        if isinstance(tloop, GovernorLoopModel):
+            raise ValueError("a governor is an engine-torque model: it cannot be the TL model")
         # Before the model takes over, TL is the probable TL (the model's measured history).
         tl_loop = _loop_arrays(tloop, inputs, inputs.T_L, tloop.max_lag)
     reinit = 0
@@ -492,7 +599,7 @@ def prepare_greybox(
         n=n, dt=dt, substeps=substeps, grid=params.grid(), dp_cmd=c(inputs.D_p_cmd), dm=c(inputs.D_m),
         p_ret=c(inputs.p_return), tl=c(tl), tl_terms=c(tl_terms, dtype=float), td_loop=td_loop, tl_loop=tl_loop,
         x0=x0, reinit=reinit,
-        x_meas=c(x_meas, dtype=float), t=inputs.t - inputs.t[0],
+        x_meas=c(x_meas, dtype=float), t=inputs.t - inputs.t[0], gov_loop=gov_loop,
     )  # fmt: skip
 
 
@@ -618,7 +725,7 @@ def simulate_greybox_batch(
 
 @njit(cache=True)
 def greybox_kernel(theta, eff, pump_gain, pump_offset, vpd, vps, vmd, vms, dp_cmd, dm, p_ret, tl, tl_terms, td_loop, tl_loop,
-                   x0, dt, n_sub, reinit, x_meas, out, td_out):  # fmt: skip
+                   gov_loop, x0, dt, n_sub, reinit, x_meas, out, td_out):  # fmt: skip
     """One closed-loop run (see the module docstring for the timing and initial-state policy).
 
     Parameters
@@ -643,6 +750,12 @@ def greybox_kernel(theta, eff, pump_gain, pump_offset, vpd, vps, vmd, vms, dp_cm
         ``u_mean``/``u_scale``, output ``yn · y_scale + y_mean``. With no TL model its start is
         ``n`` and TL is ``tl`` + ``tl_terms`` as above. Source 4 is the displacement in use
         in the command's units (``D_p_used``, :data:`SIMULATED_SIGNALS`).
+    gov_loop : tuple
+        ``(on, params, knots_i, knots_w, i_p)`` (:meth:`GovernorLoopModel.arrays`). With
+        ``on`` the Td is the governor's (:func:`governor_step` on the simulated ωp at the start
+        of each interval and the pump current ``i_p``, plus ``shift·ωp``), started at sample 0
+        from the Td loop's history value (the probable Td) by :func:`governor_init`; the states of a
+        multiple-shooting reset do not reset the governor.
     x0 : ndarray (4,)
         Initial state.
     dt : float
@@ -665,6 +778,8 @@ def greybox_kernel(theta, eff, pump_gain, pump_offset, vpd, vps, vmd, vms, dp_cm
     l_start, tl_init, lm_theta, lm_vars, lm_lags, l_src, lu_ext, lu_mean, lu_scale, ly_mean, ly_scale = tl_loop
     l_un = np.zeros((n, l_src.shape[0]))
     l_yn = np.zeros(n)
+    g_on, g_par, g_ki, g_kw, g_ip = gov_loop
+    g_state = np.zeros(2)
     x = x0.copy()
     if x[3] < 0.0:  # "not given": the clipped corrected command
         x[3] = min(max(pump_gain * dp_cmd[0] + pump_offset, 0.0), theta[I_DPMAX])
@@ -678,6 +793,10 @@ def greybox_kernel(theta, eff, pump_gain, pump_offset, vpd, vps, vmd, vms, dp_cm
         d_used = (displacement_in_use(x, pump_gain * raw0 + pump_offset, p_ret[k], theta, eff) - pump_offset) / pump_gain
         td_k = _loop_step(k, x, p_ret[k], d_used, m_start, td_init, tm_theta, tm_vars, tm_lags, in_src, u_ext, u_mean,
                           u_scale, y_mean, y_scale, un, yn)  # fmt: skip
+        if g_on:
+            if k == 0:
+                governor_init(x[0], g_ip[0], td_k - g_par[GOV_SHIFT] * x[0], g_par, g_ki, g_kw, g_state)
+            td_k = governor_step(x[0], g_ip[k], g_par, g_ki, g_kw, dt, g_state) + g_par[GOV_SHIFT] * x[0]
         td_out[k] = td_k
         if k == n - 1:
             break
@@ -737,13 +856,79 @@ def _loop_step(k, x, p_ret_k, d_used_k, start, init, theta, tvars, tlags, src, u
 
 
 @njit(cache=True, parallel=True)
-def greybox_batch_kernel(thetas, effs, pumps, vpd, vps, vmd, vms, dp_cmd, dm, p_ret, tl, tl_terms, td_loop, tl_loop, x0,
-                         dt, n_sub, reinit, x_meas, out, td_out):  # fmt: skip
+def greybox_batch_kernel(thetas, effs, pumps, vpd, vps, vmd, vms, dp_cmd, dm, p_ret, tl, tl_terms, td_loop, tl_loop, gov_loop,
+                         x0, dt, n_sub, reinit, x_meas, out, td_out):  # fmt: skip
     """:func:`greybox_kernel` for many parameter sets (``thetas`` (m, P), ``effs`` (m, E),
     ``pumps`` (m, 2)), parallel over sets; ``out`` (m, n, 4), ``td_out`` (m, n)."""
     for i in prange(thetas.shape[0]):
         greybox_kernel(thetas[i], effs[i], pumps[i, 0], pumps[i, 1], vpd, vps, vmd, vms, dp_cmd, dm, p_ret, tl, tl_terms,
-                       td_loop, tl_loop, x0, dt, n_sub, reinit, x_meas, out[i], td_out[i])  # fmt: skip
+                       td_loop, tl_loop, gov_loop, x0, dt, n_sub, reinit, x_meas, out[i], td_out[i])  # fmt: skip
+
+
+# --------------------------------------------------------------------------- the governor Td model (a loop-model kind with state)
+
+#: Layout of a governor's parameter vector in the kernel (:func:`governor_step`).
+GOV_KP, GOV_KI, GOV_TAU, GOV_DROOP, GOV_TMIN, GOV_TMAX, GOV_SHIFT = 0, 1, 2, 3, 4, 5, 6
+N_GOV_PARAMS = 7
+
+
+@njit(cache=True)
+def governor_reference(i_p, knots_i, knots_w):
+    """Speed reference [rad/s] of the pump current ``i_p`` [A]: piecewise linear through the
+    knots, held beyond the end knots (one knot: a constant reference)."""
+    n = knots_i.shape[0]
+    if n == 1 or i_p <= knots_i[0]:
+        return knots_w[0]
+    if i_p >= knots_i[n - 1]:
+        return knots_w[n - 1]
+    j = 0
+    while i_p > knots_i[j + 1]:
+        j += 1
+    w = (i_p - knots_i[j]) / (knots_i[j + 1] - knots_i[j])
+    return knots_w[j] + w * (knots_w[j + 1] - knots_w[j])
+
+
+@njit(cache=True)
+def governor_init(omega_p, i_p, torque, gp, knots_i, knots_w, state):
+    """Start a governor at the torque ``torque`` [N·m] (clipped to its limits) with the speed
+    ``omega_p`` [rad/s]: the integral is set so that the PI command equals that torque, so
+    the governor starts without a jump. ``state = (integral [N·m], torque [N·m])``."""
+    t0 = min(max(torque, gp[GOV_TMIN]), gp[GOV_TMAX])
+    target = governor_reference(i_p, knots_i, knots_w) * (1.0 - gp[GOV_DROOP] * t0)
+    state[0] = t0 - gp[GOV_KP] * (target - omega_p)
+    state[1] = t0
+
+
+@njit(cache=True)
+def governor_step(omega_p, i_p, gp, knots_i, knots_w, dt, state):
+    """One sample of the engine governor (§3.2: the engine's control box holds the speed the
+    Komatsu box asks for): PI on the pump speed toward ``ref(i_p)·(1 − droop·T)``, command
+    limited to ``[t_min, t_max]`` (integration stopped while saturated, unless it unwinds),
+    then a first-order torque lag of time constant ``tau`` (0: none). Returns the engine
+    torque [N·m] held over the coming interval and updates ``state`` (integral, torque)."""
+    kp, ki, tau = gp[GOV_KP], gp[GOV_KI], gp[GOV_TAU]
+    t_min, t_max = gp[GOV_TMIN], gp[GOV_TMAX]
+    torque = state[1]
+    target = governor_reference(i_p, knots_i, knots_w) * (1.0 - gp[GOV_DROOP] * torque)
+    err = target - omega_p
+    raw = kp * err + state[0]
+    cmd = min(max(raw, t_min), t_max)
+    if raw == cmd or (raw > t_max and err < 0.0) or (raw < t_min and err > 0.0):
+        state[0] += ki * err * dt
+    a = 1.0 if tau <= 0.0 else 1.0 - math.exp(-dt / tau)
+    torque += (cmd - torque) * a
+    state[1] = torque
+    return torque
+
+
+@njit(cache=True)
+def governor_series(omega_p, i_p, torque0, gp, knots_i, knots_w, dt, out):
+    """The governor driven by a given speed series (e.g. the *measured* ωp): ``out[k]`` is the
+    torque over interval k; started at ``torque0`` (:func:`governor_init`)."""
+    state = np.zeros(2)
+    governor_init(omega_p[0], i_p[0], torque0, gp, knots_i, knots_w, state)
+    for k in range(omega_p.shape[0]):
+        out[k] = governor_step(omega_p[k], i_p[k], gp, knots_i, knots_w, dt, state)
 
 
 # --------------------------------------------------------------------------- helpers

@@ -64,7 +64,7 @@ class CompleteModel:
     """
 
     result: Any  # GreyBoxResult
-    td_model: ScaledModel
+    td_model: Any  # ScaledModel, or a GovernorTdModel (td_family "governor")
     td_family: str
     td_inputs: list[str]
     train: list[str]
@@ -118,6 +118,10 @@ class RunValidation:
 def greybox_inputs(run: Run, *, consistent_T_L: bool = False, derivative_window: float = 0.5, derivative_polyorder: int = 2):
     """The complete model's inputs and measured outputs for one torque-stage run (SI).
 
+    ``i_p`` (the pump current, a governor Td model's input) is passed when the run carries it;
+    a torque-stage run does not, and the governor reads it back from ``D_p`` through the
+    inverse of the pump map it was fitted with.
+
     With ``consistent_T_L`` the model recomputes TL from the measurement with its own
     parameters (``[greybox] tl_source = "consistent"``, see
     :class:`~hstid.physics.closed_loop.GreyBoxInputs`); the motor acceleration it needs is
@@ -131,7 +135,7 @@ def greybox_inputs(run: Run, *, consistent_T_L: bool = False, derivative_window:
     return GreyBoxInputs(
         run.t - run.t[0], s["D_p"], s["D_m"], s["p_return"], s["T_L"],
         omega_p=s["omega_p"], omega_m=s["omega_m"], p=s["dp"] + s["p_return"], T_d=s["T_d"],
-        alpha_m=alpha_m, consistent_T_L=consistent_T_L, name=run.name,
+        alpha_m=alpha_m, consistent_T_L=consistent_T_L, name=run.name, i_p=s.get("i_p"),
     )  # fmt: skip
 
 
@@ -145,8 +149,14 @@ def estimate_complete_model(
     gcfg = config.greybox
     train = list(train or gcfg.train)
     _check_train(runs, train)
-    inputs = list(config.fit.td_inputs)
-    td_model = _torque_model(runs, train, config, gcfg.td_model, inputs, "T_d")
+    if gcfg.td_model == "governor":
+        from ..estimators.governor import GOVERNOR_INPUTS
+
+        inputs = list(GOVERNOR_INPUTS)
+        td_model = _governor_model(runs, train, config)
+    else:
+        inputs = list(config.fit.td_inputs)
+        td_model = _torque_model(runs, train, config, gcfg.td_model, inputs, "T_d")
     try:
         spec = GreyBoxSpec(tuple(gcfg.free), lower=gcfg.lower or None, upper=gcfg.upper or None)
     except ValueError as exc:
@@ -172,7 +182,8 @@ def greybox_skip_key(parents: Sequence[ParentRecord], config: Config, *, train: 
     ``[fit] tl_inputs`` and the TL family's orders when a TL model runs in the loop, and the
     hstid version (:func:`~hstid.stages.common.skip_key`)."""
     fit, gcfg = config.to_dict()["fit"], config.greybox
-    used = {"td_inputs": fit["td_inputs"], gcfg.td_model: fit[gcfg.td_model]}
+    # The governor's settings are in [greybox] (hashed whole); it reads no [fit] key.
+    used = {} if gcfg.td_model == "governor" else {"td_inputs": fit["td_inputs"], gcfg.td_model: fit[gcfg.td_model]}
     if gcfg.tl_source == "model":
         used.update({"tl_inputs": fit["tl_inputs"], gcfg.tl_model: fit[gcfg.tl_model]})
     return skip_key(
@@ -266,8 +277,15 @@ def read_complete_model(path: str | Path) -> CompleteModel:
         scales=dict(est["scales"]), fit={k: dict(v) for k, v in est["fit"].items()}, info=dict(est["info"]),
     )  # fmt: skip
     td, tl, policy = a["td_model"], a.get("tl_model"), a["tl_policy"]
+    if td["family"] == "governor":
+        from ..estimators.governor import GovernorTdModel
+
+        arrays = {k.removeprefix("td_model/"): v for k, v in art.datasets.items() if k.startswith("td_model/")}
+        td_model = GovernorTdModel.from_arrays(arrays, td["description"])
+    else:
+        td_model = _stored_model(art.datasets, "td_model/", td["family"], td["description"])
     return CompleteModel(
-        result, _stored_model(art.datasets, "td_model/", td["family"], td["description"]), td["family"], list(td["inputs"]), list(a["train"]),
+        result, td_model, td["family"], list(td["inputs"]), list(a["train"]),
         bool(policy["consistent_T_L"]), float(policy["derivative_window"]), int(policy["derivative_polyorder"]),
         tl_model=None if tl is None else _stored_model(art.datasets, "tl_model/", tl["family"], tl["description"]),
         tl_family=None if tl is None else tl["family"], tl_inputs=None if tl is None else list(tl["inputs"]),
@@ -299,9 +317,51 @@ def _torque_model(runs: Mapping[str, Run], train: Sequence[str], config: Config,
     return ScaledModel(result.model, norm)
 
 
+def _governor_data(run: Run, current_map: Sequence[float]):
+    """The governor fit's data of one torque-stage run: measured ωp, the pump current (the run's
+    ``i_p``, else read back from ``D_p`` through ``current_map``), the probable Td."""
+    from ..estimators.governor import GovernorData
+
+    s = run.signals
+    if "i_p" in s:
+        i_p = s["i_p"]
+    else:
+        i0, slope, _ = current_map
+        i_p = np.where(s["D_p"] > 0.0, i0 + slope * s["D_p"], i0)
+    return GovernorData(s["omega_p"], i_p, s["T_d"], 1.0 / run.fs, run.name)
+
+
+def _governor_model(runs: Mapping[str, Run], train: Sequence[str], config: Config):
+    """The governor Td model (``[greybox.governor]``) fitted on the training runs' probable Td
+    (eq 6.3 with ``[friction] pump_viscous``), driven by their measured ωp and pump current."""
+    from ..estimators.governor import current_map_from_config, fit_governor
+
+    g = config.greybox.governor_settings
+    cmap = current_map_from_config(config)
+    try:
+        return fit_governor([_governor_data(runs[r], cmap) for r in train], current_map=cmap, mu_p_probable=config.friction.pump_viscous,
+                            knots=g.knots, friction=g.friction, lag=g.lag, droop=g.droop, torque_min=g.torque_min,
+                            torque_max=g.torque_max)  # fmt: skip
+    except ValueError as exc:
+        raise InputError(f"{config.source}: [greybox.governor] {exc}") from None
+
+
+def _td_fit_percent(model: CompleteModel, run: Run) -> float | None:
+    """The Td model's own free-run fit % on one run (None if its simulation is unbounded): a
+    black-box model on its measured inputs, the governor driven by the measured ωp and i_p."""
+    from ..validation.metrics import compare
+
+    if model.td_family == "governor":
+        f = model.td_model.fit_percent(_governor_data(run, model.td_model.loop.current_map))
+        return f if np.isfinite(f) else None
+    e = experiment_of(run, model.td_inputs, "T_d")
+    td = compare(model.td_model, e.u, e.y, mode="simulation", initial="measured")
+    return float(td.fit_percent) if td.stable else None
+
+
 def validate_runs(model: CompleteModel, runs: Mapping[str, Run]) -> list[RunValidation]:
     """Free-run simulate every run with the complete model and score p, ωp, ωm."""
-    from ..validation.metrics import compare, fit_percent, is_bounded, rmse
+    from ..validation.metrics import fit_percent, is_bounded, rmse
 
     out = []
     for name, run in runs.items():
@@ -312,9 +372,7 @@ def validate_runs(model: CompleteModel, runs: Mapping[str, Run]) -> list[RunVali
         stable = all(is_bounded(simulated[k], measured[k]) for k in SIGNALS)
         fits = {k: float(fit_percent(measured[k], simulated[k])) if stable else float("nan") for k in SIGNALS}
         errors = {k: float(rmse(measured[k], simulated[k])) / SIGNALS[k][3] if stable else float("nan") for k in SIGNALS}
-        e = experiment_of(run, model.td_inputs, "T_d")
-        td = compare(model.td_model, e.u, e.y, mode="simulation", initial="measured")
-        out.append(RunValidation(name, fits, errors, stable, float(td.fit_percent) if td.stable else None, run.t, simulated, measured))
+        out.append(RunValidation(name, fits, errors, stable, _td_fit_percent(model, run), run.t, simulated, measured))
     return out
 
 
@@ -330,7 +388,9 @@ def write_greybox_artifact(
         "correlation": (np.asarray(r.correlation), "1"),
         "cost_history": (np.asarray(r.cost_history, dtype=float), "1"),
     }
-    datasets.update({f"td_model/{k}": (np.asarray(v), model_array_units(k, model.td_inputs, "T_d")) for k, v in model.td_model.to_arrays().items()})
+    td_units = _GOVERNOR_UNITS if model.td_family == "governor" else None
+    datasets.update({f"td_model/{k}": (np.asarray(v), td_units[k] if td_units else model_array_units(k, model.td_inputs, "T_d"))
+                     for k, v in model.td_model.to_arrays().items()})  # fmt: skip
     if model.tl_model is not None:
         datasets.update({f"tl_model/{k}": (np.asarray(v), model_array_units(k, model.tl_inputs, "T_L")) for k, v in model.tl_model.to_arrays().items()})
     attrs = {
@@ -349,6 +409,16 @@ def write_greybox_artifact(
         attrs["skip_key"] = key
     write_artifact(out, stage="greybox", datasets=datasets, attrs=attrs, config=config, parents=list(parents), command=command)
     return out
+
+
+#: Units of a governor Td model's stored arrays (:meth:`GovernorTdModel.to_arrays`).
+_GOVERNOR_UNITS = {
+    "governor/params": "N*m*s/rad,N*m/rad,s,1/(N*m),N*m,N*m,N*m*s/rad",
+    "governor/knots_i": "A",
+    "governor/knots_w": "rad/s",
+    "governor/current_map": "A,A/(m^3/rad),m^3/rad",
+    "governor/mu_p": "N*m*s/rad",
+}
 
 
 def _tl_description(model: CompleteModel) -> str:
