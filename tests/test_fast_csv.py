@@ -214,3 +214,13 @@ def test_a_second_process_loads_the_compiled_parser_from_the_cache():
     )
     runs = [subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.split() for _ in range(2)]
     assert runs[1] == ["1", "0"], runs
+
+
+@settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture], derandomize=True)
+@given(blob=st.binary(max_size=300), digits=st.booleans())
+def test_fuzz_arbitrary_bytes_after_the_header(tmp_path, blob, digits):
+    if digits:  # bytes the parser's digit and separator paths see often
+        blob = bytes(b"0123456789.,-+eE\r\n"[b % 18] for b in blob)
+    path = tmp_path / "run_01.csv"
+    path.write_bytes(HEADER.encode() + b"\n" + blob)
+    assert _outcome(path, compiled=True) == _outcome(path, compiled=False)
