@@ -1,6 +1,6 @@
 """Discovery benchmark: hide effects in virtual-forwarder campaigns, run ``hstid discover``, score it.
 
-    /work/venv/bin/python scripts/bench_discover.py [--seeds 1 2 3] [--effects ...] [--duration-scale 0.4] [--out DIR]
+    /work/venv/bin/python scripts/bench_discover.py [--seeds 1 2 3] [--effects ...] [--duration-scale 0.4] [--out DIR] [--config C]
 
 Per hidden effect and seed: simulate a four-run campaign (run_09, run_05 low gear; run_11,
 run_12 high gear), run discovery through the CLI (trained on run_09 and run_12), then read
@@ -53,14 +53,16 @@ def hstid(*args: str) -> None:
         raise RuntimeError(f"hstid {' '.join(args)} failed ({r.exit_code}): {r.output[-500:]}")
 
 
-def truth_fit(folder: Path, work: Path, effects: list[str], starts: Sequence[Mapping[str, float]] = ()) -> float:
-    """Median held-out p fit of the complete model estimated with the true effects fixed.
+def truth_fit(folder: Path, work: Path, effects: list[str], starts: Sequence[Mapping[str, float]] = (), config: Path | None = None) -> float:
+    """Median held-out p fit of the complete model with the true effects switched on, at its best.
 
-    Estimated as discovery refits (criterion over its fit signals, p and ωm by default), from
-    the config's values, from the nominal estimate (the start discovery's refits have) and from
-    ``starts`` (e.g. the estimates of discovery's final model); the one with the lowest
-    training cost is kept. One start alone can stop in a poorer valley than the nominal model
-    found, and the truth would then look worse than the model without the effect."""
+    Candidates: the nominal model's parameters with the true effects added (what discovery's
+    effect-only trial tests), and the model re-estimated with the true effects fixed, as
+    discovery refits (criterion over its fit signals, p and ωm by default), from the config's
+    values, from the nominal estimate and from ``starts`` (e.g. the estimates of discovery's
+    final model). The best held-out fit among them is the target: one estimate alone can stop
+    in a poorer valley than the nominal model found, and the truth would then look worse than
+    the model without the effect; the best is the strictest target for the gap."""
     from hstid.config import load_config
     from hstid.estimators.greybox import GreyBoxSpec, estimate_greybox
     from hstid.physics.closed_loop import simulate_greybox
@@ -71,7 +73,7 @@ def truth_fit(folder: Path, work: Path, effects: list[str], starts: Sequence[Map
     from hstid.validation.discovery import DiscoveryOptions
     from hstid.validation.metrics import fit_percent
 
-    cfg = load_config()
+    cfg = load_config(config)
     chains = prepare_runs(sorted(folder.glob("run_*.csv")), work, cfg, through="torque")
     runs = {c[2].run: c[2].data if c[2].data is not None else read_run(c[2].path) for c in chains}
     train = TRAIN.split(",")
@@ -88,19 +90,29 @@ def truth_fit(folder: Path, work: Path, effects: list[str], starts: Sequence[Map
             results.append(estimate_greybox([nominal.inputs(runs[r]) for r in train], HstParams.from_config(cfg), spec,
                                             td_model=nominal.td_model, td_inputs=nominal.td_inputs, effects=effects, start=start, weights=weights,
                                             max_nfev=cfg.greybox.max_evaluations, substeps=cfg.greybox.substeps))  # fmt: skip
-    res = min(results, key=lambda r: r.cost_history[-1])
-    fits = []
-    for name, run in runs.items():
-        if name in train:
-            continue
-        with np.errstate(all="ignore"):
-            tr = simulate_greybox(res.params, nominal.inputs(run), td_model=nominal.td_model, td_inputs=nominal.td_inputs, effects=effects,
-                                  pump_gain=res.pump.get("pump_gain", 1.0), pump_offset=res.pump.get("pump_offset", 0.0))  # fmt: skip
-        fits.append(fit_percent(run.signals["dp"] + run.signals["p_return"], tr.p))
-    return float(np.median(fits))
+    def held_out_fit(res) -> float:
+        fits = []
+        for name, run in runs.items():
+            if name in train:
+                continue
+            with np.errstate(all="ignore"):
+                tr = simulate_greybox(res.params, nominal.inputs(run), td_model=nominal.td_model, td_inputs=nominal.td_inputs, effects=effects,
+                                      pump_gain=res.pump.get("pump_gain", 1.0), pump_offset=res.pump.get("pump_offset", 0.0))  # fmt: skip
+            fits.append(fit_percent(run.signals["dp"] + run.signals["p_return"], tr.p) if np.all(np.isfinite(tr.p)) else -np.inf)
+        return float(np.median(fits))
+
+    return max(held_out_fit(r) for r in (nominal.result, *results))
 
 
-def one(spec: str, seed: int, scale: float, root: Path) -> dict:
+def gap_halved(before: float, after: float, truth: float) -> bool:
+    """The issue's "the held-out pressure fit gap to the truth model shrinks by at least half",
+    signed: ``truth − after <= (truth − before) / 2``. Where the nominal model already fits
+    better than the truth model (a weak effect, a nominal model that absorbed it), the gap is
+    negative and this asks the accepted model to widen the lead by half, not merely to hold it."""
+    return bool(truth - after <= 0.5 * (truth - before))
+
+
+def one(spec: str, seed: int, scale: float, root: Path, config: Path | None = None) -> dict:
     from hstid.io.artifacts import read_artifact
 
     name = spec.split(":")[0]
@@ -113,7 +125,8 @@ def one(spec: str, seed: int, scale: float, root: Path) -> dict:
     hstid(*args)
     t0 = time.perf_counter()
     out = folder / "report.json"
-    hstid("discover", *map(str, sorted(folder.glob("run_*.csv"))), "--train", TRAIN, "--workdir", str(folder / "work"), "--json", str(out))
+    hstid("discover", *map(str, sorted(folder.glob("run_*.csv"))), "--train", TRAIN, "--workdir", str(folder / "work"), "--json", str(out),
+          *(["--config", str(config)] if config is not None else []))
     elapsed = time.perf_counter() - t0
     rep = json.loads(out.read_text())
     truth = read_artifact(folder / "truth.h5").attrs
@@ -130,9 +143,10 @@ def one(spec: str, seed: int, scale: float, root: Path) -> dict:
         if cand["params"]:
             p = spec.split(":")[1].split("=")[0] if ":" in spec else next(iter(cand["params"]))
             row["param_error"] = cand["params"][p]["value"] / truth_vals[p] - 1.0
-        fit_t = truth_fit(folder, folder / "work", specs, starts=[rep["final"]["estimates"]])
+        fit_t = truth_fit(folder, folder / "work", specs, starts=[rep["final"]["estimates"]], config=config)
         b, a = rep["fit_before"]["p"], rep["fit_after"]["p"]
-        row.update(fit_before=b, fit_after=a, fit_truth=fit_t, gap_shrink=(a - b) / (fit_t - b) if fit_t - b > 1e-6 else None)
+        row.update(fit_before=b, fit_after=a, fit_truth=fit_t, gap_shrink=(a - b) / (fit_t - b) if fit_t - b > 1e-6 else None,
+                   gap_halved=gap_halved(b, a, fit_t))
     return row
 
 
@@ -142,22 +156,26 @@ def main() -> None:
     ap.add_argument("--effects", nargs="+", default=list(DEFAULT_EFFECTS))
     ap.add_argument("--duration-scale", type=float, default=0.4)
     ap.add_argument("--out", type=Path, default=None)
+    ap.add_argument("--config", type=Path, default=None, help="machine config for discovery (default: the bundled one)")
     a = ap.parse_args()
     root = a.out or Path(tempfile.mkdtemp(prefix="bench_discover_"))
     rows = []
     for spec in a.effects:
         for seed in a.seeds:
-            r = one(spec, seed, a.duration_scale, root)
+            r = one(spec, seed, a.duration_scale, root, a.config)
             rows.append(r)
             pe = "—" if r["param_error"] is None else f"{100 * r['param_error']:+.0f} %"
             gs = "—" if r["gap_shrink"] is None else f"{100 * r['gap_shrink']:.0f} %"
-            print(f"{spec:40s} seed {seed}: accepted {r['accepted'] or 'none'}; named {r['named']}; param error {pe}; gap shrink {gs}; "
-                  f"false positive {r['false_positive']}; {r['time']:.0f} s", flush=True)  # fmt: skip
+            fits = "" if r.get("fit_truth") is None else f" (p fit {r['fit_before']:.1f} -> {r['fit_after']:.1f}, truth {r['fit_truth']:.1f})"
+            print(f"{spec:40s} seed {seed}: accepted {r['accepted'] or 'none'}; named {r['named']}; param error {pe}; gap shrink {gs}{fits}; "
+                  f"gap halved {r.get('gap_halved')}; false positive {r['false_positive']}; {r['time']:.0f} s", flush=True)  # fmt: skip
     ident = [r for r in rows if r["named"] is not None]
     print(f"identification rate: {np.mean([r['named'] for r in ident]) if ident else float('nan'):.2f} ({len(ident)} cases)")
     print(f"false-positive rate: {np.mean([r['false_positive'] for r in rows]):.2f} ({len(rows)} cases)")
     gs = [r["gap_shrink"] for r in ident if r["gap_shrink"] is not None]
-    print(f"median gap shrink: {np.median(gs) if gs else float('nan'):.2f}")
+    print(f"median gap shrink: {np.median(gs) if gs else float('nan'):.2f} (cases with a positive gap: {len(gs)})")
+    named = [r for r in ident if r["named"]]
+    print(f"gap halved where named: {np.mean([r['gap_halved'] for r in named]) if named else float('nan'):.2f} ({len(named)} cases)")
     (root / "bench.json").write_text(json.dumps(rows, indent=2, default=str))
     print(f"results: {root / 'bench.json'}")
 

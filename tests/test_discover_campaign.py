@@ -3,8 +3,10 @@
 Four short runs (run_09, run_05 low gear; run_11, run_12 high gear, 40 % of their length),
 trained on run_09 and run_12, seed fixed. The truth is read here only, never by discovery.
 Tolerance of a recovered parameter: ±25 % (the issue's). Gap shrink: the held-out median
-pressure fit must close at least half the gap to the complete model estimated with the
-true effects switched on.
+pressure fit's gap to the complete model with the true effects switched on (at its best:
+``bench_discover.truth_fit``) must shrink by at least half, signed
+(``bench_discover.gap_halved``: where the nominal model already beats the truth model, the
+accepted model must widen the lead by half).
 """
 
 from __future__ import annotations
@@ -57,40 +59,37 @@ def _param(report: dict, name: str, param: str) -> float:
     return next(c for c in report["candidates"] if c["name"] == name)["params"][param]["value"]
 
 
+_SAG_EXTRA = pytest.mark.xfail(
+    strict=True, reason="the sag is named and recovered (-12 %), then a leakage is accepted too: it closes half the held-out "
+    "pressure error the sag leaves (issue 5, README)")  # fmt: skip
+
+
 @pytest.mark.parametrize(
     "spec, param, true",
     [
         ("leakage:coeff=3e-11", "coeff", 3e-11),
         ("relief_valve:p_crack_bar=260", "p_crack_bar", 260.0),
+        ("pressure_override:p_set_bar=250", "p_set_bar", 250.0),  # told from a relief valve by the motor speed
+        ("swashplate_lag:tau=0.15,rate=1e12", "tau", 0.15),  # told from a delay
+        ("delay:time=0.08", "time", 0.08),  # told from a swashplate lag
+        pytest.param("displacement_sag:per_bar=5e-4", "per_bar", 5e-4, marks=_SAG_EXTRA),
     ],
 )
 def test_hidden_effect_is_named_recovered_and_closes_the_gap(tmp_path, spec, param, true):
-    from bench_discover import truth_fit
+    from bench_discover import gap_halved, truth_fit
 
     folder = _campaign(tmp_path, [spec])
     rep = _discover(tmp_path, folder)
     name = spec.split(":")[0]
-    assert rep["accepted"] == [name]
     assert _param(rep, name, param) == pytest.approx(true, rel=0.25)
     fit_truth = truth_fit(folder, tmp_path / "w", [spec], starts=[rep["final"]["estimates"]])
     before, after = rep["fit_before"]["p"], rep["fit_after"]["p"]
-    # The effect matters in this data: the truth model fits the held-out pressure better by more than
-    # a point (1.9 points for the leakage, 25 for the relief valve of seed 1, measured 2026-12-16).
-    assert fit_truth - before > 1.0
-    assert after - before >= 0.5 * (fit_truth - before)
+    assert gap_halved(before, after, fit_truth), (before, after, fit_truth)
+    assert rep["accepted"] == [name]
 
 
-@pytest.mark.xfail(strict=True, reason="override named relief_valve: the Td model's basis is the commanded displacement (issue 5, README)")
-def test_pressure_override_is_told_from_a_relief_valve(tmp_path):
-    # Known gap: with the override in the model the pump torque falls, the Td model (fitted on eq 6.3
-    # with the commanded displacement) does not, so the simulated pump speed races and the pump flow
-    # with it; the relief valve then fits the held-out pressure better. Strict: it says when fixed.
-    rep = _discover(tmp_path, _campaign(tmp_path, ["pressure_override:p_set_bar=250"]))
-    assert rep["accepted"] == ["pressure_override"]
-    assert _param(rep, "pressure_override", "p_set_bar") == pytest.approx(250.0, rel=0.25)
-
-
-@pytest.mark.xfail(strict=True, reason="neither is accepted: the relief valve worsens the held-out motor speed, the leakage misses the BIC (issue 5, README)")
+@pytest.mark.xfail(strict=True, reason="the relief valve is found (259 bar), the leakage is not: with the valve in, its fit shrinks "
+                   "to nothing on this campaign's poor nominal motor speed (issue 5, README)")
 def test_two_hidden_effects_are_both_found(tmp_path):
     rep = _discover(tmp_path, _campaign(tmp_path, ["leakage:coeff=3e-11", "relief_valve:p_crack_bar=260"]))
     assert sorted(rep["accepted"]) == ["leakage", "relief_valve"]

@@ -108,6 +108,22 @@ def test_acceptance_nonfinite():
     assert not _test(100.0, float("nan")).accepted
 
 
+def test_significant_rise_weighs_the_rise_against_the_effective_samples():
+    from scipy import stats
+
+    from hstid.validation.discovery import significant_rise
+
+    # 5 % more V: noise with N_eff = 30 (F = 1.5), evidence with N_eff = 300 (F = 15)
+    assert not significant_rise(1.0, 1.05, 30.0, 1)
+    assert significant_rise(1.0, 1.05, 300.0, 1)
+    # at the edge: F exactly at the 1 % critical value of F(1, 50)
+    crit = stats.f.isf(0.01, 1, 50.0)
+    assert significant_rise(1.0, 1.0 + 1.001 * crit / 50.0, 50.0, 1)
+    assert not significant_rise(1.0, 1.0 + 0.999 * crit / 50.0, 50.0, 1)
+    assert not significant_rise(1.0, 0.5, 50.0, 1)  # a fall is never a rise
+    assert significant_rise(1.0, float("inf"), 50.0, 1)  # a diverged signal always counts
+
+
 def _report(accepted):
     rec = CandidateRecord("leakage", 1, 0.5, 0.3, True, params={"coeff": {"value": 1e-11, "std_error": 1e-12, "unit": "m3/(s*Pa)"}},
                           test=_test(100.0, 50.0), accepted=accepted)  # fmt: skip
@@ -157,3 +173,20 @@ def test_effect_only_transform_round_trips_inside_the_box():
     np.testing.assert_allclose(tr.x(tr.z_hi), hi, rtol=1e-12)
     z = tr.z0 + 1e-6
     np.testing.assert_allclose((tr.x(z) - tr.x(tr.z0)) / 1e-6, tr.dxdz(tr.z0), rtol=1e-4)
+
+
+def test_held_out_bic_ranks_by_relative_fit_per_signal():
+    import math
+
+    from hstid.validation.discovery import held_out_bic
+
+    n = {2: 50.0, 1: 20.0}
+    # A 10 % better pressure outweighs a 10 % worse motor speed when the pressure has more effective samples,
+    # however much larger the motor speed's V is in absolute terms.
+    a = held_out_bic({2: 0.09, 1: 2.2}, n, 1)
+    b = held_out_bic({2: 0.10, 1: 2.0}, n, 1)
+    assert a < b
+    assert a - b == pytest.approx(50 * math.log(0.9) + 20 * math.log(1.1))
+    # A parameter more costs ln(N_eff); a diverged signal is never preferred.
+    assert held_out_bic({2: 0.1, 1: 2.0}, n, 2) - b == pytest.approx(math.log(70.0))
+    assert held_out_bic({2: 0.1, 1: float("inf")}, n, 1) == math.inf

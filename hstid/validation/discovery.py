@@ -92,6 +92,8 @@ __all__ = [
     "DiscoveryReport",
     "SIGNAL_KEYS",
     "acceptance_test",
+    "significant_rise",
+    "held_out_bic",
     "effective_samples",
     "integrated_time",
     "signature_score",
@@ -155,7 +157,7 @@ CANDIDATES: dict[str, Candidate] = {
     c.name: c
     for c in (
         Candidate("swashplate_lag", ("tau",), lambda p: [{"tau": v, "rate": RATE_NEVER} for v in (0.03, 0.1, 0.3)], "dDp/dt"),
-        Candidate("pressure_override", ("p_set_bar",), lambda p: [{"p_set_bar": v} for v in _q(p, (80, 93, 99))], "(p - p99)+"),
+        Candidate("pressure_override", ("p_set_bar", "band_bar"), lambda p: [{"p_set_bar": v, "band_bar": 30.0} for v in _q(p, (80, 93, 99))], "(p - p99)+"),
         Candidate("relief_valve", ("p_crack_bar", "gain"), lambda p: [{"p_crack_bar": v, "gain": 1.5e-9} for v in _q(p, (85, 95, 99.5))], "(p - p99)+"),
         Candidate("coulomb_friction", ("motor",), lambda p: [{"motor": v} for v in (20.0, 40.0, 80.0)], "sign(omega_m)",
                   identifiable=False, reason=NOT_IDENTIFIABLE["coulomb_friction"]),  # fmt: skip
@@ -278,6 +280,7 @@ class CandidateRecord:
     accepted: bool = False
     refit_time: float = 0.0
     v_all: tuple[float, float] | None = None
+    held_out_bic: float = float("nan")
     effect_only: dict[str, float] = field(default_factory=dict)
     effect_only_gain: float = 0.0
     effect_only_state: Any = field(default=None, repr=False)
@@ -289,7 +292,7 @@ class CandidateRecord:
             "regressor_corr": _f(self.regressor_corr), "identifiable": self.identifiable, "reason": self.reason,
             "probe": self.probe, "params": self.params, "accepted": self.accepted,
             "test": None if self.test is None else jsonable(self.test.to_dict()), "refit_time": self.refit_time,
-            "v_fit_signals": None if self.v_all is None else list(self.v_all),
+            "v_fit_signals": None if self.v_all is None else list(self.v_all), "held_out_bic": _f(self.held_out_bic),
             "effect_only": self.effect_only, "effect_only_gain": _f(self.effect_only_gain), "stage": self.stage,
         }  # fmt: skip
 
@@ -395,8 +398,11 @@ ACCEPTANCE_CRITERION = (
     "(by default of p, over its training standard deviation) falls from V0 to V1 with (a) an F-test "
     "F = ((V0-V1)/q)/(V1/N_eff) significant at alpha (1 %) against F(q, N_eff), N_eff = sum n/tau_int; (b) a "
     "relative improvement (V0-V1)/V0 >= min_improvement (5 %); (c) BIC on the training data "
-    "N_eff ln(V1/V0) + q ln(N_eff) < 0; (d) the held-out V of no fit signal (p, omega_m) rises; V0 is the smaller of the "
-    "current model's and of the current model re-estimated like the candidate (the paired reference); effects inside a "
+    "N_eff ln(V1/V0) + q ln(N_eff) < 0; (d) the held-out V of no fit signal (p, omega_m) rises significantly over the model "
+    "the trial extends (the same F-test the other way, each signal with its own N_eff); V0 is the smaller of the "
+    "current model's and of the current model re-estimated like the candidate (the paired reference); among the "
+    "candidates that pass, the lowest held-out BIC over the fit signals (sum of N_eff,c ln V_c + q ln N_eff) is accepted; "
+    "effects inside a "
     "back-calculated torque are never accepted"
 )
 
@@ -471,6 +477,32 @@ def acceptance_test(
     if not delta_bic < 0:
         reasons.append(f"training BIC does not fall (dBIC = {delta_bic:+.1f})")
     return AcceptanceTest(float(v0), float(v1), float(improvement), float(n_eff), int(q), float(f_stat), p_value, delta_bic, not reasons, tuple(reasons))
+
+
+def significant_rise(w0: float, w1: float, n_eff: float, q: int, alpha: float = 0.01) -> bool:
+    """Whether a signal's held-out V rising from ``w0`` to ``w1`` is significant: the acceptance
+    F-test the other way, ``F = ((W1 − W0)/q)/(W0/N_eff)`` against ``F(q, N_eff)`` at ``alpha``.
+
+    A rise within the noise of a slowly decorrelating error (the motor speed's, whose N_eff is a
+    few tens on four short runs) is no evidence against an effect; a non-finite ``w1`` is.
+    """
+    if not np.isfinite(w1):
+        return True
+    if not (np.isfinite(w0) and w0 > 0) or w1 <= w0:
+        return False
+    f_stat = ((w1 - w0) / q) / (w0 / max(n_eff, 1.0))
+    return bool(stats.f.sf(f_stat, q, max(n_eff, 1.0)) < alpha)
+
+
+def held_out_bic(v: Mapping[int, float], n_eff: Mapping[int, float], q: int) -> float:
+    """BIC of a model on the held-out fit signals, each with its own error variance:
+    ``Σ_c N_eff,c ln V_c + q ln Σ_c N_eff,c`` (lower is better; only differences mean anything).
+
+    It ranks candidates that pass the acceptance test. Per-signal variances make the ranking
+    scale-free: the motor speed's V is ten times the pressure's, summed it would decide alone.
+    """
+    vals = [n_eff[c] * math.log(v[c]) if v[c] > 0 and np.isfinite(v[c]) else math.inf for c in v]
+    return float(sum(vals) + q * math.log(max(sum(n_eff[c] for c in v), 1.0)))
 
 
 def signature_score(residual: np.ndarray, signature: np.ndarray) -> float:
@@ -670,8 +702,12 @@ def discover(
         sims_ref = ctx.simulate_all(ref) if ref is not None else sims
         v0_h = min(ctx.criterion(sims, held), ctx.criterion(sims_ref, held))
         v0_t = ctx.criterion(sims_ref, train)
-        w0_h = {c: min(ctx.criterion(sims, held, [c]), ctx.criterion(sims_ref, held, [c])) for c in ctx.fit_cols}
+        # Per fit signal, each trial against the model it extends (as the BIC): the effect alone
+        # against the current model, the refit against the paired reference.
+        w_cur = {c: ctx.criterion(sims, held, [c]) for c in ctx.fit_cols}
+        w_pair = {c: ctx.criterion(sims_ref, held, [c]) for c in ctx.fit_cols}
         n_eff_h, n_eff_t = ctx.n_eff(sims, held), ctx.n_eff(sims_ref, train)
+        n_eff_w = {c: ctx.n_eff(sims, held, [c]) for c in ctx.fit_cols}
         best = None
         v_cur_t = ctx.criterion(sims, train)
         for rec in leaders:
@@ -684,12 +720,13 @@ def discover(
             # reference on the held-out runs (a model this stiff moves its held-out V by 10 % for a
             # leakage of 3e-14 m³/(s·Pa), so beating only the current model proves nothing), the
             # training BIC against the model each one is nested in. The one that passes with the
-            # lower held-out V decides.
+            # lower held-out BIC over the fit signals decides (and decides between candidates: two
+            # effects that cut the same high pressures fit p alike, the motor speed tells them apart).
             trials = []
             if rec.effect_only_state is not None:
-                trials.append(("effect_only", rec.effect_only_state, v0_h, v_cur_t, w0_h))
+                trials.append(("effect_only", rec.effect_only_state, v0_h, v_cur_t, w_cur))
             if state is not None:
-                trials.append(("refit", state, v0_h, v0_t, w0_h))
+                trials.append(("refit", state, v0_h, v0_t, w_pair))
             chosen = None
             for stage, st1, a_h, a_t, w_ref in trials:
                 s1 = ctx.simulate_all(st1)
@@ -698,18 +735,20 @@ def discover(
                     alpha=opt.alpha, min_improvement=opt.min_improvement,
                 )  # fmt: skip
                 w1_h = {c: ctx.criterion(s1, held, [c]) for c in ctx.fit_cols}
-                worse = [k for k in opt.fit_signals if w1_h[SIGNAL_KEYS[k][0]] > w_ref[SIGNAL_KEYS[k][0]]]
+                worse = [k for k in opt.fit_signals
+                         if significant_rise(w_ref[c := SIGNAL_KEYS[k][0]], w1_h[c], n_eff_w[c], q, opt.alpha)]  # fmt: skip
                 if test.accepted and worse:
-                    test = replace(test, accepted=False, reasons=(f"held-out V of {', '.join(worse)} rises",))
-                key = (not test.accepted, test.v1 if np.isfinite(test.v1) else np.inf)
+                    test = replace(test, accepted=False, reasons=(f"held-out V of {', '.join(worse)} rises significantly",))
+                bic = held_out_bic(w1_h, n_eff_w, q)
+                key = (not test.accepted, bic if np.isfinite(bic) else np.inf)
                 if chosen is None or key < chosen[0]:
                     chosen = (key, stage, st1, s1, test, (sum(w_ref.values()), sum(w1_h.values())))
             if chosen is None:
                 rec.test = AcceptanceTest(v0_h, float("nan"), float("nan"), n_eff_h, q, float("nan"), 1.0, float("nan"), False, ("refit failed",))
                 continue
-            _, rec.stage, st1, s1, rec.test, rec.v_all = chosen
+            (_, rec.held_out_bic), rec.stage, st1, s1, rec.test, rec.v_all = chosen
             rec.params = st1.effect_params(rec.name)
-            if rec.test.accepted and (best is None or rec.test.v1 < best[0].test.v1):
+            if rec.test.accepted and (best is None or rec.held_out_bic < best[0].held_out_bic):
                 best = (rec, st1, s1)
         for rec in records:
             if not rec.identifiable:
@@ -837,8 +876,9 @@ class _Context:
         cols = self.cols if cols is None else list(cols)
         return float(sum(np.sum(self.normalised_error(sims[n], n)[:, cols] ** 2) for n in names))
 
-    def n_eff(self, sims, names) -> float:
-        series = [self.normalised_error(sims[n], n)[:, j] for n in names for j in self.cols]
+    def n_eff(self, sims, names, cols: Sequence[int] | None = None) -> float:
+        """Effective samples of the errors of ``names`` over ``cols`` (default: the acceptance signals)."""
+        series = [self.normalised_error(sims[n], n)[:, j] for n in names for j in (self.cols if cols is None else cols)]
         return effective_samples(series, self.opt.max_tau)
 
     def errors(self, sims) -> dict[str, dict[str, np.ndarray]]:
