@@ -38,7 +38,8 @@ def prepare_runs(
     from .torque import torque_run
 
     config = config or load_config()
-    planned = plan_ingest(files, workdir, config, gear=gear, n_m_shaft=n_m_shaft, force=force)
+    # The compiled CSV parser needs numba, whose start-up (about 0.5 s) the filter pays anyway.
+    planned = plan_ingest(files, workdir, config, gear=gear, n_m_shaft=n_m_shaft, force=force, compiled_csv=True)
     out = []
     with ThreadPoolExecutor(max_workers=1) as writer:
         for k, item in enumerate(planned):
