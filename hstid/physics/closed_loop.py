@@ -53,13 +53,12 @@ Example::
 
 from __future__ import annotations
 
+import math
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-import math
-
 from numba import njit, prange
 
 from .hst import HstTrajectory
