@@ -75,6 +75,7 @@ __all__ = [
     "TdLoopModel",
     "td_loop_model",
     "GovernorLoopModel",
+    "current_from_command",
     "governor_reference",
     "governor_init",
     "governor_step",
@@ -400,6 +401,14 @@ def td_loop_model(model: Any, input_names: Sequence[str] | None = None, *, displ
     return TdLoopModel(family, theta, tvars, tlags, max_lag, names, u_mean, u_scale, y_mean, y_scale, displacement)
 
 
+def current_from_command(D_p_cmd, current_map: Sequence[float]) -> np.ndarray:
+    """Pump current [A] read back from the displacement command [m³/rad] through an affine pump
+    map ``current_map = (i0, di_dD, D_max)``: ``i0 + di_dD·D`` for ``D > 0``, ``i0`` at ``D <= 0``."""
+    i0, slope, _ = current_map
+    d = np.asarray(D_p_cmd, dtype=float)
+    return np.where(d > 0.0, i0 + slope * d, i0)
+
+
 @dataclass(frozen=True)
 class GovernorLoopModel:
     """A governor Td model compiled for the loop: a loop model *with state* (integral, torque).
@@ -453,9 +462,7 @@ class GovernorLoopModel:
 
     def current(self, D_p_cmd) -> np.ndarray:
         """Pump current [A] read back from the displacement command [m³/rad] (:attr:`current_map`)."""
-        i0, slope, _ = self.current_map
-        d = np.asarray(D_p_cmd, dtype=float)
-        return np.where(d > 0.0, i0 + slope * d, i0)
+        return current_from_command(D_p_cmd, self.current_map)
 
     def pump_current(self, inputs: GreyBoxInputs) -> np.ndarray:
         """The reference's input: ``inputs.i_p`` when given, else :meth:`current` of the command."""

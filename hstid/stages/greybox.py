@@ -321,13 +321,10 @@ def _governor_data(run: Run, current_map: Sequence[float]):
     """The governor fit's data of one torque-stage run: measured ωp, the pump current (the run's
     ``i_p``, else read back from ``D_p`` through ``current_map``), the probable Td."""
     from ..estimators.governor import GovernorData
+    from ..physics.closed_loop import current_from_command
 
     s = run.signals
-    if "i_p" in s:
-        i_p = s["i_p"]
-    else:
-        i0, slope, _ = current_map
-        i_p = np.where(s["D_p"] > 0.0, i0 + slope * s["D_p"], i0)
+    i_p = s["i_p"] if "i_p" in s else current_from_command(s["D_p"], current_map)
     return GovernorData(s["omega_p"], i_p, s["T_d"], 1.0 / run.fs, run.name)
 
 
