@@ -1,8 +1,8 @@
 """Discovery benchmark: hide effects in virtual-forwarder campaigns, run ``hstid discover``, score it.
 
-    /work/venv/bin/python scripts/bench_discover.py [--seeds 1 2 3] [--effects ...] [--duration-scale 0.4] [--out DIR] [--config C]
+    /work/venv/bin/python scripts/bench_discover.py [--seeds 1 2 3] [--effects ... | --pairs] [--duration-scale 0.4] [--out DIR] [--config C]
 
-Per hidden effect and seed: simulate a four-run campaign (run_09, run_05 low gear; run_11,
+Per hidden effect (or pair of effects hidden at once, ``--pairs``; named = both named) and seed: simulate a four-run campaign (run_09, run_05 low gear; run_11,
 run_12 high gear), run discovery through the CLI (trained on run_09 and run_12), then read
 the truth (only this script and the tests may) and print whether the effect was named, the
 error of its first parameter, and the held-out pressure gap shrink
@@ -29,6 +29,14 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 RUNS = ("run_09", "run_05", "run_11", "run_12")
 TRAIN = "run_09,run_12"
 #: Hidden effect specs (the first parameter is the one scored).
+#: Pairs hidden at once (``--pairs``): a pressure-limiting valve with a dynamic effect, and the
+#: two flow losses at high pressure that the workflow does not yet tell apart (README).
+DEFAULT_PAIRS = (
+    "relief_valve:p_crack_bar=260+swashplate_lag:tau=0.15,rate=1e12",
+    "pressure_override:p_set_bar=250+swashplate_lag:tau=0.15,rate=1e12",
+    "relief_valve:p_crack_bar=260+delay:time=0.08",
+    "leakage:coeff=3e-11+relief_valve:p_crack_bar=260",
+)
 DEFAULT_EFFECTS = (
     "pressure_override:p_set_bar=250",
     "relief_valve:p_crack_bar=260",
@@ -113,13 +121,14 @@ def gap_halved(before: float, after: float, truth: float) -> bool:
 
 
 def one(spec: str, seed: int, scale: float, root: Path, config: Path | None = None) -> dict:
+    """One case: ``spec`` is an effect spec, several joined by ``+`` (hidden at once), or "none"."""
     from hstid.io.artifacts import read_artifact
 
-    name = spec.split(":")[0]
-    folder = root / f"{name}_{seed}"
+    parts = [] if spec == "none" else spec.split("+")
+    folder = root / f"{'+'.join(x.split(':')[0] for x in parts) or 'none'}_{seed}"
     args = ["simulate", "--campaign", "thesis", "--seed", str(seed), "--out", str(folder), "--duration-scale", str(scale)]
-    if spec != "none":
-        args += ["--effect", spec]
+    for part in parts:
+        args += ["--effect", part]
     for r in RUNS:
         args += ["--run", r]
     hstid(*args)
@@ -136,13 +145,19 @@ def one(spec: str, seed: int, scale: float, root: Path, config: Path | None = No
     identifiable = [h for h in hidden if h != "coulomb_friction"]
     row["false_positive"] = any(a not in hidden for a in rep["accepted"]) or (not identifiable and bool(rep["accepted"]))
     if identifiable:
-        h = identifiable[0]
-        row["named"] = h in rep["accepted"]
-        truth_vals = truth["effects"][hidden.index(h)]["values"]
-        cand = next(c for c in rep["candidates"] if c["name"] == h)
-        if cand["params"]:
-            p = spec.split(":")[1].split("=")[0] if ":" in spec else next(iter(cand["params"]))
-            row["param_error"] = cand["params"][p]["value"] / truth_vals[p] - 1.0
+        # Every identifiable hidden effect named; the error of each one's first parameter in the spec.
+        row["named"] = all(h in rep["accepted"] for h in identifiable)
+        errors = {}
+        for h in identifiable:
+            truth_vals = truth["effects"][hidden.index(h)]["values"]
+            cand = next(c for c in rep["candidates"] if c["name"] == h)
+            part = next(x for x in parts if x.split(":")[0] == h)
+            if cand["params"]:
+                p = part.split(":")[1].split("=")[0] if ":" in part else next(iter(cand["params"]))
+                errors[h] = cand["params"][p]["value"] / truth_vals[p] - 1.0
+        row["param_errors"] = errors
+        # the worst of them (in size) stands for the case
+        row["param_error"] = max(errors.values(), key=abs) if errors else None
         fit_t = truth_fit(folder, folder / "work", specs, starts=[rep["final"]["estimates"]], config=config)
         b, a = rep["fit_before"]["p"], rep["fit_after"]["p"]
         row.update(fit_before=b, fit_after=a, fit_truth=fit_t, gap_shrink=(a - b) / (fit_t - b) if fit_t - b > 1e-6 else None,
@@ -153,14 +168,15 @@ def one(spec: str, seed: int, scale: float, root: Path, config: Path | None = No
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seeds", type=int, nargs="+", default=[1, 2, 3])
-    ap.add_argument("--effects", nargs="+", default=list(DEFAULT_EFFECTS))
+    ap.add_argument("--effects", nargs="+", default=None, help="effect specs, several hidden at once joined by '+' (default: each effect alone)")
+    ap.add_argument("--pairs", action="store_true", help="the pairs of DEFAULT_PAIRS instead (named = both named)")
     ap.add_argument("--duration-scale", type=float, default=0.4)
     ap.add_argument("--out", type=Path, default=None)
     ap.add_argument("--config", type=Path, default=None, help="machine config for discovery (default: the bundled one)")
     a = ap.parse_args()
     root = a.out or Path(tempfile.mkdtemp(prefix="bench_discover_"))
     rows = []
-    for spec in a.effects:
+    for spec in a.effects or list(DEFAULT_PAIRS if a.pairs else DEFAULT_EFFECTS):
         for seed in a.seeds:
             r = one(spec, seed, a.duration_scale, root, a.config)
             rows.append(r)

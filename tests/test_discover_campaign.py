@@ -88,9 +88,23 @@ def test_hidden_effect_is_named_recovered_and_closes_the_gap(tmp_path, spec, par
     assert rep["accepted"] == [name]
 
 
-@pytest.mark.xfail(strict=True, reason="the relief valve is found (259 bar), the leakage is not: with the valve in, its fit shrinks "
-                   "to nothing on this campaign's poor nominal motor speed (issue 5, README)")
 def test_two_hidden_effects_are_both_found(tmp_path):
+    """A relief valve and a swashplate lag hidden at once: both named, both recovered, the gap halved."""
+    from bench_discover import gap_halved, truth_fit
+
+    specs = ["relief_valve:p_crack_bar=260", "swashplate_lag:tau=0.15,rate=1e12"]
+    folder = _campaign(tmp_path, specs)
+    rep = _discover(tmp_path, folder)
+    assert sorted(rep["accepted"]) == ["relief_valve", "swashplate_lag"]
+    assert _param(rep, "relief_valve", "p_crack_bar") == pytest.approx(260.0, rel=0.25)
+    assert _param(rep, "swashplate_lag", "tau") == pytest.approx(0.15, rel=0.25)
+    fit_truth = truth_fit(folder, tmp_path / "w", specs, starts=[rep["final"]["estimates"]])
+    assert gap_halved(rep["fit_before"]["p"], rep["fit_after"]["p"], fit_truth), (rep["fit_before"], rep["fit_after"], fit_truth)
+
+
+@pytest.mark.xfail(strict=True, reason="two flow losses at high pressure: the relief valve is found (259 bar), the leakage is not; "
+                   "with the valve in, its fit shrinks to nothing on this campaign's poor nominal motor speed (issue 5, README)")
+def test_leakage_and_relief_valve_hidden_at_once_are_both_found(tmp_path):
     rep = _discover(tmp_path, _campaign(tmp_path, ["leakage:coeff=3e-11", "relief_valve:p_crack_bar=260"]))
     assert sorted(rep["accepted"]) == ["leakage", "relief_valve"]
     assert _param(rep, "relief_valve", "p_crack_bar") == pytest.approx(260.0, rel=0.25)
