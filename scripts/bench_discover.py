@@ -158,7 +158,7 @@ def one(spec: str, seed: int, scale: float, root: Path, config: Path | None = No
         row["param_errors"] = errors
         # the worst of them (in size) stands for the case
         row["param_error"] = max(errors.values(), key=abs) if errors else None
-        fit_t = truth_fit(folder, folder / "work", specs, starts=[rep["final"]["estimates"]], config=config)
+        fit_t = truth_fit(folder, folder / "work", specs, starts=[rep["final"]["estimates"], rep["nominal"]["estimates"]], config=config)
         b, a = rep["fit_before"]["p"], rep["fit_after"]["p"]
         row.update(fit_before=b, fit_after=a, fit_truth=fit_t, gap_shrink=(a - b) / (fit_t - b) if fit_t - b > 1e-6 else None,
                    gap_halved=gap_halved(b, a, fit_t))

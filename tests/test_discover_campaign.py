@@ -82,7 +82,7 @@ def test_hidden_effect_is_named_recovered_and_closes_the_gap(tmp_path, spec, par
     rep = _discover(tmp_path, folder)
     name = spec.split(":")[0]
     assert _param(rep, name, param) == pytest.approx(true, rel=0.25)
-    fit_truth = truth_fit(folder, tmp_path / "w", [spec], starts=[rep["final"]["estimates"]])
+    fit_truth = truth_fit(folder, tmp_path / "w", [spec], starts=[rep["final"]["estimates"], rep["nominal"]["estimates"]])
     before, after = rep["fit_before"]["p"], rep["fit_after"]["p"]
     assert gap_halved(before, after, fit_truth), (before, after, fit_truth)
     assert rep["accepted"] == [name]
@@ -98,7 +98,7 @@ def test_two_hidden_effects_are_both_found(tmp_path):
     assert sorted(rep["accepted"]) == ["relief_valve", "swashplate_lag"]
     assert _param(rep, "relief_valve", "p_crack_bar") == pytest.approx(260.0, rel=0.25)
     assert _param(rep, "swashplate_lag", "tau") == pytest.approx(0.15, rel=0.25)
-    fit_truth = truth_fit(folder, tmp_path / "w", specs, starts=[rep["final"]["estimates"]])
+    fit_truth = truth_fit(folder, tmp_path / "w", specs, starts=[rep["final"]["estimates"], rep["nominal"]["estimates"]])
     assert gap_halved(rep["fit_before"]["p"], rep["fit_after"]["p"], fit_truth), (rep["fit_before"], rep["fit_after"], fit_truth)
 
 

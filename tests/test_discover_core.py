@@ -20,6 +20,7 @@ from hstid.validation.discovery import (
     signature_score,
 )
 from hstid.physics.effects import EFFECTS
+from hstid.validation import discovery as D
 
 
 def _ar1(n, phi, seed=0):
@@ -190,3 +191,28 @@ def test_held_out_bic_ranks_by_relative_fit_per_signal():
     # A parameter more costs ln(N_eff); a diverged signal is never preferred.
     assert held_out_bic({2: 0.1, 1: 2.0}, n, 2) - b == pytest.approx(math.log(70.0))
     assert held_out_bic({2: 0.1, 1: float("inf")}, n, 1) == math.inf
+
+
+@pytest.mark.parametrize(
+    "train_new, held_new, used",
+    [(0.5, 1.0, True), (0.5, 0.9, True), (0.5, 1.1, False), (1.5, 0.5, False)],
+)
+def test_nominal_on_fit_signals_only_when_it_fits_training_better_and_held_out_no_worse(train_new, held_new, used):
+    old, new = D._State({}, {"x": 1.0}, None), D._State({}, {"x": 2.0}, None)
+    v = {(1.0, "train"): 1.0, (1.0, "held"): 1.0, (2.0, "train"): train_new, (2.0, "held"): held_new}
+    ctx = object.__new__(D._Context)
+    ctx.train, ctx.held, ctx.fit_cols, ctx.opt = ["train"], ["held"], [2, 1], D.DiscoveryOptions()
+    ctx.estimate = lambda effects, state: (new, 0.0)
+    ctx.simulate_all = lambda state: state
+    ctx.criterion = lambda sims, names, cols=None: v[(sims.estimates["x"], names[0])]
+    chosen, note = ctx.on_fit_signals(old)
+    assert (chosen is new) is used
+    assert ("used" if used else "not used") in note and "p+n_m" in note
+
+
+def test_nominal_on_fit_signals_keeps_the_stage_estimate_when_the_re_estimate_fails():
+    old = D._State({}, {"x": 1.0}, None)
+    ctx = object.__new__(D._Context)
+    ctx.estimate = lambda effects, state: (None, 0.0)
+    chosen, note = ctx.on_fit_signals(old)
+    assert chosen is old and "failed" in note

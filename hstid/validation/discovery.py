@@ -3,7 +3,9 @@
 The workflow, on torque-stage runs split into *training* and *held-out* runs:
 
 1. Estimate the nominal complete model on the training runs
-   (:func:`hstid.stages.greybox.estimate_complete_model`).
+   (:func:`hstid.stages.greybox.estimate_complete_model`), then re-estimate it on the fit
+   signals (``_Context.on_fit_signals``); the re-estimate is the nominal model when it lowers
+   their training V and does not predict the held-out runs worse.
 2. Locate the disagreement (:func:`locate_residuals`): per run and signal the free-run
    simulation error, its RMS by operating region (pressure level, motor speed, pump
    displacement, sign of d(i_p)/dt through dDp/dt, stumps = T_L peaks) and the residual tests
@@ -676,11 +678,14 @@ def discover(
     nominal = estimate_complete_model(runs, config, train=train)
     ctx = _Context(runs, config, nominal, train, held, opt)
     current = _State(effects={}, estimates=dict(nominal.result.estimates), result=nominal.result)
+    say("nominal model on the fit signals")
+    current, nominal_note = ctx.on_fit_signals(current)
+    nominal_state = current
     sims0 = ctx.simulate_all(current)
     loc0 = locate_residuals(runs, ctx.errors(sims0))
     accepted: list[str] = []
     rounds: list[list[CandidateRecord]] = []
-    notes: list[str] = []
+    notes: list[str] = [nominal_note]
     deciding: dict[str, CandidateRecord] = {}
     sims = sims0
     for rnd in range(opt.max_effects + 1):
@@ -786,7 +791,8 @@ def discover(
         signature=signature,
         notes=notes,
         time=time.perf_counter() - t0,
-        nominal={"estimates": dict(nominal.result.estimates), "std_errors": dict(nominal.result.std_errors)},
+        nominal={"estimates": dict(nominal_state.estimates), "std_errors": dict(nominal_state.result.std_errors),
+                 "stage_estimates": dict(nominal.result.estimates)},  # fmt: skip
         final={"estimates": dict(current.estimates), "std_errors": dict(current.result.std_errors), "effects": current.specs()},
         traces=ctx.traces(sims0, sims),
     )
@@ -997,6 +1003,32 @@ class _Context:
         result = _FixedResult(r.params, dict(r.pump), {**state.estimates, **dict(zip(keys, tr.x(sol.x).tolist()))},
                               {**dict(r.std_errors), **dict(zip(keys, se.tolist()))})  # fmt: skip
         rec.effect_only_state = _State({**state.effects, rec.name: values(sol.x)}, dict(result.estimates), result)
+
+    def on_fit_signals(self, state: _State) -> tuple[_State, str]:
+        """``state`` re-estimated on the fit signals (same effects) when that lowers their training
+        V and does not raise the held-out V of the acceptance signals; and a note saying which.
+
+        The grey-box stage estimates on p, ωp and ωm; through the Td model ωp can pull the other
+        parameters into a compromise (nothing hidden, bench seed 2: held-out p fit 71 and 31 %,
+        estimated on p and ωm 96 and 94 %). Discovery judges every candidate on the fit signals,
+        so its nominal model is the one estimated on them, unless that one predicts the held-out
+        runs worse: where a flow loss is hidden, estimating on ωm as well can buy the motor speed
+        with the pressure (the leakage, seed 1: held-out p 93 → 38 %), and that model is the
+        wrong place to start the search from. The held-out runs choose here as they choose in
+        every acceptance test.
+        """
+        new, _ = self.estimate(state.effects, state)
+        if new is None:
+            return state, "the nominal model re-estimated on the fit signals failed; the stage's estimate is used"
+        fc = self.fit_cols
+        s_old, s_new = self.simulate_all(state), self.simulate_all(new)
+        t_old, t_new = self.criterion(s_old, self.train, fc), self.criterion(s_new, self.train, fc)
+        h_old, h_new = self.criterion(s_old, self.held), self.criterion(s_new, self.held)
+        used = t_new < t_old and h_new <= h_old
+        sig = "+".join(self.opt.signals)
+        note = (f"nominal model re-estimated on {'+'.join(self.opt.fit_signals)}: training V {t_old:.4g} -> {t_new:.4g}, "
+                f"held-out V({sig}) {h_old:.4g} -> {h_new:.4g}; " + ("used" if used else "not used, the stage's estimate is"))  # fmt: skip
+        return (new if used else state), note
 
     # refit -----------------------------------------------------------------
     def estimate(self, effects: Mapping[str, Mapping[str, float]], state: _State, start: Mapping[str, float] | None = None) -> tuple[_State | None, float]:
