@@ -1027,7 +1027,7 @@ class _Context:
         used = t_new < t_old and h_new <= h_old
         sig = "+".join(self.opt.signals)
         note = (f"nominal model re-estimated on {'+'.join(self.opt.fit_signals)}: training V {t_old:.4g} -> {t_new:.4g}, "
-                f"held-out V({sig}) {h_old:.4g} -> {h_new:.4g}; " + ("used" if used else "not used, the stage's estimate is"))  # fmt: skip
+                f"held-out V({sig}) {h_old:.4g} -> {h_new:.4g}; " + ("used as the nominal model" if used else "not used: the stage's estimate stays the nominal model"))  # fmt: skip
         return (new if used else state), note
 
     # refit -----------------------------------------------------------------
