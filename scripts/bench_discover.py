@@ -2,14 +2,15 @@
 
     /work/venv/bin/python scripts/bench_discover.py [--seeds 1 2 3] [--effects ... | --pairs] [--duration-scale 0.4] [--out DIR] [--config C]
 
-Per hidden effect (or pair of effects hidden at once, ``--pairs``; named = both named) and seed: simulate a four-run campaign (run_09, run_05 low gear; run_11,
-run_12 high gear), run discovery through the CLI (trained on run_09 and run_12), then read
-the truth (only this script and the tests may) and print whether the effect was named, the
-error of its first parameter, and the held-out pressure gap shrink
-``(fit_after − fit_before) / (fit_truth − fit_before)`` where ``fit_truth`` is the median
-held-out p fit of the complete model estimated with the true effects switched on (fixed at
-their true values). Summary: identification rate, false-positive rate (an effect accepted
-that is not hidden, or anything accepted when nothing identifiable is hidden), median gap shrink.
+Per hidden effect (or pair of effects hidden at once, ``--pairs``; named = both named) and
+seed: simulate a four-run campaign (run_09, run_05 low gear; run_11, run_12 high gear), run
+discovery through the CLI (trained on run_09 and run_12), then read the truth (only this script
+and the tests may) and print whether the effect was named, the error of its first parameter,
+and the held-out pressure gap shrink ``(fit_after − fit_before) / (fit_truth − fit_before)``
+where ``fit_truth`` is the median held-out p fit of the complete model with the true effects
+switched on, at its best (:func:`truth_fit`). Summary: identification rate, false-positive
+rate (an effect accepted that is not hidden, or anything accepted when nothing identifiable is
+hidden), median gap shrink.
 """
 
 from __future__ import annotations
@@ -28,7 +29,6 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 RUNS = ("run_09", "run_05", "run_11", "run_12")
 TRAIN = "run_09,run_12"
-#: Hidden effect specs (the first parameter is the one scored).
 #: Pairs hidden at once (``--pairs``): a pressure-limiting valve with a dynamic effect, and the
 #: two flow losses at high pressure that the workflow does not yet tell apart (README).
 DEFAULT_PAIRS = (
@@ -37,6 +37,7 @@ DEFAULT_PAIRS = (
     "relief_valve:p_crack_bar=260+delay:time=0.08",
     "leakage:coeff=3e-11+relief_valve:p_crack_bar=260",
 )
+#: Hidden effect specs (the first parameter is the one scored).
 DEFAULT_EFFECTS = (
     "pressure_override:p_set_bar=250",
     "relief_valve:p_crack_bar=260",

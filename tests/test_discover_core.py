@@ -207,7 +207,7 @@ def test_nominal_on_fit_signals_only_when_it_fits_training_better_and_held_out_n
     ctx.criterion = lambda sims, names, cols=None: v[(sims.estimates["x"], names[0])]
     chosen, note = ctx.on_fit_signals(old)
     assert (chosen is new) is used
-    assert ("used" if used else "not used") in note and "p+n_m" in note
+    assert note.endswith("used as the nominal model") is used and "p+n_m" in note
 
 
 def test_nominal_on_fit_signals_keeps_the_stage_estimate_when_the_re_estimate_fails():
