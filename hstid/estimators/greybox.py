@@ -462,8 +462,8 @@ def estimate_greybox(
             x, _ = setup.run(thetas, effs, pumps)
             parts.append(((x[:, 1:, :][:, :, cols] - y[None, :, :]) * inv).reshape(Z.shape[0], -1))
         r = np.concatenate(parts, axis=1)
-        # A diverging simulation (a loop model gone unstable) gives huge but finite errors that
-        # overflow the Jacobian products: cap every normalised residual at 1e6.
+        # A diverged simulation (a loop model gone unstable) is NaN from its first sample outside
+        # the physical envelope: each of those residuals, and any beyond 1e6, counts 1e6.
         return np.clip(np.nan_to_num(r, nan=1e6, posinf=1e6, neginf=-1e6), -1e6, 1e6)
 
     def fun(z: np.ndarray) -> np.ndarray:

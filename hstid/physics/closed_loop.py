@@ -63,8 +63,25 @@ from numba import njit, prange
 
 from .hst import HstTrajectory
 from .effects import EFFECTS, N_EFFECT_PARAMS, Effect, delayed_sample, effect_vector
-from .kernels import I_DPMAX, I_ETM, I_ETP, I_JMW, I_KM, I_KP, I_MUM, I_MUP, displacement_in_use, hst_substep
+from .kernels import (
+    I_DPMAX,
+    I_ETM,
+    I_ETP,
+    I_JMW,
+    I_KM,
+    I_KP,
+    I_MUM,
+    I_MUP,
+    displacement_in_use,
+    hst_substep,
+    in_envelope,
+    stop_outside_envelope,
+)
 from .params import HstParams
+
+#: Largest engine or load torque [N·m] a closed-loop run may feed the shafts (a thousand times
+#: the engine's rating): a loop model whose output passes it has diverged.
+TORQUE_LIMIT = 1.0e6
 
 __all__ = [
     "SIMULATED_SIGNALS",
@@ -246,6 +263,9 @@ class GreyBoxTrajectory(HstTrajectory):
         Engine torque used over each interval [N·m] (the Td model's output, or the series).
     p_return : ndarray (n,)
         Return pressure [Pa] (to form Δp).
+    valid : int
+        Number of valid samples; states and ``T_d`` are NaN from the first sample outside the
+        physical envelope (:attr:`stable` False).
     """
 
     T_d: np.ndarray
@@ -507,6 +527,12 @@ class GreyBoxSetup:
     gov_loop: tuple = ()
 
     def run(self, thetas, effs, pumps) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`run_checked` without the valid-sample counts: states and Td, NaN from a set's
+        first sample outside the physical envelope."""
+        x, td, _ = self.run_checked(thetas, effs, pumps)
+        return x, td
+
+    def run_checked(self, thetas, effs, pumps) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Simulate parameter sets in parallel.
 
         Parameters
@@ -521,7 +547,11 @@ class GreyBoxSetup:
         Returns
         -------
         x : ndarray (m, n, 4)
+            States; NaN from a set's first sample outside the physical envelope.
         td : ndarray (m, n)
+            Engine torque [N·m]; NaN likewise.
+        valid : ndarray (m,) of int
+            Number of valid samples per set (``n`` for a set that stayed in the envelope).
         """
         thetas = np.ascontiguousarray(np.atleast_2d(thetas), dtype=float)
         m = thetas.shape[0]
@@ -529,11 +559,13 @@ class GreyBoxSetup:
         pumps = np.ascontiguousarray(np.broadcast_to(pumps, (m, 2)), dtype=float)
         out = np.empty((m, self.n, 4))
         td = np.empty((m, self.n))
+        valid = np.empty(m, dtype=np.int64)
         greybox_batch_kernel(
             thetas, effs, pumps, *self.grid, self.dp_cmd, self.dm, self.p_ret, self.tl, self.tl_terms, self.td_loop,
             self.tl_loop, self.gov_loop or _no_governor(self.n), self.x0, self.dt, self.substeps, self.reinit, self.x_meas, out, td,
+            valid,
         )  # fmt: skip
-        return out, td
+        return out, td, valid
 
 
 def prepare_greybox(
@@ -669,8 +701,8 @@ def simulate_greybox(
     setup = prepare_greybox(params, inputs, td_model=td_model, td=td, td_inputs=td_inputs, tl_model=tl_model, tl_inputs=tl_inputs,
                             x0=x0, substeps=substeps, reinit_interval=reinit_interval)  # fmt: skip
     pumps = np.array([[float(pump_gain), float(pump_offset) * params.D_p_max]])
-    x, tdo = setup.run(params.to_vector()[None, :], _effects(effects)[None, :], pumps)
-    return GreyBoxTrajectory(t=setup.t, x=x[0], T_d=tdo[0], p_return=setup.p_ret)
+    x, tdo, valid = setup.run_checked(params.to_vector()[None, :], _effects(effects)[None, :], pumps)
+    return GreyBoxTrajectory(t=setup.t, x=x[0], T_d=tdo[0], p_return=setup.p_ret, valid=int(valid[0]))
 
 
 def simulate_greybox_batch(
@@ -776,6 +808,13 @@ def greybox_kernel(theta, eff, pump_gain, pump_offset, vpd, vps, vmd, vms, dp_cm
         Filled with the states (before any reset at that sample).
     td_out : ndarray (n,)
         Filled with Td [N·m].
+
+    Returns
+    -------
+    int
+        Number of valid samples: the run stops at the first sample whose state leaves the
+        physical envelope (:func:`~hstid.physics.kernels.in_envelope`) or whose Td or TL
+        exceeds ``TORQUE_LIMIT``, and ``out``/``td_out`` are NaN from there on.
     """
     n = dp_cmd.shape[0]
     m_start, td_init, tm_theta, tm_vars, tm_lags, in_src, u_ext, u_mean, u_scale, y_mean, y_scale = td_loop
@@ -812,9 +851,13 @@ def greybox_kernel(theta, eff, pump_gain, pump_offset, vpd, vps, vmd, vms, dp_cm
         else:
             tl_k = (tl[k] + theta[I_ETM] * tl_terms[k, 0] - theta[I_MUM] * tl_terms[k, 1] - theta[I_KM] * tl_terms[k, 2]
                     - theta[I_JMW] * tl_terms[k, 3])  # fmt: skip
+        if not (abs(td_k) <= TORQUE_LIMIT and abs(tl_k) <= TORQUE_LIMIT):
+            return _stop_closed_loop(out, td_out, k + 1)
         for s in range(n_sub):
             raw = dp_cmd[k] if delay <= 0.0 else delayed_sample(dp_cmd, k * dt + s * h, delay, dt)
             hst_substep(x, pump_gain * raw + pump_offset, dm[k], p_ret[k], td_k, tl_k, theta, eff, vpd, vps, vmd, vms, h)
+            if not in_envelope(x):
+                return _stop_closed_loop(out, td_out, k + 1)
         for j in range(4):
             out[k + 1, j] = x[j]
         if reinit > 0 and (k + 1) % reinit == 0:
@@ -822,6 +865,15 @@ def greybox_kernel(theta, eff, pump_gain, pump_offset, vpd, vps, vmd, vms, dp_cm
             x[1] = x_meas[k + 1, 1]
             x[2] = x_meas[k + 1, 2]
             x[3] = min(max(pump_gain * dp_cmd[k + 1] + pump_offset, 0.0), d_max)
+    return n
+
+
+@njit(cache=True)
+def _stop_closed_loop(out, td_out, k):
+    """Mark a diverged closed-loop run: states and Td NaN from sample ``k`` on; returns ``k``."""
+    for i in range(k, td_out.shape[0]):
+        td_out[i] = np.nan
+    return stop_outside_envelope(out, k)
 
 
 @njit(cache=True)
@@ -863,11 +915,12 @@ def _loop_step(k, x, p_ret_k, d_used_k, start, init, theta, tvars, tlags, src, u
 
 @njit(cache=True, parallel=True)
 def greybox_batch_kernel(thetas, effs, pumps, vpd, vps, vmd, vms, dp_cmd, dm, p_ret, tl, tl_terms, td_loop, tl_loop, gov_loop,
-                         x0, dt, n_sub, reinit, x_meas, out, td_out):  # fmt: skip
+                         x0, dt, n_sub, reinit, x_meas, out, td_out, valid):  # fmt: skip
     """:func:`greybox_kernel` for many parameter sets (``thetas`` (m, P), ``effs`` (m, E),
-    ``pumps`` (m, 2)), parallel over sets; ``out`` (m, n, 4), ``td_out`` (m, n)."""
+    ``pumps`` (m, 2)), parallel over sets; ``out`` (m, n, 4), ``td_out`` (m, n), ``valid`` (m,)
+    each set's number of valid samples."""
     for i in prange(thetas.shape[0]):
-        greybox_kernel(thetas[i], effs[i], pumps[i, 0], pumps[i, 1], vpd, vps, vmd, vms, dp_cmd, dm, p_ret, tl, tl_terms,
+        valid[i] = greybox_kernel(thetas[i], effs[i], pumps[i, 0], pumps[i, 1], vpd, vps, vmd, vms, dp_cmd, dm, p_ret, tl, tl_terms,
                        td_loop, tl_loop, gov_loop, x0, dt, n_sub, reinit, x_meas, out[i], td_out[i])  # fmt: skip
 
 

@@ -21,7 +21,7 @@ Example (the grey-box model of issue 6)::
 from __future__ import annotations
 
 from collections.abc import Iterable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -54,11 +54,24 @@ class HstTrajectory:
     t : ndarray (n,)
         Time [s], starting at 0.
     x : ndarray (n, 4)
-        States (:data:`STATE_NAMES`, SI).
+        States (:data:`STATE_NAMES`, SI); NaN from the first sample outside the physical
+        envelope (:func:`~hstid.physics.kernels.in_envelope`).
+    valid : int
+        Number of valid samples (``n`` for a run that stayed in the envelope).
     """
 
     t: np.ndarray
     x: np.ndarray
+    valid: int = field(default=-1, kw_only=True)
+
+    def __post_init__(self) -> None:
+        if self.valid < 0:
+            object.__setattr__(self, "valid", self.x.shape[0])
+
+    @property
+    def stable(self) -> bool:
+        """True if the run stayed inside the physical envelope to its end."""
+        return self.valid == self.x.shape[0]
 
     @property
     def omega_p(self) -> np.ndarray:
@@ -130,10 +143,10 @@ def simulate_hst(
     x0 = _initial(x0, u)
     out = np.empty((u.shape[0], 4))
     grid = params.grid()
-    simulate_kernel(
+    valid = simulate_kernel(
         params.to_vector(), _effects(effects), *grid, *_columns(u, d), x0, float(dt), int(_check_substeps(substeps)), out
     )
-    return HstTrajectory(t=np.arange(u.shape[0]) * float(dt), x=out)
+    return HstTrajectory(t=np.arange(u.shape[0]) * float(dt), x=out, valid=int(valid))
 
 
 def simulate_hst_batch(
@@ -163,7 +176,7 @@ def simulate_hst_batch(
     Returns
     -------
     ndarray (m, n, 4)
-        States of every set.
+        States of every set; NaN from a set's first sample outside the physical envelope.
     """
     thetas = np.ascontiguousarray(np.atleast_2d(np.asarray(thetas, dtype=float)))
     n_params = len(params.to_vector())
@@ -178,7 +191,8 @@ def simulate_hst_batch(
     u, d = _check_inputs(u, d)
     x0 = _initial(x0, u)
     out = np.empty((thetas.shape[0], u.shape[0], 4))
-    simulate_batch_kernel(thetas, effs, *params.grid(), *_columns(u, d), x0, float(dt), int(_check_substeps(substeps)), out)
+    valid = np.empty(thetas.shape[0], dtype=np.int64)
+    simulate_batch_kernel(thetas, effs, *params.grid(), *_columns(u, d), x0, float(dt), int(_check_substeps(substeps)), out, valid)
     return out
 
 

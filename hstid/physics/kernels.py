@@ -22,6 +22,13 @@ valves, leakage and the override/sag slope of the pump flow enter as conductance
 step solves a piecewise-linear equation exactly (active-set iteration). That is a
 symplectic-Euler/implicit-Euler split: unconditionally stable for the stiff valve terms
 (no ringing, no step collapse), first order in h.
+
+Divergence: a closed loop (a loop model gone unstable, a parameter set far from the data) can
+still run away. Every simulation kernel stops at the first sample whose state leaves the
+physical envelope (:func:`in_envelope`: speeds beyond ``OMEGA_LIMIT``, pressure outside
+``[P_LOW, P_HIGH]``, anything not finite), fills the rest of its output with NaN and returns
+the number of valid samples, so that a diverging run is marked unstable on purpose instead of
+overflowing, and the numbers do not depend on how far a CPU's rounding lets it run.
 """
 
 from __future__ import annotations
@@ -52,6 +59,11 @@ __all__ = [
     "simulate_kernel",
     "simulate_batch_kernel",
     "hose_only_kernel",
+    "in_envelope",
+    "stop_outside_envelope",
+    "OMEGA_LIMIT",
+    "P_LOW",
+    "P_HIGH",
 ]  # fmt: skip
 
 # Positions in theta (HstParams.to_vector; SCALAR_NAMES order).
@@ -62,6 +74,12 @@ N_SCALARS = 15
 # Positions in the effect vector (effects.EFFECTS order).
 _E_TAU, _E_RATE, _E_OVP, _E_OVB, _E_RVP, _E_RVG = 0, 1, 2, 3, 4, 5
 _E_KM, _E_KP, _E_LEAK, _E_AIR, _E_KAPPA, _E_DELAY, _E_SAG = 6, 7, 8, 9, 10, 11, 12
+
+#: The physical envelope of a simulation: shaft speeds [rad/s] (about 95 000 rpm, far beyond
+#: any engine or motor) and high-side pressure [Pa] (−1 000 bar to 10 000 bar, far beyond any
+#: valve setting). A trajectory outside it has diverged.
+OMEGA_LIMIT = 1.0e4
+P_LOW, P_HIGH = -1.0e8, 1.0e9
 
 
 @njit(cache=True)
@@ -220,7 +238,12 @@ def simulate_kernel(theta, eff, vpd, vps, vmd, vms, dp_cmd, dm, p_ret, td, tl, x
     n_sub : int
         Substeps per sample.
     out : ndarray (n, 4)
-        Filled with the states.
+        Filled with the states (NaN from the first sample outside the envelope).
+
+    Returns
+    -------
+    int
+        Number of valid samples (``n`` for a run that stayed in the envelope).
     """
     n = dp_cmd.shape[0]
     x = x0.copy()
@@ -232,12 +255,15 @@ def simulate_kernel(theta, eff, vpd, vps, vmd, vms, dp_cmd, dm, p_ret, td, tl, x
         for s in range(n_sub):
             u = dp_cmd[k] if delay <= 0.0 else delayed_sample(dp_cmd, k * dt + s * h, delay, dt)
             hst_substep(x, u, dm[k], p_ret[k], td[k], tl[k], theta, eff, vpd, vps, vmd, vms, h)
+            if not in_envelope(x):
+                return stop_outside_envelope(out, k + 1)
         for j in range(4):
             out[k + 1, j] = x[j]
+    return n
 
 
 @njit(cache=True, parallel=True)
-def simulate_batch_kernel(thetas, effs, vpd, vps, vmd, vms, dp_cmd, dm, p_ret, td, tl, x0, dt, n_sub, out):
+def simulate_batch_kernel(thetas, effs, vpd, vps, vmd, vms, dp_cmd, dm, p_ret, td, tl, x0, dt, n_sub, out, valid):
     """:func:`simulate_kernel` for many parameter sets at once (parallel over sets).
 
     Parameters
@@ -245,10 +271,12 @@ def simulate_batch_kernel(thetas, effs, vpd, vps, vmd, vms, dp_cmd, dm, p_ret, t
     thetas : ndarray (m, n_params)
     effs : ndarray (m, n_effect_params)
     out : ndarray (m, n, 4)
+    valid : ndarray (m,) of int64
+        Filled with each set's number of valid samples.
     (the rest as in :func:`simulate_kernel`, shared by every set)
     """
     for i in prange(thetas.shape[0]):
-        simulate_kernel(thetas[i], effs[i], vpd, vps, vmd, vms, dp_cmd, dm, p_ret, td, tl, x0, dt, n_sub, out[i])
+        valid[i] = simulate_kernel(thetas[i], effs[i], vpd, vps, vmd, vms, dp_cmd, dm, p_ret, td, tl, x0, dt, n_sub, out[i])
 
 
 @njit(cache=True)
@@ -282,6 +310,28 @@ def hose_only_kernel(theta, eff, vpd, vps, vmd, vms, dp_cmd, dm, p_ret, omega_p,
 
 
 # --------------------------------------------------------------------------- helpers
+
+
+@njit(cache=True)
+def in_envelope(x):
+    """True while the state ``x`` (ωp, ωm, p, Dp) is finite and inside the physical envelope
+    (``|ω| ≤ OMEGA_LIMIT`` [rad/s], ``P_LOW ≤ p ≤ P_HIGH`` [Pa]). NaN fails every comparison."""
+    return (
+        abs(x[0]) <= OMEGA_LIMIT
+        and abs(x[1]) <= OMEGA_LIMIT
+        and P_LOW <= x[2] <= P_HIGH
+        and abs(x[3]) <= 1.0
+    )
+
+
+@njit(cache=True)
+def stop_outside_envelope(out, k):
+    """Mark a diverged run: every sample from ``k`` on (all columns of ``out``) becomes NaN;
+    returns ``k``, the number of valid samples."""
+    for i in range(k, out.shape[0]):
+        for j in range(out.shape[1]):
+            out[i, j] = np.nan
+    return k
 
 
 @njit(cache=True)

@@ -928,13 +928,19 @@ class _Context:
         resid = np.concatenate([self.normalised_error(sims[n], n)[:, fc].ravel() for n in self.train])
         scores, costs = [], []
         sig_parts = [[] for _ in probes]
+        stable = np.ones(len(probes), dtype=bool)
         for n in self.train:
-            with np.errstate(all="ignore"):
-                x, _ = self._setup(n).run(np.ascontiguousarray(thetas), np.ascontiguousarray(effs), np.ascontiguousarray(pumps))
+            x, _, valid = self._setup(n).run_checked(np.ascontiguousarray(thetas), np.ascontiguousarray(effs), np.ascontiguousarray(pumps))
+            stable &= valid == x.shape[1]
             for i in range(len(probes)):
                 sig_parts[i].append(((x[i, 1:, :3] - sims[n][1:]) * self.inv[None, :])[:, fc].ravel())
         for i in range(len(probes)):
-            sig = np.nan_to_num(np.concatenate(sig_parts[i]), nan=0.0, posinf=0.0, neginf=0.0)
+            sig = np.concatenate(sig_parts[i])
+            # A probe whose simulation (or the model's own) left the physical envelope carries no evidence.
+            if not (stable[i] and np.all(np.isfinite(sig))):
+                scores.append(0.0)
+                costs.append(float("inf"))
+                continue
             scores.append(signature_score(resid, sig))
             costs.append(float(np.sum((resid + sig) ** 2)))
         best = int(np.argmin(costs))
