@@ -50,6 +50,7 @@ __all__ = [
     "default_config",
     "default_config_path",
     "config_from_dict",
+    "from_dict",
     "config_from_json",
     "load_toml",
     "canonical_hash",
@@ -577,6 +578,12 @@ def load_toml(path: str | Path, schema: type):
     return _build(schema, data, path, "", source=str(path))
 
 
+def from_dict(schema: type, data: dict[str, Any], *, source: str = "<dict>"):
+    """Validate a plain dict against the dataclass ``schema`` (the checks of :func:`load_toml`);
+    a None value is an absent key, as :func:`dataclasses.asdict` writes one."""
+    return _build(schema, _drop_none_deep(data), source, "", source=source)
+
+
 def config_from_dict(data: dict[str, Any], *, source: str = "<dict>") -> Config:
     """Validate a plain dict as a machine config (same checks as :func:`load_config`)."""
     return _build(Config, data, source, "", source=source)
@@ -627,6 +634,14 @@ def _build(cls: type, data: Any, file: object, prefix: str, *, source: str | Non
 
 def _drop_none(d: dict) -> dict:
     return {k: (_drop_none(v) if isinstance(v, dict) else v) for k, v in d.items() if v is not None}
+
+
+def _drop_none_deep(value: Any) -> Any:
+    if isinstance(value, dict):
+        return {k: _drop_none_deep(v) for k, v in value.items() if v is not None}
+    if isinstance(value, list):
+        return [_drop_none_deep(v) for v in value]
+    return value
 
 
 def _is_optional(tp: Any) -> bool:

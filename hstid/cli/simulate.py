@@ -47,6 +47,10 @@ def simulate(
     n_m_shaft: Annotated[NmShaft, typer.Option("--n-m-shaft", help="n_m column: motor or drive-shaft speed.")] = NmShaft.motor,
     duration_scale: Annotated[float, typer.Option("--duration-scale", help="Scale every run's duration (quick runs).")] = 1.0,
     run: Annotated[list[str] | None, typer.Option("--run", help="Simulate only this run (repeatable).")] = None,
+    plant_variation: Annotated[
+        float,
+        typer.Option("--plant-variation", min=0.0, help="Draw the plant around the nominal one at this scale with --seed (0: nominal; 1: the documented ranges)."),
+    ] = 0.0,
 ) -> None:
     """Simulate the virtual forwarder's test campaign and write it in an ingest format plus truth.h5."""
     if out.exists() and not out.is_dir():
@@ -65,6 +69,7 @@ def simulate(
         n_m_shaft=n_m_shaft.value,
         duration_scale=duration_scale,
         runs=run or None,
+        plant_variation=plant_variation,
     )
     _print_summary(result, effects, out)
 

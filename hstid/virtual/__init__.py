@@ -15,12 +15,16 @@ from ..config import Config
 from ..physics.effects import Effect, parse_effects
 from .campaign import CAMPAIGNS, RunResult, prepare_run, run_plant, run_plant_batch, simulate_campaign, simulate_run
 from .settings import VirtualSettings, default_settings, load_settings, settings_hash, true_params
+from .variation import PLANT_RANGES, PlantDraw, draw_plant
 from .writers import OutputFormat, write_runs, write_truth
 
 __all__ = [
     "CAMPAIGNS",
     "CampaignOutput",
     "OutputFormat",
+    "PLANT_RANGES",
+    "PlantDraw",
+    "draw_plant",
     "RunResult",
     "VirtualSettings",
     "default_settings",
@@ -59,6 +63,7 @@ def make_campaign(
     runs: Sequence[str] | None = None,
     truth: bool = True,
     truth_float32: bool = False,
+    plant_variation: float = 0.0,
 ) -> CampaignOutput:
     """Simulate a campaign and write its runs and its truth file to ``out``.
 
@@ -84,6 +89,10 @@ def make_campaign(
         Write ``truth.h5``.
     truth_float32 : bool
         Store the true series as float32 (the committed dataset does, to stay small).
+    plant_variation : float
+        Draw the plant around ``settings`` at this scale [1] with ``seed``
+        (:func:`~hstid.virtual.variation.draw_plant`; 0 keeps the nominal plant); ``truth.h5``
+        of a drawn plant records the draw under ``plant_variation``.
 
     Raises
     ------
@@ -99,6 +108,11 @@ def make_campaign(
     if not duration_scale > 0:
         raise InputError(f"duration scale must be positive, got {duration_scale}")
     effects = parse_effects(effects)
+    try:
+        draw = draw_plant(settings, plant_variation, seed)
+    except ValueError as exc:
+        raise InputError(str(exc)) from None
+    settings = draw.settings
     results = simulate_campaign(config, settings, effects=effects, seed=seed, n_m_shaft=n_m_shaft, duration_scale=duration_scale, runs=runs)
     if runs is not None and not results:
         raise InputError(f"no run of campaign '{campaign}' is named {', '.join(runs)}")
@@ -114,7 +128,8 @@ def make_campaign(
             settings_hash=settings_hash(settings),
             settings=settings.to_dict(),
             config=config,
-            extra={"campaign": campaign, "format": str(OutputFormat(fmt).value), "duration_scale": duration_scale, "files": [f.name for f in files]},
+            extra={"campaign": campaign, "format": str(OutputFormat(fmt).value), "duration_scale": duration_scale, "files": [f.name for f in files],
+                   **({"plant_variation": draw.to_dict()} if draw.scale > 0 else {})},  # fmt: skip
             float32=truth_float32,
         )
     return CampaignOutput(files=files, truth=truth_path, results=results)
