@@ -16,25 +16,68 @@ where it applies the column and row, for anything it cannot read. Checking value
 Row numbers in messages are those a person sees when opening the file: for CSV and
 XLSX the header is row 1 and the first data row is row 2; for ``.mat`` the matrix row
 (1-based).
+
+Every input is checked by :func:`check_input_file` before it is opened: a regular file
+(a symbolic link is followed to one) of at most :data:`MAX_FILE_BYTES`. A ``.gz`` is
+inflated in a stream, refused past :data:`MAX_INFLATED_BYTES` or past
+:data:`MAX_INFLATE_RATIO` times the compressed bytes read so far (beyond its first
+:data:`RATIO_FREE_BYTES`). A v7.3 ``.mat`` is read only from inside the file: an HDF5
+external link, a link leading out of the file, external storage or a virtual dataset is
+refused, so the file recorded as the run's parent is all the run depends on.
 """
 
 from __future__ import annotations
 
 import gzip
+import io
+import os
+import posixpath
 import re
+import stat
+import unicodedata
 import zlib
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import BinaryIO
 
 import numpy as np
 
 from ..config import CHANNELS, ColumnMap
 from ..errors import InputError, where
 
-__all__ = ["RawTable", "read_runs", "run_name_for", "check_run_name", "SUPPORTED_SUFFIXES"]
+__all__ = [
+    "RawTable",
+    "read_runs",
+    "run_name_for",
+    "check_run_name",
+    "check_input_file",
+    "read_input_bytes",
+    "SUPPORTED_SUFFIXES",
+    "MAX_FILE_BYTES",
+    "MAX_INFLATED_BYTES",
+    "MAX_INFLATE_RATIO",
+    "RATIO_FREE_BYTES",
+    "MAX_RUN_NAME_BYTES",
+]
 
 SUPPORTED_SUFFIXES = (".csv", ".csv.gz", ".mat", ".xlsx")
+
+#: Largest input file read [bytes] (a 120 s, 1 kHz logger run is some 6 MB of CSV).
+MAX_FILE_BYTES = 4 << 30
+#: Largest inflated size of a ``.gz`` input, or of the data in an ``.xlsx`` or a v7.3
+#: ``.mat`` [bytes].
+MAX_INFLATED_BYTES = 2 << 30
+#: Largest ratio of inflated to compressed bytes of a ``.gz`` input beyond its first
+#: :data:`RATIO_FREE_BYTES` (a logger CSV inflates some 4 to 20 times).
+MAX_INFLATE_RATIO = 200
+#: Inflated bytes of a ``.gz`` read before :data:`MAX_INFLATE_RATIO` applies [bytes].
+RATIO_FREE_BYTES = 16 << 20
+#: Longest run name [bytes of UTF-8]: it names a folder of the workdir.
+MAX_RUN_NAME_BYTES = 100
+
+#: Bytes inflated per step when streaming a ``.gz``.
+_INFLATE_CHUNK = 4 << 20
 
 
 @dataclass
@@ -94,10 +137,136 @@ def run_name_for(path: Path) -> str:
 
 def check_run_name(name: str, source: object) -> str:
     """A run name becomes a folder of the workdir (and ``+`` joins training runs): refuse the
-    names that would escape it or collide."""
+    names that would escape it or collide, that hold a control character or bytes that are
+    not UTF-8, or that are longer than :data:`MAX_RUN_NAME_BYTES`."""
     if name in ("", ".", "..") or any(c in name for c in "/\\+") or name.startswith("."):
         raise InputError(f"{source}: run name {name!r} cannot name a folder of the workdir (no '/', '\\', '+', leading '.')")
+    shown = repr(name[:40] + ("..." if len(name) > 40 else ""))
+    bad = next((c for c in name if unicodedata.category(c) in ("Cc", "Cs")), None)
+    if bad is not None:
+        raise InputError(f"{source}: run name {shown} holds {_char_label(bad)}; it cannot name a folder of the workdir")
+    size = len(name.encode("utf-8"))
+    if size > MAX_RUN_NAME_BYTES:
+        raise InputError(
+            f"{source}: run name {shown} is {size} bytes long; a run name names a folder of the workdir "
+            f"and may be at most {MAX_RUN_NAME_BYTES}"
+        )
     return name
+
+
+def _char_label(c: str) -> str:
+    """A control character or an undecodable byte, as a message names it."""
+    if 0xDC80 <= ord(c) <= 0xDCFF:  # a byte the file system's name has that UTF-8 does not decode
+        return f"the byte 0x{ord(c) - 0xDC00:02x}, which is not UTF-8"
+    kind = "the unpaired surrogate" if unicodedata.category(c) == "Cs" else "the control character"
+    return f"{kind} U+{ord(c):04X}"
+
+
+# --------------------------------------------------------------------------- bounded reads
+
+
+def check_input_file(path: str | Path) -> os.stat_result:
+    """The status of the input file ``path`` (a symbolic link followed to its target), which
+    must be a regular file of at most :data:`MAX_FILE_BYTES`: one ``stat`` call, the file is
+    not opened. Raises :class:`~hstid.errors.InputError` for a missing path, a folder, a
+    device, a FIFO or a socket, and for a larger file."""
+    try:
+        st = os.stat(path)
+    except (FileNotFoundError, NotADirectoryError):
+        raise InputError(f"{path}: file not found") from None
+    except OSError as exc:
+        raise InputError(f"{path}: cannot read ({exc.strerror or exc})") from None
+    if stat.S_ISDIR(st.st_mode):
+        raise InputError(f"{path}: is a folder, not a data file")
+    if not stat.S_ISREG(st.st_mode):
+        raise InputError(f"{path}: is {_file_kind(st.st_mode)}{_link_note(path)}, not a regular data file")
+    if st.st_size > MAX_FILE_BYTES:
+        raise InputError(
+            f"{path}: {_gib(st.st_size)} is larger than {_gib(MAX_FILE_BYTES)} (the cap for an input file)"
+        )
+    return st
+
+
+def read_input_bytes(path: str | Path, data: bytes | None = None) -> bytes:
+    """The bytes a reader parses from ``path``: a ``.gz`` inflated (in a stream, within
+    :data:`MAX_INFLATED_BYTES` and :data:`MAX_INFLATE_RATIO`), any other file as it is
+    (within :data:`MAX_FILE_BYTES`). ``data``: the file's bytes if already read.
+
+    Raises :class:`~hstid.errors.InputError` for a file that is not a regular file or is
+    over a cap; ``EOFError``, ``zlib.error`` or ``gzip.BadGzipFile`` for a damaged ``.gz``.
+    """
+    path = Path(path)
+    gz = path.name.lower().endswith(".gz")
+    if data is not None:
+        return _inflate(path, io.BytesIO(data)) if gz else data
+    with _open_regular(path) as f:
+        if gz:
+            return _inflate(path, f)
+        blob = f.read(MAX_FILE_BYTES + 1)
+    if len(blob) > MAX_FILE_BYTES:
+        raise InputError(f"{path}: larger than {_gib(MAX_FILE_BYTES)} (the cap for an input file)")
+    return blob
+
+
+def _open_regular(path: Path) -> BinaryIO:
+    """``path`` opened for reading, refused unless it is a regular file: opened without
+    blocking (a FIFO does not wait for a writer), then checked on the open descriptor."""
+    flags = os.O_RDONLY | getattr(os, "O_NONBLOCK", 0) | getattr(os, "O_NOCTTY", 0) | getattr(os, "O_BINARY", 0)
+    try:
+        fd = os.open(path, flags)
+    except (FileNotFoundError, NotADirectoryError):
+        raise InputError(f"{path}: file not found") from None
+    except OSError as exc:
+        raise InputError(f"{path}: cannot read ({exc.strerror or exc})") from None
+    mode = os.fstat(fd).st_mode
+    if not stat.S_ISREG(mode):
+        os.close(fd)
+        what = "a folder" if stat.S_ISDIR(mode) else _file_kind(mode)
+        raise InputError(f"{path}: is {what}{_link_note(path)}, not a regular data file")
+    return os.fdopen(fd, "rb")
+
+
+def _inflate(path: Path, raw: BinaryIO) -> bytes:
+    """The inflated content of the gzip stream ``raw``, refused past the caps."""
+    chunks, total = [], 0
+    with gzip.GzipFile(fileobj=raw, mode="rb") as gz:
+        while chunk := gz.read(_INFLATE_CHUNK):
+            total += len(chunk)
+            if total > MAX_INFLATED_BYTES:
+                raise InputError(
+                    f"{path}: inflates beyond {_gib(MAX_INFLATED_BYTES)} (the cap for a .gz input); "
+                    "unpack it yourself if it is really that large"
+                )
+            if total > RATIO_FREE_BYTES and total > MAX_INFLATE_RATIO * max(raw.tell(), 1):
+                raise InputError(
+                    f"{path}: inflates more than {MAX_INFLATE_RATIO} times its compressed size (the cap for a .gz "
+                    f"input beyond its first {RATIO_FREE_BYTES >> 20} MiB); unpack it yourself if it is really that compressible"
+                )
+            chunks.append(chunk)
+    return b"".join(chunks)
+
+
+def _file_kind(mode: int) -> str:
+    """What a file that is not a regular file is, as a message names it."""
+    if stat.S_ISCHR(mode):
+        return "a character device"
+    if stat.S_ISBLK(mode):
+        return "a block device"
+    if stat.S_ISFIFO(mode):
+        return "a FIFO (named pipe)"
+    if stat.S_ISSOCK(mode):
+        return "a socket"
+    return "not a regular file"
+
+
+def _link_note(path: str | Path) -> str:
+    """`` (a link to TARGET)`` for a symbolic link, else ""."""
+    return f" (a link to {os.path.realpath(path)})" if os.path.islink(path) else ""
+
+
+def _gib(n: int) -> str:
+    """``n`` bytes in GiB, one decimal."""
+    return f"{n / (1 << 30):.1f} GiB"
 
 
 def read_runs(path: str | Path, columns: ColumnMap | None = None, *, data: bytes | None = None, compiled: bool = False) -> list[RawTable]:
@@ -111,14 +280,10 @@ def read_runs(path: str | Path, columns: ColumnMap | None = None, *, data: bytes
     read by pandas as without it, so the values and every message are the same either way.
     """
     path = Path(path)
-    if not path.exists():
-        raise InputError(f"{path}: file not found")
-    if path.is_dir():
-        raise InputError(f"{path}: is a folder, not a data file")
+    check_input_file(path)
     lower = path.name.lower()
     if lower.endswith((".csv", ".csv.gz")):
-        table = _read_plain_csv(path, columns, data) if compiled else None
-        return [table or _read_csv(path, columns)]
+        return [_read_any_csv(path, columns, data, compiled)]
     if lower.endswith(".xlsx"):
         return [_read_xlsx(path, columns)]
     if lower.endswith(".mat"):
@@ -129,19 +294,37 @@ def read_runs(path: str | Path, columns: ColumnMap | None = None, *, data: bytes
 # --------------------------------------------------------------------------- CSV
 
 
-def _read_csv(path: Path, columns: ColumnMap | None) -> RawTable:
+def _read_any_csv(path: Path, columns: ColumnMap | None, data: bytes | None, compiled: bool) -> RawTable:
+    """The run of a CSV or CSV.gz: by the compiled parser if ``compiled`` and it accepts the
+    file, else by pandas. A ``.gz`` is inflated here, within the caps, for either."""
+    text = None
+    if compiled or path.name.lower().endswith(".gz"):
+        try:
+            text = read_input_bytes(path, data)
+        except (EOFError, zlib.error, OSError) as exc:
+            raise _csv_error(path, exc) from None
+    table = _read_plain_csv(path, columns, text) if compiled else None
+    return table or _read_csv(path, columns, text if path.name.lower().endswith(".gz") else None)
+
+
+def _read_csv(path: Path, columns: ColumnMap | None, text: bytes | None = None) -> RawTable:
+    """The run of a CSV parsed by pandas from ``text`` (the inflated bytes of a ``.gz``) or,
+    if None, from the file."""
     import pandas as pd
+
+    def source():
+        return path if text is None else io.BytesIO(text)
 
     header_to_name = _header_map(columns)
     try:
         # Fast path: every cell numeric. A non-numeric cell makes the C parser raise
         # ValueError without saying where; we then reread as text to locate it.
-        frame = _pandas_csv(path, dtype=np.float64)
+        frame = _pandas_csv(source(), dtype=np.float64)
     except ValueError as exc:
         if isinstance(exc, (pd.errors.ParserError, pd.errors.EmptyDataError, UnicodeDecodeError)):
             raise _csv_error(path, exc) from None
         try:
-            frame = _pandas_csv(path, dtype=str, keep_default_na=False)
+            frame = _pandas_csv(source(), dtype=str, keep_default_na=False)
         except _CSV_FAILURES as exc2:
             raise _csv_error(path, exc2) from None
     except _CSV_FAILURES as exc:
@@ -149,18 +332,12 @@ def _read_csv(path: Path, columns: ColumnMap | None) -> RawTable:
     return _table_from_frame(path, frame, header_to_name, row_offset=2, file_format="csv")
 
 
-def _read_plain_csv(path: Path, columns: ColumnMap | None, data: bytes | None) -> RawTable | None:
-    """The run of a CSV in the plain canonical form, parsed by the compiled parser; None
-    for any other file (pandas then reads it, and reports what is wrong)."""
+def _read_plain_csv(path: Path, columns: ColumnMap | None, data: bytes) -> RawTable | None:
+    """The run of a CSV in the plain canonical form, parsed by the compiled parser from
+    ``data`` (the file's bytes, inflated for a ``.gz``); None for any other file (pandas
+    then reads it, and reports what is wrong)."""
     from ._fast_csv import parse_numeric_csv
 
-    try:
-        if data is None:
-            data = path.read_bytes()
-        if path.name.lower().endswith(".gz"):
-            data = gzip.decompress(data)
-    except (OSError, EOFError, zlib.error):
-        return None
     header_to_name = _header_map(columns)
     parsed = parse_numeric_csv(data, list(header_to_name))
     if parsed is None:
@@ -174,7 +351,7 @@ def _read_plain_csv(path: Path, columns: ColumnMap | None, data: bytes | None) -
 _CSV_FAILURES = (ValueError, Warning, EOFError, OSError, zlib.error, OverflowError, MemoryError)
 
 
-def _pandas_csv(path: Path, **kwargs):
+def _pandas_csv(source, **kwargs):
     import warnings
 
     import pandas as pd
@@ -183,7 +360,7 @@ def _pandas_csv(path: Path, **kwargs):
         # index_col=False: a row with more cells than the header must not silently turn the
         # first column into an index; pandas then warns, and we make that an error.
         warnings.simplefilter("error", pd.errors.ParserWarning)
-        return pd.read_csv(path, engine="c", index_col=False, **kwargs)
+        return pd.read_csv(source, engine="c", index_col=False, **kwargs)
 
 
 def _csv_error(path: Path, exc: BaseException) -> InputError:
@@ -214,10 +391,8 @@ def _csv_data_lines(path: Path, n_rows: int) -> np.ndarray | None:
     spanning lines); the caller then counts as if there were no blank lines.
     """
     try:
-        opener = gzip.open if path.name.lower().endswith(".gz") else open
-        with opener(path, "rb") as f:
-            text = f.read()
-    except (OSError, EOFError, zlib.error):
+        text = read_input_bytes(path)
+    except (InputError, OSError, EOFError, zlib.error):
         return None
     lines = re.split(rb"\r\n|\r|\n", text)
     if lines and lines[-1] == b"":
@@ -234,11 +409,30 @@ def _csv_data_lines(path: Path, n_rows: int) -> np.ndarray | None:
 def _read_xlsx(path: Path, columns: ColumnMap | None) -> RawTable:
     import pandas as pd
 
+    _check_xlsx_size(path)
     try:
         frame = pd.read_excel(path, sheet_name=0, engine="openpyxl")
     except Exception as exc:  # openpyxl raises many kinds for a damaged workbook
         raise InputError(f"{path}: cannot read as an Excel workbook ({type(exc).__name__}: {str(exc)[:120]})") from None
     return _table_from_frame(path, frame, _header_map(columns), row_offset=2, file_format="xlsx")
+
+
+def _check_xlsx_size(path: Path) -> None:
+    """Refuse a workbook whose parts inflate beyond :data:`MAX_INFLATED_BYTES` (the sizes its
+    zip directory declares, which the zip reader holds each part to). A file that is not a
+    zip is left to the workbook reader, which says what is wrong."""
+    import zipfile
+
+    try:
+        with zipfile.ZipFile(path) as z:
+            total = sum(info.file_size for info in z.infolist())
+    except (zipfile.BadZipFile, OSError, EOFError, ValueError):
+        return
+    if total > MAX_INFLATED_BYTES:
+        raise InputError(
+            f"{path}: inflates beyond {_gib(MAX_INFLATED_BYTES)} (the cap for an .xlsx input); "
+            "export the run as CSV if it is really that large"
+        )
 
 
 # --------------------------------------------------------------------------- shared table logic
@@ -337,11 +531,65 @@ def _mat73_matrices(path: Path):
     try:
         with h5py.File(path, "r") as f:
             for name in sorted(f.keys()):
-                obj = f[name]
-                if name.startswith("#") or not isinstance(obj, h5py.Dataset) or obj.dtype.kind not in "fiu":
+                if name.startswith("#"):
                     continue
+                _check_link_inside(path, f, name)
+                obj = f[name]
+                if not isinstance(obj, h5py.Dataset) or obj.dtype.kind not in "fiu":
+                    continue
+                _check_dataset_inside(path, name, obj)
                 # MATLAB writes column-major: an N×7 matrix appears to h5py as 7×N.
                 out.append((name, np.asarray(obj[()]).T))
     except OSError as exc:
         raise InputError(f"{path}: cannot read as a MATLAB v7.3 file ({exc})") from None
     return out
+
+
+#: Soft links followed in a row before a v7.3 ``.mat`` variable counts as a link loop.
+_MAX_LINK_HOPS = 16
+
+
+def _check_link_inside(path: Path, f, name: str) -> None:
+    """Refuse the variable ``name`` of the open HDF5 file ``f`` if reaching it leaves the
+    file (an external link on the way, or a soft link to such a path) or reaches nothing;
+    no link is followed before it is checked."""
+    problem = _link_problem(f, "/" + name, 0)
+    if problem:
+        raise InputError(f"{path}: variable {name!r} {problem}; hstid reads only data inside the file it records as the run's source")
+
+
+def _link_problem(f, target: str, hops: int) -> str | None:
+    """What is wrong with reaching ``target`` (an absolute path) in ``f``, or None."""
+    import h5py
+
+    if hops > _MAX_LINK_HOPS:
+        return "is reached through a loop of soft links"
+    reached = ""
+    for part in [p for p in target.split("/") if p]:
+        here = posixpath.join(reached or "/", part)
+        link = f.get(here, getlink=True)
+        if link is None:
+            return f"is a link to {target}, which is not in the file"
+        if isinstance(link, h5py.ExternalLink):
+            return f"is reached through an HDF5 external link to {link.filename}:{link.path}"
+        if isinstance(link, h5py.SoftLink):
+            to = posixpath.normpath(posixpath.join(posixpath.dirname(here), link.path))
+            problem = _link_problem(f, to, hops + 1)
+            if problem:
+                return problem
+            here = to
+        reached = here
+    return None
+
+
+def _check_dataset_inside(path: Path, name: str, obj) -> None:
+    """Refuse a v7.3 ``.mat`` variable whose data lives in other files (external storage, a
+    virtual dataset) or would inflate beyond :data:`MAX_INFLATED_BYTES`."""
+    if obj.external:
+        files = ", ".join(sorted({str(e[0]) for e in obj.external}))
+        raise InputError(f"{path}: variable {name!r} keeps its data in other files (HDF5 external storage: {files}); hstid reads only data inside the file it records as the run's source")
+    if obj.is_virtual:
+        raise InputError(f"{path}: variable {name!r} is an HDF5 virtual dataset (its data lives in other files); hstid reads only data inside the file it records as the run's source")
+    size = obj.size * obj.dtype.itemsize
+    if size > MAX_INFLATED_BYTES:
+        raise InputError(f"{path}: variable {name!r} holds {_gib(size)}, beyond {_gib(MAX_INFLATED_BYTES)} (the cap for a .mat variable)")

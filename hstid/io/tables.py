@@ -9,9 +9,13 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import io
+import zlib
+
 import numpy as np
 
 from ..errors import InputError, where
+from .readers import check_input_file, read_input_bytes
 
 __all__ = ["read_columns"]
 
@@ -23,8 +27,7 @@ def read_columns(path: str | Path, names: list[str]) -> dict[str, np.ndarray]:
     validation records separately); the caller pairs them.
     """
     path = Path(path)
-    if not path.exists():
-        raise InputError(f"{path}: file not found")
+    check_input_file(path)
     lower = path.name.lower()
     if lower.endswith(".mat"):
         table = _mat_columns(path)
@@ -47,8 +50,14 @@ def read_columns(path: str | Path, names: list[str]) -> dict[str, np.ndarray]:
 def _csv_columns(path: Path) -> dict[str, np.ndarray]:
     import pandas as pd
 
+    source = path
+    if path.name.lower().endswith(".gz"):
+        try:
+            source = io.BytesIO(read_input_bytes(path))
+        except (EOFError, zlib.error, OSError) as exc:
+            raise InputError(f"{path}: compressed file is truncated or corrupt ({exc})") from None
     try:
-        frame = pd.read_csv(path)
+        frame = pd.read_csv(source)
     except Exception as exc:  # pandas raises many kinds for a bad file
         raise InputError(f"{path}: cannot parse as CSV ({' '.join(str(exc).split())[:120]})") from None
     out = {}
