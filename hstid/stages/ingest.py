@@ -17,7 +17,7 @@ from ..data import SIGNAL_UNITS, Run
 from ..errors import InputError
 from ..io.artifacts import ParentRecord, parent_record, sha256_in_background, write_hashed_artifact
 from ..io.checks import check_and_convert
-from ..io.readers import read_runs, run_name_for
+from ..io.readers import check_input_file, read_runs, run_name_for
 from .common import StageResult, is_up_to_date, run_artifact_path, skip_key
 
 __all__ = ["ingest_files", "plan_ingest", "PendingIngest", "write_ingest_artifact"]
@@ -127,8 +127,8 @@ def plan_ingest(
     done = False
     try:
         for f in map(Path, files):
-            if not f.exists():
-                raise InputError(f"{f}: file not found")
+            # A regular file of bounded size, checked before its hash starts reading it.
+            check_input_file(f)
             # The path is part of the key: the artifact records where its parent is, so the same
             # bytes under another path are re-ingested rather than left pointing at the old one.
             source_key = {"source": str(f.resolve()), "config": section, "shaft": n_m_shaft}
