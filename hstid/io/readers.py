@@ -182,7 +182,7 @@ def check_input_file(path: str | Path) -> os.stat_result:
         raise InputError(f"{path}: is {_file_kind(st.st_mode)}{_link_note(path)}, not a regular data file")
     if st.st_size > MAX_FILE_BYTES:
         raise InputError(
-            f"{path}: {_gib(st.st_size)} is larger than {_gib(MAX_FILE_BYTES)} (the cap for an input file)"
+            f"{path}: {_size(st.st_size)} is larger than {_size(MAX_FILE_BYTES)} (the cap for an input file)"
         )
     return st
 
@@ -204,7 +204,7 @@ def read_input_bytes(path: str | Path, data: bytes | None = None) -> bytes:
             return _inflate(path, f)
         blob = f.read(MAX_FILE_BYTES + 1)
     if len(blob) > MAX_FILE_BYTES:
-        raise InputError(f"{path}: larger than {_gib(MAX_FILE_BYTES)} (the cap for an input file)")
+        raise InputError(f"{path}: larger than {_size(MAX_FILE_BYTES)} (the cap for an input file)")
     return blob
 
 
@@ -234,13 +234,13 @@ def _inflate(path: Path, raw: BinaryIO) -> bytes:
             total += len(chunk)
             if total > MAX_INFLATED_BYTES:
                 raise InputError(
-                    f"{path}: inflates beyond {_gib(MAX_INFLATED_BYTES)} (the cap for a .gz input); "
+                    f"{path}: inflates beyond {_size(MAX_INFLATED_BYTES)} (the cap for a .gz input); "
                     "unpack it yourself if it is really that large"
                 )
             if total > RATIO_FREE_BYTES and total > MAX_INFLATE_RATIO * max(raw.tell(), 1):
                 raise InputError(
                     f"{path}: inflates more than {MAX_INFLATE_RATIO} times its compressed size (the cap for a .gz "
-                    f"input beyond its first {RATIO_FREE_BYTES >> 20} MiB); unpack it yourself if it is really that compressible"
+                    f"input beyond its first {_size(RATIO_FREE_BYTES)}); unpack it yourself if it is really that compressible"
                 )
             chunks.append(chunk)
     return b"".join(chunks)
@@ -264,9 +264,13 @@ def _link_note(path: str | Path) -> str:
     return f" (a link to {os.path.realpath(path)})" if os.path.islink(path) else ""
 
 
-def _gib(n: int) -> str:
-    """``n`` bytes in GiB, one decimal."""
-    return f"{n / (1 << 30):.1f} GiB"
+def _size(n: int) -> str:
+    """``n`` bytes as a message gives a size: in GiB or MiB with one decimal, or in bytes."""
+    if n >= 1 << 30:
+        return f"{n / (1 << 30):.1f} GiB"
+    if n >= 1 << 20:
+        return f"{n / (1 << 20):.1f} MiB"
+    return f"{n} bytes"
 
 
 def read_runs(path: str | Path, columns: ColumnMap | None = None, *, data: bytes | None = None, compiled: bool = False) -> list[RawTable]:
@@ -430,7 +434,7 @@ def _check_xlsx_size(path: Path) -> None:
         return
     if total > MAX_INFLATED_BYTES:
         raise InputError(
-            f"{path}: inflates beyond {_gib(MAX_INFLATED_BYTES)} (the cap for an .xlsx input); "
+            f"{path}: inflates beyond {_size(MAX_INFLATED_BYTES)} (the cap for an .xlsx input); "
             "export the run as CSV if it is really that large"
         )
 
@@ -592,4 +596,4 @@ def _check_dataset_inside(path: Path, name: str, obj) -> None:
         raise InputError(f"{path}: variable {name!r} is an HDF5 virtual dataset (its data lives in other files); hstid reads only data inside the file it records as the run's source")
     size = obj.size * obj.dtype.itemsize
     if size > MAX_INFLATED_BYTES:
-        raise InputError(f"{path}: variable {name!r} holds {_gib(size)}, beyond {_gib(MAX_INFLATED_BYTES)} (the cap for a .mat variable)")
+        raise InputError(f"{path}: variable {name!r} holds {_size(size)}, beyond {_size(MAX_INFLATED_BYTES)} (the cap for a .mat variable)")
