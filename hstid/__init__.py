@@ -21,7 +21,12 @@ conditioning), :mod:`hstid.io` (files and artifacts), :mod:`hstid.stages` (artif
 artifact out), :mod:`hstid.cli` (the command).
 """
 
+from . import _numba_cache
 from ._version import __version__
+
+# Before any module of hstid imports numba: a cache folder for the compiled kernels where
+# the package's own and numba's user cache cannot be written.
+_numba_cache.install()
 
 #: Public name -> module that defines it; imported on first use (PEP 562), so that
 #: ``import hstid`` and ``hstid --help`` do not load scipy, numba, torch.
