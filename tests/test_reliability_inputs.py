@@ -154,6 +154,24 @@ def test_a_damaged_gz_still_reads_as_truncated_with_the_compiled_parser(tmp_path
             readers.read_runs(path, compiled=compiled)
 
 
+def test_an_xlsx_whose_parts_inflate_past_the_cap_is_refused(tmp_path, monkeypatch):
+    import zipfile
+
+    monkeypatch.setattr(readers, "MAX_INFLATED_BYTES", 1 << 20)
+    book = tmp_path / "run_01.xlsx"
+    with zipfile.ZipFile(book, "w", compression=zipfile.ZIP_DEFLATED) as z:
+        z.writestr("xl/worksheets/sheet1.xml", b"<" * (3 << 20))
+    _refused(["ingest", str(book), "-w", str(tmp_path / "w")], tmp_path / "w", f"{book}: inflates beyond 1.0 MiB (the cap for an .xlsx input)")
+
+
+def test_a_v73_mat_variable_larger_than_the_cap_is_refused_before_it_is_read(tmp_path, monkeypatch):
+    monkeypatch.setattr(readers, "MAX_INFLATED_BYTES", 10_000)
+    with h5py.File(tmp_path / "umu.mat", "w") as f:
+        f.create_dataset("umu_01", data=_matrix(200), compression="gzip")
+    with pytest.raises(InputError, match="variable 'umu_01' holds 11200 bytes, beyond 10000 bytes"):
+        readers.read_runs(tmp_path / "umu.mat")
+
+
 # --------------------------------------------------------------------------- .mat v7.3 reaching outside
 
 
