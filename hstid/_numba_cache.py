@@ -54,7 +54,7 @@ class CacheChoice:
 
 def install() -> None:
     """Have :func:`choose` applied before hstid's first kernel is decorated: when numba is
-    first imported, or now if it already is."""
+    first imported, or at once if it already is."""
     if "numba" in sys.modules:
         _apply_imported(choose())
     elif not any(isinstance(finder, _BeforeNumba) for finder in sys.meta_path):
@@ -134,7 +134,7 @@ def _apply_imported(choice: CacheChoice) -> None:
 
 
 def _turn_caching_off() -> None:
-    """Kernels decorated from now on keep numba's null cache (``cache=True`` then compiles in
+    """Kernels decorated after this call keep numba's null cache (``cache=True`` then compiles in
     each process instead of failing for want of a writable folder)."""
     from numba.core.dispatcher import Dispatcher
 
