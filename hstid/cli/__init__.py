@@ -2,12 +2,15 @@
 
 One module per command; each command is wrapped by :func:`~hstid.cli._common.guarded`,
 which turns a user's mistake into one line on stderr and exit code 2, and an internal
-fault into exit code 1.
+fault into exit code 1. A mistake in the command line itself (unknown option or command,
+missing argument, bad value) is one line and exit code 2 as well (:func:`usage_error_line`).
 """
 
 from __future__ import annotations
 
+import contextlib
 import importlib
+from collections.abc import Callable, Iterator
 from typing import Annotated, Any, Optional
 
 import typer
@@ -15,7 +18,7 @@ from typer.core import TyperCommand, TyperGroup
 
 from .._version import __version__
 
-__all__ = ["app", "main", "COMMANDS"]
+__all__ = ["app", "main", "COMMANDS", "usage_error_line"]
 
 #: Every command: name -> (module of hstid.cli, function, the one-line summary ``--help``
 #: lists). A command's module (and so numpy, scipy, torch ...) is imported only when that
@@ -59,6 +62,37 @@ class _LazyGroup(TyperGroup):
             super().format_help(ctx, formatter)
         finally:
             self._listing = False
+
+    def make_context(self, info_name: str | None, args: list[str], parent: Any = None, **extra: Any) -> Any:
+        """Parse the options before the command name; a mistake in them is one line."""
+        with _usage_errors_in_one_line(lambda: info_name or "hstid"):
+            return super().make_context(info_name, args, parent, **extra)
+
+    def invoke(self, ctx: typer.Context) -> Any:
+        """Resolve, parse and run the command; a mistake in its command line is one line."""
+        with _usage_errors_in_one_line(lambda: " ".join(filter(None, [ctx.command_path, ctx.invoked_subcommand]))):
+            return super().invoke(ctx)
+
+
+@contextlib.contextmanager
+def _usage_errors_in_one_line(command_path: Callable[[], str]) -> Iterator[None]:
+    """Print a command-line mistake as :func:`usage_error_line` on stderr and exit with its
+    code (2), instead of the usage text and a framed message. Bare ``hstid`` still shows the
+    help. ``command_path``: the command being parsed, for an error that does not carry it."""
+    try:
+        yield
+    except typer.TyperException as exc:
+        if type(exc).__name__ == "NoArgsIsHelpError":
+            raise
+        ctx = getattr(exc, "ctx", None)
+        typer.echo(usage_error_line(exc.format_message(), ctx.command_path if ctx is not None else command_path()), err=True)
+        raise typer.Exit(exc.exit_code) from None
+
+
+def usage_error_line(message: str, command_path: str = "hstid") -> str:
+    """``hstid: error: <message> (see 'hstid <command> --help')``: a command-line mistake in
+    one line, pointing at the help of the command it was made in."""
+    return f"hstid: error: {' '.join(message.split()).rstrip('.')} (see '{command_path} --help')"
 
 
 def _load(name: str) -> Any:
