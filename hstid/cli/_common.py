@@ -16,7 +16,8 @@ from typing import Any
 import typer
 
 from ..config import Config, load_config
-from ..errors import HstidError, InputError
+from ..errors import HstidError
+from ._checks import USER_OS_ERRORS, check_file_target, check_writable_folder, os_error_message
 
 __all__ = ["guarded", "Gear", "Shaft", "load_user_config", "command_line", "progress", "run_over", "report_results", "check_outputs", "write_json", "print_json", "stdout", "stderr"]
 
@@ -44,8 +45,9 @@ def stderr():
 
 
 def guarded(fn: Callable) -> Callable:
-    """Map a user's mistake (:class:`HstidError`) to one line on stderr and its exit code (2);
-    anything unexpected to one line and exit code 1 (``HSTID_DEBUG=1`` shows the traceback)."""
+    """Map a user's mistake (:class:`HstidError`, or an OS error of a path, disk or permission:
+    :data:`~hstid.cli._checks.USER_OS_ERRORS`) to one line on stderr and exit code 2; anything
+    unexpected to one line and exit code 1 (``HSTID_DEBUG=1`` shows the traceback)."""
 
     @functools.wraps(fn)
     def wrapper(*args: Any, **kwargs: Any) -> Any:
@@ -59,17 +61,30 @@ def guarded(fn: Callable) -> Callable:
         except KeyboardInterrupt:
             typer.echo("hstid: interrupted", err=True)
             raise typer.Exit(130) from None
-        except Exception as exc:
-            if os.environ.get("HSTID_DEBUG"):
+        except OSError as exc:
+            if exc.errno not in USER_OS_ERRORS or os.environ.get("HSTID_DEBUG"):
+                _internal_error(exc)
                 raise
-            typer.echo(
-                f"hstid: internal error: {type(exc).__name__}: {_one_line(exc)} "
-                "(set HSTID_DEBUG=1 for the traceback, and please report it)",
-                err=True,
-            )
-            raise typer.Exit(1) from None
+            typer.echo(f"hstid: error: {_one_line(os_error_message(exc))}", err=True)
+            raise typer.Exit(2) from None
+        except Exception as exc:
+            _internal_error(exc)
+            raise
 
     return wrapper
+
+
+def _internal_error(exc: Exception) -> None:
+    """Report an internal fault in one line and exit with 1; with ``HSTID_DEBUG`` set, return
+    so that the caller re-raises it with its traceback."""
+    if os.environ.get("HSTID_DEBUG"):
+        return
+    typer.echo(
+        f"hstid: internal error: {type(exc).__name__}: {_one_line(exc)} "
+        "(set HSTID_DEBUG=1 for the traceback, and please report it)",
+        err=True,
+    )
+    raise typer.Exit(1) from None
 
 
 def _one_line(exc: BaseException) -> str:
@@ -120,18 +135,14 @@ def report_results(results: list, json_out: bool, describe: Callable[[Any], str]
 
 def check_outputs(*, folders: Iterable[Path | None] = (), files: Iterable[Path | None] = ()) -> None:
     """Refuse, before any work, output paths that cannot be written: a folder option naming an
-    existing file, or a file option naming an existing folder."""
+    existing file, a file option naming an existing folder, a name too long, a read-only file
+    system or a folder without write permission on the way."""
     for d in folders:
-        if d is not None and d.exists() and not d.is_dir():
-            raise InputError(f"{d}: exists and is not a folder")
+        if d is not None:
+            check_writable_folder(d)
     for f in files:
-        if f is None:
-            continue
-        if f.is_dir():
-            raise InputError(f"{f}: is a folder; give a file name")
-        parent = next((p for p in f.parents if p.exists()), None)
-        if parent is not None and not parent.is_dir():
-            raise InputError(f"{f}: {parent} is a file, not a folder")
+        if f is not None:
+            check_file_target(f)
 
 
 def write_json(path: Path, data: Any) -> None:
