@@ -19,6 +19,7 @@ __all__ = [
     "check_file_target",
     "check_name_lengths",
     "run_folder",
+    "check_run_folders",
     "run_sources",
     "check_runs_named",
     "check_held_out",
@@ -121,9 +122,9 @@ def _read_only(folder: Path) -> bool:
 def check_file_target(file: Path) -> None:
     """Refuse, before any work, a file option that cannot be written: a folder, a name too
     long, a folder it goes in that cannot be written or created."""
+    check_name_lengths(file)
     if file.is_dir():
         raise InputError(f"{shown(file)}: is a folder; give a file name")
-    check_name_lengths(file)
     base = _existing_ancestor(file.parent)
     if not base.is_dir():
         raise InputError(f"{shown(file)}: {base} is a file, not a folder")
@@ -140,7 +141,18 @@ def run_folder(workdir: Path, run: str) -> Path:
         return workdir / target.name
     if root in target.parents:
         raise InputError(f"run '{run}': {target} is not a folder directly in the workdir {workdir}; give the run's name (e.g. run_09)")
+    if (workdir / run).is_symlink():
+        raise InputError(f"run '{run}': {workdir / run} is a symbolic link leading out of the workdir (to {target})")
     raise InputError(f"run '{run}': leads outside the workdir {workdir} (to {target}); give the name of a run folder in it (e.g. run_09)")
+
+
+def check_run_folders(workdir: Path, runs: Iterable[str] | None) -> list[Path]:
+    """The folders ``workdir/<run>`` of ``runs`` (None: none known), each a folder directly in
+    the workdir (:func:`run_folder`) that can be written or created."""
+    folders = [run_folder(workdir, r) for r in runs or ()]
+    for f in folders:
+        check_writable_folder(f)
+    return folders
 
 
 def run_sources(files: Sequence[Path]) -> dict[str, Path] | None:
@@ -211,61 +223,75 @@ def check_held_out(train: Sequence[str], runs: Sequence[str] | None) -> None:
 
 
 def _is_constant(x: Any) -> bool:
+    """True if the finite values of ``x`` (two or more; fewer are for the ingest checks to
+    refuse) vary by no more than 1e-9 of their magnitude (a filtered constant keeps rounding
+    noise)."""
     import numpy as np
 
     x = np.asarray(x, dtype=float)
-    scale = float(np.max(np.abs(x))) if x.size else 0.0
-    return x.size < 2 or float(np.ptp(x)) <= 1e-9 * scale
+    x = x[np.isfinite(x)]
+    if x.size < 2:
+        return False
+    return float(np.ptp(x)) <= 1e-9 * float(np.max(np.abs(x)))
 
 
-#: Raw columns every torque-stage signal moves with (a signal is constant where they are).
-_RAW_COLUMNS = {"D_p": ("i_p",), "D_m": ("i_m",), "dp": ("p", "p_return"), "omega_p": ("n_p",), "omega_m": ("n_m",), "p_return": ("p_return",), "p": ("p",)}
+#: Raw columns a torque-stage signal moves with: the signal is constant where they are
+#: (``dp`` where ``p - p_return`` is).
+_RAW_COLUMNS = {"D_p": ("i_p",), "D_m": ("i_m",), "omega_p": ("n_p",), "omega_m": ("n_m",), "p_return": ("p_return",), "p": ("p",)}
 
 
-def check_training_columns_vary(sources: Mapping[str, Path] | None, train: Sequence[str], signals: Sequence[str], config: Any, purpose: str) -> None:
+def _training_groups(train: Sequence[str], known: Iterable[str], together: bool) -> list[list[str]]:
+    present = [r for r in train if r in known]
+    if not present:
+        return []
+    return [present] if together else [[r] for r in present]
+
+
+def _runs_label(group: Sequence[str]) -> str:
+    return f"training run{'s' if len(group) > 1 else ''} '{', '.join(group)}'"
+
+
+def check_training_columns_vary(
+    sources: Mapping[str, Path] | None, train: Sequence[str], signals: Iterable[str], config: Any, purpose: str, *, together: bool = False
+) -> None:
     """Read the training runs' files (nothing is written) and refuse, before any work, a
-    training run in which a raw column behind one of ``signals`` is constant: the model of
-    ``purpose`` cannot be estimated from it. ``dp`` is constant where ``p - p_return`` is."""
+    training run in which a raw column behind one of ``signals`` is constant: ``purpose``
+    cannot be estimated from it. ``together``: only where it is constant over all training
+    runs together."""
+    import numpy as np
+
     from ..io.readers import read_runs
     from ..units import FILE_UNITS
 
     if sources is None:
         return
-    tables = {}
-    for run in train:
-        f = sources.get(run)
-        if f is None or run in tables:
-            continue
-        for t in read_runs(f, config.ingest.columns):
-            tables[t.name] = t
-    for run in train:
-        table = tables.get(run)
-        if table is None:
-            continue
-        for signal in signals:
-            columns = _RAW_COLUMNS.get(signal, ())
+    tables: dict[str, Any] = {}
+    for f in dict.fromkeys(sources[r] for r in train if r in sources):
+        tables.update((t.name, t) for t in read_runs(f, config.ingest.columns))
+    for group in _training_groups(train, tables, together):
+        for signal in dict.fromkeys(signals):
             if signal == "dp":
-                if _is_constant(table.columns["p"] - table.columns["p_return"]):
-                    raise InputError(f"{table.source}, columns 'p' and 'p_return': their difference is constant in training run '{run}'; {purpose} cannot be estimated from it")
+                diff = np.concatenate([tables[r].columns["p"] - tables[r].columns["p_return"] for r in group])
+                if _is_constant(diff):
+                    raise InputError(f"{tables[group[0]].source}, columns 'p' and 'p_return': their difference is constant in {_runs_label(group)}; {purpose} cannot be estimated from it")
                 continue
-            for c in columns:
-                if _is_constant(table.columns[c]):
-                    value = float(table.columns[c][0])
-                    raise InputError(f"{table.source}, column '{c}': constant ({value:g} {FILE_UNITS[c]}) in training run '{run}'; {purpose} cannot be estimated from it")
+            for c in _RAW_COLUMNS.get(signal, ()):
+                values = np.concatenate([tables[r].columns[c] for r in group])
+                if _is_constant(values):
+                    raise InputError(f"{tables[group[0]].source}, column '{c}': constant ({float(values[0]):g} {FILE_UNITS[c]}) in {_runs_label(group)}; {purpose} cannot be estimated from it")
 
 
-def check_training_signals_vary(runs: Mapping[str, Any], train: Sequence[str], signals: Mapping[str, Any], purpose: str, *, together: bool = False) -> None:
-    """Refuse a training run whose signal (name -> ``run -> values``) is constant: the model of
-    ``purpose`` cannot be estimated from it. ``together``: only where it is constant over all
-    training runs together."""
+def check_training_signals_vary(runs: Mapping[str, Any], train: Sequence[str], signals: Iterable[str], purpose: str, *, together: bool = False) -> None:
+    """Refuse a training run (a :class:`~hstid.data.Run` of the torque stage) in which one of
+    ``signals`` is constant (``p``: ``dp + p_return``): ``purpose`` cannot be estimated from
+    it. ``together``: only where it is constant over all training runs together."""
     import numpy as np
 
-    present = [r for r in train if r in runs]
-    groups = [present] if together else [[r] for r in present]
-    for group in groups:
-        if not group:
-            continue
-        for name, of in signals.items():
-            if _is_constant(np.concatenate([np.asarray(of(runs[r]), dtype=float) for r in group])):
-                label = ", ".join(group)
-                raise InputError(f"training run{'s' if len(group) > 1 else ''} '{label}': signal '{name}' is constant; {purpose} cannot be estimated from it")
+    def values(run: Any, name: str):
+        s = run.signals
+        return s["dp"] + s["p_return"] if name == "p" and "p" not in s else s[name]
+
+    for group in _training_groups(train, runs, together):
+        for name in dict.fromkeys(signals):
+            if _is_constant(np.concatenate([np.asarray(values(runs[r], name), dtype=float) for r in group])):
+                raise InputError(f"{_runs_label(group)}: signal '{name}' is constant; {purpose} cannot be estimated from it")

@@ -9,13 +9,14 @@ import typer
 
 from ..errors import InputError
 from ..stages.filter import filter_run, ingest_paths, list_runs
+from ._checks import check_writable_folder, run_folder
 from ._common import command_line, load_user_config, report_results, run_over
 
 __all__ = ["filter_command"]
 
 
 def filter_command(
-    runs: Annotated[Optional[list[str]], typer.Argument(help="Run names (run_01 …); default: every ingested run in the workdir.", show_default=False)] = None,
+    runs: Annotated[Optional[list[str]], typer.Argument(help="Run names (run_01 …): folders directly in the workdir (a path leaving it is refused); default: every ingested run in the workdir.", show_default=False)] = None,
     workdir: Annotated[Path, typer.Option("--workdir", "-w", help="Folder of the artifacts.")] = Path("."),
     config: Annotated[Optional[Path], typer.Option("--config", "-c", help="Machine config; default: the one each run was ingested with.")] = None,
     force: Annotated[bool, typer.Option("--force", help="Recompute even where the artifact is up to date.")] = False,
@@ -26,6 +27,8 @@ def filter_command(
     names = list(runs) if runs else list_runs(workdir)
     if not names:
         raise InputError(f"{workdir}: no ingested runs (run `hstid ingest FILE... --workdir {workdir}` first)")
-    paths = ingest_paths(names, workdir)
+    paths = ingest_paths([run_folder(workdir, n).name for n in names], workdir)
+    for p in paths:
+        check_writable_folder(p.parent)
     results = run_over(paths, lambda p: filter_run(p, p.parent / "filter.h5", cfg, force=force, command=command_line()), "filter")
     report_results(results, json_out, lambda r: f"{r.summary['samples']} samples at {r.summary['fs_hz']:g} Hz", "filtered")

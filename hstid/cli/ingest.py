@@ -8,13 +8,14 @@ from typing import Annotated, Optional
 import typer
 
 from ..stages.ingest import ingest_files
+from ._checks import check_run_folders, run_sources
 from ._common import Gear, Shaft, check_outputs, command_line, load_user_config, progress, report_results
 
 __all__ = ["ingest"]
 
 
 def ingest(
-    files: Annotated[list[Path], typer.Argument(help="Run files: .csv, .csv.gz, .xlsx (one run each) or .mat (one run per N×7 variable).", show_default=False)],
+    files: Annotated[list[Path], typer.Argument(help="Run files, anywhere: .csv, .csv.gz, .xlsx (one run each) or .mat (one run per N×7 variable).", show_default=False)],
     workdir: Annotated[Path, typer.Option("--workdir", "-w", help="Folder of the artifacts: W/<run>/ingest.h5.")],
     config: Annotated[Optional[Path], typer.Option("--config", "-c", help="Machine config (TOML); default: the bundled Valmet 840.2.")] = None,
     gear: Annotated[Optional[Gear], typer.Option(help="Gear of every run given; default: the config's [campaign] lists, then [gearbox] gear.")] = None,
@@ -24,6 +25,7 @@ def ingest(
 ) -> None:
     """Check raw logger files and store each run in SI units, with missed reflexes repaired."""
     check_outputs(folders=[workdir])
+    check_run_folders(workdir, run_sources(files))
     cfg = load_user_config(config)
     with progress(len(files), "ingest") as advance:
         results = ingest_files(

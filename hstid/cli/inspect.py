@@ -14,7 +14,7 @@ __all__ = ["inspect"]
 
 
 def inspect(
-    artifact: Annotated[Path, typer.Argument(help="An hstid artifact (.h5).", show_default=False)],
+    artifact: Annotated[Path, typer.Argument(help="An hstid artifact (.h5), anywhere: inspect only reads it.", show_default=False)],
     json_out: Annotated[bool, typer.Option("--json", help="Print everything as JSON on stdout.")] = False,
     strict: Annotated[bool, typer.Option("--strict", help="Exit with 2 if a parent is missing or changed.")] = False,
 ) -> None:
