@@ -1,4 +1,4 @@
-"""``hstid discover``: which physical effect the complete model is missing (issue 5).
+"""``hstid discover``: which physical effect the complete model is missing.
 
 ``hstid discover FILE... --train NAME[,NAME] [--workdir W] [--json FILE] [--plots DIR]`` runs
 ingest → filter → torque → nominal complete model → residual localisation → screen →
@@ -20,13 +20,15 @@ from ..stages.discover import run_discover
 from ..stages.pipeline import prepare_runs
 from ..validation.discovery import ACCEPTANCE_CRITERION, DiscoveryOptions
 from ._common import check_outputs, command_line, load_user_config, progress, stderr, stdout, write_json
+from ._checks import check_held_out
 from .fit import split_names
+from .validate import check_greybox_before_work, check_greybox_training
 
 __all__ = ["discover"]
 
 
 def discover(
-    files: Annotated[list[Path], typer.Argument(help="Raw run files (training and held-out).", show_default=False)],
+    files: Annotated[list[Path], typer.Argument(help="Raw run files, anywhere (training and held-out).", show_default=False)],
     train: Annotated[Optional[str], typer.Option("--train", help="Training run(s), comma-separated; default: [greybox] train.")] = None,
     workdir: Annotated[Path, typer.Option("--workdir", "-w", help="Folder of the artifacts.")] = Path("work"),
     config: Annotated[Optional[Path], typer.Option("--config", "-c", help="Machine config; default: the bundled Valmet 840.2.")] = None,
@@ -43,9 +45,12 @@ def discover(
     check_outputs(folders=[workdir, plots], files=[json_file])
     train_names = split_names(train)
     cfg = load_user_config(config)
+    sources = check_greybox_before_work(files, workdir, cfg, train_names)
+    check_held_out(train_names or cfg.greybox.train, None if sources is None else list(sources))
     with progress(len(files), "ingest, filter, torques") as advance:
         chains = prepare_runs(files, workdir, cfg, through="torque", command=command_line(), on_run=lambda _r: advance())
     runs = {c[2].run: c[2].data if c[2].data is not None else read_run(c[2].path) for c in chains}
+    check_greybox_training(runs, cfg, train_names)
     paths = [c[2].path for c in chains]
     err = stderr()
     report, artifact = run_discover(

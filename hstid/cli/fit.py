@@ -17,6 +17,7 @@ from ..errors import InputError
 from ..stages.common import read_run
 from ..stages.fit import TARGETS, check_families, fit_artifact_name, fit_run_name, fit_torque_models
 from ..stages.pipeline import prepare_runs
+from ._checks import check_run_folders, check_runs_named, check_training_columns_vary, check_training_signals_vary, check_writable_folder, run_sources
 from ._common import check_outputs, command_line, load_user_config, progress, stderr, stdout, write_json
 
 __all__ = ["fit"]
@@ -39,7 +40,7 @@ def split_names(text: str | None, what: str = "a run would count double") -> lis
 
 
 def fit(
-    files: Annotated[list[Path], typer.Argument(help="Raw run files (.csv, .csv.gz, .xlsx, .mat).", show_default=False)],
+    files: Annotated[list[Path], typer.Argument(help="Raw run files, anywhere (.csv, .csv.gz, .xlsx, .mat).", show_default=False)],
     workdir: Annotated[Path, typer.Option("--workdir", "-w", help="Folder of the artifacts.")] = Path("work"),
     config: Annotated[Optional[Path], typer.Option("--config", "-c", help="Machine config; default: the bundled Valmet 840.2.")] = None,
     train: Annotated[Optional[str], typer.Option("--train", help="Training run name(s), comma-separated; default: \\[fit] train (run_09).")] = None,
@@ -63,11 +64,14 @@ def fit(
     families = split_names(models, "list each family once")
     check_families(families or [])  # before any work: nothing written for a bad option
     train_names = split_names(train) or list(cfg.fit.train)
+    _check_before_work(files, workdir, cfg, train_names, plot_run)
     with progress(len(files), "ingest, filter, torques") as advance:
         chains = prepare_runs(files, workdir, cfg, through="torque", force=force, command=command_line(), on_run=lambda _r: advance())
     runs = {c[2].run: c[2].data if c[2].data is not None else read_run(c[2].path) for c in chains}
     if plot_run is not None and plot_run not in runs:
         raise InputError(f"--plot-run '{plot_run}' is not among the runs given ({', '.join(runs)})")
+    for target, inputs in _fit_signals(cfg).items():
+        check_training_signals_vary(runs, train_names, [target, *inputs], _purpose(target, inputs))
     name = fit_artifact_name(families or cfg.fit.models, cfg)
     out = workdir / fit_run_name(train_names) / name
     n_models = len(TARGETS) * len(families or cfg.fit.models)
@@ -88,6 +92,30 @@ def fit(
     err = stderr()
     err.print(f"fit artifact: {out}" + (" (up to date, reused)" if report.skipped else ""))
     err.print(f"plots: {', '.join(str(p) for p in shown)}")
+
+
+def _check_before_work(files: list[Path], workdir: Path, cfg, train: list[str], plot_run: str | None) -> None:
+    """Refuse, before anything is written, training runs and a --plot-run that the files do
+    not give, run folders or a fit folder that cannot be written, and a training run whose
+    file holds a constant column behind a model input."""
+    sources = run_sources(files)
+    given = None if sources is None else list(sources)
+    check_runs_named(train, given, "training run", listed=sorted(given or ()))
+    if plot_run is not None:
+        check_runs_named([plot_run], given, "--plot-run")
+    check_run_folders(workdir, given)
+    check_writable_folder(workdir / fit_run_name(train))
+    for target, inputs in _fit_signals(cfg).items():
+        check_training_columns_vary(sources, train, inputs, cfg, _purpose(target, inputs))
+
+
+def _fit_signals(cfg) -> dict[str, list[str]]:
+    """Target torque -> the signals its models take as inputs (``[fit] td_inputs``, ``tl_inputs``)."""
+    return {target: list(getattr(cfg.fit, key)) for target, key in TARGETS.items()}
+
+
+def _purpose(target: str, inputs: list[str]) -> str:
+    return f"a model of {_LABEL[target][0]} on {', '.join(inputs)}"
 
 
 def _print_table(report) -> None:

@@ -16,6 +16,7 @@ from ..config import load_config
 from ..errors import InputError
 from ..physics.effects import parse_effects
 from ..virtual import OutputFormat, load_settings, make_campaign
+from ._common import check_outputs
 
 __all__ = ["simulate", "Campaign", "NmShaft"]
 
@@ -34,7 +35,7 @@ class NmShaft(str, enum.Enum):
 
 
 def simulate(
-    out: Annotated[Path, typer.Option("--out", help="Output folder for the runs and truth.h5.")],
+    out: Annotated[Path, typer.Option("--out", help="Output folder for the runs and truth.h5, anywhere.")],
     campaign: Annotated[Campaign, typer.Option("--campaign", help="Test plan to simulate (thesis §5.2.2).")] = Campaign.thesis,
     effect: Annotated[
         list[str] | None,
@@ -49,14 +50,15 @@ def simulate(
     run: Annotated[list[str] | None, typer.Option("--run", help="Simulate only this run (repeatable).")] = None,
 ) -> None:
     """Simulate the virtual forwarder's test campaign and write it in an ingest format plus truth.h5."""
-    if out.exists() and not out.is_dir():
-        raise InputError(f"{out}: exists and is not a folder")
+    check_outputs(folders=[out])
     effects = parse_effects(effect or [])
     if duration_scale <= 0:
         raise InputError(f"--duration-scale must be positive, got {duration_scale}")
+    plant = load_settings(settings)
+    _check_run_names(run or [], [r.name for r in plant.campaign.runs], campaign.value)
     result = make_campaign(
         load_config(config),
-        load_settings(settings),
+        plant,
         out,
         campaign=campaign.value,
         effects=effects,
@@ -67,6 +69,13 @@ def simulate(
         runs=run or None,
     )
     _print_summary(result, effects, out)
+
+
+def _check_run_names(names: list[str], known: list[str], campaign: str) -> None:
+    """Refuse a --run that is not a run of the campaign."""
+    unknown = [n for n in names if n not in known]
+    if unknown:
+        raise InputError(f"--run '{unknown[0]}' is not a run of campaign '{campaign}' (runs: {', '.join(known)})")
 
 
 def _print_summary(result, effects, out: Path) -> None:

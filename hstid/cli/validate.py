@@ -18,6 +18,7 @@ from ..stages.common import read_run
 from ..stages.fit import fit_run_name
 from ..stages.greybox import INITIAL_STATE_POLICY, build_complete_model, estimate_complete_model, validate_runs, write_validate_artifact
 from ..stages.pipeline import prepare_runs
+from ._checks import check_run_folders, check_runs_named, check_training_columns_vary, check_training_signals_vary, check_writable_folder, run_sources
 from ._common import check_outputs, command_line, load_user_config, progress, stderr, stdout, write_json
 from .fit import split_names
 
@@ -40,7 +41,33 @@ def _prepared(files, workdir, cfg, force):
     return runs, {c[2].run: c[2].path for c in chains}
 
 
+#: The measured signals the complete model is estimated on (simulation error on p, ωp, ωm).
+GREYBOX_SIGNALS = ("p", "omega_p", "omega_m")
+_GREYBOX_PURPOSE = "the complete model (simulation error on p, ωp, ωm)"
+
+
+def check_greybox_before_work(files, workdir, cfg, train) -> dict[str, Path] | None:
+    """Refuse, before anything is written, training runs the files do not give, run folders
+    or a model folder that cannot be written, and training runs whose files hold a column
+    behind p, ωp or ωm that is constant over all of them; the runs the files give (run ->
+    file; None where a file cannot be listed)."""
+    train = list(train or cfg.greybox.train)
+    sources = run_sources(files)
+    given = None if sources is None else list(sources)
+    check_runs_named(train, given, "training run", listed=sorted(given or ()))
+    check_run_folders(workdir, given)
+    check_writable_folder(workdir / fit_run_name(train))
+    check_training_columns_vary(sources, train, GREYBOX_SIGNALS, cfg, _GREYBOX_PURPOSE, together=True)
+    return sources
+
+
+def check_greybox_training(runs, cfg, train) -> None:
+    """Refuse training runs whose p, ωp or ωm is constant over all of them."""
+    check_training_signals_vary(runs, list(train or cfg.greybox.train), GREYBOX_SIGNALS, _GREYBOX_PURPOSE, together=True)
+
+
 def _estimate(runs, cfg, train, torque_paths, workdir, force):
+    check_greybox_training(runs, cfg, train)
     train = list(train or cfg.greybox.train)
     out = workdir / fit_run_name(train) / "greybox.h5"
     parents = [torque_paths[r] for r in train if r in torque_paths]
@@ -53,7 +80,7 @@ def _estimate(runs, cfg, train, torque_paths, workdir, force):
 
 
 def greybox(
-    files: Annotated[list[Path], typer.Argument(help="Raw run files.", show_default=False)],
+    files: Annotated[list[Path], typer.Argument(help="Raw run files, anywhere.", show_default=False)],
     workdir: Annotated[Path, typer.Option("--workdir", "-w", help="Folder of the artifacts.")] = Path("work"),
     config: Annotated[Optional[Path], typer.Option("--config", "-c", help="Machine config; default: the bundled Valmet 840.2.")] = None,
     train: Annotated[Optional[str], typer.Option("--train", help="Training run(s), comma-separated; default: \\[greybox] train.")] = None,
@@ -67,6 +94,7 @@ def greybox(
     check_outputs(folders=[workdir], files=[json_file])
     train_names = split_names(train)
     cfg = load_user_config(config)
+    check_greybox_before_work(files, workdir, cfg, train_names)
     runs, torque_paths = _prepared(files, workdir, cfg, force)
     model, folder = _estimate(runs, cfg, train_names, torque_paths, workdir, force)
     _print_estimates(model)
@@ -76,7 +104,7 @@ def greybox(
 
 
 def validate(
-    files: Annotated[list[Path], typer.Argument(help="Raw run files.", show_default=False)],
+    files: Annotated[list[Path], typer.Argument(help="Raw run files, anywhere.", show_default=False)],
     train: Annotated[Optional[str], typer.Option("--train", help="Training run(s), comma-separated; default: \\[greybox] train (run_09).")] = None,
     workdir: Annotated[Path, typer.Option("--workdir", "-w", help="Folder of the artifacts.")] = Path("work"),
     config: Annotated[Optional[Path], typer.Option("--config", "-c", help="Machine config; default: the bundled Valmet 840.2.")] = None,
@@ -98,6 +126,7 @@ def validate(
     check_outputs(folders=[workdir, plots], files=[json_file])
     train_names = split_names(train)
     cfg = load_user_config(config)
+    check_greybox_before_work(files, workdir, cfg, train_names)
     runs, torque_paths = _prepared(files, workdir, cfg, force)
     model, folder = _estimate(runs, cfg, train_names, torque_paths, workdir, force)
     results = validate_runs(model, runs)
