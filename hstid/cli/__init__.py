@@ -70,7 +70,8 @@ class _LazyGroup(TyperGroup):
 
     def invoke(self, ctx: typer.Context) -> Any:
         """Resolve, parse and run the command; a mistake in its command line is one line."""
-        with _usage_errors_in_one_line(lambda: " ".join(filter(None, [ctx.command_path, ctx.invoked_subcommand]))):
+        # Not filter(): the submodule hstid.cli.filter shadows the builtin in this package.
+        with _usage_errors_in_one_line(lambda: " ".join(p for p in (ctx.command_path, ctx.invoked_subcommand) if p)):
             return super().invoke(ctx)
 
 
