@@ -252,12 +252,12 @@ def _runs_label(group: Sequence[str]) -> str:
 
 
 def check_training_columns_vary(
-    sources: Mapping[str, Path] | None, train: Sequence[str], signals: Iterable[str], config: Any, purpose: str, *, together: bool = False
+    sources: Mapping[str, Path] | None, train: Sequence[str], needs: Mapping[str, Iterable[str]], config: Any, *, together: bool = False
 ) -> None:
-    """Read the training runs' files (nothing is written) and refuse, before any work, a
-    training run in which a raw column behind one of ``signals`` is constant: ``purpose``
-    cannot be estimated from it. ``together``: only where it is constant over all training
-    runs together."""
+    """Read the training runs' files once (nothing is written) and refuse, before any work, a
+    training run in which a raw column behind a signal is constant. ``needs``: what is to be
+    estimated (as the message says it) -> the signals it is estimated from. ``together``: only
+    where the column is constant over all training runs together."""
     import numpy as np
 
     from ..io.readers import read_runs
@@ -269,16 +269,17 @@ def check_training_columns_vary(
     for f in dict.fromkeys(sources[r] for r in train if r in sources):
         tables.update((t.name, t) for t in read_runs(f, config.ingest.columns))
     for group in _training_groups(train, tables, together):
-        for signal in dict.fromkeys(signals):
-            if signal == "dp":
-                diff = np.concatenate([tables[r].columns["p"] - tables[r].columns["p_return"] for r in group])
-                if _is_constant(diff):
-                    raise InputError(f"{tables[group[0]].source}, columns 'p' and 'p_return': their difference is constant in {_runs_label(group)}; {purpose} cannot be estimated from it")
-                continue
-            for c in _RAW_COLUMNS.get(signal, ()):
-                values = np.concatenate([tables[r].columns[c] for r in group])
-                if _is_constant(values):
-                    raise InputError(f"{tables[group[0]].source}, column '{c}': constant ({float(values[0]):g} {FILE_UNITS[c]}) in {_runs_label(group)}; {purpose} cannot be estimated from it")
+        source = tables[group[0]].source
+        for purpose, signals in needs.items():
+            for signal in dict.fromkeys(signals):
+                if signal == "dp":
+                    if _is_constant(np.concatenate([tables[r].columns["p"] - tables[r].columns["p_return"] for r in group])):
+                        raise InputError(f"{source}, columns 'p' and 'p_return': their difference is constant in {_runs_label(group)}; {purpose} cannot be estimated from it")
+                    continue
+                for c in _RAW_COLUMNS.get(signal, ()):
+                    values = np.concatenate([tables[r].columns[c] for r in group])
+                    if _is_constant(values):
+                        raise InputError(f"{source}, column '{c}': constant ({float(values[0]):g} {FILE_UNITS[c]}) in {_runs_label(group)}; {purpose} cannot be estimated from it")
 
 
 def check_training_signals_vary(runs: Mapping[str, Any], train: Sequence[str], signals: Iterable[str], purpose: str, *, together: bool = False) -> None:

@@ -105,8 +105,7 @@ def _check_before_work(files: list[Path], workdir: Path, cfg, train: list[str], 
         check_runs_named([plot_run], given, "--plot-run")
     check_run_folders(workdir, given)
     check_writable_folder(workdir / fit_run_name(train))
-    for target, inputs in _fit_signals(cfg).items():
-        check_training_columns_vary(sources, train, inputs, cfg, _purpose(target, inputs))
+    check_training_columns_vary(sources, train, {_purpose(t, inputs): inputs for t, inputs in _fit_signals(cfg).items()}, cfg)
 
 
 def _fit_signals(cfg) -> dict[str, list[str]]:

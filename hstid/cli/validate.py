@@ -57,7 +57,7 @@ def check_greybox_before_work(files, workdir, cfg, train) -> dict[str, Path] | N
     check_runs_named(train, given, "training run", listed=sorted(given or ()))
     check_run_folders(workdir, given)
     check_writable_folder(workdir / fit_run_name(train))
-    check_training_columns_vary(sources, train, GREYBOX_SIGNALS, cfg, _GREYBOX_PURPOSE, together=True)
+    check_training_columns_vary(sources, train, {_GREYBOX_PURPOSE: GREYBOX_SIGNALS}, cfg, together=True)
     return sources
 
 
