@@ -154,10 +154,10 @@ def test_names_too_long_are_refused_before_work(tmp_path, args):
 
 
 def test_a_fit_folder_name_too_long_is_refused_before_work(tmp_path):
-    a, b = "a" * 130, "b" * 130  # each a fine run name; joined with '+' they name one folder of 261
-    files = [str(_run_csv(tmp_path, a)), str(_run_csv(tmp_path, b, seed=1))]
+    names = ["a" * 90, "b" * 90, "c" * 90]  # each a fine run name; joined with '+' they name one folder of 272
+    files = [str(_run_csv(tmp_path, n, seed=i)) for i, n in enumerate(names)]
     before = _files(tmp_path)
-    _one_error_line(runner.invoke(app, ["fit", *files, "-w", str(tmp_path / "work"), "--train", f"{a},{b}"]), "file name too long (a name of 261 bytes")
+    _one_error_line(runner.invoke(app, ["fit", *files, "-w", str(tmp_path / "work"), "--train", ",".join(names)]), "file name too long (a name of 272 bytes")
     assert _files(tmp_path) == before
 
 

@@ -100,7 +100,8 @@ def test_a_gzip_bomb_is_refused_by_the_ratio_cap(tmp_path, monkeypatch, command)
     monkeypatch.setattr(readers, "RATIO_FREE_BYTES", 1 << 20)
     bomb = _zeros_gz(tmp_path / "z.csv.gz", 12 << 20)
     assert bomb.stat().st_size < 100_000
-    _refused([command, str(bomb), "-w", str(tmp_path / "w")], tmp_path / "w", str(bomb), f"inflates more than {readers.MAX_INFLATE_RATIO} times", "unpack it yourself")
+    train = ["--train", "z"] if command == "fit" else []
+    _refused([command, str(bomb), "-w", str(tmp_path / "w"), *train], tmp_path / "w", str(bomb), f"inflates more than {readers.MAX_INFLATE_RATIO} times", "unpack it yourself")
 
 
 @pytest.mark.parametrize("compiled", [False, True])

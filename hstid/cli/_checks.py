@@ -159,13 +159,13 @@ def run_sources(files: Sequence[Path]) -> dict[str, Path] | None:
     """Run name -> file, as ingest names the runs of ``files`` (a CSV or XLSX file's stem,
     a ``.mat`` file's N×7 numeric variables), read from names and ``.mat`` headers alone;
     None when a file cannot be listed (ingest then says why)."""
-    from ..io.readers import run_name_for
+    from ..io.readers import mat_run_names, run_name_for
 
     out: dict[str, Path] = {}
     for f in map(Path, files):
         lower = f.name.lower()
         if lower.endswith(".mat"):
-            names = _mat_run_names(f)
+            names = mat_run_names(f)
             if names is None:
                 return None
         elif lower.endswith((".csv", ".csv.gz", ".xlsx")):
@@ -175,35 +175,6 @@ def run_sources(files: Sequence[Path]) -> dict[str, Path] | None:
         for name in names:
             out.setdefault(name, f)
     return out
-
-
-_MAT_NUMERIC = {"double", "single", "int8", "uint8", "int16", "uint16", "int32", "uint32", "int64", "uint64", "logical"}
-
-
-def _mat_run_names(path: Path) -> list[str] | None:
-    """Names of the N×7 numeric variables of a ``.mat`` file (v4/v5 or v7.3); None if the file
-    cannot be listed."""
-    from ..config import CHANNELS
-
-    def n_by_7(shape: Sequence[int]) -> bool:
-        return len(shape) == 2 and shape[1] == len(CHANNELS) and shape[0] > len(CHANNELS)
-
-    try:
-        import h5py
-
-        if not path.is_file():
-            return None
-        if h5py.is_hdf5(path):
-            with h5py.File(path, "r") as f:
-                return [
-                    n for n in sorted(f.keys())
-                    if not n.startswith("#") and isinstance(f[n], h5py.Dataset) and f[n].dtype.kind in "fiu" and n_by_7(f[n].shape[::-1])
-                ]  # fmt: skip
-        import scipy.io
-
-        return [name for name, shape, cls in sorted(scipy.io.whosmat(path)) if not name.startswith("__") and cls in _MAT_NUMERIC and n_by_7(shape)]
-    except Exception:  # an unreadable file: ingest reads it and says why
-        return None
 
 
 def check_runs_named(names: Iterable[str], runs: Sequence[str] | None, what: str, *, listed: Sequence[str] | None = None) -> None:

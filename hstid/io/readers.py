@@ -50,6 +50,7 @@ __all__ = [
     "RawTable",
     "read_runs",
     "run_name_for",
+    "mat_run_names",
     "check_run_name",
     "check_input_file",
     "read_input_bytes",
@@ -133,6 +134,38 @@ def run_name_for(path: Path) -> str:
         if name.lower().endswith(suffix):
             return check_run_name(name[: -len(suffix)], path)
     return check_run_name(path.stem, path)
+
+
+_MAT_NUMERIC = {"double", "single", "int8", "uint8", "int16", "uint16", "int32", "uint32", "int64", "uint64", "logical"}
+
+
+def mat_run_names(path: Path) -> list[str] | None:
+    """Run names of a ``.mat`` file (v4/v5 or v7.3) read from its headers alone: its N×7
+    numeric variables, each checked by :func:`check_run_name`; None if the file cannot be
+    listed (reading it then says why)."""
+    from ..config import CHANNELS
+
+    def n_by_7(shape) -> bool:
+        return len(shape) == 2 and shape[1] == len(CHANNELS) and shape[0] > len(CHANNELS)
+
+    import h5py
+
+    try:
+        if not path.is_file():
+            return None
+        if h5py.is_hdf5(path):
+            with h5py.File(path, "r") as f:
+                names = [
+                    n for n in sorted(f.keys())
+                    if not n.startswith("#") and isinstance(f[n], h5py.Dataset) and f[n].dtype.kind in "fiu" and n_by_7(f[n].shape[::-1])
+                ]  # fmt: skip
+        else:
+            import scipy.io
+
+            names = [n for n, shape, cls in sorted(scipy.io.whosmat(path)) if not n.startswith("__") and cls in _MAT_NUMERIC and n_by_7(shape)]
+    except Exception:  # an unreadable file: reading it says why
+        return None
+    return [check_run_name(n, path) for n in names]
 
 
 def check_run_name(name: str, source: object) -> str:
