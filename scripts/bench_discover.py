@@ -1,9 +1,10 @@
 """Discovery benchmark: hide effects in virtual-forwarder campaigns, run ``hstid discover``, score it.
 
-    /work/venv/bin/python scripts/bench_discover.py [--seeds 1 2 3] [--effects ... | --pairs] [--duration-scale 0.4] [--out DIR] [--config C]
+    python scripts/bench_discover.py [--seeds 1 2 3] [--effects ... | --pairs] [--plant-variation S] [--duration-scale 0.4] [--out DIR] [--config C]
 
 Per hidden effect (or pair of effects hidden at once, ``--pairs``; named = both named) and
-seed: simulate a four-run campaign (run_09, run_05 low gear; run_11, run_12 high gear), run
+seed: simulate a four-run campaign (run_09, run_05 low gear; run_11, run_12 high gear; with
+``--plant-variation S`` on the plant drawn at scale S with that seed), run
 discovery through the CLI (trained on run_09 and run_12), then read the truth (only this script
 and the tests may) and print whether the effect was named, the error of its first parameter,
 and the held-out pressure gap shrink ``(fit_after − fit_before) / (fit_truth − fit_before)``
@@ -121,13 +122,15 @@ def gap_halved(before: float, after: float, truth: float) -> bool:
     return bool(truth - after <= 0.5 * (truth - before))
 
 
-def one(spec: str, seed: int, scale: float, root: Path, config: Path | None = None) -> dict:
-    """One case: ``spec`` is an effect spec, several joined by ``+`` (hidden at once), or "none"."""
+def one(spec: str, seed: int, scale: float, root: Path, config: Path | None = None, plant_variation: float = 0.0) -> dict:
+    """One case: ``spec`` is an effect spec, several joined by ``+`` (hidden at once), or "none";
+    the plant drawn at ``plant_variation`` with ``seed`` (0: the nominal plant)."""
     from hstid.io.artifacts import read_artifact
 
     parts = [] if spec == "none" else spec.split("+")
     folder = root / f"{'+'.join(x.split(':')[0] for x in parts) or 'none'}_{seed}"
-    args = ["simulate", "--campaign", "thesis", "--seed", str(seed), "--out", str(folder), "--duration-scale", str(scale)]
+    args = ["simulate", "--campaign", "thesis", "--seed", str(seed), "--out", str(folder), "--duration-scale", str(scale),
+            "--plant-variation", str(plant_variation)]  # fmt: skip
     for part in parts:
         args += ["--effect", part]
     for r in RUNS:
@@ -142,7 +145,8 @@ def one(spec: str, seed: int, scale: float, root: Path, config: Path | None = No
     truth = read_artifact(folder / "truth.h5").attrs
     hidden = [e["name"] for e in truth.get("effects", [])]
     specs = [f"{e['name']}:" + ",".join(f"{k}={v:.12g}" for k, v in e["values"].items()) for e in truth.get("effects", [])]
-    row = {"effect": spec, "seed": seed, "accepted": rep["accepted"], "time": elapsed, "named": None, "param_error": None, "gap_shrink": None}
+    row = {"effect": spec, "seed": seed, "plant_variation": plant_variation, "accepted": rep["accepted"], "time": elapsed, "named": None,
+           "param_error": None, "gap_shrink": None}  # fmt: skip
     identifiable = [h for h in hidden if h != "coulomb_friction"]
     row["false_positive"] = any(a not in hidden for a in rep["accepted"]) or (not identifiable and bool(rep["accepted"]))
     if identifiable:
@@ -174,12 +178,13 @@ def main() -> None:
     ap.add_argument("--duration-scale", type=float, default=0.4)
     ap.add_argument("--out", type=Path, default=None)
     ap.add_argument("--config", type=Path, default=None, help="machine config for discovery (default: the bundled one)")
+    ap.add_argument("--plant-variation", type=float, default=0.0, help="draw each seed's plant at this scale (0: the nominal plant)")
     a = ap.parse_args()
     root = a.out or Path(tempfile.mkdtemp(prefix="bench_discover_"))
     rows = []
     for spec in a.effects or list(DEFAULT_PAIRS if a.pairs else DEFAULT_EFFECTS):
         for seed in a.seeds:
-            r = one(spec, seed, a.duration_scale, root, a.config)
+            r = one(spec, seed, a.duration_scale, root, a.config, a.plant_variation)
             rows.append(r)
             pe = "—" if r["param_error"] is None else f"{100 * r['param_error']:+.0f} %"
             gs = "—" if r["gap_shrink"] is None else f"{100 * r['gap_shrink']:.0f} %"
