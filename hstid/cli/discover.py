@@ -20,6 +20,7 @@ from ..stages.discover import run_discover
 from ..stages.pipeline import prepare_runs
 from ..validation.discovery import ACCEPTANCE_CRITERION, DiscoveryOptions
 from ._common import check_outputs, command_line, load_user_config, progress, stderr, stdout, write_json
+from ._lock import NoWait, writing_into
 from .fit import split_names
 
 __all__ = ["discover"]
@@ -34,6 +35,7 @@ def discover(
     plots: Annotated[Optional[Path], typer.Option("--plots", help="Folder for before/after PNGs of the worst segments.")] = None,
     min_improvement: Annotated[float, typer.Option("--min-improvement", help="Least relative held-out improvement to accept [1].")] = 0.05,
     alpha: Annotated[float, typer.Option("--alpha", help="Level of the held-out F-test [1].")] = 0.01,
+    no_wait: NoWait = False,
 ) -> None:
     """Find the missing physical effect(s), add them, re-estimate, and show how much of the gap closed."""
     if not 0 < alpha < 1:
@@ -43,26 +45,27 @@ def discover(
     check_outputs(folders=[workdir, plots], files=[json_file])
     train_names = split_names(train)
     cfg = load_user_config(config)
-    with progress(len(files), "ingest, filter, torques") as advance:
-        chains = prepare_runs(files, workdir, cfg, through="torque", command=command_line(), on_run=lambda _r: advance())
-    runs = {c[2].run: c[2].data if c[2].data is not None else read_run(c[2].path) for c in chains}
-    paths = [c[2].path for c in chains]
-    err = stderr()
-    report, artifact = run_discover(
-        runs, cfg, workdir, train=train_names, options=DiscoveryOptions(alpha=alpha, min_improvement=min_improvement),
-        parents=paths, command=command_line(), on_progress=lambda m: err.print(f"[dim]{m}[/dim]") if err.is_terminal else None,
-    )  # fmt: skip
-    _print(report)
-    shown = []
-    if plots is not None:
-        from ..plots import before_after_figure
+    with writing_into(workdir, no_wait):
+        with progress(len(files), "ingest, filter, torques") as advance:
+            chains = prepare_runs(files, workdir, cfg, through="torque", command=command_line(), on_run=lambda _r: advance())
+        runs = {c[2].run: c[2].data if c[2].data is not None else read_run(c[2].path) for c in chains}
+        paths = [c[2].path for c in chains]
+        err = stderr()
+        report, artifact = run_discover(
+            runs, cfg, workdir, train=train_names, options=DiscoveryOptions(alpha=alpha, min_improvement=min_improvement),
+            parents=paths, command=command_line(), on_progress=lambda m: err.print(f"[dim]{m}[/dim]") if err.is_terminal else None,
+        )  # fmt: skip
+        _print(report)
+        shown = []
+        if plots is not None:
+            from ..plots import before_after_figure
 
-        for run in report.held_out:
-            shown.append(before_after_figure(plots / f"discover_{run}.png", report.traces[run],
-                                             title=f"{run}: worst 10 s of the nominal pressure; effects {', '.join(report.accepted) or 'none'}"))  # fmt: skip
-    if json_file is not None:
-        write_json(json_file, report.to_dict())
-    err.print(f"artifact: {artifact}" + (f"; plots: {plots} ({len(shown)} PNG)" if plots is not None else "") + f" ({report.time:.0f} s)")
+            for run in report.held_out:
+                shown.append(before_after_figure(plots / f"discover_{run}.png", report.traces[run],
+                                                 title=f"{run}: worst 10 s of the nominal pressure; effects {', '.join(report.accepted) or 'none'}"))  # fmt: skip
+        if json_file is not None:
+            write_json(json_file, report.to_dict())
+        err.print(f"artifact: {artifact}" + (f"; plots: {plots} ({len(shown)} PNG)" if plots is not None else "") + f" ({report.time:.0f} s)")
 
 
 def _print(report) -> None:

@@ -10,6 +10,7 @@ import typer
 from ..errors import InputError
 from ..stages.filter import filter_run, ingest_paths, list_runs
 from ._common import command_line, load_user_config, report_results, run_over
+from ._lock import NoWait, writing_into
 
 __all__ = ["filter_command"]
 
@@ -20,6 +21,7 @@ def filter_command(
     config: Annotated[Optional[Path], typer.Option("--config", "-c", help="Machine config; default: the one each run was ingested with.")] = None,
     force: Annotated[bool, typer.Option("--force", help="Recompute even where the artifact is up to date.")] = False,
     json_out: Annotated[bool, typer.Option("--json", help="Print the results as JSON on stdout.")] = False,
+    no_wait: NoWait = False,
 ) -> None:
     """Zero-phase Butterworth per channel, decimate and trim (thesis Appendix C.1, C.3)."""
     cfg = load_user_config(config) if config else None
@@ -27,5 +29,6 @@ def filter_command(
     if not names:
         raise InputError(f"{workdir}: no ingested runs (run `hstid ingest FILE... --workdir {workdir}` first)")
     paths = ingest_paths(names, workdir)
-    results = run_over(paths, lambda p: filter_run(p, p.parent / "filter.h5", cfg, force=force, command=command_line()), "filter")
+    with writing_into(workdir, no_wait):
+        results = run_over(paths, lambda p: filter_run(p, p.parent / "filter.h5", cfg, force=force, command=command_line()), "filter")
     report_results(results, json_out, lambda r: f"{r.summary['samples']} samples at {r.summary['fs_hz']:g} Hz", "filtered")

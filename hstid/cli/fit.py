@@ -18,6 +18,7 @@ from ..stages.common import read_run
 from ..stages.fit import TARGETS, check_families, fit_artifact_name, fit_run_name, fit_torque_models
 from ..stages.pipeline import prepare_runs
 from ._common import check_outputs, command_line, load_user_config, progress, stderr, stdout, write_json
+from ._lock import NoWait, writing_into
 
 __all__ = ["fit"]
 
@@ -51,6 +52,7 @@ def fit(
     plots: Annotated[Optional[Path], typer.Option("--plots", help="Folder for the PNG plots; default: W/<train>/plots, or plots-<families> beside fit-<families>.h5.")] = None,
     plot_run: Annotated[Optional[str], typer.Option("--plot-run", help="Run to plot (the thesis validated on run_05); default: run_05 if given, else the first run not trained on.")] = None,
     force: Annotated[bool, typer.Option("--force", help="Recompute even where the artifacts (ingest, filter, torque, fit) are up to date.")] = False,
+    no_wait: NoWait = False,
 ) -> None:
     """Estimate black-box models of the probable torques Td and TL and score them on every run.
 
@@ -63,31 +65,32 @@ def fit(
     families = split_names(models, "list each family once")
     check_families(families or [])  # before any work: nothing written for a bad option
     train_names = split_names(train) or list(cfg.fit.train)
-    with progress(len(files), "ingest, filter, torques") as advance:
-        chains = prepare_runs(files, workdir, cfg, through="torque", force=force, command=command_line(), on_run=lambda _r: advance())
-    runs = {c[2].run: c[2].data if c[2].data is not None else read_run(c[2].path) for c in chains}
-    if plot_run is not None and plot_run not in runs:
-        raise InputError(f"--plot-run '{plot_run}' is not among the runs given ({', '.join(runs)})")
-    name = fit_artifact_name(families or cfg.fit.models, cfg)
-    out = workdir / fit_run_name(train_names) / name
-    n_models = len(TARGETS) * len(families or cfg.fit.models)
-    with progress(n_models, "fit") as advance:
-        report = fit_torque_models(
-            runs, cfg, train=train_names, families=families, out_path=out, parents=[c[2].path for c in chains],
-            force=force, command=command_line(), on_model=lambda *_: advance(),
-        )  # fmt: skip
-    if report.skipped:
-        stdout().print(f"fit: up to date, skipped ({out}; --force recomputes)")
-    _print_table(report)
-    plot_dir = plots or out.parent / ("plots" + name[len("fit") : -len(".h5")])
-    shown = _plots(report, runs, plot_dir, plot_run)
-    if json_file is not None:
-        data = report.to_dict()
-        data["plots"] = [str(p) for p in shown]
-        write_json(json_file, data)
-    err = stderr()
-    err.print(f"fit artifact: {out}" + (" (up to date, reused)" if report.skipped else ""))
-    err.print(f"plots: {', '.join(str(p) for p in shown)}")
+    with writing_into(workdir, no_wait):
+        with progress(len(files), "ingest, filter, torques") as advance:
+            chains = prepare_runs(files, workdir, cfg, through="torque", force=force, command=command_line(), on_run=lambda _r: advance())
+        runs = {c[2].run: c[2].data if c[2].data is not None else read_run(c[2].path) for c in chains}
+        if plot_run is not None and plot_run not in runs:
+            raise InputError(f"--plot-run '{plot_run}' is not among the runs given ({', '.join(runs)})")
+        name = fit_artifact_name(families or cfg.fit.models, cfg)
+        out = workdir / fit_run_name(train_names) / name
+        n_models = len(TARGETS) * len(families or cfg.fit.models)
+        with progress(n_models, "fit") as advance:
+            report = fit_torque_models(
+                runs, cfg, train=train_names, families=families, out_path=out, parents=[c[2].path for c in chains],
+                force=force, command=command_line(), on_model=lambda *_: advance(),
+            )  # fmt: skip
+        if report.skipped:
+            stdout().print(f"fit: up to date, skipped ({out}; --force recomputes)")
+        _print_table(report)
+        plot_dir = plots or out.parent / ("plots" + name[len("fit") : -len(".h5")])
+        shown = _plots(report, runs, plot_dir, plot_run)
+        if json_file is not None:
+            data = report.to_dict()
+            data["plots"] = [str(p) for p in shown]
+            write_json(json_file, data)
+        err = stderr()
+        err.print(f"fit artifact: {out}" + (" (up to date, reused)" if report.skipped else ""))
+        err.print(f"plots: {', '.join(str(p) for p in shown)}")
 
 
 def _print_table(report) -> None:

@@ -9,6 +9,7 @@ import typer
 
 from ..stages.ingest import ingest_files
 from ._common import Gear, Shaft, check_outputs, command_line, load_user_config, progress, report_results
+from ._lock import NoWait, writing_into
 
 __all__ = ["ingest"]
 
@@ -21,11 +22,12 @@ def ingest(
     n_m_shaft: Annotated[Optional[Shaft], typer.Option("--n-m-shaft", help="Shaft the n_m column was measured on; default: [sensors] n_m_shaft.")] = None,
     force: Annotated[bool, typer.Option("--force", help="Recompute even where the artifact is up to date.")] = False,
     json_out: Annotated[bool, typer.Option("--json", help="Print the results as JSON on stdout.")] = False,
+    no_wait: NoWait = False,
 ) -> None:
     """Check raw logger files and store each run in SI units, with missed reflexes repaired."""
     check_outputs(folders=[workdir])
     cfg = load_user_config(config)
-    with progress(len(files), "ingest") as advance:
+    with writing_into(workdir, no_wait), progress(len(files), "ingest") as advance:
         results = ingest_files(
             files,
             workdir,

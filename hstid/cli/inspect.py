@@ -16,9 +16,14 @@ __all__ = ["inspect"]
 def inspect(
     artifact: Annotated[Path, typer.Argument(help="An hstid artifact (.h5).", show_default=False)],
     json_out: Annotated[bool, typer.Option("--json", help="Print everything as JSON on stdout.")] = False,
-    strict: Annotated[bool, typer.Option("--strict", help="Exit with 2 if a parent is missing or changed.")] = False,
+    strict: Annotated[bool, typer.Option("--strict", help="Exit with 2 if a parent is missing or changed, or an artifact of the chain was edited.")] = False,
 ) -> None:
-    """Show an artifact's schema, provenance, lineage (parents' hashes checked) and datasets."""
+    """Show an artifact's schema, provenance, lineage (parents' hashes checked) and datasets.
+
+    Every artifact of the chain is also checked against the digest of its content recorded
+    when it was written (EDITED if it differs). Takes no workdir lock: artifacts are replaced
+    atomically.
+    """
     info = describe(artifact)
     if json_out:
         print_json(info)
@@ -37,7 +42,7 @@ def _print(info: dict) -> None:
         out.print(f"  {key}: {info['header'].get(key, '')}")
     out.print("lineage:")
     for node in info["lineage"]:
-        mark = {"root": " ", "ok": "✓", "changed": "✗ CHANGED", "missing": "✗ MISSING"}.get(node["status"], node["status"])
+        mark = {"root": " ", "ok": "✓", "changed": "✗ CHANGED", "missing": "✗ MISSING", "edited": "✗ EDITED", "unreadable": "✗ UNREADABLE"}.get(node["status"], node["status"])
         indent = "  " * (node["depth"] + 1)
         out.print(f"{indent}{mark} {node['path']}  {node['schema'] or 'raw file'}  sha256 {node['sha256'][:16]}…")
     table = Table("dataset", "shape", "dtype", "units", title=None, box=None)

@@ -12,6 +12,7 @@ from ..stages.common import run_artifact_path
 from ..stages.filter import list_runs
 from ..stages.torque import torque_run
 from ._common import command_line, load_user_config, report_results, run_over
+from ._lock import NoWait, writing_into
 
 __all__ = ["torque"]
 
@@ -22,6 +23,7 @@ def torque(
     config: Annotated[Optional[Path], typer.Option("--config", "-c", help="Machine config; default: the one each run was filtered with.")] = None,
     force: Annotated[bool, typer.Option("--force", help="Recompute even where the artifact is up to date.")] = False,
     json_out: Annotated[bool, typer.Option("--json", help="Print the results as JSON on stdout.")] = False,
+    no_wait: NoWait = False,
 ) -> None:
     """Back-calculate the probable torques Td and TL (thesis eqs 6.3, 6.5)."""
     cfg = load_user_config(config) if config else None
@@ -34,5 +36,6 @@ def torque(
         if not p.exists():
             raise InputError(f"{p}: no filter artifact for run '{name}'; run `hstid filter {name} --workdir {workdir}` first")
         paths.append(p)
-    results = run_over(paths, lambda p: torque_run(p, p.parent / "torque.h5", cfg, force=force, command=command_line()), "torque")
+    with writing_into(workdir, no_wait):
+        results = run_over(paths, lambda p: torque_run(p, p.parent / "torque.h5", cfg, force=force, command=command_line()), "torque")
     report_results(results, json_out, lambda r: f"mean Td {r.summary['T_d_mean']:.0f} N·m, mean TL {r.summary['T_L_mean']:.0f} N·m", "torques for")

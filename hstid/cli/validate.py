@@ -19,6 +19,7 @@ from ..stages.fit import fit_run_name
 from ..stages.greybox import INITIAL_STATE_POLICY, build_complete_model, estimate_complete_model, validate_runs, write_validate_artifact
 from ..stages.pipeline import prepare_runs
 from ._common import check_outputs, command_line, load_user_config, progress, stderr, stdout, write_json
+from ._lock import NoWait, writing_into
 from .fit import split_names
 
 __all__ = ["greybox", "validate"]
@@ -59,6 +60,7 @@ def greybox(
     train: Annotated[Optional[str], typer.Option("--train", help="Training run(s), comma-separated; default: \\[greybox] train.")] = None,
     json_file: Annotated[Optional[Path], typer.Option("--json", help="Write the estimates as JSON to this file (\"skipped\": true when greybox.h5 was reused).")] = None,
     force: Annotated[bool, typer.Option("--force", help=_FORCE)] = False,
+    no_wait: NoWait = False,
 ) -> None:
     """Estimate the complete model's free parameters (simulation error on p, ωp, ωm).
 
@@ -67,12 +69,13 @@ def greybox(
     check_outputs(folders=[workdir], files=[json_file])
     train_names = split_names(train)
     cfg = load_user_config(config)
-    runs, torque_paths = _prepared(files, workdir, cfg, force)
-    model, folder = _estimate(runs, cfg, train_names, torque_paths, workdir, force)
-    _print_estimates(model)
-    if json_file is not None:
-        write_json(json_file, {**model.result.to_dict(), "skipped": model.skipped})
-    stderr().print(f"grey-box artifact: {folder / 'greybox.h5'}" + (" (up to date, reused)" if model.skipped else ""))
+    with writing_into(workdir, no_wait):
+        runs, torque_paths = _prepared(files, workdir, cfg, force)
+        model, folder = _estimate(runs, cfg, train_names, torque_paths, workdir, force)
+        _print_estimates(model)
+        if json_file is not None:
+            write_json(json_file, {**model.result.to_dict(), "skipped": model.skipped})
+        stderr().print(f"grey-box artifact: {folder / 'greybox.h5'}" + (" (up to date, reused)" if model.skipped else ""))
 
 
 def validate(
@@ -90,6 +93,7 @@ def validate(
         typer.Option("--matrix", help="Also train on every run and score on every run (p fit %); these models are estimated again on every call and not stored."),
     ] = False,
     force: Annotated[bool, typer.Option("--force", help=_FORCE)] = False,
+    no_wait: NoWait = False,
 ) -> None:
     """Estimate the complete model on the training run(s) and free-run simulate every run.
 
@@ -98,20 +102,21 @@ def validate(
     check_outputs(folders=[workdir, plots], files=[json_file])
     train_names = split_names(train)
     cfg = load_user_config(config)
-    runs, torque_paths = _prepared(files, workdir, cfg, force)
-    model, folder = _estimate(runs, cfg, train_names, torque_paths, workdir, force)
-    results = validate_runs(model, runs)
-    write_validate_artifact(results, cfg, folder / "validate.h5", parents=[folder / "greybox.h5", *torque_paths.values()], command=command_line(),
-                            greybox_skipped=model.skipped)  # fmt: skip
-    _print_scores(model, results)
-    plot_dir = plots or folder / "plots"
-    shown = [_figure(plot_dir, v, model) for v in results]
-    if json_file is not None:
-        write_json(json_file, {v.run: {**v.to_dict(), "greybox_skipped": model.skipped} for v in results})
-    if matrix:
-        _matrix(runs, cfg, plot_dir)
-    reused = " (up to date, reused)" if model.skipped else ""
-    stderr().print(f"artifacts: {folder / 'greybox.h5'}{reused}, {folder / 'validate.h5'}; plots: {plot_dir} ({len(shown)} PNG)")
+    with writing_into(workdir, no_wait):
+        runs, torque_paths = _prepared(files, workdir, cfg, force)
+        model, folder = _estimate(runs, cfg, train_names, torque_paths, workdir, force)
+        results = validate_runs(model, runs)
+        write_validate_artifact(results, cfg, folder / "validate.h5", parents=[folder / "greybox.h5", *torque_paths.values()], command=command_line(),
+                                greybox_skipped=model.skipped)  # fmt: skip
+        _print_scores(model, results)
+        plot_dir = plots or folder / "plots"
+        shown = [_figure(plot_dir, v, model) for v in results]
+        if json_file is not None:
+            write_json(json_file, {v.run: {**v.to_dict(), "greybox_skipped": model.skipped} for v in results})
+        if matrix:
+            _matrix(runs, cfg, plot_dir)
+        reused = " (up to date, reused)" if model.skipped else ""
+        stderr().print(f"artifacts: {folder / 'greybox.h5'}{reused}, {folder / 'validate.h5'}; plots: {plot_dir} ({len(shown)} PNG)")
 
 
 greybox.__doc__ = greybox.__doc__.format(reuse=_REUSE)

@@ -1,7 +1,11 @@
-"""What every stage shares: where artifacts live, skip keys, results, reading a run back."""
+"""What every stage shares: where artifacts live, skip keys, verified reuse, results,
+reading a run back."""
 
 from __future__ import annotations
 
+import os
+import sys
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -9,10 +13,13 @@ from typing import Any
 from .._version import __version__
 from ..config import Config, canonical_hash, config_from_json, load_config
 from ..data import SIGNAL_UNITS, TORQUE_UNITS, Run
-from ..errors import ConfigError, SchemaError
-from ..io.artifacts import Artifact, read_artifact, read_header
+from ..errors import ConfigError, HstidError, SchemaError
+from ..io.artifacts import Artifact, read_artifact, read_header, refuse_newer_schema
 
-__all__ = ["StageResult", "run_artifact_path", "skip_key", "is_up_to_date", "recorded_config", "read_run", "results_to_pandas"]
+__all__ = [
+    "StageResult", "run_artifact_path", "skip_key", "is_up_to_date", "reusable", "notice", "read_parent_header",
+    "recorded_config", "read_run", "results_to_pandas",
+]  # fmt: skip
 
 
 @dataclass(frozen=True)
@@ -68,14 +75,100 @@ def skip_key(**inputs: Any) -> str:
 
 
 def is_up_to_date(path: Path, stage: str, key: str) -> bool:
-    """True if ``path`` is a readable ``stage`` artifact recorded with skip key ``key``."""
-    if not path.exists():
-        return False
+    """True if ``path`` is an intact ``stage`` artifact recorded with skip key ``key`` (see
+    :func:`reusable`, which also checks its run and parents)."""
+    return reusable(path, stage, key) is not None
+
+
+def notice(message: str) -> None:
+    """One line on stderr: something in the workdir is not as it was written, and what is done about it."""
+    print(f"hstid: {message}", file=sys.stderr, flush=True)
+
+
+def reusable(
+    path: Path,
+    stage: str,
+    key: str,
+    *,
+    run: str | None = None,
+    train: Sequence[str] | None = None,
+    parents: Mapping[Path, str] | None = None,
+    parents_fresh: bool = False,
+    force: bool = False,
+) -> Artifact | None:
+    """The artifact at ``path``, read and verified, if it may be reused; else None (recompute).
+
+    Reused only if it is an intact ``stage`` artifact (its content matches the digest recorded
+    when it was written), of ``run`` (attribute ``run``) or trained on ``train``, recorded with
+    skip key ``key``, and each recorded parent that is one of ``parents`` (path -> its SHA-256
+    now) has that hash. An artifact found damaged, edited, of another run, or whose parent
+    changed is recomputed and :func:`notice` says so (a parent that changed is not announced
+    when ``parents_fresh``: this process has just recomputed it); a skip key that differs
+    (another config, another source) is recomputed silently, as is any artifact under
+    ``force``.
+
+    Raises
+    ------
+    SchemaError
+        The artifact is of a schema newer than this hstid reads: it is never overwritten,
+        not even with ``force``.
+    """
+    if not os.path.lexists(path):
+        return None
+    refuse_newer_schema(path)
+    if force:
+        return None
     try:
-        head = read_header(path, stage)
-    except (SchemaError, OSError, ValueError):
+        art = read_artifact(path, stage)
+    except HstidError as exc:
+        notice(f"{exc}; recomputing")
+        return None
+    problem = _not_of(art, run, train) or _changed_parent(art, parents or {}, announce=not parents_fresh)
+    if problem:
+        notice(f"{path}: {problem}; recomputing")
+        return None
+    if art.attrs.get("skip_key") != key:
+        return None
+    return art
+
+
+def _not_of(art: Artifact, run: str | None, train: Sequence[str] | None) -> str:
+    """Why ``art`` is not the artifact of ``run`` / trained on ``train`` ("" if it is)."""
+    if run is not None and art.attrs.get("run") != run:
+        return f"holds run {art.attrs.get('run')!r}, not {run!r}"
+    if train is not None and art.attrs.get("train") != list(train):
+        return f"was trained on {art.attrs.get('train')!r}, not {list(train)!r}"
+    return ""
+
+
+def _changed_parent(art: Artifact, parents: Mapping[Path, str], *, announce: bool) -> str:
+    """Which recorded parent of ``art`` that is one of ``parents`` has another hash now ("" if
+    none, or if ``announce`` is False: the skip key, which holds the parents' hashes, then
+    tells the artifact is out of date)."""
+    for record in art.parents:
+        where = record.resolve(art.path)
+        for known, sha in parents.items():
+            if _same_file(where, known) and sha != record.sha256:
+                return f"parent {record.path} changed since it was written" if announce else ""
+    return ""
+
+
+def _same_file(a: Path, b: Path) -> bool:
+    try:
+        return os.path.samefile(a, b)
+    except OSError:
         return False
-    return head.attrs.get("skip_key") == key
+
+
+def read_parent_header(path: Path, stage: str, run: str | None = None) -> Artifact:
+    """The header of the parent artifact a stage reads: of ``stage``, and of ``run`` (default:
+    the name of its folder, ``W/<run>/<stage>.h5``); :class:`SchemaError` naming the file
+    otherwise, so that another run's artifact is never read in its place."""
+    head = read_header(path, stage)
+    run = path.resolve().parent.name if run is None else run
+    if head.attrs.get("run") != run:
+        raise SchemaError(f"{path}: holds run {head.attrs.get('run')!r}, not {run!r} (an artifact of another run); make it again from run {run!r}'s file")
+    return head
 
 
 #: Stages whose artifacts are time series of one run.
@@ -97,5 +190,10 @@ def read_run(path: str | Path) -> Run:
     art = read_artifact(path)
     if art.stage not in RUN_STAGES:
         raise SchemaError(f"{path}: is a '{art.stage}' artifact, expected one of {', '.join(RUN_STAGES)}")
+    missing = [k for k in ("t", *RUN_STAGES[art.stage]) if k not in art.datasets]
+    if missing:
+        raise SchemaError(f"{path}: has no dataset '{missing[0]}' (a '{art.stage}' artifact holds t, {', '.join(RUN_STAGES[art.stage])})")
+    if not isinstance(art.attrs.get("run"), str):
+        raise SchemaError(f"{path}: has no run name (attribute 'run')")
     signals = {k: art.datasets[k] for k in RUN_STAGES[art.stage]}
     return Run(art.attrs["run"], art.datasets["t"], signals, dict(art.attrs))

@@ -17,10 +17,10 @@ from ..config import Config
 from ..data import SIGNAL_UNITS, Run
 from ..errors import InputError
 from ..held import interpolate_held
-from ..io.artifacts import SCHEMA_VERSIONS, file_sha256, parent_record, read_header, write_hashed_artifact
+from ..io.artifacts import SCHEMA_VERSIONS, file_sha256, parent_record, refuse_newer_schema, write_hashed_artifact
 from ..preprocess import decimation_indices, design_lowpass, zero_phase_columns
 from ..units import SI_UNITS
-from .common import StageResult, is_up_to_date, read_run, recorded_config, run_artifact_path, skip_key
+from .common import StageResult, read_parent_header, read_run, recorded_config, reusable, run_artifact_path, skip_key
 
 __all__ = ["filter_run", "filter_written", "filter_runs", "filter_signals", "ingest_paths", "list_runs"]
 
@@ -78,6 +78,7 @@ def filter_run(
     command: str | None = None,
     ingested: Run | None = None,
     ingest_sha256: str | None = None,
+    run: str | None = None,
 ) -> StageResult:
     """Filter one ingest artifact into ``out_path``.
 
@@ -85,12 +86,14 @@ def filter_run(
     after ``hstid ingest --config C`` uses C. ``ingested`` is the run the ingest stage just
     wrote to ``ingest_path``, if the caller still has it (saves reading it back); with its
     ``ingest_sha256`` (:attr:`StageResult.sha256`) and a ``config``, the artifact is not
-    opened at all.
+    opened at all. The ingest artifact must hold ``run`` (default: the name of its folder)
+    and be intact; an existing ``out_path`` is reused only if it is intact, of that run and
+    made from the ingest artifact as it is now (:func:`~hstid.stages.common.reusable`).
     """
     ingest_path, out_path = Path(ingest_path), Path(out_path)
     if ingested is not None and ingest_sha256 and config is not None:
         return filter_written(ingest_path, out_path, config, ingested=ingested, ingest_sha256=ingest_sha256, force=force, command=command)
-    head = read_header(ingest_path, "ingest")
+    head = read_parent_header(ingest_path, "ingest", run)
     if config is None:
         config = recorded_config(head)
     run_name = head.attrs["run"]
@@ -98,8 +101,8 @@ def filter_run(
         # The parent's hash runs beside the filtering (hashlib releases the GIL) unless an
         # up-to-date artifact may make the filtering unnecessary.
         sha_job = pool.submit(file_sha256, ingest_path)
-        if not force and out_path.exists():
-            skipped = _up_to_date(out_path, run_name, sha_job.result(), config)
+        if out_path.exists():
+            skipped = _up_to_date(out_path, run_name, None if force else sha_job.result(), config, ingest_path, force=force)
             if skipped:
                 return skipped
         run = ingested if ingested is not None else read_run(ingest_path)
@@ -124,11 +127,14 @@ def filter_written(
     that waits for it (the artifact still being written by another thread): then this
     artifact's arrays are written first and its lineage when the hash is known. ``filtered``
     is :func:`filter_signals` of the run if already computed."""
-    if not force and out_path.exists():
-        ingest_sha256 = ingest_sha256() if callable(ingest_sha256) else ingest_sha256
-        skipped = _up_to_date(out_path, ingested.name, ingest_sha256, config)
-        if skipped:
-            return skipped
+    if out_path.exists():
+        if force:
+            refuse_newer_schema(out_path)
+        else:
+            ingest_sha256 = ingest_sha256() if callable(ingest_sha256) else ingest_sha256
+            skipped = _up_to_date(out_path, ingested.name, ingest_sha256, config, ingest_path, parent_fresh=True)
+            if skipped:
+                return skipped
     filtered = filtered if filtered is not None else filter_signals(ingested, config)
     schema = f"hstid.ingest/{SCHEMA_VERSIONS['ingest']}"
     return _write_filtered(ingest_path, out_path, config, filtered, ingest_sha=ingest_sha256, ingest_schema=schema, command=command)
@@ -138,8 +144,16 @@ def _key(ingest_sha: str, config: Config) -> str:
     return skip_key(ingest_sha256=ingest_sha, config=config.section_hash("filter"))
 
 
-def _up_to_date(out_path: Path, run_name: str, ingest_sha: str, config: Config) -> StageResult | None:
-    if is_up_to_date(out_path, "filter", _key(ingest_sha, config)):
+def _up_to_date(
+    out_path: Path, run_name: str, ingest_sha: str | None, config: Config, ingest_path: Path, *, parent_fresh: bool = False, force: bool = False
+) -> StageResult | None:
+    """The skipped result if ``out_path`` may be reused (None under ``force``, which only
+    refuses an artifact of a newer schema)."""
+    if force:
+        refuse_newer_schema(out_path)
+        return None
+    parents = {ingest_path: ingest_sha}
+    if reusable(out_path, "filter", _key(ingest_sha, config), run=run_name, parents=parents, parents_fresh=parent_fresh):
         return StageResult(run_name, "filter", out_path, True, {})
     return None
 

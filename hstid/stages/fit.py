@@ -29,8 +29,9 @@ from ..data import Run
 from ..errors import InputError
 from ..estimators._base import EstimationResult, Experiment
 from ..estimators.scaling import Normalisation, ScaledModel
-from ..io.artifacts import ParentRecord, parent_record, read_artifact, write_artifact
-from .common import is_up_to_date, skip_key
+from ..errors import HstidError
+from ..io.artifacts import Artifact, ParentRecord, parent_record, read_artifact, refuse_newer_schema, write_artifact
+from .common import notice, reusable, skip_key
 
 __all__ = [
     "TARGETS", "FitReport", "ModelScore", "fit_torque_models", "estimate_family", "experiment_of", "fit_run_name",
@@ -221,8 +222,10 @@ def fit_torque_models(
     parents : sequence of path or ParentRecord
         The torque artifacts ``runs`` were read from. With ``out_path``, their SHA-256 enter
         the skip key (:func:`fit_skip_key`): if ``out_path`` holds a fit with the same key,
-        it is read back instead of recomputed (``report.skipped``). Without parents nothing
-        identifies the inputs, and the fit is always recomputed.
+        it is read back instead of recomputed (``report.skipped``), provided it is intact,
+        trained on ``train`` and its recorded torque artifacts are these, unchanged
+        (:func:`~hstid.stages.common.reusable`). Without parents nothing identifies the
+        inputs, and the fit is always recomputed.
     force : bool
         Recompute even if ``out_path`` is up to date.
     command : str, optional
@@ -243,11 +246,15 @@ def fit_torque_models(
     key, records = None, []
     if out_path is not None:
         out_path = Path(out_path)
+        refuse_newer_schema(out_path)
         records = [p if isinstance(p, ParentRecord) else parent_record(p, out_path) for p in parents]
         if records:
             key = fit_skip_key(records, list(runs), config, train=train, families=families)
-            if not force and is_up_to_date(out_path, "fit", key):
-                return _reuse(out_path)
+            current = {Path(r.abspath or r.resolve(out_path)): r.sha256 for r in records}
+            stored = reusable(out_path, "fit", key, train=train, parents=current, force=force)
+            reused = _reuse_checked(stored) if stored is not None else None
+            if reused is not None:
+                return reused
     report = FitReport(train=train)
     for target, inputs_key in TARGETS.items():
         inputs = list(getattr(fcfg, inputs_key))
@@ -414,11 +421,25 @@ def _write(report: FitReport, config: Config, out: Path, parents, command, key: 
     return out
 
 
-def _reuse(path: Path) -> FitReport:
-    """The report of an up-to-date fit artifact, its models rebuilt from the stored arrays."""
+def _reuse_checked(art: Artifact) -> FitReport | None:
+    """:func:`_reuse` of a verified artifact; None (and a notice) if its models cannot be
+    rebuilt from what it holds, so that the fit is recomputed."""
+    try:
+        return _reuse(art)
+    except HstidError as exc:
+        notice(f"{exc}; recomputing")
+    except (KeyError, IndexError, TypeError, ValueError, AttributeError) as exc:
+        notice(f"{art.path}: does not hold a complete fit ({type(exc).__name__}: {exc}); recomputing")
+    return None
+
+
+def _reuse(source: Path | Artifact) -> FitReport:
+    """The report of an up-to-date fit artifact (a path, or the artifact read), its models
+    rebuilt from the stored arrays."""
     from ..estimators import MODEL_CLASSES
 
-    art = read_artifact(path, "fit")
+    art = source if isinstance(source, Artifact) else read_artifact(source, "fit")
+    path = art.path
     a = art.attrs
     report = FitReport(train=list(a["train"]), path=path, skipped=True, timing=dict(a["timing_s"]), inputs={t: list(v) for t, v in a["inputs"].items()})
     for target in TARGETS:

@@ -26,11 +26,11 @@ import numpy as np
 
 from ..config import Config
 from ..data import Run
-from ..errors import InputError
+from ..errors import HstidError, InputError
 from ..estimators.scaling import Normalisation, ScaledModel
-from ..io.artifacts import ParentRecord, parent_record, read_artifact, write_artifact
+from ..io.artifacts import Artifact, ParentRecord, parent_record, read_artifact, refuse_newer_schema, write_artifact
 from ..units import RAD_S_PER_RPM, PA_PER_BAR
-from .common import is_up_to_date, skip_key
+from .common import notice, reusable, skip_key
 from .fit import estimate_family, experiment_of, model_array_units
 
 __all__ = [
@@ -216,7 +216,9 @@ def build_complete_model(
         The ``greybox.h5`` to write (nothing is written if None), usually ``W/<train>/greybox.h5``.
     parents : sequence of path or ParentRecord
         The training runs' torque artifacts, in the order of ``train``. Their SHA-256 enter
-        the skip key (:func:`greybox_skip_key`); without them the model is always estimated.
+        the skip key (:func:`greybox_skip_key`); ``out_path`` is reused only if it is intact,
+        trained on ``train`` and its recorded torque artifacts are these, unchanged
+        (:func:`~hstid.stages.common.reusable`). Without parents the model is always estimated.
     force : bool
         Estimate even if ``out_path`` is up to date.
     command : str, optional
@@ -234,27 +236,44 @@ def build_complete_model(
     key = None
     if out_path is not None:
         out_path = Path(out_path)
+        refuse_newer_schema(out_path)
         parents = [p if isinstance(p, ParentRecord) else parent_record(p, out_path) for p in parents]
         if parents:
             key = greybox_skip_key(parents, config, train=train)
-            if not force and is_up_to_date(out_path, "greybox", key):
-                return read_complete_model(out_path)
+            current = {Path(r.abspath or r.resolve(out_path)): r.sha256 for r in parents}
+            stored = reusable(out_path, "greybox", key, train=train, parents=current, force=force)
+            reused = _read_checked(stored) if stored is not None else None
+            if reused is not None:
+                return reused
     model = estimate_complete_model(runs, config, train=train, on_iteration=on_iteration)
     if out_path is not None:
         model.path = write_greybox_artifact(model, config, out_path, parents=parents, command=command, key=key)
     return model
 
 
-def read_complete_model(path: str | Path) -> CompleteModel:
-    """The complete model stored in a ``greybox.h5``: the estimated HstParams, the pump-map
-    correction, the Td and (optional) TL models rebuilt from their arrays, the TL policy; it
-    simulates bit for bit like the model that was written. ``skipped`` is True."""
+def _read_checked(art: Artifact) -> CompleteModel | None:
+    """:func:`read_complete_model` of a verified artifact; None (and a notice) if the model
+    cannot be rebuilt from what it holds, so that it is estimated again."""
+    try:
+        return read_complete_model(art)
+    except HstidError as exc:
+        notice(f"{exc}; recomputing")
+    except (KeyError, IndexError, TypeError, ValueError, AttributeError) as exc:
+        notice(f"{art.path}: does not hold a complete model ({type(exc).__name__}: {exc}); recomputing")
+    return None
+
+
+def read_complete_model(source: str | Path | Artifact) -> CompleteModel:
+    """The complete model stored in a ``greybox.h5`` (a path, or the artifact read): the
+    estimated HstParams, the pump-map correction, the Td and (optional) TL models rebuilt from
+    their arrays, the TL policy; it simulates bit for bit like the model that was written.
+    ``skipped`` is True."""
     from ..estimators.greybox import GreyBoxResult
     from ..physics.effects import effect_vector
     from ..physics.params import HstParams
 
-    path = Path(path)
-    art = read_artifact(path, "greybox")
+    art = source if isinstance(source, Artifact) else read_artifact(Path(source), "greybox")
+    path = art.path
     a, est = art.attrs, art.attrs["estimation"]
     if "tl_policy" not in a:
         raise InputError(f"{path}: written by an older hstid without the TL policy; run with --force to re-estimate")

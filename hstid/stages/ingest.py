@@ -18,7 +18,7 @@ from ..errors import InputError
 from ..io.artifacts import ParentRecord, parent_record, sha256_in_background, write_hashed_artifact
 from ..io.checks import check_and_convert
 from ..io.readers import read_runs, run_name_for
-from .common import StageResult, is_up_to_date, run_artifact_path, skip_key
+from .common import StageResult, reusable, run_artifact_path, skip_key
 
 __all__ = ["ingest_files", "plan_ingest", "PendingIngest", "write_ingest_artifact"]
 
@@ -140,10 +140,10 @@ def plan_ingest(
                 name = run_name_for(f)
                 _claim(names, name, f)
                 out = run_artifact_path(workdir, name, "ingest")
-                if not force and out.exists():
-                    sha = sha.result()
-                    key = skip_key(source_sha256=sha, variable="", gear=_gear(config, name, gear), **source_key)
-                    if is_up_to_date(out, "ingest", key):
+                if out.exists():
+                    sha = sha if isinstance(sha, str) or force else sha.result()
+                    key = "" if force else skip_key(source_sha256=sha, variable="", gear=_gear(config, name, gear), **source_key)
+                    if _reusable(out, name, key, f, sha, force):
                         planned.append(StageResult(name, "ingest", out, True, {"source": str(f)}))
                         if on_file:
                             on_file(f)
@@ -155,9 +155,10 @@ def plan_ingest(
                     _claim(names, raw.name, f)
                 out = run_artifact_path(workdir, raw.name, "ingest")
                 run_key = {**source_key, "variable": raw.variable, "gear": _gear(config, raw.name, gear)}
-                if not force and out.exists():
-                    sha = sha if isinstance(sha, str) else sha.result()
-                    if is_up_to_date(out, "ingest", skip_key(source_sha256=sha, **run_key)):
+                if out.exists():
+                    sha = sha if isinstance(sha, str) or force else sha.result()
+                    key = "" if force else skip_key(source_sha256=sha, **run_key)
+                    if _reusable(out, raw.name, key, f, sha, force):
                         planned.append(StageResult(raw.name, "ingest", out, True, {"source": str(f)}))
                         continue
                 run = check_and_convert(raw, config, gear=run_key["gear"], n_m_shaft=n_m_shaft)
@@ -184,6 +185,14 @@ def write_ingest_artifact(run: Run, out: Path, config: Config, *, parent: Parent
     repairs = {c: r["events"] for c, r in run.meta["reflex_repairs"].items()}
     summary = {"source": run.meta["source"], "samples": run.n_samples, "fs_hz": round(run.meta["fs_hz"], 6), "reflexes_repaired": repairs}
     return StageResult(run.name, "ingest", out, False, summary, data=run, sha256=sha)
+
+
+def _reusable(out: Path, run: str, key: str, source: Path, source_sha256: Future | str, force: bool) -> bool:
+    """Whether the ingest artifact ``out`` of ``run`` may be reused (:func:`~hstid.stages.common.reusable`:
+    intact, of this run, its source unchanged); under ``force`` it only must not be of a newer schema."""
+    if force:
+        return reusable(out, "ingest", key, force=True) is not None
+    return reusable(out, "ingest", key, run=run, parents={source: source_sha256}) is not None
 
 
 def _read_bytes(f: Path) -> bytes | None:

@@ -13,10 +13,10 @@ import numpy as np
 
 from ..config import Config
 from ..data import TORQUE_UNITS, Run
-from ..io.artifacts import file_sha256, parent_record, read_header, write_artifact
+from ..io.artifacts import file_sha256, parent_record, write_artifact
 from ..physics.maps import motor_map_from_config, pump_map_from_config
 from ..physics.torques import TorqueParams, probable_torques
-from .common import StageResult, is_up_to_date, read_run, recorded_config, skip_key
+from .common import StageResult, read_parent_header, read_run, recorded_config, reusable, skip_key
 
 __all__ = ["torque_run", "torque_signals"]
 
@@ -50,16 +50,24 @@ def torque_run(
     force: bool = False,
     command: str | None = None,
     filtered: Run | None = None,
+    run: str | None = None,
 ) -> StageResult:
-    """Back-calculate the probable torques of one filtered run into ``out_path``."""
+    """Back-calculate the probable torques of one filtered run into ``out_path``.
+
+    ``filtered`` is the run the filter stage has just written to ``filter_path``, if the
+    caller still has it. The filter artifact must hold ``run`` (default: the name of its
+    folder) and be intact; an existing ``out_path`` is reused only if it is intact, of that
+    run and made from the filter artifact as it is now.
+    """
     filter_path, out_path = Path(filter_path), Path(out_path)
-    head = read_header(filter_path, "filter")
+    head = read_parent_header(filter_path, "filter", run)
     if config is None:
         config = recorded_config(head)
     params = params or TorqueParams.from_config(config)
     sha = file_sha256(filter_path)
     key = skip_key(filter_sha256=sha, config=config.section_hash("pump", "motor", "torque"), params=params.to_dict())
-    if not force and is_up_to_date(out_path, "torque", key):
+    parents = {filter_path: sha}
+    if reusable(out_path, "torque", key, run=head.attrs["run"], parents=parents, parents_fresh=filtered is not None, force=force):
         return StageResult(head.attrs["run"], "torque", out_path, True, {})
     run = filtered if filtered is not None else read_run(filter_path)
     signals = torque_signals(run, config, params)
