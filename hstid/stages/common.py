@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import os
 import sys
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -95,6 +95,7 @@ def reusable(
     parents: Mapping[Path, str] | None = None,
     parents_fresh: bool = False,
     force: bool = False,
+    say: Callable[[str], None] | None = None,
 ) -> Artifact | None:
     """The artifact at ``path``, read and verified, if it may be reused; else None (recompute).
 
@@ -105,7 +106,8 @@ def reusable(
     changed is recomputed and :func:`notice` says so (a parent that changed is not announced
     when ``parents_fresh``: this process has just recomputed it); a skip key that differs
     (another config, another source) is recomputed silently, as is any artifact under
-    ``force``.
+    ``force``. ``say`` receives the notice instead of :func:`notice` (a caller that may yet
+    fail on the parent then shows only its error).
 
     Raises
     ------
@@ -118,14 +120,15 @@ def reusable(
     refuse_newer_schema(path)
     if force:
         return None
+    say = say or notice
     try:
         art = read_artifact(path, stage)
     except HstidError as exc:
-        notice(f"{exc}; recomputing")
+        say(f"{exc}; recomputing")
         return None
     problem = _not_of(art, run, train) or _changed_parent(art, parents or {}, announce=not parents_fresh)
     if problem:
-        notice(f"{path}: {problem}; recomputing")
+        say(f"{path}: {problem}; recomputing")
         return None
     if art.attrs.get("skip_key") != key:
         return None

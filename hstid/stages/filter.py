@@ -20,7 +20,7 @@ from ..held import interpolate_held
 from ..io.artifacts import SCHEMA_VERSIONS, file_sha256, parent_record, refuse_newer_schema, write_hashed_artifact
 from ..preprocess import decimation_indices, design_lowpass, zero_phase_columns
 from ..units import SI_UNITS
-from .common import StageResult, read_parent_header, read_run, recorded_config, reusable, run_artifact_path, skip_key
+from .common import StageResult, notice, read_parent_header, read_run, recorded_config, reusable, run_artifact_path, skip_key
 
 __all__ = ["filter_run", "filter_written", "filter_runs", "filter_signals", "ingest_paths", "list_runs"]
 
@@ -101,11 +101,14 @@ def filter_run(
         # The parent's hash runs beside the filtering (hashlib releases the GIL) unless an
         # up-to-date artifact may make the filtering unnecessary.
         sha_job = pool.submit(file_sha256, ingest_path)
+        notices: list[str] = []  # said once the ingest artifact is read: if it is damaged, its error alone is
         if out_path.exists():
-            skipped = _up_to_date(out_path, run_name, None if force else sha_job.result(), config, ingest_path, force=force)
+            skipped = _up_to_date(out_path, run_name, None if force else sha_job.result(), config, ingest_path, force=force, say=notices.append)
             if skipped:
                 return skipped
         run = ingested if ingested is not None else read_run(ingest_path)
+        for message in notices:
+            notice(message)
         filtered = filter_signals(run, config)
         ingest_sha = sha_job.result()
     return _write_filtered(ingest_path, out_path, config, filtered, ingest_sha=ingest_sha, ingest_schema=head.schema, command=command)
@@ -145,7 +148,8 @@ def _key(ingest_sha: str, config: Config) -> str:
 
 
 def _up_to_date(
-    out_path: Path, run_name: str, ingest_sha: str | None, config: Config, ingest_path: Path, *, parent_fresh: bool = False, force: bool = False
+    out_path: Path, run_name: str, ingest_sha: str | None, config: Config, ingest_path: Path, *, parent_fresh: bool = False, force: bool = False,
+    say: Callable[[str], None] | None = None,
 ) -> StageResult | None:
     """The skipped result if ``out_path`` may be reused (None under ``force``, which only
     refuses an artifact of a newer schema)."""
@@ -153,7 +157,7 @@ def _up_to_date(
         refuse_newer_schema(out_path)
         return None
     parents = {ingest_path: ingest_sha}
-    if reusable(out_path, "filter", _key(ingest_sha, config), run=run_name, parents=parents, parents_fresh=parent_fresh):
+    if reusable(out_path, "filter", _key(ingest_sha, config), run=run_name, parents=parents, parents_fresh=parent_fresh, say=say):
         return StageResult(run_name, "filter", out_path, True, {})
     return None
 

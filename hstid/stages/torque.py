@@ -16,7 +16,7 @@ from ..data import TORQUE_UNITS, Run
 from ..io.artifacts import file_sha256, parent_record, write_artifact
 from ..physics.maps import motor_map_from_config, pump_map_from_config
 from ..physics.torques import TorqueParams, probable_torques
-from .common import StageResult, read_parent_header, read_run, recorded_config, reusable, skip_key
+from .common import StageResult, notice, read_parent_header, read_run, recorded_config, reusable, skip_key
 
 __all__ = ["torque_run", "torque_signals"]
 
@@ -67,9 +67,12 @@ def torque_run(
     sha = file_sha256(filter_path)
     key = skip_key(filter_sha256=sha, config=config.section_hash("pump", "motor", "torque"), params=params.to_dict())
     parents = {filter_path: sha}
-    if reusable(out_path, "torque", key, run=head.attrs["run"], parents=parents, parents_fresh=filtered is not None, force=force):
+    notices: list[str] = []  # said once the filter artifact is read: if it is damaged, its error alone is
+    if reusable(out_path, "torque", key, run=head.attrs["run"], parents=parents, parents_fresh=filtered is not None, force=force, say=notices.append):
         return StageResult(head.attrs["run"], "torque", out_path, True, {})
     run = filtered if filtered is not None else read_run(filter_path)
+    for message in notices:
+        notice(message)
     signals = torque_signals(run, config, params)
     datasets = {"t": (run.t, "s"), **{k: (v, TORQUE_UNITS[k]) for k, v in signals.items()}}
     attrs = {
