@@ -74,6 +74,8 @@ __all__ = [
     "lineage",
     "verify_parents",
     "parent_sha256",
+    "content_intact",
+    "require_intact",
     "refuse_newer_schema",
     "stored_schema",
     "remove_stale_temporaries",
@@ -142,8 +144,12 @@ class Artifact:
         The config the stage ran with ("" if none).
     parents : list of ParentRecord
     intact : bool or None
-        Read with its arrays: whether its content matches the digest recorded when it was
-        written; None when read without arrays, or written without a digest.
+        Whether its content matches the digest recorded when it was written, once checked
+        (:func:`content_intact`, which ``read_artifact`` calls unless ``verify=False``);
+        None when not checked, or written without a digest.
+    root : dict
+        The root attributes as stored, but ``attrs_json`` (what the digest covers besides
+        the stage's attributes and the arrays).
     """
 
     path: Path
@@ -157,6 +163,7 @@ class Artifact:
     config_json: str = ""
     parents: list[ParentRecord] = field(default_factory=list)
     intact: bool | None = None
+    root: dict[str, str] = field(default_factory=dict, repr=False)
 
     @property
     def config_hash(self) -> str:
@@ -353,7 +360,13 @@ def _write(path, stage, datasets, attrs, config, parents, command, compress, cre
     except BaseException:
         tmp.unlink(missing_ok=True)
         raise
+    if sha is not None:
+        _WRITTEN[os.path.abspath(path)] = sha
     return path, sha
+
+
+#: SHA-256 of each artifact this process wrote with :func:`write_hashed_artifact`, by absolute path.
+_WRITTEN: dict[str, str] = {}
 
 
 def _set_aside(path: Path) -> Path | None:
@@ -506,9 +519,32 @@ def read_artifact(path: str | Path, stage: str | None = None, *, verify: bool = 
         ``verify`` and the content was edited or damaged since it was written.
     """
     art = _read(Path(path), stage, with_data=True)
-    if verify and art.intact is False:
-        raise LineageError(f"{path}: content differs from the digest recorded when it was written (edited or damaged)")
+    if verify:
+        require_intact(art)
     return art
+
+
+def content_intact(art: Artifact) -> bool | None:
+    """Whether an artifact read with its arrays holds what was written: its content hashed
+    again equals the digest recorded in it (None if it has none). Sets ``art.intact``."""
+    recorded = art.header.get(DIGEST_KEY, "")
+    if not recorded:
+        return None
+    if art.intact is None:
+        arrays = _datasets_digest([(n, a, art.units[n]) for n, a in art.datasets.items()])
+        art.intact = _content_digest(art.root, json.dumps(art.attrs, sort_keys=True), arrays) == recorded
+    return art.intact
+
+
+def require_intact(art: Artifact, sha256: str | None = None) -> None:
+    """Raise :class:`LineageError` naming the file if ``art`` (read with its arrays) was edited
+    or damaged since it was written. ``sha256`` is the file's hash, if known: a file this
+    process wrote with that hash (:func:`write_hashed_artifact`) is intact without hashing
+    its content again."""
+    if sha256 is not None and _WRITTEN.get(os.path.abspath(art.path)) == sha256:
+        return
+    if content_intact(art) is False:
+        raise LineageError(f"{art.path}: content differs from the digest recorded when it was written (edited or damaged)")
 
 
 def lineage(path: str | Path) -> list[dict[str, Any]]:
@@ -521,7 +557,7 @@ def lineage(path: str | Path) -> list[dict[str, Any]]:
     path = Path(path)
     nodes: list[dict[str, Any]] = []
     head = read_artifact(path, verify=False)
-    status = "edited" if head.intact is False else "root"
+    status = "edited" if content_intact(head) is False else "root"
     nodes.append({"path": str(path), "schema": head.schema, "sha256": file_sha256(path), "status": status, "depth": 0})
     _walk_parents(head, 1, nodes, seen={path.resolve()})
     return nodes
@@ -569,7 +605,7 @@ def _walk_parents(head: Artifact, depth: int, nodes: list, seen: set) -> None:
             except (SchemaError, InputError):
                 node["status"] = "unreadable"
                 continue
-            if parent.intact is False:
+            if content_intact(parent) is False:
                 node["status"] = "edited"
             _walk_parents(parent, depth + 1, nodes, seen)
 
@@ -686,9 +722,7 @@ def _read_hdf5(path: Path, stage: str | None, with_data: bool) -> Artifact:
                     art.datasets[name] = np.empty(obj.shape, dtype=obj.dtype if obj.dtype.kind != "O" else "U1")
 
         f.visititems(visit)
-    if with_data and recorded:
-        arrays = _datasets_digest([(n, a, art.units[n]) for n, a in art.datasets.items()])
-        art.intact = _content_digest(root, json.dumps(attrs, sort_keys=True), arrays) == recorded
+    art.root = root
     return art
 
 

@@ -18,7 +18,7 @@ from ..io.artifacts import Artifact, read_artifact, read_header, refuse_newer_sc
 
 __all__ = [
     "StageResult", "run_artifact_path", "skip_key", "is_up_to_date", "reusable", "notice", "read_parent_header",
-    "recorded_config", "read_run", "results_to_pandas",
+    "recorded_config", "read_run", "run_of", "results_to_pandas",
 ]  # fmt: skip
 
 
@@ -189,8 +189,14 @@ def recorded_config(head: Artifact) -> Config:
 
 
 def read_run(path: str | Path) -> Run:
-    """Read an ingest, filter or torque artifact back as a :class:`~hstid.data.Run`."""
-    art = read_artifact(path)
+    """Read an ingest, filter or torque artifact back as a :class:`~hstid.data.Run` (refused
+    if edited or damaged since it was written)."""
+    return run_of(read_artifact(path))
+
+
+def run_of(art: Artifact) -> Run:
+    """An ingest, filter or torque artifact read with its arrays, as a :class:`~hstid.data.Run`."""
+    path = art.path
     if art.stage not in RUN_STAGES:
         raise SchemaError(f"{path}: is a '{art.stage}' artifact, expected one of {', '.join(RUN_STAGES)}")
     missing = [k for k in ("t", *RUN_STAGES[art.stage]) if k not in art.datasets]

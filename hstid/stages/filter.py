@@ -17,10 +17,10 @@ from ..config import Config
 from ..data import SIGNAL_UNITS, Run
 from ..errors import InputError
 from ..held import interpolate_held
-from ..io.artifacts import SCHEMA_VERSIONS, file_sha256, parent_record, refuse_newer_schema, write_hashed_artifact
+from ..io.artifacts import SCHEMA_VERSIONS, file_sha256, parent_record, read_artifact, refuse_newer_schema, require_intact, write_hashed_artifact
 from ..preprocess import decimation_indices, design_lowpass, zero_phase_columns
 from ..units import SI_UNITS
-from .common import StageResult, notice, read_parent_header, read_run, recorded_config, reusable, run_artifact_path, skip_key
+from .common import StageResult, notice, read_parent_header, recorded_config, reusable, run_artifact_path, run_of, skip_key
 
 __all__ = ["filter_run", "filter_written", "filter_runs", "filter_signals", "ingest_paths", "list_runs"]
 
@@ -97,20 +97,24 @@ def filter_run(
     if config is None:
         config = recorded_config(head)
     run_name = head.attrs["run"]
-    with ThreadPoolExecutor(max_workers=1) as pool:
-        # The parent's hash runs beside the filtering (hashlib releases the GIL) unless an
-        # up-to-date artifact may make the filtering unnecessary.
+    with ThreadPoolExecutor(max_workers=2) as pool:
+        # The parent's hash, and the check of its content, run beside the filtering (hashlib
+        # releases the GIL) unless an up-to-date artifact may make the filtering unnecessary.
         sha_job = pool.submit(file_sha256, ingest_path)
         notices: list[str] = []  # said once the ingest artifact is read: if it is damaged, its error alone is
         if out_path.exists():
             skipped = _up_to_date(out_path, run_name, None if force else sha_job.result(), config, ingest_path, force=force, say=notices.append)
             if skipped:
                 return skipped
-        run = ingested if ingested is not None else read_run(ingest_path)
+        stored = None if ingested is not None else read_artifact(ingest_path, "ingest", verify=False)
+        check = None if stored is None else pool.submit(lambda: require_intact(stored, sha_job.result()))
+        source = ingested if ingested is not None else run_of(stored)
+        filtered = filter_signals(source, config)
+        ingest_sha = sha_job.result()
+        if check is not None:
+            check.result()  # an edited or damaged ingest artifact: its error, and nothing written
         for message in notices:
             notice(message)
-        filtered = filter_signals(run, config)
-        ingest_sha = sha_job.result()
     return _write_filtered(ingest_path, out_path, config, filtered, ingest_sha=ingest_sha, ingest_schema=head.schema, command=command)
 
 

@@ -181,7 +181,9 @@ def write_ingest_artifact(run: Run, out: Path, config: Config, *, parent: Parent
     datasets = {"t": (run.t, "s")}
     datasets.update({k: (run.signals[k], SIGNAL_UNITS[k]) for k in SIGNAL_UNITS})
     attrs = {"run": run.name, "n_samples": run.n_samples, "skip_key": key, **run.meta}
-    _, sha = write_hashed_artifact(out, stage="ingest", datasets=datasets, attrs=attrs, config=config, parents=[parent], command=command)
+    # Attributes given late: they follow the arrays in the file, so the content digest is
+    # hashed while the arrays are written rather than before.
+    _, sha = write_hashed_artifact(out, stage="ingest", datasets=datasets, attrs=lambda: attrs, config=config, parents=[parent], command=command)
     repairs = {c: r["events"] for c, r in run.meta["reflex_repairs"].items()}
     summary = {"source": run.meta["source"], "samples": run.n_samples, "fs_hz": round(run.meta["fs_hz"], 6), "reflexes_repaired": repairs}
     return StageResult(run.name, "ingest", out, False, summary, data=run, sha256=sha)
