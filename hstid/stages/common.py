@@ -168,7 +168,7 @@ def read_parent_header(path: Path, stage: str, run: str | None = None) -> Artifa
     the name of its folder, ``W/<run>/<stage>.h5``); :class:`SchemaError` naming the file
     otherwise, so that another run's artifact is never read in its place."""
     head = read_header(path, stage)
-    run = path.resolve().parent.name if run is None else run
+    run = Path(os.path.abspath(path)).parent.name if run is None else run
     if head.attrs.get("run") != run:
         raise SchemaError(f"{path}: holds run {head.attrs.get('run')!r}, not {run!r} (an artifact of another run); make it again from run {run!r}'s file")
     return head

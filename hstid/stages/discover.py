@@ -14,7 +14,7 @@ import numpy as np
 
 from ..config import Config
 from ..data import Run
-from ..io.artifacts import ParentRecord, write_artifact
+from ..io.artifacts import ParentRecord, refuse_newer_schema, write_artifact
 from ..validation.discovery import DiscoveryOptions, DiscoveryReport, discover
 
 __all__ = ["run_discover", "write_discover_artifact"]
@@ -27,9 +27,14 @@ def run_discover(
     options: DiscoveryOptions | None = None, parents: Sequence[ParentRecord | Path] = (), command: str | None = None,
     on_progress=None,
 ) -> tuple[DiscoveryReport, Path]:  # fmt: skip
-    """Run discovery on ``runs`` and write ``out_dir/<train>/discover.h5``; return the report and the path."""
+    """Run discovery on ``runs`` and write ``out_dir/<train>/discover.h5``; return the report and the path.
+
+    A ``discover.h5`` of a newer schema than this hstid reads is refused before discovery runs
+    (:class:`~hstid.errors.SchemaError`): it is never overwritten.
+    """
     from .fit import fit_run_name
 
+    refuse_newer_schema(Path(out_dir) / fit_run_name(list(train or config.greybox.train)) / "discover.h5")
     report = discover(runs, config, train=train, options=options, on_progress=on_progress)
     path = Path(out_dir) / fit_run_name(report.train) / "discover.h5"
     write_discover_artifact(report, config, path, parents=parents, command=command)
