@@ -150,6 +150,31 @@ def test_an_edited_fit_is_recomputed_not_reused(workdir):
     _assert_strict_clean(work)
 
 
+def test_an_edited_greybox_is_estimated_again_not_reused(workdir, tmp_path):
+    from hstid.config import default_config_path
+
+    work, files = workdir
+    config = tmp_path / "few.toml"
+    text = default_config_path().read_text()
+    assert "max_evaluations = 60" in text
+    config.write_text(text.replace("max_evaluations = 60", "max_evaluations = 3"))
+
+    def greybox() -> tuple[dict, object]:
+        out = tmp_path / "g.json"
+        result = runner.invoke(app, ["greybox", *map(str, files), "--train", "run_09", "-w", str(work), "-c", str(config), "--json", str(out)])
+        assert result.exit_code == 0, result.output
+        return json.loads(out.read_text()), result
+
+    first, _ = greybox()
+    path = work / "run_09" / "greybox.h5"
+    _scale_dataset(path, "cost_history", 0.5)
+    again, result = greybox()
+    assert again["skipped"] is False
+    assert (again["estimates"], again["cost_history"]) == (first["estimates"], first["cost_history"])  # estimated again, not read from the edit
+    assert any(str(path) in n and "differs from the digest" in n for n in _notices(result)), result.stderr
+    _assert_strict_clean(work)
+
+
 def test_a_swapped_run_is_refused_by_filter_and_remade_by_fit(workdir):
     work, files = workdir
     shutil.copy2(work / "run_05" / "ingest.h5", work / "run_09" / "ingest.h5")
