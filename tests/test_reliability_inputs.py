@@ -32,6 +32,11 @@ BUNDLED = sorted((ROOT / "datasets" / "virtual-840").glob("run_*.csv.gz"))
 HEADER = b"t,p_return,p,i_p,i_m,n_p,n_m\n"
 
 
+def _nothing_written(work: Path) -> bool:
+    """No file in the workdir but the workdir lock (which holds only its last holder's pid)."""
+    return not work.exists() or not any(p.is_file() and p.name != ".hstid.lock" for p in work.rglob("*"))
+
+
 def _refused(args: list[str], work: Path, *fragments: str) -> str:
     """Run the CLI in-process; assert exit 2, one line naming every fragment, nothing written."""
     result = runner.invoke(app, args)
@@ -42,7 +47,7 @@ def _refused(args: list[str], work: Path, *fragments: str) -> str:
     for fragment in fragments:
         assert fragment in lines[0], lines[0]
     assert "Traceback" not in result.output
-    assert not work.exists() or not any(p.is_file() for p in work.rglob("*"))
+    assert _nothing_written(work)
     return lines[0]
 
 
@@ -55,7 +60,7 @@ def _refused_in_subprocess(args: list[str], work: Path, *fragments: str) -> None
     assert len(lines) == 1, done.stderr
     for fragment in fragments:
         assert fragment in lines[0], lines[0]
-    assert not work.exists() or not any(p.is_file() for p in work.rglob("*"))
+    assert _nothing_written(work)
 
 
 # --------------------------------------------------------------------------- not a regular file

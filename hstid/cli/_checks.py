@@ -158,11 +158,13 @@ def check_run_folders(workdir: Path, runs: Iterable[str] | None) -> list[Path]:
 def run_sources(files: Sequence[Path]) -> dict[str, Path] | None:
     """Run name -> file, as ingest names the runs of ``files`` (a CSV or XLSX file's stem,
     a ``.mat`` file's N×7 numeric variables), read from names and ``.mat`` headers alone;
-    None when a file cannot be listed (ingest then says why)."""
-    from ..io.readers import mat_run_names, run_name_for
+    None when a file cannot be listed (ingest then says why). A file that is missing, not a
+    regular file or too large is refused here, before anything is written."""
+    from ..io.readers import check_input_file, mat_run_names, run_name_for
 
     out: dict[str, Path] = {}
     for f in map(Path, files):
+        check_input_file(f)
         lower = f.name.lower()
         if lower.endswith(".mat"):
             names = mat_run_names(f)

@@ -11,6 +11,7 @@ from ..errors import InputError
 from ..stages.filter import filter_run, ingest_paths, list_runs
 from ._checks import check_writable_folder, run_folder
 from ._common import command_line, load_user_config, report_results, run_over
+from ._lock import NoWait, writing_into
 
 __all__ = ["filter_command"]
 
@@ -21,6 +22,7 @@ def filter_command(
     config: Annotated[Optional[Path], typer.Option("--config", "-c", help="Machine config; default: the one each run was ingested with.")] = None,
     force: Annotated[bool, typer.Option("--force", help="Recompute even where the artifact is up to date.")] = False,
     json_out: Annotated[bool, typer.Option("--json", help="Print the results as JSON on stdout.")] = False,
+    no_wait: NoWait = False,
 ) -> None:
     """Zero-phase Butterworth per channel, decimate and trim (thesis Appendix C.1, C.3)."""
     cfg = load_user_config(config) if config else None
@@ -30,5 +32,6 @@ def filter_command(
     paths = ingest_paths([run_folder(workdir, n).name for n in names], workdir)
     for p in paths:
         check_writable_folder(p.parent)
-    results = run_over(paths, lambda p: filter_run(p, p.parent / "filter.h5", cfg, force=force, command=command_line()), "filter")
+    with writing_into(workdir, no_wait):
+        results = run_over(paths, lambda p: filter_run(p, p.parent / "filter.h5", cfg, force=force, command=command_line()), "filter")
     report_results(results, json_out, lambda r: f"{r.summary['samples']} samples at {r.summary['fs_hz']:g} Hz", "filtered")

@@ -13,6 +13,7 @@ from ..stages.filter import list_runs
 from ..stages.torque import torque_run
 from ._checks import check_writable_folder, run_folder
 from ._common import command_line, load_user_config, report_results, run_over
+from ._lock import NoWait, writing_into
 
 __all__ = ["torque"]
 
@@ -23,6 +24,7 @@ def torque(
     config: Annotated[Optional[Path], typer.Option("--config", "-c", help="Machine config; default: the one each run was filtered with.")] = None,
     force: Annotated[bool, typer.Option("--force", help="Recompute even where the artifact is up to date.")] = False,
     json_out: Annotated[bool, typer.Option("--json", help="Print the results as JSON on stdout.")] = False,
+    no_wait: NoWait = False,
 ) -> None:
     """Back-calculate the probable torques Td and TL (thesis eqs 6.3, 6.5)."""
     cfg = load_user_config(config) if config else None
@@ -37,5 +39,6 @@ def torque(
         paths.append(p)
     for p in paths:
         check_writable_folder(p.parent)
-    results = run_over(paths, lambda p: torque_run(p, p.parent / "torque.h5", cfg, force=force, command=command_line()), "torque")
+    with writing_into(workdir, no_wait):
+        results = run_over(paths, lambda p: torque_run(p, p.parent / "torque.h5", cfg, force=force, command=command_line()), "torque")
     report_results(results, json_out, lambda r: f"mean Td {r.summary['T_d_mean']:.0f} N·m, mean TL {r.summary['T_L_mean']:.0f} N·m", "torques for")

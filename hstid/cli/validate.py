@@ -20,6 +20,7 @@ from ..stages.greybox import INITIAL_STATE_POLICY, build_complete_model, estimat
 from ..stages.pipeline import prepare_runs
 from ._checks import check_run_folders, check_runs_named, check_training_columns_vary, check_training_signals_vary, check_writable_folder, run_sources
 from ._common import check_outputs, command_line, load_user_config, progress, stderr, stdout, write_json
+from ._lock import NoWait, writing_into
 from .fit import split_names
 
 __all__ = ["greybox", "validate"]
@@ -86,6 +87,7 @@ def greybox(
     train: Annotated[Optional[str], typer.Option("--train", help="Training run(s), comma-separated; default: \\[greybox] train.")] = None,
     json_file: Annotated[Optional[Path], typer.Option("--json", help="Write the estimates as JSON to this file (\"skipped\": true when greybox.h5 was reused).")] = None,
     force: Annotated[bool, typer.Option("--force", help=_FORCE)] = False,
+    no_wait: NoWait = False,
 ) -> None:
     """Estimate the complete model's free parameters (simulation error on p, ωp, ωm).
 
@@ -95,12 +97,13 @@ def greybox(
     train_names = split_names(train)
     cfg = load_user_config(config)
     check_greybox_before_work(files, workdir, cfg, train_names)
-    runs, torque_paths = _prepared(files, workdir, cfg, force)
-    model, folder = _estimate(runs, cfg, train_names, torque_paths, workdir, force)
-    _print_estimates(model)
-    if json_file is not None:
-        write_json(json_file, {**model.result.to_dict(), "skipped": model.skipped})
-    stderr().print(f"grey-box artifact: {folder / 'greybox.h5'}" + (" (up to date, reused)" if model.skipped else ""))
+    with writing_into(workdir, no_wait):
+        runs, torque_paths = _prepared(files, workdir, cfg, force)
+        model, folder = _estimate(runs, cfg, train_names, torque_paths, workdir, force)
+        _print_estimates(model)
+        if json_file is not None:
+            write_json(json_file, {**model.result.to_dict(), "skipped": model.skipped})
+        stderr().print(f"grey-box artifact: {folder / 'greybox.h5'}" + (" (up to date, reused)" if model.skipped else ""))
 
 
 def validate(
@@ -118,6 +121,7 @@ def validate(
         typer.Option("--matrix", help="Also train on every run and score on every run (p fit %); these models are estimated again on every call and not stored."),
     ] = False,
     force: Annotated[bool, typer.Option("--force", help=_FORCE)] = False,
+    no_wait: NoWait = False,
 ) -> None:
     """Estimate the complete model on the training run(s) and free-run simulate every run.
 
@@ -127,20 +131,21 @@ def validate(
     train_names = split_names(train)
     cfg = load_user_config(config)
     check_greybox_before_work(files, workdir, cfg, train_names)
-    runs, torque_paths = _prepared(files, workdir, cfg, force)
-    model, folder = _estimate(runs, cfg, train_names, torque_paths, workdir, force)
-    results = validate_runs(model, runs)
-    write_validate_artifact(results, cfg, folder / "validate.h5", parents=[folder / "greybox.h5", *torque_paths.values()], command=command_line(),
-                            greybox_skipped=model.skipped)  # fmt: skip
-    _print_scores(model, results)
-    plot_dir = plots or folder / "plots"
-    shown = [_figure(plot_dir, v, model) for v in results]
-    if json_file is not None:
-        write_json(json_file, {v.run: {**v.to_dict(), "greybox_skipped": model.skipped} for v in results})
-    if matrix:
-        _matrix(runs, cfg, plot_dir)
-    reused = " (up to date, reused)" if model.skipped else ""
-    stderr().print(f"artifacts: {folder / 'greybox.h5'}{reused}, {folder / 'validate.h5'}; plots: {plot_dir} ({len(shown)} PNG)")
+    with writing_into(workdir, no_wait):
+        runs, torque_paths = _prepared(files, workdir, cfg, force)
+        model, folder = _estimate(runs, cfg, train_names, torque_paths, workdir, force)
+        results = validate_runs(model, runs)
+        write_validate_artifact(results, cfg, folder / "validate.h5", parents=[folder / "greybox.h5", *torque_paths.values()], command=command_line(),
+                                greybox_skipped=model.skipped)  # fmt: skip
+        _print_scores(model, results)
+        plot_dir = plots or folder / "plots"
+        shown = [_figure(plot_dir, v, model) for v in results]
+        if json_file is not None:
+            write_json(json_file, {v.run: {**v.to_dict(), "greybox_skipped": model.skipped} for v in results})
+        if matrix:
+            _matrix(runs, cfg, plot_dir)
+        reused = " (up to date, reused)" if model.skipped else ""
+        stderr().print(f"artifacts: {folder / 'greybox.h5'}{reused}, {folder / 'validate.h5'}; plots: {plot_dir} ({len(shown)} PNG)")
 
 
 greybox.__doc__ = greybox.__doc__.format(reuse=_REUSE)
