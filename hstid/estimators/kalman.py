@@ -1,10 +1,11 @@
 """Extended Kalman filter and Rauch–Tung–Striebel smoother on a discrete transition map, compiled.
 
 The state estimator behind the ground-torque observer: a model's own integrator over one sample
-is the transition ``x_{k+1} = F(x_k, k, args)``, its Jacobian ``Φ_k = ∂F/∂x`` is taken by central
-differences at the filtered state, and the covariance follows ``P_{k+1|k} = Φ_k P_{k|k} Φ_kᵀ + Q``
-(the discrete form of ``dP/dt = A P + P Aᵀ + G Gᵀ`` over one sample, with ``Q`` the process noise
-accumulated over that sample). Measurements are linear in the state, ``y_k = H x_k + e_k`` with
+is the transition ``x_{k+1} = F(x_k, k, args)``, its Jacobian ``Φ_k = ∂F/∂x`` is taken by finite
+differences at the filtered state (central, or forward at half the cost), and the covariance
+follows ``P_{k+1|k} = Φ_k P_{k|k} Φ_kᵀ + Q`` (the discrete form of ``dP/dt = A P + P Aᵀ + G Gᵀ``
+over one sample, with ``Q`` the process noise accumulated over that sample). Measurements are
+linear in the state, ``y_k = H x_k + e_k`` with
 independent sensor noises (``R`` diagonal), and multi-rate: ``mask[k, j]`` says whether sensor
 ``j`` delivered a new reading at sample ``k`` (a 10 Hz speed channel at 100 Hz samples delivers one
 reading in ten; between readings there is no information, not a repeated one).
@@ -76,7 +77,7 @@ class KalmanResult:
         return np.sqrt(np.maximum(np.diagonal(self.P_filt, axis1=1, axis2=2), 0.0))
 
 
-def kalman_filter(transition, args: tuple, x0, P0, Q, H, R, y, mask=None, *, fd_step=None) -> KalmanResult:
+def kalman_filter(transition, args: tuple, x0, P0, Q, H, R, y, mask=None, *, fd_step=None, jacobian: str = "central") -> KalmanResult:
     """Run the extended Kalman filter over ``y``.
 
     Parameters
@@ -100,7 +101,10 @@ def kalman_filter(transition, args: tuple, x0, P0, Q, H, R, y, mask=None, *, fd_
     mask : array_like (n, ny) of bool, optional
         True where sensor j delivered a reading at sample k (default: everywhere y is finite).
     fd_step : array_like (nx,), optional
-        Central-difference step per state for ``Φ_k`` (default ``1e-6 · max(|x0_i|, 1)``).
+        Finite-difference step per state for ``Φ_k`` (default ``1e-6 · max(|x0_i|, 1)``).
+    jacobian : {"central", "forward"}
+        Differences for ``Φ_k``: central (``2 nx`` transitions per sample besides the mean's
+        one, error O(step²)) or forward (``nx``, error O(step): half the cost).
 
     Returns
     -------
@@ -113,13 +117,15 @@ def kalman_filter(transition, args: tuple, x0, P0, Q, H, R, y, mask=None, *, fd_
     R = np.ascontiguousarray(np.atleast_1d(R), dtype=float)
     mask = np.isfinite(y) if mask is None else np.ascontiguousarray(mask, dtype=np.bool_)
     _check_shapes(nx, y, H, R, mask, P0, Q)
+    if jacobian not in ("central", "forward"):
+        raise ValueError(f"jacobian must be 'central' or 'forward', got {jacobian!r}")
     step = 1e-6 * np.maximum(np.abs(x0), 1.0) if fd_step is None else np.ascontiguousarray(fd_step, dtype=float)
     n, ny = y.shape
     out = (np.empty((n, nx)), np.empty((n, nx, nx)), np.empty((n, nx)), np.empty((n, nx, nx)), np.full((n, ny), np.nan), np.full((n, ny), np.nan),
            np.zeros((n, nx, nx)))  # fmt: skip
     y_clean = np.where(mask, y, 0.0)
     nll, count, valid = _ekf(transition, args, x0, np.ascontiguousarray(P0, dtype=float), np.ascontiguousarray(Q, dtype=float), H, R,
-                             y_clean, mask, step, *out)  # fmt: skip
+                             y_clean, mask, step, jacobian == "forward", *out)  # fmt: skip
     return KalmanResult(*out[:6], out[6], float(nll), int(count), int(valid))
 
 
@@ -151,53 +157,123 @@ def linear_transition(x, k, args):
 
 
 @njit(cache=True)
-def _ekf(transition, args, x0, P0, Q, H, R, y, mask, step, x_pred, P_pred, x_filt, P_filt, innov, innov_var, jac):
+def _ekf(transition, args, x0, P0, Q, H, R, y, mask, step, forward, x_pred, P_pred, x_filt, P_filt, innov, innov_var, jac):
     n, ny = y.shape
     nx = x0.shape[0]
     x = x0.copy()
     P = P0.copy()
     nll = 0.0
     count = 0
-    eye = np.eye(nx)
+    ph = np.empty(nx)
+    gain = np.empty(nx)
+    a = np.empty((nx, nx))
+    ah = np.empty(nx)
+    phi = np.empty((nx, nx))
+    tmp = np.empty((nx, nx))
+    xp = np.empty(nx)
     for k in range(n):
         x_pred[k] = x
         P_pred[k] = P
         for j in range(ny):
             if mask[k, j]:
-                h = H[j]
-                innov[k, j] = y[k, j] - h @ x
-                innov_var[k, j] = h @ P @ h + R[j]
+                _prior_innovation(P, x, H[j], R[j], y[k, j], ph, k, j, innov, innov_var)
         for j in range(ny):
             if not mask[k, j]:
                 continue
-            h = H[j]
-            ph = P @ h
-            s = h @ ph + R[j]
-            e = y[k, j] - h @ x
-            nll += 0.5 * (_LOG_2PI + np.log(s) + e * e / s)
+            e, var = _joseph_update(P, x, H[j], R[j], y[k, j], ph, gain, a, ah)
+            nll += 0.5 * (_LOG_2PI + np.log(var) + e * e / var)
             count += 1
-            gain = ph / s
-            x = x + gain * e
-            ikh = eye - np.outer(gain, h)
-            P = ikh @ P @ ikh.T + R[j] * np.outer(gain, gain)
         x_filt[k] = x
         P_filt[k] = P
         if k == n - 1:
             return nll, count, n
-        phi = np.empty((nx, nx))
-        for i in range(nx):
-            dx = np.zeros(nx)
-            dx[i] = step[i]
-            phi[:, i] = (transition(x + dx, k, args) - transition(x - dx, k, args)) / (2.0 * step[i])
-        jac[k] = phi
         x_next = transition(x, k, args)
+        for i in range(nx):
+            xp[:] = x
+            xp[i] += step[i]
+            if forward:
+                xf = transition(xp, k, args)
+                for r in range(nx):
+                    phi[r, i] = (xf[r] - x_next[r]) / step[i]
+            else:
+                xm = x.copy()
+                xm[i] -= step[i]
+                phi[:, i] = (transition(xp, k, args) - transition(xm, k, args)) / (2.0 * step[i])
+        jac[k] = phi
         if not (np.all(np.isfinite(x_next)) and np.all(np.isfinite(phi))):
             _stop(k + 1, x_pred, P_pred, x_filt, P_filt)
             return np.inf, count, k + 1
         x = x_next
-        P = phi @ P @ phi.T + Q
-        P = 0.5 * (P + P.T)
+        # P <- phi P phi^T + Q, symmetrised, without temporaries.
+        for r in range(nx):
+            for c in range(nx):
+                acc = 0.0
+                for m in range(nx):
+                    acc += phi[r, m] * P[m, c]
+                tmp[r, c] = acc
+        for r in range(nx):
+            for c in range(r, nx):
+                acc = Q[r, c]
+                for m in range(nx):
+                    acc += tmp[r, m] * phi[c, m]
+                P[r, c] = acc
+        for r in range(nx):
+            for c in range(r):
+                P[r, c] = P[c, r]
     return nll, count, n
+
+
+@njit(cache=True)
+def _prior_innovation(P, x, h, r, yk, ph, k, j, innov, innov_var):
+    """``innov[k, j] = yk − h x`` and ``innov_var[k, j] = h P h + r`` (``ph`` a work array)."""
+    nx = x.shape[0]
+    e = yk
+    s = r
+    for i in range(nx):
+        acc = 0.0
+        for m in range(nx):
+            acc += P[i, m] * h[m]
+        ph[i] = acc
+    for i in range(nx):
+        e -= h[i] * x[i]
+        s += h[i] * ph[i]
+    innov[k, j] = e
+    innov_var[k, j] = s
+
+
+@njit(cache=True)
+def _joseph_update(P, x, h, r, yk, ph, gain, a, ah):
+    """One scalar reading ``yk = h x + e``, ``var e = r``: ``x`` and ``P`` updated in place,
+    ``P`` in Joseph form ``(I − g hᵀ) P (I − g hᵀ)ᵀ + r g gᵀ`` (``ph``, ``gain``, ``a``, ``ah``
+    are work arrays). Returns the innovation and its variance (before the update)."""
+    nx = x.shape[0]
+    for i in range(nx):
+        acc = 0.0
+        for m in range(nx):
+            acc += P[i, m] * h[m]
+        ph[i] = acc
+    s = r
+    e = yk
+    for i in range(nx):
+        s += h[i] * ph[i]
+        e -= h[i] * x[i]
+    for i in range(nx):
+        gain[i] = ph[i] / s
+        x[i] += gain[i] * e
+    # a = (I − g hᵀ) P = P − g (P h)ᵀ   (P symmetric)
+    for i in range(nx):
+        for c in range(nx):
+            a[i, c] = P[i, c] - gain[i] * ph[c]
+    # P = a (I − g hᵀ)ᵀ + r g gᵀ = a − (a h) gᵀ + r g gᵀ
+    for i in range(nx):
+        acc = 0.0
+        for m in range(nx):
+            acc += a[i, m] * h[m]
+        ah[i] = acc
+    for i in range(nx):
+        for c in range(nx):
+            P[i, c] = a[i, c] - ah[i] * gain[c] + r * gain[i] * gain[c]
+    return e, s
 
 
 @njit(cache=True)
