@@ -38,6 +38,8 @@ __all__ = [
     "Config",
     "GovernorTdConfig",
     "DEFAULT_GOVERNOR",
+    "ObserverConfig",
+    "DEFAULT_OBSERVER",
     "PumpConfig",
     "MotorConfig",
     "FilterChannel",
@@ -456,6 +458,32 @@ class GreyBoxConfig:
 
 
 @dataclass(frozen=True)
+class ObserverConfig:
+    """The ground-torque observer's stochastic model (``hstid observe``, :mod:`hstid.complete.observer`):
+    reading noises per sensor, process noises per state, the torques' Gauss–Markov spread and time."""
+
+    pressure_noise_bar: float = bounded(1e-4, 100.0)
+    speed_quantum_rpm: float = bounded(0.0, 100.0)
+    speed_jitter_rpm: float = bounded(1e-3, 1000.0)
+    pump_torque_noise: float = bounded(1e-3, 1e4)
+    motor_torque_noise: float = bounded(1e-3, 1e4)
+    flow_noise: float = bounded(1e-9, 1.0)
+    tl_std: float = bounded(1e-3, 1e5)
+    tl_time_constant: float = bounded(1e-3, 1e6)
+    td_std: float = bounded(1e-3, 1e5)
+    td_time_constant: float = bounded(1e-3, 1e6)
+    substeps: int = bounded(1, 100)
+    window: float = bounded(0.05, 1e4)
+
+
+#: The observer's settings when ``[observer]`` is absent (the bundled config's values).
+DEFAULT_OBSERVER = ObserverConfig(
+    pressure_noise_bar=1.0, speed_quantum_rpm=1.0, speed_jitter_rpm=3.0, pump_torque_noise=10.0, motor_torque_noise=10.0,
+    flow_noise=3.0e-5, tl_std=150.0, tl_time_constant=2.0, td_std=150.0, td_time_constant=2.0, substeps=2, window=2.0,
+)
+
+
+@dataclass(frozen=True)
 class DatasheetConfig:
     """Appendix C.3's data-sheet vectors (reference only, not used by the model)."""
 
@@ -496,8 +524,14 @@ class Config:
     fit: FitConfig
     greybox: GreyBoxConfig
     datasheet: DatasheetConfig | None = None
+    observer: ObserverConfig | None = None
     #: where the config was read from (not part of the hash)
     source: str = field(default="<dict>", compare=False)
+
+    @property
+    def observer_settings(self) -> ObserverConfig:
+        """``[observer]``, or :data:`DEFAULT_OBSERVER` when the table is absent."""
+        return self.observer if self.observer is not None else DEFAULT_OBSERVER
 
     def to_dict(self) -> dict[str, Any]:
         """The config as plain TOML-like data (without ``source``)."""
