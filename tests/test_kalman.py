@@ -84,6 +84,19 @@ def test_filter_equals_the_textbook_kalman_filter():
     assert res.valid == 400 and res.n_readings == 800
 
 
+def test_forward_differences_give_the_same_filter_on_a_linear_map():
+    _, y, u = _simulate(200, seed=5)
+    mask = np.ones_like(y, dtype=bool)
+    res = kalman_filter(linear_transition, (A, B, u), X0, P0, Q, H, R, y, jacobian="forward")
+    xf, Pf, nll = _textbook(y, u, mask)
+    # forward differences of a linear map are exact up to rounding of the step (1e-6 relative)
+    np.testing.assert_allclose(res.x_filt, xf, rtol=1e-6, atol=1e-8)
+    np.testing.assert_allclose(res.P_filt, Pf, rtol=1e-6, atol=1e-9)
+    assert res.neg_log_likelihood == pytest.approx(nll, rel=1e-7)
+    with pytest.raises(ValueError, match="jacobian"):
+        kalman_filter(linear_transition, (A, B, u), X0, P0, Q, H, R, y, jacobian="backward")
+
+
 def test_multi_rate_readings_equal_the_filter_without_the_missing_rows():
     _, y, u = _simulate(300, seed=2)
     mask = np.ones_like(y, dtype=bool)

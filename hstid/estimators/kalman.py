@@ -156,7 +156,11 @@ def linear_transition(x, k, args):
 # --------------------------------------------------------------------------- kernels
 
 
-@njit(cache=True)
+# Not cached: numba keys a compiled kernel by the types of its arguments, and a transition
+# passed as an argument is typed by the function itself, so a cache entry would outlive the
+# function it names (a transition defined in a script or a test) and break the cache file.
+# The helpers it calls are cached; the loop is compiled once per process and transition.
+@njit(cache=False)
 def _ekf(transition, args, x0, P0, Q, H, R, y, mask, step, forward, x_pred, P_pred, x_filt, P_filt, innov, innov_var, jac):
     n, ny = y.shape
     nx = x0.shape[0]
