@@ -479,7 +479,7 @@ class ObserverConfig:
 #: The observer's settings when ``[observer]`` is absent (the bundled config's values).
 DEFAULT_OBSERVER = ObserverConfig(
     pressure_noise_bar=1.0, speed_quantum_rpm=1.0, speed_jitter_rpm=3.0, pump_torque_noise=10.0, motor_torque_noise=10.0,
-    flow_noise=3.0e-5, tl_std=150.0, tl_time_constant=2.0, td_std=150.0, td_time_constant=2.0, substeps=2, window=2.0,
+    flow_noise=3.0e-5, tl_std=200.0, tl_time_constant=2.0, td_std=200.0, td_time_constant=2.0, substeps=2, window=2.0,
 )
 
 
