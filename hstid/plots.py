@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["measured_vs_simulated", "complete_model_figure", "worst_segment", "before_after_figure", "DISPLAY"]
+__all__ = ["measured_vs_simulated", "complete_model_figure", "observer_figure", "worst_segment", "before_after_figure", "DISPLAY"]
 
 #: SI unit -> (display unit, factor) for axis labels.
 DISPLAY = {"Pa": ("bar", 1e-5), "rad/s": ("rpm", 60 / (2 * np.pi)), "N*m": ("N·m", 1.0), "m^3/rad": ("cm³/rev", 2 * np.pi * 1e6)}
@@ -76,6 +76,31 @@ def complete_model_figure(path: str | Path, t: np.ndarray, measured: Mapping[str
     axes[0].set_title(title)
     axes[-1].set_xlabel("time [s]")
     return _save(fig, path, dpi=110)
+
+
+def observer_figure(path: str | Path, t: np.ndarray, p_measured: np.ndarray, p_hat: np.ndarray, p_std: np.ndarray, tl_reference: np.ndarray,
+                    tl_hat: np.ndarray, tl_std: np.ndarray, *, p_label: str, tl_label: str, reference_label: str, title: str) -> Path:  # fmt: skip
+    """The observer on one run: measured p against its estimate with the ±2σ band [Pa], and the
+    estimated TL with its ±2σ band against the reference TL (true or probable) [N·m]."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(2, 1, figsize=(9, 7), sharex=True, constrained_layout=True)
+    panels = [(axes[0], p_measured, p_hat, p_std, "pressure p", "Pa", "measured", p_label),
+              (axes[1], tl_reference, tl_hat, tl_std, "ground torque TL", "N*m", reference_label, tl_label)]  # fmt: skip
+    for ax, ref, est, std, label, si, ref_label, est_label in panels:
+        unit, f = DISPLAY[si]
+        ax.fill_between(t, (est - 2 * std) * f, (est + 2 * std) * f, color="tab:red", alpha=0.2, lw=0, label="±2σ")
+        ax.plot(t, ref * f, color="black", lw=0.8, label=ref_label)
+        ax.plot(t, est * f, color="tab:red", lw=0.7, label=est_label)
+        ax.set_ylabel(f"{label} [{unit}]")
+        ax.grid(alpha=0.3)
+        ax.legend(loc="best", fontsize=8)
+    axes[0].set_title(title)
+    axes[-1].set_xlabel("time [s]")
+    return _save(fig, path, dpi=100)
 
 
 # --------------------------------------------------------------------------- discovery (issue 5)

@@ -32,6 +32,7 @@ COMMANDS: dict[str, tuple[str, str, str]] = {
     "validate": ("validate", "validate", "Estimate the complete model on the training run(s) and free-run simulate every run."),
     "compare": ("compare", "compare", "Print every score of BASELINE beside NEW; exit with 3 if any dropped by more than --max-drop."),
     "discover": ("discover", "discover", "Find the missing physical effect(s), add them, re-estimate, and show how much of the gap closed."),
+    "observe": ("observe", "observe", "Estimate the ground torque TL, the engine torque and the pressure online with a Kalman filter on the HST model."),
     "simulate": ("simulate", "simulate", "Simulate the virtual forwarder's test campaign and write it in an ingest format plus truth.h5."),
 }
 

@@ -75,6 +75,7 @@ SCHEMA_VERSIONS: dict[str, int] = {
     "greybox": 1,
     "validate": 1,
     "discover": 1,
+    "observe": 1,
 }
 
 

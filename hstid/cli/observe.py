@@ -1,0 +1,92 @@
+"""``hstid observe``: the ground-torque observer on every run (thesis §3.7, §6.4, §8).
+
+``hstid observe FILE... --train NAME[,NAME] --workdir W [--measure p,n_p,n_m | n_p,n_m]
+[--json F] [--plots DIR]`` prepares the runs (ingest, filter, torque), estimates the complete
+model on the training run(s) (or reuses an up-to-date ``W/<train>/greybox.h5``), filters and
+smooths every run with the observer and writes ``W/<run>/observe.h5``. ``--measure n_p,n_m``
+is a virtual pressure sensor: the filter never sees p.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated, Optional
+
+import typer
+
+from ..stages.observe import check_measure, observe_files
+from ._common import check_outputs, command_line, load_user_config, progress, stderr, stdout, write_json
+from .fit import split_names
+
+__all__ = ["observe"]
+
+
+def observe(
+    files: Annotated[list[Path], typer.Argument(help="Raw run files; a truth.h5 beside them (hstid simulate) supplies the true TL.", show_default=False)],
+    train: Annotated[Optional[str], typer.Option("--train", help="Training run(s), comma-separated: the grey-box estimate and the torques' means; default: \\[greybox] train.")] = None,
+    workdir: Annotated[Path, typer.Option("--workdir", "-w", help="Folder of the artifacts.")] = Path("work"),
+    measure: Annotated[str, typer.Option("--measure", help="Sensors the filter sees: p,n_p,n_m or n_p,n_m (a virtual pressure sensor).")] = "p,n_p,n_m",
+    config: Annotated[Optional[Path], typer.Option("--config", "-c", help="Machine config; default: the bundled Valmet 840.2.")] = None,
+    nominal: Annotated[bool, typer.Option("--nominal", help="Use the config's nominal parameters instead of the grey-box estimate.")] = False,
+    json_file: Annotated[Optional[Path], typer.Option("--json", help="Write {measure, runs: {RUN: {p, p_rmse_bar, p_coverage_2sigma, T_L, p_mode, T_L_reference, ...}}} to this file.")] = None,
+    plots: Annotated[Optional[Path], typer.Option("--plots", help="Folder for the PNG plots (p and TL with their 2σ bands, per run).")] = None,
+    force: Annotated[bool, typer.Option("--force", help="Recompute even where the artifacts (ingest, filter, torque, greybox) are up to date.")] = False,
+) -> None:
+    """Estimate the ground torque TL, the engine torque and the pressure online with a Kalman filter on the HST model."""
+    check_outputs(folders=[workdir, plots], files=[json_file])
+    sensors = list(check_measure(split_names(measure, "a sensor would count double") or []))
+    train_names = split_names(train)
+    cfg = load_user_config(config)
+    with progress(len(files), "ingest, filter, torques") as advance_prep, progress(cfg.greybox.max_evaluations, "grey-box estimation") as advance_gb, \
+            progress(len(files), "observer") as advance_obs:  # fmt: skip
+        results, paths, gb = observe_files(files, workdir, cfg, train=train_names, nominal=nominal, measure=sensors, force=force,
+                                           command=command_line(), on_prepared=lambda _r: advance_prep(), on_greybox=lambda *_: advance_gb(),
+                                           on_run=lambda _r: advance_obs())  # fmt: skip
+    measured = list(results[0].result.measure) if results else sensors
+    _print_scores(results, measured)
+    if json_file is not None:
+        write_json(json_file, {"measure": measured, "train": train_names or list(cfg.greybox.train), "parameters": "nominal" if gb is None else str(gb),
+                               "runs": {ob.run: {**ob.scores, "observability": ob.observability.summary()["text"]} for ob in results}})  # fmt: skip
+    shown = []
+    if plots is not None:
+        shown = [_figure(plots, ob) for ob in results]
+    where = f"; plots: {plots} ({len(shown)} PNG)" if plots is not None else ""
+    stderr().print(f"observer artifacts: {', '.join(str(p) for p in paths)}{where}")
+
+
+def _print_scores(results, measured) -> None:
+    from rich.table import Table
+
+    p_mode = results[0].scores["p_mode"] if results else ""
+    table = Table(title=f"ground-torque observer, measuring {', '.join(measured)}: p as {p_mode}, TL smoothed")
+    for col in ("run", "p fit %", "p RMSE [bar]", "p within 2σ", "p σ median [bar]", "TL fit %", "TL against"):
+        table.add_column(col, justify="right")
+
+    def num(v, fmt):
+        return "—" if v is None else format(v, fmt)
+
+    for ob in results:
+        s = ob.scores
+        table.add_row(ob.run, num(s["p"], ".1f"), num(s["p_rmse_bar"], ".2f"), num(s["p_coverage_2sigma"], ".1%"), num(s["p_std_median_bar"], ".1f"),
+                      num(s["T_L"], ".1f"), s["T_L_reference"])  # fmt: skip
+    out = stdout()
+    out.print(table)
+    if results:
+        out.print(results[0].observability.text())
+
+
+def _figure(folder: Path, ob) -> Path:
+    from ..plots import observer_figure
+
+    r = ob.result
+    f = r.filtered
+    seen = "p" in r.measure
+    p_hat, p_std = (f.x_pred[:, 2], r.std_pred[:, 2]) if seen else (f.x_filt[:, 2], r.std_filt[:, 2])
+    s = ob.scores
+    return observer_figure(
+        folder / f"observe_{ob.run}.png", ob.t, ob.p_measured, p_hat, p_std, ob.tl_reference, r.x_smooth[:, 3], r.std_smooth[:, 3],
+        p_label=f"{s['p_mode']} (fit {s['p']} %, {s['p_coverage_2sigma']} within 2σ)", tl_label=f"smoothed (fit {s['T_L']} %)",
+        reference_label=f"{s['T_L_reference']} TL", title=f"ground-torque observer on {ob.run}, measuring {', '.join(r.measure)}",
+    )  # fmt: skip
+
+
