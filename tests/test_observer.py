@@ -223,3 +223,14 @@ def test_a_state_leaving_the_envelope_stops_the_filter():
     res = run_observer(model, inputs, bad, x0=x0)
     assert res.filtered.valid < N
     assert np.isinf(res.filtered.neg_log_likelihood)
+
+
+def test_cli_refuses_a_measure_without_both_speeds_before_any_work(tmp_path):
+    from typer.testing import CliRunner
+
+    from hstid.cli import app
+
+    r = CliRunner().invoke(app, ["observe", str(tmp_path / "missing.csv"), "--measure", "p,n_p", "--workdir", str(tmp_path / "w")])
+    assert r.exit_code == 2
+    assert "--measure" in r.output and "both speeds" in r.output
+    assert not (tmp_path / "w").exists()

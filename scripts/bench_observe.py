@@ -1,0 +1,86 @@
+"""Observer speed: the ground-torque observer on one run at 100 Hz, as a multiple of real time,
+beside a plain simulation of the same run.
+
+    .venv/bin/python scripts/bench_observe.py [--run run_09] [--repeat 5] [--measure p,n_p,n_m]
+
+Data: the bundled virtual campaign's run (``datasets/virtual-840``), ingested, filtered and
+back-calculated into a temporary workdir (hstid's own stages). Model: the config's nominal
+parameters, ``[observer]``'s noises and substeps, the torque means of the run itself. Timed,
+best of ``--repeat`` after one call that compiles: the filter alone (the online observer),
+the filter with the Rauch–Tung–Striebel smoother (the offline estimate), the observability
+report; and the complete model's open-loop simulation of the same run
+(:func:`hstid.physics.closed_loop.simulate_greybox` with the probable Td and TL, the same
+substeps). The compile time of the first call is printed too.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from hstid.complete.observer import observability, run_observer  # noqa: E402
+from hstid.config import default_config  # noqa: E402
+from hstid.physics.closed_loop import simulate_greybox  # noqa: E402
+from hstid.stages.common import read_run  # noqa: E402
+from hstid.stages.greybox import greybox_inputs  # noqa: E402
+from hstid.stages.observe import observer_inputs, observer_model, observer_readings  # noqa: E402
+from hstid.stages.pipeline import prepare_runs  # noqa: E402
+
+
+def best_time(fn, repeat: int) -> float:
+    """Shortest wall time [s] of ``repeat`` calls of ``fn``."""
+    times = []
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t0)
+    return min(times)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--run", default="run_09")
+    ap.add_argument("--repeat", type=int, default=5)
+    ap.add_argument("--measure", default="p,n_p,n_m")
+    a = ap.parse_args()
+    cfg = default_config()
+    measure = tuple(a.measure.split(","))
+    with tempfile.TemporaryDirectory() as work:
+        chain = prepare_runs([ROOT / "datasets" / "virtual-840" / f"{a.run}.csv.gz"], work, cfg, through="torque")[0]
+        ingested, run = read_run(chain[0].path), read_run(chain[2].path)
+    model = observer_model(cfg, 1.0 / run.fs, [run])
+    inputs = observer_inputs(run)
+    rates = {"omega_p": cfg.filter.channels.n_p.hold_rate_hz, "omega_m": cfg.filter.channels.n_m.hold_rate_hz}
+    readings = observer_readings(run, ingested, rates)
+    duration = run.t[-1] - run.t[0] + 1.0 / run.fs
+
+    t0 = time.perf_counter()
+    res = run_observer(model, inputs, readings, measure=measure)
+    compile_s = time.perf_counter() - t0
+    assert res.filtered.valid == run.t.size, "the filter stopped"
+    t_filter = best_time(lambda: run_observer(model, inputs, readings, measure=measure, smooth=False), a.repeat)
+    t_smooth = best_time(lambda: run_observer(model, inputs, readings, measure=measure), a.repeat)
+    t_obs = best_time(lambda: observability(res.filtered, readings, model, measure=measure, window=cfg.observer_settings.window), a.repeat)
+    g_in = greybox_inputs(run)
+    simulate_greybox(model.params, g_in, substeps=model.substeps)
+    t_sim = best_time(lambda: simulate_greybox(model.params, g_in, substeps=model.substeps), a.repeat)
+
+    print(f"{a.run}: {duration:.1f} s at {run.fs:g} Hz ({run.t.size} samples), measuring {', '.join(measure)}, "
+          f"{model.substeps} substeps, 5 states; best of {a.repeat}")  # fmt: skip
+    rows = [("observer: filter (online)", t_filter), ("observer: filter + RTS smoother", t_smooth), ("observability report", t_obs),
+            ("plain simulation (open loop, probable Td, TL)", t_sim)]  # fmt: skip
+    for name, t in rows:
+        print(f"  {name:<48s} {t * 1e3:8.1f} ms   {duration / t:8.0f} x real time")
+    print(f"  first observer call (compiles the filter loop)   {compile_s:8.1f} s")
+    print(f"  observer filter / plain simulation: {t_filter / t_sim:.1f} x the time")
+
+
+if __name__ == "__main__":
+    main()
