@@ -37,11 +37,11 @@ def observe(
     sensors = list(check_measure(split_names(measure, "a sensor would count double") or []))
     train_names = split_names(train)
     cfg = load_user_config(config)
-    with progress(len(files), "ingest, filter, torques") as advance_prep, progress(cfg.greybox.max_evaluations, "grey-box estimation") as advance_gb, \
-            progress(len(files), "observer") as advance_obs:  # fmt: skip
+    # One bar (rich shows one live display at a time): the runs prepared, the grey-box iterations, the runs observed.
+    with progress(2 * len(files) + cfg.greybox.max_evaluations, "ingest, filter, torques; grey-box estimation; observer") as advance:
         results, paths, gb = observe_files(files, workdir, cfg, train=train_names, nominal=nominal, measure=sensors, force=force,
-                                           command=command_line(), on_prepared=lambda _r: advance_prep(), on_greybox=lambda *_: advance_gb(),
-                                           on_run=lambda _r: advance_obs())  # fmt: skip
+                                           command=command_line(), on_prepared=lambda _r: advance(), on_greybox=lambda *_: advance(),
+                                           on_run=lambda _r: advance())  # fmt: skip
     measured = list(results[0].result.measure) if results else sensors
     _print_scores(results, measured)
     if json_file is not None:

@@ -55,7 +55,8 @@ from ..physics.params import HstParams
 __all__ = [
     "STATES", "STATE_UNITS", "SENSORS", "SENSOR_STATE", "OBSERVABILITY_SCALES",
     "ObserverNoise", "ObserverModel", "ObserverInputs", "ObserverReadings", "ObserverResult", "Observability",
-    "observer_transition", "run_observer", "observability", "simulate_observer_model", "reading_rows",
+    "observer_transition", "run_observer", "initial_state", "initial_covariance", "observability", "simulate_observer_model",
+    "reading_rows",
 ]  # fmt: skip
 
 #: The observer's states, in vector order.

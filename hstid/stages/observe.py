@@ -6,8 +6,8 @@ same run, the speed readings at the samples where a new 10 Hz reading arrived, f
 ingest artifact's raw held values (§5.2.3). The parameters are the grey-box estimate of the
 training run(s) (``greybox.h5``, :func:`hstid.stages.greybox.build_complete_model`) or the
 config's nominal values; the torques' means are eqs 6.3 and 6.5 (§6.4) with those parameters,
-averaged over the training runs (the nominal case: over the observed run itself, inertia
-terms left out).
+averaged over the training runs (inertia terms left out), so that no pressure of an observed
+run reaches its prior.
 
 The artifact holds the filtered and smoothed states with their standard deviations, the
 one-step predicted pressure with its standard deviation, the innovations, the observability
