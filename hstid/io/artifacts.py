@@ -94,6 +94,7 @@ SCHEMA_VERSIONS: dict[str, int] = {
     "greybox": 1,
     "validate": 1,
     "discover": 1,
+    "observe": 1,
 }
 
 #: Key in ``attrs_json`` of the SHA-256 of an artifact's content (:func:`_content_digest`).
