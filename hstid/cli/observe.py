@@ -16,7 +16,9 @@ import typer
 
 from ..stages.observe import check_measure, observe_files
 from ._common import check_outputs, command_line, load_user_config, progress, stderr, stdout, write_json
+from ._lock import NoWait, writing_into
 from .fit import split_names
+from .validate import check_greybox_before_work
 
 __all__ = ["observe"]
 
@@ -31,14 +33,16 @@ def observe(
     json_file: Annotated[Optional[Path], typer.Option("--json", help="Write {measure, runs: {RUN: {p, p_rmse_bar, p_coverage_2sigma, T_L, p_mode, T_L_reference, ...}}} to this file.")] = None,
     plots: Annotated[Optional[Path], typer.Option("--plots", help="Folder for the PNG plots (p and TL with their 2σ bands, per run).")] = None,
     force: Annotated[bool, typer.Option("--force", help="Recompute even where the artifacts (ingest, filter, torque, greybox) are up to date.")] = False,
+    no_wait: NoWait = False,
 ) -> None:
     """Estimate the ground torque TL, the engine torque and the pressure online with a Kalman filter on the HST model."""
     check_outputs(folders=[workdir, plots], files=[json_file])
     sensors = list(check_measure(split_names(measure, "a sensor would count double") or []))
     train_names = split_names(train)
     cfg = load_user_config(config)
+    check_greybox_before_work(files, workdir, cfg, train_names)
     # One bar (rich shows one live display at a time): the runs prepared, the grey-box iterations, the runs observed.
-    with progress(2 * len(files) + cfg.greybox.max_evaluations, "ingest, filter, torques; grey-box estimation; observer") as advance:
+    with writing_into(workdir, no_wait), progress(2 * len(files) + cfg.greybox.max_evaluations, "ingest, filter, torques; grey-box estimation; observer") as advance:
         results, paths, gb = observe_files(files, workdir, cfg, train=train_names, nominal=nominal, measure=sensors, force=force,
                                            command=command_line(), on_prepared=lambda _r: advance(), on_greybox=lambda *_: advance(),
                                            on_run=lambda _r: advance())  # fmt: skip
