@@ -1,8 +1,9 @@
 """The complete model on drawn plants: simulate a campaign per plant, ``hstid validate`` it, and
 print the held-out free-run fit of p, ωp and ωm and the grey-box estimates against the truth.
 
-    python scripts/bench_plants.py [--seeds 21 22 23 24 25] [--plant-variation 1] [--train run_09]
-                                   [--duration-scale 0.4] [--out DIR] [--json F]
+    python scripts/bench_plants.py [--seeds 41 42 43 44 45] [--plant-variation 1] [--train run_09]
+                                   [--duration-scale 0.4] [--out DIR] [--json F] [--markdown F]
+    python scripts/bench_plants.py --render F.json --markdown docs/complete-model-on-drawn-plants.md
 
 Per seed: ``hstid simulate --plant-variation S --seed N`` (runs run_09, run_05, run_11, run_12),
 then ``hstid validate`` with the default settings trained on ``--train``; the truth is read from
@@ -71,15 +72,49 @@ def _held_out_medians(rep: dict, train: list[str]) -> dict[str, float | None]:
     return out
 
 
+def markdown(result: dict) -> str:
+    """The Markdown page of a benchmark result (the JSON this script writes)."""
+    lines = [
+        "# The complete model on drawn plants",
+        "",
+        f"`scripts/bench_plants.py`: per seed a plant drawn at `--plant-variation {result['plant_variation']:g}` "
+        f"(ranges in `plant-variation.md`), runs run_09, run_05, run_11, run_12 at {100 * result['duration_scale']:.0f} % "
+        f"of their length, `hstid greybox` and `hstid validate` with the default settings trained on {result['train']}; "
+        "free-run fit % of the held-out runs (median), and the grey-box estimates as ratios to the truth "
+        "(in the training run's gear); a parameter not among `[greybox] free` keeps the config's value (μp: the thesis's "
+        "10 N·m·s). This page is written by the script from `data/bench_plants.json`.",
+        "",
+        "| plant (seed) | p | ωp | ωm | V/β est./true | J_mw est./true | μm est./true | μp est./true |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for r in result["plants"]:
+        h, e = r["held_out"], r["estimate_over_truth"]
+        cells = [f"{h[k]:.1f} %" if h[k] is not None else "—" for k in ("p", "n_p", "n_m")]
+        cells += [f"×{e[k]:.2f}" if k in e else "—" for k in ("V/beta", "J_mw", "mu_m", "mu_p")]
+        lines.append(f"| {r['seed']} | " + " | ".join(cells) + " |")
+    for sig, label in (("p", "p"), ("n_p", "ωp"), ("n_m", "ωm")):
+        vals = [r["held_out"][sig] for r in result["plants"] if r["held_out"][sig] is not None]
+        if vals:
+            lines.append("")
+            lines.append(f"{label}: median over plants {statistics.median(vals):.1f} %, worst {min(vals):.1f} %.")
+    lines.append("")
+    return "\n".join(lines)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--seeds", type=int, nargs="+", default=[21, 22, 23, 24, 25])
+    ap.add_argument("--render", type=Path, default=None, help="only write --markdown from this result JSON")
+    ap.add_argument("--markdown", type=Path, default=None)
+    ap.add_argument("--seeds", type=int, nargs="+", default=[41, 42, 43, 44, 45])
     ap.add_argument("--plant-variation", type=float, default=1.0)
     ap.add_argument("--train", default="run_09")
     ap.add_argument("--duration-scale", type=float, default=0.4)
     ap.add_argument("--out", type=Path, default=None)
     ap.add_argument("--json", type=Path, default=None)
     a = ap.parse_args()
+    if a.render is not None:
+        a.markdown.write_text(markdown(json.loads(a.render.read_text())), encoding="utf-8")
+        return
     root = a.out or Path(tempfile.mkdtemp(prefix="bench_plants_"))
     rows = []
     for seed in a.seeds:
@@ -92,9 +127,12 @@ def main() -> None:
     for sig in ("p", "n_p", "n_m"):
         vals = [r["held_out"][sig] for r in rows if r["held_out"][sig] is not None]
         print(f"{sig}: median over plants {statistics.median(vals):.1f} %, worst {min(vals):.1f} %" if vals else f"{sig}: no score")
+    result = {"plant_variation": a.plant_variation, "train": a.train, "duration_scale": a.duration_scale, "plants": rows}
     if a.json:
-        a.json.write_text(json.dumps({"plant_variation": a.plant_variation, "train": a.train, "duration_scale": a.duration_scale, "plants": rows}, indent=2))
+        a.json.write_text(json.dumps(result, indent=2))
         print(f"results: {a.json}")
+    if a.markdown:
+        a.markdown.write_text(markdown(result), encoding="utf-8")
 
 
 if __name__ == "__main__":

@@ -125,3 +125,18 @@ def test_the_committed_ranges_page_is_the_generated_one():
     finally:
         sys.path.pop(0)
     assert (root / "docs" / "plant-variation.md").read_text(encoding="utf-8") == page()
+
+
+def test_the_committed_drawn_plant_results_page_is_rendered_from_its_data():
+    import json
+    import sys
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    sys.path.insert(0, str(root / "scripts"))
+    try:
+        from bench_plants import markdown
+    finally:
+        sys.path.pop(0)
+    data = json.loads((root / "docs" / "data" / "bench_plants.json").read_text())
+    assert (root / "docs" / "complete-model-on-drawn-plants.md").read_text(encoding="utf-8") == markdown(data)
