@@ -2,6 +2,7 @@
 enough to drive (bounded pressures and speeds) on every drawn seed."""
 
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -114,29 +115,25 @@ def test_simulate_refuses_a_negative_variation(tmp_path):
     assert not (tmp_path / "c").exists()
 
 
-def test_the_committed_ranges_page_is_the_generated_one():
-    import sys
-    from pathlib import Path
+ROOT = Path(__file__).resolve().parents[1]
 
-    root = Path(__file__).resolve().parents[1]
-    sys.path.insert(0, str(root / "scripts"))
-    try:
-        from plant_ranges_table import page
-    finally:
-        sys.path.pop(0)
-    assert (root / "docs" / "plant-variation.md").read_text(encoding="utf-8") == page()
+
+def _script(name: str):
+    """A module of ``scripts/``, imported by path."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location(name, ROOT / "scripts" / f"{name}.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_the_committed_ranges_page_is_the_generated_one():
+    assert (ROOT / "docs" / "plant-variation.md").read_text(encoding="utf-8") == _script("plant_ranges_table").page()
 
 
 def test_the_committed_drawn_plant_results_page_is_rendered_from_its_data():
     import json
-    import sys
-    from pathlib import Path
 
-    root = Path(__file__).resolve().parents[1]
-    sys.path.insert(0, str(root / "scripts"))
-    try:
-        from bench_plants import markdown
-    finally:
-        sys.path.pop(0)
-    data = json.loads((root / "docs" / "data" / "bench_plants.json").read_text())
-    assert (root / "docs" / "complete-model-on-drawn-plants.md").read_text(encoding="utf-8") == markdown(data)
+    data = json.loads((ROOT / "docs" / "data" / "bench_plants.json").read_text())
+    assert (ROOT / "docs" / "complete-model-on-drawn-plants.md").read_text(encoding="utf-8") == _script("bench_plants").markdown(data)
