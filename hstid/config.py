@@ -14,6 +14,10 @@ Keys are SI unless their name carries the unit (``cutoff_hz``, ``relief_bar``,
 ``displacement_cm3_per_rev``); conversion to SI happens in the code that uses them
 (:mod:`hstid.units`), never in the file.
 
+``[greybox.effects]`` is the one table whose keys are not fields: effect names and their
+parameters (``relief_valve = { p_crack_bar = 260.0, gain = 1.4e-9 }``), checked against
+:data:`hstid.physics.effects.EFFECTS` (imported only when the table is given).
+
 The hash (:meth:`Config.hash`) is the SHA-256 of a canonical JSON form, so it does not
 change with key order, comments or whitespace; artifacts record it.
 """
@@ -438,13 +442,32 @@ class GreyBoxConfig:
     max_evaluations: int = bounded(1, 100000)
     substeps: int = bounded(1, 100)
     governor: GovernorTdConfig | None = None
+    #: ``[greybox.effects]``: effect name -> {parameter: value in the parameter's unit}, the
+    #: vocabulary of :data:`hstid.physics.effects.EFFECTS`; an empty table is an absent one.
+    effects: dict[str, dict[str, float]] | None = None
+
+    def __post_init__(self) -> None:
+        if self.effects == {}:
+            object.__setattr__(self, "effects", None)
 
     @property
     def governor_settings(self) -> GovernorTdConfig:
         """``[greybox.governor]``, or :data:`DEFAULT_GOVERNOR` when the table is absent."""
         return self.governor if self.governor is not None else DEFAULT_GOVERNOR
 
+    def effect_objects(self) -> list:
+        """The effects of ``[greybox.effects]`` switched on in the complete model, as
+        :class:`~hstid.physics.effects.Effect` objects in effect-vector order (a parameter not
+        given takes the effect's default); empty when the table is absent."""
+        if not self.effects:
+            return []
+        from .physics.effects import EFFECTS
+
+        return [cls(**self.effects[name]) for name, cls in EFFECTS.items() if name in self.effects]
+
     def check(self, key: str) -> None:
+        if self.effects:
+            _check_effects(f"{key}.effects", self.effects)
         if not self.train or not self.free:
             raise ValueError(f"{key}.train and {key}.free must not be empty")
         for name in ("lower", "upper"):
@@ -695,6 +718,11 @@ def _coerce(tp: Any, value: Any, file: object, key: str, rng: tuple | None):
             shown = ", ".join(repr(c) for c in choices)
             raise ConfigError(f"{file}: key '{key}' = {value!r} is not one of {shown}")
         return value
+    if origin is dict:
+        if not isinstance(value, dict):
+            raise ConfigError(f"{file}: key '{key}' must be a table, got {_toml_type(value)}")
+        _, inner = typing.get_args(tp)
+        return {k: _coerce(inner, v, file, f"{key}.{k}", rng) for k, v in value.items()}
     if origin is list:
         if not isinstance(value, list):
             raise ConfigError(f"{file}: key '{key}' must be a list, got {_toml_type(value)}")
@@ -736,6 +764,23 @@ def _toml_type(value: Any) -> str:
     if isinstance(value, str):
         return f"the string {value!r}"
     return type(value).__name__
+
+
+def _check_effects(key: str, effects: dict[str, dict[str, float]]) -> None:
+    """Every effect of ``[greybox.effects]`` known, each parameter its own and inside its
+    bounds (:class:`~hstid.physics.effects.EffectParam`, in the parameter's unit)."""
+    from .physics.effects import EFFECTS
+
+    for name, values in effects.items():
+        if name not in EFFECTS:
+            raise ValueError(f"unknown key '{key}.{name}': not an effect (known: {', '.join(EFFECTS)})")
+        params = {p.name: p for p in EFFECTS[name].params}
+        for param, value in values.items():
+            if param not in params:
+                raise ValueError(f"unknown key '{key}.{name}.{param}': effect '{name}' has the parameters {', '.join(params)}")
+            p = params[param]
+            if not p.lo <= value <= p.hi:
+                raise ValueError(f"key '{key}.{name}.{param}' = {value!r} is out of range [{p.lo:g}, {p.hi:g}] {p.unit}")
 
 
 def _check_increasing(key: str, xs: list[float]) -> None:

@@ -14,7 +14,7 @@ from typing import Annotated, Optional
 
 import typer
 
-from ..stages.observe import check_measure, observe_files
+from ..stages.observe import check_measure, check_observer_effects, observe_files
 from ._common import check_outputs, command_line, load_user_config, progress, stderr, stdout, write_json
 from ._lock import NoWait, writing_into
 from .fit import split_names
@@ -40,6 +40,7 @@ def observe(
     sensors = list(check_measure(split_names(measure, "a sensor would count double") or []))
     train_names = split_names(train)
     cfg = load_user_config(config)
+    check_observer_effects(cfg)
     check_greybox_before_work(files, workdir, cfg, train_names)
     # One bar (rich shows one live display at a time): the runs prepared, the grey-box iterations, the runs observed.
     with writing_into(workdir, no_wait), progress(2 * len(files) + cfg.greybox.max_evaluations, "ingest, filter, torques; grey-box estimation; observer") as advance:

@@ -163,6 +163,10 @@ def _print_estimates(model) -> None:
         table.add_row(name, f"{r.estimates[name]:.5g}", f"{r.std_errors[name]:.2g}", unit, f"{r.initial[name]:.5g}")
     out = stdout()
     out.print(table)
+    if model.effects:
+        from ..physics.effects import effects_from_vector
+
+        out.print(f"effects switched on ([greybox.effects]): {'; '.join(e.spec() for e in effects_from_vector(r.effect_vector, model.effects))}")
     for w in r.warnings:
         out.print(f"[yellow]warning: {w}[/yellow]")
 

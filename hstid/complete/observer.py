@@ -48,7 +48,7 @@ import numpy as np
 from numba import njit
 
 from ..estimators.kalman import KalmanResult, kalman_filter, rts_smoother
-from ..physics.effects import effect_vector
+from ..physics.effects import EFFECTS, delayed_sample, effect_vector
 from ..physics.kernels import hst_substep, in_envelope
 from ..physics.params import HstParams
 
@@ -56,7 +56,7 @@ __all__ = [
     "STATES", "STATE_UNITS", "SENSORS", "SENSOR_STATE", "OBSERVABILITY_SCALES",
     "ObserverNoise", "ObserverModel", "ObserverInputs", "ObserverReadings", "ObserverResult", "Observability",
     "observer_transition", "run_observer", "initial_state", "initial_covariance", "observability", "simulate_observer_model",
-    "reading_rows",
+    "reading_rows", "delayed_command", "UNSUPPORTED_EFFECTS",
 ]  # fmt: skip
 
 #: The observer's states, in vector order.
@@ -147,6 +147,11 @@ class ObserverModel:
         Gain of the pump-map correction [1]: the model uses ``pump_gain · Dp_cmd + pump_offset · Dp_max``.
     pump_offset : float
         Offset of that correction, a fraction of ``Dp_max`` [1].
+    effects : ndarray (N_EFFECT_PARAMS,) or None
+        Effect vector (SI, :mod:`hstid.physics.effects`) of the complete model; None: every
+        effect off. The transition acts with every effect but the swashplate lag
+        (:data:`UNSUPPORTED_EFFECTS`); the delay reads the pump command ``delay`` seconds late
+        at each sample.
     """
 
     params: HstParams
@@ -157,6 +162,11 @@ class ObserverModel:
     substeps: int = 4
     pump_gain: float = 1.0
     pump_offset: float = 0.0
+    effects: np.ndarray | None = None
+
+    def effects_si(self) -> np.ndarray:
+        """The effect vector the transition simulates with (SI)."""
+        return effect_vector() if self.effects is None else np.asarray(self.effects, dtype=float)
 
     def decay(self) -> tuple[float, float]:
         """Per-sample decay ``a = exp(−dt/τ)`` of TL and of Td (1 for an infinite τ)."""
@@ -185,9 +195,11 @@ class ObserverModel:
         """The ``args`` of :func:`observer_transition` for one run's inputs."""
         a_l, a_d = self.decay()
         d_cmd = self.pump_gain * np.asarray(inputs.D_p_cmd, dtype=float) + self.pump_offset * self.params.D_p_max
+        eff = self.effects_si()
+        d_cmd = delayed_command(d_cmd, float(eff[EFFECTS["delay"].slot]), self.dt)
         c = np.ascontiguousarray
         return (
-            c(self.params.to_vector()), c(effect_vector()), *self.params.grid(), c(d_cmd), c(inputs.D_m, dtype=float),
+            c(self.params.to_vector()), c(eff), *self.params.grid(), c(d_cmd), c(inputs.D_m, dtype=float),
             c(inputs.p_return, dtype=float), float(self.dt), int(self.substeps), float(a_l), float(self.tl_mean), float(a_d),
             float(self.td_mean),
         )  # fmt: skip
@@ -549,6 +561,22 @@ def observer_transition(x, k, args):
     out[3] = m_l + a_l * (x[3] - m_l)
     out[4] = m_d + a_d * (x[4] - m_d)
     return out
+
+
+#: Effects the observer's transition cannot act with, and why.
+UNSUPPORTED_EFFECTS = {
+    "swashplate_lag": "the lag needs the actual pump displacement as a state, and the observer's states are "
+    "omega_p, omega_m, p, T_L, T_d (its displacement follows the command at every sample)",
+}
+
+
+def delayed_command(d_cmd: np.ndarray, delay: float, dt: float) -> np.ndarray:
+    """The pump command [m³/rad] read ``delay`` seconds late at each sample ``k·dt``, joined
+    linearly between samples (:func:`~hstid.physics.effects.delayed_sample`); ``d_cmd`` itself
+    when ``delay`` is 0."""
+    if delay <= 0.0:
+        return d_cmd
+    return np.array([delayed_sample(d_cmd, k * dt, delay, dt) for k in range(d_cmd.shape[0])])
 
 
 # --------------------------------------------------------------------------- helpers

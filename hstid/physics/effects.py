@@ -71,6 +71,7 @@ __all__ = [
     "effect_vector",
     "neutral_effect_vector",
     "parse_effects",
+    "effects_from_vector",
     "swashplate_lag_step",
     "override_factor",
     "relief_flow_terms",
@@ -579,6 +580,16 @@ def parse_effects(effects) -> list[Effect]:
     out = []
     for e in effects:
         out.append(e if isinstance(e, Effect) else Effect.from_spec(e))
+    return out
+
+
+def effects_from_vector(vector: np.ndarray, names) -> list[Effect]:
+    """The effects ``names`` with their parameters read from the effect vector ``vector`` (SI),
+    in effect-vector order."""
+    out = []
+    for name, cls in EFFECTS.items():
+        if name in names:
+            out.append(cls(**{p.name: float(vector[cls.slot + i]) / p.to_si for i, p in enumerate(cls.params)}))
     return out
 
 

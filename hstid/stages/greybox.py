@@ -2,7 +2,8 @@
 
 ``estimate_complete_model`` fits the Td model on the training run(s) (Figure 6.11), runs it in
 the loop on the *simulated* Δp (Figures 6.12, 6.18), drives the motor with the probable TL
-(Figure 6.16), and estimates the free parameters of ``[greybox]`` by the simulation error on
+(Figure 6.16), switches on the effects of ``[greybox.effects]`` (:mod:`hstid.physics.effects`,
+fixed at the given values unless ``[greybox] free`` names one of their parameters), and estimates the free parameters of ``[greybox]`` by the simulation error on
 p, ωp and ωm (:func:`hstid.estimators.greybox.estimate_greybox`). ``validate_runs`` then
 free-run simulates every run and scores it (Figure 6.19). The artifacts are
 ``W/<train>/greybox.h5`` (schema ``hstid.greybox/1``) and ``W/<train>/validate.h5``
@@ -45,7 +46,7 @@ INITIAL_STATE_POLICY = (
 )
 
 #: Config sections the complete model reads whole (besides some keys of ``[fit]``): ``[greybox]``
-#: (estimate_complete_model), ``[torque]`` (the consistent TL's derivative), and what
+#: (estimate_complete_model; ``[greybox.effects]`` with it), ``[torque]`` (the consistent TL's derivative), and what
 #: ``HstParams.from_config`` reads: ``[pump]`` (max displacement), ``[efficiency]``, ``[inertia]``,
 #: ``[friction]``, ``[hose]``, ``[valves]``. ``[motor]`` is not read here: the motor map reaches
 #: the model through the torque artifacts' Dm, whose SHA-256 are in the skip key.
@@ -60,7 +61,8 @@ class CompleteModel:
     """The estimated complete model: HST parameters, the Td model, the estimation record.
 
     ``skipped`` is True for a model read back from an up-to-date ``greybox.h5`` (``path``)
-    instead of estimated (:func:`build_complete_model`).
+    instead of estimated (:func:`build_complete_model`). ``effects`` names the effects switched
+    on (``[greybox.effects]``); their values are in ``result.effect_vector`` (SI).
     """
 
     result: Any  # GreyBoxResult
@@ -76,6 +78,7 @@ class CompleteModel:
     tl_inputs: list[str] | None = None
     skipped: bool = False
     path: Path | None = None
+    effects: list[str] = field(default_factory=list)
 
     def inputs(self, run: Run):
         """The model's inputs for one torque-stage run, with this model's TL policy."""
@@ -88,7 +91,8 @@ class CompleteModel:
 
         return simulate_greybox(
             self.result.params, self.inputs(run), td_model=self.td_model, td_inputs=self.td_inputs,
-            tl_model=self.tl_model, tl_inputs=self.tl_inputs, pump_gain=self.result.pump.get("pump_gain", 1.0), pump_offset=self.result.pump.get("pump_offset", 0.0), **kw,
+            tl_model=self.tl_model, tl_inputs=self.tl_inputs, pump_gain=self.result.pump.get("pump_gain", 1.0), pump_offset=self.result.pump.get("pump_offset", 0.0),
+            effects=self.result.effect_vector, **kw,
         )  # fmt: skip
 
 
@@ -161,15 +165,16 @@ def estimate_complete_model(
         spec = GreyBoxSpec(tuple(gcfg.free), lower=gcfg.lower or None, upper=gcfg.upper or None)
     except ValueError as exc:
         raise InputError(f"{config.source}: [greybox] {exc}") from None
+    effects = gcfg.effect_objects()
     model = CompleteModel(None, td_model, gcfg.td_model, inputs, train, gcfg.tl_source == "consistent",
-                          config.torque.derivative_window, config.torque.derivative_polyorder)  # fmt: skip
+                          config.torque.derivative_window, config.torque.derivative_polyorder, effects=[e.name for e in effects])  # fmt: skip
     if gcfg.tl_source == "model":
         model.tl_inputs = list(config.fit.tl_inputs)
         model.tl_family = gcfg.tl_model
         model.tl_model = _torque_model(runs, train, config, gcfg.tl_model, model.tl_inputs, "T_L")
     model.result = estimate_greybox(
         [model.inputs(runs[r]) for r in train], HstParams.from_config(config), spec,
-        td_model=td_model, td_inputs=inputs, tl_model=model.tl_model, tl_inputs=model.tl_inputs,
+        td_model=td_model, td_inputs=inputs, tl_model=model.tl_model, tl_inputs=model.tl_inputs, effects=effects,
         max_nfev=gcfg.max_evaluations, substeps=gcfg.substeps, on_iteration=on_iteration,
     )  # fmt: skip
     return model
@@ -253,11 +258,10 @@ def build_complete_model(
 
 def read_complete_model(source: str | Path | Artifact) -> CompleteModel:
     """The complete model stored in a ``greybox.h5`` (a path, or the artifact read): the
-    estimated HstParams, the pump-map correction, the Td and (optional) TL models rebuilt from
+    estimated HstParams, the pump-map correction, the effect vector, the Td and (optional) TL models rebuilt from
     their arrays, the TL policy; it simulates bit for bit like the model that was written.
     ``skipped`` is True."""
     from ..estimators.greybox import GreyBoxResult
-    from ..physics.effects import effect_vector
     from ..physics.params import HstParams
 
     art = source if isinstance(source, Artifact) else read_artifact(Path(source), "greybox")
@@ -277,7 +281,7 @@ def read_complete_model(source: str | Path | Artifact) -> CompleteModel:
         names=names, units=tuple(e[n]["unit"] for n in names), initial={n: float(e[n]["initial"]) for n in names},
         bounds={n: (float(e[n]["bounds"][0]), float(e[n]["bounds"][1])) for n in names},
         covariance=np.asarray(art["covariance"]), correlation=np.asarray(art["correlation"]), pump=dict(est["pump"]),
-        effect_vector=effect_vector(),  # the complete model switches no effect on
+        effect_vector=_stored_effect_vector(a, path),
         cost_history=[float(c) for c in art["cost_history"]], n_evaluations=int(est["n_evaluations"]),
         n_iterations=int(est["n_iterations"]), time=float(est["time"]), success=bool(est["success"]), message=str(est["message"]),
         warnings=list(est["warnings"]), noise_variance=num(est["noise_variance"]), n_residuals=int(est["n_residuals"]),
@@ -296,8 +300,21 @@ def read_complete_model(source: str | Path | Artifact) -> CompleteModel:
         bool(policy["consistent_T_L"]), float(policy["derivative_window"]), int(policy["derivative_polyorder"]),
         tl_model=None if tl is None else _stored_model(art.datasets, "tl_model/", tl["family"], tl["description"]),
         tl_family=None if tl is None else tl["family"], tl_inputs=None if tl is None else list(tl["inputs"]),
-        skipped=True, path=path,
+        skipped=True, path=path, effects=[e["name"] for e in a.get("effects", [])],
     )  # fmt: skip
+
+
+def _stored_effect_vector(attrs: Mapping[str, Any], path: Path) -> np.ndarray:
+    """The effect vector (SI) a ``greybox.h5`` recorded; the neutral one (no effect on) for an
+    artifact without the record."""
+    from ..physics.effects import EFFECT_PARAM_NAMES, effect_vector
+
+    stored = attrs.get("effect_vector")
+    if stored is None:
+        return effect_vector()
+    if tuple(stored["names"]) != EFFECT_PARAM_NAMES:
+        raise InputError(f"{path}: its effect vector has other parameters than this hstid's effects; run with --force to re-estimate")
+    return np.asarray(stored["values_si"], dtype=float)
 
 
 def _stored_model(datasets: Mapping[str, np.ndarray], prefix: str, family: str, description: Mapping[str, Any]) -> ScaledModel:
@@ -384,7 +401,7 @@ def write_greybox_artifact(
     model: CompleteModel, config: Config, out: Path, *, parents: Sequence[ParentRecord | Path], command: str | None, key: str | None = None
 ) -> Path:
     """``greybox.h5``: estimates with uncertainty, correlations, cost history, the Td model (and
-    the TL model), the TL policy, and the skip key ``key`` (:func:`greybox_skip_key`) if given."""
+    the TL model), the TL policy, the effects switched on and the effect vector, and the skip key ``key`` (:func:`greybox_skip_key`) if given."""
     r = model.result
     datasets = {
         # Entry (i, j) has the unit of parameter i times that of parameter j (attribute parameter_units).
@@ -408,6 +425,7 @@ def write_greybox_artifact(
         "tl_policy": {"consistent_T_L": model.consistent_T_L, "derivative_window": model.derivative_window,
                       "derivative_polyorder": model.derivative_polyorder},  # fmt: skip
         "initial_state": INITIAL_STATE_POLICY,
+        **_effects_record(model),
     }
     if key is not None:
         attrs["skip_key"] = key
@@ -423,6 +441,18 @@ _GOVERNOR_UNITS = {
     "governor/current_map": "A,A/(m^3/rad),m^3/rad",
     "governor/mu_p": "N*m*s/rad",
 }
+
+
+def _effects_record(model: CompleteModel) -> dict[str, Any]:
+    """The effects switched on in the model (``[greybox.effects]``, values at the estimate, user
+    units and SI) and the whole effect vector (SI, by parameter name) it simulates with."""
+    from ..physics.effects import EFFECT_PARAM_NAMES, effects_from_vector
+
+    vector = np.asarray(model.result.effect_vector, dtype=float)
+    return {
+        "effects": [e.to_dict() for e in effects_from_vector(vector, model.effects)],
+        "effect_vector": {"names": list(EFFECT_PARAM_NAMES), "values_si": vector.tolist()},
+    }
 
 
 def _tl_description(model: CompleteModel) -> str:

@@ -30,6 +30,7 @@ from ..complete.observer import (
     SENSORS,
     STATE_UNITS,
     STATES,
+    UNSUPPORTED_EFFECTS,
     Observability,
     ObserverInputs,
     ObserverModel,
@@ -44,11 +45,12 @@ from ..config import Config
 from ..data import Run
 from ..errors import InputError
 from ..io.artifacts import ParentRecord, write_artifact
+from ..physics.effects import EFFECT_PARAM_NAMES, effect_vector
 from ..units import PA_PER_BAR
 
 __all__ = [
     "ObserveRun", "observe_files", "truth_beside", "observer_inputs", "observer_readings", "torque_means", "observer_model", "observe_run", "score_run",
-    "truth_tl", "write_observe_artifact", "P_MODES",
+    "truth_tl", "write_observe_artifact", "check_observer_effects", "P_MODES",
 ]  # fmt: skip
 
 #: How the pressure is scored: the one-step prediction when the filter sees p, else the filtered estimate.
@@ -124,19 +126,31 @@ def torque_means(params, runs: Sequence[Run], *, pump_gain: float = 1.0, pump_of
 
 
 def observer_model(config: Config, dt: float, train_runs: Sequence[Run], complete_model=None) -> ObserverModel:
-    """The observer's model: the grey-box estimate's parameters and pump-map correction (or the
-    config's nominal parameters when ``complete_model`` is None), ``[observer]``'s noises, the
-    torque means of :func:`torque_means` over ``train_runs``."""
+    """The observer's model: the grey-box estimate's parameters, pump-map correction and effect
+    vector (or the config's nominal parameters and ``[greybox.effects]`` when ``complete_model``
+    is None), ``[observer]``'s noises, the torque means of :func:`torque_means` over ``train_runs``."""
     from ..physics.params import HstParams
 
+    check_observer_effects(config)
     if complete_model is not None:
         params = complete_model.result.params
         gain = float(complete_model.result.pump.get("pump_gain", 1.0))
         offset = float(complete_model.result.pump.get("pump_offset", 0.0))
+        effects = np.asarray(complete_model.result.effect_vector, dtype=float)
     else:
         params, gain, offset = HstParams.from_config(config), 1.0, 0.0
+        effects = effect_vector(config.greybox.effect_objects())
     tl_mean, td_mean = torque_means(params, train_runs, pump_gain=gain, pump_offset=offset)
-    return ObserverModel(params, ObserverNoise.from_config(config), tl_mean, td_mean, float(dt), config.observer_settings.substeps, gain, offset)
+    return ObserverModel(params, ObserverNoise.from_config(config), tl_mean, td_mean, float(dt), config.observer_settings.substeps, gain, offset,
+                         effects)  # fmt: skip
+
+
+def check_observer_effects(config: Config) -> None:
+    """Refuse an effect of ``[greybox.effects]`` the observer's transition cannot act with
+    (:data:`~hstid.complete.observer.UNSUPPORTED_EFFECTS`)."""
+    for name in config.greybox.effects or {}:
+        if name in UNSUPPORTED_EFFECTS:
+            raise InputError(f"{config.source}: [greybox.effects] {name}: hstid observe cannot act with it: {UNSUPPORTED_EFFECTS[name]}")
 
 
 def observe_run(model: ObserverModel, run: Run, ingested: Run, config: Config, *, measure: Sequence[str] = SENSORS,
@@ -249,6 +263,7 @@ def write_observe_artifact(ob: ObserveRun, config: Config, out: Path, *, parents
         "model": {
             "params": model.params.to_dict(), "pump_gain": model.pump_gain, "pump_offset": model.pump_offset,
             "T_L_mean": model.tl_mean, "T_d_mean": model.td_mean, "dt": model.dt, "substeps": model.substeps,
+            "effect_vector": {"names": list(EFFECT_PARAM_NAMES), "values_si": model.effects_si().tolist()},
             "noise": {k: getattr(n, k) for k in n.__dataclass_fields__},
         },  # fmt: skip
     }

@@ -61,6 +61,10 @@ The workflow, on torque-stage runs split into *training* and *held-out* runs:
    accepted.
 7. Repeat with the accepted effect in the model until nothing more passes.
 
+The effects of ``[greybox.effects]`` are part of the nominal model: switched on from the
+start at their configured values (estimated only where ``[greybox] free`` names one of their
+parameters), never candidates.
+
 :func:`discover` runs the loop and returns a :class:`DiscoveryReport`. Every score is a
 free-run simulation from the measured state at sample 0 (see
 :data:`hstid.stages.greybox.INITIAL_STATE_POLICY`). The discovery never reads the truth.
@@ -101,6 +105,7 @@ __all__ = [
     "signature_score",
     "locate_residuals",
     "describe_signature",
+    "configured_effects",
     "discover",
 ]
 
@@ -325,6 +330,11 @@ class DiscoveryReport:
     notes : list of str
     time : float
         Wall time [s].
+    effect_values : dict
+        The final model's effects: name -> parameter -> value (user units, as
+        ``[greybox.effects]`` takes them), the configured ones included.
+    configured : list of str
+        The effects that came from ``[greybox.effects]`` (in the nominal model, not searched for).
     """
 
     accepted: list[str]
@@ -342,6 +352,8 @@ class DiscoveryReport:
     time: float
     nominal: dict[str, Any] = field(default_factory=dict)
     final: dict[str, Any] = field(default_factory=dict)
+    effect_values: dict[str, dict[str, float]] = field(default_factory=dict)
+    configured: list[str] = field(default_factory=list)
     traces: dict[str, dict[str, np.ndarray]] = field(default_factory=dict, repr=False)
 
     def median_fit(self, which: str = "after") -> dict[str, float | None]:
@@ -359,6 +371,8 @@ class DiscoveryReport:
         return jsonable({
             "accepted": list(self.accepted),
             "effects": list(self.effects),
+            "effect_values": {n: dict(v) for n, v in self.effect_values.items()},
+            "configured": list(self.configured),
             "candidates": [c.to_dict() for c in ranked],
             "fit_before": self.median_fit("before"),
             "fit_after": self.median_fit("after"),
@@ -676,8 +690,9 @@ def discover(
 
     say("nominal complete model")
     nominal = estimate_complete_model(runs, config, train=train)
-    ctx = _Context(runs, config, nominal, train, held, opt)
-    current = _State(effects={}, estimates=dict(nominal.result.estimates), result=nominal.result)
+    configured = configured_effects(config, nominal.result.estimates)
+    ctx = _Context(runs, config, nominal, train, held, opt, fixed=set(configured))
+    current = _State(effects=configured, estimates=dict(nominal.result.estimates), result=nominal.result)
     say("nominal model on the fit signals")
     current, nominal_note = ctx.on_fit_signals(current)
     nominal_state = current
@@ -774,12 +789,16 @@ def discover(
     for n in names:
         if not CANDIDATES[n].identifiable:
             notes.append(f"{n}: {CANDIDATES[n].reason}")
+    if configured:
+        notes.append(f"in the nominal model from [greybox.effects], not searched for: {', '.join(configured)}")
     if not accepted:
         signature = "no candidate explains the residual; its signature: " + describe_signature(loc0, held)
         notes.append(signature)
     return DiscoveryReport(
         accepted=accepted,
         effects=current.specs(),
+        effect_values={n: dict(v) for n, v in current.effects.items()},
+        configured=list(configured),
         candidates=[deciding[n] for n in names if n in deciding],
         rounds=rounds,
         fit_before=ctx.fits(sims0),
@@ -835,8 +854,9 @@ def _effect_cls(name):
 class _Context:
     """The data and the nominal model, shared by every step of the loop."""
 
-    def __init__(self, runs, config, nominal, train, held, opt: DiscoveryOptions) -> None:
+    def __init__(self, runs, config, nominal, train, held, opt: DiscoveryOptions, fixed: set[str] = frozenset()) -> None:
         self.runs, self.config, self.nominal, self.train, self.held, self.opt = runs, config, nominal, train, held, opt
+        self.fixed = set(fixed)  # effects of [greybox.effects]: on, their parameters not freed by the loop
         self.inputs = {n: nominal.inputs(r) for n, r in runs.items()}
         self.scales = dict(nominal.result.scales)  # p, omega_p, omega_m on the training runs
         self.meas = {n: self.inputs[n].measured_states() for n in runs}  # (n, 3): ωp, ωm, p
@@ -1039,19 +1059,19 @@ class _Context:
     # refit -----------------------------------------------------------------
     def estimate(self, effects: Mapping[str, Mapping[str, float]], state: _State, start: Mapping[str, float] | None = None) -> tuple[_State | None, float]:
         """Grey-box estimate on the training runs (criterion over the fit signals) with ``effects``
-        switched on and their free parameters free, with the configured free parameters, from
-        ``state``'s estimates (``start`` overrides)."""
+        switched on and the free parameters of those not configured free, with the configured
+        free parameters, from ``state``'s estimates (``start`` overrides)."""
         from ..estimators.greybox import GreyBoxSpec, estimate_greybox
         from ..physics.params import HstParams
 
         t0 = time.perf_counter()
         cfg = self.config.greybox
         effects = {n: dict(v) for n, v in effects.items()}
-        eff_free = [f"{n}.{p}" for n in effects for p in CANDIDATES[n].free]
+        eff_free = [f"{n}.{p}" for n in effects if n not in self.fixed for p in CANDIDATES[n].free]
         lower = list(cfg.lower) + [None] * len(eff_free) if cfg.lower else None
         upper = list(cfg.upper) + [None] * len(eff_free) if cfg.upper else None
         spec = GreyBoxSpec(tuple(list(cfg.free) + eff_free), lower=lower, upper=upper)
-        given = {**state.estimates, **{f"{n}.{p}": v[p] for n, v in effects.items() for p in CANDIDATES[n].free}, **(start or {})}
+        given = {**state.estimates, **{k: effects[k.partition(".")[0]][k.partition(".")[2]] for k in eff_free}, **(start or {})}
         lo, hi = spec.bounds(HstParams.from_config(self.config))
         start = {k: float(np.clip(given[k], lo[j], hi[j])) for j, k in enumerate(spec.free) if k in given}
         objs = [_effect_cls(n)(**v) for n, v in effects.items()]
@@ -1065,8 +1085,7 @@ class _Context:
                 )  # fmt: skip
         except (ValueError, FloatingPointError, InputError):
             return None, time.perf_counter() - t0
-        new_eff = {n: {**v, **{p: float(np.clip(res.estimates[f"{n}.{p}"], *_bounds(n, p))) for p in CANDIDATES[n].free}} for n, v in effects.items()}
-        return _State(new_eff, dict(res.estimates), res), time.perf_counter() - t0
+        return _State(_at_estimates(effects, res.estimates), dict(res.estimates), res), time.perf_counter() - t0
 
     def refit(self, rec: CandidateRecord, state: _State) -> tuple[_State | None, float]:
         """:meth:`estimate` with ``rec``'s effect added, from its effect-only fit (else its best probe)."""
@@ -1085,6 +1104,21 @@ class _FixedResult:
 
 
 _STATE_COLS = {"p": (2, "bar", PA_PER_BAR), "n_p": (0, "rpm", RAD_S_PER_RPM), "n_m": (1, "rpm", RAD_S_PER_RPM)}
+
+
+def configured_effects(config, estimates: Mapping[str, float]) -> dict[str, dict[str, float]]:
+    """The effects of ``[greybox.effects]``: name -> every parameter's value (user units), the
+    effect's default where the table gives none, the estimate where ``[greybox] free`` names it."""
+    table = config.greybox.effects or {}
+    from_config = {n: {**_defaults(n), **table[n]} for n in CANDIDATES if n in table}
+    return _at_estimates(from_config, estimates)
+
+
+def _at_estimates(effects: Mapping[str, Mapping[str, float]], estimates: Mapping[str, float]) -> dict[str, dict[str, float]]:
+    """``effects`` with each parameter estimated (``name.param`` in ``estimates``) set to its
+    estimate, clipped to the parameter's bounds."""
+    return {n: {p: (float(np.clip(estimates[f"{n}.{p}"], *_bounds(n, p))) if f"{n}.{p}" in estimates else v) for p, v in vals.items()}
+            for n, vals in effects.items()}  # fmt: skip
 
 
 def _defaults(name: str) -> dict[str, float]:
