@@ -28,6 +28,7 @@ import dataclasses
 import functools
 import hashlib
 import json
+import re
 import tomllib
 import types
 import typing
@@ -60,6 +61,9 @@ __all__ = [
     "config_from_json",
     "load_toml",
     "canonical_hash",
+    "config_from_toml",
+    "config_text_with_effects",
+    "effects_table_toml",
     "CHANNELS",
 ]
 
@@ -628,11 +632,21 @@ def load_toml(path: str | Path, schema: type):
         raise ConfigError(f"{path}: config file not found") from None
     except (OSError, UnicodeDecodeError) as exc:
         raise ConfigError(f"{path}: cannot read config ({exc})") from None
+    return _from_toml_text(text, schema, path)
+
+
+def config_from_toml(text: str, *, source: str = "<text>") -> Config:
+    """Validate TOML text as a machine config (same checks as :func:`load_config`); ``source``
+    names it in messages."""
+    return _from_toml_text(text, Config, source)
+
+
+def _from_toml_text(text: str, schema: type, source: str | Path):
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"{path}: not valid TOML ({exc})") from None
-    return _build(schema, data, path, "", source=str(path))
+        raise ConfigError(f"{source}: not valid TOML ({exc})") from None
+    return _build(schema, data, source, "", source=str(source))
 
 
 def from_dict(schema: type, data: dict[str, Any], *, source: str = "<dict>"):
@@ -655,6 +669,84 @@ def canonical_hash(data: Any) -> str:
     """SHA-256 hex digest of ``data`` as canonical JSON."""
     blob = json.dumps(data, sort_keys=True, separators=(",", ":"))
     return hashlib.sha256(blob.encode()).hexdigest()
+
+
+# --------------------------------------------------------------------------- writing
+
+#: A TOML table header line (``[a.b]``, not an array of tables), its dotted name in group 1.
+_TABLE_HEADER = re.compile(r"^\s*\[(?!\[)\s*([A-Za-z0-9_\-. ]+?)\s*\]\s*(#.*)?$")
+
+
+def effects_table_toml(effects: dict[str, dict[str, float]], comment: str = "") -> str:
+    """``[greybox.effects]`` as TOML: one line ``name = { param = value, ... }`` per effect,
+    values in the parameters' units, written so that they read back exactly."""
+    head = "[greybox.effects]" + (f"  # {comment}" if comment else "")
+    rows = [f"{name} = {{ {', '.join(f'{k} = {float(v)!r}' for k, v in values.items())} }}" for name, values in effects.items()]
+    return "\n".join([head, *rows]) + "\n"
+
+
+def config_text_with_effects(text: str, effects: dict[str, dict[str, float]], comment: str = "") -> str:
+    """A machine config's TOML ``text`` with ``[greybox.effects]`` set to ``effects``: the table
+    (and any ``[greybox.effects.NAME]`` table) replaced where it stands, or appended when the text
+    has none; every other line, comments included, as it was.
+
+    Raises
+    ------
+    ValueError
+        The result does not read back as ``text``'s config with these effects (the text gives
+        the effects in another form, e.g. an inline ``effects = {...}`` under ``[greybox]``).
+    """
+    table = effects_table_toml(effects, comment)
+    kept: list[str] = []
+    placed = False
+    for name, lines in _table_blocks(text):
+        if name is None or not (name == "greybox.effects" or name.startswith("greybox.effects.")):
+            kept.extend(lines)
+            continue
+        if not placed:
+            kept.append(table)
+            placed = True
+        kept.extend(_trailing_comments(lines))
+    out = "".join(kept)
+    if not placed:
+        out += ("" if out.endswith("\n") else "\n") + "\n" + table
+    _check_effects_written(text, out, effects)
+    return out
+
+
+def _table_blocks(text: str) -> list[tuple[str | None, list[str]]]:
+    """The lines of ``text`` grouped by table: (dotted name without spaces, lines from its header
+    to the next header); the lines before the first header under None."""
+    blocks: list[tuple[str | None, list[str]]] = [(None, [])]
+    for line in text.splitlines(keepends=True):
+        m = _TABLE_HEADER.match(line)
+        if m:
+            blocks.append((m.group(1).replace(" ", ""), [line]))
+        else:
+            blocks[-1][1].append(line)
+    return blocks
+
+
+def _trailing_comments(lines: list[str]) -> list[str]:
+    """The comment and blank lines at the end of a table's block (they introduce the next table)."""
+    tail: list[str] = []
+    for line in reversed(lines[1:]):
+        if line.strip() and not line.lstrip().startswith("#"):
+            break
+        tail.insert(0, line)
+    return tail
+
+
+def _check_effects_written(before: str, after: str, effects: dict[str, dict[str, float]]) -> None:
+    """``after`` must read back as the config of ``before`` with ``[greybox.effects]`` = ``effects``."""
+    try:
+        wanted = config_from_toml(before).to_dict()
+        wanted["greybox"]["effects"] = effects
+        same = config_from_toml(after).to_dict() == config_from_dict(wanted).to_dict()
+    except ConfigError as exc:
+        raise ValueError(f"the config with the effects does not read back: {exc}") from None
+    if not same:
+        raise ValueError("the config with the effects does not read back as written; give [greybox.effects] as its own table")
 
 
 # --------------------------------------------------------------------------- validation

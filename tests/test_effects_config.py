@@ -1,7 +1,7 @@
 """``[greybox.effects]``: effects of :mod:`hstid.physics.effects` switched on in the complete model
 from the machine config, checked like every key, honoured by greybox/validate (estimated with
-them, recorded in ``greybox.h5``, rebuilt bit for bit), by the observer, and by discovery's
-nominal model (one run, few evaluations: fast)."""
+them, recorded in ``greybox.h5``, rebuilt bit for bit), by the observer, by discovery's nominal
+model, and written back by ``discover --write-config`` (one run, few evaluations: fast)."""
 
 from __future__ import annotations
 
@@ -14,7 +14,7 @@ import pytest
 from typer.testing import CliRunner
 
 from hstid.cli import app
-from hstid.config import default_config, default_config_path, load_config
+from hstid.config import config_from_dict, config_text_with_effects, default_config, default_config_path, load_config
 from hstid.io.artifacts import parent_record, read_artifact
 from hstid.physics.effects import Leakage, ReliefValve, effect_vector
 from hstid.stages.common import read_run
@@ -183,3 +183,55 @@ def test_discovery_starts_from_the_configured_effects_with_every_parameter():
     # a parameter named in [greybox] free starts from the table and goes on at its estimate
     assert configured_effects(cfg, {"relief_valve.gain": 2e-9})["relief_valve"] == {"p_crack_bar": 260.0, "gain": 2e-9}
     assert configured_effects(default_config(), {}) == {}
+
+
+def test_the_written_config_keeps_the_comments_and_holds_the_effects_exactly(tmp_path):
+    from hstid.stages.discover import discovered_config_text
+
+    found = {"relief_valve": {"p_crack_bar": 260.00412345678, "gain": 1.4312345678e-9}}
+    report = SimpleNamespace(accepted=["relief_valve"], train=["run_09", "run_12"], held_out=["run_05", "run_11"], effect_values=found)
+    text = discovered_config_text(report, default_config())
+    original = default_config_path().read_text()
+    assert text.startswith(original)  # every line and comment of the base config, the table after them
+    out = tmp_path / "out.toml"
+    out.write_text(text)
+    cfg = load_config(out)
+    assert cfg.greybox.effects == found
+    rest = cfg.to_dict()
+    del rest["greybox"]["effects"]
+    assert config_from_dict(rest).hash() == default_config().hash()  # nothing else changed
+    # written again over a config that has the table: replaced where it stands, not repeated
+    again = config_text_with_effects(text, {"leakage": {"coeff": 3e-11}})
+    assert again.count("[greybox.effects]") == 2 and again.count("\n[greybox.effects]") == 1  # the commented example and the table
+    assert load_config_text(tmp_path, again).greybox.effects == {"leakage": {"coeff": 3e-11}}
+
+
+def load_config_text(tmp_path: Path, text: str):
+    path = tmp_path / "again.toml"
+    path.write_text(text)
+    return load_config(path)
+
+
+def test_an_inline_effects_table_cannot_be_written_back():
+    inline = default_config_path().read_text().replace("substeps = 4\n", "substeps = 4\neffects = { leakage = { coeff = 1e-11 } }\n", 1)
+    with pytest.raises(ValueError, match="does not read back"):
+        config_text_with_effects(inline, RELIEF)
+
+
+@pytest.mark.parametrize("target", ["folder", "inline"])
+def test_discover_refuses_a_config_it_cannot_write_before_work(tmp_path, target):
+    cfg_args = []
+    out = tmp_path / "out.toml"
+    if target == "folder":
+        out.mkdir()
+        expected = f"{out}: is a folder; give a file name"
+    else:
+        inline = tmp_path / "inline.toml"
+        inline.write_text(default_config_path().read_text().replace("substeps = 4\n", "substeps = 4\neffects = { leakage = {} }\n", 1))
+        cfg_args = ["--config", str(inline)]
+        expected = f"--write-config: {inline}: the config with the effects does not read back"
+    result = runner.invoke(app, ["discover", str(_csv(tmp_path)), "-w", str(tmp_path / "w"), "--write-config", str(out), *cfg_args])
+    assert result.exit_code == 2, result.output
+    line = result.stderr.strip()
+    assert "\n" not in line and expected in line
+    assert not (tmp_path / "w").exists()

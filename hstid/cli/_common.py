@@ -19,7 +19,7 @@ from ..config import Config, load_config
 from ..errors import HstidError
 from ._checks import USER_OS_ERRORS, check_file_target, check_writable_folder, os_error_message
 
-__all__ = ["guarded", "Gear", "Shaft", "load_user_config", "command_line", "progress", "run_over", "report_results", "check_outputs", "write_json", "print_json", "stdout", "stderr"]
+__all__ = ["guarded", "Gear", "Shaft", "load_user_config", "command_line", "progress", "run_over", "report_results", "check_outputs", "write_json", "write_text", "print_json", "stdout", "stderr"]
 
 
 class Gear(str, enum.Enum):
@@ -147,13 +147,18 @@ def check_outputs(*, folders: Iterable[Path | None] = (), files: Iterable[Path |
 
 def write_json(path: Path, data: Any) -> None:
     """Write JSON atomically (temporary file, fsync, rename): a CI job never reads half a file."""
+    write_text(path, json.dumps(data, indent=2, sort_keys=True, default=str))
+
+
+def write_text(path: Path, text: str) -> None:
+    """Write ``text`` (UTF-8) atomically: temporary file beside ``path``, fsync, rename."""
     import tempfile
 
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.tmp-", dir=path.parent)
     try:
-        with os.fdopen(fd, "w") as f:
-            f.write(json.dumps(data, indent=2, sort_keys=True, default=str))
+        with os.fdopen(fd, "w", encoding="utf-8") as f:
+            f.write(text)
             f.flush()
             os.fsync(f.fileno())
         os.chmod(tmp, 0o666 & ~_umask())

@@ -1,10 +1,13 @@
 """``hstid discover``: which physical effect the complete model is missing.
 
-``hstid discover FILE... --train NAME[,NAME] [--workdir W] [--json FILE] [--plots DIR]`` runs
+``hstid discover FILE... --train NAME[,NAME] [--workdir W] [--json FILE] [--plots DIR] [--write-config OUT.toml]`` runs
 ingest → filter → torque → nominal complete model → residual localisation → screen →
 effect-only fits → refit of the leaders beside a paired reference → held-out acceptance,
 repeated until nothing more is accepted, and prints the ranked candidate table (with each
-candidate's training gain alone) and the fit % before and after per run and signal.
+candidate's training gain alone) and the fit % before and after per run and signal. With
+``--write-config`` it writes the config it used with the final model's effects in
+``[greybox.effects]`` (:func:`~hstid.stages.discover.discovered_config_text`), for
+``hstid validate --config OUT.toml``.
 """
 
 from __future__ import annotations
@@ -16,10 +19,10 @@ import typer
 
 from ..errors import InputError
 from ..stages.common import read_run
-from ..stages.discover import run_discover
+from ..stages.discover import check_config_rewritable, discovered_config_text, run_discover
 from ..stages.pipeline import prepare_runs
 from ..validation.discovery import ACCEPTANCE_CRITERION, DiscoveryOptions
-from ._common import check_outputs, command_line, load_user_config, progress, stderr, stdout, write_json
+from ._common import check_outputs, command_line, load_user_config, progress, stderr, stdout, write_json, write_text
 from ._checks import check_held_out
 from ._lock import NoWait, writing_into
 from .fit import split_names
@@ -37,6 +40,10 @@ def discover(
     plots: Annotated[Optional[Path], typer.Option("--plots", help="Folder for before/after PNGs of the worst segments.")] = None,
     min_improvement: Annotated[float, typer.Option("--min-improvement", help="Least relative held-out improvement to accept [1].")] = 0.05,
     alpha: Annotated[float, typer.Option("--alpha", help="Level of the held-out F-test [1].")] = 0.01,
+    write_config: Annotated[
+        Optional[Path],
+        typer.Option("--write-config", help="Write the config used, with the final model's effects (accepted ones at their estimates) in \\[greybox.effects], to this TOML file for validate --config.")
+    ] = None,
     no_wait: NoWait = False,
 ) -> None:
     """Find the missing physical effect(s), add them, re-estimate, and show how much of the gap closed."""
@@ -44,9 +51,11 @@ def discover(
         raise InputError(f"--alpha must lie in (0, 1), got {alpha}")
     if not 0 <= min_improvement < 1:
         raise InputError(f"--min-improvement must lie in [0, 1), got {min_improvement}")
-    check_outputs(folders=[workdir, plots], files=[json_file])
+    check_outputs(folders=[workdir, plots], files=[json_file, write_config])
     train_names = split_names(train)
     cfg = load_user_config(config)
+    if write_config is not None:
+        check_config_rewritable(cfg)
     sources = check_greybox_before_work(files, workdir, cfg, train_names)
     check_held_out(train_names or cfg.greybox.train, None if sources is None else list(sources))
     with writing_into(workdir, no_wait):
@@ -70,7 +79,12 @@ def discover(
                                                  title=f"{run}: worst 10 s of the nominal pressure; effects {', '.join(report.accepted) or 'none'}"))  # fmt: skip
         if json_file is not None:
             write_json(json_file, report.to_dict())
-        err.print(f"artifact: {artifact}" + (f"; plots: {plots} ({len(shown)} PNG)" if plots is not None else "") + f" ({report.time:.0f} s)")
+        if write_config is not None:
+            write_text(write_config, discovered_config_text(report, cfg))
+            out_config = f"; config: {write_config} (hstid validate --config {write_config})"
+        else:
+            out_config = ""
+        err.print(f"artifact: {artifact}" + (f"; plots: {plots} ({len(shown)} PNG)" if plots is not None else "") + out_config + f" ({report.time:.0f} s)")
 
 
 def _print(report) -> None:

@@ -2,7 +2,9 @@
 
 The artifact (schema ``hstid.discover/1``) stores per run the measured and the simulated
 (before/after) p [Pa], ωp, ωm [rad/s] and, as attributes, the whole report
-(:meth:`~hstid.validation.discovery.DiscoveryReport.to_dict`).
+(:meth:`~hstid.validation.discovery.DiscoveryReport.to_dict`). :func:`discovered_config_text`
+is the config that was used with the final model's effects in ``[greybox.effects]``, the text
+a ``validate --config`` runs with.
 """
 
 from __future__ import annotations
@@ -12,12 +14,13 @@ from pathlib import Path
 
 import numpy as np
 
-from ..config import Config
+from ..config import Config, config_text_with_effects
+from ..errors import InputError
 from ..data import Run
 from ..io.artifacts import ParentRecord, refuse_newer_schema, write_artifact
 from ..validation.discovery import DiscoveryOptions, DiscoveryReport, discover
 
-__all__ = ["run_discover", "write_discover_artifact"]
+__all__ = ["run_discover", "write_discover_artifact", "discovered_config_text", "check_config_rewritable"]
 
 _UNITS = {"p": "Pa", "n_p": "rad/s", "n_m": "rad/s"}
 
@@ -51,3 +54,29 @@ def write_discover_artifact(report: DiscoveryReport, config: Config, out: Path, 
                 datasets[f"{run}/{key}_{which}"] = (np.asarray(tr[f"{key}/{which}"]), unit)
     write_artifact(out, stage="discover", datasets=datasets, attrs=report.to_dict(), config=config, parents=list(parents), command=command, compress=True)
     return out
+
+
+def discovered_config_text(report: DiscoveryReport, config: Config) -> str:
+    """The TOML text of ``config`` (its file, comments kept) with ``[greybox.effects]`` set to the
+    final model's effects (:attr:`~hstid.validation.discovery.DiscoveryReport.effect_values`:
+    the configured ones and the accepted ones at their estimates, in the parameters' units)."""
+    accepted = ", ".join(report.accepted) or "none"
+    comment = f"hstid discover: accepted {accepted}; trained on {'+'.join(report.train)}, held out {', '.join(report.held_out)}"
+    return _with_effects(config, report.effect_values, comment)
+
+
+def check_config_rewritable(config: Config) -> None:
+    """Refuse, before discovery runs, a config whose text cannot be written back with
+    ``[greybox.effects]`` set (not a readable file, or effects given in another form)."""
+    _with_effects(config, config.greybox.effects or {}, "")
+
+
+def _with_effects(config: Config, effects: dict[str, dict[str, float]], comment: str) -> str:
+    try:
+        text = Path(config.source).read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError) as exc:
+        raise InputError(f"--write-config: cannot read the config {config.source} to write it back ({exc})") from None
+    try:
+        return config_text_with_effects(text, effects, comment)
+    except ValueError as exc:
+        raise InputError(f"--write-config: {config.source}: {exc}") from None
