@@ -109,7 +109,8 @@ def _print(report) -> None:
         b, a = report.fit_before[run], report.fit_after[run]
         fits.add_row(run + ("" if run in report.train else " (held out)"), *(f"{b[k]:.1f} → {a[k]:.1f}" for k in ("p", "n_p", "n_m")))
     out.print(fits)
-    out.print(f"accepted: {', '.join(report.accepted) or 'none'}" + (f" ({'; '.join(report.effects)})" if report.effects else ""))
+    found = [spec for spec in report.effects if spec.partition(":")[0] in report.accepted]
+    out.print(f"accepted: {', '.join(report.accepted) or 'none'}" + (f" ({'; '.join(found)})" if found else ""))
     for n in report.notes:
         out.print(f"note: {n}")
     out.print(f"criterion: {ACCEPTANCE_CRITERION}")
