@@ -3,8 +3,9 @@
 ``estimate_complete_model`` fits the Td model on the training run(s) (Figure 6.11), runs it in
 the loop on the *simulated* Δp (Figures 6.12, 6.18), drives the motor with the probable TL
 (Figure 6.16), switches on the effects of ``[greybox.effects]`` (:mod:`hstid.physics.effects`,
-fixed at the given values unless ``[greybox] free`` names one of their parameters), and estimates the free parameters of ``[greybox]`` by the simulation error on
-p, ωp and ωm (:func:`hstid.estimators.greybox.estimate_greybox`). ``validate_runs`` then
+fixed at the given values unless ``[greybox] free`` names one of their parameters), and
+estimates the free parameters of ``[greybox]`` by the simulation error on p, ωp and ωm
+(:func:`hstid.estimators.greybox.estimate_greybox`). ``validate_runs`` then
 free-run simulates every run and scores it (Figure 6.19). The artifacts are
 ``W/<train>/greybox.h5`` (schema ``hstid.greybox/1``) and ``W/<train>/validate.h5``
 (``hstid.validate/1``).
@@ -46,8 +47,8 @@ INITIAL_STATE_POLICY = (
 )
 
 #: Config sections the complete model reads whole (besides some keys of ``[fit]``): ``[greybox]``
-#: (estimate_complete_model; ``[greybox.effects]`` with it), ``[torque]`` (the consistent TL's derivative), and what
-#: ``HstParams.from_config`` reads: ``[pump]`` (max displacement), ``[efficiency]``, ``[inertia]``,
+#: (estimate_complete_model; ``[greybox.effects]`` with it), ``[torque]`` (the consistent TL's
+#: derivative), and what ``HstParams.from_config`` reads: ``[pump]`` (max displacement), ``[efficiency]``, ``[inertia]``,
 #: ``[friction]``, ``[hose]``, ``[valves]``. ``[motor]`` is not read here: the motor map reaches
 #: the model through the torque artifacts' Dm, whose SHA-256 are in the skip key.
 GREYBOX_SECTIONS = ("greybox", "torque", "pump", "efficiency", "inertia", "friction", "hose", "valves")
@@ -258,8 +259,8 @@ def build_complete_model(
 
 def read_complete_model(source: str | Path | Artifact) -> CompleteModel:
     """The complete model stored in a ``greybox.h5`` (a path, or the artifact read): the
-    estimated HstParams, the pump-map correction, the effect vector, the Td and (optional) TL models rebuilt from
-    their arrays, the TL policy; it simulates bit for bit like the model that was written.
+    estimated HstParams, the pump-map correction, the effect vector, the Td and (optional) TL
+    models rebuilt from their arrays, the TL policy; it simulates bit for bit like the model that was written.
     ``skipped`` is True."""
     from ..estimators.greybox import GreyBoxResult
     from ..physics.params import HstParams
@@ -401,7 +402,8 @@ def write_greybox_artifact(
     model: CompleteModel, config: Config, out: Path, *, parents: Sequence[ParentRecord | Path], command: str | None, key: str | None = None
 ) -> Path:
     """``greybox.h5``: estimates with uncertainty, correlations, cost history, the Td model (and
-    the TL model), the TL policy, the effects switched on and the effect vector, and the skip key ``key`` (:func:`greybox_skip_key`) if given."""
+    the TL model), the TL policy, the effects switched on and the effect vector, and the skip
+    key ``key`` (:func:`greybox_skip_key`) if given."""
     r = model.result
     datasets = {
         # Entry (i, j) has the unit of parameter i times that of parameter j (attribute parameter_units).
