@@ -14,6 +14,10 @@ Keys are SI unless their name carries the unit (``cutoff_hz``, ``relief_bar``,
 ``displacement_cm3_per_rev``); conversion to SI happens in the code that uses them
 (:mod:`hstid.units`), never in the file.
 
+``[greybox.effects]`` is the one table whose keys are not fields: effect names and their
+parameters (``relief_valve = { p_crack_bar = 260.0, gain = 1.4e-9 }``), checked against
+:data:`hstid.physics.effects.EFFECTS` (imported only when the table is given).
+
 The hash (:meth:`Config.hash`) is the SHA-256 of a canonical JSON form, so it does not
 change with key order, comments or whitespace; artifacts record it.
 """
@@ -24,6 +28,7 @@ import dataclasses
 import functools
 import hashlib
 import json
+import re
 import tomllib
 import types
 import typing
@@ -56,6 +61,9 @@ __all__ = [
     "config_from_json",
     "load_toml",
     "canonical_hash",
+    "config_from_toml",
+    "config_text_with_effects",
+    "effects_table_toml",
     "CHANNELS",
 ]
 
@@ -438,13 +446,32 @@ class GreyBoxConfig:
     max_evaluations: int = bounded(1, 100000)
     substeps: int = bounded(1, 100)
     governor: GovernorTdConfig | None = None
+    #: ``[greybox.effects]``: effect name -> {parameter: value in the parameter's unit}, the
+    #: vocabulary of :data:`hstid.physics.effects.EFFECTS`; an empty table is an absent one.
+    effects: dict[str, dict[str, float]] | None = None
+
+    def __post_init__(self) -> None:
+        if self.effects == {}:
+            object.__setattr__(self, "effects", None)
 
     @property
     def governor_settings(self) -> GovernorTdConfig:
         """``[greybox.governor]``, or :data:`DEFAULT_GOVERNOR` when the table is absent."""
         return self.governor if self.governor is not None else DEFAULT_GOVERNOR
 
+    def effect_objects(self) -> list:
+        """The effects of ``[greybox.effects]`` switched on in the complete model, as
+        :class:`~hstid.physics.effects.Effect` objects in effect-vector order (a parameter not
+        given takes the effect's default); empty when the table is absent."""
+        if not self.effects:
+            return []
+        from .physics.effects import EFFECTS
+
+        return [cls(**self.effects[name]) for name, cls in EFFECTS.items() if name in self.effects]
+
     def check(self, key: str) -> None:
+        if self.effects:
+            _check_effects(f"{key}.effects", self.effects)
         if not self.train or not self.free:
             raise ValueError(f"{key}.train and {key}.free must not be empty")
         for name in ("lower", "upper"):
@@ -605,11 +632,21 @@ def load_toml(path: str | Path, schema: type):
         raise ConfigError(f"{path}: config file not found") from None
     except (OSError, UnicodeDecodeError) as exc:
         raise ConfigError(f"{path}: cannot read config ({exc})") from None
+    return _from_toml_text(text, schema, path)
+
+
+def config_from_toml(text: str, *, source: str = "<text>") -> Config:
+    """Validate TOML text as a machine config (same checks as :func:`load_config`); ``source``
+    names it in messages."""
+    return _from_toml_text(text, Config, source)
+
+
+def _from_toml_text(text: str, schema: type, source: str | Path):
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"{path}: not valid TOML ({exc})") from None
-    return _build(schema, data, path, "", source=str(path))
+        raise ConfigError(f"{source}: not valid TOML ({exc})") from None
+    return _build(schema, data, source, "", source=str(source))
 
 
 def from_dict(schema: type, data: dict[str, Any], *, source: str = "<dict>"):
@@ -632,6 +669,84 @@ def canonical_hash(data: Any) -> str:
     """SHA-256 hex digest of ``data`` as canonical JSON."""
     blob = json.dumps(data, sort_keys=True, separators=(",", ":"))
     return hashlib.sha256(blob.encode()).hexdigest()
+
+
+# --------------------------------------------------------------------------- writing
+
+#: A TOML table header line (``[a.b]``, not an array of tables), its dotted name in group 1.
+_TABLE_HEADER = re.compile(r"^\s*\[(?!\[)\s*([A-Za-z0-9_\-. ]+?)\s*\]\s*(#.*)?$")
+
+
+def effects_table_toml(effects: dict[str, dict[str, float]], comment: str = "") -> str:
+    """``[greybox.effects]`` as TOML: one line ``name = { param = value, ... }`` per effect,
+    values in the parameters' units, written so that they read back exactly."""
+    head = "[greybox.effects]" + (f"  # {comment}" if comment else "")
+    rows = [f"{name} = {{ {', '.join(f'{k} = {float(v)!r}' for k, v in values.items())} }}" for name, values in effects.items()]
+    return "\n".join([head, *rows]) + "\n"
+
+
+def config_text_with_effects(text: str, effects: dict[str, dict[str, float]], comment: str = "") -> str:
+    """A machine config's TOML ``text`` with ``[greybox.effects]`` set to ``effects``: the table
+    (and any ``[greybox.effects.NAME]`` table) replaced where it stands, or appended when the text
+    has none; every other line, comments included, as it was.
+
+    Raises
+    ------
+    ValueError
+        The result does not read back as ``text``'s config with these effects (the text gives
+        the effects in another form, e.g. an inline ``effects = {...}`` under ``[greybox]``).
+    """
+    table = effects_table_toml(effects, comment)
+    kept: list[str] = []
+    placed = False
+    for name, lines in _table_blocks(text):
+        if name is None or not (name == "greybox.effects" or name.startswith("greybox.effects.")):
+            kept.extend(lines)
+            continue
+        if not placed:
+            kept.append(table)
+            placed = True
+        kept.extend(_trailing_comments(lines))
+    out = "".join(kept)
+    if not placed:
+        out += ("" if out.endswith("\n") else "\n") + "\n" + table
+    _check_effects_written(text, out, effects)
+    return out
+
+
+def _table_blocks(text: str) -> list[tuple[str | None, list[str]]]:
+    """The lines of ``text`` grouped by table: (dotted name without spaces, lines from its header
+    to the next header); the lines before the first header under None."""
+    blocks: list[tuple[str | None, list[str]]] = [(None, [])]
+    for line in text.splitlines(keepends=True):
+        m = _TABLE_HEADER.match(line)
+        if m:
+            blocks.append((m.group(1).replace(" ", ""), [line]))
+        else:
+            blocks[-1][1].append(line)
+    return blocks
+
+
+def _trailing_comments(lines: list[str]) -> list[str]:
+    """The comment and blank lines at the end of a table's block (they introduce the next table)."""
+    tail: list[str] = []
+    for line in reversed(lines[1:]):
+        if line.strip() and not line.lstrip().startswith("#"):
+            break
+        tail.insert(0, line)
+    return tail
+
+
+def _check_effects_written(before: str, after: str, effects: dict[str, dict[str, float]]) -> None:
+    """``after`` must read back as the config of ``before`` with ``[greybox.effects]`` = ``effects``."""
+    try:
+        wanted = config_from_toml(before).to_dict()
+        wanted["greybox"]["effects"] = effects
+        same = config_from_toml(after).to_dict() == config_from_dict(wanted).to_dict()
+    except ConfigError as exc:
+        raise ValueError(f"the config with the effects does not read back: {exc}") from None
+    if not same:
+        raise ValueError("the config with the effects does not read back as written; give [greybox.effects] as its own table")
 
 
 # --------------------------------------------------------------------------- validation
@@ -695,6 +810,11 @@ def _coerce(tp: Any, value: Any, file: object, key: str, rng: tuple | None):
             shown = ", ".join(repr(c) for c in choices)
             raise ConfigError(f"{file}: key '{key}' = {value!r} is not one of {shown}")
         return value
+    if origin is dict:
+        if not isinstance(value, dict):
+            raise ConfigError(f"{file}: key '{key}' must be a table, got {_toml_type(value)}")
+        _, inner = typing.get_args(tp)
+        return {k: _coerce(inner, v, file, f"{key}.{k}", rng) for k, v in value.items()}
     if origin is list:
         if not isinstance(value, list):
             raise ConfigError(f"{file}: key '{key}' must be a list, got {_toml_type(value)}")
@@ -736,6 +856,23 @@ def _toml_type(value: Any) -> str:
     if isinstance(value, str):
         return f"the string {value!r}"
     return type(value).__name__
+
+
+def _check_effects(key: str, effects: dict[str, dict[str, float]]) -> None:
+    """Every effect of ``[greybox.effects]`` known, each parameter its own and inside its
+    bounds (:class:`~hstid.physics.effects.EffectParam`, in the parameter's unit)."""
+    from .physics.effects import EFFECTS
+
+    for name, values in effects.items():
+        if name not in EFFECTS:
+            raise ValueError(f"unknown key '{key}.{name}': not an effect (known: {', '.join(EFFECTS)})")
+        params = {p.name: p for p in EFFECTS[name].params}
+        for param, value in values.items():
+            if param not in params:
+                raise ValueError(f"unknown key '{key}.{name}.{param}': effect '{name}' has the parameters {', '.join(params)}")
+            p = params[param]
+            if not p.lo <= value <= p.hi:
+                raise ValueError(f"key '{key}.{name}.{param}' = {value!r} is out of range [{p.lo:g}, {p.hi:g}] {p.unit}")
 
 
 def _check_increasing(key: str, xs: list[float]) -> None:
