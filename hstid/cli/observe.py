@@ -18,7 +18,7 @@ from ..stages.observe import check_measure, observe_files
 from ._common import check_outputs, command_line, load_user_config, progress, stderr, stdout, write_json
 from ._lock import NoWait, writing_into
 from .fit import split_names
-from .validate import check_greybox_before_work
+from .validate import check_greybox_before_work, check_method
 
 __all__ = ["observe"]
 
@@ -33,10 +33,12 @@ def observe(
     json_file: Annotated[Optional[Path], typer.Option("--json", help="Write {measure, runs: {RUN: {p, p_rmse_bar, p_coverage_2sigma, T_L, p_mode, T_L_reference, ...}}} to this file.")] = None,
     plots: Annotated[Optional[Path], typer.Option("--plots", help="Folder for the PNG plots (p and TL with their 2σ bands, per run).")] = None,
     force: Annotated[bool, typer.Option("--force", help="Recompute even where the artifacts (ingest, filter, torque, greybox) are up to date.")] = False,
+    method: Annotated[str, typer.Option("--method", help="Grey-box estimate the observer's parameters come from: simulation or ml (as hstid greybox --method).")] = "simulation",
     no_wait: NoWait = False,
 ) -> None:
     """Estimate the ground torque TL, the engine torque and the pressure online with a Kalman filter on the HST model."""
     check_outputs(folders=[workdir, plots], files=[json_file])
+    check_method(method)
     sensors = list(check_measure(split_names(measure, "a sensor would count double") or []))
     train_names = split_names(train)
     cfg = load_user_config(config)
@@ -45,7 +47,7 @@ def observe(
     with writing_into(workdir, no_wait), progress(2 * len(files) + cfg.greybox.max_evaluations, "ingest, filter, torques; grey-box estimation; observer") as advance:
         results, paths, gb = observe_files(files, workdir, cfg, train=train_names, nominal=nominal, measure=sensors, force=force,
                                            command=command_line(), on_prepared=lambda _r: advance(), on_greybox=lambda *_: advance(),
-                                           on_run=lambda _r: advance())  # fmt: skip
+                                           on_run=lambda _r: advance(), method=method)  # fmt: skip
     measured = list(results[0].result.measure) if results else sensors
     _print_scores(results, measured)
     if json_file is not None:

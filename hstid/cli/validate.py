@@ -14,16 +14,18 @@ from typing import Annotated, Optional
 import numpy as np
 import typer
 
+from ..errors import InputError
 from ..stages.common import read_run
 from ..stages.fit import fit_run_name
 from ..stages.greybox import INITIAL_STATE_POLICY, build_complete_model, estimate_complete_model, validate_runs, write_validate_artifact
+from ..stages.greybox_ml import METHODS, params_record
 from ..stages.pipeline import prepare_runs
 from ._checks import check_run_folders, check_runs_named, check_training_columns_vary, check_training_signals_vary, check_writable_folder, run_sources
 from ._common import check_outputs, command_line, load_user_config, progress, stderr, stdout, write_json
 from ._lock import NoWait, writing_into
 from .fit import split_names
 
-__all__ = ["greybox", "validate"]
+__all__ = ["greybox", "validate", "check_method"]
 
 
 #: What an up-to-date greybox.h5 depends on (the --help texts).
@@ -33,13 +35,23 @@ _REUSE = (
     "and hstid version are unchanged is reused, not estimated again (says 'up to date, skipped'); --force estimates."
 )
 _FORCE = "Recompute even where the artifacts (ingest, filter, torque, greybox) are up to date."
+_METHOD = ("How the physical parameters are estimated: simulation (free-run simulation error on p, ωp, ωm) or ml (maximum likelihood "
+           "through the observer's Kalman filter, TL and Td as states with free means per run); greybox.h5 records it and is reused only for the same method.")  # fmt: skip
+
+
+def check_method(method: str) -> str:
+    """The ``--method`` given, checked against :data:`~hstid.stages.greybox_ml.METHODS`."""
+    if method not in METHODS:
+        raise InputError(f"--method: unknown method '{method}' (choose from {', '.join(METHODS)})")
+    return method
 
 
 def _prepared(files, workdir, cfg, force):
     with progress(len(files), "ingest, filter, torques") as advance:
         chains = prepare_runs(files, workdir, cfg, through="torque", force=force, command=command_line(), on_run=lambda _r: advance())
     runs = {c[2].run: c[2].data if c[2].data is not None else read_run(c[2].path) for c in chains}
-    return runs, {c[2].run: c[2].path for c in chains}
+    ingested = {c[2].run: c[0].data if c[0].data is not None else read_run(c[0].path) for c in chains}
+    return runs, {c[2].run: c[2].path for c in chains}, ingested
 
 
 #: The measured signals the complete model is estimated on (simulation error on p, ωp, ωm).
@@ -67,14 +79,14 @@ def check_greybox_training(runs, cfg, train) -> None:
     check_training_signals_vary(runs, list(train or cfg.greybox.train), GREYBOX_SIGNALS, _GREYBOX_PURPOSE, together=True)
 
 
-def _estimate(runs, cfg, train, torque_paths, workdir, force):
+def _estimate(runs, cfg, train, torque_paths, workdir, force, method="simulation", ingested=None):
     check_greybox_training(runs, cfg, train)
     train = list(train or cfg.greybox.train)
     out = workdir / fit_run_name(train) / "greybox.h5"
     parents = [torque_paths[r] for r in train if r in torque_paths]
     with progress(cfg.greybox.max_evaluations, "grey-box estimation") as advance:
         model = build_complete_model(runs, cfg, train=train, out_path=out, parents=parents, force=force, command=command_line(),
-                                     on_iteration=lambda *_: advance())  # fmt: skip
+                                     on_iteration=lambda *_: advance(), method=method, ingested=ingested)  # fmt: skip
     if model.skipped:
         stderr().print(f"greybox: up to date, skipped ({out}; --force re-estimates)")
     return model, out.parent
@@ -87,22 +99,24 @@ def greybox(
     train: Annotated[Optional[str], typer.Option("--train", help="Training run(s), comma-separated; default: \\[greybox] train.")] = None,
     json_file: Annotated[Optional[Path], typer.Option("--json", help="Write the estimates as JSON to this file (\"skipped\": true when greybox.h5 was reused).")] = None,
     force: Annotated[bool, typer.Option("--force", help=_FORCE)] = False,
+    method: Annotated[str, typer.Option("--method", help=_METHOD)] = "simulation",
     no_wait: NoWait = False,
 ) -> None:
-    """Estimate the complete model's free parameters (simulation error on p, ωp, ωm).
+    """Estimate the complete model's free parameters (simulation error on p, ωp, ωm, or maximum likelihood through the observer).
 
     {reuse}
     """
     check_outputs(folders=[workdir], files=[json_file])
+    check_method(method)
     train_names = split_names(train)
     cfg = load_user_config(config)
     check_greybox_before_work(files, workdir, cfg, train_names)
     with writing_into(workdir, no_wait):
-        runs, torque_paths = _prepared(files, workdir, cfg, force)
-        model, folder = _estimate(runs, cfg, train_names, torque_paths, workdir, force)
+        runs, torque_paths, ingested = _prepared(files, workdir, cfg, force)
+        model, folder = _estimate(runs, cfg, train_names, torque_paths, workdir, force, method, ingested)
         _print_estimates(model)
         if json_file is not None:
-            write_json(json_file, {**model.result.to_dict(), "skipped": model.skipped})
+            write_json(json_file, {**model.result.to_dict(), "params": params_record(model.result), "method": model.method, "skipped": model.skipped})
         stderr().print(f"grey-box artifact: {folder / 'greybox.h5'}" + (" (up to date, reused)" if model.skipped else ""))
 
 
@@ -121,6 +135,7 @@ def validate(
         typer.Option("--matrix", help="Also train on every run and score on every run (p fit %); these models are estimated again on every call and not stored."),
     ] = False,
     force: Annotated[bool, typer.Option("--force", help=_FORCE)] = False,
+    method: Annotated[str, typer.Option("--method", help=_METHOD)] = "simulation",
     no_wait: NoWait = False,
 ) -> None:
     """Estimate the complete model on the training run(s) and free-run simulate every run.
@@ -128,12 +143,13 @@ def validate(
     {reuse} The runs are simulated and scored on every call.
     """
     check_outputs(folders=[workdir, plots], files=[json_file])
+    check_method(method)
     train_names = split_names(train)
     cfg = load_user_config(config)
     check_greybox_before_work(files, workdir, cfg, train_names)
     with writing_into(workdir, no_wait):
-        runs, torque_paths = _prepared(files, workdir, cfg, force)
-        model, folder = _estimate(runs, cfg, train_names, torque_paths, workdir, force)
+        runs, torque_paths, ingested = _prepared(files, workdir, cfg, force)
+        model, folder = _estimate(runs, cfg, train_names, torque_paths, workdir, force, method, ingested)
         results = validate_runs(model, runs)
         write_validate_artifact(results, cfg, folder / "validate.h5", parents=[folder / "greybox.h5", *torque_paths.values()], command=command_line(),
                                 greybox_skipped=model.skipped)  # fmt: skip
@@ -153,18 +169,21 @@ validate.__doc__ = validate.__doc__.format(reuse=_REUSE)
 
 
 def _print_estimates(model) -> None:
+    from rich.markup import escape
     from rich.table import Table
 
     r = model.result
-    table = Table(title=f"grey-box estimates on {', '.join(model.train)} ({r.n_iterations} iterations, {r.time:.1f} s)")
+    table = Table(title=f"grey-box estimates on {', '.join(model.train)} by {model.method} ({r.n_iterations} iterations, {r.time:.1f} s)")
     for col in ("parameter", "estimate", "std error", "unit", "start"):
         table.add_column(col, justify="right")
+    reasons = r.info.get("identifiable", {})
     for name, unit in zip(r.names, r.units):
-        table.add_row(name, f"{r.estimates[name]:.5g}", f"{r.std_errors[name]:.2g}", unit, f"{r.initial[name]:.5g}")
+        se = "not identifiable" if reasons.get(name) else f"{r.std_errors[name]:.2g}"
+        table.add_row(escape(name), f"{r.estimates[name]:.5g}", se, unit, f"{r.initial[name]:.5g}")
     out = stdout()
     out.print(table)
     for w in r.warnings:
-        out.print(f"[yellow]warning: {w}[/yellow]")
+        out.print(f"[yellow]warning: {escape(w)}[/yellow]")
 
 
 def _print_scores(model, results) -> None:

@@ -76,6 +76,7 @@ class CompleteModel:
     tl_inputs: list[str] | None = None
     skipped: bool = False
     path: Path | None = None
+    method: str = "simulation"
 
     def inputs(self, run: Run):
         """The model's inputs for one torque-stage run, with this model's TL policy."""
@@ -139,15 +140,10 @@ def greybox_inputs(run: Run, *, consistent_T_L: bool = False, derivative_window:
     )  # fmt: skip
 
 
-def estimate_complete_model(
-    runs: Mapping[str, Run], config: Config, *, train: Sequence[str] | None = None, on_iteration=None
-) -> CompleteModel:
-    """Fit the Td model and estimate the free parameters on the training runs."""
-    from ..estimators.greybox import GreyBoxSpec, estimate_greybox
-    from ..physics.params import HstParams
-
+def complete_model_without_estimate(runs: Mapping[str, Run], config: Config, train: Sequence[str], *, method: str = "simulation") -> CompleteModel:
+    """The complete model of the training runs before its parameters are estimated: the Td
+    model fitted (and the TL model, with ``tl_source = "model"``), the TL policy, ``result`` None."""
     gcfg = config.greybox
-    train = list(train or gcfg.train)
     _check_train(runs, train)
     if gcfg.td_model == "governor":
         from ..estimators.governor import GOVERNOR_INPUTS
@@ -157,16 +153,30 @@ def estimate_complete_model(
     else:
         inputs = list(config.fit.td_inputs)
         td_model = _torque_model(runs, train, config, gcfg.td_model, inputs, "T_d")
-    try:
-        spec = GreyBoxSpec(tuple(gcfg.free), lower=gcfg.lower or None, upper=gcfg.upper or None)
-    except ValueError as exc:
-        raise InputError(f"{config.source}: [greybox] {exc}") from None
-    model = CompleteModel(None, td_model, gcfg.td_model, inputs, train, gcfg.tl_source == "consistent",
-                          config.torque.derivative_window, config.torque.derivative_polyorder)  # fmt: skip
+    model = CompleteModel(None, td_model, gcfg.td_model, inputs, list(train), gcfg.tl_source == "consistent",
+                          config.torque.derivative_window, config.torque.derivative_polyorder, method=method)  # fmt: skip
     if gcfg.tl_source == "model":
         model.tl_inputs = list(config.fit.tl_inputs)
         model.tl_family = gcfg.tl_model
         model.tl_model = _torque_model(runs, train, config, gcfg.tl_model, model.tl_inputs, "T_L")
+    return model
+
+
+def estimate_complete_model(
+    runs: Mapping[str, Run], config: Config, *, train: Sequence[str] | None = None, on_iteration=None
+) -> CompleteModel:
+    """Fit the Td model and estimate the free parameters on the training runs."""
+    from ..estimators.greybox import GreyBoxSpec, estimate_greybox
+    from ..physics.params import HstParams
+
+    gcfg = config.greybox
+    train = list(train or gcfg.train)
+    model = complete_model_without_estimate(runs, config, train)
+    inputs, td_model = model.td_inputs, model.td_model
+    try:
+        spec = GreyBoxSpec(tuple(gcfg.free), lower=gcfg.lower or None, upper=gcfg.upper or None)
+    except ValueError as exc:
+        raise InputError(f"{config.source}: [greybox] {exc}") from None
     model.result = estimate_greybox(
         [model.inputs(runs[r]) for r in train], HstParams.from_config(config), spec,
         td_model=td_model, td_inputs=inputs, tl_model=model.tl_model, tl_inputs=model.tl_inputs,
@@ -175,12 +185,15 @@ def estimate_complete_model(
     return model
 
 
-def greybox_skip_key(parents: Sequence[ParentRecord], config: Config, *, train: Sequence[str]) -> str:
+def greybox_skip_key(parents: Sequence[ParentRecord], config: Config, *, train: Sequence[str], method: str = "simulation") -> str:
     """Hash of everything :func:`estimate_complete_model` depends on: the training runs' names
     and their torque artifacts' SHA-256 (``parents``, in the order of ``train``), the config
     sections of :data:`GREYBOX_SECTIONS`, ``[fit] td_inputs`` and the orders of the Td family,
-    ``[fit] tl_inputs`` and the TL family's orders when a TL model runs in the loop, and the
-    hstid version (:func:`~hstid.stages.common.skip_key`)."""
+    ``[fit] tl_inputs`` and the TL family's orders when a TL model runs in the loop, the
+    estimation ``method`` (with ``"ml"`` also the sections of
+    :data:`~hstid.stages.greybox_ml.ML_SECTIONS`), and the hstid version
+    (:func:`~hstid.stages.common.skip_key`)."""
+    from .greybox_ml import ML_SECTIONS
     fit, gcfg = config.to_dict()["fit"], config.greybox
     # The governor's settings are in [greybox] (hashed whole); it reads no [fit] key.
     used = {} if gcfg.td_model == "governor" else {"td_inputs": fit["td_inputs"], gcfg.td_model: fit[gcfg.td_model]}
@@ -188,7 +201,8 @@ def greybox_skip_key(parents: Sequence[ParentRecord], config: Config, *, train: 
         used.update({"tl_inputs": fit["tl_inputs"], gcfg.tl_model: fit[gcfg.tl_model]})
     return skip_key(
         train=list(train), parents_sha256=[p.sha256 for p in parents], sections=config.section_hash(*GREYBOX_SECTIONS),
-        fit=used, initial_state=INITIAL_STATE_POLICY,
+        fit=used, initial_state=INITIAL_STATE_POLICY, method=method,
+        **({"ml_sections": config.section_hash(*ML_SECTIONS)} if method == "ml" else {}),
     )  # fmt: skip
 
 
@@ -202,6 +216,8 @@ def build_complete_model(
     force: bool = False,
     command: str | None = None,
     on_iteration=None,
+    method: str = "simulation",
+    ingested: Mapping[str, Run] | None = None,
 ) -> CompleteModel:
     """Estimate the complete model and write ``out_path``, or reuse ``out_path`` if up to date.
 
@@ -225,6 +241,10 @@ def build_complete_model(
         Recorded in the artifact.
     on_iteration : callable, optional
         Called at every optimiser iteration (not at all when the artifact is reused).
+    method : {"simulation", "ml"}
+        Simulation error (:func:`estimate_complete_model`) or maximum likelihood through the
+        observer (:func:`~hstid.stages.greybox_ml.estimate_complete_model_ml`, which needs
+        ``ingested``, the ingest runs of the training runs).
 
     Returns
     -------
@@ -239,13 +259,18 @@ def build_complete_model(
         refuse_newer_schema(out_path)
         parents = [p if isinstance(p, ParentRecord) else parent_record(p, out_path) for p in parents]
         if parents:
-            key = greybox_skip_key(parents, config, train=train)
+            key = greybox_skip_key(parents, config, train=train, method=method)
             current = {Path(r.abspath or r.resolve(out_path)): r.sha256 for r in parents}
             stored = reusable(out_path, "greybox", key, train=train, parents=current, force=force)
             reused = rebuilt_or_none(stored, read_complete_model, "a complete model") if stored is not None else None
             if reused is not None:
                 return reused
-    model = estimate_complete_model(runs, config, train=train, on_iteration=on_iteration)
+    if method == "ml":
+        from .greybox_ml import estimate_complete_model_ml
+
+        model = estimate_complete_model_ml(runs, ingested or {}, config, train=train, on_iteration=on_iteration)
+    else:
+        model = estimate_complete_model(runs, config, train=train, on_iteration=on_iteration)
     if out_path is not None:
         model.path = write_greybox_artifact(model, config, out_path, parents=parents, command=command, key=key)
     return model
@@ -296,7 +321,7 @@ def read_complete_model(source: str | Path | Artifact) -> CompleteModel:
         bool(policy["consistent_T_L"]), float(policy["derivative_window"]), int(policy["derivative_polyorder"]),
         tl_model=None if tl is None else _stored_model(art.datasets, "tl_model/", tl["family"], tl["description"]),
         tl_family=None if tl is None else tl["family"], tl_inputs=None if tl is None else list(tl["inputs"]),
-        skipped=True, path=path,
+        skipped=True, path=path, method=str(a.get("method", "simulation")),
     )  # fmt: skip
 
 
@@ -408,6 +433,7 @@ def write_greybox_artifact(
         "tl_policy": {"consistent_T_L": model.consistent_T_L, "derivative_window": model.derivative_window,
                       "derivative_polyorder": model.derivative_polyorder},  # fmt: skip
         "initial_state": INITIAL_STATE_POLICY,
+        "method": model.method,
     }
     if key is not None:
         attrs["skip_key"] = key

@@ -125,8 +125,9 @@ def torque_means(params, runs: Sequence[Run], *, pump_gain: float = 1.0, pump_of
 
 def observer_model(config: Config, dt: float, train_runs: Sequence[Run], complete_model=None) -> ObserverModel:
     """The observer's model: the grey-box estimate's parameters and pump-map correction (or the
-    config's nominal parameters when ``complete_model`` is None), ``[observer]``'s noises, the
-    torque means of :func:`torque_means` over ``train_runs``."""
+    config's nominal parameters when ``complete_model`` is None), ``[observer]``'s noises (a
+    maximum-likelihood estimate's own noise intensities instead), the torque means of
+    :func:`torque_means` over ``train_runs``."""
     from ..physics.params import HstParams
 
     if complete_model is not None:
@@ -136,7 +137,10 @@ def observer_model(config: Config, dt: float, train_runs: Sequence[Run], complet
     else:
         params, gain, offset = HstParams.from_config(config), 1.0, 0.0
     tl_mean, td_mean = torque_means(params, train_runs, pump_gain=gain, pump_offset=offset)
-    return ObserverModel(params, ObserverNoise.from_config(config), tl_mean, td_mean, float(dt), config.observer_settings.substeps, gain, offset)
+    noise = ObserverNoise.from_config(config)
+    if complete_model is not None and complete_model.method == "ml":
+        noise = ObserverNoise(**complete_model.result.info["noise"])
+    return ObserverModel(params, noise, tl_mean, td_mean, float(dt), config.observer_settings.substeps, gain, offset)
 
 
 def observe_run(model: ObserverModel, run: Run, ingested: Run, config: Config, *, measure: Sequence[str] = SENSORS,
@@ -269,6 +273,7 @@ def observe_files(
     on_prepared=None,
     on_greybox=None,
     on_run=None,
+    method: str = "simulation",
 ) -> tuple[list[ObserveRun], list[Path], Path | None]:
     """The stage: prepare the runs (ingest, filter, torque; up-to-date artifacts reused), build
     the complete model on the training runs (``greybox.h5``, reused when up to date) unless
@@ -294,6 +299,9 @@ def observe_files(
     on_prepared, on_greybox, on_run : callable, optional
         Progress callbacks: after each prepared run (its name), at each grey-box iteration,
         after each observed run (its name).
+    method : {"simulation", "ml"}
+        How the grey-box estimate is made (:func:`~hstid.stages.greybox.build_complete_model`);
+        a ``greybox.h5`` made by the other method is not reused.
 
     Returns
     -------
@@ -319,8 +327,9 @@ def observe_files(
     complete, gb_path = None, None
     if not nominal:
         gb_path = workdir / fit_run_name(train) / "greybox.h5"
+        ingested = {c[2].run: c[0].data if c[0].data is not None else read_run(c[0].path) for c in chains} if method == "ml" else None
         complete = build_complete_model(runs, config, train=train, out_path=gb_path, parents=[chains_path(chains, r) for r in train],
-                                        force=force, command=command, on_iteration=on_greybox)  # fmt: skip
+                                        force=force, command=command, on_iteration=on_greybox, method=method, ingested=ingested)  # fmt: skip
     results, paths = [], []
     for chain in chains:
         ingest, _, torque = chain
