@@ -31,7 +31,7 @@ COMMANDS: dict[str, tuple[str, str, str]] = {
     "fit": ("fit", "fit", "Estimate black-box models of the probable torques Td and TL and score them on every run."),
     "io-fit": ("iofit", "io_fit_command", "Fit the estimators on generic input-output data and score free-run simulation on a test part."),
     "inspect": ("inspect", "inspect", "Show an artifact's schema, provenance, lineage (parents' hashes checked) and datasets."),
-    "greybox": ("validate", "greybox", "Estimate the complete model's free parameters (simulation error on p, ωp, ωm)."),
+    "greybox": ("validate", "greybox", "Estimate the complete model's free parameters (simulation error on p, ωp, ωm, or maximum likelihood through the observer)."),
     "validate": ("validate", "validate", "Estimate the complete model on the training run(s) and free-run simulate every run."),
     "compare": ("compare", "compare", "Print every score of BASELINE beside NEW; exit with 3 if any dropped by more than --max-drop."),
     "discover": ("discover", "discover", "Find the missing physical effect(s), add them, re-estimate, and show how much of the gap closed."),

@@ -1,0 +1,94 @@
+"""End to end through the CLI: ``hstid greybox --method ml`` and ``hstid observe --method ml`` on
+short virtual campaigns with drawn plants.
+
+Three seeds, each its own drawn plant (``--plant-variation 1``), runs 9 (training, low gear),
+5 (low gear), 11 and 12 (high gear) at 40 % of their length. Nothing in the estimator was
+chosen on these seeds. What holds: the estimate takes well under a minute, and the observer
+with the estimated parameters and noises predicts the held-out pressure one step ahead with a
+calibrated band. What does not (strict xfail, the measured numbers in the reason): the
+physical parameters against the truth and the held-out TL fit.
+"""
+
+from __future__ import annotations
+
+import json
+import statistics
+from pathlib import Path
+
+import pytest
+from typer.testing import CliRunner
+
+pytestmark = pytest.mark.slow
+
+SEEDS = (41, 42, 43)
+RUNS = ("run_09", "run_05", "run_11", "run_12")
+TRAIN = "run_09"
+HELD_OUT = ("run_05", "run_11", "run_12")
+
+
+def _app():
+    from hstid.cli import app
+
+    return app
+
+
+def _invoke(args: list[str]) -> None:
+    r = CliRunner().invoke(_app(), args)
+    assert r.exit_code == 0, r.output
+
+
+@pytest.fixture(scope="module")
+def reports(tmp_path_factory):
+    """Per seed: the greybox JSON, the observe JSON, the true parameters of run 9's gear."""
+    from hstid.io.artifacts import read_artifact
+
+    out = {}
+    for seed in SEEDS:
+        base = tmp_path_factory.mktemp(f"seed{seed}")
+        args = ["simulate", "--seed", str(seed), "--out", str(base / "c"), "--duration-scale", "0.4", "--plant-variation", "1"]
+        _invoke(args + [a for r in RUNS for a in ("--run", r)])
+        files = [str(base / "c" / f"{r}.csv") for r in RUNS]
+        w = base / "w"
+        _invoke(["greybox", *files, "--train", TRAIN, "--method", "ml", "-w", str(w), "--json", str(base / "g.json")])
+        _invoke(["observe", *files, "--train", TRAIN, "--method", "ml", "-w", str(w), "--json", str(base / "o.json")])
+        truth = read_artifact(base / "c" / "truth.h5", "truth")
+        gear = truth.attrs["runs"][TRAIN]["gear"]
+        out[seed] = (json.loads((base / "g.json").read_text()), json.loads((base / "o.json").read_text()), truth.attrs["true_params"][gear])
+    return out
+
+
+def test_the_ml_estimate_takes_under_a_minute_and_the_observer_reused_it(reports):
+    for g, o, _ in reports.values():
+        assert g["method"] == "ml" and g["time"] < 60.0
+        assert o["parameters"].endswith("greybox.h5")
+
+
+def test_the_observer_predicts_the_held_out_pressure_with_a_calibrated_band(reports):
+    # Measured: one-step p fit 85.8-98.8 %, 2σ coverage 0.81-1.00 (median per seed 0.994-1.000).
+    for _, o, _ in reports.values():
+        runs = [o["runs"][r] for r in HELD_OUT]
+        assert all(s["p"] >= 80.0 for s in runs), runs
+        assert statistics.median(s["p_coverage_2sigma"] for s in runs) >= 0.95, runs
+
+
+def _ratios(g: dict, true: dict) -> dict[str, float]:
+    p = g["params"]
+    return {n: p[n]["value"] / true[n]["value"] for n in ("V", "J_mw", "mu_m")}
+
+
+@pytest.mark.xfail(strict=True, reason=(
+    "measured (estimate / truth, seeds 41 / 42 / 43): V/beta 1.23 / 0.88 / 1.54, J_mw 5.7 / 10.2 / 8.0, mu_m 6.2 / 16.6 / 4.7: "
+    "the observer's likelihood on the virtual forwarder does not put V/beta and J_mw within 20 %, mu_m within 30 % "
+    "(docs/observer.md, 'Parameters by maximum likelihood')"))  # fmt: skip
+def test_physical_parameters_within_the_targets(reports):
+    for g, _, true in reports.values():
+        ratio = _ratios(g, true)
+        assert abs(ratio["V"] - 1.0) <= 0.2 and abs(ratio["J_mw"] - 1.0) <= 0.2 and abs(ratio["mu_m"] - 1.0) <= 0.3, ratio
+
+
+@pytest.mark.xfail(strict=True, reason=(
+    "measured held-out TL fit against the true TL, median per seed 41 / 42 / 43: -78 % / -748 % / -160 %; "
+    "the smoothed TL sits 106-629 N*m below the truth (docs/observer.md)"))  # fmt: skip
+def test_observer_tl_median_held_out_fit_reaches_80_percent(reports):
+    for _, o, _ in reports.values():
+        assert statistics.median(o["runs"][r]["T_L"] for r in HELD_OUT) >= 80.0
