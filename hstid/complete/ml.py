@@ -160,7 +160,7 @@ class MLResult:
     estimates, std_errors, initial : dict of str -> float
     bounds : dict of str -> (float, float)
     covariance, correlation : ndarray (d, d)
-        Inverse of the Hessian of −ln L at the estimate, in the parameters' units; correlations.
+        Inverse of the Fisher information at the estimate, in the parameters' units; correlations.
     identifiable : dict of str -> str or None
         None for an identified parameter, else why it is not (σ above the value, a
         correlation above :data:`CORRELATION_LIMIT`, no information, at a bound).
