@@ -235,3 +235,13 @@ def test_discover_refuses_a_config_it_cannot_write_before_work(tmp_path, target)
     line = result.stderr.strip()
     assert "\n" not in line and expected in line
     assert not (tmp_path / "w").exists()
+
+
+@pytest.mark.parametrize("command", ["greybox", "validate", "observe"])
+def test_the_ml_estimate_refuses_configured_effects_before_work(tmp_path, command):
+    cfg = _config_file(tmp_path, "relief_valve = { p_crack_bar = 260.0 }")
+    result = runner.invoke(app, [command, str(_csv(tmp_path)), "-w", str(tmp_path / "w"), "--config", str(cfg), "--train", "run_01", "--method", "ml"])
+    assert result.exit_code == 2, result.output
+    line = result.stderr.strip()
+    assert "\n" not in line and "the maximum-likelihood estimate does not take effects" in line
+    assert not (tmp_path / "w").exists()
