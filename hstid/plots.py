@@ -103,7 +103,7 @@ def observer_figure(path: str | Path, t: np.ndarray, p_measured: np.ndarray, p_h
     return _save(fig, path, dpi=100)
 
 
-# --------------------------------------------------------------------------- discovery (issue 5)
+# --------------------------------------------------------------------------- discovery
 
 _DISPLAY = {"p": ("pressure p", "bar", 1e-5), "n_p": ("pump speed", "rpm", 60 / (2 * np.pi)), "n_m": ("motor speed", "rpm", 60 / (2 * np.pi))}
 

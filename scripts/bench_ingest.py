@@ -1,6 +1,6 @@
 """Benchmark: ingest + filter of a 120 s, 7-channel, 1 kHz CSV, as a ratio to a bare
 ``pandas.read_csv`` of the same file, both measured in this run (machines here are noisy,
-so only the ratio means something). Target (issue 2): ratio <= 2.0.
+so only the ratio means something). Target: ratio <= 2.0.
 
 Each repeat times, back to back, a bare read, the pipeline's ingest+filter
 (:func:`hstid.stages.prepare_runs`, what ``fit``/``validate``/``discover`` run) and

@@ -61,7 +61,7 @@ def _param(report: dict, name: str, param: str) -> float:
 
 _SAG_EXTRA = pytest.mark.xfail(
     strict=True, reason="the sag is named and recovered (-12 %), then a leakage is accepted too: it closes half the held-out "
-    "pressure error the sag leaves (issue 5, README)")  # fmt: skip
+    "pressure error the sag leaves (README)")  # fmt: skip
 
 
 @pytest.mark.parametrize(
@@ -103,7 +103,7 @@ def test_two_hidden_effects_are_both_found(tmp_path):
 
 
 @pytest.mark.xfail(strict=True, reason="two flow losses at high pressure: the relief valve is found (259 bar), the leakage is not; "
-                   "with the valve in, its fit shrinks to nothing on this campaign's poor nominal motor speed (issue 5, README)")
+                   "with the valve in, its fit shrinks to nothing on this campaign's poor nominal motor speed (README)")
 def test_leakage_and_relief_valve_hidden_at_once_are_both_found(tmp_path):
     rep = _discover(tmp_path, _campaign(tmp_path, ["leakage:coeff=3e-11", "relief_valve:p_crack_bar=260"]))
     assert sorted(rep["accepted"]) == ["leakage", "relief_valve"]

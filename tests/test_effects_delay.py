@@ -1,5 +1,5 @@
 """The ``delay`` effect reads the pump command between samples (linear interpolation), so a delay
-that is not a whole number of samples acts and its gradient is not zero (issue 5: a zero-order
+that is not a whole number of samples acts and its gradient is not zero (a zero-order
 hold made it a staircase, and the refit could not move it)."""
 
 from __future__ import annotations

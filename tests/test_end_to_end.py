@@ -70,7 +70,7 @@ def test_campaign_fit_and_validate_reach_the_reported_numbers(tmp_path):
     result = runner.invoke(app, ["fit", *files, "-w", str(work), "--json", str(fit_json)])
     assert result.exit_code == 0, result.output
     scores = json.loads(fit_json.read_text())["scores"]
-    # Issue 4: the Td model estimated on run 9 scores > 80 % on run 5 (thesis Figure 6.13: "good").
+    # The Td model estimated on run 9 scores > 80 % on run 5 (thesis Figure 6.13: "good").
     best_td = max(v["fit_percent"] for v in scores["run_05"]["T_d"].values() if v["stable"])
     assert best_td > 80.0
     assert scores["run_05"]["T_d"]["armax"]["fit_percent"] > 80.0

@@ -1,4 +1,4 @@
-"""Grey-box estimation of the HST's physical parameters by simulation error (thesis §6.5, issue 6).
+"""Grey-box estimation of the HST's physical parameters by simulation error (thesis §6.5).
 
 Criterion: the free-run simulation error of the complete model
 (:func:`hstid.physics.closed_loop.simulate_greybox`) on the high-side pressure ``p`` and the

@@ -12,7 +12,7 @@ Each effect is a small final class with
 The kernels always call every effect's function; an effect that is absent has its neutral
 parameters in the vector and its function is then the identity. That keeps the kernel one
 compiled loop (no dispatch on types inside numba) while each effect stays a separate,
-testable piece that the grey-box model (issue 6) can switch on in the *model* by building
+testable piece that the grey-box model can switch on in the *model* by building
 an effect vector with :func:`effect_vector`.
 
 Parameter names follow the config convention: SI unless the name carries its unit

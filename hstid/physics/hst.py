@@ -11,7 +11,7 @@ Time-axis convention (style habit 3): time first, shape ``(n_samples, n_channels
 Prediction mode (style habit 7): these are *free-run* simulations from a stated initial
 state; nothing is reset to measurements along the way.
 
-Example (the grey-box model of issue 6)::
+Example (the grey-box model)::
 
     params = HstParams.from_config(config)
     traj = simulate_hst(params, u, d, x0=(wp0, wm0, p0), dt=0.01, effects=["swashplate_lag:tau=0.05"])

@@ -1,4 +1,4 @@
-"""Model discovery: which physical effect is missing from the complete model (issue 5).
+"""Model discovery: which physical effect is missing from the complete model.
 
 The workflow, on torque-stage runs split into *training* and *held-out* runs:
 
