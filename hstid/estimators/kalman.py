@@ -230,19 +230,25 @@ def _ekf(transition, args, x0, P0, Q, H, R, y, mask, step, forward, x_pred, P_pr
 @njit(cache=True)
 def _prior_innovation(P, x, h, r, yk, ph, k, j, innov, innov_var):
     """``innov[k, j] = yk − h x`` and ``innov_var[k, j] = h P h + r`` (``ph`` a work array)."""
+    innov[k, j], innov_var[k, j] = _innovation(P, x, h, r, yk, ph)
+
+
+@njit(cache=True)
+def _innovation(P, x, h, r, yk, ph):
+    """The innovation ``yk − h x`` of one scalar reading and its variance ``h P h + r``;
+    ``ph`` is filled with ``P h``."""
     nx = x.shape[0]
-    e = yk
-    s = r
     for i in range(nx):
         acc = 0.0
         for m in range(nx):
             acc += P[i, m] * h[m]
         ph[i] = acc
+    e = yk
+    s = r
     for i in range(nx):
         e -= h[i] * x[i]
         s += h[i] * ph[i]
-    innov[k, j] = e
-    innov_var[k, j] = s
+    return e, s
 
 
 @njit(cache=True)
@@ -251,16 +257,7 @@ def _joseph_update(P, x, h, r, yk, ph, gain, a, ah):
     ``P`` in Joseph form ``(I − g hᵀ) P (I − g hᵀ)ᵀ + r g gᵀ`` (``ph``, ``gain``, ``a``, ``ah``
     are work arrays). Returns the innovation and its variance (before the update)."""
     nx = x.shape[0]
-    for i in range(nx):
-        acc = 0.0
-        for m in range(nx):
-            acc += P[i, m] * h[m]
-        ph[i] = acc
-    s = r
-    e = yk
-    for i in range(nx):
-        s += h[i] * ph[i]
-        e -= h[i] * x[i]
+    e, s = _innovation(P, x, h, r, yk, ph)
     for i in range(nx):
         gain[i] = ph[i] / s
         x[i] += gain[i] * e
