@@ -77,7 +77,11 @@ def choose(environ: dict[str, str] | None = None) -> CacheChoice:
     for folder, private in _fallback_folders(environ):
         tried.append(folder)
         if _private_parent(folder) if private else _writable(folder):
-            return CacheChoice("folder", folder, f"compiled kernels are cached in {folder} ({unwritable} cannot be written; NUMBA_CACHE_DIR chooses another)")
+            return CacheChoice(
+                "folder",
+                folder,
+                f"compiled kernels are cached in {folder} ({unwritable} cannot be written; NUMBA_CACHE_DIR chooses another)",
+            )
     return CacheChoice(
         "off",
         note=f"compiled kernels are not cached, so each run compiles them anew ({unwritable}, {', '.join(tried) or 'a temp folder'} cannot be written; set NUMBA_CACHE_DIR to a writable folder)",

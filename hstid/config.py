@@ -73,7 +73,9 @@ CHANNELS = ("t", "p_return", "p", "i_p", "i_m", "n_p", "n_m")
 CONFIG_SCHEMA = "hstid.config/1"
 
 
-def bounded(lo: float | None = None, hi: float | None = None, *, default: Any = dataclasses.MISSING):
+def bounded(
+    lo: float | None = None, hi: float | None = None, *, default: Any = dataclasses.MISSING
+):
     """A dataclass field whose value (or every element, for lists) must lie in ``[lo, hi]``."""
     return field(default=default, metadata={"range": (lo, hi)})
 
@@ -121,7 +123,13 @@ class Table1D:
     displacement_cm3_per_rev: list[float] = bounded(0.0, 2000.0)
 
     def check(self, key: str) -> None:
-        _check_same_length(key, "current_a", self.current_a, "displacement_cm3_per_rev", self.displacement_cm3_per_rev)
+        _check_same_length(
+            key,
+            "current_a",
+            self.current_a,
+            "displacement_cm3_per_rev",
+            self.displacement_cm3_per_rev,
+        )
         _check_increasing(f"{key}.current_a", self.current_a)
 
 
@@ -143,7 +151,9 @@ class Table2D:
         _check_increasing(f"{key}.speed_rpm", self.speed_rpm)
         rows, cols = len(self.displacement_cm3_per_rev), len(self.speed_rpm)
         if len(self.values) != rows or any(len(r) != cols for r in self.values):
-            raise ValueError(f"{key}.values must be {rows} rows (displacements) × {cols} columns (speeds)")
+            raise ValueError(
+                f"{key}.values must be {rows} rows (displacements) × {cols} columns (speeds)"
+            )
 
 
 @dataclass(frozen=True)
@@ -411,6 +421,7 @@ class FitConfig:
             if not getattr(self, name):
                 raise ValueError(f"{key}.{name} must not be empty")
 
+
 @dataclass(frozen=True)
 class GovernorTdConfig:
     """The governor Td model (``[greybox] td_model = "governor"``, :mod:`hstid.estimators.governor`):
@@ -429,7 +440,9 @@ class GovernorTdConfig:
 
 
 #: The governor Td model's settings when ``[greybox.governor]`` is absent.
-DEFAULT_GOVERNOR = GovernorTdConfig(knots=3, friction="fixed", lag=True, droop=True, torque_min=-1e5, torque_max=1e5)
+DEFAULT_GOVERNOR = GovernorTdConfig(
+    knots=3, friction="fixed", lag=True, droop=True, torque_min=-1e5, torque_max=1e5
+)
 
 
 @dataclass(frozen=True)
@@ -477,11 +490,15 @@ class GreyBoxConfig:
         for name in ("lower", "upper"):
             values = getattr(self, name)
             if values and len(values) != len(self.free):
-                raise ValueError(f"{key}.{name} must be empty or have one entry per free parameter ({len(self.free)})")
+                raise ValueError(
+                    f"{key}.{name} must be empty or have one entry per free parameter ({len(self.free)})"
+                )
         if self.lower and self.upper:
             for n, lo, hi in zip(self.free, self.lower, self.upper):
                 if not lo < hi:
-                    raise ValueError(f"{key}: bounds of '{n}' must have lower < upper, got [{lo}, {hi}]")
+                    raise ValueError(
+                        f"{key}: bounds of '{n}' must have lower < upper, got [{lo}, {hi}]"
+                    )
 
 
 @dataclass(frozen=True)
@@ -505,8 +522,18 @@ class ObserverConfig:
 
 #: The observer's settings when ``[observer]`` is absent (the bundled config's values).
 DEFAULT_OBSERVER = ObserverConfig(
-    pressure_noise_bar=1.0, speed_quantum_rpm=1.0, speed_jitter_rpm=3.0, pump_torque_noise=10.0, motor_torque_noise=10.0,
-    flow_noise=3.0e-5, tl_std=200.0, tl_time_constant=2.0, td_std=200.0, td_time_constant=2.0, substeps=2, window=2.0,
+    pressure_noise_bar=1.0,
+    speed_quantum_rpm=1.0,
+    speed_jitter_rpm=3.0,
+    pump_torque_noise=10.0,
+    motor_torque_noise=10.0,
+    flow_noise=3.0e-5,
+    tl_std=200.0,
+    tl_time_constant=2.0,
+    td_std=200.0,
+    td_time_constant=2.0,
+    substeps=2,
+    window=2.0,
 )
 
 
@@ -681,11 +708,16 @@ def effects_table_toml(effects: dict[str, dict[str, float]], comment: str = "") 
     """``[greybox.effects]`` as TOML: one line ``name = { param = value, ... }`` per effect,
     values in the parameters' units, written so that they read back exactly."""
     head = "[greybox.effects]" + (f"  # {comment}" if comment else "")
-    rows = [f"{name} = {{ {', '.join(f'{k} = {float(v)!r}' for k, v in values.items())} }}" for name, values in effects.items()]
+    rows = [
+        f"{name} = {{ {', '.join(f'{k} = {float(v)!r}' for k, v in values.items())} }}"
+        for name, values in effects.items()
+    ]
     return "\n".join([head, *rows]) + "\n"
 
 
-def config_text_with_effects(text: str, effects: dict[str, dict[str, float]], comment: str = "") -> str:
+def config_text_with_effects(
+    text: str, effects: dict[str, dict[str, float]], comment: str = ""
+) -> str:
     """A machine config's TOML ``text`` with ``[greybox.effects]`` set to ``effects``: the table
     (and any ``[greybox.effects.NAME]`` table) replaced where it stands, or appended when the text
     has none; every other line, comments included, as it was.
@@ -746,7 +778,9 @@ def _check_effects_written(before: str, after: str, effects: dict[str, dict[str,
     except ConfigError as exc:
         raise ValueError(f"the config with the effects does not read back: {exc}") from None
     if not same:
-        raise ValueError("the config with the effects does not read back as written; give [greybox.effects] as its own table")
+        raise ValueError(
+            "the config with the effects does not read back as written; give [greybox.effects] as its own table"
+        )
 
 
 # --------------------------------------------------------------------------- validation
@@ -794,7 +828,9 @@ def _drop_none_deep(value: Any) -> Any:
 
 
 def _is_optional(tp: Any) -> bool:
-    return typing.get_origin(tp) in (typing.Union, types.UnionType) and type(None) in typing.get_args(tp)
+    return typing.get_origin(tp) in (typing.Union, types.UnionType) and type(
+        None
+    ) in typing.get_args(tp)
 
 
 def _coerce(tp: Any, value: Any, file: object, key: str, rng: tuple | None):
@@ -865,14 +901,20 @@ def _check_effects(key: str, effects: dict[str, dict[str, float]]) -> None:
 
     for name, values in effects.items():
         if name not in EFFECTS:
-            raise ValueError(f"unknown key '{key}.{name}': not an effect (known: {', '.join(EFFECTS)})")
+            raise ValueError(
+                f"unknown key '{key}.{name}': not an effect (known: {', '.join(EFFECTS)})"
+            )
         params = {p.name: p for p in EFFECTS[name].params}
         for param, value in values.items():
             if param not in params:
-                raise ValueError(f"unknown key '{key}.{name}.{param}': effect '{name}' has the parameters {', '.join(params)}")
+                raise ValueError(
+                    f"unknown key '{key}.{name}.{param}': effect '{name}' has the parameters {', '.join(params)}"
+                )
             p = params[param]
             if not p.lo <= value <= p.hi:
-                raise ValueError(f"key '{key}.{name}.{param}' = {value!r} is out of range [{p.lo:g}, {p.hi:g}] {p.unit}")
+                raise ValueError(
+                    f"key '{key}.{name}.{param}' = {value!r} is out of range [{p.lo:g}, {p.hi:g}] {p.unit}"
+                )
 
 
 def _check_increasing(key: str, xs: list[float]) -> None:
@@ -884,7 +926,9 @@ def _check_increasing(key: str, xs: list[float]) -> None:
 
 def _check_same_length(key: str, a_name: str, a: list, b_name: str, b: list) -> None:
     if len(a) != len(b):
-        raise ValueError(f"{key}.{a_name} and {key}.{b_name} must have the same length ({len(a)} vs {len(b)})")
+        raise ValueError(
+            f"{key}.{a_name} and {key}.{b_name} must have the same length ({len(a)} vs {len(b)})"
+        )
 
 
 def _deep_update(d: dict, changes: dict) -> None:

@@ -23,6 +23,7 @@ def sample_rate_of_interval(dt: float) -> float:
     """``1 / dt`` [Hz] rounded to 9 significant digits, so float dust in ``t`` does not show."""
     return float(f"{1.0 / dt:.9g}")
 
+
 #: SI signals of an ingested or filtered run, with units.
 SIGNAL_UNITS = {
     "p_return": "Pa",

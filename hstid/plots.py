@@ -11,10 +11,22 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["measured_vs_simulated", "complete_model_figure", "observer_figure", "worst_segment", "before_after_figure", "DISPLAY"]
+__all__ = [
+    "measured_vs_simulated",
+    "complete_model_figure",
+    "observer_figure",
+    "worst_segment",
+    "before_after_figure",
+    "DISPLAY",
+]
 
 #: SI unit -> (display unit, factor) for axis labels.
-DISPLAY = {"Pa": ("bar", 1e-5), "rad/s": ("rpm", 60 / (2 * np.pi)), "N*m": ("N·m", 1.0), "m^3/rad": ("cm³/rev", 2 * np.pi * 1e6)}
+DISPLAY = {
+    "Pa": ("bar", 1e-5),
+    "rad/s": ("rpm", 60 / (2 * np.pi)),
+    "N*m": ("N·m", 1.0),
+    "m^3/rad": ("cm³/rev", 2 * np.pi * 1e6),
+}
 
 
 def measured_vs_simulated(
@@ -56,7 +68,15 @@ def measured_vs_simulated(
     return _save(fig, path, dpi=110)
 
 
-def complete_model_figure(path: str | Path, t: np.ndarray, measured: Mapping[str, np.ndarray], simulated: Mapping[str, np.ndarray], *, title: str, scores: Mapping[str, str]) -> Path:
+def complete_model_figure(
+    path: str | Path,
+    t: np.ndarray,
+    measured: Mapping[str, np.ndarray],
+    simulated: Mapping[str, np.ndarray],
+    *,
+    title: str,
+    scores: Mapping[str, str],
+) -> Path:
     """Pressure, pump speed and motor speed, measured and simulated, like the thesis's
     Figure 6.19. ``measured``/``simulated`` keys: ``p`` [Pa], ``n_p``, ``n_m`` [rad/s]."""
     import matplotlib
@@ -64,12 +84,22 @@ def complete_model_figure(path: str | Path, t: np.ndarray, measured: Mapping[str
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    panels = [("p", "pressure p", "Pa"), ("n_p", "pump speed", "rad/s"), ("n_m", "motor speed", "rad/s")]
+    panels = [
+        ("p", "pressure p", "Pa"),
+        ("n_p", "pump speed", "rad/s"),
+        ("n_m", "motor speed", "rad/s"),
+    ]
     fig, axes = plt.subplots(3, 1, figsize=(9, 8), sharex=True, constrained_layout=True)
     for ax, (key, label, si) in zip(axes, panels):
         unit, factor = DISPLAY[si]
         ax.plot(t, measured[key] * factor, color="black", lw=0.9, label="measured")
-        ax.plot(t, simulated[key] * factor, color="tab:red", lw=0.8, label=f"simulated ({scores.get(key, '')})")
+        ax.plot(
+            t,
+            simulated[key] * factor,
+            color="tab:red",
+            lw=0.8,
+            label=f"simulated ({scores.get(key, '')})",
+        )
         ax.set_ylabel(f"{label} [{unit}]")
         ax.grid(alpha=0.3)
         ax.legend(loc="best", fontsize=8)
@@ -78,8 +108,21 @@ def complete_model_figure(path: str | Path, t: np.ndarray, measured: Mapping[str
     return _save(fig, path, dpi=110)
 
 
-def observer_figure(path: str | Path, t: np.ndarray, p_measured: np.ndarray, p_hat: np.ndarray, p_std: np.ndarray, tl_reference: np.ndarray,
-                    tl_hat: np.ndarray, tl_std: np.ndarray, *, p_label: str, tl_label: str, reference_label: str, title: str) -> Path:  # fmt: skip
+def observer_figure(
+    path: str | Path,
+    t: np.ndarray,
+    p_measured: np.ndarray,
+    p_hat: np.ndarray,
+    p_std: np.ndarray,
+    tl_reference: np.ndarray,
+    tl_hat: np.ndarray,
+    tl_std: np.ndarray,
+    *,
+    p_label: str,
+    tl_label: str,
+    reference_label: str,
+    title: str,
+) -> Path:
     """The observer on one run: measured p against its estimate with the ±2σ band [Pa], and the
     estimated TL with its ±2σ band against the reference TL (true or probable) [N·m]."""
     import matplotlib
@@ -88,11 +131,30 @@ def observer_figure(path: str | Path, t: np.ndarray, p_measured: np.ndarray, p_h
     import matplotlib.pyplot as plt
 
     fig, axes = plt.subplots(2, 1, figsize=(9, 7), sharex=True, constrained_layout=True)
-    panels = [(axes[0], p_measured, p_hat, p_std, "pressure p", "Pa", "measured", p_label),
-              (axes[1], tl_reference, tl_hat, tl_std, "ground torque TL", "N*m", reference_label, tl_label)]  # fmt: skip
+    panels = [
+        (axes[0], p_measured, p_hat, p_std, "pressure p", "Pa", "measured", p_label),
+        (
+            axes[1],
+            tl_reference,
+            tl_hat,
+            tl_std,
+            "ground torque TL",
+            "N*m",
+            reference_label,
+            tl_label,
+        ),
+    ]
     for ax, ref, est, std, label, si, ref_label, est_label in panels:
         unit, f = DISPLAY[si]
-        ax.fill_between(t, (est - 2 * std) * f, (est + 2 * std) * f, color="tab:red", alpha=0.2, lw=0, label="±2σ")
+        ax.fill_between(
+            t,
+            (est - 2 * std) * f,
+            (est + 2 * std) * f,
+            color="tab:red",
+            alpha=0.2,
+            lw=0,
+            label="±2σ",
+        )
         ax.plot(t, ref * f, color="black", lw=0.8, label=ref_label)
         ax.plot(t, est * f, color="tab:red", lw=0.7, label=est_label)
         ax.set_ylabel(f"{label} [{unit}]")
@@ -105,7 +167,11 @@ def observer_figure(path: str | Path, t: np.ndarray, p_measured: np.ndarray, p_h
 
 # --------------------------------------------------------------------------- discovery
 
-_DISPLAY = {"p": ("pressure p", "bar", 1e-5), "n_p": ("pump speed", "rpm", 60 / (2 * np.pi)), "n_m": ("motor speed", "rpm", 60 / (2 * np.pi))}
+_DISPLAY = {
+    "p": ("pressure p", "bar", 1e-5),
+    "n_p": ("pump speed", "rpm", 60 / (2 * np.pi)),
+    "n_m": ("motor speed", "rpm", 60 / (2 * np.pi)),
+}
 
 
 def worst_segment(t: np.ndarray, error: np.ndarray, length: float = 10.0) -> tuple[int, int]:
@@ -132,9 +198,23 @@ def before_after_figure(path: str | Path, trace: dict, *, title: str, length: fl
     fig, axes = plt.subplots(3, 1, figsize=(9, 8), sharex=True, constrained_layout=True)
     for ax, key in zip(axes, ("p", "n_p", "n_m")):
         label, unit, f = _DISPLAY[key]
-        ax.plot(t[i0:i1], trace[f"{key}/measured"][i0:i1] * f, color="black", lw=0.9, label="measured")
-        ax.plot(t[i0:i1], trace[f"{key}/before"][i0:i1] * f, color="tab:blue", lw=0.8, label="before (nominal)")
-        ax.plot(t[i0:i1], trace[f"{key}/after"][i0:i1] * f, color="tab:red", lw=0.8, label="after (discovered)")
+        ax.plot(
+            t[i0:i1], trace[f"{key}/measured"][i0:i1] * f, color="black", lw=0.9, label="measured"
+        )
+        ax.plot(
+            t[i0:i1],
+            trace[f"{key}/before"][i0:i1] * f,
+            color="tab:blue",
+            lw=0.8,
+            label="before (nominal)",
+        )
+        ax.plot(
+            t[i0:i1],
+            trace[f"{key}/after"][i0:i1] * f,
+            color="tab:red",
+            lw=0.8,
+            label="after (discovered)",
+        )
         ax.set_ylabel(f"{label} [{unit}]")
         ax.grid(alpha=0.3)
         ax.legend(loc="best", fontsize=8)

@@ -84,7 +84,11 @@ def repair_missed_reflexes(
             j = k
             while j < levels.size and levels[j] < threshold and ends[j] - starts[k] <= max_samples:
                 j += 1
-            if j < levels.size and levels[j] >= threshold and ends[j - 1] - starts[k] <= max_samples:
+            if (
+                j < levels.size
+                and levels[j] >= threshold
+                and ends[j - 1] - starts[k] <= max_samples
+            ):
                 out[starts[k] : ends[j - 1]] = last_good
                 events += 1
                 samples += int(ends[j - 1] - starts[k])
@@ -108,7 +112,9 @@ def design_lowpass(order: int, cutoff_hz: float, fs_hz: float) -> np.ndarray:
         Sample rate [Hz]. The thesis's ``butter(n, Wn)`` has ``cutoff_hz = Wn · fs_hz / 2``.
     """
     if not 0.0 < cutoff_hz < fs_hz / 2.0:
-        raise ValueError(f"cut-off {cutoff_hz} Hz must lie between 0 and the Nyquist frequency {fs_hz / 2.0} Hz")
+        raise ValueError(
+            f"cut-off {cutoff_hz} Hz must lie between 0 and the Nyquist frequency {fs_hz / 2.0} Hz"
+        )
     return _butter_sos(int(order), float(cutoff_hz), float(fs_hz)).copy()
 
 
@@ -141,7 +147,9 @@ def zero_phase(x: np.ndarray, sos: np.ndarray) -> np.ndarray:
     return zero_phase_columns(columns, [sos] * columns.shape[1]).reshape(x.shape)
 
 
-def zero_phase_columns(columns: Sequence[np.ndarray], designs: Sequence[np.ndarray], rows: np.ndarray | None = None) -> np.ndarray:
+def zero_phase_columns(
+    columns: Sequence[np.ndarray], designs: Sequence[np.ndarray], rows: np.ndarray | None = None
+) -> np.ndarray:
     """:func:`zero_phase` of every column with its own design, in one compiled pass.
 
     Parameters
@@ -165,7 +173,9 @@ def zero_phase_columns(columns: Sequence[np.ndarray], designs: Sequence[np.ndarr
     cols = tuple(np.ascontiguousarray(c, dtype=np.float64) for c in columns)
     m = len(cols)
     if m == 0 or len(designs) != m or any(c.shape != cols[0].shape or c.ndim != 1 for c in cols):
-        raise ValueError(f"need one design per column and columns of equal length ({m} columns, {len(designs)} designs)")
+        raise ValueError(
+            f"need one design per column and columns of equal length ({m} columns, {len(designs)} designs)"
+        )
     n = cols[0].size
     prepared = [_prepared(np.asarray(sos, dtype=np.float64)) for sos in designs]
     s_max = max(len(sos) for sos, _, _ in prepared)
@@ -178,7 +188,9 @@ def zero_phase_columns(columns: Sequence[np.ndarray], designs: Sequence[np.ndarr
         zi_all[c, : len(sos)] = zi
         n_sections[c] = len(sos)
         padlen[c] = min(n - 1, settle)
-    rows = np.arange(n, dtype=np.int64) if rows is None else np.ascontiguousarray(rows, dtype=np.int64)
+    rows = (
+        np.arange(n, dtype=np.int64) if rows is None else np.ascontiguousarray(rows, dtype=np.int64)
+    )
     if rows.size and (rows[0] < 0 or rows[-1] >= n or np.any(np.diff(rows) <= 0)):
         raise ValueError("rows must be ascending sample indices inside the signal")
     return sosfiltfilt_columns(cols, sos_all, n_sections, zi_all, padlen, rows)

@@ -77,7 +77,15 @@ def a_to_ma(x):
 
 
 #: Units of the canonical logger columns (CSV header ``t,p_return,p,i_p,i_m,n_p,n_m``).
-FILE_UNITS = {"t": "s", "p_return": "bar", "p": "bar", "i_p": "A", "i_m": "A", "n_p": "rpm", "n_m": "rpm"}
+FILE_UNITS = {
+    "t": "s",
+    "p_return": "bar",
+    "p": "bar",
+    "i_p": "A",
+    "i_m": "A",
+    "n_p": "rpm",
+    "n_m": "rpm",
+}
 
 #: SI name and unit of each canonical column once ingested.
 SI_UNITS = {

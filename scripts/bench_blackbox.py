@@ -66,7 +66,9 @@ def rms(x: np.ndarray) -> float:
 
 
 def bench_arx() -> None:
-    print("ARX(2,[2,2],[1,1]), 2 inputs: hstid arx (build + solve + covariance) vs bare numpy.linalg.lstsq")
+    print(
+        "ARX(2,[2,2],[1,1]), 2 inputs: hstid arx (build + solve + covariance) vs bare numpy.linalg.lstsq"
+    )
     for n, repeats in ((60_000, 41), (1_000_000, 9)):
         u, y = make_data(n, seed=1)
         start, terms = arx_terms(2, (2, 2), (1, 1))
@@ -93,7 +95,14 @@ def bench_armax(n: int = 60_000) -> None:
     rows.append(("hstid armax (PEM, GN/LM)", t, rms(res.params - THETA_TRUE), ""))
 
     t = median_time(lambda: arx((u, y), 2, [2, 2], [1, 1]), 21)
-    rows.append(("hstid arx (ignores C, biased)", t, rms(arx((u, y), 2, [2, 2], [1, 1]).params - THETA_TRUE[:6]), "a,b only"))
+    rows.append(
+        (
+            "hstid arx (ignores C, biased)",
+            t,
+            rms(arx((u, y), 2, [2, 2], [1, 1]).params - THETA_TRUE[:6]),
+            "a,b only",
+        )
+    )
 
     try:
         rows.append(_sarimax(u, y))

@@ -63,7 +63,13 @@ def hstid(*args: str) -> None:
         raise RuntimeError(f"hstid {' '.join(args)} failed ({r.exit_code}): {r.output[-500:]}")
 
 
-def truth_fit(folder: Path, work: Path, effects: list[str], starts: Sequence[Mapping[str, float]] = (), config: Path | None = None) -> float:
+def truth_fit(
+    folder: Path,
+    work: Path,
+    effects: list[str],
+    starts: Sequence[Mapping[str, float]] = (),
+    config: Path | None = None,
+) -> float:
     """Median held-out p fit of the complete model with the true effects switched on, at its best.
 
     Candidates: the nominal model's parameters with the true effects added (what discovery's
@@ -90,25 +96,61 @@ def truth_fit(folder: Path, work: Path, effects: list[str], starts: Sequence[Map
     nominal = estimate_complete_model(runs, cfg, train=train)
     fit_signals = DiscoveryOptions().fit_signals
     keys = {"p": "p", "n_p": "omega_p", "n_m": "omega_m"}
-    weights = {keys[k]: (nominal.result.scales[keys[k]] if k in fit_signals else float("inf")) for k in keys}
-    spec = GreyBoxSpec(tuple(cfg.greybox.free), lower=cfg.greybox.lower or None, upper=cfg.greybox.upper or None)
+    weights = {
+        keys[k]: (nominal.result.scales[keys[k]] if k in fit_signals else float("inf"))
+        for k in keys
+    }
+    spec = GreyBoxSpec(
+        tuple(cfg.greybox.free), lower=cfg.greybox.lower or None, upper=cfg.greybox.upper or None
+    )
     lo, hi = spec.bounds(HstParams.from_config(cfg))
     results = []
     for given in (None, nominal.result.estimates, *starts):
-        start = None if given is None else {k: float(np.clip(given[k], a, b)) for k, a, b in zip(spec.free, lo, hi) if k in given}
+        start = (
+            None
+            if given is None
+            else {
+                k: float(np.clip(given[k], a, b))
+                for k, a, b in zip(spec.free, lo, hi)
+                if k in given
+            }
+        )
         with np.errstate(all="ignore"):
-            results.append(estimate_greybox([nominal.inputs(runs[r]) for r in train], HstParams.from_config(cfg), spec,
-                                            td_model=nominal.td_model, td_inputs=nominal.td_inputs, effects=effects, start=start, weights=weights,
-                                            max_nfev=cfg.greybox.max_evaluations, substeps=cfg.greybox.substeps))  # fmt: skip
+            results.append(
+                estimate_greybox(
+                    [nominal.inputs(runs[r]) for r in train],
+                    HstParams.from_config(cfg),
+                    spec,
+                    td_model=nominal.td_model,
+                    td_inputs=nominal.td_inputs,
+                    effects=effects,
+                    start=start,
+                    weights=weights,
+                    max_nfev=cfg.greybox.max_evaluations,
+                    substeps=cfg.greybox.substeps,
+                )
+            )
+
     def held_out_fit(res) -> float:
         fits = []
         for name, run in runs.items():
             if name in train:
                 continue
             with np.errstate(all="ignore"):
-                tr = simulate_greybox(res.params, nominal.inputs(run), td_model=nominal.td_model, td_inputs=nominal.td_inputs, effects=effects,
-                                      pump_gain=res.pump.get("pump_gain", 1.0), pump_offset=res.pump.get("pump_offset", 0.0))  # fmt: skip
-            fits.append(fit_percent(run.signals["dp"] + run.signals["p_return"], tr.p) if np.all(np.isfinite(tr.p)) else -np.inf)
+                tr = simulate_greybox(
+                    res.params,
+                    nominal.inputs(run),
+                    td_model=nominal.td_model,
+                    td_inputs=nominal.td_inputs,
+                    effects=effects,
+                    pump_gain=res.pump.get("pump_gain", 1.0),
+                    pump_offset=res.pump.get("pump_offset", 0.0),
+                )
+            fits.append(
+                fit_percent(run.signals["dp"] + run.signals["p_return"], tr.p)
+                if np.all(np.isfinite(tr.p))
+                else -np.inf
+            )
         return float(np.median(fits))
 
     return max(held_out_fit(r) for r in (nominal.result, *results))
@@ -122,15 +164,33 @@ def gap_halved(before: float, after: float, truth: float) -> bool:
     return bool(truth - after <= 0.5 * (truth - before))
 
 
-def one(spec: str, seed: int, scale: float, root: Path, config: Path | None = None, plant_variation: float = 0.0) -> dict:
+def one(
+    spec: str,
+    seed: int,
+    scale: float,
+    root: Path,
+    config: Path | None = None,
+    plant_variation: float = 0.0,
+) -> dict:
     """One case: ``spec`` is an effect spec, several joined by ``+`` (hidden at once), or "none";
     the plant drawn at ``plant_variation`` with ``seed`` (0: the nominal plant)."""
     from hstid.io.artifacts import read_artifact
 
     parts = [] if spec == "none" else spec.split("+")
     folder = root / f"{'+'.join(x.split(':')[0] for x in parts) or 'none'}_{seed}"
-    args = ["simulate", "--campaign", "thesis", "--seed", str(seed), "--out", str(folder), "--duration-scale", str(scale),
-            "--plant-variation", str(plant_variation)]  # fmt: skip
+    args = [
+        "simulate",
+        "--campaign",
+        "thesis",
+        "--seed",
+        str(seed),
+        "--out",
+        str(folder),
+        "--duration-scale",
+        str(scale),
+        "--plant-variation",
+        str(plant_variation),
+    ]
     for part in parts:
         args += ["--effect", part]
     for r in RUNS:
@@ -138,17 +198,39 @@ def one(spec: str, seed: int, scale: float, root: Path, config: Path | None = No
     hstid(*args)
     t0 = time.perf_counter()
     out = folder / "report.json"
-    hstid("discover", *map(str, sorted(folder.glob("run_*.csv"))), "--train", TRAIN, "--workdir", str(folder / "work"), "--json", str(out),
-          *(["--config", str(config)] if config is not None else []))
+    hstid(
+        "discover",
+        *map(str, sorted(folder.glob("run_*.csv"))),
+        "--train",
+        TRAIN,
+        "--workdir",
+        str(folder / "work"),
+        "--json",
+        str(out),
+        *(["--config", str(config)] if config is not None else []),
+    )
     elapsed = time.perf_counter() - t0
     rep = json.loads(out.read_text())
     truth = read_artifact(folder / "truth.h5").attrs
     hidden = [e["name"] for e in truth.get("effects", [])]
-    specs = [f"{e['name']}:" + ",".join(f"{k}={v:.12g}" for k, v in e["values"].items()) for e in truth.get("effects", [])]
-    row = {"effect": spec, "seed": seed, "plant_variation": plant_variation, "accepted": rep["accepted"], "time": elapsed, "named": None,
-           "param_error": None, "gap_shrink": None}  # fmt: skip
+    specs = [
+        f"{e['name']}:" + ",".join(f"{k}={v:.12g}" for k, v in e["values"].items())
+        for e in truth.get("effects", [])
+    ]
+    row = {
+        "effect": spec,
+        "seed": seed,
+        "plant_variation": plant_variation,
+        "accepted": rep["accepted"],
+        "time": elapsed,
+        "named": None,
+        "param_error": None,
+        "gap_shrink": None,
+    }
     identifiable = [h for h in hidden if h != "coulomb_friction"]
-    row["false_positive"] = any(a not in hidden for a in rep["accepted"]) or (not identifiable and bool(rep["accepted"]))
+    row["false_positive"] = any(a not in hidden for a in rep["accepted"]) or (
+        not identifiable and bool(rep["accepted"])
+    )
     if identifiable:
         # Every identifiable hidden effect named; the error of each one's first parameter in the spec.
         row["named"] = all(h in rep["accepted"] for h in identifiable)
@@ -163,22 +245,52 @@ def one(spec: str, seed: int, scale: float, root: Path, config: Path | None = No
         row["param_errors"] = errors
         # the worst of them (in size) stands for the case
         row["param_error"] = max(errors.values(), key=abs) if errors else None
-        fit_t = truth_fit(folder, folder / "work", specs, starts=[rep["final"]["estimates"], rep["nominal"]["estimates"]], config=config)
+        fit_t = truth_fit(
+            folder,
+            folder / "work",
+            specs,
+            starts=[rep["final"]["estimates"], rep["nominal"]["estimates"]],
+            config=config,
+        )
         b, a = rep["fit_before"]["p"], rep["fit_after"]["p"]
-        row.update(fit_before=b, fit_after=a, fit_truth=fit_t, gap_shrink=(a - b) / (fit_t - b) if fit_t - b > 1e-6 else None,
-                   gap_halved=gap_halved(b, a, fit_t))
+        row.update(
+            fit_before=b,
+            fit_after=a,
+            fit_truth=fit_t,
+            gap_shrink=(a - b) / (fit_t - b) if fit_t - b > 1e-6 else None,
+            gap_halved=gap_halved(b, a, fit_t),
+        )
     return row
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seeds", type=int, nargs="+", default=[1, 2, 3])
-    ap.add_argument("--effects", nargs="+", default=None, help="effect specs, several hidden at once joined by '+' (default: each effect alone)")
-    ap.add_argument("--pairs", action="store_true", help="the pairs of DEFAULT_PAIRS instead (named = both named)")
+    ap.add_argument(
+        "--effects",
+        nargs="+",
+        default=None,
+        help="effect specs, several hidden at once joined by '+' (default: each effect alone)",
+    )
+    ap.add_argument(
+        "--pairs",
+        action="store_true",
+        help="the pairs of DEFAULT_PAIRS instead (named = both named)",
+    )
     ap.add_argument("--duration-scale", type=float, default=0.4)
     ap.add_argument("--out", type=Path, default=None)
-    ap.add_argument("--config", type=Path, default=None, help="machine config for discovery (default: the bundled one)")
-    ap.add_argument("--plant-variation", type=float, default=0.0, help="draw each seed's plant at this scale (0: the nominal plant)")
+    ap.add_argument(
+        "--config",
+        type=Path,
+        default=None,
+        help="machine config for discovery (default: the bundled one)",
+    )
+    ap.add_argument(
+        "--plant-variation",
+        type=float,
+        default=0.0,
+        help="draw each seed's plant at this scale (0: the nominal plant)",
+    )
     a = ap.parse_args()
     root = a.out or Path(tempfile.mkdtemp(prefix="bench_discover_"))
     rows = []
@@ -188,16 +300,31 @@ def main() -> None:
             rows.append(r)
             pe = "—" if r["param_error"] is None else f"{100 * r['param_error']:+.0f} %"
             gs = "—" if r["gap_shrink"] is None else f"{100 * r['gap_shrink']:.0f} %"
-            fits = "" if r.get("fit_truth") is None else f" (p fit {r['fit_before']:.1f} -> {r['fit_after']:.1f}, truth {r['fit_truth']:.1f})"
-            print(f"{spec:40s} seed {seed}: accepted {r['accepted'] or 'none'}; named {r['named']}; param error {pe}; gap shrink {gs}{fits}; "
-                  f"gap halved {r.get('gap_halved')}; false positive {r['false_positive']}; {r['time']:.0f} s", flush=True)  # fmt: skip
+            fits = (
+                ""
+                if r.get("fit_truth") is None
+                else f" (p fit {r['fit_before']:.1f} -> {r['fit_after']:.1f}, truth {r['fit_truth']:.1f})"
+            )
+            print(
+                f"{spec:40s} seed {seed}: accepted {r['accepted'] or 'none'}; named {r['named']}; param error {pe}; gap shrink {gs}{fits}; "
+                f"gap halved {r.get('gap_halved')}; false positive {r['false_positive']}; {r['time']:.0f} s",
+                flush=True,
+            )
     ident = [r for r in rows if r["named"] is not None]
-    print(f"identification rate: {np.mean([r['named'] for r in ident]) if ident else float('nan'):.2f} ({len(ident)} cases)")
-    print(f"false-positive rate: {np.mean([r['false_positive'] for r in rows]):.2f} ({len(rows)} cases)")
+    print(
+        f"identification rate: {np.mean([r['named'] for r in ident]) if ident else float('nan'):.2f} ({len(ident)} cases)"
+    )
+    print(
+        f"false-positive rate: {np.mean([r['false_positive'] for r in rows]):.2f} ({len(rows)} cases)"
+    )
     gs = [r["gap_shrink"] for r in ident if r["gap_shrink"] is not None]
-    print(f"median gap shrink: {np.median(gs) if gs else float('nan'):.2f} (cases with a positive gap: {len(gs)})")
+    print(
+        f"median gap shrink: {np.median(gs) if gs else float('nan'):.2f} (cases with a positive gap: {len(gs)})"
+    )
     named = [r for r in ident if r["named"]]
-    print(f"gap halved where named: {np.mean([r['gap_halved'] for r in named]) if named else float('nan'):.2f} ({len(named)} cases)")
+    print(
+        f"gap halved where named: {np.mean([r['gap_halved'] for r in named]) if named else float('nan'):.2f} ({len(named)} cases)"
+    )
     (root / "bench.json").write_text(json.dumps(rows, indent=2, default=str))
     print(f"results: {root / 'bench.json'}")
 

@@ -35,13 +35,19 @@ from hstid.virtual import default_settings, simulate_run, true_params  # noqa: E
 FREE = ("V_over_beta", "mu_p", "mu_m", "J_mw", "J_pd", "eta_vp_scale")
 
 
-def virtual_inputs(duration: float, seed: int = 3, decimate: int = 10) -> tuple[GreyBoxInputs, object]:
+def virtual_inputs(
+    duration: float, seed: int = 3, decimate: int = 10
+) -> tuple[GreyBoxInputs, object]:
     """Run 9 of the virtual forwarder, ``duration`` s, decimated to 100 Hz (no measured states)."""
     config, settings = default_config(), default_settings()
     spec = next(r for r in settings.campaign.runs if r.name == "run_09")
-    run = simulate_run(config, settings, spec, 8, seed=seed, duration_scale=duration / spec.duration)
+    run = simulate_run(
+        config, settings, spec, 8, seed=seed, duration_scale=duration / spec.duration
+    )
     tr = {k: v[::decimate] for k, (v, _) in run.truth.items()}
-    inputs = GreyBoxInputs(tr["t"], tr["D_p_cmd"], tr["D_m"], tr["p_return"], tr["TL"], T_d=tr["Td"], name="run_09")
+    inputs = GreyBoxInputs(
+        tr["t"], tr["D_p_cmd"], tr["D_m"], tr["p_return"], tr["TL"], T_d=tr["Td"], name="run_09"
+    )
     x0 = (tr["omega_p"][0], tr["omega_m"][0], tr["p"][0])
     return inputs, true_params(config, settings, "low"), x0
 
@@ -51,21 +57,43 @@ def measured(inputs: GreyBoxInputs, truth, x0, seed: int = 0) -> GreyBoxInputs:
     sim = simulate_greybox(truth, inputs, x0=x0)
     rng = np.random.default_rng(seed)
     noise = rng.standard_normal((3, inputs.n)) * np.array([[0.3], [0.5], [1e5]])
-    noise[:, 0] = 0.0  # the estimator starts from the measured sample 0: keep it exact (see tests/greybox_data.py)
+    noise[:, 0] = (
+        0.0  # the estimator starts from the measured sample 0: keep it exact (see tests/greybox_data.py)
+    )
     return GreyBoxInputs(
-        inputs.t, inputs.D_p_cmd, inputs.D_m, inputs.p_return, inputs.T_L, T_d=inputs.T_d, name=inputs.name,
-        omega_p=sim.omega_p + noise[0], omega_m=sim.omega_m + noise[1], p=sim.p + noise[2],
-    )  # fmt: skip
+        inputs.t,
+        inputs.D_p_cmd,
+        inputs.D_m,
+        inputs.p_return,
+        inputs.T_L,
+        T_d=inputs.T_d,
+        name=inputs.name,
+        omega_p=sim.omega_p + noise[0],
+        omega_m=sim.omega_m + noise[1],
+        p=sim.p + noise[2],
+    )
 
 
 def perturbed(truth):
-    return truth.replace(mu_p=truth.mu_p * 1.3, mu_m=truth.mu_m * 0.8, J_mw=truth.J_mw * 1.2, J_pd=truth.J_pd * 0.85,
-                         beta=truth.beta * 1.15, eta_vp=truth.eta_vp / 0.97)  # fmt: skip
+    return truth.replace(
+        mu_p=truth.mu_p * 1.3,
+        mu_m=truth.mu_m * 0.8,
+        J_mw=truth.J_mw * 1.2,
+        J_pd=truth.J_pd * 0.85,
+        beta=truth.beta * 1.15,
+        eta_vp=truth.eta_vp / 0.97,
+    )
 
 
 def truth_values(truth, p0) -> dict[str, float]:
-    return {"V_over_beta": truth.V / truth.beta, "mu_p": truth.mu_p, "mu_m": truth.mu_m, "J_mw": truth.J_mw,
-            "J_pd": truth.J_pd, "eta_vp_scale": float(np.mean(truth.eta_vp / p0.eta_vp))}  # fmt: skip
+    return {
+        "V_over_beta": truth.V / truth.beta,
+        "mu_p": truth.mu_p,
+        "mu_m": truth.mu_m,
+        "J_mw": truth.J_mw,
+        "J_pd": truth.J_pd,
+        "eta_vp_scale": float(np.mean(truth.eta_vp / p0.eta_vp)),
+    }
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -73,7 +101,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--duration", type=float, default=60.0)
     ap.add_argument("--sim-duration", type=float, default=120.0)
     ap.add_argument("--repeat", type=int, default=3)
-    ap.add_argument("--multiple-shooting", type=float, default=None, help="segment length [s] of a first stage")
+    ap.add_argument(
+        "--multiple-shooting", type=float, default=None, help="segment length [s] of a first stage"
+    )
     args = ap.parse_args(argv)
     import numba
 
@@ -87,8 +117,10 @@ def main(argv: list[str] | None = None) -> int:
     t0 = time.perf_counter()
     res = estimate_greybox([data], p0, GreyBoxSpec(FREE), multiple_shooting=args.multiple_shooting)
     t_est = time.perf_counter() - t0
-    print(f"estimation: {len(FREE)} free parameters, one {args.duration:g} s run at {1 / data.dt:g} Hz: {t_est:.2f} s "
-          f"({res.n_iterations} iterations, {res.n_evaluations} simulated parameter sets, success={res.success})")  # fmt: skip
+    print(
+        f"estimation: {len(FREE)} free parameters, one {args.duration:g} s run at {1 / data.dt:g} Hz: {t_est:.2f} s "
+        f"({res.n_iterations} iterations, {res.n_evaluations} simulated parameter sets, success={res.success})"
+    )
     tv = truth_values(truth, p0)
     print(f"  {'parameter':<14}{'estimate':>14}{'std error':>12}{'truth':>14}{'error/se':>10}")
     for n in FREE:
@@ -110,9 +142,13 @@ def main(argv: list[str] | None = None) -> int:
         t0 = time.perf_counter()
         simulate_greybox(truth, long_inputs, **kw)
         best = min(best, time.perf_counter() - t0)
-    print(f"closed-loop simulation (ARX Td model in the loop), {args.sim_duration:g} s at 100 Hz, substeps 4: "
-          f"{best * 1e3:.1f} ms ({args.sim_duration / best:.0f}x real time)")  # fmt: skip
-    print(f"hstid validate on the bundled 12-run campaign (ingest..validate, fresh workdir): {_validate_seconds():.1f} s (target < 120 s)")
+    print(
+        f"closed-loop simulation (ARX Td model in the loop), {args.sim_duration:g} s at 100 Hz, substeps 4: "
+        f"{best * 1e3:.1f} ms ({args.sim_duration / best:.0f}x real time)"
+    )
+    print(
+        f"hstid validate on the bundled 12-run campaign (ingest..validate, fresh workdir): {_validate_seconds():.1f} s (target < 120 s)"
+    )
     return 0
 
 
@@ -122,11 +158,30 @@ def _validate_seconds() -> float:
     import sys
     import tempfile
 
-    files = sorted(str(p) for p in (Path(__file__).resolve().parents[1] / "datasets" / "virtual-840").glob("run_*.csv.gz"))
+    files = sorted(
+        str(p)
+        for p in (Path(__file__).resolve().parents[1] / "datasets" / "virtual-840").glob(
+            "run_*.csv.gz"
+        )
+    )
     with tempfile.TemporaryDirectory() as work:
         t0 = time.perf_counter()
-        subprocess.run([sys.executable, "-m", "hstid.cli", "validate", *files, "--train", "run_09", "--workdir", work],
-                       check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)  # fmt: skip
+        subprocess.run(
+            [
+                sys.executable,
+                "-m",
+                "hstid.cli",
+                "validate",
+                *files,
+                "--train",
+                "run_09",
+                "--workdir",
+                work,
+            ],
+            check=True,
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.DEVNULL,
+        )
         return time.perf_counter() - t0
 
 

@@ -36,8 +36,14 @@ def make_csv(path: Path, seconds: float = 120.0, fs: float = 1000.0, seed: int =
             "t": np.round(t, 3),
             "p_return": np.round(26 + 0.3 * rng.standard_normal(n), 2),
             "p": np.round(100 + 30 * np.sin(0.5 * t) + 2 * rng.standard_normal(n), 2),
-            "i_p": np.round(0.63 + 0.03 * np.sign(np.sin(2 * np.pi * 200 * t)) + 0.002 * rng.standard_normal(n), 4),
-            "i_m": np.round(0.43 + 0.02 * np.sign(np.sin(2 * np.pi * 200 * t)) + 0.002 * rng.standard_normal(n), 4),
+            "i_p": np.round(
+                0.63 + 0.03 * np.sign(np.sin(2 * np.pi * 200 * t)) + 0.002 * rng.standard_normal(n),
+                4,
+            ),
+            "i_m": np.round(
+                0.43 + 0.02 * np.sign(np.sin(2 * np.pi * 200 * t)) + 0.002 * rng.standard_normal(n),
+                4,
+            ),
             "n_p": np.round(1400 + 20 * np.sin(0.3 * t[held])),
             "n_m": np.round(1000 + 80 * np.sin(0.2 * t[held])),
         }
@@ -73,16 +79,24 @@ def main() -> None:
         from hstid.io._fast_csv import parse_numeric_csv
 
         compiled = parse_numeric_csv(path.read_bytes(), list(CHANNELS)) is not None
-    print(f"file: 120 s x 7 channels at 1 kHz, {size_mb:.1f} MB CSV; median (best) of {args.repeat} repeats, same run")
-    print(f"CSV parser: {'compiled (hstid.io._fast_csv)' if compiled else 'pandas (the compiled parser refuses the file)'}")
+    print(
+        f"file: 120 s x 7 channels at 1 kHz, {size_mb:.1f} MB CSV; median (best) of {args.repeat} repeats, same run"
+    )
+    print(
+        f"CSV parser: {'compiled (hstid.io._fast_csv)' if compiled else 'pandas (the compiled parser refuses the file)'}"
+    )
     b, b_best = float(np.median(bare)), min(bare)
-    print(f"bare pandas.read_csv                          : {b * 1e3:6.1f} ms ({b_best * 1e3:5.1f})")
+    print(
+        f"bare pandas.read_csv                          : {b * 1e3:6.1f} ms ({b_best * 1e3:5.1f})"
+    )
     for label, times, note in (
         ("hstid pipeline (fit/validate): ingest+filter", pipeline, "  (target <= 2.0)"),
         ("hstid ingest, then filter reading it back  ", stages, ""),
     ):
         m = float(np.median(times))
-        print(f"{label} : {m * 1e3:6.1f} ms ({min(times) * 1e3:5.1f})   ratio {m / b:5.2f} ({min(times) / b_best:4.2f}){note}")
+        print(
+            f"{label} : {m * 1e3:6.1f} ms ({min(times) * 1e3:5.1f})   ratio {m / b:5.2f} ({min(times) / b_best:4.2f}){note}"
+        )
 
 
 if __name__ == "__main__":

@@ -53,11 +53,16 @@ def main() -> None:
     cfg = default_config()
     measure = tuple(a.measure.split(","))
     with tempfile.TemporaryDirectory() as work:
-        chain = prepare_runs([ROOT / "datasets" / "virtual-840" / f"{a.run}.csv.gz"], work, cfg, through="torque")[0]
+        chain = prepare_runs(
+            [ROOT / "datasets" / "virtual-840" / f"{a.run}.csv.gz"], work, cfg, through="torque"
+        )[0]
         ingested, run = read_run(chain[0].path), read_run(chain[2].path)
     model = observer_model(cfg, 1.0 / run.fs, [run])
     inputs = observer_inputs(run)
-    rates = {"omega_p": cfg.filter.channels.n_p.hold_rate_hz, "omega_m": cfg.filter.channels.n_m.hold_rate_hz}
+    rates = {
+        "omega_p": cfg.filter.channels.n_p.hold_rate_hz,
+        "omega_m": cfg.filter.channels.n_m.hold_rate_hz,
+    }
     readings = observer_readings(run, ingested, rates)
     duration = run.t[-1] - run.t[0] + 1.0 / run.fs
 
@@ -65,17 +70,32 @@ def main() -> None:
     res = run_observer(model, inputs, readings, measure=measure)
     compile_s = time.perf_counter() - t0
     assert res.filtered.valid == run.t.size, "the filter stopped"
-    t_filter = best_time(lambda: run_observer(model, inputs, readings, measure=measure, smooth=False), a.repeat)
+    t_filter = best_time(
+        lambda: run_observer(model, inputs, readings, measure=measure, smooth=False), a.repeat
+    )
     t_smooth = best_time(lambda: run_observer(model, inputs, readings, measure=measure), a.repeat)
-    t_obs = best_time(lambda: observability(res.filtered, readings, model, measure=measure, window=cfg.observer_settings.window), a.repeat)
+    t_obs = best_time(
+        lambda: observability(
+            res.filtered, readings, model, measure=measure, window=cfg.observer_settings.window
+        ),
+        a.repeat,
+    )
     g_in = greybox_inputs(run)
     simulate_greybox(model.params, g_in, substeps=model.substeps)
-    t_sim = best_time(lambda: simulate_greybox(model.params, g_in, substeps=model.substeps), a.repeat)
+    t_sim = best_time(
+        lambda: simulate_greybox(model.params, g_in, substeps=model.substeps), a.repeat
+    )
 
-    print(f"{a.run}: {duration:.1f} s at {run.fs:g} Hz ({run.t.size} samples), measuring {', '.join(measure)}, "
-          f"{model.substeps} substeps, 5 states; best of {a.repeat}")  # fmt: skip
-    rows = [("observer: filter (online)", t_filter), ("observer: filter + RTS smoother", t_smooth), ("observability report", t_obs),
-            ("plain simulation (open loop, probable Td, TL)", t_sim)]  # fmt: skip
+    print(
+        f"{a.run}: {duration:.1f} s at {run.fs:g} Hz ({run.t.size} samples), measuring {', '.join(measure)}, "
+        f"{model.substeps} substeps, 5 states; best of {a.repeat}"
+    )
+    rows = [
+        ("observer: filter (online)", t_filter),
+        ("observer: filter + RTS smoother", t_smooth),
+        ("observability report", t_obs),
+        ("plain simulation (open loop, probable Td, TL)", t_sim),
+    ]
     for name, t in rows:
         print(f"  {name:<48s} {t * 1e3:8.1f} ms   {duration / t:8.0f} x real time")
     print(f"  first observer call (compiles the filter loop)   {compile_s:8.1f} s")

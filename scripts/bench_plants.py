@@ -41,15 +41,46 @@ def one(seed: int, variation: float, train: str, scale: float, root: Path) -> di
     from hstid.io.artifacts import read_artifact
 
     folder = root / f"plant_{seed}"
-    args = ["simulate", "--seed", str(seed), "--plant-variation", str(variation), "--out", str(folder), "--duration-scale", str(scale)]
+    args = [
+        "simulate",
+        "--seed",
+        str(seed),
+        "--plant-variation",
+        str(variation),
+        "--out",
+        str(folder),
+        "--duration-scale",
+        str(scale),
+    ]
     for r in RUNS:
         args += ["--run", r]
     hstid(*args)
     files = [str(f) for f in sorted(folder.glob("run_*.csv"))]
-    hstid("greybox", *files, "--train", train, "--workdir", str(folder / "work"), "--json", str(folder / "greybox.json"))
-    hstid("validate", *files, "--train", train, "--workdir", str(folder / "work"), "--json", str(folder / "validate.json"))
+    hstid(
+        "greybox",
+        *files,
+        "--train",
+        train,
+        "--workdir",
+        str(folder / "work"),
+        "--json",
+        str(folder / "greybox.json"),
+    )
+    hstid(
+        "validate",
+        *files,
+        "--train",
+        train,
+        "--workdir",
+        str(folder / "work"),
+        "--json",
+        str(folder / "validate.json"),
+    )
     rep = json.loads((folder / "validate.json").read_text())
-    est = {k: v["value"] for k, v in json.loads((folder / "greybox.json").read_text())["params"].items()}
+    est = {
+        k: v["value"]
+        for k, v in json.loads((folder / "greybox.json").read_text())["params"].items()
+    }
     truth = read_artifact(folder / "truth.h5", "truth").attrs
     gear = truth["runs"][train.split(",")[0]]["gear"]
     true = {k: v["value"] for k, v in truth["true_params"][gear].items() if isinstance(v, dict)}
@@ -96,14 +127,18 @@ def markdown(result: dict) -> str:
         vals = [r["held_out"][sig] for r in result["plants"] if r["held_out"][sig] is not None]
         if vals:
             lines.append("")
-            lines.append(f"{label}: median over plants {statistics.median(vals):.1f} %, worst {min(vals):.1f} %.")
+            lines.append(
+                f"{label}: median over plants {statistics.median(vals):.1f} %, worst {min(vals):.1f} %."
+            )
     lines.append("")
     return "\n".join(lines)
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--render", type=Path, default=None, help="only write --markdown from this result JSON")
+    ap.add_argument(
+        "--render", type=Path, default=None, help="only write --markdown from this result JSON"
+    )
     ap.add_argument("--markdown", type=Path, default=None)
     ap.add_argument("--seeds", type=int, nargs="+", default=[41, 42, 43, 44, 45])
     ap.add_argument("--plant-variation", type=float, default=1.0)
@@ -126,8 +161,17 @@ def main() -> None:
         print(f"plant {seed}: held-out median fit {fits}; estimate / truth {ests}", flush=True)
     for sig in ("p", "n_p", "n_m"):
         vals = [r["held_out"][sig] for r in rows if r["held_out"][sig] is not None]
-        print(f"{sig}: median over plants {statistics.median(vals):.1f} %, worst {min(vals):.1f} %" if vals else f"{sig}: no score")
-    result = {"plant_variation": a.plant_variation, "train": a.train, "duration_scale": a.duration_scale, "plants": rows}
+        print(
+            f"{sig}: median over plants {statistics.median(vals):.1f} %, worst {min(vals):.1f} %"
+            if vals
+            else f"{sig}: no score"
+        )
+    result = {
+        "plant_variation": a.plant_variation,
+        "train": a.train,
+        "duration_scale": a.duration_scale,
+        "plants": rows,
+    }
     if a.json:
         a.json.write_text(json.dumps(result, indent=2))
         print(f"results: {a.json}")

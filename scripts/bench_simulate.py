@@ -37,7 +37,13 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--repeat", type=int, default=3)
     args = ap.parse_args(argv)
     config, settings = default_config(), default_settings()
-    run = RunSpec(name="bench", gear="low", duration=args.duration, pedal=["high", "mid", "low"], step_times=[args.duration / 3, 2 * args.duration / 3])
+    run = RunSpec(
+        name="bench",
+        gear="low",
+        duration=args.duration,
+        pedal=["high", "mid", "low"],
+        step_times=[args.duration / 3, 2 * args.duration / 3],
+    )
     plant = prepare_run(config, settings, run, 0, seed=1)
     plant.n_warmup = 0
     n = int(round(args.duration / plant.dt))
@@ -46,7 +52,9 @@ def main(argv: list[str] | None = None) -> int:
     rng = np.random.default_rng(0)
     thetas = theta * (1.0 + 0.02 * rng.standard_normal((args.sets, theta.size)))
     thetas[:, 10:13] = theta[10:13]  # keep valve settings
-    print(f"cores: {os.cpu_count()}, run: {args.duration:g} s at {1 / plant.dt:g} Hz, substeps {plant.substeps}, batch {args.sets}")
+    print(
+        f"cores: {os.cpu_count()}, run: {args.duration:g} s at {1 / plant.dt:g} Hz, substeps {plant.substeps}, batch {args.sets}"
+    )
 
     rec = run_plant(plant)  # compile
     run_plant_batch(plant, thetas[:2])
@@ -62,7 +70,9 @@ def main(argv: list[str] | None = None) -> int:
     simulate_hst_batch(plant.params, thetas[:2], u, d, x0, **kw)
     t_one = _best(lambda: simulate_hst(plant.params, u, d, x0, **kw), args.repeat)
     t_batch = _best(lambda: simulate_hst_batch(plant.params, thetas, u, d, x0, **kw), args.repeat)
-    _report("HST model with given Td, TL (grey-box kernel)", args.duration, t_one, t_batch, args.sets)
+    _report(
+        "HST model with given Td, TL (grey-box kernel)", args.duration, t_one, t_batch, args.sets
+    )
     return 0
 
 
@@ -84,8 +94,10 @@ def _report(what: str, duration: float, t_one: float, t_batch: float, sets: int)
     per_run = t_batch / sets
     print(f"{what}:")
     print(f"  one run      {t_one * 1e3:8.1f} ms   {duration / t_one:8.0f}x real time")
-    print(f"  batch of {sets:<3d} {t_batch * 1e3:8.1f} ms   {duration / per_run:8.0f}x real time per run "
-          f"({per_run * 1e3:.1f} ms/run, {t_one / per_run:.2f}x cheaper than one run alone)")  # fmt: skip
+    print(
+        f"  batch of {sets:<3d} {t_batch * 1e3:8.1f} ms   {duration / per_run:8.0f}x real time per run "
+        f"({per_run * 1e3:.1f} ms/run, {t_one / per_run:.2f}x cheaper than one run alone)"
+    )
 
 
 if __name__ == "__main__":

@@ -26,12 +26,44 @@ def main() -> int:
     OUT.mkdir(exist_ok=True)
     with tempfile.TemporaryDirectory() as work:
         fit_json, val_json = Path(work) / "fit.json", Path(work) / "validate.json"
-        subprocess.run([*hstid, "fit", *files, "--workdir", work, "--json", str(fit_json)], check=True, stdout=subprocess.DEVNULL)
-        subprocess.run([*hstid, "validate", *files, "--train", "run_09", "--workdir", work, "--json", str(val_json)], check=True, stdout=subprocess.DEVNULL)
+        subprocess.run(
+            [*hstid, "fit", *files, "--workdir", work, "--json", str(fit_json)],
+            check=True,
+            stdout=subprocess.DEVNULL,
+        )
+        subprocess.run(
+            [
+                *hstid,
+                "validate",
+                *files,
+                "--train",
+                "run_09",
+                "--workdir",
+                work,
+                "--json",
+                str(val_json),
+            ],
+            check=True,
+            stdout=subprocess.DEVNULL,
+        )
         fit = json.loads(fit_json.read_text())
-        (OUT / "fit.json").write_text(json.dumps({"train": fit["train"], "score_policy": fit["score_policy"], "scores": fit["scores"]}, indent=1, sort_keys=True) + "\n")
+        (OUT / "fit.json").write_text(
+            json.dumps(
+                {
+                    "train": fit["train"],
+                    "score_policy": fit["score_policy"],
+                    "scores": fit["scores"],
+                },
+                indent=1,
+                sort_keys=True,
+            )
+            + "\n"
+        )
         # Scores only: whether the grey-box artifact was reused says nothing about the model.
-        val = {run: {k: v for k, v in s.items() if k != "greybox_skipped"} for run, s in json.loads(val_json.read_text()).items()}
+        val = {
+            run: {k: v for k, v in s.items() if k != "greybox_skipped"}
+            for run, s in json.loads(val_json.read_text()).items()
+        }
         (OUT / "validate.json").write_text(json.dumps(val, indent=1, sort_keys=True) + "\n")
     print(f"wrote {OUT / 'fit.json'} and {OUT / 'validate.json'}")
     return 0

@@ -33,7 +33,11 @@ SETTINGS = ROOT / "configs" / "virtual-840.toml"
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", type=Path, default=ROOT / "datasets" / "virtual-840")
-    ap.add_argument("--check", action="store_true", help="regenerate in a temporary folder and compare with --out")
+    ap.add_argument(
+        "--check",
+        action="store_true",
+        help="regenerate in a temporary folder and compare with --out",
+    )
     args = ap.parse_args(argv)
     if args.check:
         with tempfile.TemporaryDirectory() as tmp:
@@ -49,7 +53,14 @@ def main(argv: list[str] | None = None) -> int:
 
 def generate(out: Path) -> None:
     """Write the default campaign (seed 840, csv.gz, motor-shaft n_m, float32 truth) to ``out``."""
-    make_campaign(load_config(CONFIG), load_settings(SETTINGS), out, seed=SEED, fmt="csv.gz", truth_float32=True)
+    make_campaign(
+        load_config(CONFIG),
+        load_settings(SETTINGS),
+        out,
+        seed=SEED,
+        fmt="csv.gz",
+        truth_float32=True,
+    )
 
 
 def compare(new: Path, old: Path) -> int:

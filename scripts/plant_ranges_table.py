@@ -36,7 +36,9 @@ def page() -> str:
         "|---|---|---|---|---|---|",
     ]
     for key, r in PLANT_RANGES.items():
-        lines.append(f"| `{key}` | {_nominal(s, key):g} | {r.kind} | {r.lo:g} | {r.hi:g} | {r.why} |")
+        lines.append(
+            f"| `{key}` | {_nominal(s, key):g} | {r.kind} | {r.lo:g} | {r.hi:g} | {r.why} |"
+        )
     lines += [
         f"| `plant.volumetric_pump.values`, `plant.volumetric_motor.values` | Tables 6.1, 6.2 (true plant) | shift | "
         f"{-TABLE_SHIFT:g} | {TABLE_SHIFT:g} | whole table, then ±{TABLE_CELL_SHIFT:g} per cell; clipped to [0.3, 0.99] |",
@@ -51,7 +53,11 @@ def page() -> str:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--out", type=Path, default=Path(__file__).resolve().parents[1] / "docs" / "plant-variation.md")
+    ap.add_argument(
+        "--out",
+        type=Path,
+        default=Path(__file__).resolve().parents[1] / "docs" / "plant-variation.md",
+    )
     args = ap.parse_args()
     args.out.write_text(page(), encoding="utf-8")
     print(f"wrote {args.out}")

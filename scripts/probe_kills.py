@@ -36,7 +36,19 @@ def run(*args: str, timeout: float = 600) -> subprocess.CompletedProcess:
 
 
 def fit_args(files: list[Path], work: Path, *extra: str) -> list[str]:
-    return ["fit", *map(str, files), "-w", str(work), "--models", "arx", "--train", "run_09", "--plots", str(work.parent / "plots"), *extra]
+    return [
+        "fit",
+        *map(str, files),
+        "-w",
+        str(work),
+        "--models",
+        "arx",
+        "--train",
+        "run_09",
+        "--plots",
+        str(work.parent / "plots"),
+        *extra,
+    ]
 
 
 def strict_clean(work: Path) -> tuple[bool, int]:
@@ -56,7 +68,19 @@ def main() -> None:
     a = ap.parse_args()
     root = a.out or Path(tempfile.mkdtemp(prefix="probe_kills_"))
     data = root / "data"
-    made = run("simulate", "--out", str(data), "--seed", str(a.seed), "--run", "run_05", "--run", "run_09", "--duration-scale", "0.05")
+    made = run(
+        "simulate",
+        "--out",
+        str(data),
+        "--seed",
+        str(a.seed),
+        "--run",
+        "run_05",
+        "--run",
+        "run_09",
+        "--duration-scale",
+        "0.05",
+    )
     if made.returncode != 0:
         sys.exit(f"simulate failed: {made.stderr}")
     files = sorted(data.glob("run_*.csv"))
@@ -69,7 +93,11 @@ def main() -> None:
     rng = np.random.default_rng(a.seed)
     clean_after_kill = clean_after_rerun = hidden_after_rerun = 0
     for i in range(a.kills):
-        proc = subprocess.Popen([HSTID, *fit_args(files, work, "--force")], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        proc = subprocess.Popen(
+            [HSTID, *fit_args(files, work, "--force")],
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.DEVNULL,
+        )
         time.sleep(float(rng.uniform(0.05, duration)))
         os.kill(proc.pid, signal.SIGKILL)
         proc.wait(timeout=60)
@@ -79,19 +107,43 @@ def main() -> None:
         ok, hidden = strict_clean(work)
         clean_after_rerun += ok and rerun.returncode == 0
         hidden_after_rerun += hidden
-        print(f"kill {i + 1}/{a.kills}: strict-clean as the kill left it {clean_after_kill}, after the rerun {clean_after_rerun}", flush=True)
-    procs = [subprocess.Popen([HSTID, *fit_args(files, work, "--force")], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True) for _ in range(a.writers)]
+        print(
+            f"kill {i + 1}/{a.kills}: strict-clean as the kill left it {clean_after_kill}, after the rerun {clean_after_rerun}",
+            flush=True,
+        )
+    procs = [
+        subprocess.Popen(
+            [HSTID, *fit_args(files, work, "--force")],
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
+        for _ in range(a.writers)
+    ]
     codes = [p.wait(timeout=600) for p in procs]
     writers_ok, writers_hidden = strict_clean(work)
     result = {
-        "kills": a.kills, "seed": a.seed, "fit_seconds": duration, "strict_clean_as_killed": clean_after_kill,
-        "strict_clean_after_rerun": clean_after_rerun, "hidden_temporaries_after_rerun": hidden_after_rerun,
-        "writers": a.writers, "writer_exit_codes": codes, "writers_strict_clean": writers_ok, "writers_hidden_temporaries": writers_hidden,
-    }  # fmt: skip
+        "kills": a.kills,
+        "seed": a.seed,
+        "fit_seconds": duration,
+        "strict_clean_as_killed": clean_after_kill,
+        "strict_clean_after_rerun": clean_after_rerun,
+        "hidden_temporaries_after_rerun": hidden_after_rerun,
+        "writers": a.writers,
+        "writer_exit_codes": codes,
+        "writers_strict_clean": writers_ok,
+        "writers_hidden_temporaries": writers_hidden,
+    }
     print(json.dumps(result, indent=2))
     if a.json:
         a.json.write_text(json.dumps(result, indent=2))
-    bad = clean_after_rerun < a.kills or hidden_after_rerun or not writers_ok or writers_hidden or any(codes)
+    bad = (
+        clean_after_rerun < a.kills
+        or hidden_after_rerun
+        or not writers_ok
+        or writers_hidden
+        or any(codes)
+    )
     sys.exit(1 if bad else 0)
 
 

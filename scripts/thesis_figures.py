@@ -40,29 +40,44 @@ def main() -> int:
         e = hstid.stages.fit.experiment_of(runs["run_05"], report.inputs[target], target)
         score = report.score("run_05", target, "armax")
         measured_vs_simulated(
-            args.out / f"figure-{figure}.png", runs["run_05"].t, e.y, {f"ARMAX ({score.fit_percent:.1f} %)": model.simulate(e.u, e.y)},
-            title=f"Figure {figure} redone: {label} on run 5, ARMAX estimated on run 9", ylabel=label, si_unit="N*m",
+            args.out / f"figure-{figure}.png",
+            runs["run_05"].t,
+            e.y,
+            {f"ARMAX ({score.fit_percent:.1f} %)": model.simulate(e.u, e.y)},
+            title=f"Figure {figure} redone: {label} on run 5, ARMAX estimated on run 9",
+            ylabel=label,
+            si_unit="N*m",
             measured_label="probable",
-        )  # fmt: skip
+        )
 
     # Figure 6.17: the motor equation (6.4) alone, driven by the probable TL and the *measured* Δp.
     run8 = runs["run_08"]
     s = run8.signals
     p = hstid.physics.torques.TorqueParams.from_config(cfg)
-    omega = _motor_alone(run8.t, s["D_m"], s["dp"], s["T_L"], s["omega_m"][0], p.J_mw, p.mu_m, p.eta_tm)
+    omega = _motor_alone(
+        run8.t, s["D_m"], s["dp"], s["T_L"], s["omega_m"][0], p.J_mw, p.mu_m, p.eta_tm
+    )
     measured_vs_simulated(
-        args.out / "figure-6.17.png", run8.t, s["omega_m"], {f"eq 6.4 with probable TL ({fit_percent(s['omega_m'], omega):.1f} %)": omega},
-        title="Figure 6.17 redone: motor speed on run 8, motor equation driven by the probable TL", ylabel="ωm", si_unit="rad/s",
-    )  # fmt: skip
+        args.out / "figure-6.17.png",
+        run8.t,
+        s["omega_m"],
+        {f"eq 6.4 with probable TL ({fit_percent(s['omega_m'], omega):.1f} %)": omega},
+        title="Figure 6.17 redone: motor speed on run 8, motor equation driven by the probable TL",
+        ylabel="ωm",
+        si_unit="rad/s",
+    )
 
     # Figure 6.19: the complete model on run 5 (states, Td model in the loop, probable TL).
     model = estimate_complete_model(runs, cfg)
     (v,) = validate_runs(model, {"run_05": runs["run_05"]})
     complete_model_figure(
-        args.out / "figure-6.19.png", v.t, v.measured, v.simulated,
+        args.out / "figure-6.19.png",
+        v.t,
+        v.measured,
+        v.simulated,
         scores={k: f"{v.fit_percent[k]:.1f} %" for k in ("p", "n_p", "n_m")},
         title="Figure 6.19 redone: the complete model on run 5, estimated on run 9",
-    )  # fmt: skip
+    )
     print(f"wrote Figures 6.13, 6.15, 6.17, 6.19 to {args.out}")
     return 0
 

@@ -15,11 +15,21 @@ import pytest
 
 from hstid.config import default_config
 from hstid.errors import InputError, LineageError, SchemaError
-from hstid.io.artifacts import describe, file_sha256, lineage, read_artifact, read_header, verify_parents, write_artifact
+from hstid.io.artifacts import (
+    describe,
+    file_sha256,
+    lineage,
+    read_artifact,
+    read_header,
+    verify_parents,
+    write_artifact,
+)
 
 
 def _write(path: Path, **kw) -> Path:
-    datasets = kw.pop("datasets", {"t": (np.arange(10) * 0.01, "s"), "p": (np.linspace(1e6, 2e7, 10), "Pa")})
+    datasets = kw.pop(
+        "datasets", {"t": (np.arange(10) * 0.01, "s"), "p": (np.linspace(1e6, 2e7, 10), "Pa")}
+    )
     return write_artifact(path, stage=kw.pop("stage", "ingest"), datasets=datasets, **kw)
 
 
@@ -27,7 +37,13 @@ def test_round_trip_keeps_arrays_units_attrs_and_record(tmp_path):
     raw = tmp_path / "raw.csv"
     raw.write_text("t\n0\n")
     cfg = default_config()
-    path = _write(tmp_path / "run" / "ingest.h5", attrs={"run": "run_01", "nested": {"a": [1, 2]}, "n": np.int64(3)}, config=cfg, parents=[raw], command="hstid ingest raw.csv")
+    path = _write(
+        tmp_path / "run" / "ingest.h5",
+        attrs={"run": "run_01", "nested": {"a": [1, 2]}, "n": np.int64(3)},
+        config=cfg,
+        parents=[raw],
+        command="hstid ingest raw.csv",
+    )
     art = read_artifact(path, "ingest")
     assert art.schema == "hstid.ingest/1"
     np.testing.assert_array_equal(art["t"], np.arange(10) * 0.01)
@@ -44,10 +60,19 @@ def test_round_trip_keeps_arrays_units_attrs_and_record(tmp_path):
 
 
 def test_every_dataset_has_units_and_no_object_is_pickled(tmp_path):
-    path = _write(tmp_path / "a.h5", datasets={"g/x": (np.ones((4, 3)), "rad/s"), "names": (np.array(["p", "n_p"]), "1")})
+    path = _write(
+        tmp_path / "a.h5",
+        datasets={"g/x": (np.ones((4, 3)), "rad/s"), "names": (np.array(["p", "n_p"]), "1")},
+    )
     with h5py.File(path) as f:
         kinds = []
-        f.visititems(lambda n, o: kinds.append((n, o.attrs.get("units"), o.dtype)) if isinstance(o, h5py.Dataset) else None)
+        f.visititems(
+            lambda n, o: (
+                kinds.append((n, o.attrs.get("units"), o.dtype))
+                if isinstance(o, h5py.Dataset)
+                else None
+            )
+        )
     assert all(units for _, units, _ in kinds)
     assert read_artifact(path)["names"].tolist() == ["p", "n_p"]
     with pytest.raises(TypeError):
@@ -60,7 +85,11 @@ def test_reader_refuses_wrong_stage_unknown_and_newer_schema(tmp_path):
     path = _write(tmp_path / "a.h5")
     with pytest.raises(SchemaError, match="is a 'ingest' artifact, expected 'filter'"):
         read_artifact(path, "filter")
-    for schema, message in [("hstid.ingest/2", "newer than this hstid"), ("hstid.wombat/1", "unknown artifact schema"), ("other/1", "not an hstid artifact")]:
+    for schema, message in [
+        ("hstid.ingest/2", "newer than this hstid"),
+        ("hstid.wombat/1", "unknown artifact schema"),
+        ("other/1", "not an hstid artifact"),
+    ]:
         with h5py.File(path, "a") as f:
             f.attrs["schema"] = schema
         with pytest.raises(SchemaError, match=message):
@@ -96,16 +125,22 @@ def test_moved_workdir_still_resolves_parents(tmp_path):
     raw.parent.mkdir()
     raw.write_text("t\n0\n")
     a = _write(tmp_path / "w" / "r" / "ingest.h5", parents=[raw])
-    b = _write(tmp_path / "w" / "r" / "filter.h5", stage="filter", parents=[a])
+    _write(tmp_path / "w" / "r" / "filter.h5", stage="filter", parents=[a])
     (tmp_path / "w").rename(tmp_path / "w2")
     nodes = lineage(tmp_path / "w2" / "r" / "filter.h5")
-    assert [n["status"] for n in nodes] == ["root", "ok", "ok"]  # ingest via relative path, raw via absolute
+    assert [n["status"] for n in nodes] == [
+        "root",
+        "ok",
+        "ok",
+    ]  # ingest via relative path, raw via absolute
 
 
 def test_failed_write_leaves_neither_target_nor_temp(tmp_path):
     target = tmp_path / "a.h5"
     with pytest.raises(TypeError):
-        _write(target, datasets={"t": (np.ones(3), "s"), "bad": (np.array([None], dtype=object), "1")})
+        _write(
+            target, datasets={"t": (np.ones(3), "s"), "bad": (np.array([None], dtype=object), "1")}
+        )
     assert list(tmp_path.iterdir()) == []
 
 

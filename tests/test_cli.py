@@ -29,7 +29,9 @@ def test_help_and_version():
 
 @pytest.fixture
 def workdir(tmp_path):
-    files = [write_csv(synthetic_run(6000, seed=k), tmp_path / f"run_{k:02d}.csv.gz") for k in (9, 10)]
+    files = [
+        write_csv(synthetic_run(6000, seed=k), tmp_path / f"run_{k:02d}.csv.gz") for k in (9, 10)
+    ]
     work = tmp_path / "work"
     result = runner.invoke(app, ["ingest", *map(str, files), "--workdir", str(work)])
     assert result.exit_code == 0, result.output
@@ -41,11 +43,19 @@ def test_ingest_filter_inspect(workdir):
     result = runner.invoke(app, ["filter", "run_09", "run_10", "--workdir", str(work), "--json"])
     assert result.exit_code == 0, result.output
     rows = json.loads(result.stdout)
-    assert [(r["run"], r["skipped"], r["samples"]) for r in rows] == [("run_09", False, 450), ("run_10", False, 450)]
+    assert [(r["run"], r["skipped"], r["samples"]) for r in rows] == [
+        ("run_09", False, 450),
+        ("run_10", False, 450),
+    ]
     run = read_run(work / "run_10" / "filter.h5")
     assert run.fs == pytest.approx(100.0) and run.meta["gear"] == "high"
     art = read_artifact(work / "run_10" / "filter.h5", "filter")
-    assert art.attrs["filters"]["omega_m"] == {"order": 2, "cutoff_hz": 4.0, "hold_rate_hz": 10.0, "fs_hz": 1000.0}
+    assert art.attrs["filters"]["omega_m"] == {
+        "order": 2,
+        "cutoff_hz": 4.0,
+        "hold_rate_hz": 10.0,
+        "fs_hz": 1000.0,
+    }
     assert art["design/i_p/sos"].shape == (1, 6)  # order 2: one second-order section
 
     result = runner.invoke(app, ["inspect", str(work / "run_10" / "filter.h5"), "--json"])
@@ -64,28 +74,41 @@ def test_skips_say_so_and_config_changes_rerun_only_what_they_touch(workdir, tmp
     assert runner.invoke(app, ["filter", "--workdir", str(work)]).exit_code == 0
     again = runner.invoke(app, ["filter", "--workdir", str(work)])
     assert "run_09: up to date, skipped" in again.stdout
-    assert "up to date, skipped" in runner.invoke(app, ["ingest", str(files[0]), "-w", str(work)]).stdout
+    assert (
+        "up to date, skipped"
+        in runner.invoke(app, ["ingest", str(files[0]), "-w", str(work)]).stdout
+    )
 
     cfg = tmp_path / "slow.toml"
-    cfg.write_text(default_config_path().read_text().replace("cutoff_hz = 25.0", "cutoff_hz = 10.0"))
+    cfg.write_text(
+        default_config_path().read_text().replace("cutoff_hz = 25.0", "cutoff_hz = 10.0")
+    )
     before = read_run(work / "run_09" / "filter.h5").signals["p"]
-    result = runner.invoke(app, ["filter", "run_09", "-w", str(work), "--config", str(cfg), "--json"])
+    result = runner.invoke(
+        app, ["filter", "run_09", "-w", str(work), "--config", str(cfg), "--json"]
+    )
     assert json.loads(result.stdout)[0]["skipped"] is False
     after = read_run(work / "run_09" / "filter.h5").signals["p"]
     assert np.std(np.diff(after)) < np.std(np.diff(before))
     # The ingest sections did not change: re-ingesting with the new config skips.
-    result = runner.invoke(app, ["ingest", str(files[0]), "-w", str(work), "--config", str(cfg), "--json"])
+    result = runner.invoke(
+        app, ["ingest", str(files[0]), "-w", str(work), "--config", str(cfg), "--json"]
+    )
     assert json.loads(result.stdout)[0]["skipped"] is True
 
 
 def test_filter_uses_the_config_the_run_was_ingested_with(tmp_path):
     cfg = tmp_path / "trim.toml"
-    cfg.write_text(default_config_path().read_text().replace("trim_end_samples = 1000", "trim_end_samples = 0"))
+    cfg.write_text(
+        default_config_path().read_text().replace("trim_end_samples = 1000", "trim_end_samples = 0")
+    )
     path = write_csv(synthetic_run(3000), tmp_path / "run_01.csv")
     work = tmp_path / "w"
     assert runner.invoke(app, ["ingest", str(path), "-w", str(work), "-c", str(cfg)]).exit_code == 0
     assert runner.invoke(app, ["filter", "-w", str(work)]).exit_code == 0
-    assert read_run(work / "run_01" / "filter.h5").n_samples == 250  # 3000 samples, 500 trimmed at the start
+    assert (
+        read_run(work / "run_01" / "filter.h5").n_samples == 250
+    )  # 3000 samples, 500 trimmed at the start
 
 
 def test_inspect_strict_fails_on_a_changed_parent(workdir):
@@ -113,5 +136,7 @@ def test_help_lists_every_command_without_importing_them():
     assert result.exit_code == 0
     assert all(name in result.stdout for name in COMMANDS)
     code = "import sys; from hstid.cli import main; sys.argv = ['hstid', '--help']\ntry:\n    main()\nexcept SystemExit:\n    pass\nprint(sorted(m for m in ('hstid.cli.fit', 'hstid.cli.simulate', 'hstid.cli.validate') if m in sys.modules))"
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    out = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, check=True
+    ).stdout
     assert out.strip().splitlines()[-1] == "[]"

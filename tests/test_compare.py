@@ -11,13 +11,27 @@ from hstid.validation.baseline import collect_scores, compare_scores
 
 runner = CliRunner()
 
-VALIDATE = {"run_05": {"p": 90.0, "n_p": 60.0, "n_m": 85.0, "rmse": {"p": 5.0}, "initial_state": "measured"}}
-FIT = {"scores": {"run_05": {"T_d": {"armax": {"fit_percent": 80.0, "rmse": 9.0}, "oe": {"fit_percent": None, "rmse": None}}}}}
+VALIDATE = {
+    "run_05": {"p": 90.0, "n_p": 60.0, "n_m": 85.0, "rmse": {"p": 5.0}, "initial_state": "measured"}
+}
+FIT = {
+    "scores": {
+        "run_05": {
+            "T_d": {
+                "armax": {"fit_percent": 80.0, "rmse": 9.0},
+                "oe": {"fit_percent": None, "rmse": None},
+            }
+        }
+    }
+}
 
 
 def test_collect_finds_fit_percent_and_signal_scores_only():
     assert collect_scores(VALIDATE) == {"run_05/p": 90.0, "run_05/n_p": 60.0, "run_05/n_m": 85.0}
-    assert collect_scores(FIT) == {"scores/run_05/T_d/armax/fit_percent": 80.0, "scores/run_05/T_d/oe/fit_percent": None}
+    assert collect_scores(FIT) == {
+        "scores/run_05/T_d/armax/fit_percent": 80.0,
+        "scores/run_05/T_d/oe/fit_percent": None,
+    }
 
 
 def test_drop_beyond_margin_is_a_regression_and_within_is_not():
@@ -71,5 +85,8 @@ def test_compare_refuses_what_cannot_be_compared(tmp_path):
 
 
 def test_a_nan_score_is_a_regression():
-    changes = {c.path: c for c in compare_scores(VALIDATE, {"run_05": {"p": float("nan"), "n_p": 60.0, "n_m": 85.0}})}
+    changes = {
+        c.path: c
+        for c in compare_scores(VALIDATE, {"run_05": {"p": float("nan"), "n_p": 60.0, "n_m": 85.0}})
+    }
     assert changes["run_05/p"].regression and not changes["run_05/n_p"].regression

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pytest
 
-from hstid.config import Config, config_from_dict, default_config, default_config_path, load_config
+from hstid.config import config_from_dict, default_config, default_config_path, load_config
 from hstid.errors import ConfigError
 
 REPO_CONFIG = Path(__file__).parents[1] / "configs" / "valmet-840.toml"
@@ -33,7 +33,12 @@ def test_numbers_of_the_model_brief():
     c = default_config()
     assert c.hose.volume == pytest.approx(1.22 * math.pi * 0.0125**2)  # ≈ 600 cm³, eq 6.1
     assert c.hose.volume * 1e6 == pytest.approx(599, abs=1)
-    assert (c.inertia.pump, c.inertia.engine, c.inertia.motor, c.inertia.wheels) == (0.0023, 0.17, 0.02, 5.0)
+    assert (c.inertia.pump, c.inertia.engine, c.inertia.motor, c.inertia.wheels) == (
+        0.0023,
+        0.17,
+        0.02,
+        5.0,
+    )
     assert (c.friction.pump_viscous, c.friction.motor_viscous) == (10.0, 5.0)
     assert (c.efficiency.torque_pump, c.efficiency.torque_motor) == (0.92, 0.97)
     assert c.efficiency.volumetric_pump.values[2] == [0.90, 0.90, 0.92, 0.93, 0.93]
@@ -82,19 +87,43 @@ def test_json_round_trip():
     [
         (lambda d: d["hose"].update(lenght=1.0), "unknown key 'hose.lenght'"),
         (lambda d: d["hose"].pop("bulk_modulus"), "missing key 'hose.bulk_modulus'"),
-        (lambda d: d["hose"].update(bulk_modulus="stiff"), "key 'hose.bulk_modulus' must be a number, got the string 'stiff'"),
-        (lambda d: d["hose"].update(bulk_modulus=-1.0), "key 'hose.bulk_modulus' = -1.0 is out of range"),
-        (lambda d: d["pump"].update(map="datasheet"), "key 'pump.map' = 'datasheet' is not one of 'text', 'code'"),
-        (lambda d: d["filter"]["channels"]["p"].update(order=1.5), "key 'filter.channels.p.order' must be an integer"),
+        (
+            lambda d: d["hose"].update(bulk_modulus="stiff"),
+            "key 'hose.bulk_modulus' must be a number, got the string 'stiff'",
+        ),
+        (
+            lambda d: d["hose"].update(bulk_modulus=-1.0),
+            "key 'hose.bulk_modulus' = -1.0 is out of range",
+        ),
+        (
+            lambda d: d["pump"].update(map="datasheet"),
+            "key 'pump.map' = 'datasheet' is not one of 'text', 'code'",
+        ),
+        (
+            lambda d: d["filter"]["channels"]["p"].update(order=1.5),
+            "key 'filter.channels.p.order' must be an integer",
+        ),
         (lambda d: d["filter"].update(channels=[1, 2]), "key 'filter.channels' must be a table"),
         (lambda d: d["motor"]["map"]["current_a"].pop(), "must have the same length"),
         (lambda d: d["efficiency"]["volumetric_pump"]["values"].pop(), "must be 3 rows"),
-        (lambda d: d["efficiency"]["volumetric_motor"]["speed_rpm"].reverse(), "must be strictly increasing"),
-        (lambda d: d["valves"].update(override_bar=500.0), "charge_bar < override_bar < relief_bar"),
-        (lambda d: d["efficiency"]["volumetric_pump"]["values"][0].__setitem__(0, 1.5), "values[0][0]' = 1.5 is out of range"),
+        (
+            lambda d: d["efficiency"]["volumetric_motor"]["speed_rpm"].reverse(),
+            "must be strictly increasing",
+        ),
+        (
+            lambda d: d["valves"].update(override_bar=500.0),
+            "charge_bar < override_bar < relief_bar",
+        ),
+        (
+            lambda d: d["efficiency"]["volumetric_pump"]["values"][0].__setitem__(0, 1.5),
+            "values[0][0]' = 1.5 is out of range",
+        ),
         (lambda d: d.pop("filter"), "missing key 'filter'"),
         (lambda d: d["sensors"].update(n_m_shaft=True), "is not one of 'motor', 'drive_shaft'"),
-        (lambda d: d["ingest"]["columns"].update(p="p_return"), "two channels are mapped to the same header 'p_return'"),
+        (
+            lambda d: d["ingest"]["columns"].update(p="p_return"),
+            "two channels are mapped to the same header 'p_return'",
+        ),
     ],
 )
 def test_bad_config_gives_one_line_naming_key_and_file(tmp_path, change, message):

@@ -36,9 +36,19 @@ def test_terms_equal_the_torque_module(noise_free):
     params = truth.replace(mu_m=1.7, K_m=20.0, eta_tm=0.9, J_mw=0.8)
     tl, terms = _consistent(inputs, alpha).torque_terms()
     in_kernel = tl + terms @ np.array([params.eta_tm, -params.mu_m, -params.K_m, -params.J_mw])
-    tp = TorqueParams(mu_p=params.mu_p, K_p=params.K_p, eta_tp=params.eta_tp, mu_m=params.mu_m, K_m=params.K_m,
-                      eta_tm=params.eta_tm, J_pd=params.J_pd, J_mw=params.J_mw)  # fmt: skip
-    reference = probable_torques(inputs.omega_p, inputs.omega_m, inputs.p - inputs.p_return, inputs.D_p_cmd, inputs.D_m, tp).T_L
+    tp = TorqueParams(
+        mu_p=params.mu_p,
+        K_p=params.K_p,
+        eta_tp=params.eta_tp,
+        mu_m=params.mu_m,
+        K_m=params.K_m,
+        eta_tm=params.eta_tm,
+        J_pd=params.J_pd,
+        J_mw=params.J_mw,
+    )
+    reference = probable_torques(
+        inputs.omega_p, inputs.omega_m, inputs.p - inputs.p_return, inputs.D_p_cmd, inputs.D_m, tp
+    ).T_L
     np.testing.assert_allclose(in_kernel, reference - params.J_mw * alpha, rtol=1e-12, atol=1e-9)
     tl_given, terms_given = inputs.torque_terms()
     np.testing.assert_array_equal(tl_given, inputs.T_L)
@@ -55,7 +65,10 @@ def test_consistent_tl_keeps_the_measured_motor_speed_for_wrong_motor_parameters
     fixed = simulate_greybox(off, inputs)
     assert fit_percent(inputs.omega_m, consistent.omega_m) > 97.0
     assert fit_percent(inputs.p, consistent.p) > 95.0
-    assert fit_percent(inputs.omega_m, fixed.omega_m) < fit_percent(inputs.omega_m, consistent.omega_m) - 5.0
+    assert (
+        fit_percent(inputs.omega_m, fixed.omega_m)
+        < fit_percent(inputs.omega_m, consistent.omega_m) - 5.0
+    )
 
 
 def test_consistent_tl_needs_the_acceleration(noise_free):

@@ -34,7 +34,17 @@ def _app():
 def _campaign(tmp_path: Path, effects: list[str], seed: int = 1) -> Path:
     from hstid.cli import app
 
-    args = ["simulate", "--campaign", "thesis", "--seed", str(seed), "--out", str(tmp_path / "c"), "--duration-scale", "0.4"]
+    args = [
+        "simulate",
+        "--campaign",
+        "thesis",
+        "--seed",
+        str(seed),
+        "--out",
+        str(tmp_path / "c"),
+        "--duration-scale",
+        "0.4",
+    ]
     for e in effects:
         args += ["--effect", e]
     for r in RUNS:
@@ -47,11 +57,27 @@ def _campaign(tmp_path: Path, effects: list[str], seed: int = 1) -> Path:
 def _discover(tmp_path: Path, folder: Path) -> dict:
     out = tmp_path / "report.json"
     files = [str(p) for p in sorted(folder.glob("run_*.csv"))]
-    r = CliRunner().invoke(_app(), ["discover", *files, "--train", "run_09,run_12", "--workdir", str(tmp_path / "w"),
-                                    "--json", str(out), "--plots", str(tmp_path / "plots")])  # fmt: skip
+    r = CliRunner().invoke(
+        _app(),
+        [
+            "discover",
+            *files,
+            "--train",
+            "run_09,run_12",
+            "--workdir",
+            str(tmp_path / "w"),
+            "--json",
+            str(out),
+            "--plots",
+            str(tmp_path / "plots"),
+        ],
+    )
     assert r.exit_code == 0, r.output
     assert (tmp_path / "w" / "run_09+run_12" / "discover.h5").exists()
-    assert sorted(p.name for p in (tmp_path / "plots").glob("*.png")) == ["discover_run_05.png", "discover_run_11.png"]
+    assert sorted(p.name for p in (tmp_path / "plots").glob("*.png")) == [
+        "discover_run_05.png",
+        "discover_run_11.png",
+    ]
     return json.loads(out.read_text())
 
 
@@ -60,8 +86,10 @@ def _param(report: dict, name: str, param: str) -> float:
 
 
 _SAG_EXTRA = pytest.mark.xfail(
-    strict=True, reason="the sag is named and recovered (-12 %), then a leakage is accepted too: it closes half the held-out "
-    "pressure error the sag leaves (README)")  # fmt: skip
+    strict=True,
+    reason="the sag is named and recovered (-12 %), then a leakage is accepted too: it closes half the held-out "
+    "pressure error the sag leaves (README)",
+)
 
 
 @pytest.mark.parametrize(
@@ -69,7 +97,11 @@ _SAG_EXTRA = pytest.mark.xfail(
     [
         ("leakage:coeff=3e-11", "coeff", 3e-11),
         ("relief_valve:p_crack_bar=260", "p_crack_bar", 260.0),
-        ("pressure_override:p_set_bar=250", "p_set_bar", 250.0),  # told from a relief valve by the motor speed
+        (
+            "pressure_override:p_set_bar=250",
+            "p_set_bar",
+            250.0,
+        ),  # told from a relief valve by the motor speed
         ("swashplate_lag:tau=0.15,rate=1e12", "tau", 0.15),  # told from a delay
         ("delay:time=0.08", "time", 0.08),  # told from a swashplate lag
         pytest.param("displacement_sag:per_bar=5e-4", "per_bar", 5e-4, marks=_SAG_EXTRA),
@@ -82,7 +114,12 @@ def test_hidden_effect_is_named_recovered_and_closes_the_gap(tmp_path, spec, par
     rep = _discover(tmp_path, folder)
     name = spec.split(":")[0]
     assert _param(rep, name, param) == pytest.approx(true, rel=0.25)
-    fit_truth = truth_fit(folder, tmp_path / "w", [spec], starts=[rep["final"]["estimates"], rep["nominal"]["estimates"]])
+    fit_truth = truth_fit(
+        folder,
+        tmp_path / "w",
+        [spec],
+        starts=[rep["final"]["estimates"], rep["nominal"]["estimates"]],
+    )
     before, after = rep["fit_before"]["p"], rep["fit_after"]["p"]
     assert gap_halved(before, after, fit_truth), (before, after, fit_truth)
     assert rep["accepted"] == [name]
@@ -98,14 +135,28 @@ def test_two_hidden_effects_are_both_found(tmp_path):
     assert sorted(rep["accepted"]) == ["relief_valve", "swashplate_lag"]
     assert _param(rep, "relief_valve", "p_crack_bar") == pytest.approx(260.0, rel=0.25)
     assert _param(rep, "swashplate_lag", "tau") == pytest.approx(0.15, rel=0.25)
-    fit_truth = truth_fit(folder, tmp_path / "w", specs, starts=[rep["final"]["estimates"], rep["nominal"]["estimates"]])
-    assert gap_halved(rep["fit_before"]["p"], rep["fit_after"]["p"], fit_truth), (rep["fit_before"], rep["fit_after"], fit_truth)
+    fit_truth = truth_fit(
+        folder,
+        tmp_path / "w",
+        specs,
+        starts=[rep["final"]["estimates"], rep["nominal"]["estimates"]],
+    )
+    assert gap_halved(rep["fit_before"]["p"], rep["fit_after"]["p"], fit_truth), (
+        rep["fit_before"],
+        rep["fit_after"],
+        fit_truth,
+    )
 
 
-@pytest.mark.xfail(strict=True, reason="two flow losses at high pressure: the relief valve is found (259 bar), the leakage is not; "
-                   "with the valve in, its fit shrinks to nothing on this campaign's poor nominal motor speed (README)")
+@pytest.mark.xfail(
+    strict=True,
+    reason="two flow losses at high pressure: the relief valve is found (259 bar), the leakage is not; "
+    "with the valve in, its fit shrinks to nothing on this campaign's poor nominal motor speed (README)",
+)
 def test_leakage_and_relief_valve_hidden_at_once_are_both_found(tmp_path):
-    rep = _discover(tmp_path, _campaign(tmp_path, ["leakage:coeff=3e-11", "relief_valve:p_crack_bar=260"]))
+    rep = _discover(
+        tmp_path, _campaign(tmp_path, ["leakage:coeff=3e-11", "relief_valve:p_crack_bar=260"])
+    )
     assert sorted(rep["accepted"]) == ["leakage", "relief_valve"]
     assert _param(rep, "relief_valve", "p_crack_bar") == pytest.approx(260.0, rel=0.25)
     assert _param(rep, "leakage", "coeff") == pytest.approx(3e-11, rel=0.25)
@@ -124,4 +175,3 @@ def test_motor_coulomb_friction_is_reported_not_identifiable(tmp_path):
     cf = next(c for c in rep["candidates"] if c["name"] == "coulomb_friction")
     assert cf["identifiable"] is False and not cf["accepted"] and "6.4.2" in cf["reason"]
     assert any("coulomb_friction" in n and "not identifiable" in n for n in rep["notes"])
-

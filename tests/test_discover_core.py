@@ -74,13 +74,24 @@ def test_signature_score_sign_and_scale():
 
 
 def _test(v0, v1, n_eff=200, q=1, **kw):
-    return acceptance_test(v0, v1, n_eff, q, v0_train=kw.pop("v0t", v0), v1_train=kw.pop("v1t", v1), n_eff_train=n_eff, **kw)
+    return acceptance_test(
+        v0,
+        v1,
+        n_eff,
+        q,
+        v0_train=kw.pop("v0t", v0),
+        v1_train=kw.pop("v1t", v1),
+        n_eff_train=n_eff,
+        **kw,
+    )
 
 
 def test_acceptance_large_improvement_passes():
     t = _test(100.0, 60.0)
     assert isinstance(t, AcceptanceTest)
-    assert t.accepted and t.improvement == pytest.approx(0.4) and t.p_value < 1e-6 and t.delta_bic < 0
+    assert (
+        t.accepted and t.improvement == pytest.approx(0.4) and t.p_value < 1e-6 and t.delta_bic < 0
+    )
 
 
 def test_acceptance_small_improvement_fails_even_if_significant():
@@ -126,18 +137,49 @@ def test_significant_rise_weighs_the_rise_against_the_effective_samples():
 
 
 def _report(accepted):
-    rec = CandidateRecord("leakage", 1, 0.5, 0.3, True, params={"coeff": {"value": 1e-11, "std_error": 1e-12, "unit": "m3/(s*Pa)"}},
-                          test=_test(100.0, 50.0), accepted=accepted)  # fmt: skip
-    cf = CandidateRecord("coulomb_friction", 1, 0.1, float("nan"), False, reason=NOT_IDENTIFIABLE["coulomb_friction"])
-    fits = {"run_09": {"p": 70.0, "n_p": 60.0, "n_m": 50.0}, "run_05": {"p": 60.0, "n_p": 50.0, "n_m": 40.0}, "run_11": {"p": 50.0, "n_p": 30.0, "n_m": 20.0}}
-    return DiscoveryReport(["leakage"] if accepted else [], [], [cf, rec], [[cf, rec]], fits, fits, ["run_09"], ["run_05", "run_11"],
-                           {}, {}, None, [], 1.0)  # fmt: skip
+    rec = CandidateRecord(
+        "leakage",
+        1,
+        0.5,
+        0.3,
+        True,
+        params={"coeff": {"value": 1e-11, "std_error": 1e-12, "unit": "m3/(s*Pa)"}},
+        test=_test(100.0, 50.0),
+        accepted=accepted,
+    )
+    cf = CandidateRecord(
+        "coulomb_friction", 1, 0.1, float("nan"), False, reason=NOT_IDENTIFIABLE["coulomb_friction"]
+    )
+    fits = {
+        "run_09": {"p": 70.0, "n_p": 60.0, "n_m": 50.0},
+        "run_05": {"p": 60.0, "n_p": 50.0, "n_m": 40.0},
+        "run_11": {"p": 50.0, "n_p": 30.0, "n_m": 20.0},
+    }
+    return DiscoveryReport(
+        ["leakage"] if accepted else [],
+        [],
+        [cf, rec],
+        [[cf, rec]],
+        fits,
+        fits,
+        ["run_09"],
+        ["run_05", "run_11"],
+        {},
+        {},
+        None,
+        [],
+        1.0,
+    )
 
 
 def test_report_json_keys_and_ranking():
     d = _report(True).to_dict()
     assert d["accepted"] == ["leakage"]
-    assert d["fit_before"] == {"p": 55.0, "n_p": 40.0, "n_m": 30.0}  # median over held-out runs only
+    assert d["fit_before"] == {
+        "p": 55.0,
+        "n_p": 40.0,
+        "n_m": 30.0,
+    }  # median over held-out runs only
     assert [c["name"] for c in d["candidates"]] == ["leakage", "coulomb_friction"]
     for c in d["candidates"]:
         assert {"name", "score", "params", "accepted", "identifiable"} <= set(c)
@@ -147,10 +189,21 @@ def test_report_json_keys_and_ranking():
 
 
 def test_describe_signature_names_region_and_input():
-    rec = {"rms": 10.0, "unit": "bar", "stable": True, "whiteness_pass": False, "autocorr_lag1": 0.9,
-           "regions": {"pressure": {"low": 5.0, "mid": 8.0, "high": 25.0}, "motor_speed": {"low": 9.0}, "displacement": {},
-                       "dip_dt": {}, "stumps": {"stump": None}},
-           "cross": {"D_p": {"max_abs": 0.2, "lag_s": 0.1}, "T_L": {"max_abs": 0.6, "lag_s": 0.0}}}  # fmt: skip
+    rec = {
+        "rms": 10.0,
+        "unit": "bar",
+        "stable": True,
+        "whiteness_pass": False,
+        "autocorr_lag1": 0.9,
+        "regions": {
+            "pressure": {"low": 5.0, "mid": 8.0, "high": 25.0},
+            "motor_speed": {"low": 9.0},
+            "displacement": {},
+            "dip_dt": {},
+            "stumps": {"stump": None},
+        },
+        "cross": {"D_p": {"max_abs": 0.2, "lag_s": 0.1}, "T_L": {"max_abs": 0.6, "lag_s": 0.0}},
+    }
     loc = {"run_05": {"p": rec, "n_p": rec, "n_m": {"stable": False}}}
     text = describe_signature(loc)
     assert "pressure=high" in text and "T_L" in text and "outside" in text and "unstable" in text
@@ -197,9 +250,16 @@ def test_held_out_bic_ranks_by_relative_fit_per_signal():
     "train_new, held_new, used",
     [(0.5, 1.0, True), (0.5, 0.9, True), (0.5, 1.1, False), (1.5, 0.5, False)],
 )
-def test_nominal_on_fit_signals_only_when_it_fits_training_better_and_held_out_no_worse(train_new, held_new, used):
+def test_nominal_on_fit_signals_only_when_it_fits_training_better_and_held_out_no_worse(
+    train_new, held_new, used
+):
     old, new = D._State({}, {"x": 1.0}, None), D._State({}, {"x": 2.0}, None)
-    v = {(1.0, "train"): 1.0, (1.0, "held"): 1.0, (2.0, "train"): train_new, (2.0, "held"): held_new}
+    v = {
+        (1.0, "train"): 1.0,
+        (1.0, "held"): 1.0,
+        (2.0, "train"): train_new,
+        (2.0, "held"): held_new,
+    }
     ctx = object.__new__(D._Context)
     ctx.train, ctx.held, ctx.fit_cols, ctx.opt = ["train"], ["held"], [2, 1], D.DiscoveryOptions()
     ctx.estimate = lambda effects, state: (new, 0.0)

@@ -9,7 +9,13 @@ from greybox_data import measured, virtual_run
 
 from hstid.config import default_config
 from hstid.physics import simulate_hst, simulate_hst_batch
-from hstid.physics.closed_loop import TORQUE_LIMIT, GreyBoxInputs, prepare_greybox, simulate_greybox, simulate_greybox_batch
+from hstid.physics.closed_loop import (
+    TORQUE_LIMIT,
+    GreyBoxInputs,
+    prepare_greybox,
+    simulate_greybox,
+    simulate_greybox_batch,
+)
 from hstid.physics.kernels import OMEGA_LIMIT, P_HIGH, P_LOW
 from hstid.units import cm3_per_rev_to_m3_per_rad
 from hstid.virtual import default_settings, true_params
@@ -59,7 +65,10 @@ def test_a_normal_run_stays_in_the_envelope(plant):
 def test_batch_marks_only_the_diverging_set(plant):
     u, d = _constant(2000, 230.0)
     thetas = np.tile(plant.to_vector(), (2, 1))
-    thetas[1, 0], thetas[1, 2] = 10.0, -1e3  # negative viscous friction feeds energy in: the pump shaft runs away
+    thetas[1, 0], thetas[1, 2] = (
+        10.0,
+        -1e3,
+    )  # negative viscous friction feeds energy in: the pump shaft runs away
     x = simulate_hst_batch(plant, thetas, u, d, (150.0, 50.0, 100e5), dt=0.01)
     assert np.all(np.isfinite(x[0]))
     valid = int(np.argmax(np.isnan(x[1, :, 0])))
@@ -82,7 +91,10 @@ def test_closed_loop_batch_reports_valid_samples_per_set():
     inputs, truth, x0 = virtual_run(10.0)
     data = measured(inputs, truth, x0)
     thetas = np.tile(truth.to_vector(), (2, 1))
-    thetas[1, 1], thetas[1, 4] = 50.0, -1e4  # negative motor friction feeds energy in: the motor shaft runs away
+    thetas[1, 1], thetas[1, 4] = (
+        50.0,
+        -1e4,
+    )  # negative motor friction feeds energy in: the motor shaft runs away
     setup = prepare_greybox(truth, data, td=data.T_d, x0=x0)
     x, _, valid = setup.run_checked(thetas, _effects(), [[1.0, 0.0]])
     assert valid[0] == data.n
@@ -104,8 +116,14 @@ def test_closed_loop_stops_when_a_large_torque_drives_the_pump_out_of_the_envelo
     """A Td below the torque limit that still runs the pump shaft away: stopped at the speed
     envelope."""
     n = 500
-    inputs = GreyBoxInputs(np.arange(n) * 0.01, np.full(n, 80 * CM3), np.full(n, 100 * CM3), np.full(n, 27e5), np.full(n, 100.0),
-                           T_d=np.full(n, 1e5))  # fmt: skip
+    inputs = GreyBoxInputs(
+        np.arange(n) * 0.01,
+        np.full(n, 80 * CM3),
+        np.full(n, 100 * CM3),
+        np.full(n, 27e5),
+        np.full(n, 100.0),
+        T_d=np.full(n, 1e5),
+    )
     traj = simulate_greybox(plant, inputs, x0=(150.0, 50.0, 100e5))
     assert not traj.stable
     _assert_marked(traj.x, traj.valid)

@@ -34,8 +34,19 @@ def _invoke(args: list[str]):
 
 
 def _campaign(folder: Path) -> list[str]:
-    args = ["simulate", "--campaign", "thesis", "--seed", "1", "--out", str(folder), "--duration-scale", "0.2",
-            "--effect", "relief_valve:p_crack_bar=260"]  # fmt: skip
+    args = [
+        "simulate",
+        "--campaign",
+        "thesis",
+        "--seed",
+        "1",
+        "--out",
+        str(folder),
+        "--duration-scale",
+        "0.2",
+        "--effect",
+        "relief_valve:p_crack_bar=260",
+    ]
     for r in RUNS:
         args += ["--run", r]
     _invoke(args)
@@ -44,7 +55,16 @@ def _campaign(folder: Path) -> list[str]:
 
 def _held_out_p_fit(tmp_path: Path, files: list[str], name: str, config: Path | None) -> float:
     out = tmp_path / f"{name}.json"
-    args = ["validate", *files, "--train", TRAIN, "--workdir", str(tmp_path / f"w_{name}"), "--json", str(out)]
+    args = [
+        "validate",
+        *files,
+        "--train",
+        TRAIN,
+        "--workdir",
+        str(tmp_path / f"w_{name}"),
+        "--json",
+        str(out),
+    ]
     _invoke(args + (["--config", str(config)] if config is not None else []))
     scores = json.loads(out.read_text())
     return float(np.median([scores[r]["p"] for r in HELD_OUT]))
@@ -55,9 +75,23 @@ def test_discover_writes_a_config_that_validates_better_with_the_effect(tmp_path
 
     files = _campaign(tmp_path / "c")
     written = tmp_path / "with_effect.toml"
-    _invoke(["discover", *files, "--train", TRAIN, "--workdir", str(tmp_path / "w"), "--write-config", str(written)])
+    _invoke(
+        [
+            "discover",
+            *files,
+            "--train",
+            TRAIN,
+            "--workdir",
+            str(tmp_path / "w"),
+            "--write-config",
+            str(written),
+        ]
+    )
     cfg = load_config(written)
     assert cfg.greybox.effects is not None and "relief_valve" in cfg.greybox.effects
     assert cfg.greybox.effects["relief_valve"]["p_crack_bar"] == pytest.approx(260.0, rel=0.25)
-    without, with_effect = _held_out_p_fit(tmp_path, files, "nominal", None), _held_out_p_fit(tmp_path, files, "effect", written)
+    without, with_effect = (
+        _held_out_p_fit(tmp_path, files, "nominal", None),
+        _held_out_p_fit(tmp_path, files, "effect", written),
+    )
     assert 100.0 - with_effect < 0.95 * (100.0 - without), (without, with_effect)

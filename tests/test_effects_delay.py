@@ -18,7 +18,9 @@ CM3 = 1e-6 / (2 * np.pi)  # m³/rad per cm³/rev
 def test_delayed_sample_interpolates_linearly_and_holds_at_the_ends():
     u = np.array([0.0, 10.0, 30.0, 30.0])
     dt = 0.01
-    assert delayed_sample(u, 0.015, 0.0, dt) == pytest.approx(20.0)  # halfway between samples 1 and 2
+    assert delayed_sample(u, 0.015, 0.0, dt) == pytest.approx(
+        20.0
+    )  # halfway between samples 1 and 2
     assert delayed_sample(u, 0.03, 0.0125, dt) == pytest.approx(25.0)  # t - delay = 1.75 samples
     assert delayed_sample(u, 0.02, 0.02, dt) == 0.0  # exactly on sample 0
     assert delayed_sample(u, 0.01, 0.05, dt) == 0.0  # before the start: the first sample
@@ -42,7 +44,9 @@ def _ramp_run(delay: float, substeps: int = 4):
     u = np.column_stack([cmd, np.full(n, 100 * CM3), np.full(n, 27e5)])
     d = np.column_stack([np.full(n, 900.0), np.full(n, 300.0)])
     effects = [f"delay:time={delay}"] if delay > 0 else []
-    return cmd, simulate_hst(plant, u, d, (150.0, 60.0, 150e5), dt=dt, effects=effects, substeps=substeps)
+    return cmd, simulate_hst(
+        plant, u, d, (150.0, 60.0, 150e5), dt=dt, effects=effects, substeps=substeps
+    )
 
 
 def test_the_plant_displacement_is_the_command_delayed_between_samples():

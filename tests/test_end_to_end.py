@@ -42,22 +42,30 @@ def test_bundled_campaign_through_ingest_filter_torque(tmp_path):
         assert meta["gear"] == truth[run]["gear"] == ("high" if run >= "run_10" else "low")
         # Every missed reflex the simulator planted is found and repaired, and nothing else.
         for channel in ("n_p", "n_m"):
-            assert meta["reflex_repairs"][channel]["events"] == _events(truth[run][f"missed_reflex_rows_{channel}"]), (run, channel)
+            assert meta["reflex_repairs"][channel]["events"] == _events(
+                truth[run][f"missed_reflex_rows_{channel}"]
+            ), (run, channel)
     assert runner.invoke(app, ["filter", "--workdir", str(work)]).exit_code == 0
     assert runner.invoke(app, ["torque", "--workdir", str(work)]).exit_code == 0
     for run in RUNS:
         filtered = read_run(work / run / "filter.h5")
         assert filtered.fs == pytest.approx(100.0)
-        assert filtered.n_samples == len(range(500, ingested[run]["samples"] - 1000, 10))  # [filter] trims 500 + 1000
+        assert filtered.n_samples == len(
+            range(500, ingested[run]["samples"] - 1000, 10)
+        )  # [filter] trims 500 + 1000
         torque = read_run(work / run / "torque.h5")
         assert np.all(np.isfinite(torque.signals["T_d"]))
-    info = json.loads(runner.invoke(app, ["inspect", str(work / "run_09" / "torque.h5"), "--json"]).stdout)
+    info = json.loads(
+        runner.invoke(app, ["inspect", str(work / "run_09" / "torque.h5"), "--json"]).stdout
+    )
     assert [n["status"] for n in info["lineage"]] == ["root", "ok", "ok", "ok"]
 
 
 def test_bundled_campaign_regenerates_byte_for_byte():
     script = ROOT / "scripts" / "make_virtual_campaign.py"
-    done = subprocess.run([sys.executable, str(script), "--check"], capture_output=True, text=True, timeout=600)
+    done = subprocess.run(
+        [sys.executable, str(script), "--check"], capture_output=True, text=True, timeout=600
+    )
     assert done.returncode == 0, done.stdout + done.stderr
     assert "identical" in done.stdout
 
@@ -76,7 +84,9 @@ def test_campaign_fit_and_validate_reach_the_reported_numbers(tmp_path):
     assert scores["run_05"]["T_d"]["armax"]["fit_percent"] > 80.0
     # TL stays poor, as in the thesis (Figure 6.15): no model reaches 75 % on run 5.
     assert max(v["fit_percent"] for v in scores["run_05"]["T_L"].values() if v["stable"]) < 75.0
-    result = runner.invoke(app, ["validate", *files, "--train", "run_09", "-w", str(work), "--json", str(val_json)])
+    result = runner.invoke(
+        app, ["validate", *files, "--train", "run_09", "-w", str(work), "--json", str(val_json)]
+    )
     assert result.exit_code == 0, result.output
     val = json.loads(val_json.read_text())
     held = [v for r, v in val.items() if r != "run_09"]

@@ -18,7 +18,11 @@ A2 = [1.0, -1.5, 0.7]
 def _arx_data(rng, n, noise=0.1):
     u = rng.standard_normal((n, 2))
     e = noise * rng.standard_normal(n)
-    y = lfilter([0, 1.0, 0.5], A2, u[:, 0]) + lfilter([0, 0, 0.3, -0.2], A2, u[:, 1]) + lfilter([1.0], A2, e)
+    y = (
+        lfilter([0, 1.0, 0.5], A2, u[:, 0])
+        + lfilter([0, 0, 0.3, -0.2], A2, u[:, 1])
+        + lfilter([1.0], A2, e)
+    )
     return u, y
 
 
@@ -59,7 +63,9 @@ def test_arx_equals_numpy_lstsq_multi_input_multi_experiment():
 def test_no_regressor_row_straddles_two_experiments():
     # Encode (experiment, time) in the signal value: y = 1000*exp_id + t.
     lengths = (7, 5, 3, 9)
-    signals = [[1000.0 * k + np.arange(n), -(1000.0 * k + np.arange(n))] for k, n in enumerate(lengths)]
+    signals = [
+        [1000.0 * k + np.arange(n), -(1000.0 * k + np.arange(n))] for k, n in enumerate(lengths)
+    ]
     terms = [(0, 1), (0, 3), (1, 2), (0, 0)]
     mat = lag_matrix(signals, terms, start=3)
     assert mat.shape == (sum(n - 3 for n in lengths if n > 3), 4)
@@ -114,7 +120,13 @@ def test_simulate_measured_and_zero_policies_match_difference_equation():
     ref = np.zeros(200)
     ref[:2] = y_init
     for t in range(2, 200):
-        ref[t] = 1.5 * ref[t - 1] - 0.7 * ref[t - 2] + u[t - 1, 0] + 0.5 * u[t - 2, 0] + 0.3 * u[t - 2, 1]
+        ref[t] = (
+            1.5 * ref[t - 1]
+            - 0.7 * ref[t - 2]
+            + u[t - 1, 0]
+            + 0.5 * u[t - 2, 0]
+            + 0.3 * u[t - 2, 1]
+        )
     np.testing.assert_allclose(model.simulate(u, y_init), ref, rtol=1e-12, atol=1e-12)
     zero = lfilter([0, 1.0, 0.5], A2, u[:, 0]) + lfilter([0, 0, 0.3], A2, u[:, 1])
     np.testing.assert_allclose(model.simulate(u), zero, atol=1e-12)
@@ -164,7 +176,9 @@ def test_two_step_predictor_by_hand():
 
 
 def test_arrays_round_trip():
-    model = PolynomialModel(A2, [[1.0, 0.5], [0.3]], [1, 2], c=[1, 0.2], f=[[1.0], [1, -0.5]], dt=0.01)
+    model = PolynomialModel(
+        A2, [[1.0, 0.5], [0.3]], [1, 2], c=[1, 0.2], f=[[1.0], [1, -0.5]], dt=0.01
+    )
     again = PolynomialModel.from_arrays(model.to_arrays(), model.describe())
     u = np.random.default_rng(8).standard_normal((100, 2))
     np.testing.assert_array_equal(again.simulate(u), model.simulate(u))
@@ -175,7 +189,9 @@ def test_arrays_round_trip():
 def test_is_stable_reports_poles_of_a_and_every_f():
     assert PolynomialModel(A2, [[1.0]], [1]).is_stable()  # poles 0.75 ± 0.37i, |p| = 0.84
     assert not PolynomialModel([1, -1.05], [[1.0]], [1]).is_stable()
-    assert not PolynomialModel([1, -1.0], [[1.0]], [1]).is_stable()  # integrator: not strictly inside
+    assert not PolynomialModel(
+        [1, -1.0], [[1.0]], [1]
+    ).is_stable()  # integrator: not strictly inside
     oe_model = PolynomialModel([1.0], [[1.0], [1.0]], [1, 1], f=[[1, -0.5], [1, -1.2]])
     assert not oe_model.is_stable()  # second branch pole 1.2
     np.testing.assert_allclose(np.sort(np.abs(oe_model.poles())), [0.5, 1.2])
@@ -187,7 +203,9 @@ def test_is_stable_reports_poles_of_a_and_every_f():
 def test_arx_stability_from_oversampled_one_step_fit_is_reported():
     # One-step least squares on a slow, noisy, oversampled output can put an ARX pole
     # outside the unit circle (as on the forwarder's engine torque at 100 Hz, pole 1.077).
-    model = PolynomialModel(np.poly([1.077, 0.191]), [[0.1], [0.1]], [1, 1])  # 1 - 1.268 q^-1 + 0.2057 q^-2
+    model = PolynomialModel(
+        np.poly([1.077, 0.191]), [[0.1], [0.1]], [1, 1]
+    )  # 1 - 1.268 q^-1 + 0.2057 q^-2
     assert not model.is_stable()
     np.testing.assert_allclose(np.sort(np.abs(model.poles())), [0.191, 1.077], rtol=1e-12)
     assert model.with_params(np.r_[np.poly([0.977, 0.191])[1:], 0.1, 0.1]).is_stable()
@@ -211,7 +229,11 @@ def _armax_data(seed, n, sigma=0.3):
     u = rng.standard_normal((n, 2))
     e = sigma * rng.standard_normal(n)
     a, c = ARMAX_TRUE["a"], ARMAX_TRUE["c"]
-    y = lfilter([0, *ARMAX_TRUE["b1"]], a, u[:, 0]) + lfilter([0, *ARMAX_TRUE["b2"]], a, u[:, 1]) + lfilter(c, a, e)
+    y = (
+        lfilter([0, *ARMAX_TRUE["b1"]], a, u[:, 0])
+        + lfilter([0, *ARMAX_TRUE["b2"]], a, u[:, 1])
+        + lfilter(c, a, e)
+    )
     theta = np.r_[a[1:], ARMAX_TRUE["b1"], ARMAX_TRUE["b2"], c[1:]]
     return u, y, theta
 
@@ -330,13 +352,23 @@ def test_order_selection_picks_true_order():
     rng = np.random.default_rng(51)
     n = 3000
     u = rng.standard_normal(n)
-    y = lfilter([0, 0, 1.0, 0.5], A2, u) + lfilter([1.0], A2, 0.05 * rng.standard_normal(n))  # na=2, nb=2, nk=2
+    y = lfilter([0, 0, 1.0, 0.5], A2, u) + lfilter(
+        [1.0], A2, 0.05 * rng.standard_normal(n)
+    )  # na=2, nb=2, nk=2
     uv = rng.standard_normal(n)
     yv = lfilter([0, 0, 1.0, 0.5], A2, uv) + lfilter([1.0], A2, 0.05 * rng.standard_normal(n))
     sel = select_orders((u, y), range(1, 5), range(1, 5), range(0, 4))
     assert sel.best == {"na": 2, "nb": [2], "nk": [2]}
     assert sel.criterion == "bic"
-    sel_val = select_orders((u, y), range(1, 5), range(1, 5), range(0, 4), validation=(uv, yv), validation_mode="simulation", criterion="bic")
+    sel_val = select_orders(
+        (u, y),
+        range(1, 5),
+        range(1, 5),
+        range(0, 4),
+        validation=(uv, yv),
+        validation_mode="simulation",
+        criterion="bic",
+    )
     table = sel_val.to_pandas()
     assert list(table.columns[:4]) == ["na", "nb", "nk", "n_params"]
     assert {"aic", "bic", "fpe", "val_loss", "val_fit_percent"} <= set(table.columns)

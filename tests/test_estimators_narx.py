@@ -102,7 +102,9 @@ def test_err_values_sum_below_one_ordered_and_greedy(noisy):
     best, best_err = None, -1.0
     for d in (1, 2):
         for combo in combinations_with_replacement(range(4), d):
-            col = np.concatenate([np.prod([reg[names[i]] for i in combo], axis=0) for reg, _ in rows])
+            col = np.concatenate(
+                [np.prod([reg[names[i]] for i in combo], axis=0) for reg, _ in rows]
+            )
             e = (col @ target) ** 2 / (col @ col) / (target @ target)
             if e > best_err:
                 best, best_err = combo, e
@@ -139,8 +141,17 @@ def test_multi_input_names_and_zero_delay():
     y = np.zeros(n)
     for k in range(1, n):
         y[k] = 0.4 * y[k - 1] + 0.7 * u[k, 1] + 0.2 * y[k - 1] * u[k - 1, 0] + 0.3
-    r = narx((u, y), input_names=["Dp", "Dm"], output_name="dp", ny=1, nu=[1, 1], nk=[1, 0], degree=2,
-             n_terms=4, criterion=None)  # fmt: skip
+    r = narx(
+        (u, y),
+        input_names=["Dp", "Dm"],
+        output_name="dp",
+        ny=1,
+        nu=[1, 1],
+        nk=[1, 0],
+        degree=2,
+        n_terms=4,
+        criterion=None,
+    )
     assert set(r.param_names) == {"dp(k-1)", "Dm(k)", "dp(k-1)*Dp(k-1)", "const"}
     np.testing.assert_allclose(r.model.simulate(u, y), y, atol=1e-10)
 
@@ -150,12 +161,17 @@ def test_simulation_equals_hand_loop(noisy):
     c = dict(zip(r.param_names, r.params))
     rng = np.random.default_rng(7)
     u = rng.uniform(-1, 1, 500)
-    for y_init, start in ((None, np.zeros(2)), (np.array([0.3, -0.2, 99.0]), np.array([0.3, -0.2]))):
+    for y_init, start in (
+        (None, np.zeros(2)),
+        (np.array([0.3, -0.2, 99.0]), np.array([0.3, -0.2])),
+    ):
         ref = np.zeros(u.size)
         ref[:2] = start
         for k in range(2, u.size):
             ref[k] = true_step(ref, u, k, c)
-        np.testing.assert_allclose(r.model.simulate(u[:, None], y_init), ref, rtol=1e-13, atol=1e-14)
+        np.testing.assert_allclose(
+            r.model.simulate(u[:, None], y_init), ref, rtol=1e-13, atol=1e-14
+        )
 
 
 def test_one_step_prediction_is_the_regression(noisy):
@@ -184,7 +200,9 @@ def test_k_step_prediction_equals_brute_force(noisy, horizon):
     np.testing.assert_allclose(r.model.predict(u, y, horizon), ref, rtol=1e-12, atol=1e-14)
     # Before the first measured output after the initial state, it is the simulation.
     sim = r.model.simulate(u, y)
-    np.testing.assert_allclose(r.model.predict(u, y, horizon)[: 2 + horizon], sim[: 2 + horizon], rtol=1e-13)
+    np.testing.assert_allclose(
+        r.model.predict(u, y, horizon)[: 2 + horizon], sim[: 2 + horizon], rtol=1e-13
+    )
     np.testing.assert_array_equal(r.model.predict(u, y, 10_000), sim)
 
 

@@ -65,7 +65,9 @@ def saturating_data():
 @pytest.fixture(scope="module")
 def saturating_fit(saturating_data):
     train, val, _ = saturating_data
-    return neural_narx(train, ny=2, nu=2, nk=1, hidden=(16,), validation=val, epochs=150, lr=1e-2, patience=20)
+    return neural_narx(
+        train, ny=2, nu=2, nk=1, hidden=(16,), validation=val, epochs=150, lr=1e-2, patience=20
+    )
 
 
 def test_same_seed_same_weights_other_seed_others(saturating_data):
@@ -109,13 +111,19 @@ def test_simulation_loss_improves_free_run_with_output_noise():
 def test_early_stopping_triggers_and_keeps_best_weights(saturating_data):
     train, val, _ = saturating_data
     # Measured: stops after 101 of 200 epochs, best at epoch 97.
-    kw = dict(ny=2, nu=2, nk=1, hidden=(8,), loss="one_step")  # early stopping of the one-step phase
+    kw = dict(
+        ny=2, nu=2, nk=1, hidden=(8,), loss="one_step"
+    )  # early stopping of the one-step phase
     r = neural_narx(train, validation=val, epochs=200, lr=0.03, patience=4, **kw)
     info = r.info
     assert info["stopped_early"] and 4 < info["epochs_run"] < 200
     assert info["epochs_run"] - info["best_epoch"] == 4
     hist = info["history"]
-    assert hist["epoch"][0] == 1 and hist["epoch"][-1] == info["epochs_run"] and len(hist["epoch"]) <= 101
+    assert (
+        hist["epoch"][0] == 1
+        and hist["epoch"][-1] == info["epochs_run"]
+        and len(hist["epoch"]) <= 101
+    )
     best = hist["epoch"].index(info["best_epoch"])  # the thinned history keeps the best epoch
     assert info["validation_loss"] == min(hist["validation"]) == hist["validation"][best]
     assert all(v >= info["validation_loss"] for v in hist["validation"][best + 1 :])
@@ -136,14 +144,24 @@ def test_round_trip_and_numpy_equals_torch(saturating_data, saturating_fit):
     rebuilt = NeuralNarxModel.from_arrays({k: v.copy() for k, v in arrays.items()}, desc)
     np.testing.assert_array_equal(rebuilt.simulate(u, y), m.simulate(u, y))
     np.testing.assert_array_equal(rebuilt.predict(u, y, 3), m.predict(u, y, 3))
-    np.testing.assert_array_equal(saturating_fit.params, np.concatenate(
-        [np.concatenate([arrays[f"W{i}"].ravel(), arrays[f"b{i}"]]) for i in range(desc["n_layers"])]))  # fmt: skip
+    np.testing.assert_array_equal(
+        saturating_fit.params,
+        np.concatenate(
+            [
+                np.concatenate([arrays[f"W{i}"].ravel(), arrays[f"b{i}"]])
+                for i in range(desc["n_layers"])
+            ]
+        ),
+    )
 
     # The numpy one-step prediction equals the torch network with the same weights.
     import torch
 
-    net = torch.nn.Sequential(torch.nn.Linear(4, 16, dtype=torch.float64), torch.nn.Tanh(),
-                              torch.nn.Linear(16, 1, dtype=torch.float64))  # fmt: skip
+    net = torch.nn.Sequential(
+        torch.nn.Linear(4, 16, dtype=torch.float64),
+        torch.nn.Tanh(),
+        torch.nn.Linear(16, 1, dtype=torch.float64),
+    )
     with torch.no_grad():
         for layer, i in ((net[0], 0), (net[2], 1)):
             layer.weight.copy_(torch.from_numpy(arrays[f"W{i}"]))
@@ -158,7 +176,9 @@ def test_round_trip_and_numpy_equals_torch(saturating_data, saturating_fit):
 
     # The compiled free-run equals the vectorised k-step chain where both are simulations.
     h = 40
-    np.testing.assert_allclose(m.predict(u, y, h)[: 2 + h], m.simulate(u, y)[: 2 + h], rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(
+        m.predict(u, y, h)[: 2 + h], m.simulate(u, y)[: 2 + h], rtol=1e-12, atol=1e-12
+    )
 
     with pytest.raises(ValueError, match="layer sizes"):
         NeuralNarxModel.from_arrays(arrays, dict(desc, layer_sizes=[4, 8, 1]))
@@ -215,12 +235,27 @@ def test_compiled_simulation_matches_numpy_forward(saturating_data, activation):
     """The numba free-run and the numpy k-step chain agree for every activation, also
     from the zero initial state and with two hidden layers, simulation loss, no validation."""
     train, _, (u, y) = saturating_data
-    r = neural_narx(train, ny=2, nu=[3], nk=[0], hidden=(6, 5), activation=activation, loss="simulation",
-                    epochs=3, sim_epochs=2, window=20, batch_size=128)  # fmt: skip
+    r = neural_narx(
+        train,
+        ny=2,
+        nu=[3],
+        nk=[0],
+        hidden=(6, 5),
+        activation=activation,
+        loss="simulation",
+        epochs=3,
+        sim_epochs=2,
+        window=20,
+        batch_size=128,
+    )
     m = r.model
     assert m.max_lag == 2 and r.info["simulation_epochs"] == 2 and r.info["validation_loss"] is None
     h = 30
-    np.testing.assert_allclose(m.predict(u, y, h)[: 2 + h], m.simulate(u, y)[: 2 + h], rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(
+        m.predict(u, y, h)[: 2 + h], m.simulate(u, y)[: 2 + h], rtol=1e-12, atol=1e-12
+    )
     zero = m.simulate(u)
     np.testing.assert_array_equal(zero[:2], 0.0)
-    np.testing.assert_allclose(m.predict(u, np.zeros_like(y), h)[: 2 + h], zero[: 2 + h], rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(
+        m.predict(u, np.zeros_like(y), h)[: 2 + h], zero[: 2 + h], rtol=1e-12, atol=1e-12
+    )

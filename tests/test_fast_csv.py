@@ -45,7 +45,11 @@ def _random_numbers(rng: np.random.Generator, n: int) -> list[str]:
         if frac or rng.random() < 0.1:
             s += "." + frac
         if rng.random() < 0.3:
-            s += str(rng.choice(["e", "E"])) + str(rng.choice(["", "-", "+"])) + str(int(rng.integers(0, 31))).zfill(int(rng.integers(1, 4)))
+            s += (
+                str(rng.choice(["e", "E"]))
+                + str(rng.choice(["", "-", "+"]))
+                + str(int(rng.integers(0, 31))).zfill(int(rng.integers(1, 4)))
+            )
         out.append(s)
     return out
 
@@ -107,10 +111,19 @@ def test_bundled_runs_read_bit_for_bit_like_pandas(path):
     for c in CHANNELS:
         np.testing.assert_array_equal(_bits(parsed[c]), _bits(want[c].to_numpy()))
         np.testing.assert_array_equal(_bits(fast.columns[c]), _bits(slow.columns[c]))
-    assert (fast.name, fast.row_offset, fast.file_format, fast.n_rows) == (slow.name, slow.row_offset, slow.file_format, slow.n_rows)
+    assert (fast.name, fast.row_offset, fast.file_format, fast.n_rows) == (
+        slow.name,
+        slow.row_offset,
+        slow.file_format,
+        slow.n_rows,
+    )
 
 
-ROWS = ["0.000,26.44,92.87,0.4214,0.5616,1371,607", "0.001,26.66,92.64,0.4240,0.2632,1371,607", "0.002,26.50,92.70,0.4230,0.2640,1371,607"]
+ROWS = [
+    "0.000,26.44,92.87,0.4214,0.5616,1371,607",
+    "0.001,26.66,92.64,0.4240,0.2632,1371,607",
+    "0.002,26.50,92.70,0.4230,0.2640,1371,607",
+]
 BODY = "\n".join(ROWS) + "\n"
 
 #: name -> (file bytes, does the fast path take it?)
@@ -118,30 +131,76 @@ VARIANTS = {
     "canonical": (HEADER + "\n" + BODY, True),
     "crlf": (HEADER + "\r\n" + BODY.replace("\n", "\r\n"), True),
     "no final newline": (HEADER + "\n" + BODY.rstrip("\n"), True),
-    "columns in another order": ("p,t,p_return,i_p,i_m,n_p,n_m\n" + "\n".join(",".join([r.split(",")[2], *r.split(",")[:2], *r.split(",")[3:]]) for r in ROWS) + "\n", True),
-    "signs, exponents, bare point": (HEADER + "\n" + "0.000,+26.4,9.287E1,4214e-4,0.5616,1371.,6.07e+2\n" + ROWS[1] + "\n", True),
+    "columns in another order": (
+        "p,t,p_return,i_p,i_m,n_p,n_m\n"
+        + "\n".join(",".join([r.split(",")[2], *r.split(",")[:2], *r.split(",")[3:]]) for r in ROWS)
+        + "\n",
+        True,
+    ),
+    "signs, exponents, bare point": (
+        HEADER + "\n" + "0.000,+26.4,9.287E1,4214e-4,0.5616,1371.,6.07e+2\n" + ROWS[1] + "\n",
+        True,
+    ),
     "blank line": (HEADER + "\n" + ROWS[0] + "\n\n" + "\n".join(ROWS[1:]) + "\n", False),
     "blank line at the end": (HEADER + "\n" + BODY + "\n", False),
     "spaces only line": (HEADER + "\n" + ROWS[0] + "\n  \n" + "\n".join(ROWS[1:]) + "\n", False),
-    "quoted cell": (HEADER + "\n" + ROWS[0].replace("26.44", '"26.44"') + "\n" + "\n".join(ROWS[1:]) + "\n", False),
-    "space in a cell": (HEADER + "\n" + ROWS[0].replace("26.44", " 26.44") + "\n" + "\n".join(ROWS[1:]) + "\n", False),
-    "empty cell": (HEADER + "\n" + ROWS[0] + "\n" + ROWS[1].replace("92.64", "") + "\n" + ROWS[2] + "\n", False),
-    "nan cell": (HEADER + "\n" + ROWS[0] + "\n" + ROWS[1].replace("92.64", "nan") + "\n" + ROWS[2] + "\n", False),
-    "text cell": (HEADER + "\n" + ROWS[0] + "\n" + ROWS[1].replace("92.64", "9x") + "\n" + ROWS[2] + "\n", False),
-    "decimal comma": (HEADER.replace(",", ";") + "\n" + BODY.replace(",", ";").replace(".", ","), False),
+    "quoted cell": (
+        HEADER + "\n" + ROWS[0].replace("26.44", '"26.44"') + "\n" + "\n".join(ROWS[1:]) + "\n",
+        False,
+    ),
+    "space in a cell": (
+        HEADER + "\n" + ROWS[0].replace("26.44", " 26.44") + "\n" + "\n".join(ROWS[1:]) + "\n",
+        False,
+    ),
+    "empty cell": (
+        HEADER + "\n" + ROWS[0] + "\n" + ROWS[1].replace("92.64", "") + "\n" + ROWS[2] + "\n",
+        False,
+    ),
+    "nan cell": (
+        HEADER + "\n" + ROWS[0] + "\n" + ROWS[1].replace("92.64", "nan") + "\n" + ROWS[2] + "\n",
+        False,
+    ),
+    "text cell": (
+        HEADER + "\n" + ROWS[0] + "\n" + ROWS[1].replace("92.64", "9x") + "\n" + ROWS[2] + "\n",
+        False,
+    ),
+    "decimal comma": (
+        HEADER.replace(",", ";") + "\n" + BODY.replace(",", ";").replace(".", ","),
+        False,
+    ),
     "extra cell": (HEADER + "\n" + ROWS[0] + ",1\n" + "\n".join(ROWS[1:]) + "\n", False),
-    "missing cell": (HEADER + "\n" + ROWS[0] + "\n" + ROWS[1].rsplit(",", 1)[0] + "\n" + ROWS[2] + "\n", False),
+    "missing cell": (
+        HEADER + "\n" + ROWS[0] + "\n" + ROWS[1].rsplit(",", 1)[0] + "\n" + ROWS[2] + "\n",
+        False,
+    ),
     "extra column": (HEADER + ",x\n" + "\n".join(r + ",1" for r in ROWS) + "\n", False),
-    "missing column": (HEADER.rsplit(",", 1)[0] + "\n" + "\n".join(r.rsplit(",", 1)[0] for r in ROWS) + "\n", False),
+    "missing column": (
+        HEADER.rsplit(",", 1)[0] + "\n" + "\n".join(r.rsplit(",", 1)[0] for r in ROWS) + "\n",
+        False,
+    ),
     "repeated column": (HEADER.replace("n_m", "n_p") + "\n" + BODY, False),
     "spaces in the header": (HEADER.replace(",", ", ") + "\n" + BODY, False),
     "quoted header": (",".join(f'"{h}"' for h in HEADER.split(",")) + "\n" + BODY, False),
     "byte order mark": ("\ufeff" + HEADER + "\n" + BODY, False),
     "lone carriage returns": (HEADER + "\r" + BODY.replace("\n", "\r"), False),
-    "16 digits": (HEADER + "\n" + ROWS[0].replace("26.44", "26.44000000000001") + "\n" + "\n".join(ROWS[1:]) + "\n", False),
-    "exponent 23": (HEADER + "\n" + ROWS[0].replace("26.44", "2644e-25") + "\n" + "\n".join(ROWS[1:]) + "\n", False),
+    "16 digits": (
+        HEADER
+        + "\n"
+        + ROWS[0].replace("26.44", "26.44000000000001")
+        + "\n"
+        + "\n".join(ROWS[1:])
+        + "\n",
+        False,
+    ),
+    "exponent 23": (
+        HEADER + "\n" + ROWS[0].replace("26.44", "2644e-25") + "\n" + "\n".join(ROWS[1:]) + "\n",
+        False,
+    ),
     "time not increasing": (HEADER + "\n" + ROWS[0] + "\n" + ROWS[0] + "\n" + ROWS[2] + "\n", True),
-    "out of range": (HEADER + "\n" + ROWS[0] + "\n" + ROWS[1].replace("92.64", "9264") + "\n" + ROWS[2] + "\n", True),
+    "out of range": (
+        HEADER + "\n" + ROWS[0] + "\n" + ROWS[1].replace("92.64", "9264") + "\n" + ROWS[2] + "\n",
+        True,
+    ),
     "header only": (HEADER + "\n", False),
     "empty": ("", False),
     "one line, no newline": (HEADER, False),
@@ -170,7 +229,15 @@ def test_every_file_reads_and_fails_as_with_pandas(tmp_path, name, suffix):
 
 
 def test_mapped_header_and_corrupt_gzip(tmp_path):
-    names = dict(t="Time [s]", p_return="P2 [bar]", p="P1 [bar]", i_p="I1 [A]", i_m="I2 [A]", n_p="n1 [rpm]", n_m="n2 [rpm]")
+    names = dict(
+        t="Time [s]",
+        p_return="P2 [bar]",
+        p="P1 [bar]",
+        i_p="I1 [A]",
+        i_m="I2 [A]",
+        n_p="n1 [rpm]",
+        n_m="n2 [rpm]",
+    )
     cfg = CONFIG.replace(ingest={"columns": names})
     path = tmp_path / "ms5050.csv"
     path.write_text(",".join(names.values()) + "\n" + BODY)
@@ -187,16 +254,42 @@ def test_mapped_header_and_corrupt_gzip(tmp_path):
 
 numbers = st.one_of(
     st.floats(allow_nan=False, allow_infinity=False, width=32).map(lambda x: f"{x:.6g}"),
-    st.integers(-10**6, 10**6).map(str),
+    st.integers(-(10**6), 10**6).map(str),
     st.decimals(places=4, allow_nan=False, allow_infinity=False).map(str),
 )
-odd = st.sampled_from(["", "nan", "1e400", "1.", "+.5", "-0", "0.0001", "1e-5", "12345678901234567", " 3", '"7"', "1,5", "\r", "\t"])
+odd = st.sampled_from(
+    [
+        "",
+        "nan",
+        "1e400",
+        "1.",
+        "+.5",
+        "-0",
+        "0.0001",
+        "1e-5",
+        "12345678901234567",
+        " 3",
+        '"7"',
+        "1,5",
+        "\r",
+        "\t",
+    ]
+)
 # Mostly rows the fast path takes, some with one odd cell or the wrong number of cells.
 cells = st.one_of(numbers, numbers, numbers, numbers, numbers, numbers, numbers, numbers, odd)
-rows = st.lists(st.one_of(st.lists(numbers, min_size=7, max_size=7), st.lists(cells, min_size=6, max_size=8)), min_size=0, max_size=12)
+rows = st.lists(
+    st.one_of(st.lists(numbers, min_size=7, max_size=7), st.lists(cells, min_size=6, max_size=8)),
+    min_size=0,
+    max_size=12,
+)
 
 
-@settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture], derandomize=True)
+@settings(
+    max_examples=300,
+    deadline=None,
+    suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture],
+    derandomize=True,
+)
 @given(body=rows, crlf=st.booleans(), final_newline=st.booleans())
 def test_fuzz_compiled_and_pandas_paths_agree(tmp_path, body, crlf, final_newline):
     eol = "\r\n" if crlf else "\n"
@@ -212,11 +305,21 @@ def test_a_second_process_loads_the_compiled_parser_from_the_cache():
         "assert f.parse_numeric_csv(b'x\\n1.5\\n', ['x'])['x'][0] == 1.5\n"
         "print(len(f._parse_rows.stats.cache_hits), len(f._parse_rows.stats.cache_misses))\n"
     )
-    runs = [subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.split() for _ in range(2)]
+    runs = [
+        subprocess.run(
+            [sys.executable, "-c", code], capture_output=True, text=True, check=True
+        ).stdout.split()
+        for _ in range(2)
+    ]
     assert runs[1] == ["1", "0"], runs
 
 
-@settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture], derandomize=True)
+@settings(
+    max_examples=300,
+    deadline=None,
+    suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture],
+    derandomize=True,
+)
 @given(blob=st.binary(max_size=300), digits=st.booleans())
 def test_fuzz_arbitrary_bytes_after_the_header(tmp_path, blob, digits):
     if digits:  # bytes the parser's digit and separator paths see often

@@ -21,7 +21,9 @@ runner = CliRunner()
 def test_fit_writes_scores_models_plots_and_lineage(tmp_path):
     files = [str(DATA / f"run_{k:02d}.csv.gz") for k in (5, 9)]
     out = tmp_path / "fit.json"
-    result = runner.invoke(app, ["fit", *files, "-w", str(tmp_path / "w"), "--models", "arx,armax", "--json", str(out)])
+    result = runner.invoke(
+        app, ["fit", *files, "-w", str(tmp_path / "w"), "--models", "arx,armax", "--json", str(out)]
+    )
     assert result.exit_code == 0, result.output
     data = json.loads(out.read_text())
     assert data["train"] == ["run_09"]
@@ -36,9 +38,13 @@ def test_fit_writes_scores_models_plots_and_lineage(tmp_path):
     assert data["models"]["T_d"]["armax"]["orders"]["na"] == 3  # [fit.armax] of the bundled config
     assert {c["input"] for c in data["sanity"]["T_d"]["armax"]} == {"D_p", "dp"}
     assert all(Path(p).exists() for p in data["plots"])
-    art = read_artifact(tmp_path / "w" / "run_09" / "fit-arx-armax.h5", "fit")  # not [fit] models: named by the set
+    art = read_artifact(
+        tmp_path / "w" / "run_09" / "fit-arx-armax.h5", "fit"
+    )  # not [fit] models: named by the set
     assert any(k.startswith("models/T_d/armax/") for k in art.datasets)
-    assert art.units["models/T_d/armax/normalisation/u_mean"] == "m^3/rad,Pa"  # one SI unit per input
+    assert (
+        art.units["models/T_d/armax/normalisation/u_mean"] == "m^3/rad,Pa"
+    )  # one SI unit per input
     assert art.units["models/T_d/armax/normalisation/y_scale"] == "N*m"
     assert sorted(Path(p.path).name for p in art.parents) == ["torque.h5", "torque.h5"]
     assert "Td: free-run fit %" in result.stdout
@@ -46,7 +52,9 @@ def test_fit_writes_scores_models_plots_and_lineage(tmp_path):
 
 def _fit(files, work, config, *extra):
     out = work / "fit.json"
-    result = runner.invoke(app, ["fit", *files, "-w", str(work), "-c", str(config), "--json", str(out), *extra])
+    result = runner.invoke(
+        app, ["fit", *files, "-w", str(work), "-c", str(config), "--json", str(out), *extra]
+    )
     assert result.exit_code == 0, result.output
     return json.loads(out.read_text()), result
 
@@ -57,16 +65,32 @@ def test_fit_is_reused_when_up_to_date_and_a_family_subset_never_replaces_the_de
     files = [str(DATA / f"run_{k:02d}.csv.gz") for k in (5, 9)]
     work = tmp_path / "w"
     text = (ROOT / "configs" / "valmet-840.toml").read_text()
-    assert 'models = ["arx", "armax", "oe", "narx", "nn"]' in text and "[fit.arx]\nna = 3\n" in text and "epochs = 300" in text
+    assert (
+        'models = ["arx", "armax", "oe", "narx", "nn"]' in text
+        and "[fit.arx]\nna = 3\n" in text
+        and "epochs = 300" in text
+    )
     config = tmp_path / "machine.toml"
-    config.write_text(text.replace('models = ["arx", "armax", "oe", "narx", "nn"]', 'models = ["arx", "oe"]'))
+    config.write_text(
+        text.replace('models = ["arx", "armax", "oe", "narx", "nn"]', 'models = ["arx", "oe"]')
+    )
 
     full, res = _fit(files, work, config)  # the config's families -> fit.h5
     default = work / "run_09" / "fit.h5"
-    assert full["skipped"] is False and full["artifact"] == str(default) and sorted(full["models"]["T_d"]) == ["arx", "oe"]
+    assert (
+        full["skipped"] is False
+        and full["artifact"] == str(default)
+        and sorted(full["models"]["T_d"]) == ["arx", "oe"]
+    )
     again, res = _fit(files, work, config)
-    assert again["skipped"] is True and "fit: up to date, skipped" in res.stdout and "Td: free-run fit %" in res.stdout
-    assert {k: v for k, v in again.items() if k != "skipped"} == {k: v for k, v in full.items() if k != "skipped"}
+    assert (
+        again["skipped"] is True
+        and "fit: up to date, skipped" in res.stdout
+        and "Td: free-run fit %" in res.stdout
+    )
+    assert {k: v for k, v in again.items() if k != "skipped"} == {
+        k: v for k, v in full.items() if k != "skipped"
+    }
     assert all(Path(p).exists() for p in again["plots"])
     # The models rebuilt from the stored arrays simulate as the fitted ones did.
     from hstid.stages import read_run
@@ -76,15 +100,25 @@ def test_fit_is_reused_when_up_to_date_and_a_family_subset_never_replaces_the_de
     reused = _reuse(default)
     e = experiment_of(read_run(work / "run_05" / "torque.h5"), reused.inputs["T_d"], "T_d")
     c = compare(reused.fitted["T_d"]["oe"], e.u, e.y, mode="simulation", initial="measured")
-    assert c.fit_percent == pytest.approx(full["scores"]["run_05"]["T_d"]["oe"]["fit_percent"], rel=1e-12)
+    assert c.fit_percent == pytest.approx(
+        full["scores"]["run_05"]["T_d"]["oe"]["fit_percent"], rel=1e-12
+    )
 
     sha = file_sha256(default)
     arx, _ = _fit(files, work, config, "--models", "arx")  # another set: beside it, not over it
-    assert arx["skipped"] is False and arx["artifact"] == str(work / "run_09" / "fit-arx.h5") and list(arx["models"]["T_d"]) == ["arx"]
+    assert (
+        arx["skipped"] is False
+        and arx["artifact"] == str(work / "run_09" / "fit-arx.h5")
+        and list(arx["models"]["T_d"]) == ["arx"]
+    )
     assert file_sha256(default) == sha and (work / "run_09" / "plots-arx").is_dir()
-    assert {k.split("/")[2] for k in read_artifact(default, "fit").datasets if k.startswith("models/")} == {"arx", "oe"}
+    assert {
+        k.split("/")[2] for k in read_artifact(default, "fit").datasets if k.startswith("models/")
+    } == {"arx", "oe"}
     assert _fit(files, work, config)[0]["skipped"] is True
-    assert arx["scores"]["run_05"]["T_d"]["arx"] == full["scores"]["run_05"]["T_d"]["arx"]  # the same model either way
+    assert (
+        arx["scores"]["run_05"]["T_d"]["arx"] == full["scores"]["run_05"]["T_d"]["arx"]
+    )  # the same model either way
 
     # An edit of a family not fitted reruns nothing; of one fitted, recomputes; --force always does.
     config.write_text(config.read_text().replace("epochs = 300", "epochs = 299"))
@@ -100,19 +134,31 @@ def test_fit_help_says_where_a_family_subset_goes_and_when_a_fit_is_reused():
     result = runner.invoke(app, ["fit", "--help"], env={"COLUMNS": "200"})
     assert result.exit_code == 0
     text = " ".join(result.stdout.split())
-    assert "W/<train>/fit.h5 for the families of [fit] models" in text and "fit-<families>.h5" in text
+    assert (
+        "W/<train>/fit.h5 for the families of [fit] models" in text and "fit-<families>.h5" in text
+    )
     assert "is reused, not recomputed" in text and "--force" in text
 
 
 def test_fit_refuses_an_unknown_training_run_or_family(tmp_path):
     files = [str(DATA / "run_05.csv.gz")]
     result = runner.invoke(app, ["fit", *files, "-w", str(tmp_path / "w"), "--models", "arx"])
-    assert result.exit_code == 2 and "training run 'run_09' is not among the runs given" in result.stderr
-    result = runner.invoke(app, ["fit", *files, "-w", str(tmp_path / "v"), "--train", "run_05", "--models", "svm"])
+    assert (
+        result.exit_code == 2
+        and "training run 'run_09' is not among the runs given" in result.stderr
+    )
+    result = runner.invoke(
+        app, ["fit", *files, "-w", str(tmp_path / "v"), "--train", "run_05", "--models", "svm"]
+    )
     assert result.exit_code == 2 and "unknown model family 'svm'" in result.stderr
     assert not (tmp_path / "v").exists()  # refused before any stage ran
-    result = runner.invoke(app, ["fit", *files, "-w", str(tmp_path / "w"), "--train", "run_05", "--models", "arx,arx"])
-    assert result.exit_code == 2 and "'arx' is named twice in 'arx,arx': list each family once" in result.stderr
+    result = runner.invoke(
+        app, ["fit", *files, "-w", str(tmp_path / "w"), "--train", "run_05", "--models", "arx,arx"]
+    )
+    assert (
+        result.exit_code == 2
+        and "'arx' is named twice in 'arx,arx': list each family once" in result.stderr
+    )
     assert len(result.stderr.strip().splitlines()) == 1
 
 
@@ -121,8 +167,21 @@ def test_io_fit_on_the_cascaded_tanks_benchmark(tmp_path):
 
     assert file_sha256(TANKS) == "cb2f88d4388be4d3f2a24c6402fba804976aac5f2e1f26cda59ea0a38d016eab"
     out = tmp_path / "tanks.json"
-    args = ["io-fit", str(TANKS), "--input", "uEst", "--output", "yEst", "--test-input", "uVal", "--test-output", "yVal"]
-    result = runner.invoke(app, [*args, "--models", "arx", "--na", "3", "--nb", "3", "--json", str(out)])
+    args = [
+        "io-fit",
+        str(TANKS),
+        "--input",
+        "uEst",
+        "--output",
+        "yEst",
+        "--test-input",
+        "uVal",
+        "--test-output",
+        "yVal",
+    ]
+    result = runner.invoke(
+        app, [*args, "--models", "arx", "--na", "3", "--nb", "3", "--json", str(out)]
+    )
     assert result.exit_code == 0, result.output
     scores = json.loads(out.read_text())
     # The benchmark's README: a least-squares ARX(3,3) simulated from the validation start gives about 0.65 V.
@@ -139,7 +198,23 @@ def test_io_fit_split_and_errors(tmp_path):
     path = tmp_path / "bench.csv"
     path.write_text("u,y\n" + "\n".join(f"{a},{b}" for a, b in zip(u, y)))
     out = tmp_path / "s.json"
-    result = runner.invoke(app, ["io-fit", str(path), "--input", "u", "--output", "y", "--split", "400", "--models", "arx,oe", "--json", str(out)])
+    result = runner.invoke(
+        app,
+        [
+            "io-fit",
+            str(path),
+            "--input",
+            "u",
+            "--output",
+            "y",
+            "--split",
+            "400",
+            "--models",
+            "arx,oe",
+            "--json",
+            str(out),
+        ],
+    )
     assert result.exit_code == 0, result.output
     scores = json.loads(out.read_text())
     # Noise-free ARX data: only the detrending by the estimation means (not exactly consistent
@@ -149,7 +224,10 @@ def test_io_fit_split_and_errors(tmp_path):
         (["--input", "v", "--output", "y", "--split", "400"], "column 'v': no such column"),
         (["--input", "u", "--output", "y"], "say how to split the data"),
         (["--input", "u", "--output", "y", "--split", "9000"], "--split 9000 must lie between"),
-        (["--input", "u", "--output", "y", "--estimate", "0:300", "--test", "x"], "sample range must look like A:B"),
+        (
+            ["--input", "u", "--output", "y", "--estimate", "0:300", "--test", "x"],
+            "sample range must look like A:B",
+        ),
     ]:
         result = runner.invoke(app, ["io-fit", str(path), *bad])
         assert result.exit_code == 2 and message in result.stderr, result.stderr

@@ -19,12 +19,17 @@ HEADER = "t,p_return,p,i_p,i_m,n_p,n_m"
 
 cells = st.one_of(
     st.floats(allow_nan=True, allow_infinity=True).map(repr),
-    st.integers(-10**6, 10**6).map(str),
-    st.sampled_from(["", "nan", "inf", "-inf", "NA", "1e400", "0x10", "1,5", " 3 ", '"7"', "∞", "\t", "--1"]),
+    st.integers(-(10**6), 10**6).map(str),
+    st.sampled_from(
+        ["", "nan", "inf", "-inf", "NA", "1e400", "0x10", "1,5", " 3 ", '"7"', "∞", "\t", "--1"]
+    ),
     st.text(max_size=6),
 )
 rows = st.lists(st.lists(cells, min_size=0, max_size=9), min_size=0, max_size=12)
-headers = st.one_of(st.just(HEADER), st.lists(st.sampled_from(HEADER.split(",") + ["x", "", "t"]), max_size=9).map(",".join))
+headers = st.one_of(
+    st.just(HEADER),
+    st.lists(st.sampled_from(HEADER.split(",") + ["x", "", "t"]), max_size=9).map(",".join),
+)
 
 
 def _ingest_text(blob: bytes) -> None:
@@ -41,7 +46,9 @@ def _ingest_text(blob: bytes) -> None:
             assert str(path) in str(exc)
 
 
-@settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow], derandomize=True)
+@settings(
+    max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow], derandomize=True
+)
 @given(header=headers, body=rows)
 def test_structured_garbage_never_escapes_as_a_traceback(header, body):
     text = header + "\n" + "\n".join(",".join(r) for r in body)

@@ -9,10 +9,21 @@ import numpy as np
 import pytest
 
 from hstid.config import ConfigError, load_config
-from hstid.estimators.governor import GovernorData, GovernorTdModel, current_map_from_config, fit_governor
+from hstid.estimators.governor import (
+    GovernorData,
+    GovernorTdModel,
+    current_map_from_config,
+    fit_governor,
+)
 from hstid.physics.closed_loop import (
-    GOV_SHIFT, N_GOV_PARAMS, GovernorLoopModel, GreyBoxInputs, TdLoopModel, governor_series, simulate_greybox,
-)  # fmt: skip
+    GOV_SHIFT,
+    N_GOV_PARAMS,
+    GovernorLoopModel,
+    GreyBoxInputs,
+    TdLoopModel,
+    governor_series,
+    simulate_greybox,
+)
 from hstid.physics.maps import pump_map_from_config
 from hstid.physics.params import HstParams
 
@@ -27,12 +38,23 @@ def _gp(kp=10.0, ki=40.0, tau=0.04, droop=5.9e-5, t_min=-40.0, t_max=680.0, shif
 
 
 def _loop(gp, knots_w=(145.0, 149.0, 152.0)):
-    return GovernorLoopModel(gp, np.array([0.55, 0.65, 0.75]), np.array(knots_w), (0.3, 2e4, 2.3e-5))
+    return GovernorLoopModel(
+        gp, np.array([0.55, 0.65, 0.75]), np.array(knots_w), (0.3, 2e4, 2.3e-5)
+    )
 
 
 def _constant_inputs(n, D_p=1.2e-5, D_m=2.0e-5, p_ret=25e5, T_L=300.0, i_p=0.65):
     c = np.ones(n)
-    return GreyBoxInputs(np.arange(n) * DT, D_p * c, D_m * c, p_ret * c, T_L * c, T_d=200.0 * c, i_p=i_p * c, name="const")
+    return GreyBoxInputs(
+        np.arange(n) * DT,
+        D_p * c,
+        D_m * c,
+        p_ret * c,
+        T_L * c,
+        T_d=200.0 * c,
+        i_p=i_p * c,
+        name="const",
+    )
 
 
 def test_the_governor_in_the_loop_settles_at_the_steady_state_of_the_equations():
@@ -63,17 +85,26 @@ def test_the_shift_runs_the_governor_as_if_the_model_had_the_governors_friction(
     c = np.ones(n)
 
     def inputs(td0):
-        return GreyBoxInputs(np.arange(n) * DT, 1.2e-5 * c, 2e-5 * c, 25e5 * c, 300.0 * c, T_d=td0 * c, i_p=0.65 * c)
+        return GreyBoxInputs(
+            np.arange(n) * DT, 1.2e-5 * c, 2e-5 * c, 25e5 * c, 300.0 * c, T_d=td0 * c, i_p=0.65 * c
+        )
 
     x0 = (150.0, 120.0, 150e5)
     a = simulate_greybox(base.replace(mu_p=0.45), inputs(300.0), td_model=_loop(_gp()), x0=x0)
-    b = simulate_greybox(base.replace(mu_p=10.0), inputs(300.0 + 9.55 * x0[0]), td_model=_loop(_gp(shift=9.55)), x0=x0)
+    b = simulate_greybox(
+        base.replace(mu_p=10.0),
+        inputs(300.0 + 9.55 * x0[0]),
+        td_model=_loop(_gp(shift=9.55)),
+        x0=x0,
+    )
     for s in ("omega_p", "omega_m", "p"):
         x, y = getattr(a, s), getattr(b, s)
         assert y[-1] == pytest.approx(x[-1], rel=1e-5)
         assert np.max(np.abs(x - y)) < 0.15 * np.ptp(x)
     # Without the shift the same governor in the μp = 10 model settles elsewhere.
-    c10 = simulate_greybox(base.replace(mu_p=10.0), inputs(300.0 + 9.55 * x0[0]), td_model=_loop(_gp()), x0=x0)
+    c10 = simulate_greybox(
+        base.replace(mu_p=10.0), inputs(300.0 + 9.55 * x0[0]), td_model=_loop(_gp()), x0=x0
+    )
     assert abs(c10.omega_p[-1] - a.omega_p[-1]) > 1.0
 
 
@@ -84,14 +115,33 @@ def test_a_pure_p_governor_matches_the_same_law_as_a_polynomial_loop_model():
     params = HstParams.from_config(load_config())
     n = 800
     rng = np.random.default_rng(1)
-    inputs = GreyBoxInputs(np.arange(n) * DT, 1.2e-5 + 1e-6 * np.sin(np.arange(n) / 50), 2e-5 * np.ones(n), 25e5 * np.ones(n),
-                           300.0 + 20 * rng.standard_normal(n), T_d=1700.0 * np.ones(n), i_p=0.65 * np.ones(n))  # fmt: skip
+    inputs = GreyBoxInputs(
+        np.arange(n) * DT,
+        1.2e-5 + 1e-6 * np.sin(np.arange(n) / 50),
+        2e-5 * np.ones(n),
+        25e5 * np.ones(n),
+        300.0 + 20 * rng.standard_normal(n),
+        T_d=1700.0 * np.ones(n),
+        i_p=0.65 * np.ones(n),
+    )
     kp, ref, x0 = 5.0, 149.0, (150.0, 120.0, 150e5)
-    gov = _loop(_gp(kp=kp, ki=0.0, tau=0.0, droop=0.0, t_min=-1e5, t_max=1e5), knots_w=(ref, ref, ref))
+    gov = _loop(
+        _gp(kp=kp, ki=0.0, tau=0.0, droop=0.0, t_min=-1e5, t_max=1e5), knots_w=(ref, ref, ref)
+    )
     a = simulate_greybox(params, inputs, td_model=gov, x0=x0)
     i0 = 1700.0 - kp * (ref - x0[0])  # governor_init: the command starts at the probable Td
-    poly = TdLoopModel("arx", np.array([i0 + kp * ref, -kp]), np.array([[-1], [1]]), np.array([[0], [0]]), 0, ("omega_p",),
-                       np.zeros(1), np.ones(1), 0.0, 1.0)  # fmt: skip
+    poly = TdLoopModel(
+        "arx",
+        np.array([i0 + kp * ref, -kp]),
+        np.array([[-1], [1]]),
+        np.array([[0], [0]]),
+        0,
+        ("omega_p",),
+        np.zeros(1),
+        np.ones(1),
+        0.0,
+        1.0,
+    )
     b = simulate_greybox(params, inputs, td_model=poly, x0=x0)
     np.testing.assert_allclose(a.T_d, b.T_d, rtol=1e-12, atol=1e-9)
     np.testing.assert_allclose(a.omega_p, b.omega_p, rtol=1e-12, atol=1e-9)
@@ -115,7 +165,14 @@ def test_fitted_on_data_of_a_known_governor_it_recovers_its_gains(friction):
     mu_prob, mu_true = 10.0, 0.45
     shift = mu_prob - mu_true if friction == "fit" else 0.0
     data = [_synthetic(true, knots_i, knots_w, s, shift=shift) for s in (1, 2)]
-    m = fit_governor(data, current_map=(0.3, 2e4, 2.3e-5), mu_p_probable=mu_prob, knots=3, friction=friction, start={"kp": 3.0, "ki": 10.0})
+    m = fit_governor(
+        data,
+        current_map=(0.3, 2e4, 2.3e-5),
+        mu_p_probable=mu_prob,
+        knots=3,
+        friction=friction,
+        start={"kp": 3.0, "ki": 10.0},
+    )
     e = m.info["estimates"]
     assert e["kp"] == pytest.approx(10.0, rel=0.05)
     assert e["ki"] == pytest.approx(40.0, rel=0.05)
@@ -130,11 +187,16 @@ def test_fitted_on_data_of_a_known_governor_it_recovers_its_gains(friction):
     from hstid.physics.closed_loop import governor_reference
 
     for i in m.loop.knots_i:
-        assert governor_reference(i, m.loop.knots_i, m.loop.knots_w) == pytest.approx(governor_reference(i, knots_i, knots_w), abs=0.3)
+        assert governor_reference(i, m.loop.knots_i, m.loop.knots_w) == pytest.approx(
+            governor_reference(i, knots_i, knots_w), abs=0.3
+        )
     assert min(m.info["fit_percent"].values()) > 95.0
     # The arrays rebuild the same model.
     again = GovernorTdModel.from_arrays(m.to_arrays(), m.describe())
-    np.testing.assert_array_equal(again.probable_td(data[0].omega_p, data[0].i_p, DT, 300.0), m.probable_td(data[0].omega_p, data[0].i_p, DT, 300.0))
+    np.testing.assert_array_equal(
+        again.probable_td(data[0].omega_p, data[0].i_p, DT, 300.0),
+        m.probable_td(data[0].omega_p, data[0].i_p, DT, 300.0),
+    )
 
 
 def test_the_current_is_read_back_from_the_displacement_through_the_config_map():
@@ -150,7 +212,14 @@ def test_config_governor_table():
     assert cfg.greybox.td_model == "narx" and cfg.greybox.governor is None  # the default stays NARX
     gov = cfg.replace(greybox={"td_model": "governor"})
     assert gov.greybox.governor_settings.friction == "fixed"
-    table = {"knots": 2, "friction": "fit", "lag": False, "droop": True, "torque_min": -40.0, "torque_max": 700.0}
+    table = {
+        "knots": 2,
+        "friction": "fit",
+        "lag": False,
+        "droop": True,
+        "torque_min": -40.0,
+        "torque_max": 700.0,
+    }
     assert cfg.replace(greybox={"governor": table}).hash() != cfg.hash()
     with pytest.raises(ConfigError, match="torque_max"):
         cfg.replace(greybox={"governor": {**table, "torque_max": 0.5}})
@@ -165,7 +234,9 @@ def test_the_stage_fits_runs_stores_and_rebuilds_the_governor(tmp_path):
     from hstid.stages.greybox import build_complete_model, read_complete_model, validate_runs
     from hstid.stages.pipeline import prepare_runs
 
-    (chain,) = prepare_runs([DATA / "run_09.csv.gz"], tmp_path / "w", load_config(), through="torque")
+    (chain,) = prepare_runs(
+        [DATA / "run_09.csv.gz"], tmp_path / "w", load_config(), through="torque"
+    )
     runs = {"run_09": chain[2].data if chain[2].data is not None else read_run(chain[2].path)}
     cfg = load_config().replace(greybox={"td_model": "governor", "max_evaluations": 3})
     out = tmp_path / "greybox.h5"

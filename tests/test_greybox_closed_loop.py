@@ -7,7 +7,12 @@ from greybox_data import measured, virtual_run
 from hstid.estimators import NarxModel, PolynomialModel
 from hstid.estimators.scaling import Normalisation, ScaledModel
 from hstid.physics import simulate_hst
-from hstid.physics.closed_loop import GreyBoxInputs, simulate_greybox, simulate_greybox_batch, td_loop_model
+from hstid.physics.closed_loop import (
+    GreyBoxInputs,
+    simulate_greybox,
+    simulate_greybox_batch,
+    td_loop_model,
+)
 
 
 @pytest.fixture(scope="module")
@@ -47,24 +52,40 @@ def _gain_model(g: float, c: float = 0.0, scaled: bool = True):
     norm = Normalisation(np.array([1e7]), np.array([4e6]), 250.0, 80.0)
     # yn = g·(Δp − 1e7)/4e6·(4e6/80) + (1e7 g + c − 250)/80: a constant needs NARX; use c = 250 − 1e7 g.
     assert c == 0.0
-    return ScaledModel(PolynomialModel([1.0], [[g * 4e6 / 80.0]], [0], input_names=["dp"]), norm), 250.0 - 1e7 * g
+    return ScaledModel(
+        PolynomialModel([1.0], [[g * 4e6 / 80.0]], [0], input_names=["dp"]), norm
+    ), 250.0 - 1e7 * g
 
 
 def test_gain_model_steady_state(run):
     """Td = g·Δp (+ the normalisation's offset) in the loop settles where eqs 3.13–3.15 balance."""
     _, truth, _ = run
-    params = truth.replace(K_p=0.0, K_m=0.0, eta_vp=np.full_like(truth.eta_vp, 0.9), eta_vm=np.full_like(truth.eta_vm, 0.95))
+    params = truth.replace(
+        K_p=0.0,
+        K_m=0.0,
+        eta_vp=np.full_like(truth.eta_vp, 0.9),
+        eta_vm=np.full_like(truth.eta_vm, 0.95),
+    )
     n, dp_c, dm, p_ret, tl = 6000, 1.5e-5, 2.0e-5, 27e5, 150.0
     g = 2.29e-5
     model, c = _gain_model(g)
-    inputs = GreyBoxInputs(np.arange(n) * 0.01, np.full(n, dp_c), np.full(n, dm), np.full(n, p_ret), np.full(n, tl), T_d=np.full(n, 300.0))
+    inputs = GreyBoxInputs(
+        np.arange(n) * 0.01,
+        np.full(n, dp_c),
+        np.full(n, dm),
+        np.full(n, p_ret),
+        np.full(n, tl),
+        T_d=np.full(n, 300.0),
+    )
     traj = simulate_greybox(params, inputs, td_model=model, x0=(140.0, 100.0, 100e5))
     # Steady state: Δp = (TL + μm ωm)/(Dm ηtm), μp ωp = Td − Dp Δp/ηtp, Dp ωp ηvp = Dm ωm/ηvm.
-    A = np.array([
-        [0.0, -params.mu_m, dm * params.eta_tm],
-        [params.mu_p, 0.0, dp_c / params.eta_tp - g],
-        [dp_c * 0.9, -dm / 0.95, 0.0],
-    ])  # fmt: skip
+    A = np.array(
+        [
+            [0.0, -params.mu_m, dm * params.eta_tm],
+            [params.mu_p, 0.0, dp_c / params.eta_tp - g],
+            [dp_c * 0.9, -dm / 0.95, 0.0],
+        ]
+    )
     wp, wm, dpress = np.linalg.solve(A, [tl, c, 0.0])
     assert wp > 100 and wm > 50
     assert traj.omega_p[-1] == pytest.approx(wp, rel=1e-6)
@@ -80,7 +101,17 @@ def test_loop_uses_simulated_not_measured_pressure(run):
     ref = simulate_greybox(truth, data, td_model=model)
     p = data.p.copy()
     p[1:] += 50e5 * np.sin(np.arange(1, data.n))
-    other = GreyBoxInputs(data.t, data.D_p_cmd, data.D_m, data.p_return, data.T_L, omega_p=data.omega_p, omega_m=data.omega_m, p=p, T_d=data.T_d)
+    other = GreyBoxInputs(
+        data.t,
+        data.D_p_cmd,
+        data.D_m,
+        data.p_return,
+        data.T_L,
+        omega_p=data.omega_p,
+        omega_m=data.omega_m,
+        p=p,
+        T_d=data.T_d,
+    )
     got = simulate_greybox(truth, other, td_model=model)
     np.testing.assert_array_equal(got.x, ref.x)
     np.testing.assert_array_equal(got.T_d, ref.T_d)
@@ -89,15 +120,32 @@ def test_loop_uses_simulated_not_measured_pressure(run):
 
 def _models():
     norm = Normalisation(np.array([1.5e-5, 120.0]), np.array([3e-6, 40.0]), 250.0, 80.0)
-    oe = PolynomialModel([1.0], [[0.3, 0.1], [0.2]], [1, 0], f=[[1.0, -0.6], [1.0, -0.3, 0.05]], input_names=["D_p", "T_L"])
-    armax = PolynomialModel([1.0, -0.8, 0.1], [[0.4], [0.1, 0.05]], [1, 2], c=[1.0, 0.5], input_names=["D_p", "T_L"])
+    oe = PolynomialModel(
+        [1.0],
+        [[0.3, 0.1], [0.2]],
+        [1, 0],
+        f=[[1.0, -0.6], [1.0, -0.3, 0.05]],
+        input_names=["D_p", "T_L"],
+    )
+    armax = PolynomialModel(
+        [1.0, -0.8, 0.1], [[0.4], [0.1, 0.05]], [1, 2], c=[1.0, 0.5], input_names=["D_p", "T_L"]
+    )
     narx = NarxModel(
         np.array([0.5, 0.3, -0.2, 0.1, 0.05]),
         np.array([[0, -1], [1, -1], [1, 2], [0, 1], [-1, -1]]),
         np.array([[1, -1], [1, -1], [1, 0], [2, 2], [-1, -1]]),
-        ny=2, nu=[2, 1], nk=[1, 0], degree=2, input_names=["D_p", "T_L"], output_name="T_d",
-    )  # fmt: skip
-    return {"oe": ScaledModel(oe, norm), "armax": ScaledModel(armax, norm), "narx": ScaledModel(narx, norm)}
+        ny=2,
+        nu=[2, 1],
+        nk=[1, 0],
+        degree=2,
+        input_names=["D_p", "T_L"],
+        output_name="T_d",
+    )
+    return {
+        "oe": ScaledModel(oe, norm),
+        "armax": ScaledModel(armax, norm),
+        "narx": ScaledModel(narx, norm),
+    }
 
 
 @pytest.mark.parametrize("family", ["oe", "armax", "narx"])
@@ -144,17 +192,28 @@ def test_tl_model_that_returns_the_given_tl_changes_nothing(run):
 def test_tl_model_on_the_simulated_pressure_settles_where_the_equations_balance(run):
     """TL = g·Δp in the loop (Td given): the steady state of eqs 3.13–3.15 with that load."""
     _, truth, _ = run
-    params = truth.replace(K_p=0.0, K_m=0.0, eta_vp=np.full_like(truth.eta_vp, 0.9), eta_vm=np.full_like(truth.eta_vm, 0.95))
+    params = truth.replace(
+        K_p=0.0,
+        K_m=0.0,
+        eta_vp=np.full_like(truth.eta_vp, 0.9),
+        eta_vm=np.full_like(truth.eta_vm, 0.95),
+    )
     n, dp_c, dm, p_ret, td = 8000, 1.5e-5, 2.0e-5, 27e5, 300.0
     g = 1.0e-5
     tl_model = PolynomialModel([1.0], [[g]], [0], input_names=["dp"])
-    inputs = GreyBoxInputs(np.arange(n) * 0.01, np.full(n, dp_c), np.full(n, dm), np.full(n, p_ret), np.full(n, 150.0))
-    traj = simulate_greybox(params, inputs, td=np.full(n, td), tl_model=tl_model, x0=(140.0, 100.0, 100e5))
-    A = np.array([
-        [params.mu_p, 0.0, dp_c / params.eta_tp],
-        [0.0, -params.mu_m, dm * params.eta_tm - g],
-        [dp_c * 0.9, -dm / 0.95, 0.0],
-    ])  # fmt: skip
+    inputs = GreyBoxInputs(
+        np.arange(n) * 0.01, np.full(n, dp_c), np.full(n, dm), np.full(n, p_ret), np.full(n, 150.0)
+    )
+    traj = simulate_greybox(
+        params, inputs, td=np.full(n, td), tl_model=tl_model, x0=(140.0, 100.0, 100e5)
+    )
+    A = np.array(
+        [
+            [params.mu_p, 0.0, dp_c / params.eta_tp],
+            [0.0, -params.mu_m, dm * params.eta_tm - g],
+            [dp_c * 0.9, -dm / 0.95, 0.0],
+        ]
+    )
     wp, wm, dpress = np.linalg.solve(A, [td, 0.0, 0.0])
     assert wp > 10 and wm > 5 and dpress > 1e5
     assert traj.omega_p[-1] == pytest.approx(wp, rel=1e-5)
@@ -168,7 +227,9 @@ def test_tl_model_and_consistent_tl_exclude_each_other(run):
     data, truth, _ = run
     consistent = dataclasses.replace(data, alpha_m=np.zeros(data.n), consistent_T_L=True)
     with pytest.raises(ValueError, match="exclude each other"):
-        simulate_greybox(truth, consistent, tl_model=PolynomialModel([1.0], [[1.0]], [0], input_names=["T_L"]))
+        simulate_greybox(
+            truth, consistent, tl_model=PolynomialModel([1.0], [[1.0]], [0], input_names=["T_L"])
+        )
 
 
 def test_d_p_input_is_the_displacement_in_use(run):
@@ -188,7 +249,9 @@ def test_d_p_input_is_the_displacement_in_use(run):
     assert np.mean(factor < 0.99) > 0.05  # the override does act
     np.testing.assert_allclose(traj.T_d, g * cmd * factor, rtol=1e-9, atol=1e-9)
 
-    fixed = simulate_greybox(truth, data, td_model=td_loop_model(model, displacement="command"), effects=override)
+    fixed = simulate_greybox(
+        truth, data, td_model=td_loop_model(model, displacement="command"), effects=override
+    )
     np.testing.assert_allclose(fixed.T_d, g * data.D_p_cmd, rtol=1e-12)
 
     lagged = simulate_greybox(truth, data, td_model=model, effects=["swashplate_lag:tau=0.2"])
@@ -198,7 +261,9 @@ def test_d_p_input_is_the_displacement_in_use(run):
     gain, offset = 1.1, 0.02
     corrected = simulate_greybox(truth, data, td_model=model, pump_gain=gain, pump_offset=offset)
     used = np.clip(gain * data.D_p_cmd + offset * truth.D_p_max, 0.0, truth.D_p_max)
-    np.testing.assert_allclose(corrected.T_d, g * (used - offset * truth.D_p_max) / gain, rtol=1e-9, atol=1e-9)
+    np.testing.assert_allclose(
+        corrected.T_d, g * (used - offset * truth.D_p_max) / gain, rtol=1e-9, atol=1e-9
+    )
 
     with pytest.raises(ValueError, match="displacement must be one of"):
         td_loop_model(model, displacement="measured")

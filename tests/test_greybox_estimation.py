@@ -17,10 +17,22 @@ REL_TOL = 0.02
 def case():
     inputs, truth, x0 = virtual_run(30.0)
     data = measured(inputs, truth, x0, seed=0)
-    p0 = truth.replace(mu_p=truth.mu_p * 1.3, mu_m=truth.mu_m * 0.8, J_mw=truth.J_mw * 1.2, J_pd=truth.J_pd * 0.85,
-                       beta=truth.beta * 1.05, eta_vp=truth.eta_vp / 0.97)  # fmt: skip
-    values = {"V_over_beta": truth.V / truth.beta, "mu_p": truth.mu_p, "mu_m": truth.mu_m, "J_mw": truth.J_mw,
-              "J_pd": truth.J_pd, "eta_vp_scale": 0.97}  # fmt: skip
+    p0 = truth.replace(
+        mu_p=truth.mu_p * 1.3,
+        mu_m=truth.mu_m * 0.8,
+        J_mw=truth.J_mw * 1.2,
+        J_pd=truth.J_pd * 0.85,
+        beta=truth.beta * 1.05,
+        eta_vp=truth.eta_vp / 0.97,
+    )
+    values = {
+        "V_over_beta": truth.V / truth.beta,
+        "mu_p": truth.mu_p,
+        "mu_m": truth.mu_m,
+        "J_mw": truth.J_mw,
+        "J_pd": truth.J_pd,
+        "eta_vp_scale": 0.97,
+    }
     return data, truth, p0, values
 
 
@@ -50,8 +62,12 @@ def test_recovery_two_runs_with_multiple_shooting(case):
     other_inputs, _, x0 = virtual_run(15.0, seed=5)
     other = measured(other_inputs, truth, x0, seed=1)
     free = ("mu_p", "mu_m", "J_mw")
-    res = estimate_greybox([data, other], p0.replace(V=truth.V, beta=truth.beta, J_pd=truth.J_pd, eta_vp=truth.eta_vp),
-                           GreyBoxSpec(free), multiple_shooting=2.0)  # fmt: skip
+    res = estimate_greybox(
+        [data, other],
+        p0.replace(V=truth.V, beta=truth.beta, J_pd=truth.J_pd, eta_vp=truth.eta_vp),
+        GreyBoxSpec(free),
+        multiple_shooting=2.0,
+    )
     assert [s["stage"] for s in res.info["stages"]] == ["multiple_shooting", "free_run"]
     for name in free:
         assert abs(res.estimates[name] - values[name]) < 4 * res.std_errors[name], name
@@ -59,7 +75,9 @@ def test_recovery_two_runs_with_multiple_shooting(case):
 
 def test_v_and_beta_warning(case):
     data, truth, p0, _ = case
-    res = estimate_greybox([data.segment(0, 1000)], truth, GreyBoxSpec(("V", "beta", "mu_p")), max_nfev=5)
+    res = estimate_greybox(
+        [data.segment(0, 1000)], truth, GreyBoxSpec(("V", "beta", "mu_p")), max_nfev=5
+    )
     text = " ".join(res.warnings)
     assert "V and beta" in text and "V_over_beta" in text
     assert any("correlated" in w and "V" in w and "beta" in w for w in res.warnings)
@@ -71,7 +89,9 @@ def test_closed_loop_recovery(case):
 
     data, truth, _, values = case
     model = PolynomialModel([1.0, -0.5], [[1.2e-5]], [0], input_names=["dp"])
-    cl = measured(data, truth, (data.omega_p[0], data.omega_m[0], data.p[0]), seed=2, td_model=model)
+    cl = measured(
+        data, truth, (data.omega_p[0], data.omega_m[0], data.p[0]), seed=2, td_model=model
+    )
     p0 = truth.replace(mu_m=truth.mu_m * 1.2, beta=truth.beta * 0.9)
     res = estimate_greybox([cl], p0, GreyBoxSpec(("mu_m", "V_over_beta")), td_model=model)
     assert res.info["td"] == "model"

@@ -16,7 +16,12 @@ from hstid.cli import app
 from hstid.config import load_config
 from hstid.io.artifacts import parent_record, read_artifact
 from hstid.stages.common import read_run
-from hstid.stages.greybox import build_complete_model, greybox_skip_key, read_complete_model, validate_runs
+from hstid.stages.greybox import (
+    build_complete_model,
+    greybox_skip_key,
+    read_complete_model,
+    validate_runs,
+)
 from hstid.stages.greybox_ml import params_record
 from hstid.stages.observe import observer_model
 from hstid.stages.pipeline import prepare_runs
@@ -42,7 +47,9 @@ def ml_model(run_09, tmp_path_factory):
     runs, ingested, torque = run_09
     cfg = load_config().replace(greybox={"max_evaluations": 2})
     out = tmp_path_factory.mktemp("gb") / "greybox.h5"
-    model = build_complete_model(runs, cfg, train=["run_09"], out_path=out, parents=[torque], method="ml", ingested=ingested)
+    model = build_complete_model(
+        runs, cfg, train=["run_09"], out_path=out, parents=[torque], method="ml", ingested=ingested
+    )
     return model, cfg, out
 
 
@@ -51,27 +58,40 @@ def test_the_ml_model_records_its_method_and_rebuilds_bit_for_bit(run_09, ml_mod
     fresh, cfg, out = ml_model
     assert fresh.method == "ml" and not fresh.skipped
     assert read_artifact(out, "greybox").attrs["method"] == "ml"
-    again = build_complete_model(runs, cfg, train=["run_09"], out_path=out, parents=[torque], method="ml", ingested=ingested)
+    again = build_complete_model(
+        runs, cfg, train=["run_09"], out_path=out, parents=[torque], method="ml", ingested=ingested
+    )
     assert again.skipped
     for rebuilt in (again, read_complete_model(out)):
         assert rebuilt.method == "ml"
-        assert rebuilt.result.params == fresh.result.params and rebuilt.result.pump == fresh.result.pump
+        assert (
+            rebuilt.result.params == fresh.result.params
+            and rebuilt.result.pump == fresh.result.pump
+        )
         a, b = fresh.simulate(runs["run_09"]), rebuilt.simulate(runs["run_09"])
         for signal in ("p", "omega_p", "omega_m"):
             assert np.array_equal(getattr(a, signal), getattr(b, signal))
         (va,), (vb,) = validate_runs(fresh, runs), validate_runs(rebuilt, runs)
         assert va.to_dict() == vb.to_dict()
         # The observer reads the same parameters and the estimate's own noises from either.
-        a_obs, b_obs = observer_model(cfg, 0.01, [runs["run_09"]], rebuilt), observer_model(cfg, 0.01, [runs["run_09"]], fresh)
+        a_obs, b_obs = (
+            observer_model(cfg, 0.01, [runs["run_09"]], rebuilt),
+            observer_model(cfg, 0.01, [runs["run_09"]], fresh),
+        )
         assert np.array_equal(a_obs.effects, b_obs.effects)
         assert dataclasses.replace(a_obs, effects=None) == dataclasses.replace(b_obs, effects=None)
 
 
-def test_the_skip_key_separates_the_methods_and_follows_the_observer_section_for_ml(run_09, tmp_path):
+def test_the_skip_key_separates_the_methods_and_follows_the_observer_section_for_ml(
+    run_09, tmp_path
+):
     _, _, torque = run_09
     cfg = load_config()
     parents = [parent_record(torque, tmp_path / "greybox.h5")]
-    sim, ml = greybox_skip_key(parents, cfg, train=["run_09"]), greybox_skip_key(parents, cfg, train=["run_09"], method="ml")
+    sim, ml = (
+        greybox_skip_key(parents, cfg, train=["run_09"]),
+        greybox_skip_key(parents, cfg, train=["run_09"], method="ml"),
+    )
     assert sim != ml
     noisier = cfg.replace(observer={"tl_std": 150.0})
     assert greybox_skip_key(parents, noisier, train=["run_09"]) == sim
@@ -92,7 +112,9 @@ def test_json_params_keep_their_names_with_standard_errors(ml_model):
     model, _, _ = ml_model
     params = params_record(model.result)
     r = model.result
-    assert params["V"]["value"] == pytest.approx(r.estimates["V_over_beta"] * params["beta"]["value"])
+    assert params["V"]["value"] == pytest.approx(
+        r.estimates["V_over_beta"] * params["beta"]["value"]
+    )
     for name in ("V", "J_mw", "mu_m", "mu_p"):
         assert set(params[name]) >= {"value", "units", "std_error", "identifiable"}
         source = "V_over_beta" if name == "V" else name
@@ -102,9 +124,14 @@ def test_json_params_keep_their_names_with_standard_errors(ml_model):
 
 def test_an_unknown_method_is_a_one_line_error_before_any_work(tmp_path):
     work = tmp_path / "w"
-    result = runner.invoke(app, ["greybox", str(DATA / "run_09.csv.gz"), "-w", str(work), "--method", "bayes"])
+    result = runner.invoke(
+        app, ["greybox", str(DATA / "run_09.csv.gz"), "-w", str(work), "--method", "bayes"]
+    )
     assert result.exit_code == 2
-    assert result.stderr.strip() == "hstid: error: --method: unknown method 'bayes' (choose from simulation, ml)"
+    assert (
+        result.stderr.strip()
+        == "hstid: error: --method: unknown method 'bayes' (choose from simulation, ml)"
+    )
     assert not work.exists()
 
 
@@ -113,9 +140,24 @@ def test_greybox_json_says_the_method(tmp_path):
     cfg = tmp_path / "c.toml"
     from hstid.config import default_config_path
 
-    cfg.write_text(default_config_path().read_text().replace("max_evaluations = 60", "max_evaluations = 1"))
-    result = runner.invoke(app, ["greybox", str(DATA / "run_09.csv.gz"), "-w", str(tmp_path / "w"), "--method", "ml", "--json", str(out),
-                                 "--config", str(cfg)])  # fmt: skip
+    cfg.write_text(
+        default_config_path().read_text().replace("max_evaluations = 60", "max_evaluations = 1")
+    )
+    result = runner.invoke(
+        app,
+        [
+            "greybox",
+            str(DATA / "run_09.csv.gz"),
+            "-w",
+            str(tmp_path / "w"),
+            "--method",
+            "ml",
+            "--json",
+            str(out),
+            "--config",
+            str(cfg),
+        ],
+    )
     assert result.exit_code == 0, result.output
     record = json.loads(out.read_text())
     assert record["method"] == "ml" and record["skipped"] is False

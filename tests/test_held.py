@@ -13,7 +13,7 @@ def staircase(true: np.ndarray, hold: int, phase: int) -> np.ndarray:
     rows = np.arange(phase - hold if phase else 0, true.size, hold)
     out = np.empty_like(true)
     for r in rows:
-        out[max(r, 0):r + hold] = true[max(r, 0)]
+        out[max(r, 0) : r + hold] = true[max(r, 0)]
     return out
 
 
@@ -25,8 +25,12 @@ def test_phase_found_and_a_ramp_recovered_exactly(phase):
     assert update_phase(held, 100) == phase
     rec = interpolate_held(held, 1000.0, 10.0)
     inner = slice(phase, phase + 4800)  # between the first and the last update the line is exact
-    np.testing.assert_allclose(rec[inner][: 4800 - 100], ramp[inner][: 4800 - 100], rtol=0, atol=1e-9)
-    assert np.max(np.abs(rec - ramp)[inner][:4700]) < 1e-9 < np.min(np.abs(held - ramp)[inner][1:99])
+    np.testing.assert_allclose(
+        rec[inner][: 4800 - 100], ramp[inner][: 4800 - 100], rtol=0, atol=1e-9
+    )
+    assert (
+        np.max(np.abs(rec - ramp)[inner][:4700]) < 1e-9 < np.min(np.abs(held - ramp)[inner][1:99])
+    )
 
 
 def test_a_sine_is_far_closer_than_the_staircase():
@@ -47,7 +51,9 @@ def test_readings_equal_to_the_previous_one_do_not_move_the_phase():
 
 
 def test_constant_and_short_signals_are_returned_unchanged():
-    np.testing.assert_array_equal(interpolate_held(np.full(1000, 5.0), 1000.0, 10.0), np.full(1000, 5.0))
+    np.testing.assert_array_equal(
+        interpolate_held(np.full(1000, 5.0), 1000.0, 10.0), np.full(1000, 5.0)
+    )
     short = np.array([1.0, 1.0, 2.0])
     np.testing.assert_array_equal(interpolate_held(short, 1000.0, 10.0), short)
     assert update_phase(np.ones(10), 5) is None

@@ -6,11 +6,10 @@ from pathlib import Path
 
 import h5py
 import numpy as np
-import pandas as pd
 import pytest
 import scipy.io
 
-from conftest import COLUMNS, synthetic_run, write_csv
+from conftest import COLUMNS, write_csv
 from hstid.config import default_config
 from hstid.errors import InputError
 from hstid.io.checks import check_and_convert
@@ -64,12 +63,24 @@ def _write_mat73(path: Path, variables: dict[str, np.ndarray]) -> None:
             f.create_dataset(name, data=np.asarray(m).T)
             f[name].attrs["MATLAB_class"] = np.bytes_("double")
     with open(path, "r+b") as f:
-        f.write(b"MATLAB 7.3 MAT-file, Platform: GLNXA64, Created on: Mon Dec 14 2026 HDF5 schema 1.00 .".ljust(116))
+        f.write(
+            b"MATLAB 7.3 MAT-file, Platform: GLNXA64, Created on: Mon Dec 14 2026 HDF5 schema 1.00 .".ljust(
+                116
+            )
+        )
 
 
 def test_column_map_and_milliampere_units(tmp_path, run_frame):
     cfg = default_config()
-    names = dict(t="Time [s]", p_return="P2 [bar]", p="P1 [bar]", i_p="I1 [mA]", i_m="I2 [mA]", n_p="n1 [rpm]", n_m="n2 [rpm]")
+    names = dict(
+        t="Time [s]",
+        p_return="P2 [bar]",
+        p="P1 [bar]",
+        i_p="I1 [mA]",
+        i_m="I2 [mA]",
+        n_p="n1 [rpm]",
+        n_m="n2 [rpm]",
+    )
     frame = run_frame.copy()
     frame["i_p"] *= 1000
     frame["i_m"] *= 1000
@@ -85,8 +96,13 @@ def test_missed_reflexes_are_repaired_and_counted(tmp_path, run_frame):
     frame.loc[1200:1299, "n_m"] *= 0.5  # one missed reflex: a held value at half speed
     frame.loc[3000:3199, "n_p"] *= 0.6  # two held values low, then recovery
     run = _ingest_one(write_csv(frame, tmp_path / "run_03.csv"))
-    assert run.meta["reflex_repairs"] == {"n_p": {"events": 1, "samples": 200}, "n_m": {"events": 1, "samples": 100}}
-    np.testing.assert_allclose(run.signals["omega_m"][1200:1300], run_frame.n_m[1199] * RAD_S_PER_RPM)
+    assert run.meta["reflex_repairs"] == {
+        "n_p": {"events": 1, "samples": 200},
+        "n_m": {"events": 1, "samples": 100},
+    }
+    np.testing.assert_allclose(
+        run.signals["omega_m"][1200:1300], run_frame.n_m[1199] * RAD_S_PER_RPM
+    )
 
 
 def test_drive_shaft_speed_becomes_motor_speed_with_the_gear_ratio(csv_run, run_frame):
@@ -98,7 +114,9 @@ def test_drive_shaft_speed_becomes_motor_speed_with_the_gear_ratio(csv_run, run_
 
 def test_time_rounded_by_a_text_file_is_accepted(tmp_path, run_frame):
     frame = run_frame.copy()
-    frame["t"] = np.round(frame["t"] + 1e-4 * np.random.default_rng(1).uniform(-1, 1, len(frame)), 3)
+    frame["t"] = np.round(
+        frame["t"] + 1e-4 * np.random.default_rng(1).uniform(-1, 1, len(frame)), 3
+    )
     _ingest_one(write_csv(frame, tmp_path / "run_04.csv"))
 
 
@@ -110,7 +128,9 @@ def test_stage_gears_from_the_campaign_and_skips_unchanged(tmp_path, run_frame):
     assert read_run(first[1].path).meta["gear"] == "high"
     second = ingest_files(files, work)
     assert [r.skipped for r in second] == [True, True]
-    assert ingest_files(files, work, gear="low")[1].skipped is False  # the option changes the output
+    assert (
+        ingest_files(files, work, gear="low")[1].skipped is False
+    )  # the option changes the output
     assert ingest_files(files, work, force=True)[0].skipped is False
 
 
@@ -126,7 +146,10 @@ def test_changed_source_is_reingested(tmp_path, run_frame):
 
 def test_a_bad_file_among_good_ones_writes_nothing(tmp_path, run_frame):
     good = write_csv(run_frame, tmp_path / "run_01.csv")
-    bad = write_csv(run_frame.assign(p=np.where(np.arange(len(run_frame)) == 7, np.nan, run_frame.p)), tmp_path / "run_02.csv")
+    bad = write_csv(
+        run_frame.assign(p=np.where(np.arange(len(run_frame)) == 7, np.nan, run_frame.p)),
+        tmp_path / "run_02.csv",
+    )
     with pytest.raises(InputError, match="row 9"):
         ingest_files([good, bad], tmp_path / "w")
     assert not (tmp_path / "w").exists()
@@ -142,7 +165,14 @@ def test_duplicate_run_names_are_refused(tmp_path, run_frame):
 
 def test_to_pandas_names_units(csv_run):
     df = _ingest_one(csv_run).to_pandas()
-    assert list(df.columns) == ["p_return [Pa]", "p [Pa]", "i_p [A]", "i_m [A]", "omega_p [rad/s]", "omega_m [rad/s]"]
+    assert list(df.columns) == [
+        "p_return [Pa]",
+        "p [Pa]",
+        "i_p [A]",
+        "i_m [A]",
+        "omega_p [rad/s]",
+        "omega_m [rad/s]",
+    ]
     assert df.index.name == "t [s]"
 
 

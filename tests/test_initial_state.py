@@ -27,7 +27,10 @@ FORWARDER_LIKE = PolynomialModel(
     [1.0],
     [[0.0509, -0.0509], [0.0134, -0.0134]],
     [1, 1],
-    f=[[1, -1.92858832, 0.92861765], [1, -1.97397545, 0.97397625]],  # roots 0.99959, 0.929 / 0.99997, 0.974
+    f=[
+        [1, -1.92858832, 0.92861765],
+        [1, -1.97397545, 0.97397625],
+    ],  # roots 0.99959, 0.929 / 0.99997, 0.974
     family="oe",
 )
 
@@ -80,13 +83,17 @@ def test_estimated_initial_state_tracks_true_output_from_the_first_samples():
 def test_estimated_initial_state_is_exact_on_noise_free_data():
     # Near-integrators (cond(Φ) ~ 5e3, the ridge biases by ~2e-7) and a general structure with
     # A, several F and an FIR branch (F = 1) beside them.
-    general = PolynomialModel([1, -0.5], [[0.4, 0.2], [1.0, -0.3, 0.2]], [1, 0], f=[[1, -1.6, 0.7], [1.0]])
+    general = PolynomialModel(
+        [1, -0.5], [[0.4, 0.2], [1.0, -0.3, 0.2]], [1, 0], f=[[1, -1.6, 0.7], [1.0]]
+    )
     assert general.family == "polynomial"
     for model, atol in ((FORWARDER_LIKE, 1e-5), (general, 1e-8)):
         u, y_true, _ = _away_from_rest(model, seed=2, n=4000)
         np.testing.assert_allclose(model.simulate(u, y_true), y_true, atol=atol)
         # The same from a short window: the state is identifiable from a few samples.
-        np.testing.assert_allclose(model.simulate(u, y_true, window=60)[:500], y_true[:500], atol=1e3 * atol)
+        np.testing.assert_allclose(
+            model.simulate(u, y_true, window=60)[:500], y_true[:500], atol=1e3 * atol
+        )
 
 
 def test_window_follows_slowest_mode_and_record_length():
@@ -134,7 +141,13 @@ def test_arx_armax_seeding_reads_only_max_lag_outputs():
         ref = y[:m].tolist()
         a, b1, b2 = model.a, model.b[0], model.b[1]
         for t in range(m, 800):
-            ref.append(-a[1] * ref[t - 1] - a[2] * ref[t - 2] + b1[0] * u[t - 1, 0] + b1[1] * u[t - 2, 0] + b2[0] * u[t - 1, 1])
+            ref.append(
+                -a[1] * ref[t - 1]
+                - a[2] * ref[t - 2]
+                + b1[0] * u[t - 1, 0]
+                + b1[1] * u[t - 2, 0]
+                + b2[0] * u[t - 1, 1]
+            )
         np.testing.assert_allclose(full, ref, rtol=1e-10, atol=1e-10)
 
 
@@ -145,7 +158,9 @@ def test_oe_k_step_prediction_equals_estimated_initial_simulation():
     sim = FORWARDER_LIKE.simulate(u, y)
     for k in (1, 5, 100, 1999, len(y), np.inf):
         np.testing.assert_allclose(FORWARDER_LIKE.predict(u, y, horizon=k), sim, atol=1e-12)
-    assert compare(FORWARDER_LIKE, u, y, mode=10).fit_percent == pytest.approx(compare(FORWARDER_LIKE, u, y).fit_percent, abs=1e-9)
+    assert compare(FORWARDER_LIKE, u, y, mode=10).fit_percent == pytest.approx(
+        compare(FORWARDER_LIKE, u, y).fit_percent, abs=1e-9
+    )
 
 
 def test_bj_k_step_prediction_converges_to_simulation():
@@ -156,7 +171,10 @@ def test_bj_k_step_prediction_converges_to_simulation():
     rng = np.random.default_rng(6)
     n = 1500
     u = rng.standard_normal((n + 500, 1))
-    y = truth.simulate(u)[500:] + lfilter(truth.c, truth.d, 0.1 * rng.standard_normal(n + 500))[500:]
+    y = (
+        truth.simulate(u)[500:]
+        + lfilter(truth.c, truth.d, 0.1 * rng.standard_normal(n + 500))[500:]
+    )
     u = u[500:]
     m = truth.max_lag
     sim = truth.simulate(u, y)
@@ -179,7 +197,11 @@ def forwarder_torque(tmp_path_factory):
     from hstid.stages import prepare_runs, read_run
     from hstid.stages.fit import experiment_of
 
-    chains = prepare_runs([DATA / "run_09.csv.gz", DATA / "run_05.csv.gz"], tmp_path_factory.mktemp("w"), through="torque")
+    chains = prepare_runs(
+        [DATA / "run_09.csv.gz", DATA / "run_05.csv.gz"],
+        tmp_path_factory.mktemp("w"),
+        through="torque",
+    )
     r9, r5 = (read_run(c[2].path) for c in chains)
     est = experiment_of(r9, ["D_p", "dp"], "T_d")
     norm = Normalisation.of([est])

@@ -14,7 +14,10 @@ from hstid.io.artifacts import read_artifact, write_artifact
 RNG = np.random.default_rng(0)
 CASES = {
     "floats": {"t": (np.arange(1000) / 1e3, "s"), "p": (RNG.standard_normal(1000), "Pa")},
-    "groups": {"design/p/sos": (RNG.standard_normal((2, 6)), "1"), "design/q/sos": (RNG.standard_normal((3, 6)), "1")},
+    "groups": {
+        "design/p/sos": (RNG.standard_normal((2, 6)), "1"),
+        "design/q/sos": (RNG.standard_normal((3, 6)), "1"),
+    },
     "kinds": {
         "scalar": (np.float64(3.0), "1"),
         "int0": (np.int64(4), "1"),
@@ -30,7 +33,16 @@ CASES = {
 
 
 #: The root attributes in the order write_artifact sets them.
-ROOT = ["schema", "hstid_version", "created_utc", "command", "config_hash", "config_json", "parents_json", "attrs_json"]
+ROOT = [
+    "schema",
+    "hstid_version",
+    "created_utc",
+    "command",
+    "config_hash",
+    "config_json",
+    "parents_json",
+    "attrs_json",
+]
 
 
 def _high_level_copy(src, dst, case: str) -> None:
@@ -47,15 +59,25 @@ def _high_level_copy(src, dst, case: str) -> None:
             data = np.asarray(arr)
             if data.dtype.kind == "U":
                 data = data.astype(h5py.string_dtype())
-            kw = {"compression": "gzip", "compression_opts": 4, "shuffle": True} if compress and data.size > 1024 else {}
+            kw = (
+                {"compression": "gzip", "compression_opts": 4, "shuffle": True}
+                if compress and data.size > 1024
+                else {}
+            )
             f.create_dataset(name, data=data, **kw).attrs["units"] = art.units[name]
 
 
 @pytest.mark.parametrize("case", list(CASES))
 def test_low_level_writes_give_the_high_level_bytes(tmp_path, case):
     path = write_artifact(
-        tmp_path / "a.h5", stage="fit", datasets=CASES[case], attrs={"a": 1}, config=default_config(), command="x",
-        created_utc="2020-01-01T00:00:00+00:00", compress=case == "compressed",
+        tmp_path / "a.h5",
+        stage="fit",
+        datasets=CASES[case],
+        attrs={"a": 1},
+        config=default_config(),
+        command="x",
+        created_utc="2020-01-01T00:00:00+00:00",
+        compress=case == "compressed",
     )
     _high_level_copy(path, tmp_path / "b.h5", case)
     assert path.read_bytes() == (tmp_path / "b.h5").read_bytes()

@@ -30,7 +30,9 @@ def test_rewrite_replaces_and_leaves_no_hidden_file(tmp_path):
 
 
 def test_failed_rename_keeps_the_old_file_and_no_hidden_name(tmp_path, monkeypatch):
-    target = write_artifact(tmp_path / "filter.h5", stage="filter", datasets={"t": (np.arange(5.0), "s")})
+    target = write_artifact(
+        tmp_path / "filter.h5", stage="filter", datasets={"t": (np.arange(5.0), "s")}
+    )
     before = target.read_bytes()
 
     def refuse(src, dst):

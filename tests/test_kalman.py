@@ -115,7 +115,9 @@ def test_likelihood_is_the_joint_gaussian_density_of_the_readings():
     _, y, u = _simulate(n, seed=3)
     _, _, mean_y, cov_y, _ = _joint(n, u)
     res = kalman_filter(linear_transition, (A, B, u), X0, P0, Q, H, R, y)
-    assert res.neg_log_likelihood == pytest.approx(-multivariate_normal(mean_y.ravel(), cov_y).logpdf(y.ravel()), rel=1e-9)
+    assert res.neg_log_likelihood == pytest.approx(
+        -multivariate_normal(mean_y.ravel(), cov_y).logpdf(y.ravel()), rel=1e-9
+    )
 
 
 def test_smoother_is_the_conditional_mean_of_the_states_given_every_reading():
@@ -128,7 +130,9 @@ def test_smoother_is_the_conditional_mean_of_the_states_given_every_reading():
     xs, Ps = rts_smoother(kalman_filter(linear_transition, (A, B, u), X0, P0, Q, H, R, y))
     np.testing.assert_allclose(xs.ravel(), post_mean, rtol=1e-7, atol=1e-9)
     for k in range(n):
-        np.testing.assert_allclose(Ps[k], post_cov[2 * k : 2 * k + 2, 2 * k : 2 * k + 2], rtol=1e-6, atol=1e-10)
+        np.testing.assert_allclose(
+            Ps[k], post_cov[2 * k : 2 * k + 2, 2 * k : 2 * k + 2], rtol=1e-6, atol=1e-10
+        )
 
 
 def test_predicted_covariance_settles_at_the_riccati_solution():
@@ -153,10 +157,14 @@ def _runaway(x, k, args):
 
 def test_a_diverging_transition_stops_the_filter():
     y = np.full((200, 1), np.nan)  # no readings: nothing pulls the state back
-    res = kalman_filter(_runaway, (1e30,), np.array([1.0]), np.eye(1), np.eye(1), np.ones((1, 1)), np.ones(1), y)
+    res = kalman_filter(
+        _runaway, (1e30,), np.array([1.0]), np.eye(1), np.eye(1), np.ones((1, 1)), np.ones(1), y
+    )
     assert res.neg_log_likelihood == np.inf
     assert 0 < res.valid < 200
-    assert np.all(np.isnan(res.x_filt[res.valid :])) and np.all(np.isfinite(res.x_filt[: res.valid]))
+    assert np.all(np.isnan(res.x_filt[res.valid :])) and np.all(
+        np.isfinite(res.x_filt[: res.valid])
+    )
     xs, _ = rts_smoother(res)
     assert np.all(np.isfinite(xs[: res.valid])) and np.all(np.isnan(xs[res.valid :]))
 
@@ -166,4 +174,6 @@ def test_shapes_are_checked():
     with pytest.raises(ValueError, match="H must be"):
         kalman_filter(linear_transition, (A, B, np.zeros((10, 1))), X0, P0, Q, H[:1], R, y)
     with pytest.raises(ValueError, match="positive sensor variances"):
-        kalman_filter(linear_transition, (A, B, np.zeros((10, 1))), X0, P0, Q, H, np.array([1.0, 0.0]), y)
+        kalman_filter(
+            linear_transition, (A, B, np.zeros((10, 1))), X0, P0, Q, H, np.array([1.0, 0.0]), y
+        )

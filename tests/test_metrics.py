@@ -16,7 +16,9 @@ def test_fit_percent_hand_values():
     y = np.array([1.0, 2.0, 3.0, 4.0])
     y_hat = np.array([1.0, 2.0, 3.0, 5.0])
     # ||y - yhat|| = 1, ||y - mean|| = sqrt(2.25 + 0.25 + 0.25 + 2.25) = sqrt(5)
-    assert fit_percent(y, y_hat) == pytest.approx(100 * (1 - 1 / np.sqrt(5)), abs=1e-12)  # 55.27864045
+    assert fit_percent(y, y_hat) == pytest.approx(
+        100 * (1 - 1 / np.sqrt(5)), abs=1e-12
+    )  # 55.27864045
     assert fit_percent(y, y_hat) == pytest.approx(55.27864045, abs=1e-8)
     assert rmse(y, y_hat) == pytest.approx(0.5, abs=1e-15)  # sqrt(1/4)
 
@@ -95,7 +97,9 @@ def _unstable_cases():
     y = lfilter([0, 0.5], [1, -0.9], u[:, 0]) + 0.1 * rng.standard_normal(3000)
     overflow = PolynomialModel([1, -1.5], [[1.0], [0.2]], [1, 1])  # 1.5^3000: inf, then nan
     diverging = PolynomialModel([1, -1.01], [[1.0], [0.2]], [1, 1])  # 1.01^3000 ~ 1e13: finite
-    unstable_oe = PolynomialModel([1.0], [[1.0], [0.2]], [1, 1], f=[[1, -0.9], [1, -1.4]], family="oe")
+    unstable_oe = PolynomialModel(
+        [1.0], [[1.0], [0.2]], [1, 1], f=[[1, -0.9], [1, -1.4]], family="oe"
+    )
     return u, y, [overflow, diverging, unstable_oe]
 
 
@@ -108,7 +112,12 @@ def test_compare_unstable_model_is_flagged_without_warnings(case, initial):
     with warnings.catch_warnings():
         warnings.simplefilter("error")  # any overflow/invalid RuntimeWarning fails the test
         res = compare(model, u, y, initial=initial)
-        scaled = compare(ScaledModel(model, Normalisation(np.zeros(2), np.ones(2), 3.0, 1e3)), u, 1e3 * y + 3.0, initial=initial)
+        scaled = compare(
+            ScaledModel(model, Normalisation(np.zeros(2), np.ones(2), 3.0, 1e3)),
+            u,
+            1e3 * y + 3.0,
+            initial=initial,
+        )
     for r in (res, scaled):
         assert r.stable is False
         assert np.isnan(r.fit_percent) and np.isnan(r.rmse)

@@ -44,15 +44,55 @@ def reports(tmp_path_factory):
     out = {}
     for seed in SEEDS:
         base = tmp_path_factory.mktemp(f"seed{seed}")
-        args = ["simulate", "--seed", str(seed), "--out", str(base / "c"), "--duration-scale", "0.4", "--plant-variation", "1"]
+        args = [
+            "simulate",
+            "--seed",
+            str(seed),
+            "--out",
+            str(base / "c"),
+            "--duration-scale",
+            "0.4",
+            "--plant-variation",
+            "1",
+        ]
         _invoke(args + [a for r in RUNS for a in ("--run", r)])
         files = [str(base / "c" / f"{r}.csv") for r in RUNS]
         w = base / "w"
-        _invoke(["greybox", *files, "--train", TRAIN, "--method", "ml", "-w", str(w), "--json", str(base / "g.json")])
-        _invoke(["observe", *files, "--train", TRAIN, "--method", "ml", "-w", str(w), "--json", str(base / "o.json")])
+        _invoke(
+            [
+                "greybox",
+                *files,
+                "--train",
+                TRAIN,
+                "--method",
+                "ml",
+                "-w",
+                str(w),
+                "--json",
+                str(base / "g.json"),
+            ]
+        )
+        _invoke(
+            [
+                "observe",
+                *files,
+                "--train",
+                TRAIN,
+                "--method",
+                "ml",
+                "-w",
+                str(w),
+                "--json",
+                str(base / "o.json"),
+            ]
+        )
         truth = read_artifact(base / "c" / "truth.h5", "truth")
         gear = truth.attrs["runs"][TRAIN]["gear"]
-        out[seed] = (json.loads((base / "g.json").read_text()), json.loads((base / "o.json").read_text()), truth.attrs["true_params"][gear])
+        out[seed] = (
+            json.loads((base / "g.json").read_text()),
+            json.loads((base / "o.json").read_text()),
+            truth.attrs["true_params"][gear],
+        )
     return out
 
 
@@ -75,19 +115,31 @@ def _ratios(g: dict, true: dict) -> dict[str, float]:
     return {n: p[n]["value"] / true[n]["value"] for n in ("V", "J_mw", "mu_m")}
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "measured (estimate / truth, seeds 41 / 42 / 43): V/beta 1.23 / 0.88 / 1.54, J_mw 5.7 / 10.2 / 8.0, mu_m 6.2 / 16.6 / 4.7: "
-    "the observer's likelihood on the virtual forwarder does not put V/beta and J_mw within 20 %, mu_m within 30 % "
-    "(docs/observer.md, 'Parameters by maximum likelihood')"))  # fmt: skip
+@pytest.mark.xfail(
+    strict=True,
+    reason=(
+        "measured (estimate / truth, seeds 41 / 42 / 43): V/beta 1.23 / 0.88 / 1.54, J_mw 5.7 / 10.2 / 8.0, mu_m 6.2 / 16.6 / 4.7: "
+        "the observer's likelihood on the virtual forwarder does not put V/beta and J_mw within 20 %, mu_m within 30 % "
+        "(docs/observer.md, 'Parameters by maximum likelihood')"
+    ),
+)
 def test_physical_parameters_within_the_targets(reports):
     for g, _, true in reports.values():
         ratio = _ratios(g, true)
-        assert abs(ratio["V"] - 1.0) <= 0.2 and abs(ratio["J_mw"] - 1.0) <= 0.2 and abs(ratio["mu_m"] - 1.0) <= 0.3, ratio
+        assert (
+            abs(ratio["V"] - 1.0) <= 0.2
+            and abs(ratio["J_mw"] - 1.0) <= 0.2
+            and abs(ratio["mu_m"] - 1.0) <= 0.3
+        ), ratio
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "measured held-out TL fit against the true TL, median per seed 41 / 42 / 43: -78 % / -748 % / -160 %; "
-    "the smoothed TL sits 106-629 N*m below the truth (docs/observer.md)"))  # fmt: skip
+@pytest.mark.xfail(
+    strict=True,
+    reason=(
+        "measured held-out TL fit against the true TL, median per seed 41 / 42 / 43: -78 % / -748 % / -160 %; "
+        "the smoothed TL sits 106-629 N*m below the truth (docs/observer.md)"
+    ),
+)
 def test_observer_tl_median_held_out_fit_reaches_80_percent(reports):
     for _, o, _ in reports.values():
         assert statistics.median(o["runs"][r]["T_L"] for r in HELD_OUT) >= 80.0

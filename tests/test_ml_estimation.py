@@ -11,7 +11,12 @@ import numpy as np
 import pytest
 
 from hstid.complete.ml import MLRun, MLSpec, _innovations, estimate_ml, neg_log_likelihood
-from hstid.complete.observer import ObserverInputs, ObserverModel, ObserverNoise, simulate_observer_model
+from hstid.complete.observer import (
+    ObserverInputs,
+    ObserverModel,
+    ObserverNoise,
+    simulate_observer_model,
+)
 from hstid.config import DEFAULT_OBSERVER, default_config
 from hstid.physics.params import HstParams
 
@@ -30,7 +35,11 @@ def _inputs(rng: np.random.Generator, n: int) -> ObserverInputs:
     """Pump displacement in slow square steps with a wandering part, motor displacement in
     steps of another period, a constant return pressure: speed changes that excite μm, J_mw."""
     t = np.arange(n) * DT
-    d_p = (80.0 + 10.0 * np.sign(np.sin(2 * np.pi * t / 12.0)) + 3.0 * rng.standard_normal(n).cumsum() / np.sqrt(n)) * CM3_PER_REV
+    d_p = (
+        80.0
+        + 10.0 * np.sign(np.sin(2 * np.pi * t / 12.0))
+        + 3.0 * rng.standard_normal(n).cumsum() / np.sqrt(n)
+    ) * CM3_PER_REV
     d_m = (120.0 - 15.0 * (np.sin(2 * np.pi * t / 17.0) > 0)) * CM3_PER_REV
     return ObserverInputs(d_p, d_m, np.full(n, 27e5))
 
@@ -39,7 +48,9 @@ def _noise() -> ObserverNoise:
     """The config's noises with torque spreads of 80 N·m: the pressure then stays
     between the charge check valve and the relief valve, whose switching the filter's
     likelihood does not follow smoothly."""
-    return dataclasses.replace(ObserverNoise.from_config(default_config()), tl_std=80.0, td_std=80.0)
+    return dataclasses.replace(
+        ObserverNoise.from_config(default_config()), tl_std=80.0, td_std=80.0
+    )
 
 
 def _simulated(seed: int, n: int):
@@ -53,10 +64,19 @@ def _simulated(seed: int, n: int):
     tl = params.eta_tm * inputs.D_m[0] * dp - params.mu_m * wm
     td = params.mu_p * wp + params.K_p + inputs.D_p_cmd[0] * dp / params.eta_tp
     model = ObserverModel(params, noise, tl, td, DT, SUBSTEPS)
-    x, readings = simulate_observer_model(model, inputs, [wp, wm, inputs.p_return[0] + dp, tl, td], rng)
+    x, readings = simulate_observer_model(
+        model, inputs, [wp, wm, inputs.p_return[0] + dp, tl, td], rng
+    )
     assert np.all(np.isfinite(x))
-    truth = {"V_over_beta": params.V / params.beta, "J_mw": 0.5, "mu_m": 0.4, "mu_p": 0.5, "pump_gain": 1.0,
-             "T_L_mean[a]": tl, "T_d_mean[a]": td}  # fmt: skip
+    truth = {
+        "V_over_beta": params.V / params.beta,
+        "J_mw": 0.5,
+        "mu_m": 0.4,
+        "mu_p": 0.5,
+        "pump_gain": 1.0,
+        "T_L_mean[a]": tl,
+        "T_d_mean[a]": td,
+    }
     return MLRun(inputs, readings, "a"), model, truth
 
 
@@ -81,7 +101,9 @@ def estimates():
 
 def test_joint_innovations_give_the_filters_likelihood():
     run, model, _ = _simulated(5, 600)
-    assert _innovations(model, run).nll == pytest.approx(neg_log_likelihood(model, run)[0], rel=1e-10)
+    assert _innovations(model, run).nll == pytest.approx(
+        neg_log_likelihood(model, run)[0], rel=1e-10
+    )
 
 
 def test_estimate_recovers_the_truth_within_its_standard_errors_over_seeds(estimates):
@@ -105,15 +127,22 @@ def test_estimate_is_at_least_as_likely_as_the_truth(estimates):
 def test_physical_parameters_move_from_a_wrong_start_toward_the_truth(estimates):
     for _, _, truth, res in estimates:
         for n in PHYSICAL:
-            assert abs(res.estimates[n] - truth[n]) < max(abs(res.initial[n] - truth[n]), 3.0 * res.std_errors[n]), n
+            assert abs(res.estimates[n] - truth[n]) < max(
+                abs(res.initial[n] - truth[n]), 3.0 * res.std_errors[n]
+            ), n
         for n in ("V_over_beta", "J_mw"):
             assert res.estimates[n] == pytest.approx(truth[n], rel=0.05), n
 
 
 def test_standard_errors_shrink_with_more_data():
     run, _, _ = _simulated(21, 4500)
-    short = MLRun(ObserverInputs(run.inputs.D_p_cmd[:1500], run.inputs.D_m[:1500], run.inputs.p_return[:1500]),
-                  type(run.readings)(run.readings.y[:1500], run.readings.mask[:1500]), "a")  # fmt: skip
+    short = MLRun(
+        ObserverInputs(
+            run.inputs.D_p_cmd[:1500], run.inputs.D_m[:1500], run.inputs.p_return[:1500]
+        ),
+        type(run.readings)(run.readings.y[:1500], run.readings.mask[:1500]),
+        "a",
+    )
     spec = MLSpec(physical=("V_over_beta", "J_mw", "mu_m"))
     se_short, se_long = _estimate(short, spec).std_errors, _estimate(run, spec).std_errors
     for n in ("V_over_beta", "J_mw", "mu_m", "T_L_mean[a]"):

@@ -35,7 +35,11 @@ def output_error_data(n: int = 1500, noise: float = 0.5, seed: int = 0):
         u = np.repeat(rng.uniform(-1, 1, n // 10 + 1), 10)[:n]
         x = np.zeros(n)
         for k in range(1, n):
-            x[k] = TRUE["y(k-1)"] * x[k - 1] + TRUE["u(k-1)"] * u[k - 1] + TRUE["u(k-1)^2"] * u[k - 1] ** 2
+            x[k] = (
+                TRUE["y(k-1)"] * x[k - 1]
+                + TRUE["u(k-1)"] * u[k - 1]
+                + TRUE["u(k-1)^2"] * u[k - 1] ** 2
+            )
         out.append((u[:, None], x + noise * rng.standard_normal(n)))
     return out
 
@@ -97,7 +101,9 @@ def test_output_degree_restricts_candidates():
     assert len(names[1]) == 12 and names[1] == names[2] - {"y(k-1)^2", "y(k-1)*y(k-2)", "y(k-2)^2"}
     assert "y(k-1)*u(k-1)" in names[1] and "y(k-1)" in names[1]
     assert names[0] == {"const", "u(k-1)", "u(k-2)", "u(k-1)^2", "u(k-1)*u(k-2)", "u(k-2)^2"}
-    assert fit((u, y), ny=2, nu=2, n_terms=3).info["n_candidates"] == 12  # output_degree=1 is the default
+    assert (
+        fit((u, y), ny=2, nu=2, n_terms=3).info["n_candidates"] == 12
+    )  # output_degree=1 is the default
     with pytest.raises(ValueError, match="output_degree"):
         fit((u, y), ny=2, nu=2, n_terms=2, candidates=["y(k-1)", "y(k-1)^2"])
     with pytest.raises(ValueError, match="output_degree"):
@@ -106,8 +112,18 @@ def test_output_degree_restricts_candidates():
 
 def test_diverging_free_run_is_nan_without_warnings():
     # y(k) = 2 y(k-1) + u(k-1): explodes.
-    model = NarxModel([2.0, 1.0], [[0], [1]], [[1], [1]], ny=1, nu=[1], nk=[1], degree=1,
-                      input_names=["u"], output_name="y", output_range=(-1.0, 1.0))  # fmt: skip
+    model = NarxModel(
+        [2.0, 1.0],
+        [[0], [1]],
+        [[1], [1]],
+        ny=1,
+        nu=[1],
+        nk=[1],
+        degree=1,
+        input_names=["u"],
+        output_name="y",
+        output_range=(-1.0, 1.0),
+    )
     u = np.ones((3000, 1))
     with warnings.catch_warnings():
         warnings.simplefilter("error")
@@ -116,8 +132,17 @@ def test_diverging_free_run_is_nan_without_warnings():
         assert 0 < first < 40  # 2^k passes 1 + 2e6 near k = 21
         assert np.all(np.isnan(y[first:])) and np.all(np.abs(y[:first]) <= 1 + 2e6)
         # Without a known range only non-finite samples are cut: no inf, no overflow warning.
-        free = NarxModel(model.theta, model.term_vars, model.term_lags, ny=1, nu=[1], nk=[1], degree=1,
-                         input_names=["u"], output_name="y")  # fmt: skip
+        free = NarxModel(
+            model.theta,
+            model.term_vars,
+            model.term_lags,
+            ny=1,
+            nu=[1],
+            nk=[1],
+            degree=1,
+            input_names=["u"],
+            output_name="y",
+        )
         y = free.simulate(u, np.array([0.5]))
         assert not np.any(np.isinf(y)) and np.isnan(y[-1]) and np.isfinite(y[1000])
     # The range travels with the model's arrays.
@@ -130,7 +155,9 @@ def test_fit_reports_whether_its_free_run_stayed_bounded():
     data = output_error_data(noise=0.5, seed=2)
     unstable = fit(data, candidates=["y(k-1)", "u(k-1)"], n_terms=2, criterion=None)
     assert unstable.info["simulation_bounded"] is True  # 0.62 < 1: bounded
-    model = NarxModel([1.05], [[0]], [[1]], ny=1, nu=[1], nk=[1], degree=1, input_names=["u"], output_name="y")
+    model = NarxModel(
+        [1.05], [[0]], [[1]], ny=1, nu=[1], nk=[1], degree=1, input_names=["u"], output_name="y"
+    )
     assert np.isnan(model.simulate(np.zeros((20000, 1)), np.array([1.0]))[-1])
 
 
@@ -143,7 +170,10 @@ def torque_slices(tmp_path_factory):
     from hstid.stages.fit import experiment_of
 
     files = [DATA / f"run_{k:02d}.csv.gz" for k in (5, 9)]
-    runs = {c[2].run: read_run(c[2].path) for c in prepare_runs(files, tmp_path_factory.mktemp("w"), through="torque")}
+    runs = {
+        c[2].run: read_run(c[2].path)
+        for c in prepare_runs(files, tmp_path_factory.mktemp("w"), through="torque")
+    }
     est = experiment_of(runs["run_09"], ["D_p", "dp"], "T_d")
     val = experiment_of(runs["run_05"], ["D_p", "dp"], "T_d")
     est, val = (type(est)(e.u[2000:5000], e.y[2000:5000]) for e in (est, val))
@@ -173,9 +203,18 @@ def test_diverging_network_free_run_is_nan_without_warnings():
     from hstid.estimators.neural import NeuralNarxModel
 
     # relu network y(k) = 2 relu(y(k-1)): explodes from a positive start.
-    model = NeuralNarxModel([np.array([[2.0, 0.0]]), np.array([[1.0]])], [np.zeros(1), np.zeros(1)],
-                            u_mean=np.zeros(1), u_std=np.ones(1), y_mean=0.0, y_std=1.0,
-                            ny=1, nu=[1], nk=[1], activation="relu")  # fmt: skip
+    model = NeuralNarxModel(
+        [np.array([[2.0, 0.0]]), np.array([[1.0]])],
+        [np.zeros(1), np.zeros(1)],
+        u_mean=np.zeros(1),
+        u_std=np.ones(1),
+        y_mean=0.0,
+        y_std=1.0,
+        ny=1,
+        nu=[1],
+        nk=[1],
+        activation="relu",
+    )
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         y = model.simulate(np.zeros((200, 1)), np.array([1.0]))

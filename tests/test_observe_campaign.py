@@ -31,7 +31,19 @@ def _app():
 
 
 def _campaign(folder: Path, seed: int) -> list[str]:
-    args = ["simulate", "--campaign", "thesis", "--seed", str(seed), "--out", str(folder), "--duration-scale", "0.3", "--plant-variation", "1"]
+    args = [
+        "simulate",
+        "--campaign",
+        "thesis",
+        "--seed",
+        str(seed),
+        "--out",
+        str(folder),
+        "--duration-scale",
+        "0.3",
+        "--plant-variation",
+        "1",
+    ]
     for r in RUNS:
         args += ["--run", r]
     r = CliRunner().invoke(_app(), args)
@@ -39,8 +51,21 @@ def _campaign(folder: Path, seed: int) -> list[str]:
     return [str(p) for p in sorted(folder.glob("run_*.csv"))]
 
 
-def _observe(files: list[str], workdir: Path, out: Path, measure: str, plots: Path | None = None) -> dict:
-    args = ["observe", *files, "--train", TRAIN, "--workdir", str(workdir), "--measure", measure, "--json", str(out)]
+def _observe(
+    files: list[str], workdir: Path, out: Path, measure: str, plots: Path | None = None
+) -> dict:
+    args = [
+        "observe",
+        *files,
+        "--train",
+        TRAIN,
+        "--workdir",
+        str(workdir),
+        "--measure",
+        measure,
+        "--json",
+        str(out),
+    ]
     if plots is not None:
         args += ["--plots", str(plots)]
     r = CliRunner().invoke(_app(), args)
@@ -78,11 +103,19 @@ def test_json_contract_artifacts_and_plots(reports):
                 assert r["p_mode"] == mode and r["T_L_reference"] == "truth"
         art = read_artifact(w / "run_05" / "observe.h5", "observe")
         assert art.attrs["measure"] == ["n_p", "n_m"]  # the last call wrote it
-        assert {"smoothed/T_L", "smoothed/T_L_std", "filtered/p_std", "predicted/p", "innovations/n_m"} <= set(art.datasets)
+        assert {
+            "smoothed/T_L",
+            "smoothed/T_L_std",
+            "filtered/p_std",
+            "predicted/p",
+            "innovations/n_m",
+        } <= set(art.datasets)
         assert np.all(np.isnan(art.datasets["innovations/p"]))  # the virtual sensor never saw p
         parents = {Path(p.path).name for p in art.parents}
         assert {"torque.h5", "ingest.h5", "greybox.h5", "truth.h5"} <= parents
-        assert sorted(p.name for p in (base / "plots").glob("*.png")) == [f"observe_{r}.png" for r in sorted(RUNS)]
+        assert sorted(p.name for p in (base / "plots").glob("*.png")) == [
+            f"observe_{r}.png" for r in sorted(RUNS)
+        ]
 
 
 def test_with_all_sensors_the_one_step_pressure_is_good(reports):
@@ -93,13 +126,18 @@ def test_with_all_sensors_the_one_step_pressure_is_good(reports):
 def test_speeds_alone_report_the_pressure_level_not_observable(reports):
     for full, speeds, *_ in reports.values():
         for r in RUNS:
-            assert "not observable: p" in speeds["runs"][r]["observability"] or "weakly observable" in speeds["runs"][r]["observability"]
+            assert (
+                "not observable: p" in speeds["runs"][r]["observability"]
+                or "weakly observable" in speeds["runs"][r]["observability"]
+            )
             assert "observable: omega_p, omega_m, p, T_L, T_d" in full["runs"][r]["observability"]
 
 
 def test_with_speeds_alone_the_pressure_band_covers_the_measured_pressure(reports):
     # pooled over held-out runs and seeds, weighted equally per run
-    cover = [c for _, speeds, *_ in reports.values() for c in _held_out(speeds, "p_coverage_2sigma")]
+    cover = [
+        c for _, speeds, *_ in reports.values() for c in _held_out(speeds, "p_coverage_2sigma")
+    ]
     assert np.mean(cover) >= 0.90, cover
 
 

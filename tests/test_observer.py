@@ -14,7 +14,6 @@ from hstid.complete.observer import (
     ObserverInputs,
     ObserverModel,
     ObserverNoise,
-    ObserverReadings,
     observability,
     observer_transition,
     reading_rows,
@@ -40,12 +39,18 @@ def _params() -> HstParams:
 def _inputs(rng: np.random.Generator) -> ObserverInputs:
     """Pump and motor displacement with slow steps, a constant return pressure."""
     t = np.arange(N) * DT
-    d_p = (80.0 + 20.0 * np.sign(np.sin(2 * np.pi * t / 12.0)) + 3.0 * rng.standard_normal(N).cumsum() / np.sqrt(N)) * CM3_PER_REV
+    d_p = (
+        80.0
+        + 20.0 * np.sign(np.sin(2 * np.pi * t / 12.0))
+        + 3.0 * rng.standard_normal(N).cumsum() / np.sqrt(N)
+    ) * CM3_PER_REV
     d_m = np.where(t < 15.0, 120.0, 105.0) * CM3_PER_REV
     return ObserverInputs(d_p, d_m, np.full(N, 27e5))
 
 
-def _equilibrium(params: HstParams, inputs: ObserverInputs, dp: float = 120e5) -> tuple[np.ndarray, float, float]:
+def _equilibrium(
+    params: HstParams, inputs: ObserverInputs, dp: float = 120e5
+) -> tuple[np.ndarray, float, float]:
     """State near steady flow at sample 0 and the torque means that hold it there (eqs 3.13–3.15)."""
     wp = 150.0
     d_p, d_m = inputs.D_p_cmd[0], inputs.D_m[0]
@@ -56,7 +61,9 @@ def _equilibrium(params: HstParams, inputs: ObserverInputs, dp: float = 120e5) -
 
 
 def _model(params: HstParams, tl: float, td: float) -> ObserverModel:
-    return ObserverModel(params, ObserverNoise.from_config(default_config()), tl, td, DT, DEFAULT_OBSERVER.substeps)
+    return ObserverModel(
+        params, ObserverNoise.from_config(default_config()), tl, td, DT, DEFAULT_OBSERVER.substeps
+    )
 
 
 def _simulated(seed: int):
@@ -121,7 +128,10 @@ def test_transition_linearisation_follows_the_model_equations():
     xk = res.filtered.x_filt[100]
     args = model.transition_args(inputs)
     h = 1e-3
-    col = (observer_transition(xk + np.array([0, 0, 0, h, 0]), 100, args) - observer_transition(xk - np.array([0, 0, 0, h, 0]), 100, args)) / (2 * h)
+    col = (
+        observer_transition(xk + np.array([0, 0, 0, h, 0]), 100, args)
+        - observer_transition(xk - np.array([0, 0, 0, h, 0]), 100, args)
+    ) / (2 * h)
     np.testing.assert_allclose(phi[:, 3], col, rtol=1e-4, atol=1e-9)
 
 
@@ -173,7 +183,11 @@ def test_score_uses_the_one_step_prediction_when_p_is_measured():
     res = run_observer(model, inputs, readings, x0=x0)
     s = score_run(res, readings.y[:, 0], x[:, 3], "truth")
     assert s["p_mode"] == "one-step prediction" and s["T_L_reference"] == "truth"
-    filtered_fit = 100 * (1 - np.linalg.norm(readings.y[:, 0] - res.filtered.x_filt[:, 2]) / np.linalg.norm(readings.y[:, 0] - readings.y[:, 0].mean()))
+    filtered_fit = 100 * (
+        1
+        - np.linalg.norm(readings.y[:, 0] - res.filtered.x_filt[:, 2])
+        / np.linalg.norm(readings.y[:, 0] - readings.y[:, 0].mean())
+    )
     assert s["p"] < filtered_fit  # the prediction is the harder, honest score
     assert 0.0 <= s["p_coverage_2sigma"] <= 1.0
     assert s["T_L"] > 50.0
@@ -185,7 +199,12 @@ def test_torque_means_are_eqs_6_3_and_6_5_with_the_models_parameters():
     params = _params()
     wp, wm, dp = np.full(10, 150.0), np.full(10, 100.0), np.full(10, 100e5)
     d_p, d_m = np.full(10, 80 * CM3_PER_REV), np.full(10, 120 * CM3_PER_REV)
-    run = Run("r", np.arange(10) * DT, {"dp": dp, "omega_p": wp, "omega_m": wm, "D_p": d_p, "D_m": d_m}, {})
+    run = Run(
+        "r",
+        np.arange(10) * DT,
+        {"dp": dp, "omega_p": wp, "omega_m": wm, "D_p": d_p, "D_m": d_m},
+        {},
+    )
     tl, td = torque_means(params, [run])
     assert tl == pytest.approx(params.eta_tm * d_m[0] * dp[0] - params.mu_m * 100.0 - params.K_m)
     assert td == pytest.approx(params.mu_p * 150.0 + params.K_p + d_p[0] * dp[0] / params.eta_tp)
@@ -230,7 +249,17 @@ def test_cli_refuses_a_measure_without_both_speeds_before_any_work(tmp_path):
 
     from hstid.cli import app
 
-    r = CliRunner().invoke(app, ["observe", str(tmp_path / "missing.csv"), "--measure", "p,n_p", "--workdir", str(tmp_path / "w")])
+    r = CliRunner().invoke(
+        app,
+        [
+            "observe",
+            str(tmp_path / "missing.csv"),
+            "--measure",
+            "p,n_p",
+            "--workdir",
+            str(tmp_path / "w"),
+        ],
+    )
     assert r.exit_code == 2
     assert "--measure" in r.output and "both speeds" in r.output
     assert not (tmp_path / "w").exists()

@@ -9,7 +9,16 @@ from hstid.physics import EFFECTS, N_EFFECT_PARAMS, Effect, effect_vector
 from hstid.physics.effects import air_bulk_modulus, neutral_effect_vector
 from hstid.virtual import default_settings, prepare_run, run_plant
 
-NAMES = ["swashplate_lag", "pressure_override", "relief_valve", "coulomb_friction", "leakage", "air_in_oil", "delay", "displacement_sag"]
+NAMES = [
+    "swashplate_lag",
+    "pressure_override",
+    "relief_valve",
+    "coulomb_friction",
+    "leakage",
+    "air_in_oil",
+    "delay",
+    "displacement_sag",
+]
 
 
 def test_registry_has_the_vocabulary():
@@ -30,7 +39,9 @@ def test_each_effect_parses_with_defaults_and_round_trips(name):
 def test_spec_values_are_converted_to_si():
     e = Effect.from_spec("pressure_override:p_set_bar=280, band_bar=20")
     assert e.values_si == {"p_set_bar": 280e5, "band_bar": 20e5}
-    assert Effect.from_spec("displacement_sag:per_bar=1e-3").values_si["per_bar"] == pytest.approx(1e-8)
+    assert Effect.from_spec("displacement_sag:per_bar=1e-3").values_si["per_bar"] == pytest.approx(
+        1e-8
+    )
 
 
 @pytest.mark.parametrize(
@@ -68,7 +79,15 @@ def test_air_lowers_bulk_modulus_most_at_low_pressure():
 def _run(name: str, effects=(), scale=0.25, gear_run=None):
     cfg, settings = default_config(), default_settings()
     index = [r.name for r in settings.campaign.runs].index(name)
-    plant = prepare_run(cfg, settings, settings.campaign.runs[index], index, effects=list(effects), seed=5, duration_scale=scale)
+    plant = prepare_run(
+        cfg,
+        settings,
+        settings.campaign.runs[index],
+        index,
+        effects=list(effects),
+        seed=5,
+        duration_scale=scale,
+    )
     rec = run_plant(plant)[plant.n_warmup :]
     return plant, rec
 
@@ -146,7 +165,10 @@ def test_delay_shifts_the_displacement_by_the_delay():
     # The delay reads the command between samples (linear interpolation, continuous in the
     # delay): 80 samples later the displacement lies between the command at k and at k + 1.
     delayed, cmd = dl[80:, 3], plant.dp_cmd[plant.n_warmup :]
-    lo, hi = np.minimum(cmd[: delayed.size], cmd[1 : delayed.size + 1]), np.maximum(cmd[: delayed.size], cmd[1 : delayed.size + 1])
+    lo, hi = (
+        np.minimum(cmd[: delayed.size], cmd[1 : delayed.size + 1]),
+        np.maximum(cmd[: delayed.size], cmd[1 : delayed.size + 1]),
+    )
     assert np.all(delayed >= lo - 1e-12) and np.all(delayed <= hi + 1e-12)
     assert np.max(np.abs(delayed - cmd[: delayed.size])) > 0  # not the zero-order hold any more
     assert not np.allclose(base[80:, 3], dl[80:, 3])

@@ -4,7 +4,14 @@ import numpy as np
 import pytest
 
 from hstid.config import default_config
-from hstid.physics import HstParams, bilinear, motor_map_from_config, pump_map_code, pump_map_from_config, pump_map_text
+from hstid.physics import (
+    HstParams,
+    bilinear,
+    motor_map_from_config,
+    pump_map_code,
+    pump_map_from_config,
+    pump_map_text,
+)
 from hstid.units import cm3_per_rev_to_m3_per_rad, rpm_to_rad_s
 
 CM3 = float(cm3_per_rev_to_m3_per_rad(1.0))

@@ -113,7 +113,9 @@ def test_relief_valve_is_stiff_but_does_not_ring(plant):
     assert np.all(np.isfinite(traj.x))
     tail = p[-3000:]
     dp = np.diff(tail)
-    assert np.count_nonzero(np.diff(np.sign(dp[np.abs(dp) > 1e-6])) != 0) == 0  # no sign oscillation
+    assert (
+        np.count_nonzero(np.diff(np.sign(dp[np.abs(dp) > 1e-6])) != 0) == 0
+    )  # no sign oscillation
     q = flows(plant, traj.x[-1:], u[-1:])
     assert q["Q_v"][0] == pytest.approx(q["Q_p"][0], rel=1e-3)  # steady relief flow
     assert plant.p_relief < p[-1] < plant.p_relief + q["Q_p"][0] / plant.k_relief * 1.01
@@ -146,7 +148,13 @@ def test_hose_equation_alone_drifts_while_complete_model_stays_bounded(run09):
     cfg = default_config()
     nominal = HstParams.from_config(cfg)
     tr, _, d, x0 = _inputs(run09)
-    u = np.column_stack([pump_map_from_config(cfg)(tr["i_p"]), motor_map_from_config(cfg)(tr["i_m"]), tr["p_return"]])
+    u = np.column_stack(
+        [
+            pump_map_from_config(cfg)(tr["i_p"]),
+            motor_map_from_config(cfg)(tr["i_m"]),
+            tr["p_return"],
+        ]
+    )
     p_hose = hose_only_pressure(nominal, u, tr["omega_p"], tr["omega_m"], tr["p"][0], dt=DT)
     err = np.abs(p_hose - tr["p"])
     n = err.size

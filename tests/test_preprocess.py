@@ -8,7 +8,13 @@ from scipy import signal
 
 from hstid.config import default_config
 from hstid.data import Run
-from hstid.preprocess import decimation_indices, design_lowpass, repair_missed_reflexes, settling_samples, zero_phase
+from hstid.preprocess import (
+    decimation_indices,
+    design_lowpass,
+    repair_missed_reflexes,
+    settling_samples,
+    zero_phase,
+)
 from hstid.stages.filter import filter_signals
 
 FS = 1000.0
@@ -41,7 +47,9 @@ def test_passband_passes_and_stopband_stops():
         assert lo <= ratio <= hi
 
 
-@pytest.mark.parametrize(("order", "cutoff", "overshoot"), [(1, 2.5, 1e-9), (1, 25.0, 1e-9), (3, 50.0, 0.06)])
+@pytest.mark.parametrize(
+    ("order", "cutoff", "overshoot"), [(1, 2.5, 1e-9), (1, 25.0, 1e-9), (3, 50.0, 0.06)]
+)
 def test_no_edge_blow_up(order, cutoff, overshoot):
     sos = design_lowpass(order, cutoff, FS)
     const = np.full(5000, 1234.5)
@@ -90,15 +98,26 @@ def test_filter_stage_core_on_a_run():
     cfg = default_config()
     t = np.arange(20000) / FS
     rng = np.random.default_rng(3)
-    signals = {name: 1.0 + 0.1 * rng.standard_normal(t.size) for name in ("p_return", "p", "i_p", "i_m")}
+    signals = {
+        name: 1.0 + 0.1 * rng.standard_normal(t.size) for name in ("p_return", "p", "i_p", "i_m")
+    }
     # The speeds are 10 Hz sample-and-hold channels in the config: give them staircases.
-    signals |= {name: _held(1.0 + 0.1 * rng.standard_normal(t.size // 100)) for name in ("omega_p", "omega_m")}
+    signals |= {
+        name: _held(1.0 + 0.1 * rng.standard_normal(t.size // 100))
+        for name in ("omega_p", "omega_m")
+    }
     out, designs = filter_signals(Run("run_01", t, signals, {}), cfg)
     assert out.n_samples == len(range(cfg.filter.trim_start_samples, 20000 - 1000, 10))
     assert out.fs == pytest.approx(100.0)
-    assert designs["omega_m"]["cutoff_hz"] == 4.0 and designs["i_p"]["order"] == 2 and designs["omega_m"]["hold_rate_hz"] == 10.0
+    assert (
+        designs["omega_m"]["cutoff_hz"] == 4.0
+        and designs["i_p"]["order"] == 2
+        and designs["omega_m"]["hold_rate_hz"] == 10.0
+    )
     for name, limit in [("p", 0.3), ("i_p", 0.1)]:
-        assert np.std(out.signals[name]) < limit * np.std(signals[name])  # white noise, cut to the pass band
+        assert np.std(out.signals[name]) < limit * np.std(
+            signals[name]
+        )  # white noise, cut to the pass band
     for name in ("omega_p", "omega_m"):
         # No 10 Hz steps left: the largest change per 10 ms output sample is a fraction of a step.
         steps = np.abs(np.diff(signals[name][::100]))
@@ -122,9 +141,16 @@ def test_reflex_repair_keeps_real_decelerations_and_stops():
     np.testing.assert_array_equal(rep.values, braking)
     assert rep.events == 0
     slow = _held([40, 10, 40])
-    assert repair_missed_reflexes(slow, drop_fraction=0.2, max_samples=400, min_level=50).events == 0
-    long_dip = _held([1000, 500, 500, 500, 500, 500, 1000])  # 0.5 s low: longer than a missed reflex
-    assert repair_missed_reflexes(long_dip, drop_fraction=0.2, max_samples=400, min_level=50).events == 0
+    assert (
+        repair_missed_reflexes(slow, drop_fraction=0.2, max_samples=400, min_level=50).events == 0
+    )
+    long_dip = _held(
+        [1000, 500, 500, 500, 500, 500, 1000]
+    )  # 0.5 s low: longer than a missed reflex
+    assert (
+        repair_missed_reflexes(long_dip, drop_fraction=0.2, max_samples=400, min_level=50).events
+        == 0
+    )
 
 
 def test_compiled_zero_phase_equals_scipy_sosfiltfilt():
@@ -133,7 +159,14 @@ def test_compiled_zero_phase_equals_scipy_sosfiltfilt():
     for order, cutoff in [(1, 2.5), (3, 50.0), (2, 10.0)]:
         sos = design_lowpass(order, cutoff, FS)
         expected = signal.sosfiltfilt(sos, x, axis=0, padlen=settling_samples(sos))
-        np.testing.assert_allclose(zero_phase(x, sos), expected, rtol=0, atol=1e-12 * np.abs(x).max())
-        np.testing.assert_allclose(zero_phase(x[:, 1], sos), expected[:, 1], rtol=0, atol=1e-12 * np.abs(x).max())
+        np.testing.assert_allclose(
+            zero_phase(x, sos), expected, rtol=0, atol=1e-12 * np.abs(x).max()
+        )
+        np.testing.assert_allclose(
+            zero_phase(x[:, 1], sos), expected[:, 1], rtol=0, atol=1e-12 * np.abs(x).max()
+        )
     short = np.array([1.0, 2.0, 4.0])
-    np.testing.assert_allclose(zero_phase(short, design_lowpass(1, 5.0, FS)), signal.sosfiltfilt(design_lowpass(1, 5.0, FS), short, padlen=2))
+    np.testing.assert_allclose(
+        zero_phase(short, design_lowpass(1, 5.0, FS)),
+        signal.sosfiltfilt(design_lowpass(1, 5.0, FS), short, padlen=2),
+    )

@@ -34,7 +34,9 @@ HEADER = b"t,p_return,p,i_p,i_m,n_p,n_m\n"
 
 def _nothing_written(work: Path) -> bool:
     """No file in the workdir but the workdir lock (which holds only its last holder's pid)."""
-    return not work.exists() or not any(p.is_file() and p.name != ".hstid.lock" for p in work.rglob("*"))
+    return not work.exists() or not any(
+        p.is_file() and p.name != ".hstid.lock" for p in work.rglob("*")
+    )
 
 
 def _refused(args: list[str], work: Path, *fragments: str) -> str:
@@ -54,7 +56,13 @@ def _refused(args: list[str], work: Path, *fragments: str) -> str:
 def _refused_in_subprocess(args: list[str], work: Path, *fragments: str) -> None:
     """As :func:`_refused`, in a fresh process that must end within 60 s (a read that
     blocks or never ends would hang it)."""
-    done = subprocess.run([sys.executable, "-m", "hstid.cli", *args], capture_output=True, text=True, timeout=60, cwd=work.parent)
+    done = subprocess.run(
+        [sys.executable, "-m", "hstid.cli", *args],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        cwd=work.parent,
+    )
     assert done.returncode == 2, done.stderr
     lines = done.stderr.strip().splitlines()
     assert len(lines) == 1, done.stderr
@@ -69,19 +77,33 @@ def _refused_in_subprocess(args: list[str], work: Path, *fragments: str) -> None
 def test_a_link_to_dev_zero_is_refused_before_anything_reads_it(tmp_path):
     z = tmp_path / "z.csv"
     z.symlink_to("/dev/zero")
-    _refused_in_subprocess(["ingest", str(z), "-w", str(tmp_path / "w")], tmp_path / "w", str(z), "character device", "/dev/zero", "not a regular data file")
+    _refused_in_subprocess(
+        ["ingest", str(z), "-w", str(tmp_path / "w")],
+        tmp_path / "w",
+        str(z),
+        "character device",
+        "/dev/zero",
+        "not a regular data file",
+    )
 
 
 def test_a_fifo_is_refused_without_waiting_for_a_writer(tmp_path):
     fifo = tmp_path / "f.csv"
     os.mkfifo(fifo)
-    _refused_in_subprocess(["ingest", str(fifo), "-w", str(tmp_path / "w")], tmp_path / "w", str(fifo), "FIFO")
+    _refused_in_subprocess(
+        ["ingest", str(fifo), "-w", str(tmp_path / "w")], tmp_path / "w", str(fifo), "FIFO"
+    )
 
 
 def test_a_folder_named_like_a_csv_is_refused(tmp_path):
     folder = tmp_path / "run_01.csv"
     folder.mkdir()
-    _refused(["ingest", str(folder), "-w", str(tmp_path / "w")], tmp_path / "w", str(folder), "is a folder, not a data file")
+    _refused(
+        ["ingest", str(folder), "-w", str(tmp_path / "w")],
+        tmp_path / "w",
+        str(folder),
+        "is a folder, not a data file",
+    )
 
 
 def test_a_fifo_handed_to_the_reader_itself_is_refused_on_open(tmp_path):
@@ -106,7 +128,13 @@ def test_a_gzip_bomb_is_refused_by_the_ratio_cap(tmp_path, monkeypatch, command)
     bomb = _zeros_gz(tmp_path / "z.csv.gz", 12 << 20)
     assert bomb.stat().st_size < 100_000
     train = ["--train", "z"] if command == "fit" else []
-    _refused([command, str(bomb), "-w", str(tmp_path / "w"), *train], tmp_path / "w", str(bomb), f"inflates more than {readers.MAX_INFLATE_RATIO} times", "unpack it yourself")
+    _refused(
+        [command, str(bomb), "-w", str(tmp_path / "w"), *train],
+        tmp_path / "w",
+        str(bomb),
+        f"inflates more than {readers.MAX_INFLATE_RATIO} times",
+        "unpack it yourself",
+    )
 
 
 @pytest.mark.parametrize("compiled", [False, True])
@@ -117,8 +145,16 @@ def test_a_gz_inflating_past_the_size_cap_is_refused(tmp_path, monkeypatch, comp
     path.write_bytes(gzip.compress(synthetic_run(30_000).to_csv(index=False).encode()))
     with pytest.raises(InputError) as caught:
         readers.read_runs(path, compiled=compiled)
-    assert str(caught.value) == f"{path}: inflates beyond 1.0 MiB (the cap for a .gz input); unpack it yourself if it is really that large"
-    _refused(["ingest", str(path), "-w", str(tmp_path / "w")], tmp_path / "w", str(path), "inflates beyond 1.0 MiB")
+    assert (
+        str(caught.value)
+        == f"{path}: inflates beyond 1.0 MiB (the cap for a .gz input); unpack it yourself if it is really that large"
+    )
+    _refused(
+        ["ingest", str(path), "-w", str(tmp_path / "w")],
+        tmp_path / "w",
+        str(path),
+        "inflates beyond 1.0 MiB",
+    )
 
 
 def test_a_plain_file_over_the_size_cap_is_refused_from_its_size(tmp_path, monkeypatch):
@@ -126,7 +162,11 @@ def test_a_plain_file_over_the_size_cap_is_refused_from_its_size(tmp_path, monke
     path = write_csv(synthetic_run(2000), tmp_path / "run_01.csv")
     size = path.stat().st_size
     assert size > 50_000
-    _refused(["ingest", str(path), "-w", str(tmp_path / "w")], tmp_path / "w", f"{path}: {size} bytes is larger than 50000 bytes (the cap for an input file)")
+    _refused(
+        ["ingest", str(path), "-w", str(tmp_path / "w")],
+        tmp_path / "w",
+        f"{path}: {size} bytes is larger than 50000 bytes (the cap for an input file)",
+    )
 
 
 def test_io_fit_columns_are_read_within_the_caps(tmp_path, monkeypatch):
@@ -148,7 +188,9 @@ def test_the_bundled_runs_inflate_within_the_caps():
         inflated = readers.read_input_bytes(path)
         assert inflated.startswith(HEADER)
         assert len(inflated) == len(gzip.decompress(path.read_bytes()))
-        assert len(inflated) < readers.MAX_INFLATE_RATIO * path.stat().st_size / 10  # far from the ratio cap
+        assert (
+            len(inflated) < readers.MAX_INFLATE_RATIO * path.stat().st_size / 10
+        )  # far from the ratio cap
 
 
 def test_a_damaged_gz_still_reads_as_truncated_with_the_compiled_parser(tmp_path):
@@ -167,7 +209,11 @@ def test_an_xlsx_whose_parts_inflate_past_the_cap_is_refused(tmp_path, monkeypat
     book = tmp_path / "run_01.xlsx"
     with zipfile.ZipFile(book, "w", compression=zipfile.ZIP_DEFLATED) as z:
         z.writestr("xl/worksheets/sheet1.xml", b"<" * (3 << 20))
-    _refused(["ingest", str(book), "-w", str(tmp_path / "w")], tmp_path / "w", f"{book}: inflates beyond 1.0 MiB (the cap for an .xlsx input)")
+    _refused(
+        ["ingest", str(book), "-w", str(tmp_path / "w")],
+        tmp_path / "w",
+        f"{book}: inflates beyond 1.0 MiB (the cap for an .xlsx input)",
+    )
 
 
 def test_a_v73_mat_variable_larger_than_the_cap_is_refused_before_it_is_read(tmp_path, monkeypatch):
@@ -218,7 +264,9 @@ def _external_storage(d: Path) -> Path:
     data = _matrix()
     (d / "raw.bin").write_bytes(data.astype("<f8").tobytes())
     with h5py.File(d / "umu.mat", "w") as f:
-        f.create_dataset("umu_01", shape=data.shape, dtype="<f8", external=[("raw.bin", 0, data.nbytes)])
+        f.create_dataset(
+            "umu_01", shape=data.shape, dtype="<f8", external=[("raw.bin", 0, data.nbytes)]
+        )
     return d / "umu.mat"
 
 
@@ -235,13 +283,31 @@ def _virtual_dataset(d: Path) -> Path:
 @pytest.mark.parametrize(
     ("make", "fragment"),
     [
-        (_external_link, "variable 'umu_01' is reached through an HDF5 external link to other.h5:/data"),
-        (_soft_link_through_external, "variable 'umu_01' is reached through an HDF5 external link to other.h5:/"),
-        (_dangling_soft_link, "variable 'umu_01' is a link to /nothing/here, which is not in the file"),
-        (_external_storage, "variable 'umu_01' keeps its data in other files (HDF5 external storage: raw.bin)"),
+        (
+            _external_link,
+            "variable 'umu_01' is reached through an HDF5 external link to other.h5:/data",
+        ),
+        (
+            _soft_link_through_external,
+            "variable 'umu_01' is reached through an HDF5 external link to other.h5:/",
+        ),
+        (
+            _dangling_soft_link,
+            "variable 'umu_01' is a link to /nothing/here, which is not in the file",
+        ),
+        (
+            _external_storage,
+            "variable 'umu_01' keeps its data in other files (HDF5 external storage: raw.bin)",
+        ),
         (_virtual_dataset, "variable 'umu_01' is an HDF5 virtual dataset"),
     ],
-    ids=["external-link", "soft-link-through-external", "dangling-soft-link", "external-storage", "virtual-dataset"],
+    ids=[
+        "external-link",
+        "soft-link-through-external",
+        "dangling-soft-link",
+        "external-storage",
+        "virtual-dataset",
+    ],
 )
 def test_a_v73_mat_reaching_outside_itself_is_refused(tmp_path, make, fragment):
     data = tmp_path / "data"
@@ -271,13 +337,18 @@ def _mat_variable(d: Path, name: str) -> Path:
 @pytest.mark.parametrize(
     ("make", "fragment"),
     [
-        (lambda d: _mat_variable(d, "v" * 300), "is 300 bytes long; a run name names a folder of the workdir and may be at most 100"),
+        (
+            lambda d: _mat_variable(d, "v" * 300),
+            "is 300 bytes long; a run name names a folder of the workdir and may be at most 100",
+        ),
         (lambda d: _mat_variable(d, "umu\x07"), "holds the control character U+0007"),
         (lambda d: write_csv(synthetic_run(2000), d / ("r" * 150 + ".csv")), "is 150 bytes long"),
     ],
     ids=["long-mat-variable", "control-character", "long-csv-stem"],
 )
-def test_a_run_name_that_cannot_name_a_folder_is_refused_before_anything_is_written(tmp_path, make, fragment):
+def test_a_run_name_that_cannot_name_a_folder_is_refused_before_anything_is_written(
+    tmp_path, make, fragment
+):
     data = tmp_path / "data"
     data.mkdir()
     path = make(data)
@@ -320,7 +391,14 @@ _RUN_KERNEL = (
 
 
 def _run(env: dict[str, str], code: str, site: Path) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-c", code, str(site)], env=env, capture_output=True, text=True, timeout=120, cwd=site)
+    return subprocess.run(
+        [sys.executable, "-c", code, str(site)],
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=120,
+        cwd=site,
+    )
 
 
 def test_a_read_only_install_without_a_writable_home_caches_in_a_private_temp_folder(tmp_path):
@@ -328,7 +406,12 @@ def test_a_read_only_install_without_a_writable_home_caches_in_a_private_temp_fo
     site = tmp_path / "site"
     try:
         # The setting reproduces the failure: without the hook, numba finds no cache folder.
-        unhooked = _run(env, "import sys, hstid._numba_cache as c\nsys.meta_path[:] = [f for f in sys.meta_path if not isinstance(f, c._BeforeNumba)]\n" + _RUN_KERNEL, site)
+        unhooked = _run(
+            env,
+            "import sys, hstid._numba_cache as c\nsys.meta_path[:] = [f for f in sys.meta_path if not isinstance(f, c._BeforeNumba)]\n"
+            + _RUN_KERNEL,
+            site,
+        )
         assert unhooked.returncode != 0 and "no locator available" in unhooked.stderr
         done = _run(env, _RUN_KERNEL, site)
         assert done.returncode == 0, done.stderr
@@ -347,10 +430,17 @@ def test_with_no_writable_folder_at_all_the_kernels_run_uncached(tmp_path):
     env = _read_only_install(tmp_path)
     site = tmp_path / "site"
     try:
-        done = _run(env, "import hstid._numba_cache as c\nc._fallback_folders = lambda environ: []\n" + _RUN_KERNEL, site)
+        done = _run(
+            env,
+            "import hstid._numba_cache as c\nc._fallback_folders = lambda environ: []\n"
+            + _RUN_KERNEL,
+            site,
+        )
         assert done.returncode == 0, done.stderr
         lines = done.stderr.splitlines()
-        assert len(lines) == 1 and lines[0].startswith("hstid: note: compiled kernels are not cached, so each run compiles them anew ("), lines
+        assert len(lines) == 1 and lines[0].startswith(
+            "hstid: note: compiled kernels are not cached, so each run compiles them anew ("
+        ), lines
         assert "set NUMBA_CACHE_DIR to a writable folder" in lines[0]
         assert not (tmp_path / "temp").exists() or not any((tmp_path / "temp").iterdir())
     finally:
@@ -358,11 +448,19 @@ def test_with_no_writable_folder_at_all_the_kernels_run_uncached(tmp_path):
 
 
 def _fake_folders(monkeypatch, writable: set[str], xdg: str | None = None):
-    monkeypatch.setattr(numba_cache, "_in_tree_folders", lambda: ["/pkg/__pycache__", "/pkg/io/__pycache__"])
+    monkeypatch.setattr(
+        numba_cache, "_in_tree_folders", lambda: ["/pkg/__pycache__", "/pkg/io/__pycache__"]
+    )
     monkeypatch.setattr(numba_cache, "_writable", lambda folder: folder in writable)
     monkeypatch.setattr(numba_cache, "_private_parent", lambda folder: folder in writable)
     monkeypatch.setattr(numba_cache, "_numba_user_cache", lambda environ: "/home/u/.cache/numba")
-    monkeypatch.setattr(numba_cache, "_fallback_folders", lambda environ: ([(f"{xdg}/hstid/numba", False)] if xdg else []) + [("/tmp/hstid-7/numba", True)])
+    monkeypatch.setattr(
+        numba_cache,
+        "_fallback_folders",
+        lambda environ: (
+            ([(f"{xdg}/hstid/numba", False)] if xdg else []) + [("/tmp/hstid-7/numba", True)]
+        ),
+    )
 
 
 @pytest.mark.parametrize(
@@ -371,7 +469,13 @@ def _fake_folders(monkeypatch, writable: set[str], xdg: str | None = None):
         ({}, {"/pkg/__pycache__", "/pkg/io/__pycache__"}, None, "numba", ""),
         ({}, {"/pkg/__pycache__", "/home/u/.cache/numba"}, None, "numba", ""),
         ({"NUMBA_CACHE_DIR": "/mine"}, set(), None, "numba", ""),
-        ({}, {"/pkg/__pycache__", "/x/hstid/numba", "/tmp/hstid-7/numba"}, "/x", "folder", "/x/hstid/numba"),
+        (
+            {},
+            {"/pkg/__pycache__", "/x/hstid/numba", "/tmp/hstid-7/numba"},
+            "/x",
+            "folder",
+            "/x/hstid/numba",
+        ),
         ({}, {"/tmp/hstid-7/numba"}, "/x", "folder", "/tmp/hstid-7/numba"),
         ({}, set(), "/x", "off", ""),
     ],

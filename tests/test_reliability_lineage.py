@@ -29,14 +29,28 @@ RUNS = ("run_05", "run_09")
 
 
 def _fit_args(files, work, *extra):
-    return ["fit", *map(str, files), "-w", str(work), "--models", "arx", "--train", "run_09", "--plots", str(work.parent / "plots"), *extra]
+    return [
+        "fit",
+        *map(str, files),
+        "-w",
+        str(work),
+        "--models",
+        "arx",
+        "--train",
+        "run_09",
+        "--plots",
+        str(work.parent / "plots"),
+        *extra,
+    ]
 
 
 @pytest.fixture(scope="module")
 def pristine(tmp_path_factory):
     """A small workdir made by ``hstid fit`` (ingest, filter, torque of two short runs, an ARX fit)."""
     root = tmp_path_factory.mktemp("pristine")
-    files = [write_csv(synthetic_run(4000, seed=k), root / f"{name}.csv") for k, name in enumerate(RUNS)]
+    files = [
+        write_csv(synthetic_run(4000, seed=k), root / f"{name}.csv") for k, name in enumerate(RUNS)
+    ]
     work = root / "work"
     result = runner.invoke(app, _fit_args(files, work))
     assert result.exit_code == 0, result.output
@@ -98,14 +112,21 @@ def test_a_tampered_ingest_artifact_is_reingested_and_never_blessed(workdir):
     ingest = work / "run_09" / "ingest.h5"
     pristine_p = read_artifact(ingest)["p"].copy()
     _scale_dataset(ingest, "p", 1.05)
-    assert runner.invoke(app, ["inspect", str(work / "run_09" / "filter.h5"), "--strict"]).exit_code == 2
-    assert runner.invoke(app, ["inspect", str(ingest), "--strict"]).exit_code == 2  # its own content is edited
+    assert (
+        runner.invoke(app, ["inspect", str(work / "run_09" / "filter.h5"), "--strict"]).exit_code
+        == 2
+    )
+    assert (
+        runner.invoke(app, ["inspect", str(ingest), "--strict"]).exit_code == 2
+    )  # its own content is edited
 
     result = runner.invoke(app, _fit_args(files, work))
     assert result.exit_code == 0, result.output
     notices = _notices(result)
     assert any(str(ingest) in n and "differs from the digest" in n for n in notices), result.stderr
-    np.testing.assert_array_equal(read_artifact(ingest)["p"], pristine_p)  # made again from the source
+    np.testing.assert_array_equal(
+        read_artifact(ingest)["p"], pristine_p
+    )  # made again from the source
     _assert_strict_clean(work)
 
 
@@ -127,8 +148,13 @@ def test_a_changed_parent_is_announced_and_recomputed(workdir):
     result = runner.invoke(app, ["filter", "run_09", "-w", str(work), "--json"])
     assert result.exit_code == 0, result.output
     assert json.loads(result.stdout)[0]["skipped"] is False
-    assert _notices(result) == [f"hstid: {work / 'run_09' / 'filter.h5'}: parent ingest.h5 changed since it was written; recomputing"]
-    assert runner.invoke(app, ["inspect", str(work / "run_09" / "filter.h5"), "--strict"]).exit_code == 0
+    assert _notices(result) == [
+        f"hstid: {work / 'run_09' / 'filter.h5'}: parent ingest.h5 changed since it was written; recomputing"
+    ]
+    assert (
+        runner.invoke(app, ["inspect", str(work / "run_09" / "filter.h5"), "--strict"]).exit_code
+        == 0
+    )
 
 
 def test_an_edited_fit_is_recomputed_not_reused(workdir):
@@ -161,7 +187,21 @@ def test_an_edited_greybox_is_estimated_again_not_reused(workdir, tmp_path):
 
     def greybox() -> tuple[dict, object]:
         out = tmp_path / "g.json"
-        result = runner.invoke(app, ["greybox", *map(str, files), "--train", "run_09", "-w", str(work), "-c", str(config), "--json", str(out)])
+        result = runner.invoke(
+            app,
+            [
+                "greybox",
+                *map(str, files),
+                "--train",
+                "run_09",
+                "-w",
+                str(work),
+                "-c",
+                str(config),
+                "--json",
+                str(out),
+            ],
+        )
         assert result.exit_code == 0, result.output
         return json.loads(out.read_text()), result
 
@@ -170,8 +210,13 @@ def test_an_edited_greybox_is_estimated_again_not_reused(workdir, tmp_path):
     _scale_dataset(path, "cost_history", 0.5)
     again, result = greybox()
     assert again["skipped"] is False
-    assert (again["estimates"], again["cost_history"]) == (first["estimates"], first["cost_history"])  # estimated again, not read from the edit
-    assert any(str(path) in n and "differs from the digest" in n for n in _notices(result)), result.stderr
+    assert (again["estimates"], again["cost_history"]) == (
+        first["estimates"],
+        first["cost_history"],
+    )  # estimated again, not read from the edit
+    assert any(str(path) in n and "differs from the digest" in n for n in _notices(result)), (
+        result.stderr
+    )
     _assert_strict_clean(work)
 
 
@@ -183,7 +228,9 @@ def test_a_swapped_run_is_refused_by_filter_and_remade_by_fit(workdir):
     result = runner.invoke(app, ["filter", "run_09", "-w", str(work)])
     _one_error_line(result, str(work / "run_09" / "ingest.h5"), "'run_05'", "'run_09'")
     assert filtered.read_bytes() == before
-    result = runner.invoke(app, ["torque", "run_09", "-w", str(work)])  # torque.h5's parent is still run_09's filter.h5
+    result = runner.invoke(
+        app, ["torque", "run_09", "-w", str(work)]
+    )  # torque.h5's parent is still run_09's filter.h5
     assert result.exit_code == 0, result.output
 
     result = runner.invoke(app, _fit_args(files, work))
@@ -243,8 +290,11 @@ def _malformed_parents(path: Path) -> None:
     _set_root_attr(path, "parents_json", '[{"path": "x.h5", "sha256": 12}')
 
 
-DAMAGES = {"truncated": (_truncate, "damaged or unreadable HDF5"), "flipped": (_flip_data_bytes, "differs from the digest"),
-           "parents_json": (_malformed_parents, "malformed attribute parents_json")}  # fmt: skip
+DAMAGES = {
+    "truncated": (_truncate, "damaged or unreadable HDF5"),
+    "flipped": (_flip_data_bytes, "differs from the digest"),
+    "parents_json": (_malformed_parents, "malformed attribute parents_json"),
+}
 
 
 @pytest.mark.parametrize("damage", list(DAMAGES))
@@ -258,7 +308,9 @@ def test_a_damaged_artifact_is_a_user_error_and_remade_from_the_source(workdir, 
         assert inspected.exit_code == 2 and "EDITED" in inspected.stdout
     else:
         _one_error_line(inspected, str(ingest), fragment)
-    _one_error_line(runner.invoke(app, ["filter", "run_09", "-w", str(work)]), str(ingest), fragment)
+    _one_error_line(
+        runner.invoke(app, ["filter", "run_09", "-w", str(work)]), str(ingest), fragment
+    )
     result = runner.invoke(app, _fit_args(files, work))
     assert result.exit_code == 0, result.output
     assert any(str(ingest) in n and fragment in n for n in _notices(result)), result.stderr
@@ -272,16 +324,24 @@ def _cli(*args: str, timeout: float = 60) -> subprocess.CompletedProcess:
 @pytest.mark.parametrize("kind", ["dev_zero", "fifo", "folder"])
 def test_a_parent_that_is_no_regular_file_is_refused_not_hashed(workdir, kind):
     work, files = workdir
-    where = {"dev_zero": Path("/dev/zero"), "fifo": work.parent / "fifo", "folder": work / "run_05"}[kind]
+    where = {
+        "dev_zero": Path("/dev/zero"),
+        "fifo": work.parent / "fifo",
+        "folder": work / "run_05",
+    }[kind]
     if kind == "fifo":
         os.mkfifo(where)
     filtered = work / "run_09" / "filter.h5"
-    record = [{"path": str(where), "sha256": "0" * 64, "schema": "hstid.ingest/1", "abspath": str(where)}]
+    record = [
+        {"path": str(where), "sha256": "0" * 64, "schema": "hstid.ingest/1", "abspath": str(where)}
+    ]
     _set_root_attr(filtered, "parents_json", json.dumps(record))
     done = _cli("inspect", str(filtered), "--strict")  # a subprocess: a hang fails by its timeout
     assert done.returncode == 2, done.stdout + done.stderr
     (line,) = done.stderr.strip().splitlines()
-    assert line.startswith("hstid: error: ") and str(filtered) in line and "not a regular file" in line
+    assert (
+        line.startswith("hstid: error: ") and str(filtered) in line and "not a regular file" in line
+    )
 
 
 def test_hashes_are_kept_per_file_until_it_changes(tmp_path):
@@ -295,7 +355,9 @@ def test_hashes_are_kept_per_file_until_it_changes(tmp_path):
     path.write_bytes(b"y" * 1000)  # same size, new time stamp: hashed again
     assert file_sha256(path) != first
     fresh = tmp_path / "b.bin"
-    fresh.write_bytes(b"z")  # modified just now: its hash is not kept (a change in the same time stamp would not show)
+    fresh.write_bytes(
+        b"z"
+    )  # modified just now: its hash is not kept (a change in the same time stamp would not show)
     file_sha256(fresh)
     st = os.stat(fresh)
     assert (st.st_dev, st.st_ino, st.st_size, st.st_mtime_ns) not in artifacts._HASHES
@@ -315,7 +377,9 @@ _HOLDER = textwrap.dedent(
 
 
 def _hold_lock(work: Path, seconds: float) -> subprocess.Popen:
-    proc = subprocess.Popen([sys.executable, "-c", _HOLDER, str(work), str(seconds)], stdout=subprocess.PIPE, text=True)
+    proc = subprocess.Popen(
+        [sys.executable, "-c", _HOLDER, str(work), str(seconds)], stdout=subprocess.PIPE, text=True
+    )
     assert proc.stdout.readline().strip() == "locked"
     return proc
 
@@ -329,11 +393,17 @@ def test_a_second_writer_exits_with_no_wait_or_waits_and_says_for_whom(workdir):
         result = runner.invoke(app, ["filter", "--force", "-w", str(work), "--no-wait"])
         _one_error_line(result, str(work), f"pid {holder.pid}", "--no-wait")
         assert filtered.read_bytes() == before
-        assert runner.invoke(app, ["inspect", str(filtered), "--strict"]).exit_code == 0  # readers take no lock
+        assert (
+            runner.invoke(app, ["inspect", str(filtered), "--strict"]).exit_code == 0
+        )  # readers take no lock
         result = runner.invoke(app, ["filter", "--force", "-w", str(work)])
         assert result.exit_code == 0, result.output
-        waited = [line for line in result.stderr.splitlines() if line.startswith("hstid: waiting for")]
-        assert waited == [f"hstid: waiting for pid {holder.pid}, which is writing into {work} (it holds {work / '.hstid.lock'})"]
+        waited = [
+            line for line in result.stderr.splitlines() if line.startswith("hstid: waiting for")
+        ]
+        assert waited == [
+            f"hstid: waiting for pid {holder.pid}, which is writing into {work} (it holds {work / '.hstid.lock'})"
+        ]
         assert holder.wait(timeout=30) == 0
     finally:
         holder.kill()
@@ -343,17 +413,28 @@ def test_a_second_writer_exits_with_no_wait_or_waits_and_says_for_whom(workdir):
 def test_temporaries_of_dead_writers_are_removed_and_a_live_writers_kept(workdir):
     work, _ = workdir
     folder = work / "run_09"
-    dead = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True, text=True, check=True)
+    dead = subprocess.run(
+        [sys.executable, "-c", "import os; print(os.getpid())"],
+        capture_output=True,
+        text=True,
+        check=True,
+    )
     dead_pid = int(dead.stdout)
     live = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(30)"])
     try:
-        stale = [folder / f".filter.h5.tmp-{dead_pid}-k2j4h5", folder / f".ingest.h5.old-{dead_pid}-0", folder / ".fit.json.tmp-abc123"]
+        stale = [
+            folder / f".filter.h5.tmp-{dead_pid}-k2j4h5",
+            folder / f".ingest.h5.old-{dead_pid}-0",
+            folder / ".fit.json.tmp-abc123",
+        ]
         kept = folder / f".filter.h5.tmp-{live.pid}-q8w7e6"
         for p in (*stale, kept):
             p.write_bytes(b"half")
         long_ago = time.time() - 3600
         os.utime(stale[2], (long_ago, long_ago))  # no pid in its name: removed for its age
-        result = runner.invoke(app, ["filter", "run_05", "-w", str(work)])  # writes into run_05 only: run_09 is swept by the lock
+        result = runner.invoke(
+            app, ["filter", "run_05", "-w", str(work)]
+        )  # writes into run_05 only: run_09 is swept by the lock
         assert result.exit_code == 0, result.output
         assert [p.exists() for p in stale] == [False, False, False]
         assert kept.exists()
@@ -367,7 +448,12 @@ def test_two_processes_writing_one_workdir_leave_every_artifact_strict_clean(pri
     work = tmp_path / "work"
     cmd = [HSTID, *_fit_args(files, work, "--force")]
     jsons = [tmp_path / f"fit{k}.json" for k in range(2)]
-    procs = [subprocess.Popen([*cmd, "--json", str(j)], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True) for j in jsons]
+    procs = [
+        subprocess.Popen(
+            [*cmd, "--json", str(j)], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True
+        )
+        for j in jsons
+    ]
     errors = [p.communicate(timeout=120)[1] for p in procs]
     assert [p.returncode for p in procs] == [0, 0], errors
     first, second = (json.loads(j.read_text()) for j in jsons)
@@ -381,7 +467,11 @@ def test_killed_writers_leave_a_workdir_that_one_rerun_makes_strict_clean(pristi
     shutil.copytree(pristine[0], work)
     rng = np.random.default_rng(20240611)
     for delay in rng.uniform(0.8, 3.5, size=3):
-        proc = subprocess.Popen([HSTID, *_fit_args(files, work, "--force")], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        proc = subprocess.Popen(
+            [HSTID, *_fit_args(files, work, "--force")],
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.DEVNULL,
+        )
         time.sleep(float(delay))
         os.kill(proc.pid, signal.SIGKILL)
         proc.wait(timeout=30)

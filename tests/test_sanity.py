@@ -1,6 +1,5 @@
 """Physical sanity step tests (Carlsson 2006, Figures 6.4-6.8)."""
 
-import numpy as np
 import pytest
 
 from hstid.estimators.polynomial import PolynomialModel
@@ -53,4 +52,6 @@ def test_step_sign_rejects_bad_arguments():
     with pytest.raises(ValueError, match="expected"):
         step_sign(model, [1.0, 1.0], 0, 1.0, expected=2)
     with pytest.raises(ValueError, match="not finite"):
-        step_sign(PolynomialModel([1, -1.5], [[1.0]], [1]), [1.0], 0, 1.0, n_settle=5000, n_after=5000)
+        step_sign(
+            PolynomialModel([1, -1.5], [[1.0]], [1]), [1.0], 0, 1.0, n_settle=5000, n_after=5000
+        )

@@ -13,7 +13,9 @@ from hstid.physics.torques import TorqueParams, probable_torques, smoothed_deriv
 from hstid.stages import prepare_runs, read_run
 from hstid.units import cm3_per_rev_to_m3_per_rad
 
-PARAMS = TorqueParams(mu_p=10.0, K_p=20.0, eta_tp=0.92, mu_m=5.0, K_m=30.0, eta_tm=0.97, J_pd=0.1723, J_mw=5.02)
+PARAMS = TorqueParams(
+    mu_p=10.0, K_p=20.0, eta_tp=0.92, mu_m=5.0, K_m=30.0, eta_tm=0.97, J_pd=0.1723, J_mw=5.02
+)
 
 
 def test_equations_6_3_and_6_5_by_hand():
@@ -41,7 +43,10 @@ def test_inertia_terms_use_a_smoothed_derivative():
     # A quadratic fit over 0.5 s: the derivative is within 1 % of its amplitude inside and
     # 3 % at the ends (where the window cannot be centred).
     inner = slice(50, -50)
-    for got, want in [(full.T_d - base.T_d, PARAMS.J_pd * 5 * np.cos(t)), (full.T_L - base.T_L, -PARAMS.J_mw * 1.5 * np.cos(0.5 * t))]:
+    for got, want in [
+        (full.T_d - base.T_d, PARAMS.J_pd * 5 * np.cos(t)),
+        (full.T_L - base.T_L, -PARAMS.J_mw * 1.5 * np.cos(0.5 * t)),
+    ]:
         amplitude = np.abs(want).max()
         assert np.abs(got - want)[inner].max() < 0.01 * amplitude
         assert np.abs(got - want).max() < 0.03 * amplitude
@@ -70,7 +75,9 @@ def test_stage_writes_si_torques_with_units(tmp_path):
     cfg = default_config()
     filtered = read_run(chain[1].path)
     i_p = filtered.signals["i_p"]
-    D_p = np.clip(cm3_per_rev_to_m3_per_rad(-82 + i_p * 147 / 0.550), 0, cm3_per_rev_to_m3_per_rad(147))
+    D_p = np.clip(
+        cm3_per_rev_to_m3_per_rad(-82 + i_p * 147 / 0.550), 0, cm3_per_rev_to_m3_per_rad(147)
+    )
     dp = filtered.signals["p"] - filtered.signals["p_return"]
     np.testing.assert_allclose(art.signals["D_p"], D_p)
     # eq 6.3 with its inertia term ([torque] inertia = "pump"): Jpd dωp/dt by an independent
@@ -80,7 +87,9 @@ def test_stage_writes_si_torques_with_units(tmp_path):
     assert cfg.torque.inertia == "pump" and cfg.torque.derivative_window == 0.1
     alpha_p = savgol_filter(filtered.signals["omega_p"], 11, 2, deriv=1, delta=0.01, mode="interp")
     J_pd = cfg.inertia.pump + cfg.inertia.engine
-    np.testing.assert_allclose(art.signals["T_d"], 10 * filtered.signals["omega_p"] + D_p * dp / 0.92 + J_pd * alpha_p)
+    np.testing.assert_allclose(
+        art.signals["T_d"], 10 * filtered.signals["omega_p"] + D_p * dp / 0.92 + J_pd * alpha_p
+    )
     assert art.units("T_L") == "N*m"
     assert art.meta["params"]["mu_p"] == cfg.friction.pump_viscous
     result = CliRunner().invoke(app, ["torque", "run_05", "-w", str(tmp_path / "w")])

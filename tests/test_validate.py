@@ -18,7 +18,10 @@ runner = CliRunner()
 def test_validate_scores_every_run_and_writes_artifacts(tmp_path):
     files = [str(DATA / f"run_{k:02d}.csv.gz") for k in (5, 9)]
     out = tmp_path / "validate.json"
-    result = runner.invoke(app, ["validate", *files, "--train", "run_09", "-w", str(tmp_path / "w"), "--json", str(out)])
+    result = runner.invoke(
+        app,
+        ["validate", *files, "--train", "run_09", "-w", str(tmp_path / "w"), "--json", str(out)],
+    )
     assert result.exit_code == 0, result.output
     scores = json.loads(out.read_text())
     assert sorted(scores) == ["run_05", "run_09"]
@@ -42,13 +45,20 @@ def test_validate_scores_every_run_and_writes_artifacts(tmp_path):
     # Called again: greybox.h5 is up to date, so the model is read back, not estimated, and
     # every score (and the printed table) is the same to the last digit.
     again = tmp_path / "again.json"
-    second = runner.invoke(app, ["validate", *files, "--train", "run_09", "-w", str(tmp_path / "w"), "--json", str(again)])
+    second = runner.invoke(
+        app,
+        ["validate", *files, "--train", "run_09", "-w", str(tmp_path / "w"), "--json", str(again)],
+    )
     assert second.exit_code == 0, second.output
     assert "greybox: up to date, skipped" in second.stderr
-    assert read_header(tmp_path / "w" / "run_09" / "greybox.h5").header == greybox.header  # not rewritten
+    assert (
+        read_header(tmp_path / "w" / "run_09" / "greybox.h5").header == greybox.header
+    )  # not rewritten
     rescored = json.loads(again.read_text())
     assert all(s.pop("greybox_skipped") is True for s in rescored.values())
-    assert rescored == {run: {k: v for k, v in s.items() if k != "greybox_skipped"} for run, s in scores.items()}
+    assert rescored == {
+        run: {k: v for k, v in s.items() if k != "greybox_skipped"} for run, s in scores.items()
+    }
     assert second.stdout == result.stdout
 
 
@@ -68,7 +78,22 @@ def test_greybox_reuses_its_artifact_until_the_config_changes_or_force(tmp_path)
 
     def greybox(config: str, *extra: str) -> tuple[str, dict]:
         out = tmp_path / "g.json"
-        result = runner.invoke(app, ["greybox", *files, "--train", "run_09", "-w", str(work), "-c", config, "--json", str(out), *extra])
+        result = runner.invoke(
+            app,
+            [
+                "greybox",
+                *files,
+                "--train",
+                "run_09",
+                "-w",
+                str(work),
+                "-c",
+                config,
+                "--json",
+                str(out),
+                *extra,
+            ],
+        )
         assert result.exit_code == 0, result.output
         return result.stderr, json.loads(out.read_text())
 
@@ -82,14 +107,31 @@ def test_greybox_reuses_its_artifact_until_the_config_changes_or_force(tmp_path)
     assert changed["skipped"] is False and "skipped" not in err
     # ... and so does --force, on a config the artifact is up to date with.
     out = tmp_path / "v.json"
-    validated = runner.invoke(app, ["validate", *files, "--train", "run_09", "-w", str(work), "-c", _small_config(tmp_path, 5), "--force", "--json", str(out)])
+    validated = runner.invoke(
+        app,
+        [
+            "validate",
+            *files,
+            "--train",
+            "run_09",
+            "-w",
+            str(work),
+            "-c",
+            _small_config(tmp_path, 5),
+            "--force",
+            "--json",
+            str(out),
+        ],
+    )
     assert validated.exit_code == 0, validated.output
     assert not any(s["greybox_skipped"] for s in json.loads(out.read_text()).values())
     assert "skipped" not in validated.stderr
 
 
 def test_validate_with_an_unknown_training_run_is_a_clear_error(tmp_path):
-    result = runner.invoke(app, ["validate", str(DATA / "run_05.csv.gz"), "--train", "run_09", "-w", str(tmp_path)])
+    result = runner.invoke(
+        app, ["validate", str(DATA / "run_05.csv.gz"), "--train", "run_09", "-w", str(tmp_path)]
+    )
     assert result.exit_code == 2
     assert "training run 'run_09' is not among the runs given" in result.stderr
 
@@ -101,17 +143,56 @@ def test_a_tl_model_in_the_loop_replaces_the_back_calculated_tl(tmp_path):
     cfg = tmp_path / "tl.toml"
     text = default_config_path().read_text()
     assert 'tl_source = "consistent"' in text
-    cfg.write_text(text.replace('tl_source = "consistent"', 'tl_source = "model"').replace("max_evaluations = 60", "max_evaluations = 8"))
+    cfg.write_text(
+        text.replace('tl_source = "consistent"', 'tl_source = "model"').replace(
+            "max_evaluations = 60", "max_evaluations = 8"
+        )
+    )
     files = [str(DATA / f"run_{k:02d}.csv.gz") for k in (5, 9)]
     out = tmp_path / "v.json"
-    result = runner.invoke(app, ["validate", *files, "--train", "run_09", "-w", str(tmp_path / "w"), "-c", str(cfg), "--json", str(out)])
+    result = runner.invoke(
+        app,
+        [
+            "validate",
+            *files,
+            "--train",
+            "run_09",
+            "-w",
+            str(tmp_path / "w"),
+            "-c",
+            str(cfg),
+            "--json",
+            str(out),
+        ],
+    )
     assert result.exit_code == 0, result.output
     greybox = read_artifact(tmp_path / "w" / "run_09" / "greybox.h5", "greybox")
     assert greybox.attrs["estimation"]["info"]["tl"] == "model"
-    assert greybox.attrs["tl_model"]["inputs"] == ["D_m", "dp"] and greybox.attrs["tl_model"]["family"] == "armax"
+    assert (
+        greybox.attrs["tl_model"]["inputs"] == ["D_m", "dp"]
+        and greybox.attrs["tl_model"]["family"] == "armax"
+    )
     assert "armax TL model in the loop" in greybox.attrs["T_L"]
-    assert "tl_model/model/a" in greybox.datasets and "tl_model/normalisation/u_mean" in greybox.datasets
-    consistent = runner.invoke(app, ["validate", *files, "--train", "run_09", "-w", str(tmp_path / "w2"), "--json", str(tmp_path / "c.json")])
+    assert (
+        "tl_model/model/a" in greybox.datasets
+        and "tl_model/normalisation/u_mean" in greybox.datasets
+    )
+    consistent = runner.invoke(
+        app,
+        [
+            "validate",
+            *files,
+            "--train",
+            "run_09",
+            "-w",
+            str(tmp_path / "w2"),
+            "--json",
+            str(tmp_path / "c.json"),
+        ],
+    )
     assert consistent.exit_code == 0
     # Without the measured Δp reaching the model through TL, the held-out pressure is far worse.
-    assert json.loads(out.read_text())["run_05"]["p"] < json.loads((tmp_path / "c.json").read_text())["run_05"]["p"] - 20
+    assert (
+        json.loads(out.read_text())["run_05"]["p"]
+        < json.loads((tmp_path / "c.json").read_text())["run_05"]["p"] - 20
+    )

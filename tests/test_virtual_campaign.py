@@ -55,12 +55,18 @@ def test_campaign_is_the_thesis_test_plan(settings):
 
 def test_files_have_the_canonical_format(campaign):
     out, result = campaign
-    assert sorted(p.name for p in out.iterdir()) == sorted([f"run_{i:02d}.csv.gz" for i in range(1, 13)] + ["truth.h5"])
+    assert sorted(p.name for p in out.iterdir()) == sorted(
+        [f"run_{i:02d}.csv.gz" for i in range(1, 13)] + ["truth.h5"]
+    )
     with gzip.open(out / "run_03.csv.gz", "rt") as f:
         header = f.readline().strip()
         first = f.readline().strip().split(",")
     assert header == "t,p_return,p,i_p,i_m,n_p,n_m"
-    assert first[0] == "0.000" and len(first[2].split(".")[1]) == 2 and len(first[3].split(".")[1]) == 4
+    assert (
+        first[0] == "0.000"
+        and len(first[2].split(".")[1]) == 2
+        and len(first[3].split(".")[1]) == 4
+    )
     data = np.loadtxt(out / "run_03.csv.gz", delimiter=",", skiprows=1)
     assert data.shape[1] == 7
     assert data[0, 0] == 0.0 and np.all(np.diff(data[:, 0]) > 0)
@@ -117,18 +123,24 @@ def test_a_pedal_step_up_raises_pressure_and_motor_speed(cfg, settings):
     assert np.mean(tr["i_p"][after]) > np.mean(tr["i_p"][before]) + 0.03
     assert np.mean(tr["omega_m"][after]) > 1.2 * np.mean(tr["omega_m"][before])
     k = int(t_step * 1000)
-    assert np.max(tr["p"][k : k + 1500]) > np.mean(tr["p"][before]) + 5e5  # pressure rises with the step
+    assert (
+        np.max(tr["p"][k : k + 1500]) > np.mean(tr["p"][before]) + 5e5
+    )  # pressure rises with the step
 
 
 def test_same_seed_same_bytes_other_seed_other_bytes(tmp_path, cfg, settings):
     def digest(folder, suffix):
-        return [hashlib.sha256(p.read_bytes()).hexdigest() for p in sorted(folder.glob(f"*{suffix}"))]
+        return [
+            hashlib.sha256(p.read_bytes()).hexdigest() for p in sorted(folder.glob(f"*{suffix}"))
+        ]
 
     kw = dict(duration_scale=0.02, truth=False, runs=["run_01", "run_09"])
     for fmt, suffix in (("csv.gz", ".csv.gz"), ("mat", ".mat"), ("xlsx", ".xlsx")):
         a = make_campaign(cfg, settings, tmp_path / f"a{suffix}", seed=11, fmt=fmt, **kw)
-        b = make_campaign(cfg, settings, tmp_path / f"b{suffix}", seed=11, fmt=fmt, **kw)
-        assert a.files and digest(tmp_path / f"a{suffix}", suffix) == digest(tmp_path / f"b{suffix}", suffix)
+        make_campaign(cfg, settings, tmp_path / f"b{suffix}", seed=11, fmt=fmt, **kw)
+        assert a.files and digest(tmp_path / f"a{suffix}", suffix) == digest(
+            tmp_path / f"b{suffix}", suffix
+        )
     c = make_campaign(cfg, settings, tmp_path / "c", seed=12, fmt="csv.gz", **kw)
     assert digest(tmp_path / "c", ".csv.gz") != digest(tmp_path / "a.csv.gz", ".csv.gz")
     assert c.files
@@ -142,7 +154,16 @@ def test_mat_holds_n_by_7_runs_and_xlsx_has_a_header(tmp_path, cfg, settings):
     assert all(mat[n].ndim == 2 and mat[n].shape[1] == 7 and mat[n].shape[0] > 1000 for n in names)
     from openpyxl import load_workbook
 
-    make_campaign(cfg, settings, tmp_path / "x", seed=1, fmt="xlsx", duration_scale=0.02, truth=False, runs=["run_12"])
+    make_campaign(
+        cfg,
+        settings,
+        tmp_path / "x",
+        seed=1,
+        fmt="xlsx",
+        duration_scale=0.02,
+        truth=False,
+        runs=["run_12"],
+    )
     ws = load_workbook(tmp_path / "x" / "run_12.xlsx", read_only=True).worksheets[0]
     rows = list(ws.iter_rows(values_only=True))
     assert rows[0] == ("t", "p_return", "p", "i_p", "i_m", "n_p", "n_m")
@@ -152,13 +173,24 @@ def test_mat_holds_n_by_7_runs_and_xlsx_has_a_header(tmp_path, cfg, settings):
 def test_drive_shaft_option_divides_by_the_gear_ratio(cfg, settings):
     motor = _run(cfg, settings, "run_11", seed=3, duration_scale=0.1)
     shaft = _run(cfg, settings, "run_11", seed=3, duration_scale=0.1, n_m_shaft="drive_shaft")
-    ok = ~np.isin(np.arange(len(motor.table)) // 100 * 100, motor.attrs["missed_reflex_rows_n_m"] + shaft.attrs["missed_reflex_rows_n_m"])
+    ok = ~np.isin(
+        np.arange(len(motor.table)) // 100 * 100,
+        motor.attrs["missed_reflex_rows_n_m"] + shaft.attrs["missed_reflex_rows_n_m"],
+    )
     ratio = motor.table[ok, 6] / shaft.table[ok, 6]
     assert np.median(ratio) == pytest.approx(1.67, rel=0.01)
 
 
 def test_truth_file_records_series_parameters_effects_and_seed(tmp_path, cfg, settings):
-    out = make_campaign(cfg, settings, tmp_path, seed=9, duration_scale=0.02, effects=["leakage:coeff=2e-11"], runs=["run_02", "run_11"])
+    out = make_campaign(
+        cfg,
+        settings,
+        tmp_path,
+        seed=9,
+        duration_scale=0.02,
+        effects=["leakage:coeff=2e-11"],
+        runs=["run_02", "run_11"],
+    )
     art = read_artifact(out.truth, "truth")
     for run in ("run_02", "run_11"):
         for name in ("t", "Td", "TL", "D_p", "omega_p", "omega_m", "p", "p_return", "D_m"):
@@ -187,7 +219,9 @@ class _OnlySections:
 
     def __getattr__(self, name):
         if name not in self._names:
-            raise AssertionError(f"the simulator read config.{name}, which truth.h5 does not record")
+            raise AssertionError(
+                f"the simulator read config.{name}, which truth.h5 does not record"
+            )
         return getattr(self._cfg, name)
 
 
@@ -201,22 +235,40 @@ def test_the_simulator_reads_only_the_config_sections_truth_records(cfg, setting
         assert true_params(only, settings, full.gear) == true_params(cfg, settings, full.gear)
 
 
-def test_editing_config_sections_the_simulator_ignores_leaves_truth_bytes_alone(tmp_path, cfg, settings):
+def test_editing_config_sections_the_simulator_ignores_leaves_truth_bytes_alone(
+    tmp_path, cfg, settings
+):
     def truth_bytes(config, name):
-        out = make_campaign(config, settings, tmp_path / name, seed=5, fmt="csv.gz", duration_scale=0.02, runs=["run_11"], truth_float32=True)
+        out = make_campaign(
+            config,
+            settings,
+            tmp_path / name,
+            seed=5,
+            fmt="csv.gz",
+            duration_scale=0.02,
+            runs=["run_11"],
+            truth_float32=True,
+        )
         return out.truth.read_bytes(), (tmp_path / name / "run_11.csv.gz").read_bytes()
 
     base = truth_bytes(cfg, "base")
     assert cfg.greybox.max_evaluations != 7 and cfg.filter.decimation != 5
-    edited = cfg.replace(greybox={"max_evaluations": 7}, filter={"decimation": 5}, torque={"derivative_window": cfg.torque.derivative_window * 2},
-                         fit={"models": ["arx"], "arx": {"na": 1}}, pump={"map": "code" if cfg.pump.map == "text" else "text"})  # fmt: skip
+    edited = cfg.replace(
+        greybox={"max_evaluations": 7},
+        filter={"decimation": 5},
+        torque={"derivative_window": cfg.torque.derivative_window * 2},
+        fit={"models": ["arx"], "arx": {"na": 1}},
+        pump={"map": "code" if cfg.pump.map == "text" else "text"},
+    )
     assert edited.hash() != cfg.hash()
     assert truth_bytes(edited, "edited") == base
     # A section it reads does change the truth (and what the truth records of it).
     geared = cfg.replace(gearbox={"ratio_high": cfg.gearbox.ratio_high * 1.1})
     changed = truth_bytes(geared, "geared")
     assert changed[0] != base[0] and changed[1] != base[1]
-    assert read_artifact(tmp_path / "geared" / "truth.h5", "truth").config_hash == geared.section_hash("gearbox", "motor")
+    assert read_artifact(
+        tmp_path / "geared" / "truth.h5", "truth"
+    ).config_hash == geared.section_hash("gearbox", "motor")
 
 
 def test_settings_errors_are_one_line(tmp_path):
@@ -243,10 +295,30 @@ def test_cli_writes_a_campaign_and_raises_input_errors(tmp_path):
         pass
 
     runner = CliRunner()
-    res = runner.invoke(app, ["simulate", "--out", str(tmp_path), "--duration-scale", "0.01", "--run", "run_01", "--effect", "delay:time=0.02", "--seed", "3"])
+    res = runner.invoke(
+        app,
+        [
+            "simulate",
+            "--out",
+            str(tmp_path),
+            "--duration-scale",
+            "0.01",
+            "--run",
+            "run_01",
+            "--effect",
+            "delay:time=0.02",
+            "--seed",
+            "3",
+        ],
+    )
     assert res.exit_code == 0, res.output
     assert (tmp_path / "run_01.csv").exists() and (tmp_path / "truth.h5").exists()
-    res = runner.invoke(app, ["simulate", "--out", str(tmp_path), "--duration-scale", "0.01", "--effect", "warp_drive"])
-    assert isinstance(res.exception, InputError) and "unknown effect 'warp_drive'" in str(res.exception)
+    res = runner.invoke(
+        app,
+        ["simulate", "--out", str(tmp_path), "--duration-scale", "0.01", "--effect", "warp_drive"],
+    )
+    assert isinstance(res.exception, InputError) and "unknown effect 'warp_drive'" in str(
+        res.exception
+    )
     res = runner.invoke(app, ["simulate", "--out", str(tmp_path), "--format", "parquet"])
     assert res.exit_code == 2  # typer rejects a format outside the Enum

@@ -25,18 +25,66 @@ __all__ = ["app", "main", "COMMANDS", "usage_error_line"]
 #: command runs or shows its own help; tests/test_cli.py checks each summary is the first
 #: line of its function's docstring.
 COMMANDS: dict[str, tuple[str, str, str]] = {
-    "ingest": ("ingest", "ingest", "Check raw logger files and store each run in SI units, with missed reflexes repaired."),
-    "filter": ("filter", "filter_command", "Zero-phase Butterworth per channel, decimate and trim (thesis Appendix C.1, C.3)."),
-    "torque": ("torque", "torque", "Back-calculate the probable torques Td and TL (thesis eqs 6.3, 6.5)."),
-    "fit": ("fit", "fit", "Estimate black-box models of the probable torques Td and TL and score them on every run."),
-    "io-fit": ("iofit", "io_fit_command", "Fit the estimators on generic input-output data and score free-run simulation on a test part."),
-    "inspect": ("inspect", "inspect", "Show an artifact's schema, provenance, lineage (parents' hashes checked) and datasets."),
-    "greybox": ("validate", "greybox", "Estimate the complete model's free parameters (simulation error on p, ωp, ωm, or maximum likelihood through the observer)."),
-    "validate": ("validate", "validate", "Estimate the complete model on the training run(s) and free-run simulate every run."),
-    "compare": ("compare", "compare", "Print every score of BASELINE beside NEW; exit with 3 if any dropped by more than --max-drop."),
-    "discover": ("discover", "discover", "Find the missing physical effect(s), add them, re-estimate, and show how much of the gap closed."),
-    "observe": ("observe", "observe", "Estimate the ground torque TL, the engine torque and the pressure online with a Kalman filter on the HST model."),
-    "simulate": ("simulate", "simulate", "Simulate the virtual forwarder's test campaign and write it in an ingest format plus truth.h5."),
+    "ingest": (
+        "ingest",
+        "ingest",
+        "Check raw logger files and store each run in SI units, with missed reflexes repaired.",
+    ),
+    "filter": (
+        "filter",
+        "filter_command",
+        "Zero-phase Butterworth per channel, decimate and trim (thesis Appendix C.1, C.3).",
+    ),
+    "torque": (
+        "torque",
+        "torque",
+        "Back-calculate the probable torques Td and TL (thesis eqs 6.3, 6.5).",
+    ),
+    "fit": (
+        "fit",
+        "fit",
+        "Estimate black-box models of the probable torques Td and TL and score them on every run.",
+    ),
+    "io-fit": (
+        "iofit",
+        "io_fit_command",
+        "Fit the estimators on generic input-output data and score free-run simulation on a test part.",
+    ),
+    "inspect": (
+        "inspect",
+        "inspect",
+        "Show an artifact's schema, provenance, lineage (parents' hashes checked) and datasets.",
+    ),
+    "greybox": (
+        "validate",
+        "greybox",
+        "Estimate the complete model's free parameters (simulation error on p, ωp, ωm, or maximum likelihood through the observer).",
+    ),
+    "validate": (
+        "validate",
+        "validate",
+        "Estimate the complete model on the training run(s) and free-run simulate every run.",
+    ),
+    "compare": (
+        "compare",
+        "compare",
+        "Print every score of BASELINE beside NEW; exit with 3 if any dropped by more than --max-drop.",
+    ),
+    "discover": (
+        "discover",
+        "discover",
+        "Find the missing physical effect(s), add them, re-estimate, and show how much of the gap closed.",
+    ),
+    "observe": (
+        "observe",
+        "observe",
+        "Estimate the ground torque TL, the engine torque and the pressure online with a Kalman filter on the HST model.",
+    ),
+    "simulate": (
+        "simulate",
+        "simulate",
+        "Simulate the virtual forwarder's test campaign and write it in an ingest format plus truth.h5.",
+    ),
 }
 
 
@@ -64,7 +112,9 @@ class _LazyGroup(TyperGroup):
         finally:
             self._listing = False
 
-    def make_context(self, info_name: str | None, args: list[str], parent: Any = None, **extra: Any) -> Any:
+    def make_context(
+        self, info_name: str | None, args: list[str], parent: Any = None, **extra: Any
+    ) -> Any:
         """Parse the options before the command name; a mistake in them is one line."""
         with _usage_errors_in_one_line(lambda: info_name or "hstid"):
             return super().make_context(info_name, args, parent, **extra)
@@ -72,7 +122,9 @@ class _LazyGroup(TyperGroup):
     def invoke(self, ctx: typer.Context) -> Any:
         """Resolve, parse and run the command; a mistake in its command line is one line."""
         # Not filter(): the submodule hstid.cli.filter shadows the builtin in this package.
-        with _usage_errors_in_one_line(lambda: " ".join(p for p in (ctx.command_path, ctx.invoked_subcommand) if p)):
+        with _usage_errors_in_one_line(
+            lambda: " ".join(p for p in (ctx.command_path, ctx.invoked_subcommand) if p)
+        ):
             return super().invoke(ctx)
 
 
@@ -87,7 +139,12 @@ def _usage_errors_in_one_line(command_path: Callable[[], str]) -> Iterator[None]
         if type(exc).__name__ == "NoArgsIsHelpError":
             raise
         ctx = getattr(exc, "ctx", None)
-        typer.echo(usage_error_line(exc.format_message(), ctx.command_path if ctx is not None else command_path()), err=True)
+        typer.echo(
+            usage_error_line(
+                exc.format_message(), ctx.command_path if ctx is not None else command_path()
+            ),
+            err=True,
+        )
         raise typer.Exit(exc.exit_code) from None
 
 
@@ -126,7 +183,12 @@ def _version(value: bool) -> None:
 
 @app.callback()
 def _root(
-    version: Annotated[Optional[bool], typer.Option("--version", callback=_version, is_eager=True, help="Print the version and exit.")] = None,
+    version: Annotated[
+        Optional[bool],
+        typer.Option(
+            "--version", callback=_version, is_eager=True, help="Print the version and exit."
+        ),
+    ] = None,
 ) -> None:
     """hstid: ingest → filter → torque → fit → grey-box → validate → discover."""
 

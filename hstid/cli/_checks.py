@@ -59,7 +59,10 @@ def os_error_message(exc: OSError) -> str:
 def shown(path: Path) -> str:
     """``path`` for a one-line message: a name longer than 48 characters is shortened to its
     first and last 20 with the length between."""
-    parts = [p if len(p) <= _SHOWN_NAME else f"{p[:20]}…({len(p)} characters)…{p[-20:]}" for p in path.parts]
+    parts = [
+        p if len(p) <= _SHOWN_NAME else f"{p[:20]}…({len(p)} characters)…{p[-20:]}"
+        for p in path.parts
+    ]
     return str(Path(*parts)) if parts else str(path)
 
 
@@ -91,7 +94,9 @@ def check_name_lengths(path: Path) -> None:
     for part in path.parts:
         size = len(os.fsencode(part))
         if size > name_max:
-            raise InputError(f"{shown(path)}: file name too long (a name of {size} bytes; at most {name_max})")
+            raise InputError(
+                f"{shown(path)}: file name too long (a name of {size} bytes; at most {name_max})"
+            )
     size = len(os.fsencode(str(path.absolute())))
     path_max = _limit(anchor, "PC_PATH_MAX", 4096)
     if size >= path_max:
@@ -104,7 +109,11 @@ def check_writable_folder(folder: Path) -> None:
     check_name_lengths(folder)
     base = _existing_ancestor(folder)
     if not base.is_dir():
-        raise InputError(f"{shown(folder)}: exists and is not a folder" if base == folder.absolute() else f"{shown(folder)}: {base} is a file, not a folder")
+        raise InputError(
+            f"{shown(folder)}: exists and is not a folder"
+            if base == folder.absolute()
+            else f"{shown(folder)}: {base} is a file, not a folder"
+        )
     where = "" if base == folder.absolute() else f" (cannot create it in {base})"
     if _read_only(base):
         raise InputError(f"{shown(folder)}: read-only file system{where}")
@@ -140,10 +149,16 @@ def run_folder(workdir: Path, run: str) -> Path:
     if target.parent == root and target.name not in ("", ".", ".."):
         return workdir / target.name
     if root in target.parents:
-        raise InputError(f"run '{run}': {target} is not a folder directly in the workdir {workdir}; give the run's name (e.g. run_09)")
+        raise InputError(
+            f"run '{run}': {target} is not a folder directly in the workdir {workdir}; give the run's name (e.g. run_09)"
+        )
     if (workdir / run).is_symlink():
-        raise InputError(f"run '{run}': {workdir / run} is a symbolic link leading out of the workdir (to {target})")
-    raise InputError(f"run '{run}': leads outside the workdir {workdir} (to {target}); give the name of a run folder in it (e.g. run_09)")
+        raise InputError(
+            f"run '{run}': {workdir / run} is a symbolic link leading out of the workdir (to {target})"
+        )
+    raise InputError(
+        f"run '{run}': leads outside the workdir {workdir} (to {target}); give the name of a run folder in it (e.g. run_09)"
+    )
 
 
 def check_run_folders(workdir: Path, runs: Iterable[str] | None) -> list[Path]:
@@ -179,20 +194,30 @@ def run_sources(files: Sequence[Path]) -> dict[str, Path] | None:
     return out
 
 
-def check_runs_named(names: Iterable[str], runs: Sequence[str] | None, what: str, *, listed: Sequence[str] | None = None) -> None:
+def check_runs_named(
+    names: Iterable[str],
+    runs: Sequence[str] | None,
+    what: str,
+    *,
+    listed: Sequence[str] | None = None,
+) -> None:
     """Refuse a name not among ``runs`` (the runs the files give; None: not known, nothing
     checked); the message starts with ``what 'name'`` and lists ``listed`` (default: the runs)."""
     if runs is None:
         return
     missing = [n for n in names if n not in runs]
     if missing:
-        raise InputError(f"{what} '{missing[0]}' is not among the runs given ({', '.join(runs if listed is None else listed) or 'none'})")
+        raise InputError(
+            f"{what} '{missing[0]}' is not among the runs given ({', '.join(runs if listed is None else listed) or 'none'})"
+        )
 
 
 def check_held_out(train: Sequence[str], runs: Sequence[str] | None) -> None:
     """Refuse a discovery without a held-out run."""
     if runs is not None and not [r for r in runs if r not in train]:
-        raise InputError("discovery needs at least one held-out run: give more files than --train names")
+        raise InputError(
+            "discovery needs at least one held-out run: give more files than --train names"
+        )
 
 
 def _is_constant(x: Any) -> bool:
@@ -210,7 +235,14 @@ def _is_constant(x: Any) -> bool:
 
 #: Raw columns a torque-stage signal moves with: the signal is constant where they are
 #: (``dp`` where ``p - p_return`` is).
-_RAW_COLUMNS = {"D_p": ("i_p",), "D_m": ("i_m",), "omega_p": ("n_p",), "omega_m": ("n_m",), "p_return": ("p_return",), "p": ("p",)}
+_RAW_COLUMNS = {
+    "D_p": ("i_p",),
+    "D_m": ("i_m",),
+    "omega_p": ("n_p",),
+    "omega_m": ("n_m",),
+    "p_return": ("p_return",),
+    "p": ("p",),
+}
 
 
 def _training_groups(train: Sequence[str], known: Iterable[str], together: bool) -> list[list[str]]:
@@ -225,7 +257,12 @@ def _runs_label(group: Sequence[str]) -> str:
 
 
 def check_training_columns_vary(
-    sources: Mapping[str, Path] | None, train: Sequence[str], needs: Mapping[str, Iterable[str]], config: Any, *, together: bool = False
+    sources: Mapping[str, Path] | None,
+    train: Sequence[str],
+    needs: Mapping[str, Iterable[str]],
+    config: Any,
+    *,
+    together: bool = False,
 ) -> None:
     """Read the training runs' files once (nothing is written) and refuse, before any work, a
     training run in which a raw column behind a signal is constant. ``needs``: what is to be
@@ -246,16 +283,31 @@ def check_training_columns_vary(
         for purpose, signals in needs.items():
             for signal in dict.fromkeys(signals):
                 if signal == "dp":
-                    if _is_constant(np.concatenate([tables[r].columns["p"] - tables[r].columns["p_return"] for r in group])):
-                        raise InputError(f"{source}, columns 'p' and 'p_return': their difference is constant in {_runs_label(group)}; {purpose} cannot be estimated from it")
+                    if _is_constant(
+                        np.concatenate(
+                            [tables[r].columns["p"] - tables[r].columns["p_return"] for r in group]
+                        )
+                    ):
+                        raise InputError(
+                            f"{source}, columns 'p' and 'p_return': their difference is constant in {_runs_label(group)}; {purpose} cannot be estimated from it"
+                        )
                     continue
                 for c in _RAW_COLUMNS.get(signal, ()):
                     values = np.concatenate([tables[r].columns[c] for r in group])
                     if _is_constant(values):
-                        raise InputError(f"{source}, column '{c}': constant ({float(values[0]):g} {FILE_UNITS[c]}) in {_runs_label(group)}; {purpose} cannot be estimated from it")
+                        raise InputError(
+                            f"{source}, column '{c}': constant ({float(values[0]):g} {FILE_UNITS[c]}) in {_runs_label(group)}; {purpose} cannot be estimated from it"
+                        )
 
 
-def check_training_signals_vary(runs: Mapping[str, Any], train: Sequence[str], signals: Iterable[str], purpose: str, *, together: bool = False) -> None:
+def check_training_signals_vary(
+    runs: Mapping[str, Any],
+    train: Sequence[str],
+    signals: Iterable[str],
+    purpose: str,
+    *,
+    together: bool = False,
+) -> None:
     """Refuse a training run (a :class:`~hstid.data.Run` of the torque stage) in which one of
     ``signals`` is constant (``p``: ``dp + p_return``): ``purpose`` cannot be estimated from
     it. ``together``: only where it is constant over all training runs together."""
@@ -267,5 +319,9 @@ def check_training_signals_vary(runs: Mapping[str, Any], train: Sequence[str], s
 
     for group in _training_groups(train, runs, together):
         for name in dict.fromkeys(signals):
-            if _is_constant(np.concatenate([np.asarray(values(runs[r], name), dtype=float) for r in group])):
-                raise InputError(f"{_runs_label(group)}: signal '{name}' is constant; {purpose} cannot be estimated from it")
+            if _is_constant(
+                np.concatenate([np.asarray(values(runs[r], name), dtype=float) for r in group])
+            ):
+                raise InputError(
+                    f"{_runs_label(group)}: signal '{name}' is constant; {purpose} cannot be estimated from it"
+                )

@@ -19,7 +19,22 @@ from ..config import Config, load_config
 from ..errors import HstidError
 from ._checks import USER_OS_ERRORS, check_file_target, check_writable_folder, os_error_message
 
-__all__ = ["guarded", "Gear", "Shaft", "load_user_config", "command_line", "progress", "run_over", "report_results", "check_outputs", "write_json", "write_text", "print_json", "stdout", "stderr"]
+__all__ = [
+    "guarded",
+    "Gear",
+    "Shaft",
+    "load_user_config",
+    "command_line",
+    "progress",
+    "run_over",
+    "report_results",
+    "check_outputs",
+    "write_json",
+    "write_text",
+    "print_json",
+    "stdout",
+    "stderr",
+]
 
 
 class Gear(str, enum.Enum):
@@ -122,18 +137,28 @@ def run_over(paths: list[Path], stage: Callable[[Path], Any], label: str) -> lis
     return results
 
 
-def report_results(results: list, json_out: bool, describe: Callable[[Any], str], verb: str) -> None:
+def report_results(
+    results: list, json_out: bool, describe: Callable[[Any], str], verb: str
+) -> None:
     """Print per-run stage results (or JSON), saying which were up to date and skipped."""
     if json_out:
         print_json([r.to_dict() for r in results])
         return
     out = stdout()
     for r in results:
-        out.print(f"{r.run}: up to date, skipped ({r.path})" if r.skipped else f"{r.run}: {describe(r)} -> {r.path}")
-    stderr().print(f"{verb} {sum(not r.skipped for r in results)} run(s), {sum(r.skipped for r in results)} up to date")
+        out.print(
+            f"{r.run}: up to date, skipped ({r.path})"
+            if r.skipped
+            else f"{r.run}: {describe(r)} -> {r.path}"
+        )
+    stderr().print(
+        f"{verb} {sum(not r.skipped for r in results)} run(s), {sum(r.skipped for r in results)} up to date"
+    )
 
 
-def check_outputs(*, folders: Iterable[Path | None] = (), files: Iterable[Path | None] = ()) -> None:
+def check_outputs(
+    *, folders: Iterable[Path | None] = (), files: Iterable[Path | None] = ()
+) -> None:
     """Refuse, before any work, output paths that cannot be written: a folder option naming an
     existing file, a file option naming an existing folder, a name too long, a read-only file
     system or a folder without write permission on the way."""

@@ -14,7 +14,10 @@ __all__ = ["NoWait", "writing_into"]
 #: The ``--no-wait`` option of every command that writes into a workdir.
 NoWait = Annotated[
     bool,
-    typer.Option("--no-wait", help="If another hstid process is writing into the workdir, exit with 2 instead of waiting for it."),
+    typer.Option(
+        "--no-wait",
+        help="If another hstid process is writing into the workdir, exit with 2 instead of waiting for it.",
+    ),
 ]
 
 
@@ -25,7 +28,9 @@ def writing_into(folder: Path, no_wait: bool) -> Iterator[None]:
     from ..io.artifacts import remove_stale_temporaries
     from ..io.lock import workdir_lock
 
-    with workdir_lock(folder, wait=not no_wait, on_wait=lambda message: typer.echo(f"hstid: {message}", err=True)):
+    with workdir_lock(
+        folder, wait=not no_wait, on_wait=lambda message: typer.echo(f"hstid: {message}", err=True)
+    ):
         remove_stale_temporaries(folder)
         for sub in _subfolders(folder):
             remove_stale_temporaries(sub)

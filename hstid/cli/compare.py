@@ -21,11 +21,23 @@ REGRESSION_EXIT_CODE = 3
 
 
 def compare(
-    baseline: Annotated[Path, typer.Argument(help="Baseline score file (JSON written by hstid fit/validate/discover).", show_default=False)],
+    baseline: Annotated[
+        Path,
+        typer.Argument(
+            help="Baseline score file (JSON written by hstid fit/validate/discover).",
+            show_default=False,
+        ),
+    ],
     new: Annotated[Path, typer.Argument(help="New score file.", show_default=False)],
-    max_drop: Annotated[float, typer.Option("--max-drop", help="Largest allowed drop of a fit %, in percentage points.")] = 1.0,
+    max_drop: Annotated[
+        float,
+        typer.Option("--max-drop", help="Largest allowed drop of a fit %, in percentage points."),
+    ] = 1.0,
     json_out: Annotated[bool, typer.Option("--json", help="Print the comparison as JSON.")] = False,
-    only: Annotated[Optional[str], typer.Option("--only", help="Compare only scores whose path contains this text (e.g. /p).")] = None,
+    only: Annotated[
+        Optional[str],
+        typer.Option("--only", help="Compare only scores whose path contains this text (e.g. /p)."),
+    ] = None,
 ) -> None:
     """Print every score of BASELINE beside NEW; exit with 3 if any dropped by more than --max-drop."""
     try:
@@ -38,7 +50,13 @@ def compare(
         raise InputError(f"{baseline}: no scores to compare (fit_percent, p, n_p or n_m leaves)")
     regressions = [c for c in changes if c.regression]
     if json_out:
-        print_json({"max_drop": max_drop, "regressions": len(regressions), "changes": [c.to_dict() for c in changes]})
+        print_json(
+            {
+                "max_drop": max_drop,
+                "regressions": len(regressions),
+                "changes": [c.to_dict() for c in changes],
+            }
+        )
     else:
         _print(changes, max_drop)
     if regressions:
@@ -69,4 +87,8 @@ def _print(changes, max_drop: float) -> None:
     out = stdout()
     out.print(table)
     n = sum(c.regression for c in changes)
-    out.print(f"{n} regression(s) among {len(changes)} scores" if n else f"no regression among {len(changes)} scores")
+    out.print(
+        f"{n} regression(s) among {len(changes)} scores"
+        if n
+        else f"no regression among {len(changes)} scores"
+    )

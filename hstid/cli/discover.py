@@ -22,7 +22,16 @@ from ..stages.common import read_run
 from ..stages.discover import check_config_rewritable, discovered_config_text, run_discover
 from ..stages.pipeline import prepare_runs
 from ..validation.discovery import ACCEPTANCE_CRITERION, DiscoveryOptions
-from ._common import check_outputs, command_line, load_user_config, progress, stderr, stdout, write_json, write_text
+from ._common import (
+    check_outputs,
+    command_line,
+    load_user_config,
+    progress,
+    stderr,
+    stdout,
+    write_json,
+    write_text,
+)
 from ._checks import check_held_out
 from ._lock import NoWait, writing_into
 from .fit import split_names
@@ -32,17 +41,43 @@ __all__ = ["discover"]
 
 
 def discover(
-    files: Annotated[list[Path], typer.Argument(help="Raw run files, anywhere (training and held-out).", show_default=False)],
-    train: Annotated[Optional[str], typer.Option("--train", help="Training run(s), comma-separated; default: [greybox] train.")] = None,
-    workdir: Annotated[Path, typer.Option("--workdir", "-w", help="Folder of the artifacts.")] = Path("work"),
-    config: Annotated[Optional[Path], typer.Option("--config", "-c", help="Machine config; default: the bundled Valmet 840.2.")] = None,
-    json_file: Annotated[Optional[Path], typer.Option("--json", help="Write the report as JSON to this file.")] = None,
-    plots: Annotated[Optional[Path], typer.Option("--plots", help="Folder for before/after PNGs of the worst segments.")] = None,
-    min_improvement: Annotated[float, typer.Option("--min-improvement", help="Least relative held-out improvement to accept [1].")] = 0.05,
-    alpha: Annotated[float, typer.Option("--alpha", help="Level of the held-out F-test [1].")] = 0.01,
+    files: Annotated[
+        list[Path],
+        typer.Argument(help="Raw run files, anywhere (training and held-out).", show_default=False),
+    ],
+    train: Annotated[
+        Optional[str],
+        typer.Option("--train", help="Training run(s), comma-separated; default: [greybox] train."),
+    ] = None,
+    workdir: Annotated[
+        Path, typer.Option("--workdir", "-w", help="Folder of the artifacts.")
+    ] = Path("work"),
+    config: Annotated[
+        Optional[Path],
+        typer.Option("--config", "-c", help="Machine config; default: the bundled Valmet 840.2."),
+    ] = None,
+    json_file: Annotated[
+        Optional[Path], typer.Option("--json", help="Write the report as JSON to this file.")
+    ] = None,
+    plots: Annotated[
+        Optional[Path],
+        typer.Option("--plots", help="Folder for before/after PNGs of the worst segments."),
+    ] = None,
+    min_improvement: Annotated[
+        float,
+        typer.Option(
+            "--min-improvement", help="Least relative held-out improvement to accept [1]."
+        ),
+    ] = 0.05,
+    alpha: Annotated[
+        float, typer.Option("--alpha", help="Level of the held-out F-test [1].")
+    ] = 0.01,
     write_config: Annotated[
         Optional[Path],
-        typer.Option("--write-config", help="Write the config used, with the final model's effects (accepted ones at their estimates) in \\[greybox.effects], to this TOML file for validate --config.")
+        typer.Option(
+            "--write-config",
+            help="Write the config used, with the final model's effects (accepted ones at their estimates) in \\[greybox.effects], to this TOML file for validate --config.",
+        ),
     ] = None,
     no_wait: NoWait = False,
 ) -> None:
@@ -60,23 +95,43 @@ def discover(
     check_held_out(train_names or cfg.greybox.train, None if sources is None else list(sources))
     with writing_into(workdir, no_wait):
         with progress(len(files), "ingest, filter, torques") as advance:
-            chains = prepare_runs(files, workdir, cfg, through="torque", command=command_line(), on_run=lambda _r: advance())
-        runs = {c[2].run: c[2].data if c[2].data is not None else read_run(c[2].path) for c in chains}
+            chains = prepare_runs(
+                files,
+                workdir,
+                cfg,
+                through="torque",
+                command=command_line(),
+                on_run=lambda _r: advance(),
+            )
+        runs = {
+            c[2].run: c[2].data if c[2].data is not None else read_run(c[2].path) for c in chains
+        }
         check_greybox_training(runs, cfg, train_names)
         paths = [c[2].path for c in chains]
         err = stderr()
         report, artifact = run_discover(
-            runs, cfg, workdir, train=train_names, options=DiscoveryOptions(alpha=alpha, min_improvement=min_improvement),
-            parents=paths, command=command_line(), on_progress=lambda m: err.print(f"[dim]{m}[/dim]") if err.is_terminal else None,
-        )  # fmt: skip
+            runs,
+            cfg,
+            workdir,
+            train=train_names,
+            options=DiscoveryOptions(alpha=alpha, min_improvement=min_improvement),
+            parents=paths,
+            command=command_line(),
+            on_progress=lambda m: err.print(f"[dim]{m}[/dim]") if err.is_terminal else None,
+        )
         _print(report)
         shown = []
         if plots is not None:
             from ..plots import before_after_figure
 
             for run in report.held_out:
-                shown.append(before_after_figure(plots / f"discover_{run}.png", report.traces[run],
-                                                 title=f"{run}: worst 10 s of the nominal pressure; effects {', '.join(report.accepted) or 'none'}"))  # fmt: skip
+                shown.append(
+                    before_after_figure(
+                        plots / f"discover_{run}.png",
+                        report.traces[run],
+                        title=f"{run}: worst 10 s of the nominal pressure; effects {', '.join(report.accepted) or 'none'}",
+                    )
+                )
         if json_file is not None:
             write_json(json_file, report.to_dict())
         if write_config is not None:
@@ -84,33 +139,74 @@ def discover(
             out_config = f"; config: {write_config} (hstid validate --config {write_config})"
         else:
             out_config = ""
-        err.print(f"artifact: {artifact}" + (f"; plots: {plots} ({len(shown)} PNG)" if plots is not None else "") + out_config + f" ({report.time:.0f} s)")
+        err.print(
+            f"artifact: {artifact}"
+            + (f"; plots: {plots} ({len(shown)} PNG)" if plots is not None else "")
+            + out_config
+            + f" ({report.time:.0f} s)"
+        )
 
 
 def _print(report) -> None:
     from rich.table import Table
 
     out = stdout()
-    table = Table(title=f"candidate effects (trained on {', '.join(report.train)}; held out {', '.join(report.held_out)})")
-    for col in ("candidate", "round", "screen ρ²", "gain alone", "held-out gain", "p-value", "ΔBIC", "parameters", "accepted"):
+    table = Table(
+        title=f"candidate effects (trained on {', '.join(report.train)}; held out {', '.join(report.held_out)})"
+    )
+    for col in (
+        "candidate",
+        "round",
+        "screen ρ²",
+        "gain alone",
+        "held-out gain",
+        "p-value",
+        "ΔBIC",
+        "parameters",
+        "accepted",
+    ):
         table.add_column(col, justify="right")
-    for c in sorted(report.candidates, key=lambda c: (not c.accepted, -(c.test.improvement if c.test and c.test.improvement == c.test.improvement else -9e9), -c.score)):
+    for c in sorted(
+        report.candidates,
+        key=lambda c: (
+            not c.accepted,
+            -(c.test.improvement if c.test and c.test.improvement == c.test.improvement else -9e9),
+            -c.score,
+        ),
+    ):
         t = c.test
-        params = ", ".join(f"{k}={v['value']:.4g}±{v['std_error']:.2g} {v['unit']}" for k, v in c.params.items())
+        params = ", ".join(
+            f"{k}={v['value']:.4g}±{v['std_error']:.2g} {v['unit']}" for k, v in c.params.items()
+        )
         status = "yes" if c.accepted else ("not identifiable" if not c.identifiable else "no")
         alone = f"{100 * c.effect_only_gain:.1f} %" if c.effect_only else "—"
-        table.add_row(c.name, str(c.round), f"{c.score:.3f}", alone, "—" if t is None else f"{100 * t.improvement:.1f} %",
-                      "—" if t is None else f"{t.p_value:.2g}", "—" if t is None else f"{t.delta_bic:+.0f}", params or "—", status)  # fmt: skip
+        table.add_row(
+            c.name,
+            str(c.round),
+            f"{c.score:.3f}",
+            alone,
+            "—" if t is None else f"{100 * t.improvement:.1f} %",
+            "—" if t is None else f"{t.p_value:.2g}",
+            "—" if t is None else f"{t.delta_bic:+.0f}",
+            params or "—",
+            status,
+        )
     out.print(table)
     fits = Table(title="free-run fit % before → after (held-out runs marked)")
     for col in ("run", "p", "n_p", "n_m"):
         fits.add_column(col, justify="right")
     for run in report.fit_before:
         b, a = report.fit_before[run], report.fit_after[run]
-        fits.add_row(run + ("" if run in report.train else " (held out)"), *(f"{b[k]:.1f} → {a[k]:.1f}" for k in ("p", "n_p", "n_m")))
+        fits.add_row(
+            run + ("" if run in report.train else " (held out)"),
+            *(f"{b[k]:.1f} → {a[k]:.1f}" for k in ("p", "n_p", "n_m")),
+        )
     out.print(fits)
     found = [spec for spec in report.effects if spec.partition(":")[0] in report.accepted]
-    out.print(f"accepted: {', '.join(report.accepted) or 'none'}" + (f" ({'; '.join(found)})" if found else ""))
+    out.print(
+        f"accepted: {', '.join(report.accepted) or 'none'}"
+        + (f" ({'; '.join(found)})" if found else "")
+    )
     for n in report.notes:
         out.print(f"note: {n}")
     out.print(f"criterion: {ACCEPTANCE_CRITERION}")

@@ -17,21 +17,51 @@ __all__ = ["filter_command"]
 
 
 def filter_command(
-    runs: Annotated[Optional[list[str]], typer.Argument(help="Run names (run_01 …): folders directly in the workdir (a path leaving it is refused); default: every ingested run in the workdir.", show_default=False)] = None,
-    workdir: Annotated[Path, typer.Option("--workdir", "-w", help="Folder of the artifacts.")] = Path("."),
-    config: Annotated[Optional[Path], typer.Option("--config", "-c", help="Machine config; default: the one each run was ingested with.")] = None,
-    force: Annotated[bool, typer.Option("--force", help="Recompute even where the artifact is up to date.")] = False,
-    json_out: Annotated[bool, typer.Option("--json", help="Print the results as JSON on stdout.")] = False,
+    runs: Annotated[
+        Optional[list[str]],
+        typer.Argument(
+            help="Run names (run_01 …): folders directly in the workdir (a path leaving it is refused); default: every ingested run in the workdir.",
+            show_default=False,
+        ),
+    ] = None,
+    workdir: Annotated[
+        Path, typer.Option("--workdir", "-w", help="Folder of the artifacts.")
+    ] = Path("."),
+    config: Annotated[
+        Optional[Path],
+        typer.Option(
+            "--config", "-c", help="Machine config; default: the one each run was ingested with."
+        ),
+    ] = None,
+    force: Annotated[
+        bool, typer.Option("--force", help="Recompute even where the artifact is up to date.")
+    ] = False,
+    json_out: Annotated[
+        bool, typer.Option("--json", help="Print the results as JSON on stdout.")
+    ] = False,
     no_wait: NoWait = False,
 ) -> None:
     """Zero-phase Butterworth per channel, decimate and trim (thesis Appendix C.1, C.3)."""
     cfg = load_user_config(config) if config else None
     names = list(runs) if runs else list_runs(workdir)
     if not names:
-        raise InputError(f"{workdir}: no ingested runs (run `hstid ingest FILE... --workdir {workdir}` first)")
+        raise InputError(
+            f"{workdir}: no ingested runs (run `hstid ingest FILE... --workdir {workdir}` first)"
+        )
     paths = ingest_paths([run_folder(workdir, n).name for n in names], workdir)
     for p in paths:
         check_writable_folder(p.parent)
     with writing_into(workdir, no_wait):
-        results = run_over(paths, lambda p: filter_run(p, p.parent / "filter.h5", cfg, force=force, command=command_line()), "filter")
-    report_results(results, json_out, lambda r: f"{r.summary['samples']} samples at {r.summary['fs_hz']:g} Hz", "filtered")
+        results = run_over(
+            paths,
+            lambda p: filter_run(
+                p, p.parent / "filter.h5", cfg, force=force, command=command_line()
+            ),
+            "filter",
+        )
+    report_results(
+        results,
+        json_out,
+        lambda r: f"{r.summary['samples']} samples at {r.summary['fs_hz']:g} Hz",
+        "filtered",
+    )

@@ -17,8 +17,23 @@ from ..errors import InputError
 from ..stages.common import read_run
 from ..stages.fit import TARGETS, check_families, fit_artifact_name, fit_run_name, fit_torque_models
 from ..stages.pipeline import prepare_runs
-from ._checks import check_run_folders, check_runs_named, check_training_columns_vary, check_training_signals_vary, check_writable_folder, run_sources
-from ._common import check_outputs, command_line, load_user_config, progress, stderr, stdout, write_json
+from ._checks import (
+    check_run_folders,
+    check_runs_named,
+    check_training_columns_vary,
+    check_training_signals_vary,
+    check_writable_folder,
+    run_sources,
+)
+from ._common import (
+    check_outputs,
+    command_line,
+    load_user_config,
+    progress,
+    stderr,
+    stdout,
+    write_json,
+)
 from ._lock import NoWait, writing_into
 
 __all__ = ["fit"]
@@ -41,18 +56,58 @@ def split_names(text: str | None, what: str = "a run would count double") -> lis
 
 
 def fit(
-    files: Annotated[list[Path], typer.Argument(help="Raw run files, anywhere (.csv, .csv.gz, .xlsx, .mat).", show_default=False)],
-    workdir: Annotated[Path, typer.Option("--workdir", "-w", help="Folder of the artifacts.")] = Path("work"),
-    config: Annotated[Optional[Path], typer.Option("--config", "-c", help="Machine config; default: the bundled Valmet 840.2.")] = None,
-    train: Annotated[Optional[str], typer.Option("--train", help="Training run name(s), comma-separated; default: \\[fit] train (run_09).")] = None,
+    files: Annotated[
+        list[Path],
+        typer.Argument(
+            help="Raw run files, anywhere (.csv, .csv.gz, .xlsx, .mat).", show_default=False
+        ),
+    ],
+    workdir: Annotated[
+        Path, typer.Option("--workdir", "-w", help="Folder of the artifacts.")
+    ] = Path("work"),
+    config: Annotated[
+        Optional[Path],
+        typer.Option("--config", "-c", help="Machine config; default: the bundled Valmet 840.2."),
+    ] = None,
+    train: Annotated[
+        Optional[str],
+        typer.Option(
+            "--train",
+            help="Training run name(s), comma-separated; default: \\[fit] train (run_09).",
+        ),
+    ] = None,
     models: Annotated[
         Optional[str],
-        typer.Option("--models", help="Model families, comma-separated: arx, armax, oe, narx, nn; default: \\[fit] models. Another set is stored beside that fit, as W/<train>/fit-<families>.h5 (e.g. fit-arx.h5)."),
+        typer.Option(
+            "--models",
+            help="Model families, comma-separated: arx, armax, oe, narx, nn; default: \\[fit] models. Another set is stored beside that fit, as W/<train>/fit-<families>.h5 (e.g. fit-arx.h5).",
+        ),
     ] = None,
-    json_file: Annotated[Optional[Path], typer.Option("--json", help="Write the scores and models as JSON to this file.")] = None,
-    plots: Annotated[Optional[Path], typer.Option("--plots", help="Folder for the PNG plots; default: W/<train>/plots, or plots-<families> beside fit-<families>.h5.")] = None,
-    plot_run: Annotated[Optional[str], typer.Option("--plot-run", help="Run to plot (the thesis validated on run_05); default: run_05 if given, else the first run not trained on.")] = None,
-    force: Annotated[bool, typer.Option("--force", help="Recompute even where the artifacts (ingest, filter, torque, fit) are up to date.")] = False,
+    json_file: Annotated[
+        Optional[Path],
+        typer.Option("--json", help="Write the scores and models as JSON to this file."),
+    ] = None,
+    plots: Annotated[
+        Optional[Path],
+        typer.Option(
+            "--plots",
+            help="Folder for the PNG plots; default: W/<train>/plots, or plots-<families> beside fit-<families>.h5.",
+        ),
+    ] = None,
+    plot_run: Annotated[
+        Optional[str],
+        typer.Option(
+            "--plot-run",
+            help="Run to plot (the thesis validated on run_05); default: run_05 if given, else the first run not trained on.",
+        ),
+    ] = None,
+    force: Annotated[
+        bool,
+        typer.Option(
+            "--force",
+            help="Recompute even where the artifacts (ingest, filter, torque, fit) are up to date.",
+        ),
+    ] = False,
     no_wait: NoWait = False,
 ) -> None:
     """Estimate black-box models of the probable torques Td and TL and score them on every run.
@@ -69,20 +124,41 @@ def fit(
     _check_before_work(files, workdir, cfg, train_names, plot_run)
     with writing_into(workdir, no_wait):
         with progress(len(files), "ingest, filter, torques") as advance:
-            chains = prepare_runs(files, workdir, cfg, through="torque", force=force, command=command_line(), on_run=lambda _r: advance())
-        runs = {c[2].run: c[2].data if c[2].data is not None else read_run(c[2].path) for c in chains}
+            chains = prepare_runs(
+                files,
+                workdir,
+                cfg,
+                through="torque",
+                force=force,
+                command=command_line(),
+                on_run=lambda _r: advance(),
+            )
+        runs = {
+            c[2].run: c[2].data if c[2].data is not None else read_run(c[2].path) for c in chains
+        }
         if plot_run is not None and plot_run not in runs:
-            raise InputError(f"--plot-run '{plot_run}' is not among the runs given ({', '.join(runs)})")
+            raise InputError(
+                f"--plot-run '{plot_run}' is not among the runs given ({', '.join(runs)})"
+            )
         for target, inputs in _fit_signals(cfg).items():
-            check_training_signals_vary(runs, train_names, [target, *inputs], _purpose(target, inputs))
+            check_training_signals_vary(
+                runs, train_names, [target, *inputs], _purpose(target, inputs)
+            )
         name = fit_artifact_name(families or cfg.fit.models, cfg)
         out = workdir / fit_run_name(train_names) / name
         n_models = len(TARGETS) * len(families or cfg.fit.models)
         with progress(n_models, "fit") as advance:
             report = fit_torque_models(
-                runs, cfg, train=train_names, families=families, out_path=out, parents=[c[2].path for c in chains],
-                force=force, command=command_line(), on_model=lambda *_: advance(),
-            )  # fmt: skip
+                runs,
+                cfg,
+                train=train_names,
+                families=families,
+                out_path=out,
+                parents=[c[2].path for c in chains],
+                force=force,
+                command=command_line(),
+                on_model=lambda *_: advance(),
+            )
         if report.skipped:
             stdout().print(f"fit: up to date, skipped ({out}; --force recomputes)")
         _print_table(report)
@@ -97,7 +173,9 @@ def fit(
         err.print(f"plots: {', '.join(str(p) for p in shown)}")
 
 
-def _check_before_work(files: list[Path], workdir: Path, cfg, train: list[str], plot_run: str | None) -> None:
+def _check_before_work(
+    files: list[Path], workdir: Path, cfg, train: list[str], plot_run: str | None
+) -> None:
     """Refuse, before anything is written, training runs and a --plot-run that the files do
     not give, run folders or a fit folder that cannot be written, and a training run whose
     file holds a constant column behind a model input."""
@@ -108,7 +186,12 @@ def _check_before_work(files: list[Path], workdir: Path, cfg, train: list[str], 
         check_runs_named([plot_run], given, "--plot-run")
     check_run_folders(workdir, given)
     check_writable_folder(workdir / fit_run_name(train))
-    check_training_columns_vary(sources, train, {_purpose(t, inputs): inputs for t, inputs in _fit_signals(cfg).items()}, cfg)
+    check_training_columns_vary(
+        sources,
+        train,
+        {_purpose(t, inputs): inputs for t, inputs in _fit_signals(cfg).items()},
+        cfg,
+    )
 
 
 def _fit_signals(cfg) -> dict[str, list[str]]:
@@ -126,7 +209,9 @@ def _print_table(report) -> None:
     out = stdout()
     for target, fams in report.fitted.items():
         label = _LABEL[target][0]
-        table = Table(title=f"{label}: free-run fit % (RMSE N·m), trained on {', '.join(report.train)} (*); initial state from the measurement")
+        table = Table(
+            title=f"{label}: free-run fit % (RMSE N·m), trained on {', '.join(report.train)} (*); initial state from the measurement"
+        )
         table.add_column("run")
         for fam in fams:
             table.add_column(fam, justify="right")
@@ -140,7 +225,9 @@ def _print_table(report) -> None:
         for fam, checks in report.sanity[target].items():
             bad = [c for c in checks if not c["passed"]]
             if bad:
-                out.print(f"[yellow]sanity: {label} {fam}: a step in {', '.join(c['input'] for c in bad)} moves it the wrong way[/yellow]")
+                out.print(
+                    f"[yellow]sanity: {label} {fam}: a step in {', '.join(c['input'] for c in bad)} moves it the wrong way[/yellow]"
+                )
 
 
 def _plots(report, runs, folder: Path, plot_run: str | None) -> list[Path]:
@@ -165,9 +252,14 @@ def _plots(report, runs, folder: Path, plot_run: str | None) -> list[Path]:
         figure = {"T_d": "Figure 6.13", "T_L": "Figure 6.15"}[target]
         paths.append(
             measured_vs_simulated(
-                folder / f"{target}_{plot_run}.png", run.t, e.y, sims,
+                folder / f"{target}_{plot_run}.png",
+                run.t,
+                e.y,
+                sims,
                 title=f"{_LABEL[target][1]} on {plot_run}, models trained on {', '.join(report.train)} (cf. thesis {figure})",
-                ylabel=_LABEL[target][0], si_unit="N*m", measured_label="probable (eq 6.3)" if target == "T_d" else "probable (eq 6.5)",
-            )  # fmt: skip
+                ylabel=_LABEL[target][0],
+                si_unit="N*m",
+                measured_label="probable (eq 6.3)" if target == "T_d" else "probable (eq 6.5)",
+            )
         )
     return paths

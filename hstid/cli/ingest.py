@@ -9,20 +9,56 @@ import typer
 
 from ..stages.ingest import ingest_files
 from ._checks import check_run_folders, run_sources
-from ._common import Gear, Shaft, check_outputs, command_line, load_user_config, progress, report_results
+from ._common import (
+    Gear,
+    Shaft,
+    check_outputs,
+    command_line,
+    load_user_config,
+    progress,
+    report_results,
+)
 from ._lock import NoWait, writing_into
 
 __all__ = ["ingest"]
 
 
 def ingest(
-    files: Annotated[list[Path], typer.Argument(help="Run files, anywhere: .csv, .csv.gz, .xlsx (one run each) or .mat (one run per N×7 variable).", show_default=False)],
-    workdir: Annotated[Path, typer.Option("--workdir", "-w", help="Folder of the artifacts: W/<run>/ingest.h5.")],
-    config: Annotated[Optional[Path], typer.Option("--config", "-c", help="Machine config (TOML); default: the bundled Valmet 840.2.")] = None,
-    gear: Annotated[Optional[Gear], typer.Option(help="Gear of every run given; default: the config's [campaign] lists, then [gearbox] gear.")] = None,
-    n_m_shaft: Annotated[Optional[Shaft], typer.Option("--n-m-shaft", help="Shaft the n_m column was measured on; default: [sensors] n_m_shaft.")] = None,
-    force: Annotated[bool, typer.Option("--force", help="Recompute even where the artifact is up to date.")] = False,
-    json_out: Annotated[bool, typer.Option("--json", help="Print the results as JSON on stdout.")] = False,
+    files: Annotated[
+        list[Path],
+        typer.Argument(
+            help="Run files, anywhere: .csv, .csv.gz, .xlsx (one run each) or .mat (one run per N×7 variable).",
+            show_default=False,
+        ),
+    ],
+    workdir: Annotated[
+        Path, typer.Option("--workdir", "-w", help="Folder of the artifacts: W/<run>/ingest.h5.")
+    ],
+    config: Annotated[
+        Optional[Path],
+        typer.Option(
+            "--config", "-c", help="Machine config (TOML); default: the bundled Valmet 840.2."
+        ),
+    ] = None,
+    gear: Annotated[
+        Optional[Gear],
+        typer.Option(
+            help="Gear of every run given; default: the config's [campaign] lists, then [gearbox] gear."
+        ),
+    ] = None,
+    n_m_shaft: Annotated[
+        Optional[Shaft],
+        typer.Option(
+            "--n-m-shaft",
+            help="Shaft the n_m column was measured on; default: [sensors] n_m_shaft.",
+        ),
+    ] = None,
+    force: Annotated[
+        bool, typer.Option("--force", help="Recompute even where the artifact is up to date.")
+    ] = False,
+    json_out: Annotated[
+        bool, typer.Option("--json", help="Print the results as JSON on stdout.")
+    ] = False,
     no_wait: NoWait = False,
 ) -> None:
     """Check raw logger files and store each run in SI units, with missed reflexes repaired."""
@@ -40,6 +76,7 @@ def ingest(
             command=command_line(),
             on_file=advance,
         )
+
     def describe(r) -> str:
         fixes = ", ".join(f"{c} {n}" for c, n in r.summary["reflexes_repaired"].items())
         return f"{r.summary['samples']} samples at {r.summary['fs_hz']:g} Hz, missed reflexes repaired: {fixes}"

@@ -14,9 +14,22 @@ __all__ = ["inspect"]
 
 
 def inspect(
-    artifact: Annotated[Path, typer.Argument(help="An hstid artifact (.h5), anywhere: inspect only reads it.", show_default=False)],
-    json_out: Annotated[bool, typer.Option("--json", help="Print everything as JSON on stdout.")] = False,
-    strict: Annotated[bool, typer.Option("--strict", help="Exit with 2 if a parent is missing or changed, or an artifact of the chain was edited.")] = False,
+    artifact: Annotated[
+        Path,
+        typer.Argument(
+            help="An hstid artifact (.h5), anywhere: inspect only reads it.", show_default=False
+        ),
+    ],
+    json_out: Annotated[
+        bool, typer.Option("--json", help="Print everything as JSON on stdout.")
+    ] = False,
+    strict: Annotated[
+        bool,
+        typer.Option(
+            "--strict",
+            help="Exit with 2 if a parent is missing or changed, or an artifact of the chain was edited.",
+        ),
+    ] = False,
 ) -> None:
     """Show an artifact's schema, provenance, lineage (parents' hashes checked) and datasets.
 
@@ -42,9 +55,18 @@ def _print(info: dict) -> None:
         out.print(f"  {key}: {info['header'].get(key, '')}")
     out.print("lineage:")
     for node in info["lineage"]:
-        mark = {"root": " ", "ok": "✓", "changed": "✗ CHANGED", "missing": "✗ MISSING", "edited": "✗ EDITED", "unreadable": "✗ UNREADABLE"}.get(node["status"], node["status"])
+        mark = {
+            "root": " ",
+            "ok": "✓",
+            "changed": "✗ CHANGED",
+            "missing": "✗ MISSING",
+            "edited": "✗ EDITED",
+            "unreadable": "✗ UNREADABLE",
+        }.get(node["status"], node["status"])
         indent = "  " * (node["depth"] + 1)
-        out.print(f"{indent}{mark} {node['path']}  {node['schema'] or 'raw file'}  sha256 {node['sha256'][:16]}…")
+        out.print(
+            f"{indent}{mark} {node['path']}  {node['schema'] or 'raw file'}  sha256 {node['sha256'][:16]}…"
+        )
     table = Table("dataset", "shape", "dtype", "units", title=None, box=None)
     for d in info["datasets"]:
         table.add_row(d["name"], "×".join(map(str, d["shape"])) or "scalar", d["dtype"], d["units"])

@@ -23,28 +23,69 @@ __all__ = ["io_fit_command"]
 
 
 def io_fit_command(
-    data: Annotated[Path, typer.Argument(help="Data file: .csv, .csv.gz or .mat (variables are columns).", show_default=False)],
+    data: Annotated[
+        Path,
+        typer.Argument(
+            help="Data file: .csv, .csv.gz or .mat (variables are columns).", show_default=False
+        ),
+    ],
     input: Annotated[str, typer.Option("--input", help="Input column(s), comma-separated.")],
     output: Annotated[str, typer.Option("--output", help="Output column.")],
-    split: Annotated[Optional[int], typer.Option("--split", help="Estimate on the first N samples, test on the rest.")] = None,
-    estimate: Annotated[Optional[str], typer.Option("--estimate", help="Estimation samples A:B (0-based, end excluded).")] = None,
-    test: Annotated[Optional[str], typer.Option("--test", help="Test samples C:D (0-based, end excluded).")] = None,
-    test_input: Annotated[Optional[str], typer.Option("--test-input", help="Test record's input column(s), where it sits in other columns.")] = None,
-    test_output: Annotated[Optional[str], typer.Option("--test-output", help="Test record's output column.")] = None,
-    models: Annotated[str, typer.Option("--models", help="Families, comma-separated: arx, armax, oe, narx, nn.")] = "arx,armax,oe,narx,nn",
+    split: Annotated[
+        Optional[int],
+        typer.Option("--split", help="Estimate on the first N samples, test on the rest."),
+    ] = None,
+    estimate: Annotated[
+        Optional[str],
+        typer.Option("--estimate", help="Estimation samples A:B (0-based, end excluded)."),
+    ] = None,
+    test: Annotated[
+        Optional[str], typer.Option("--test", help="Test samples C:D (0-based, end excluded).")
+    ] = None,
+    test_input: Annotated[
+        Optional[str],
+        typer.Option(
+            "--test-input", help="Test record's input column(s), where it sits in other columns."
+        ),
+    ] = None,
+    test_output: Annotated[
+        Optional[str], typer.Option("--test-output", help="Test record's output column.")
+    ] = None,
+    models: Annotated[
+        str, typer.Option("--models", help="Families, comma-separated: arx, armax, oe, narx, nn.")
+    ] = "arx,armax,oe,narx,nn",
     na: Annotated[int, typer.Option(help="Output lags (ARX/ARMAX na; NARX/network ny).")] = 2,
-    nb: Annotated[int, typer.Option(help="Input coefficients per input (nb; NARX/network nu).")] = 2,
+    nb: Annotated[
+        int, typer.Option(help="Input coefficients per input (nb; NARX/network nu).")
+    ] = 2,
     nk: Annotated[int, typer.Option(help="Input delay in samples.")] = 1,
     nc: Annotated[int, typer.Option(help="ARMAX noise order.")] = 2,
     nf: Annotated[int, typer.Option(help="OE denominator order.")] = 2,
     degree: Annotated[int, typer.Option(help="NARX polynomial degree.")] = 2,
-    max_terms: Annotated[int, typer.Option("--max-terms", help="NARX largest number of terms.")] = 10,
-    hidden: Annotated[str, typer.Option(help="Network hidden layer sizes, comma-separated.")] = "16",
-    epochs: Annotated[int, typer.Option(help="Network training epochs (at most; early stopping).")] = 300,
+    max_terms: Annotated[
+        int, typer.Option("--max-terms", help="NARX largest number of terms.")
+    ] = 10,
+    hidden: Annotated[
+        str, typer.Option(help="Network hidden layer sizes, comma-separated.")
+    ] = "16",
+    epochs: Annotated[
+        int, typer.Option(help="Network training epochs (at most; early stopping).")
+    ] = 300,
     seed: Annotated[int, typer.Option(help="Random seed of the network.")] = 0,
-    initial: Annotated[str, typer.Option(help="Initial state of the test simulation: measured (first samples from the data) or zero.")] = "measured",
-    json_file: Annotated[Optional[Path], typer.Option("--json", help="Write {model: {sim_rms, fit_percent, ...}} to this file.")] = None,
-    plot: Annotated[Optional[Path], typer.Option("--plot", help="PNG of the test record, measured vs each model's simulation.")] = None,
+    initial: Annotated[
+        str,
+        typer.Option(
+            help="Initial state of the test simulation: measured (first samples from the data) or zero."
+        ),
+    ] = "measured",
+    json_file: Annotated[
+        Optional[Path],
+        typer.Option("--json", help="Write {model: {sim_rms, fit_percent, ...}} to this file."),
+    ] = None,
+    plot: Annotated[
+        Optional[Path],
+        typer.Option("--plot", help="PNG of the test record, measured vs each model's simulation."),
+    ] = None,
 ) -> None:
     """Fit the estimators on generic input-output data and score free-run simulation on a test part."""
     check_outputs(files=[json_file, plot])
@@ -59,10 +100,31 @@ def io_fit_command(
     t_in = split_names(test_input) if test_input else None
     names = inputs + [out_name] + (t_in or []) + ([test_output] if test_output else [])
     cols = read_columns(data, list(dict.fromkeys(names)))
-    est_exp, test_exp = _records(data, cols, inputs, out_name, split, estimate, test, t_in, test_output)
-    orders = IoOrders(na=na, nb=nb, nk=nk, nc=nc, nf=nf, degree=degree, max_terms=max_terms, hidden=hidden_sizes, epochs=epochs, seed=seed)
+    est_exp, test_exp = _records(
+        data, cols, inputs, out_name, split, estimate, test, t_in, test_output
+    )
+    orders = IoOrders(
+        na=na,
+        nb=nb,
+        nk=nk,
+        nc=nc,
+        nf=nf,
+        degree=degree,
+        max_terms=max_terms,
+        hidden=hidden_sizes,
+        epochs=epochs,
+        seed=seed,
+    )
     try:
-        report = io_fit(est_exp, test_exp, families, orders, input_names=inputs, output_name=out_name, initial=initial)
+        report = io_fit(
+            est_exp,
+            test_exp,
+            families,
+            orders,
+            input_names=inputs,
+            output_name=out_name,
+            initial=initial,
+        )
     except ValueError as exc:
         raise InputError(f"{data}: {exc}") from None
     _print(report, data, len(est_exp.y), len(test_exp.y))
@@ -71,24 +133,44 @@ def io_fit_command(
     if plot is not None:
         from ..plots import measured_vs_simulated
 
-        sims = {f"{f} (RMS {s['sim_rms']:.3g})": report.simulations[f] for f, s in report.scores.items() if s["stable"]}
-        measured_vs_simulated(plot, np.arange(len(test_exp.y)), test_exp.y, sims, title=f"{data.name}: test record, free-run simulation", ylabel=out_name, si_unit="")
+        sims = {
+            f"{f} (RMS {s['sim_rms']:.3g})": report.simulations[f]
+            for f, s in report.scores.items()
+            if s["stable"]
+        }
+        measured_vs_simulated(
+            plot,
+            np.arange(len(test_exp.y)),
+            test_exp.y,
+            sims,
+            title=f"{data.name}: test record, free-run simulation",
+            ylabel=out_name,
+            si_unit="",
+        )
 
 
-def _records(data, cols, inputs, out_name, split, estimate, test, t_in, t_out) -> tuple[Experiment, Experiment]:
+def _records(
+    data, cols, inputs, out_name, split, estimate, test, t_in, t_out
+) -> tuple[Experiment, Experiment]:
     u = np.column_stack([cols[c] for c in inputs])
     y = cols[out_name]
     if len(y) != len(u):
-        raise InputError(f"{data}: input and output columns differ in length ({len(u)} vs {len(y)})")
+        raise InputError(
+            f"{data}: input and output columns differ in length ({len(u)} vs {len(y)})"
+        )
     if t_in or t_out:
         if not (t_in and t_out):
             raise InputError("give both --test-input and --test-output")
         if split is not None or test is not None:
-            raise InputError("--test-input/--test-output name the test record: do not also give --split or --test")
+            raise InputError(
+                "--test-input/--test-output name the test record: do not also give --split or --test"
+            )
         ut = np.column_stack([cols[c] for c in t_in])
         yt = cols[t_out]
         if len(ut) != len(yt) or ut.shape[1] != u.shape[1]:
-            raise InputError(f"{data}: test columns do not match (lengths {len(ut)} vs {len(yt)}, {ut.shape[1]} vs {u.shape[1]} inputs)")
+            raise InputError(
+                f"{data}: test columns do not match (lengths {len(ut)} vs {len(yt)}, {ut.shape[1]} vs {u.shape[1]} inputs)"
+            )
         e = _slice(data, estimate, len(y)) if estimate else slice(None)
         return Experiment(u[e], y[e]), Experiment(ut, yt)
     if split is not None:
@@ -100,7 +182,9 @@ def _records(data, cols, inputs, out_name, split, estimate, test, t_in, t_out) -
     if estimate and test:
         e, t = _slice(data, estimate, len(y)), _slice(data, test, len(y))
         return Experiment(u[e], y[e]), Experiment(u[t], y[t])
-    raise InputError("say how to split the data: --split N, --estimate A:B --test C:D, or --test-input/--test-output")
+    raise InputError(
+        "say how to split the data: --split N, --estimate A:B --test C:D, or --test-input/--test-output"
+    )
 
 
 def _slice(data, text: str, n: int) -> slice:
@@ -118,12 +202,20 @@ def _slice(data, text: str, n: int) -> slice:
 def _print(report, data, n_est, n_test) -> None:
     from rich.table import Table
 
-    table = Table(title=f"{data.name}: estimated on {n_est} samples, free-run simulation of the {n_test} test samples")
+    table = Table(
+        title=f"{data.name}: estimated on {n_est} samples, free-run simulation of the {n_test} test samples"
+    )
     for col in ("model", "sim RMS", "fit %", "initial", "s"):
         table.add_column(col, justify="right")
     for fam, s in report.scores.items():
         if s["stable"]:
-            table.add_row(fam, f"{s['sim_rms']:.4g}", f"{s['fit_percent']:.1f}", s["initial"], f"{s['seconds']:.2f}")
+            table.add_row(
+                fam,
+                f"{s['sim_rms']:.4g}",
+                f"{s['fit_percent']:.1f}",
+                s["initial"],
+                f"{s['seconds']:.2f}",
+            )
         else:
             table.add_row(fam, "unstable", "—", s["initial"], f"{s['seconds']:.2f}")
     stdout().print(table)

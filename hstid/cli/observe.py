@@ -15,7 +15,15 @@ from typing import Annotated, Optional
 import typer
 
 from ..stages.observe import check_measure, check_observer_effects, observe_files
-from ._common import check_outputs, command_line, load_user_config, progress, stderr, stdout, write_json
+from ._common import (
+    check_outputs,
+    command_line,
+    load_user_config,
+    progress,
+    stderr,
+    stdout,
+    write_json,
+)
 from ._lock import NoWait, writing_into
 from .fit import split_names
 from .validate import check_greybox_before_work, check_method
@@ -24,16 +32,68 @@ __all__ = ["observe"]
 
 
 def observe(
-    files: Annotated[list[Path], typer.Argument(help="Raw run files; a truth.h5 beside them (hstid simulate) supplies the true TL.", show_default=False)],
-    train: Annotated[Optional[str], typer.Option("--train", help="Training run(s), comma-separated: the grey-box estimate and the torques' means; default: \\[greybox] train.")] = None,
-    workdir: Annotated[Path, typer.Option("--workdir", "-w", help="Folder of the artifacts.")] = Path("work"),
-    measure: Annotated[str, typer.Option("--measure", help="Sensors the filter sees: p,n_p,n_m or n_p,n_m (a virtual pressure sensor).")] = "p,n_p,n_m",
-    config: Annotated[Optional[Path], typer.Option("--config", "-c", help="Machine config; default: the bundled Valmet 840.2.")] = None,
-    nominal: Annotated[bool, typer.Option("--nominal", help="Use the config's nominal parameters instead of the grey-box estimate.")] = False,
-    json_file: Annotated[Optional[Path], typer.Option("--json", help="Write {measure, runs: {RUN: {p, p_rmse_bar, p_coverage_2sigma, T_L, p_mode, T_L_reference, ...}}} to this file.")] = None,
-    plots: Annotated[Optional[Path], typer.Option("--plots", help="Folder for the PNG plots (p and TL with their 2σ bands, per run).")] = None,
-    force: Annotated[bool, typer.Option("--force", help="Recompute even where the artifacts (ingest, filter, torque, greybox) are up to date.")] = False,
-    method: Annotated[str, typer.Option("--method", help="Grey-box estimate the observer's parameters come from: simulation or ml (as hstid greybox --method).")] = "simulation",
+    files: Annotated[
+        list[Path],
+        typer.Argument(
+            help="Raw run files; a truth.h5 beside them (hstid simulate) supplies the true TL.",
+            show_default=False,
+        ),
+    ],
+    train: Annotated[
+        Optional[str],
+        typer.Option(
+            "--train",
+            help="Training run(s), comma-separated: the grey-box estimate and the torques' means; default: \\[greybox] train.",
+        ),
+    ] = None,
+    workdir: Annotated[
+        Path, typer.Option("--workdir", "-w", help="Folder of the artifacts.")
+    ] = Path("work"),
+    measure: Annotated[
+        str,
+        typer.Option(
+            "--measure",
+            help="Sensors the filter sees: p,n_p,n_m or n_p,n_m (a virtual pressure sensor).",
+        ),
+    ] = "p,n_p,n_m",
+    config: Annotated[
+        Optional[Path],
+        typer.Option("--config", "-c", help="Machine config; default: the bundled Valmet 840.2."),
+    ] = None,
+    nominal: Annotated[
+        bool,
+        typer.Option(
+            "--nominal",
+            help="Use the config's nominal parameters instead of the grey-box estimate.",
+        ),
+    ] = False,
+    json_file: Annotated[
+        Optional[Path],
+        typer.Option(
+            "--json",
+            help="Write {measure, runs: {RUN: {p, p_rmse_bar, p_coverage_2sigma, T_L, p_mode, T_L_reference, ...}}} to this file.",
+        ),
+    ] = None,
+    plots: Annotated[
+        Optional[Path],
+        typer.Option(
+            "--plots", help="Folder for the PNG plots (p and TL with their 2σ bands, per run)."
+        ),
+    ] = None,
+    force: Annotated[
+        bool,
+        typer.Option(
+            "--force",
+            help="Recompute even where the artifacts (ingest, filter, torque, greybox) are up to date.",
+        ),
+    ] = False,
+    method: Annotated[
+        str,
+        typer.Option(
+            "--method",
+            help="Grey-box estimate the observer's parameters come from: simulation or ml (as hstid greybox --method).",
+        ),
+    ] = "simulation",
     no_wait: NoWait = False,
 ) -> None:
     """Estimate the ground torque TL, the engine torque and the pressure online with a Kalman filter on the HST model."""
@@ -46,15 +106,42 @@ def observe(
     check_observer_effects(cfg)
     check_greybox_before_work(files, workdir, cfg, train_names)
     # One bar (rich shows one live display at a time): the runs prepared, the grey-box iterations, the runs observed.
-    with writing_into(workdir, no_wait), progress(2 * len(files) + cfg.greybox.max_evaluations, "ingest, filter, torques; grey-box estimation; observer") as advance:
-        results, paths, gb = observe_files(files, workdir, cfg, train=train_names, nominal=nominal, measure=sensors, force=force,
-                                           command=command_line(), on_prepared=lambda _r: advance(), on_greybox=lambda *_: advance(),
-                                           on_run=lambda _r: advance(), method=method)  # fmt: skip
+    with (
+        writing_into(workdir, no_wait),
+        progress(
+            2 * len(files) + cfg.greybox.max_evaluations,
+            "ingest, filter, torques; grey-box estimation; observer",
+        ) as advance,
+    ):
+        results, paths, gb = observe_files(
+            files,
+            workdir,
+            cfg,
+            train=train_names,
+            nominal=nominal,
+            measure=sensors,
+            force=force,
+            command=command_line(),
+            on_prepared=lambda _r: advance(),
+            on_greybox=lambda *_: advance(),
+            on_run=lambda _r: advance(),
+            method=method,
+        )
     measured = list(results[0].result.measure) if results else sensors
     _print_scores(results, measured)
     if json_file is not None:
-        write_json(json_file, {"measure": measured, "train": train_names or list(cfg.greybox.train), "parameters": "nominal" if gb is None else str(gb),
-                               "runs": {ob.run: {**ob.scores, "observability": ob.observability.summary()["text"]} for ob in results}})  # fmt: skip
+        write_json(
+            json_file,
+            {
+                "measure": measured,
+                "train": train_names or list(cfg.greybox.train),
+                "parameters": "nominal" if gb is None else str(gb),
+                "runs": {
+                    ob.run: {**ob.scores, "observability": ob.observability.summary()["text"]}
+                    for ob in results
+                },
+            },
+        )
     shown = []
     if plots is not None:
         shown = [_figure(plots, ob) for ob in results]
@@ -66,8 +153,18 @@ def _print_scores(results, measured) -> None:
     from rich.table import Table
 
     p_mode = results[0].scores["p_mode"] if results else ""
-    table = Table(title=f"ground-torque observer, measuring {', '.join(measured)}: p as {p_mode}, TL smoothed")
-    for col in ("run", "p fit %", "p RMSE [bar]", "p within 2σ", "p σ median [bar]", "TL fit %", "TL against"):
+    table = Table(
+        title=f"ground-torque observer, measuring {', '.join(measured)}: p as {p_mode}, TL smoothed"
+    )
+    for col in (
+        "run",
+        "p fit %",
+        "p RMSE [bar]",
+        "p within 2σ",
+        "p σ median [bar]",
+        "TL fit %",
+        "TL against",
+    ):
         table.add_column(col, justify="right")
 
     def num(v, fmt):
@@ -75,8 +172,15 @@ def _print_scores(results, measured) -> None:
 
     for ob in results:
         s = ob.scores
-        table.add_row(ob.run, num(s["p"], ".1f"), num(s["p_rmse_bar"], ".2f"), num(s["p_coverage_2sigma"], ".1%"), num(s["p_std_median_bar"], ".1f"),
-                      num(s["T_L"], ".1f"), s["T_L_reference"])  # fmt: skip
+        table.add_row(
+            ob.run,
+            num(s["p"], ".1f"),
+            num(s["p_rmse_bar"], ".2f"),
+            num(s["p_coverage_2sigma"], ".1%"),
+            num(s["p_std_median_bar"], ".1f"),
+            num(s["T_L"], ".1f"),
+            s["T_L_reference"],
+        )
     out = stdout()
     out.print(table)
     if results:
@@ -89,12 +193,21 @@ def _figure(folder: Path, ob) -> Path:
     r = ob.result
     f = r.filtered
     seen = "p" in r.measure
-    p_hat, p_std = (f.x_pred[:, 2], r.std_pred[:, 2]) if seen else (f.x_filt[:, 2], r.std_filt[:, 2])
+    p_hat, p_std = (
+        (f.x_pred[:, 2], r.std_pred[:, 2]) if seen else (f.x_filt[:, 2], r.std_filt[:, 2])
+    )
     s = ob.scores
     return observer_figure(
-        folder / f"observe_{ob.run}.png", ob.t, ob.p_measured, p_hat, p_std, ob.tl_reference, r.x_smooth[:, 3], r.std_smooth[:, 3],
-        p_label=f"{s['p_mode']} (fit {s['p']} %, {s['p_coverage_2sigma']} within 2σ)", tl_label=f"smoothed (fit {s['T_L']} %)",
-        reference_label=f"{s['T_L_reference']} TL", title=f"ground-torque observer on {ob.run}, measuring {', '.join(r.measure)}",
-    )  # fmt: skip
-
-
+        folder / f"observe_{ob.run}.png",
+        ob.t,
+        ob.p_measured,
+        p_hat,
+        p_std,
+        ob.tl_reference,
+        r.x_smooth[:, 3],
+        r.std_smooth[:, 3],
+        p_label=f"{s['p_mode']} (fit {s['p']} %, {s['p_coverage_2sigma']} within 2σ)",
+        tl_label=f"smoothed (fit {s['T_L']} %)",
+        reference_label=f"{s['T_L_reference']} TL",
+        title=f"ground-torque observer on {ob.run}, measuring {', '.join(r.measure)}",
+    )

@@ -35,22 +35,46 @@ class NmShaft(str, enum.Enum):
 
 
 def simulate(
-    out: Annotated[Path, typer.Option("--out", help="Output folder for the runs and truth.h5, anywhere.")],
-    campaign: Annotated[Campaign, typer.Option("--campaign", help="Test plan to simulate (thesis §5.2.2).")] = Campaign.thesis,
+    out: Annotated[
+        Path, typer.Option("--out", help="Output folder for the runs and truth.h5, anywhere.")
+    ],
+    campaign: Annotated[
+        Campaign, typer.Option("--campaign", help="Test plan to simulate (thesis §5.2.2).")
+    ] = Campaign.thesis,
     effect: Annotated[
         list[str] | None,
         typer.Option("--effect", help="Hidden effect NAME[:param=value,...]; repeatable."),
     ] = None,
-    seed: Annotated[int, typer.Option("--seed", min=0, help="Random seed (>= 0): same seed, same files.")] = 0,
-    fmt: Annotated[OutputFormat, typer.Option("--format", help="File format of the runs.")] = OutputFormat.csv,
-    config: Annotated[Path | None, typer.Option("--config", help="Machine config TOML (default: bundled Valmet 840.2).")] = None,
-    settings: Annotated[Path | None, typer.Option("--settings", help="Virtual forwarder settings TOML (default: bundled).")] = None,
-    n_m_shaft: Annotated[NmShaft, typer.Option("--n-m-shaft", help="n_m column: motor or drive-shaft speed.")] = NmShaft.motor,
-    duration_scale: Annotated[float, typer.Option("--duration-scale", help="Scale every run's duration (quick runs).")] = 1.0,
-    run: Annotated[list[str] | None, typer.Option("--run", help="Simulate only this run (repeatable).")] = None,
+    seed: Annotated[
+        int, typer.Option("--seed", min=0, help="Random seed (>= 0): same seed, same files.")
+    ] = 0,
+    fmt: Annotated[
+        OutputFormat, typer.Option("--format", help="File format of the runs.")
+    ] = OutputFormat.csv,
+    config: Annotated[
+        Path | None,
+        typer.Option("--config", help="Machine config TOML (default: bundled Valmet 840.2)."),
+    ] = None,
+    settings: Annotated[
+        Path | None,
+        typer.Option("--settings", help="Virtual forwarder settings TOML (default: bundled)."),
+    ] = None,
+    n_m_shaft: Annotated[
+        NmShaft, typer.Option("--n-m-shaft", help="n_m column: motor or drive-shaft speed.")
+    ] = NmShaft.motor,
+    duration_scale: Annotated[
+        float, typer.Option("--duration-scale", help="Scale every run's duration (quick runs).")
+    ] = 1.0,
+    run: Annotated[
+        list[str] | None, typer.Option("--run", help="Simulate only this run (repeatable).")
+    ] = None,
     plant_variation: Annotated[
         float,
-        typer.Option("--plant-variation", min=0.0, help="Draw the plant around the nominal one at this scale with --seed (0: nominal; 1: the documented ranges)."),
+        typer.Option(
+            "--plant-variation",
+            min=0.0,
+            help="Draw the plant around the nominal one at this scale with --seed (0: nominal; 1: the documented ranges).",
+        ),
     ] = 0.0,
 ) -> None:
     """Simulate the virtual forwarder's test campaign and write it in an ingest format plus truth.h5."""
@@ -80,7 +104,9 @@ def _check_run_names(names: list[str], known: list[str], campaign: str) -> None:
     """Refuse a --run that is not a run of the campaign."""
     unknown = [n for n in names if n not in known]
     if unknown:
-        raise InputError(f"--run '{unknown[0]}' is not a run of campaign '{campaign}' (runs: {', '.join(known)})")
+        raise InputError(
+            f"--run '{unknown[0]}' is not a run of campaign '{campaign}' (runs: {', '.join(known)})"
+        )
 
 
 def _print_summary(result, effects, out: Path) -> None:
@@ -92,10 +118,18 @@ def _print_summary(result, effects, out: Path) -> None:
         table.add_column(col)
     for r in result.results:
         p, nm = r.table[:, 2], r.table[:, 6]
-        table.add_row(r.name, r.gear, f"{r.table[-1, 0] + 0.001:.0f}", f"{_pct(p, 1):.0f}–{p.max():.0f}", f"{_pct(nm, 50):.0f}")
+        table.add_row(
+            r.name,
+            r.gear,
+            f"{r.table[-1, 0] + 0.001:.0f}",
+            f"{_pct(p, 1):.0f}–{p.max():.0f}",
+            f"{_pct(nm, 50):.0f}",
+        )
     console = Console()
     console.print(table)
-    console.print(f"effects: {', '.join(e.spec() for e in effects) or 'none'}; files: {len(result.files)}; truth: {result.truth}")
+    console.print(
+        f"effects: {', '.join(e.spec() for e in effects) or 'none'}; files: {len(result.files)}; truth: {result.truth}"
+    )
 
 
 def _pct(x, q: float) -> float:

@@ -19,26 +19,64 @@ __all__ = ["torque"]
 
 
 def torque(
-    runs: Annotated[Optional[list[str]], typer.Argument(help="Run names: folders directly in the workdir (a path leaving it is refused); default: every filtered run in the workdir.", show_default=False)] = None,
-    workdir: Annotated[Path, typer.Option("--workdir", "-w", help="Folder of the artifacts.")] = Path("."),
-    config: Annotated[Optional[Path], typer.Option("--config", "-c", help="Machine config; default: the one each run was filtered with.")] = None,
-    force: Annotated[bool, typer.Option("--force", help="Recompute even where the artifact is up to date.")] = False,
-    json_out: Annotated[bool, typer.Option("--json", help="Print the results as JSON on stdout.")] = False,
+    runs: Annotated[
+        Optional[list[str]],
+        typer.Argument(
+            help="Run names: folders directly in the workdir (a path leaving it is refused); default: every filtered run in the workdir.",
+            show_default=False,
+        ),
+    ] = None,
+    workdir: Annotated[
+        Path, typer.Option("--workdir", "-w", help="Folder of the artifacts.")
+    ] = Path("."),
+    config: Annotated[
+        Optional[Path],
+        typer.Option(
+            "--config", "-c", help="Machine config; default: the one each run was filtered with."
+        ),
+    ] = None,
+    force: Annotated[
+        bool, typer.Option("--force", help="Recompute even where the artifact is up to date.")
+    ] = False,
+    json_out: Annotated[
+        bool, typer.Option("--json", help="Print the results as JSON on stdout.")
+    ] = False,
     no_wait: NoWait = False,
 ) -> None:
     """Back-calculate the probable torques Td and TL (thesis eqs 6.3, 6.5)."""
     cfg = load_user_config(config) if config else None
-    names = list(runs) if runs else [r for r in list_runs(workdir) if run_artifact_path(workdir, r, "filter").exists()]
+    names = (
+        list(runs)
+        if runs
+        else [r for r in list_runs(workdir) if run_artifact_path(workdir, r, "filter").exists()]
+    )
     if not names:
-        raise InputError(f"{workdir}: no filtered runs (run `hstid filter --workdir {workdir}` first)")
+        raise InputError(
+            f"{workdir}: no filtered runs (run `hstid filter --workdir {workdir}` first)"
+        )
     paths = []
     for name in (run_folder(workdir, n).name for n in names):
         p = run_artifact_path(workdir, name, "filter")
         if not p.exists():
-            raise InputError(f"{p}: no filter artifact for run '{name}'; run `hstid filter {name} --workdir {workdir}` first")
+            raise InputError(
+                f"{p}: no filter artifact for run '{name}'; run `hstid filter {name} --workdir {workdir}` first"
+            )
         paths.append(p)
     for p in paths:
         check_writable_folder(p.parent)
     with writing_into(workdir, no_wait):
-        results = run_over(paths, lambda p: torque_run(p, p.parent / "torque.h5", cfg, force=force, command=command_line()), "torque")
-    report_results(results, json_out, lambda r: f"mean Td {r.summary['T_d_mean']:.0f} N·m, mean TL {r.summary['T_L_mean']:.0f} N·m", "torques for")
+        results = run_over(
+            paths,
+            lambda p: torque_run(
+                p, p.parent / "torque.h5", cfg, force=force, command=command_line()
+            ),
+            "torque",
+        )
+    report_results(
+        results,
+        json_out,
+        lambda r: (
+            f"mean Td {r.summary['T_d_mean']:.0f} N·m, mean TL {r.summary['T_L_mean']:.0f} N·m"
+        ),
+        "torques for",
+    )

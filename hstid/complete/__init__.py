@@ -16,6 +16,15 @@ from .observer import (
 )
 
 __all__ = [
-    "SENSORS", "STATES", "Observability", "ObserverInputs", "ObserverModel", "ObserverNoise", "ObserverReadings", "ObserverResult",
-    "observability", "run_observer", "simulate_observer_model",
-]  # fmt: skip
+    "SENSORS",
+    "STATES",
+    "Observability",
+    "ObserverInputs",
+    "ObserverModel",
+    "ObserverNoise",
+    "ObserverReadings",
+    "ObserverResult",
+    "observability",
+    "run_observer",
+    "simulate_observer_model",
+]

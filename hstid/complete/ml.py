@@ -59,17 +59,42 @@ import numpy as np
 
 from ..estimators.greybox import GreyBoxSpec, _Transform
 from ..physics.params import HstParams
-from .observer import SENSOR_STATE, SENSORS, ObserverInputs, ObserverModel, ObserverNoise, ObserverReadings, run_observer
+from .observer import (
+    SENSOR_STATE,
+    SENSORS,
+    ObserverInputs,
+    ObserverModel,
+    ObserverNoise,
+    ObserverReadings,
+    run_observer,
+)
 
 __all__ = [
-    "CORRELATION_LIMIT", "MAX_STEP", "SENSITIVITY_STEP", "DEFAULT_PHYSICAL", "NOISE_FIELDS", "MLRun", "MLSpec", "MLResult", "estimate_ml", "neg_log_likelihood",
+    "CORRELATION_LIMIT",
+    "MAX_STEP",
+    "SENSITIVITY_STEP",
+    "DEFAULT_PHYSICAL",
+    "NOISE_FIELDS",
+    "MLRun",
+    "MLSpec",
+    "MLResult",
+    "estimate_ml",
+    "neg_log_likelihood",
     "start_means",
-]  # fmt: skip
+]
 
 #: Physical parameters estimated by default.
 DEFAULT_PHYSICAL = ("V_over_beta", "J_mw", "mu_m", "mu_p", "pump_gain", "pump_offset")
 #: Noise intensities that may be estimated (fields of ObserverNoise), each as ``noise.<field>``.
-NOISE_FIELDS = ("pressure_std", "speed_jitter_std", "pump_torque_std", "motor_torque_std", "flow_std", "tl_std", "td_std")
+NOISE_FIELDS = (
+    "pressure_std",
+    "speed_jitter_std",
+    "pump_torque_std",
+    "motor_torque_std",
+    "flow_std",
+    "tl_std",
+    "td_std",
+)
 #: Above this |correlation| two parameters are reported as not identifiable.
 CORRELATION_LIMIT = 0.95
 #: Range of the forward-difference steps of the innovation sensitivities, in the scaled
@@ -125,7 +150,9 @@ class MLSpec:
             raise ValueError(f"unknown run mean {bad[0]!r}; choose from T_L_mean, T_d_mean")
         bad = [n for n in self.noise if n not in NOISE_FIELDS]
         if bad:
-            raise ValueError(f"unknown noise intensity {bad[0]!r}; choose from {', '.join(NOISE_FIELDS)}")
+            raise ValueError(
+                f"unknown noise intensity {bad[0]!r}; choose from {', '.join(NOISE_FIELDS)}"
+            )
         if self.physical:
             GreyBoxSpec(tuple(self.physical))
 
@@ -136,7 +163,10 @@ class MLSpec:
 
     def physical_spec(self, params: HstParams) -> GreyBoxSpec:
         """The physical part as a GreyBoxSpec, frictions floored above zero (log-scaled)."""
-        lo = [self.lower.get(n, _FRICTION_FLOOR if n in ("mu_m", "mu_p", "K_m", "K_p") else None) for n in self.physical]
+        lo = [
+            self.lower.get(n, _FRICTION_FLOOR if n in ("mu_m", "mu_p", "K_m", "K_p") else None)
+            for n in self.physical
+        ]
         hi = [self.upper.get(n) for n in self.physical]
         return GreyBoxSpec(tuple(self.physical), lower=lo, upper=hi)
 
@@ -204,7 +234,16 @@ class MLResult:
     def model(self, run_name: str, dt: float, substeps: int) -> ObserverModel:
         """The observer's model of one training run at the estimate."""
         m = self.run_means[run_name]
-        return ObserverModel(self.params, self.noise, m["T_L_mean"], m["T_d_mean"], dt, substeps, self.pump["pump_gain"], self.pump["pump_offset"])
+        return ObserverModel(
+            self.params,
+            self.noise,
+            m["T_L_mean"],
+            m["T_d_mean"],
+            dt,
+            substeps,
+            self.pump["pump_gain"],
+            self.pump["pump_offset"],
+        )
 
 
 def neg_log_likelihood(model: ObserverModel, run: MLRun) -> tuple[float, int]:
@@ -215,7 +254,9 @@ def neg_log_likelihood(model: ObserverModel, run: MLRun) -> tuple[float, int]:
     return float(res.filtered.neg_log_likelihood), int(res.filtered.n_readings)
 
 
-def start_means(params: HstParams, run: MLRun, *, pump_gain: float = 1.0, pump_offset: float = 0.0) -> dict[str, float]:
+def start_means(
+    params: HstParams, run: MLRun, *, pump_gain: float = 1.0, pump_offset: float = 0.0
+) -> dict[str, float]:
     """Start values of a run's torque means [N·m]: eqs 6.5 and 6.3 (§6.4, inertia left out)
     with ``params``, averaged over the samples where both speeds were read."""
     y, mask = run.readings.y, run.readings.mask
@@ -224,7 +265,9 @@ def start_means(params: HstParams, run: MLRun, *, pump_gain: float = 1.0, pump_o
         raise ValueError(f"run {run.name!r} has no sample with p and both speeds read")
     dp = y[at, 0] - run.inputs.p_return[at]
     wp, wm = y[at, 1], y[at, 2]
-    d_p = np.clip(pump_gain * run.inputs.D_p_cmd[at] + pump_offset * params.D_p_max, 0.0, params.D_p_max)
+    d_p = np.clip(
+        pump_gain * run.inputs.D_p_cmd[at] + pump_offset * params.D_p_max, 0.0, params.D_p_max
+    )
     tl = params.eta_tm * run.inputs.D_m[at] * dp - params.mu_m * wm - params.K_m * np.sign(wm)
     td = params.mu_p * wp + params.K_p * np.sign(wp) + d_p * dp / params.eta_tp
     return {"T_L_mean": float(np.mean(tl)), "T_d_mean": float(np.mean(td))}
@@ -300,7 +343,9 @@ def estimate_ml(
     z = tr.z0.copy()
     cur = terms(z)
     if cur is None:
-        raise ValueError("the filter leaves the physical envelope at the start values: start from other parameters")
+        raise ValueError(
+            "the filter leaves the physical envelope at the start values: start from other parameters"
+        )
     nll_start = sum(t.nll for t in cur)
     n_readings = sum(t.n_readings for t in cur)
     steps = np.full(z.size, SENSITIVITY_STEP[1])
@@ -309,7 +354,10 @@ def estimate_ml(
     for it in range(1, max_iterations + 1):
         step, predicted = _damped_step(grad, fisher, damping, z, tr)
         if predicted < tolerance:
-            message, success = "converged: the next step predicts a decrease of -ln L below the tolerance", True
+            message, success = (
+                "converged: the next step predicts a decrease of -ln L below the tolerance",
+                True,
+            )
             break
         trial = terms(z + step)
         f_cur = sum(t.nll for t in cur)
@@ -319,17 +367,29 @@ def estimate_ml(
             damping = max(damping / 4.0, 1e-6)
             steps = _sensitivity_steps(fisher)
             if f_cur - f_trial < tolerance:
-                message, success = "converged: the last step lowered -ln L by less than the tolerance", True
+                message, success = (
+                    "converged: the last step lowered -ln L by less than the tolerance",
+                    True,
+                )
                 break
             grad, fisher = _scores(terms, z, cur, tr, steps)
         else:
             damping *= 4.0
             if damping > 1e6:
-                message, success = "converged: no step along the damped Gauss-Newton direction lowers -ln L", True
+                message, success = (
+                    "converged: no step along the damped Gauss-Newton direction lowers -ln L",
+                    True,
+                )
                 break
         if on_iteration is not None:
-            on_iteration({"iteration": it, "neg_log_likelihood": float(sum(t.nll for t in cur)), "estimates": dict(zip(names, tr.x(z).tolist())),
-                          "time": time.perf_counter() - t_start})  # fmt: skip
+            on_iteration(
+                {
+                    "iteration": it,
+                    "neg_log_likelihood": float(sum(t.nll for t in cur)),
+                    "estimates": dict(zip(names, tr.x(z).tolist())),
+                    "time": time.perf_counter() - t_start,
+                }
+            )
     if success and message.startswith("converged: the last step"):
         grad, fisher = _scores(terms, z, cur, tr, steps)
     x_hat = tr.x(z)
@@ -340,13 +400,29 @@ def estimate_ml(
         warnings.append(f"the optimiser stopped without convergence: {message}")
     params, pump, noise, means = unpack.parts(x_hat)
     return MLResult(
-        params=params, pump=pump, noise=noise, run_means=means, names=names, units=units,
-        estimates=dict(zip(names, map(float, x_hat))), std_errors=dict(zip(names, map(float, se))),
-        initial=dict(zip(names, map(float, x0))), bounds={n: (float(a), float(b)) for n, a, b in zip(names, lo, hi)},
-        covariance=cov, correlation=corr, identifiable=reasons, neg_log_likelihood=float(sum(t.nll for t in cur)),
-        neg_log_likelihood_start=float(nll_start), n_readings=int(n_readings), n_evaluations=int(count["evaluations"]),
-        n_iterations=int(it), time=time.perf_counter() - t_start, success=bool(success), message=message, warnings=warnings,
-    )  # fmt: skip
+        params=params,
+        pump=pump,
+        noise=noise,
+        run_means=means,
+        names=names,
+        units=units,
+        estimates=dict(zip(names, map(float, x_hat))),
+        std_errors=dict(zip(names, map(float, se))),
+        initial=dict(zip(names, map(float, x0))),
+        bounds={n: (float(a), float(b)) for n, a, b in zip(names, lo, hi)},
+        covariance=cov,
+        correlation=corr,
+        identifiable=reasons,
+        neg_log_likelihood=float(sum(t.nll for t in cur)),
+        neg_log_likelihood_start=float(nll_start),
+        n_readings=int(n_readings),
+        n_evaluations=int(count["evaluations"]),
+        n_iterations=int(it),
+        time=time.perf_counter() - t_start,
+        success=bool(success),
+        message=message,
+        warnings=warnings,
+    )
 
 
 # --------------------------------------------------------------------------- helpers
@@ -392,12 +468,21 @@ def _start_and_box(spec, phys, runs, params0, noise0, pump0, means0):
     bad = [i for i in range(len(x0)) if not (lo[i] <= x0[i] <= hi[i])]
     if bad:
         i = bad[0]
-        raise ValueError(f"start value {spec.names(runs)[i]} = {x0[i]:g} is outside its box [{lo[i]:g}, {hi[i]:g}]")
+        raise ValueError(
+            f"start value {spec.names(runs)[i]} = {x0[i]:g} is outside its box [{lo[i]:g}, {hi[i]:g}]"
+        )
     return x0, lo, hi, tuple(units)
 
 
-_NOISE_UNITS = {"pressure_std": "Pa", "speed_jitter_std": "rad/s", "pump_torque_std": "N*m", "motor_torque_std": "N*m", "flow_std": "m^3/s",
-                "tl_std": "N*m", "td_std": "N*m"}  # fmt: skip
+_NOISE_UNITS = {
+    "pressure_std": "Pa",
+    "speed_jitter_std": "rad/s",
+    "pump_torque_std": "N*m",
+    "motor_torque_std": "N*m",
+    "flow_std": "m^3/s",
+    "tl_std": "N*m",
+    "td_std": "N*m",
+}
 
 
 def _run_start(run: MLRun, params0: HstParams, pump0, means0) -> dict[str, float]:
@@ -432,13 +517,26 @@ class _Unpacker:
                 m[name] = float(x[k])
                 k += 1
             means[r.name] = m
-        noise = dataclasses.replace(self.noise0, **{n: float(x[k + i]) for i, n in enumerate(self.spec.noise)})
+        noise = dataclasses.replace(
+            self.noise0, **{n: float(x[k + i]) for i, n in enumerate(self.spec.noise)}
+        )
         return params, pump, noise, means
 
     def models(self, x: np.ndarray) -> list[ObserverModel]:
         params, pump, noise, means = self.parts(x)
-        return [ObserverModel(params, noise, means[r.name]["T_L_mean"], means[r.name]["T_d_mean"], self.dt, self.substeps,
-                              pump["pump_gain"], pump["pump_offset"]) for r in self.runs]  # fmt: skip
+        return [
+            ObserverModel(
+                params,
+                noise,
+                means[r.name]["T_L_mean"],
+                means[r.name]["T_d_mean"],
+                self.dt,
+                self.substeps,
+                pump["pump_gain"],
+                pump["pump_offset"],
+            )
+            for r in self.runs
+        ]
 
 
 @dataclass(frozen=True)
@@ -475,7 +573,9 @@ def _innovations(model: ObserverModel, run: MLRun) -> _Innovations | None:
     return _Innovations(tuple(groups), nll, int(mask.sum()))
 
 
-def _scores(terms, z: np.ndarray, cur: list[_Innovations], tr: _Transform, steps: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def _scores(
+    terms, z: np.ndarray, cur: list[_Innovations], tr: _Transform, steps: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
     """Gradient of −ln L and Fisher information in ``z`` from forward-difference
     sensitivities (steps ``steps`` in ``z``) of the innovations and their covariances
     (module docstring)."""
@@ -494,7 +594,9 @@ def _scores(terms, z: np.ndarray, cur: list[_Innovations], tr: _Transform, steps
             h = -h
             moved = terms(zi)
         if moved is None:
-            raise ValueError(f"the filter leaves the physical envelope on both sides of unknown {i}: cannot take its sensitivity")
+            raise ValueError(
+                f"the filter leaves the physical envelope on both sides of unknown {i}: cannot take its sensitivity"
+            )
         de.append([(m_e - c_e) / h for (m_e, _), (c_e, _) in _pairs(moved, cur)])
         dS.append([(m_s - c_s) / h for (_, m_s), (_, c_s) in _pairs(moved, cur)])
     for g, (e, S) in enumerate(_flat(cur)):
@@ -502,11 +604,21 @@ def _scores(terms, z: np.ndarray, cur: list[_Innovations], tr: _Transform, steps
         a = np.einsum("mij,mj->mi", Sinv, e)  # S⁻¹ e
         SdS = [np.einsum("mij,mjk->mik", Sinv, dS[i][g]) for i in range(d)]  # S⁻¹ ∂S
         for i in range(d):
-            grad[i] += float(np.sum(np.einsum("mi,mi->m", de[i][g], a) + 0.5 * np.trace(SdS[i], axis1=1, axis2=2)
-                                    - 0.5 * np.einsum("mi,mij,mj->m", a, dS[i][g], a)))  # fmt: skip
+            grad[i] += float(
+                np.sum(
+                    np.einsum("mi,mi->m", de[i][g], a)
+                    + 0.5 * np.trace(SdS[i], axis1=1, axis2=2)
+                    - 0.5 * np.einsum("mi,mij,mj->m", a, dS[i][g], a)
+                )
+            )
             wi = np.einsum("mij,mj->mi", Sinv, de[i][g])
             for j in range(i, d):
-                v = float(np.sum(np.einsum("mi,mi->m", wi, de[j][g]) + 0.5 * np.einsum("mij,mji->m", SdS[i], SdS[j])))
+                v = float(
+                    np.sum(
+                        np.einsum("mi,mi->m", wi, de[j][g])
+                        + 0.5 * np.einsum("mij,mji->m", SdS[i], SdS[j])
+                    )
+                )
                 fisher[i, j] = fisher[j, i] = v
     return grad, fisher
 
@@ -527,7 +639,9 @@ def _flat(terms: list[_Innovations]):
     return [g for t in terms for g in t.groups]
 
 
-def _damped_step(grad: np.ndarray, fisher: np.ndarray, damping: float, z: np.ndarray, tr: _Transform) -> tuple[np.ndarray, float]:
+def _damped_step(
+    grad: np.ndarray, fisher: np.ndarray, damping: float, z: np.ndarray, tr: _Transform
+) -> tuple[np.ndarray, float]:
     """Levenberg–Marquardt step ``(F + λ diag F) δ = −g``, no component longer than
     :data:`MAX_STEP`, kept inside the box (an unknown pushed against its bound is held
     there), and the decrease of −ln L it predicts."""
@@ -542,16 +656,22 @@ def _damped_step(grad: np.ndarray, fisher: np.ndarray, damping: float, z: np.nda
         A = A + damping * np.diag(np.maximum(np.diag(A), 1e-12))
         step[idx] = np.linalg.solve(A, -grad[idx])
         step *= min(1.0, MAX_STEP / max(float(np.max(np.abs(step))), 1e-300))
-        blocked = free & (((z + step) <= tr.z_lo) & (step < 0) | ((z + step) >= tr.z_hi) & (step > 0))
+        blocked = free & (
+            ((z + step) <= tr.z_lo) & (step < 0) | ((z + step) >= tr.z_hi) & (step > 0)
+        )
         if not blocked.any():
             break
-        at_bound = blocked & ((np.isclose(z, tr.z_lo) & (step < 0)) | (np.isclose(z, tr.z_hi) & (step > 0)))
+        at_bound = blocked & (
+            (np.isclose(z, tr.z_lo) & (step < 0)) | (np.isclose(z, tr.z_hi) & (step > 0))
+        )
         if at_bound.any():
             free &= ~at_bound
             continue
         # Shorten the whole step to stop at the first bound it meets.
         with np.errstate(divide="ignore", invalid="ignore"):
-            room = np.where(step > 0, (tr.z_hi - z) / step, np.where(step < 0, (tr.z_lo - z) / step, np.inf))
+            room = np.where(
+                step > 0, (tr.z_hi - z) / step, np.where(step < 0, (tr.z_lo - z) / step, np.inf)
+            )
         step *= min(1.0, 0.999 * float(np.min(room)))
         break
     predicted = float(-(grad @ step) - 0.5 * step @ fisher @ step)
@@ -561,7 +681,6 @@ def _damped_step(grad: np.ndarray, fisher: np.ndarray, damping: float, z: np.nda
 def _covariance(fisher: np.ndarray, dxdz: np.ndarray):
     """Covariance (parameter units), correlation, standard errors and, per parameter, whether
     the data inform it (no weight in a null direction of the Fisher information), from ``F`` in ``z``."""
-    d = fisher.shape[0]
     w, v = np.linalg.eigh(0.5 * (fisher + fisher.T))
     good = w > 1e-10 * max(float(np.max(np.abs(w))), 1e-300)
     cov_z = (v[:, good] / w[good]) @ v[:, good].T
@@ -582,13 +701,21 @@ def _identifiability(names, x, se, corr, curvature_ok, lo, hi) -> dict[str, str 
     for i, n in enumerate(names):
         why = []
         if not curvature_ok[i]:
-            why.append("the readings carry no information along it (a null direction of the Fisher information)")
+            why.append(
+                "the readings carry no information along it (a null direction of the Fisher information)"
+            )
         elif se[i] > abs(x[i]):
             why.append(f"its standard error {se[i]:.3g} exceeds its value {x[i]:.3g}")
-        partners = [f"{names[j]} (rho = {corr[i, j]:+.3f})" for j in range(len(names)) if j != i and abs(corr[i, j]) > CORRELATION_LIMIT]
+        partners = [
+            f"{names[j]} (rho = {corr[i, j]:+.3f})"
+            for j in range(len(names))
+            if j != i and abs(corr[i, j]) > CORRELATION_LIMIT
+        ]
         if partners:
             why.append(f"correlated with {', '.join(partners)}")
-        if np.isclose(x[i], lo[i], rtol=1e-6, atol=0.0) or np.isclose(x[i], hi[i], rtol=1e-6, atol=0.0):
+        if np.isclose(x[i], lo[i], rtol=1e-6, atol=0.0) or np.isclose(
+            x[i], hi[i], rtol=1e-6, atol=0.0
+        ):
             why.append(f"at its bound [{lo[i]:g}, {hi[i]:g}]")
         out[n] = "; ".join(why) or None
     return out
@@ -598,10 +725,18 @@ def describe(result: MLResult) -> dict[str, Any]:
     """JSON-ready record of an estimate (floats, lists, strings)."""
     return {
         "names": list(result.names),
-        "estimates": {n: {"value": result.estimates[n], "std_error": _finite(result.std_errors[n]), "unit": u,
-                          "initial": result.initial[n], "bounds": list(result.bounds[n]),
-                          "identifiable": result.identifiable[n] is None, "reason": result.identifiable[n]}
-                      for n, u in zip(result.names, result.units)},  # fmt: skip
+        "estimates": {
+            n: {
+                "value": result.estimates[n],
+                "std_error": _finite(result.std_errors[n]),
+                "unit": u,
+                "initial": result.initial[n],
+                "bounds": list(result.bounds[n]),
+                "identifiable": result.identifiable[n] is None,
+                "reason": result.identifiable[n],
+            }
+            for n, u in zip(result.names, result.units)
+        },
         "run_means": {r: dict(m) for r, m in result.run_means.items()},
         "noise": {k: float(getattr(result.noise, k)) for k in result.noise.__dataclass_fields__},
         "neg_log_likelihood": float(result.neg_log_likelihood),

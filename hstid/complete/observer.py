@@ -53,11 +53,27 @@ from ..physics.kernels import hst_substep, in_envelope
 from ..physics.params import HstParams
 
 __all__ = [
-    "STATES", "STATE_UNITS", "SENSORS", "SENSOR_STATE", "OBSERVABILITY_SCALES",
-    "ObserverNoise", "ObserverModel", "ObserverInputs", "ObserverReadings", "ObserverResult", "Observability",
-    "observer_transition", "run_observer", "initial_state", "initial_covariance", "observability", "simulate_observer_model",
-    "reading_rows", "delayed_command", "UNSUPPORTED_EFFECTS",
-]  # fmt: skip
+    "STATES",
+    "STATE_UNITS",
+    "SENSORS",
+    "SENSOR_STATE",
+    "OBSERVABILITY_SCALES",
+    "ObserverNoise",
+    "ObserverModel",
+    "ObserverInputs",
+    "ObserverReadings",
+    "ObserverResult",
+    "Observability",
+    "observer_transition",
+    "run_observer",
+    "initial_state",
+    "initial_covariance",
+    "observability",
+    "simulate_observer_model",
+    "reading_rows",
+    "delayed_command",
+    "UNSUPPORTED_EFFECTS",
+]
 
 #: The observer's states, in vector order.
 STATES = ("omega_p", "omega_m", "p", "T_L", "T_d")
@@ -116,11 +132,17 @@ class ObserverNoise:
 
         o = config.observer_settings
         return cls(
-            pressure_std=o.pressure_noise_bar * PA_PER_BAR, speed_quantum=o.speed_quantum_rpm * RAD_S_PER_RPM,
-            speed_jitter_std=o.speed_jitter_rpm * RAD_S_PER_RPM, pump_torque_std=o.pump_torque_noise,
-            motor_torque_std=o.motor_torque_noise, flow_std=o.flow_noise, tl_std=o.tl_std, tl_time_constant=o.tl_time_constant,
-            td_std=o.td_std, td_time_constant=o.td_time_constant,
-        )  # fmt: skip
+            pressure_std=o.pressure_noise_bar * PA_PER_BAR,
+            speed_quantum=o.speed_quantum_rpm * RAD_S_PER_RPM,
+            speed_jitter_std=o.speed_jitter_rpm * RAD_S_PER_RPM,
+            pump_torque_std=o.pump_torque_noise,
+            motor_torque_std=o.motor_torque_noise,
+            flow_std=o.flow_noise,
+            tl_std=o.tl_std,
+            tl_time_constant=o.tl_time_constant,
+            td_std=o.td_std,
+            td_time_constant=o.td_time_constant,
+        )
 
     def reading_variance(self) -> np.ndarray:
         """Variance of each sensor's reading (:data:`SENSORS` order) [Pa², (rad/s)², (rad/s)²]."""
@@ -170,7 +192,9 @@ class ObserverModel:
 
     def decay(self) -> tuple[float, float]:
         """Per-sample decay ``a = exp(−dt/τ)`` of TL and of Td (1 for an infinite τ)."""
-        return math.exp(-self.dt / self.noise.tl_time_constant), math.exp(-self.dt / self.noise.td_time_constant)
+        return math.exp(-self.dt / self.noise.tl_time_constant), math.exp(
+            -self.dt / self.noise.td_time_constant
+        )
 
     def process_covariance(self) -> np.ndarray:
         """Process-noise covariance over one sample (5, 5), diagonal, in the states' units squared.
@@ -179,13 +203,15 @@ class ObserverModel:
         """
         n, p = self.noise, self.params
         a_l, a_d = self.decay()
-        return np.diag([
-            (n.pump_torque_std * self.dt / p.J_pd) ** 2,
-            (n.motor_torque_std * self.dt / p.J_mw) ** 2,
-            (n.flow_std * self.dt * p.beta / p.V) ** 2,
-            n.tl_std**2 * (1.0 - a_l**2),
-            n.td_std**2 * (1.0 - a_d**2),
-        ])  # fmt: skip
+        return np.diag(
+            [
+                (n.pump_torque_std * self.dt / p.J_pd) ** 2,
+                (n.motor_torque_std * self.dt / p.J_mw) ** 2,
+                (n.flow_std * self.dt * p.beta / p.V) ** 2,
+                n.tl_std**2 * (1.0 - a_l**2),
+                n.td_std**2 * (1.0 - a_d**2),
+            ]
+        )
 
     def stationary_std(self) -> np.ndarray:
         """Prior standard deviations of the torque states (TL, Td) [N·m]."""
@@ -194,15 +220,27 @@ class ObserverModel:
     def transition_args(self, inputs: "ObserverInputs") -> tuple:
         """The ``args`` of :func:`observer_transition` for one run's inputs."""
         a_l, a_d = self.decay()
-        d_cmd = self.pump_gain * np.asarray(inputs.D_p_cmd, dtype=float) + self.pump_offset * self.params.D_p_max
+        d_cmd = (
+            self.pump_gain * np.asarray(inputs.D_p_cmd, dtype=float)
+            + self.pump_offset * self.params.D_p_max
+        )
         eff = self.effects_si()
         d_cmd = delayed_command(d_cmd, float(eff[EFFECTS["delay"].slot]), self.dt)
         c = np.ascontiguousarray
         return (
-            c(self.params.to_vector()), c(eff), *self.params.grid(), c(d_cmd), c(inputs.D_m, dtype=float),
-            c(inputs.p_return, dtype=float), float(self.dt), int(self.substeps), float(a_l), float(self.tl_mean), float(a_d),
+            c(self.params.to_vector()),
+            c(eff),
+            *self.params.grid(),
+            c(d_cmd),
+            c(inputs.D_m, dtype=float),
+            c(inputs.p_return, dtype=float),
+            float(self.dt),
+            int(self.substeps),
+            float(a_l),
+            float(self.tl_mean),
+            float(a_d),
             float(self.td_mean),
-        )  # fmt: skip
+        )
 
 
 @dataclass(frozen=True)
@@ -321,7 +359,10 @@ class Observability:
     def summary(self) -> dict:
         """JSON-ready: per state the observable fraction, the median CRB std, and a sentence."""
         frac = self.observable_fraction()
-        med = {s: float(np.median(self.crb_std[:, i])) if self.crb_std.shape[0] else float("inf") for i, s in enumerate(STATES)}
+        med = {
+            s: float(np.median(self.crb_std[:, i])) if self.crb_std.shape[0] else float("inf")
+            for i, s in enumerate(STATES)
+        }
         verdict = {s: _verdict(frac[s]) for s in STATES}
         return {
             "measure": list(self.measure),
@@ -329,8 +370,15 @@ class Observability:
             "n_windows": int(self.starts.size),
             "rank_median": int(np.median(self.rank)) if self.rank.size else 0,
             "n_states": len(STATES),
-            "states": {s: {"observable_fraction": round(frac[s], 4), "crb_std_median": _finite_or_none(med[s]),
-                           "crb_std_unit": STATE_UNITS[s], "verdict": verdict[s]} for s in STATES},  # fmt: skip
+            "states": {
+                s: {
+                    "observable_fraction": round(frac[s], 4),
+                    "crb_std_median": _finite_or_none(med[s]),
+                    "crb_std_unit": STATE_UNITS[s],
+                    "verdict": verdict[s],
+                }
+                for s in STATES
+            },
             "text": self.text(),
         }
 
@@ -340,7 +388,9 @@ class Observability:
         good = [s for s in STATES if frac[s] >= 0.9]
         weak = [s for s in STATES if 0.1 <= frac[s] < 0.9]
         bad = [s for s in STATES if frac[s] < 0.1]
-        parts = [f"With {', '.join(self.measure)} measured, over {self.starts.size} windows of {self.window:g} s:"]
+        parts = [
+            f"With {', '.join(self.measure)} measured, over {self.starts.size} windows of {self.window:g} s:"
+        ]
         if good:
             parts.append(f"observable: {', '.join(good)}.")
         if weak:
@@ -348,8 +398,10 @@ class Observability:
         if bad:
             parts.append(f"not observable: {', '.join(bad)}.")
         if "p" not in self.measure and "p" in weak + bad:
-            parts.append("The pressure level is not pinned by the speeds: without a pressure-dependent flow loss a common shift of p, "
-                         "TL and Td changes no speed; the estimate's band rests on the torques' prior spread.")  # fmt: skip
+            parts.append(
+                "The pressure level is not pinned by the speeds: without a pressure-dependent flow loss a common shift of p, "
+                "TL and Td changes no speed; the estimate's band rests on the torques' prior spread."
+            )
         return " ".join(parts)
 
 
@@ -389,8 +441,19 @@ def run_observer(
     P0 = initial_covariance(model, seen) if P0 is None else np.asarray(P0, dtype=float)
     H = _measurement_matrix()
     step = np.array([1e-4, 1e-4, 1.0, 1e-3, 1e-3])
-    res = kalman_filter(observer_transition, model.transition_args(inputs), x0, P0, model.process_covariance(), H,
-                        model.noise.reading_variance(), seen.y, seen.mask, fd_step=step, jacobian="forward")  # fmt: skip
+    res = kalman_filter(
+        observer_transition,
+        model.transition_args(inputs),
+        x0,
+        P0,
+        model.process_covariance(),
+        H,
+        model.noise.reading_variance(),
+        seen.y,
+        seen.mask,
+        fd_step=step,
+        jacobian="forward",
+    )
     if smooth:
         xs, Ps = rts_smoother(res)
     else:
@@ -398,11 +461,16 @@ def run_observer(
     return ObserverResult(res, xs, Ps, measure)
 
 
-def initial_state(model: ObserverModel, inputs: ObserverInputs, readings: ObserverReadings) -> np.ndarray:
+def initial_state(
+    model: ObserverModel, inputs: ObserverInputs, readings: ObserverReadings
+) -> np.ndarray:
     """Prior mean at sample 0: each measured state from its first reading, the pressure (when
     not measured) from the motor equation at rest with TL at its mean, the torques at their means."""
     p = model.params
-    first = [readings.y[np.argmax(readings.mask[:, j]), j] if readings.mask[:, j].any() else np.nan for j in range(3)]
+    first = [
+        readings.y[np.argmax(readings.mask[:, j]), j] if readings.mask[:, j].any() else np.nan
+        for j in range(3)
+    ]
     wp = first[1] if np.isfinite(first[1]) else 0.0
     wm = first[2] if np.isfinite(first[2]) else 0.0
     if np.isfinite(first[0]):
@@ -433,8 +501,14 @@ def initial_covariance(model: ObserverModel, readings: ObserverReadings) -> np.n
     return np.diag(var)
 
 
-def observability(result: KalmanResult, readings: ObserverReadings, model: ObserverModel, *, measure: Sequence[str] = SENSORS,
-                  window: float = 2.0) -> Observability:  # fmt: skip
+def observability(
+    result: KalmanResult,
+    readings: ObserverReadings,
+    model: ObserverModel,
+    *,
+    measure: Sequence[str] = SENSORS,
+    window: float = 2.0,
+) -> Observability:
     """Observability of the linearisation along the filtered trajectory, window by window.
 
     Over each window of ``window`` seconds the Gramian ``O = Σ_k Ψ_kᵀ Hᵀ R⁻¹ H Ψ_k`` sums, at
@@ -470,8 +544,14 @@ def observability(result: KalmanResult, readings: ObserverReadings, model: Obser
     return Observability(float(window), starts, sv, rank, crb, measure)
 
 
-def simulate_observer_model(model: ObserverModel, inputs: ObserverInputs, x0, rng: np.random.Generator, *,
-                            reading_every: int = 10) -> tuple[np.ndarray, ObserverReadings]:  # fmt: skip
+def simulate_observer_model(
+    model: ObserverModel,
+    inputs: ObserverInputs,
+    x0,
+    rng: np.random.Generator,
+    *,
+    reading_every: int = 10,
+) -> tuple[np.ndarray, ObserverReadings]:
     """Simulate the stochastic model itself: states with process noise, noisy readings.
 
     Parameters
@@ -589,7 +669,9 @@ def _measurement_matrix() -> np.ndarray:
     return H
 
 
-def _window_gramian(jac: np.ndarray, mask: np.ndarray, rinv: np.ndarray, k0: int, k1: int) -> np.ndarray:
+def _window_gramian(
+    jac: np.ndarray, mask: np.ndarray, rinv: np.ndarray, k0: int, k1: int
+) -> np.ndarray:
     """``Σ_{k0 ≤ k < k1} Ψ_kᵀ Hᵀ R⁻¹ H Ψ_k`` for the readings present (see :func:`observability`)."""
     psi = np.eye(5)
     gram = np.zeros((5, 5))

@@ -25,7 +25,13 @@ from .polynomial import PolynomialModel
 from .scaling import Normalisation, ScaledModel
 
 #: Model class of each family, to rebuild a stored model with ``from_arrays``.
-MODEL_CLASSES = {"arx": PolynomialModel, "armax": PolynomialModel, "oe": PolynomialModel, "narx": NarxModel, "nn": NeuralNarxModel}
+MODEL_CLASSES = {
+    "arx": PolynomialModel,
+    "armax": PolynomialModel,
+    "oe": PolynomialModel,
+    "narx": NarxModel,
+    "nn": NeuralNarxModel,
+}
 
 __all__ = [
     "EstimationResult",

@@ -152,7 +152,10 @@ class EstimationResult:
 
         se = self.std_errors
         return pd.DataFrame(
-            {"value": self.params, "std_error": se if se is not None else np.full(len(self.params), np.nan)},
+            {
+                "value": self.params,
+                "std_error": se if se is not None else np.full(len(self.params), np.nan),
+            },
             index=pd.Index(self.param_names, name="parameter"),
         )
 
@@ -165,4 +168,9 @@ def information_criteria(loss: float, n_samples: int, n_params: int) -> dict[str
     n, d = float(n_samples), float(n_params)
     loss = max(float(loss), np.finfo(float).tiny)
     fpe = loss * (1 + d / n) / (1 - d / n) if d < n else np.inf
-    return {"loss": loss, "aic": n * np.log(loss) + 2 * d, "bic": n * np.log(loss) + d * np.log(n), "fpe": fpe}
+    return {
+        "loss": loss,
+        "aic": n * np.log(loss) + 2 * d,
+        "bic": n * np.log(loss) + d * np.log(n),
+        "fpe": fpe,
+    }

@@ -70,7 +70,9 @@ def n_rows(lengths: Sequence[int], start: int) -> int:
     return int(sum(max(0, n - start) for n in lengths))
 
 
-def lag_matrix(signals: Sequence[Sequence[np.ndarray]], terms: Sequence[Term], start: int) -> np.ndarray:
+def lag_matrix(
+    signals: Sequence[Sequence[np.ndarray]], terms: Sequence[Term], start: int
+) -> np.ndarray:
     """Regressor matrix, one column per term, rows ``t = start .. n-1`` of each experiment.
 
     Parameters
@@ -163,7 +165,9 @@ def lstsq_qr(aug: np.ndarray, method: str = "qr") -> LstsqSolution:
     n, d1 = aug.shape
     d = d1 - 1
     if n < d:
-        raise ValueError(f"{n} regressor rows for {d} parameters: need at least as many rows as parameters")
+        raise ValueError(
+            f"{n} regressor rows for {d} parameters: need at least as many rows as parameters"
+        )
     r_aug = r_factor(aug, method)
     r, z = r_aug[:d, :d], r_aug[:d, d]
     rss = float(r_aug[d, d] ** 2) if r_aug.shape[0] > d else 0.0
@@ -191,7 +195,9 @@ def solve_upper(r: np.ndarray, b: np.ndarray) -> np.ndarray:
     return x
 
 
-def per_input(value: int | Sequence[int], n_inputs: int, name: str, *, minimum: int = 0) -> tuple[int, ...]:
+def per_input(
+    value: int | Sequence[int], n_inputs: int, name: str, *, minimum: int = 0
+) -> tuple[int, ...]:
     """An order given as one int (same for every input) or one int per input, validated."""
     if np.ndim(value) == 0:
         out = (int(value),) * n_inputs
@@ -259,7 +265,9 @@ def gauss_newton(
     theta = project(np.asarray(theta0, dtype=np.float64).copy())
     state, cost = residuals(theta)
     if not np.isfinite(cost):
-        raise ValueError("the criterion is not finite at the start values (unstable start, or non-finite data)")
+        raise ValueError(
+            "the criterion is not finite at the start values (unstable start, or non-finite data)"
+        )
     lam = 0.0
     for it in range(1, max_iter + 1):
         r_aug = r_factor(jacobian(theta, state), method)
@@ -283,7 +291,9 @@ def gauss_newton(
                     break
             lam = 1e-4 if lam == 0.0 else lam * 10.0
         if not accepted:
-            return GaussNewtonResult(theta, cost, it, True, "no cost decrease along the damped direction")
+            return GaussNewtonResult(
+                theta, cost, it, True, "no cost decrease along the damped direction"
+            )
         rel = (cost - new_cost) / max(cost, np.finfo(float).tiny)
         theta, state, cost = cand, new_state, new_cost
         lam = 0.0 if lam <= 1e-4 else lam / 10.0
@@ -315,7 +325,9 @@ def check_sample_count(exps, max_lag: int, n_params: int) -> int:
     """Rows usable after ``max_lag`` in every experiment; refuse too few for ``n_params``."""
     n = sum(max(0, e.y.shape[0] - max_lag) for e in exps)
     if n <= n_params:
-        raise ValueError(f"{n} usable samples for {n_params} parameters (orders too high or experiments too short)")
+        raise ValueError(
+            f"{n} usable samples for {n_params} parameters (orders too high or experiments too short)"
+        )
     return n
 
 
@@ -323,5 +335,7 @@ def given_start(init, n_params: int) -> np.ndarray:
     """A user-given start vector, checked against the structure's parameter count."""
     theta0 = np.asarray(init, dtype=np.float64).reshape(-1)
     if theta0.shape[0] != n_params:
-        raise ValueError(f"init has {theta0.shape[0]} values, the structure has {n_params} parameters")
+        raise ValueError(
+            f"init has {theta0.shape[0]} values, the structure has {n_params} parameters"
+        )
     return theta0

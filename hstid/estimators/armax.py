@@ -36,7 +36,17 @@ import numpy as np
 from scipy.signal import lfilter
 
 from ._base import EstimationResult, Experiment, as_experiments, information_criteria
-from ._regressors import gauss_newton, lag_matrix, lstsq_qr, r_factor, reflect_into_unit_circle, scalar_order, solve_upper, check_sample_count, given_start
+from ._regressors import (
+    gauss_newton,
+    lag_matrix,
+    lstsq_qr,
+    r_factor,
+    reflect_into_unit_circle,
+    scalar_order,
+    solve_upper,
+    check_sample_count,
+    given_start,
+)
 from .arx import _check_orders, arx_terms
 from .polynomial import PolynomialModel
 
@@ -105,7 +115,14 @@ def armax(
         start = "hannan-rissanen"
 
     problem = _PredictionError(exps, na, nb, nc, nk, m)
-    gn = gauss_newton(problem.residuals, problem.jacobian, theta0, project=problem.project, max_iter=max_iter, tol=tol)
+    gn = gauss_newton(
+        problem.residuals,
+        problem.jacobian,
+        theta0,
+        project=problem.project,
+        max_iter=max_iter,
+        tol=tol,
+    )
     theta = gn.theta
     state, cost = problem.residuals(theta)
     r = r_factor(problem.jacobian(theta, state), "gram")[:d, :d]
@@ -126,7 +143,9 @@ def armax(
         from .oe import fit_simulation_error
 
         c = np.r_[1.0, theta[na + sum(nb) :]]
-        sim = fit_simulation_error(exps, nb, nk, [na], theta[: na + sum(nb)], m, shared=True, max_iter=max_iter, tol=tol)
+        sim = fit_simulation_error(
+            exps, nb, nk, [na], theta[: na + sum(nb)], m, shared=True, max_iter=max_iter, tol=tol
+        )
         d_ab = na + sum(nb)
         cov_full = np.zeros((d, d))
         cov_full[:d_ab, :d_ab] = sim.covariance
@@ -227,7 +246,9 @@ def _hannan_rissanen(exps, na, nb, nc, nk, m, n_high):
     n_inputs = len(nb)
     y_terms_start, terms = arx_terms(na, nb, nk)
     if nc == 0:
-        theta = lstsq_qr(lag_matrix([[e.y, *e.u.T] for e in exps], [*terms, (0, 0)], m), "gram").theta
+        theta = lstsq_qr(
+            lag_matrix([[e.y, *e.u.T] for e in exps], [*terms, (0, 0)], m), "gram"
+        ).theta
         theta[:na] *= -1.0
         return theta
     nh = n_high if n_high is not None else max(8, 3 * (na + nc))
@@ -246,7 +267,9 @@ def _hannan_rissanen(exps, na, nb, nc, nk, m, n_high):
             row += n - start_h
         signals.append([*sig, ehat])
     start = max(m, start_h)
-    aug = lag_matrix(signals, [*terms, *((1 + n_inputs, i) for i in range(1, nc + 1)), (0, 0)], start)
+    aug = lag_matrix(
+        signals, [*terms, *((1 + n_inputs, i) for i in range(1, nc + 1)), (0, 0)], start
+    )
     theta = lstsq_qr(aug, "gram").theta
     theta[:na] *= -1.0
     c = reflect_into_unit_circle(np.r_[1.0, theta[na + sum(nb) :]])

@@ -55,7 +55,9 @@ def arx(
     aug = lag_matrix(signals, [*terms, (0, 0)], start)
     n, d = aug.shape[0], len(terms)
     if n <= d:
-        raise ValueError(f"{n} usable samples for {d} parameters (orders too high or experiments too short)")
+        raise ValueError(
+            f"{n} usable samples for {d} parameters (orders too high or experiments too short)"
+        )
     sol = lstsq_qr(aug)
     # Columns hold +y(t−i); the ARX convention has −y(t−i), so a = −θ_a.
     sign = np.r_[-np.ones(na), np.ones(d - na)]
@@ -74,7 +76,11 @@ def arx(
         noise_variance=float(sigma2),
         n_samples=n,
         criteria=information_criteria(sol.rss / n, n, d),
-        info={"method": "least squares (TSQR)", "rank": sol.rank, "time_s": time.perf_counter() - t0},
+        info={
+            "method": "least squares (TSQR)",
+            "rank": sol.rank,
+            "time_s": time.perf_counter() - t0,
+        },
     )
 
 
@@ -91,7 +97,9 @@ def arx_terms(na: int, nb: Sequence[int], nk: Sequence[int]) -> tuple[int, list[
     return max(start, 0), terms
 
 
-def _check_orders(exps: list[Experiment], na, nb, nk) -> tuple[int, tuple[int, ...], tuple[int, ...]]:
+def _check_orders(
+    exps: list[Experiment], na, nb, nk
+) -> tuple[int, tuple[int, ...], tuple[int, ...]]:
     n_inputs = exps[0].u.shape[1]
     na = scalar_order(na, "na")
     nb = per_input(nb, n_inputs, "nb")
@@ -101,7 +109,9 @@ def _check_orders(exps: list[Experiment], na, nb, nk) -> tuple[int, tuple[int, .
     return na, nb, nk
 
 
-def _model_from_theta(theta: np.ndarray, na: int, nb: Sequence[int], nk: Sequence[int]) -> PolynomialModel:
+def _model_from_theta(
+    theta: np.ndarray, na: int, nb: Sequence[int], nk: Sequence[int]
+) -> PolynomialModel:
     a = np.r_[1.0, theta[:na]]
     b, pos = [], na
     for nbj in nb:

@@ -38,10 +38,25 @@ import numpy as np
 from scipy.optimize import least_squares
 
 from ..physics.closed_loop import (
-    GOV_DROOP, GOV_KI, GOV_KP, GOV_SHIFT, GOV_TAU, GOV_TMAX, GOV_TMIN, N_GOV_PARAMS, GovernorLoopModel, governor_series,
-)  # fmt: skip
+    GOV_DROOP,
+    GOV_KI,
+    GOV_KP,
+    GOV_SHIFT,
+    GOV_TAU,
+    GOV_TMAX,
+    GOV_TMIN,
+    N_GOV_PARAMS,
+    GovernorLoopModel,
+    governor_series,
+)
 
-__all__ = ["GovernorData", "GovernorTdModel", "fit_governor", "GOVERNOR_INPUTS", "current_map_from_config"]
+__all__ = [
+    "GovernorData",
+    "GovernorTdModel",
+    "fit_governor",
+    "GOVERNOR_INPUTS",
+    "current_map_from_config",
+]
 
 #: What the governor reads (for records): the simulated pump speed and the pump current.
 GOVERNOR_INPUTS = ("omega_p", "i_p")
@@ -115,8 +130,16 @@ class GovernorTdModel:
         """The governor driven by a given speed series (e.g. the measured ωp) [N·m], started at ``torque0``."""
         w = np.ascontiguousarray(omega_p, dtype=float)
         out = np.empty_like(w)
-        governor_series(w, np.ascontiguousarray(i_p, dtype=float), float(torque0), self.loop.params, self.loop.knots_i,
-                        self.loop.knots_w, float(dt), out)  # fmt: skip
+        governor_series(
+            w,
+            np.ascontiguousarray(i_p, dtype=float),
+            float(torque0),
+            self.loop.params,
+            self.loop.knots_i,
+            self.loop.knots_w,
+            float(dt),
+            out,
+        )
         return out
 
     def probable_td(self, omega_p, i_p, dt: float, td0: float) -> np.ndarray:
@@ -135,25 +158,39 @@ class GovernorTdModel:
     def describe(self) -> dict[str, Any]:
         gp = self.loop.params
         return {
-            "family": "governor", "input_names": list(GOVERNOR_INPUTS),
-            "kp": float(gp[GOV_KP]), "ki": float(gp[GOV_KI]), "tau": float(gp[GOV_TAU]), "droop": float(gp[GOV_DROOP]),
-            "t_min": float(gp[GOV_TMIN]), "t_max": float(gp[GOV_TMAX]),
-            "reference_current_a": self.loop.knots_i.tolist(), "reference_rpm": (self.loop.knots_w * 30.0 / np.pi).tolist(),
-            "current_map": list(self.loop.current_map), "mu_p": float(self.mu_p), "mu_p_probable": float(self.mu_p_probable),
+            "family": "governor",
+            "input_names": list(GOVERNOR_INPUTS),
+            "kp": float(gp[GOV_KP]),
+            "ki": float(gp[GOV_KI]),
+            "tau": float(gp[GOV_TAU]),
+            "droop": float(gp[GOV_DROOP]),
+            "t_min": float(gp[GOV_TMIN]),
+            "t_max": float(gp[GOV_TMAX]),
+            "reference_current_a": self.loop.knots_i.tolist(),
+            "reference_rpm": (self.loop.knots_w * 30.0 / np.pi).tolist(),
+            "current_map": list(self.loop.current_map),
+            "mu_p": float(self.mu_p),
+            "mu_p_probable": float(self.mu_p_probable),
             "fit": dict(self.info),
-        }  # fmt: skip
+        }
 
     def to_arrays(self) -> dict[str, np.ndarray]:
         return {
-            "governor/params": self.loop.params.copy(), "governor/knots_i": self.loop.knots_i.copy(),
-            "governor/knots_w": self.loop.knots_w.copy(), "governor/current_map": np.asarray(self.loop.current_map, dtype=float),
+            "governor/params": self.loop.params.copy(),
+            "governor/knots_i": self.loop.knots_i.copy(),
+            "governor/knots_w": self.loop.knots_w.copy(),
+            "governor/current_map": np.asarray(self.loop.current_map, dtype=float),
             "governor/mu_p": np.array([self.mu_p, self.mu_p_probable]),
-        }  # fmt: skip
+        }
 
     @classmethod
-    def from_arrays(cls, arrays: Mapping[str, np.ndarray], description: Mapping[str, Any] | None = None) -> "GovernorTdModel":
+    def from_arrays(
+        cls, arrays: Mapping[str, np.ndarray], description: Mapping[str, Any] | None = None
+    ) -> "GovernorTdModel":
         a = {k.removeprefix("governor/"): np.asarray(v) for k, v in arrays.items()}
-        loop = GovernorLoopModel(a["params"], a["knots_i"], a["knots_w"], tuple(a["current_map"].tolist()))
+        loop = GovernorLoopModel(
+            a["params"], a["knots_i"], a["knots_w"], tuple(a["current_map"].tolist())
+        )
         mu = a["mu_p"].reshape(-1)
         return cls(loop, float(mu[0]), float(mu[1]), dict((description or {}).get("fit", {})))
 
@@ -234,11 +271,24 @@ def fit_governor(
     else:
         k_i = np.quantile(i_all, np.linspace(0.05, 0.95, knots))
         if np.any(np.diff(k_i) <= 0.0):
-            raise ValueError(f"the training pump currents do not spread over {knots} distinct knots")
+            raise ValueError(
+                f"the training pump currents do not spread over {knots} distinct knots"
+            )
     st = dict(start or {})
     names = ["kp", "ki"] + (["tau"] if lag else []) + (["droop"] if droop else [])
-    names += [f"ref[{j}]" for j in range(knots)] + (["mu_p"] if friction == "fit" else []) + (["t_max"] if fit_torque_max else [])
-    x0 = {"kp": 5.0, "ki": 20.0, "tau": 0.05, "droop": 0.0, "mu_p": float(mu_p_probable), "t_max": float(torque_max)}
+    names += (
+        [f"ref[{j}]" for j in range(knots)]
+        + (["mu_p"] if friction == "fit" else [])
+        + (["t_max"] if fit_torque_max else [])
+    )
+    x0 = {
+        "kp": 5.0,
+        "ki": 20.0,
+        "tau": 0.05,
+        "droop": 0.0,
+        "mu_p": float(mu_p_probable),
+        "t_max": float(torque_max),
+    }
     x0.update({k: float(v) for k, v in st.items()})
     w0 = float(np.median(w_all))
     vec0 = np.array([x0[n] if n in x0 else w0 for n in names])
@@ -263,7 +313,9 @@ def fit_governor(
 
     def model_of(v, info=None):
         gp, kw, mu = unpack(v)
-        return GovernorTdModel(GovernorLoopModel(gp, k_i, kw, current_map), mu, float(mu_p_probable), info or {})
+        return GovernorTdModel(
+            GovernorLoopModel(gp, k_i, kw, current_map), mu, float(mu_p_probable), info or {}
+        )
 
     def residuals(v):
         m = model_of(v)
@@ -273,7 +325,9 @@ def fit_governor(
         r = np.concatenate(out) / y_scale
         return np.clip(np.nan_to_num(r, nan=1e6, posinf=1e6, neginf=-1e6), -1e6, 1e6)
 
-    sol = least_squares(residuals, vec0, bounds=(lo, hi), x_scale=scale, max_nfev=max_nfev, method="trf")
+    sol = least_squares(
+        residuals, vec0, bounds=(lo, hi), x_scale=scale, max_nfev=max_nfev, method="trf"
+    )
     r = sol.fun
     J = sol.jac
     # cov = σ² (JᵀJ)⁻¹ on the normalised residuals (white-noise assumption: optimistic).
@@ -282,9 +336,17 @@ def fit_governor(
     tmp = model_of(sol.x)
     fits = {d.name or str(i): tmp.fit_percent(d) for i, d in enumerate(data)}
     info = {
-        "names": names, "estimates": dict(zip(names, map(float, sol.x))), "std_errors": dict(zip(names, map(float, se))),
-        "fit_percent": fits, "cost": float(sol.cost), "nfev": int(sol.nfev), "success": bool(sol.success),
-        "friction": friction, "criterion": "least squares of the governor driven by the measured omega_p and i_p against the probable Td",
-        "at_bounds": [n for n, v, a, b in zip(names, sol.x, lo, hi) if np.isclose(v, a) or np.isclose(v, b)],
-    }  # fmt: skip
+        "names": names,
+        "estimates": dict(zip(names, map(float, sol.x))),
+        "std_errors": dict(zip(names, map(float, se))),
+        "fit_percent": fits,
+        "cost": float(sol.cost),
+        "nfev": int(sol.nfev),
+        "success": bool(sol.success),
+        "friction": friction,
+        "criterion": "least squares of the governor driven by the measured omega_p and i_p against the probable Td",
+        "at_bounds": [
+            n for n, v, a, b in zip(names, sol.x, lo, hi) if np.isclose(v, a) or np.isclose(v, b)
+        ],
+    }
     return model_of(sol.x, info)

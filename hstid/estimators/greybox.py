@@ -59,13 +59,20 @@ from typing import Any
 import numpy as np
 from scipy.optimize import least_squares
 
-from ..physics.closed_loop import GreyBoxInputs, GreyBoxSetup, prepare_greybox, td_loop_model
+from ..physics.closed_loop import GreyBoxInputs, prepare_greybox, td_loop_model
 from ..physics.effects import EFFECTS, N_EFFECT_PARAMS, effect_vector, parse_effects
 from ..physics.kernels import I_BETA, I_DPMAX, I_V, N_SCALARS
-from ..physics.params import SCALAR_BOUNDS, SCALAR_NAMES, SCALAR_UNITS, HstParams
+from ..physics.params import SCALAR_NAMES, SCALAR_UNITS, HstParams
 from .._json import jsonable
 
-__all__ = ["DERIVED", "TARGETS", "GreyBoxSpec", "GreyBoxResult", "estimate_greybox", "greybox_residuals"]
+__all__ = [
+    "DERIVED",
+    "TARGETS",
+    "GreyBoxSpec",
+    "GreyBoxResult",
+    "estimate_greybox",
+    "greybox_residuals",
+]
 
 #: Signals in the criterion, with their column in the simulated state.
 TARGETS = {"p": 2, "omega_p": 0, "omega_m": 1}
@@ -75,11 +82,17 @@ DERIVED = {
     "V_over_beta": ("m^3/Pa", (1e-15, 1e-9), "hose capacitance V/β; sets V = value·β"),
     "eta_vp_scale": ("1", (0.5, 1.5), "factor on the whole pump volumetric-efficiency table"),
     "eta_vm_scale": ("1", (0.5, 1.5), "factor on the whole motor volumetric-efficiency table"),
-    "pump_gain": ("1", (0.5, 1.5), "gain of the displacement map: D_p = gain·D_p_cmd + offset·D_p_max"),
+    "pump_gain": (
+        "1",
+        (0.5, 1.5),
+        "gain of the displacement map: D_p = gain·D_p_cmd + offset·D_p_max",
+    ),
     "pump_offset": ("1", (-0.2, 0.2), "offset of the displacement map as a fraction of D_p_max"),
 }
 
-_EFFECT_PARAMS = {f"{c.name}.{p.name}": (c, k, p) for c in EFFECTS.values() for k, p in enumerate(c.params)}
+_EFFECT_PARAMS = {
+    f"{c.name}.{p.name}": (c, k, p) for c in EFFECTS.values() for k, p in enumerate(c.params)
+}
 
 # Thresholds of the identifiability warnings.
 _CORR_WARN = 0.99
@@ -119,7 +132,12 @@ class GreyBoxSpec:
                     raise ValueError(f"{key} has {len(v)} entries for {len(free)} free parameters")
                 object.__setattr__(self, key, v)
         for name in free:
-            if not (name in SCALAR_NAMES or name in DERIVED or name in _EFFECT_PARAMS or _is_table_name(name)):
+            if not (
+                name in SCALAR_NAMES
+                or name in DERIVED
+                or name in _EFFECT_PARAMS
+                or _is_table_name(name)
+            ):
                 raise ValueError(
                     f"unknown grey-box parameter {name!r}; known: {', '.join(SCALAR_NAMES)}, "
                     f"eta_vp[i,j], eta_vm[i,j], {', '.join(DERIVED)}, or an effect parameter like 'swashplate_lag.tau'"
@@ -138,7 +156,9 @@ class GreyBoxSpec:
                 a, b = p.lo, p.hi
             else:
                 if name not in names:
-                    raise ValueError(f"{name!r} is not a parameter of these HstParams (table shape {params.eta_vp.shape}, {params.eta_vm.shape})")
+                    raise ValueError(
+                        f"{name!r} is not a parameter of these HstParams (table shape {params.eta_vp.shape}, {params.eta_vm.shape})"
+                    )
                 i = names.index(name)
                 a, b = lo_all[i], hi_all[i]
             if self.lower is not None and self.lower[j] is not None:
@@ -146,7 +166,9 @@ class GreyBoxSpec:
             if self.upper is not None and self.upper[j] is not None:
                 b = self.upper[j]
             if not (np.isfinite(a) and np.isfinite(b) and a < b):
-                raise ValueError(f"bounds of {name!r} must be finite with lower < upper, got [{a:g}, {b:g}]")
+                raise ValueError(
+                    f"bounds of {name!r} must be finite with lower < upper, got [{a:g}, {b:g}]"
+                )
             lo.append(a)
             hi.append(b)
         return np.array(lo), np.array(hi)
@@ -185,7 +207,9 @@ class GreyBoxSpec:
                 out.append(theta[names.index(name)])
         return np.array(out, dtype=float)
 
-    def apply(self, params: HstParams, values, effects=()) -> tuple[HstParams, np.ndarray, dict[str, float]]:
+    def apply(
+        self, params: HstParams, values, effects=()
+    ) -> tuple[HstParams, np.ndarray, dict[str, float]]:
         """``params`` with the free parameters set to ``values``.
 
         Returns
@@ -197,7 +221,14 @@ class GreyBoxSpec:
         """
         mapper = _Mapper(self, params, effects)
         thetas, effs, pumps = mapper(np.atleast_2d(np.asarray(values, dtype=float)))
-        return params.from_vector(thetas[0]), effs[0], {"pump_gain": float(pumps[0, 0]), "pump_offset": float(pumps[0, 1] / thetas[0, I_DPMAX])}
+        return (
+            params.from_vector(thetas[0]),
+            effs[0],
+            {
+                "pump_gain": float(pumps[0, 0]),
+                "pump_offset": float(pumps[0, 1] / thetas[0, I_DPMAX]),
+            },
+        )
 
     def structural_warnings(self) -> list[str]:
         """Warnings about combinations that are non-identifiable by the model's structure."""
@@ -209,11 +240,15 @@ class GreyBoxSpec:
                 "estimated separately; estimate V_over_beta instead"
             )
         if "V_over_beta" in free and free & {"V", "beta"}:
-            out.append(f"non-identifiable: V_over_beta is free together with {sorted(free & {'V', 'beta'})}; they act as one parameter V/beta")
+            out.append(
+                f"non-identifiable: V_over_beta is free together with {sorted(free & {'V', 'beta'})}; they act as one parameter V/beta"
+            )
         for scale, prefix in (("eta_vp_scale", "eta_vp["), ("eta_vm_scale", "eta_vm[")):
             entries = sorted(n for n in free if n.startswith(prefix))
             if scale in free and entries:
-                out.append(f"non-identifiable: {scale} multiplies table entries that are free too ({', '.join(entries)})")
+                out.append(
+                    f"non-identifiable: {scale} multiplies table entries that are free too ({', '.join(entries)})"
+                )
         return out
 
 
@@ -292,9 +327,16 @@ class GreyBoxResult:
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready record (floats and lists only)."""
         return {
-            "estimates": {n: {"value": self.estimates[n], "std_error": self.std_errors[n], "unit": u,
-                              "initial": self.initial[n], "bounds": list(self.bounds[n])}
-                          for n, u in zip(self.names, self.units)},  # fmt: skip
+            "estimates": {
+                n: {
+                    "value": self.estimates[n],
+                    "std_error": self.std_errors[n],
+                    "unit": u,
+                    "initial": self.initial[n],
+                    "bounds": list(self.bounds[n]),
+                }
+                for n, u in zip(self.names, self.units)
+            },
             "names": list(self.names),
             "covariance": np.asarray(self.covariance).tolist(),
             "correlation": np.asarray(self.correlation).tolist(),
@@ -321,8 +363,18 @@ class GreyBoxResult:
         rows = []
         for n, u in zip(self.names, self.units):
             v, s = self.estimates[n], self.std_errors[n]
-            rows.append({"parameter": n, "value": v, "std_error": s, "rel_std_error": abs(s / v) if v else np.nan,
-                         "unit": u, "initial": self.initial[n], "lower": self.bounds[n][0], "upper": self.bounds[n][1]})  # fmt: skip
+            rows.append(
+                {
+                    "parameter": n,
+                    "value": v,
+                    "std_error": s,
+                    "rel_std_error": abs(s / v) if v else np.nan,
+                    "unit": u,
+                    "initial": self.initial[n],
+                    "lower": self.bounds[n][0],
+                    "upper": self.bounds[n][1],
+                }
+            )
         return pd.DataFrame(rows).set_index("parameter")
 
 
@@ -443,7 +495,9 @@ def estimate_greybox(
     tl_loop = None if tl_model is None else td_loop_model(tl_model, tl_inputs)
     reinit = None if multiple_shooting is None else float(multiple_shooting)
     if reinit is not None and not reinit > 0:
-        raise ValueError(f"multiple_shooting must be a positive segment length [s], got {multiple_shooting}")
+        raise ValueError(
+            f"multiple_shooting must be a positive segment length [s], got {multiple_shooting}"
+        )
     scales = _scales(runs, weights)
     cols = list(TARGETS.values())  # measured_states() has the state's column order
     meas = [np.ascontiguousarray(r.measured_states()[1:, cols]) for r in runs]
@@ -477,9 +531,16 @@ def estimate_greybox(
         cost = 0.5 * float(r0 @ r0)
         history.append(cost)
         if on_iteration is not None:
-            on_iteration({"iteration": state["iteration"], "stage": state["stage"], "cost": cost,
-                          "estimates": dict(zip(names, tr.x(z).tolist())),
-                          "n_evaluations": state["n_sets"], "time": time.perf_counter() - t_start})  # fmt: skip
+            on_iteration(
+                {
+                    "iteration": state["iteration"],
+                    "stage": state["stage"],
+                    "cost": cost,
+                    "estimates": dict(zip(names, tr.x(z).tolist())),
+                    "n_evaluations": state["n_sets"],
+                    "time": time.perf_counter() - t_start,
+                }
+            )
         state["iteration"] += 1
         h = diff_step * np.maximum(1.0, np.abs(z))
         h = np.where(z + h > z_hi, -h, h)
@@ -489,26 +550,64 @@ def estimate_greybox(
 
     def solve(z_init: np.ndarray, reinit_s: float | None, stage: str):
         state["setups"] = [
-            prepare_greybox(params0, r, td_model=loop, td=None if td is None else td[i], tl_model=tl_loop, substeps=substeps,
-                            reinit_interval=reinit_s)  # fmt: skip
+            prepare_greybox(
+                params0,
+                r,
+                td_model=loop,
+                td=None if td is None else td[i],
+                tl_model=tl_loop,
+                substeps=substeps,
+                reinit_interval=reinit_s,
+            )
             for i, r in enumerate(runs)
         ]
         state["cache"], state["stage"] = None, stage
-        return least_squares(fun, z_init, jac=jac, bounds=(z_lo, z_hi), method=method, x_scale=1.0,
-                             max_nfev=max_nfev, ftol=ftol, xtol=xtol, gtol=gtol)  # fmt: skip
+        return least_squares(
+            fun,
+            z_init,
+            jac=jac,
+            bounds=(z_lo, z_hi),
+            method=method,
+            x_scale=1.0,
+            max_nfev=max_nfev,
+            ftol=ftol,
+            xtol=xtol,
+            gtol=gtol,
+        )
 
     stages = []
     if reinit is not None:
         sol = solve(z0, reinit, "multiple_shooting")
-        stages.append({"stage": "multiple_shooting", "nfev": int(sol.nfev), "cost": float(sol.cost), "message": str(sol.message)})
+        stages.append(
+            {
+                "stage": "multiple_shooting",
+                "nfev": int(sol.nfev),
+                "cost": float(sol.cost),
+                "message": str(sol.message),
+            }
+        )
         history.append(float(sol.cost))
         if refine:
             z_ms = np.clip(sol.x, z_lo + 1e-10 * (z_hi - z_lo), z_hi - 1e-10 * (z_hi - z_lo))
             sol = solve(z_ms, None, "free_run")
-            stages.append({"stage": "free_run", "nfev": int(sol.nfev), "cost": float(sol.cost), "message": str(sol.message)})
+            stages.append(
+                {
+                    "stage": "free_run",
+                    "nfev": int(sol.nfev),
+                    "cost": float(sol.cost),
+                    "message": str(sol.message),
+                }
+            )
     else:
         sol = solve(z0, None, "free_run")
-        stages.append({"stage": "free_run", "nfev": int(sol.nfev), "cost": float(sol.cost), "message": str(sol.message)})
+        stages.append(
+            {
+                "stage": "free_run",
+                "nfev": int(sol.nfev),
+                "cost": float(sol.cost),
+                "message": str(sol.message),
+            }
+        )
     z_hat = sol.x
     r = sol.fun
     J = sol.jac if sol.jac is not None else jac(z_hat)
@@ -529,8 +628,12 @@ def estimate_greybox(
     warnings = spec.structural_warnings()
     warnings += _identifiability_warnings(names, corr, sv_scaled, vt_scaled, col_norm)
     for n, v, a, b in zip(names, x_hat, lo, hi):
-        if np.isclose(v, a, rtol=1e-6, atol=1e-12 * max(abs(a), abs(b), 1e-300)) or np.isclose(v, b, rtol=1e-6, atol=0.0):
-            warnings.append(f"{n} = {v:g} is at its bound [{a:g}, {b:g}]: the optimum may lie outside and its standard error is not meaningful")
+        if np.isclose(v, a, rtol=1e-6, atol=1e-12 * max(abs(a), abs(b), 1e-300)) or np.isclose(
+            v, b, rtol=1e-6, atol=0.0
+        ):
+            warnings.append(
+                f"{n} = {v:g} is at its bound [{a:g}, {b:g}]: the optimum may lie outside and its standard error is not meaningful"
+            )
 
     params_hat, eff_hat, pump = spec.apply(params0, x_hat, effects)
     fit = _free_run_fit(params0, runs, loop, tl_loop, td, substeps, mapper, x_hat, scales)
@@ -558,16 +661,25 @@ def estimate_greybox(
         scales=scales,
         fit=fit,
         info={
-            "method": method, "criterion": "simulation error on p, omega_p, omega_m (normalised)",
-            "weights": weights if isinstance(weights, str) else dict(weights), "multiple_shooting": reinit,
-            "substeps": int(substeps), "td": "model" if loop is not None else ("series" if td is not None else "probable"),
-            "tl": "model" if tl_loop is not None else ("consistent" if any(r.consistent_T_L for r in runs) else "given"),
-            "td_family": None if loop is None else loop.family, "n_runs": len(runs), "nfev": int(sol.nfev),
-            "njev": None if sol.njev is None else int(sol.njev), "singular_values_scaled_jacobian": sv_scaled.tolist(),
+            "method": method,
+            "criterion": "simulation error on p, omega_p, omega_m (normalised)",
+            "weights": weights if isinstance(weights, str) else dict(weights),
+            "multiple_shooting": reinit,
+            "substeps": int(substeps),
+            "td": "model" if loop is not None else ("series" if td is not None else "probable"),
+            "tl": "model"
+            if tl_loop is not None
+            else ("consistent" if any(r.consistent_T_L for r in runs) else "given"),
+            "td_family": None if loop is None else loop.family,
+            "n_runs": len(runs),
+            "nfev": int(sol.nfev),
+            "njev": None if sol.njev is None else int(sol.njev),
+            "singular_values_scaled_jacobian": sv_scaled.tolist(),
             "initial_state": "measured at sample 0 of every run; Td model history from the probable Td",
-            "stages": stages, "refine": bool(refine),
+            "stages": stages,
+            "refine": bool(refine),
         },
-    )  # fmt: skip
+    )
 
 
 def greybox_residuals(
@@ -593,8 +705,16 @@ def greybox_residuals(
     eff = _effect_vec(effects)
     out = {s: [] for s in TARGETS}
     for i, r in enumerate(runs):
-        setup = prepare_greybox(params, r, td_model=td_model, td=None if td is None else td[i], td_inputs=td_inputs,
-                                tl_model=tl_model, tl_inputs=tl_inputs, substeps=substeps)  # fmt: skip
+        setup = prepare_greybox(
+            params,
+            r,
+            td_model=td_model,
+            td=None if td is None else td[i],
+            td_inputs=td_inputs,
+            tl_model=tl_model,
+            tl_inputs=tl_inputs,
+            substeps=substeps,
+        )
         x, _ = setup.run(params.to_vector()[None, :], eff[None, :], np.array([[1.0, 0.0]]))
         y = r.measured_states()
         for s, c in TARGETS.items():
@@ -682,7 +802,9 @@ def _is_table_name(name: str) -> bool:
 def _effect_vec(effects) -> np.ndarray:
     if isinstance(effects, np.ndarray):
         if effects.shape != (N_EFFECT_PARAMS,):
-            raise ValueError(f"an effect vector must have {N_EFFECT_PARAMS} elements, got {effects.shape}")
+            raise ValueError(
+                f"an effect vector must have {N_EFFECT_PARAMS} elements, got {effects.shape}"
+            )
         return effects.astype(float).copy()
     return effect_vector(list(effects))
 
@@ -694,7 +816,9 @@ def _check_effect_params(spec: GreyBoxSpec, effects) -> None:
     on = {e.name for e in parse_effects(list(effects))}
     for n in wanted:
         if _EFFECT_PARAMS[n][0].name not in on:
-            raise ValueError(f"{n!r} is free but effect {_EFFECT_PARAMS[n][0].name!r} is not switched on in effects")
+            raise ValueError(
+                f"{n!r} is free but effect {_EFFECT_PARAMS[n][0].name!r} is not switched on in effects"
+            )
 
 
 def _scales(runs: Sequence[GreyBoxInputs], weights) -> dict[str, float]:
@@ -705,7 +829,9 @@ def _scales(runs: Sequence[GreyBoxInputs], weights) -> dict[str, float]:
         for s in TARGETS:
             sd = float(np.concatenate([getattr(r, s) for r in runs]).std())
             if not sd > 0:
-                raise ValueError(f"measured {s} is constant over the data: give its scale in weights")
+                raise ValueError(
+                    f"measured {s} is constant over the data: give its scale in weights"
+                )
             out[s] = sd
         return out
     missing = set(TARGETS) - set(weights)
@@ -740,21 +866,34 @@ def _identifiability_warnings(names, corr, sv, vt, col_norm) -> list[str]:
     for i in range(d):
         for j in range(i + 1, d):
             if abs(corr[i, j]) > _CORR_WARN:
-                out.append(f"poorly identifiable: {names[i]} and {names[j]} are correlated (rho = {corr[i, j]:+.4f}); the data do not separate them")
+                out.append(
+                    f"poorly identifiable: {names[i]} and {names[j]} are correlated (rho = {corr[i, j]:+.4f}); the data do not separate them"
+                )
     for k, s in enumerate(sv):
         if s < _SV_WARN:
             v = vt[k]
             big = [f"{names[i]} ({v[i]:+.2f})" for i in np.argsort(-np.abs(v)) if abs(v[i]) > 0.3]
-            out.append(f"non-identifiable direction (relative singular value {s:.1e} of the scaled Jacobian): {', '.join(big)}")
+            out.append(
+                f"non-identifiable direction (relative singular value {s:.1e} of the scaled Jacobian): {', '.join(big)}"
+            )
     return out
 
 
-def _free_run_fit(params0, runs, loop, tl_loop, td, substeps, mapper, x_hat, scales) -> dict[str, dict[str, float]]:
+def _free_run_fit(
+    params0, runs, loop, tl_loop, td, substeps, mapper, x_hat, scales
+) -> dict[str, dict[str, float]]:
     thetas, effs, pumps = mapper(x_hat[None, :])
     err = {s: [] for s in TARGETS}
     ys = {s: [] for s in TARGETS}
     for i, r in enumerate(runs):
-        setup = prepare_greybox(params0, r, td_model=loop, td=None if td is None else td[i], tl_model=tl_loop, substeps=substeps)
+        setup = prepare_greybox(
+            params0,
+            r,
+            td_model=loop,
+            td=None if td is None else td[i],
+            tl_model=tl_loop,
+            substeps=substeps,
+        )
         x, _ = setup.run(thetas, effs, pumps)
         y = r.measured_states()
         for s, c in TARGETS.items():
@@ -765,7 +904,9 @@ def _free_run_fit(params0, runs, loop, tl_loop, td, substeps, mapper, x_hat, sca
         e, y = np.concatenate(err[s]), np.concatenate(ys[s])
         den = np.linalg.norm(y - y.mean())
         out[s] = {
-            "fit_percent": float(100.0 * (1.0 - np.linalg.norm(e) / den)) if den > 0 else float("nan"),
+            "fit_percent": float(100.0 * (1.0 - np.linalg.norm(e) / den))
+            if den > 0
+            else float("nan"),
             "rmse": float(np.sqrt(np.mean(e**2))),
             "mode": "simulation",
             "initial": "measured",

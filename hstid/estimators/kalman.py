@@ -77,7 +77,20 @@ class KalmanResult:
         return np.sqrt(np.maximum(np.diagonal(self.P_filt, axis1=1, axis2=2), 0.0))
 
 
-def kalman_filter(transition, args: tuple, x0, P0, Q, H, R, y, mask=None, *, fd_step=None, jacobian: str = "central") -> KalmanResult:
+def kalman_filter(
+    transition,
+    args: tuple,
+    x0,
+    P0,
+    Q,
+    H,
+    R,
+    y,
+    mask=None,
+    *,
+    fd_step=None,
+    jacobian: str = "central",
+) -> KalmanResult:
     """Run the extended Kalman filter over ``y``.
 
     Parameters
@@ -119,13 +132,36 @@ def kalman_filter(transition, args: tuple, x0, P0, Q, H, R, y, mask=None, *, fd_
     _check_shapes(nx, y, H, R, mask, P0, Q)
     if jacobian not in ("central", "forward"):
         raise ValueError(f"jacobian must be 'central' or 'forward', got {jacobian!r}")
-    step = 1e-6 * np.maximum(np.abs(x0), 1.0) if fd_step is None else np.ascontiguousarray(fd_step, dtype=float)
+    step = (
+        1e-6 * np.maximum(np.abs(x0), 1.0)
+        if fd_step is None
+        else np.ascontiguousarray(fd_step, dtype=float)
+    )
     n, ny = y.shape
-    out = (np.empty((n, nx)), np.empty((n, nx, nx)), np.empty((n, nx)), np.empty((n, nx, nx)), np.full((n, ny), np.nan), np.full((n, ny), np.nan),
-           np.zeros((n, nx, nx)))  # fmt: skip
+    out = (
+        np.empty((n, nx)),
+        np.empty((n, nx, nx)),
+        np.empty((n, nx)),
+        np.empty((n, nx, nx)),
+        np.full((n, ny), np.nan),
+        np.full((n, ny), np.nan),
+        np.zeros((n, nx, nx)),
+    )
     y_clean = np.where(mask, y, 0.0)
-    nll, count, valid = _ekf(transition, args, x0, np.ascontiguousarray(P0, dtype=float), np.ascontiguousarray(Q, dtype=float), H, R,
-                             y_clean, mask, step, jacobian == "forward", *out)  # fmt: skip
+    nll, count, valid = _ekf(
+        transition,
+        args,
+        x0,
+        np.ascontiguousarray(P0, dtype=float),
+        np.ascontiguousarray(Q, dtype=float),
+        H,
+        R,
+        y_clean,
+        mask,
+        step,
+        jacobian == "forward",
+        *out,
+    )
     return KalmanResult(*out[:6], out[6], float(nll), int(count), int(valid))
 
 
@@ -142,7 +178,16 @@ def rts_smoother(result: KalmanResult) -> tuple[np.ndarray, np.ndarray]:
     x_s = np.full_like(result.x_filt, np.nan)
     P_s = np.full_like(result.P_filt, np.nan)
     if result.valid > 0:
-        _rts(result.x_pred, result.P_pred, result.x_filt, result.P_filt, result.jacobians, result.valid, x_s, P_s)
+        _rts(
+            result.x_pred,
+            result.P_pred,
+            result.x_filt,
+            result.P_filt,
+            result.jacobians,
+            result.valid,
+            x_s,
+            P_s,
+        )
     return x_s, P_s
 
 
@@ -161,7 +206,26 @@ def linear_transition(x, k, args):
 # function it names (a transition defined in a script or a test) and break the cache file.
 # The helpers it calls are cached; the loop is compiled once per process and transition.
 @njit(cache=False)
-def _ekf(transition, args, x0, P0, Q, H, R, y, mask, step, forward, x_pred, P_pred, x_filt, P_filt, innov, innov_var, jac):
+def _ekf(
+    transition,
+    args,
+    x0,
+    P0,
+    Q,
+    H,
+    R,
+    y,
+    mask,
+    step,
+    forward,
+    x_pred,
+    P_pred,
+    x_filt,
+    P_filt,
+    innov,
+    innov_var,
+    jac,
+):
     n, ny = y.shape
     nx = x0.shape[0]
     x = x0.copy()
@@ -297,7 +361,9 @@ def _rts(x_pred, P_pred, x_filt, P_filt, jac, valid, x_s, P_s):
         P_s[k] = P_filt[k] + c @ (P_s[k + 1] - P_pred[k + 1]) @ c.T
 
 
-def _check_shapes(nx: int, y: np.ndarray, H: np.ndarray, R: np.ndarray, mask: np.ndarray, P0, Q) -> None:
+def _check_shapes(
+    nx: int, y: np.ndarray, H: np.ndarray, R: np.ndarray, mask: np.ndarray, P0, Q
+) -> None:
     ny = y.shape[1]
     if H.shape != (ny, nx):
         raise ValueError(f"H must be ({ny}, {nx}), got {H.shape}")

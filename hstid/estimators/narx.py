@@ -184,7 +184,9 @@ def narx(
     if not isinstance(degree, (int, np.integer)) or degree < 1:
         raise ValueError(f"degree must be an integer >= 1, got {degree!r}")
     if not isinstance(output_degree, (int, np.integer)) or not 0 <= output_degree <= degree:
-        raise ValueError(f"output_degree must be an integer in [0, degree={degree}], got {output_degree!r}")
+        raise ValueError(
+            f"output_degree must be an integer in [0, degree={degree}], got {output_degree!r}"
+        )
     if criterion not in ("aic", "bic", None):
         raise ValueError(f"criterion must be 'aic', 'bic' or None, got {criterion!r}")
     if n_terms is not None and (not isinstance(n_terms, (int, np.integer)) or n_terms < 1):
@@ -211,17 +213,27 @@ def narx(
     names = _regressor_names(regs, input_names, output_name)
     terms = _candidate_terms(len(regs), degree, constant, ny, output_degree)
     if candidates is not None:
-        terms = _select_candidates(candidates, _candidate_terms(len(regs), degree, True, ny, degree), regs, names)
-        bad = [_term_name([regs[r] for r in t], input_names, output_name) for t in terms if sum(r < ny for r in t) > output_degree]
+        terms = _select_candidates(
+            candidates, _candidate_terms(len(regs), degree, True, ny, degree), regs, names
+        )
+        bad = [
+            _term_name([regs[r] for r in t], input_names, output_name)
+            for t in terms
+            if sum(r < ny for r in t) > output_degree
+        ]
         if bad:
-            raise ValueError(f"candidates {bad} have more than output_degree={output_degree} output factors")
+            raise ValueError(
+                f"candidates {bad} have more than output_degree={output_degree} output factors"
+            )
     if not terms:
         raise ValueError("no candidate term (output_degree=0 with ny only?)")
 
     X, y = _stack(exps, regs, terms, max_lag)
     n = y.shape[0]
     if n < 2:
-        raise ValueError(f"only {n} usable samples after the first max_lag={max_lag} of each experiment")
+        raise ValueError(
+            f"only {n} usable samples after the first max_lag={max_lag} of each experiment"
+        )
     if not np.any(y):
         raise ValueError("the output is identically zero on the estimation rows")
 
@@ -238,9 +250,17 @@ def narx(
     def make_model(idx, th):
         tv, tl = _term_arrays([terms[i] for i in idx], regs, degree)
         return NarxModel(
-            th, tv, tl, ny=ny, nu=nu, nk=nk, degree=degree, input_names=input_names,
-            output_name=output_name, output_range=output_range,
-        )  # fmt: skip
+            th,
+            tv,
+            tl,
+            ny=ny,
+            nu=nu,
+            nk=nk,
+            degree=degree,
+            input_names=input_names,
+            output_name=output_name,
+            output_range=output_range,
+        )
 
     info: dict[str, Any] = {
         "selection": selection,
@@ -268,16 +288,27 @@ def narx(
         full = _SimulationError(make_model(range(len(terms)), np.zeros(len(terms))), exps)
         sim = full.subset(chosen)
         one_step_loss = sim.loss(theta)
-        info.update(one_step_bounded=bool(np.isfinite(one_step_loss)), one_step_simulation_loss=one_step_loss)
+        info.update(
+            one_step_bounded=bool(np.isfinite(one_step_loss)),
+            one_step_simulation_loss=one_step_loss,
+        )
         if selection == "frols":
             start, sol = _start_and_fit(sim, theta, one_step_loss, max_nfev)
             x, nfev, step_err = sol.x, int(sol.nfev), dict(zip(chosen, errs))
-            info.update(start=start, converged=bool(sol.status > 0), optimizer_message=str(sol.message))
+            info.update(
+                start=start, converged=bool(sol.status > 0), optimizer_message=str(sol.message)
+            )
         else:
             sim, x, nfev, fwd = _forward_simulation(full, n_max, err_tol, criterion, max_nfev)
             step_err = dict(zip(sim.cols.tolist(), fwd["err"]))
-            info.update(start="zero", stopped_by=fwd["stopped_by"], criterion_path=fwd["criterion_path"],
-                        esr=fwd["esr"], converged=fwd["converged"], optimizer_message=fwd["message"])  # fmt: skip
+            info.update(
+                start="zero",
+                stopped_by=fwd["stopped_by"],
+                criterion_path=fwd["criterion_path"],
+                esr=fwd["esr"],
+                converged=fwd["converged"],
+                optimizer_message=fwd["message"],
+            )
         info["selected_terms"] = tuple(make_model(sim.cols, x).term_names)
         pruned: list[str] = []
         if prune and criterion is not None:
@@ -307,7 +338,14 @@ def narx(
     return EstimationResult(
         model=model,
         family="narx",
-        orders={"ny": ny, "nu": list(nu), "nk": list(nk), "degree": degree, "output_degree": int(output_degree), "n_terms": d},
+        orders={
+            "ny": ny,
+            "nu": list(nu),
+            "nk": list(nk),
+            "degree": degree,
+            "output_degree": int(output_degree),
+            "n_terms": d,
+        },
         params=theta,
         param_names=tuple(model.term_names),
         covariance=covariance,
@@ -361,9 +399,13 @@ class NarxModel:
         self.term_lags = np.asarray(term_lags, dtype=np.int64).reshape(len(self.theta), -1)
         self.ny, self.nu, self.nk = _check_orders(ny, nu, nk, len(input_names))
         self.degree = int(degree)
-        self.input_names, self.output_name = _check_names(input_names, output_name, len(input_names))
+        self.input_names, self.output_name = _check_names(
+            input_names, output_name, len(input_names)
+        )
         self._check_terms()
-        self.output_range = None if output_range is None else (float(output_range[0]), float(output_range[1]))
+        self.output_range = (
+            None if output_range is None else (float(output_range[0]), float(output_range[1]))
+        )
         self._bounds = _divergence_bounds(self.output_range)
         # Output factors as a lag matrix (0 = no factor) for the simulation kernel.
         self._out_lags = np.where(self.term_vars == 0, self.term_lags, 0).astype(np.int64)
@@ -382,7 +424,9 @@ class NarxModel:
         """Term names in coefficient order, e.g. ``["Td(k-1)", "dp(k-1)*Dp(k-1)"]``."""
         return [
             _term_name(
-                [(int(v), int(l)) for v, l in zip(tv, tl) if v >= 0], self.input_names, self.output_name
+                [(int(v), int(lag)) for v, lag in zip(tv, tl) if v >= 0],
+                self.input_names,
+                self.output_name,
             )
             for tv, tl in zip(self.term_vars, self.term_lags)
         ]
@@ -410,7 +454,9 @@ class NarxModel:
         u = self._check_u(u)
         y = _initial_outputs(u.shape[0], self.max_lag, y_init)
         P = self._input_part(u)
-        _simulate_kernel(P, self._out_lags, self.theta, y, self.max_lag, *self._bounds, _NO_JAC, False)
+        _simulate_kernel(
+            P, self._out_lags, self.theta, y, self.max_lag, *self._bounds, _NO_JAC, False
+        )
         return y
 
     def predict(self, u: np.ndarray, y: np.ndarray, horizon: int = 1) -> np.ndarray:
@@ -446,12 +492,18 @@ class NarxModel:
                     prod[:, has] *= ylags[:, lag[has] - 1]
             return prod.sum(axis=1)
 
-        return _kstep_predict(y, self.max_lag, self.ny, horizon, one_step, lambda: self.simulate(u, y))
+        return _kstep_predict(
+            y, self.max_lag, self.ny, horizon, one_step, lambda: self.simulate(u, y)
+        )
 
     def to_arrays(self) -> dict[str, np.ndarray]:
         """``theta`` (n_terms,), ``term_vars`` and ``term_lags`` (n_terms, degree), and
         ``output_range`` (2,) when known."""
-        out = {"theta": self.theta.copy(), "term_vars": self.term_vars.copy(), "term_lags": self.term_lags.copy()}
+        out = {
+            "theta": self.theta.copy(),
+            "term_vars": self.term_vars.copy(),
+            "term_lags": self.term_lags.copy(),
+        }
         if self.output_range is not None:
             out["output_range"] = np.array(self.output_range)
         return out
@@ -519,7 +571,9 @@ class NarxModel:
         if self.term_vars.shape != self.term_lags.shape:
             raise ValueError("term_vars and term_lags must have the same shape")
         if self.term_vars.shape[1] > self.degree:
-            raise ValueError(f"terms have up to {self.term_vars.shape[1]} factors but degree is {self.degree}")
+            raise ValueError(
+                f"terms have up to {self.term_vars.shape[1]} factors but degree is {self.degree}"
+            )
         allowed = set(_regressors(self.ny, self.nu, self.nk))
         for tv, tl in zip(self.term_vars, self.term_lags):
             for v, lag in zip(tv, tl):
@@ -531,7 +585,9 @@ class NarxModel:
 
 # ---- private helpers -----------------------------------------------------------------
 
-_FACTOR = re.compile(r"^\s*(?P<name>[^()*^\s]+)\(k(?:-(?P<lag>\d+))?\)\s*(?:\^\s*(?P<pow>\d+))?\s*$")
+_FACTOR = re.compile(
+    r"^\s*(?P<name>[^()*^\s]+)\(k(?:-(?P<lag>\d+))?\)\s*(?:\^\s*(?P<pow>\d+))?\s*$"
+)
 
 
 def _check_names(
@@ -547,7 +603,9 @@ def _check_names(
         raise ValueError(f"signal names must be distinct, got {all_names}")
     for s in all_names:
         if not s or re.search(r"[()*^\s]", s) or s == CONSTANT:
-            raise ValueError(f"signal name {s!r} is empty, reserved or contains one of '()*^' or a space")
+            raise ValueError(
+                f"signal name {s!r} is empty, reserved or contains one of '()*^' or a space"
+            )
     return input_names, str(output_name)
 
 
@@ -615,12 +673,18 @@ def _term_name(factors: list[tuple[int, int]], input_names, output_name) -> str:
     return "*".join(parts)
 
 
-def _candidate_terms(n_regs: int, degree: int, constant: bool, ny: int, output_degree: int) -> list[tuple[int, ...]]:
+def _candidate_terms(
+    n_regs: int, degree: int, constant: bool, ny: int, output_degree: int
+) -> list[tuple[int, ...]]:
     """Every monomial with at most ``output_degree`` output factors (regressors ``< ny``) as a
     sorted tuple of regressor indices; () is the constant."""
     terms: list[tuple[int, ...]] = [()] if constant else []
     for d in range(1, degree + 1):
-        terms += [t for t in combinations_with_replacement(range(n_regs), d) if sum(r < ny for r in t) <= output_degree]
+        terms += [
+            t
+            for t in combinations_with_replacement(range(n_regs), d)
+            if sum(r < ny for r in t) <= output_degree
+        ]
     return terms
 
 
@@ -647,7 +711,9 @@ def _parse_term(text: str, index: dict[str, int]) -> tuple[int, ...]:
     for part in text.split("*"):
         m = _FACTOR.match(part)
         if m is None:
-            raise ValueError(f"cannot parse term {text!r}: factor {part!r} is not like 'name(k-1)' or 'name(k-1)^2'")
+            raise ValueError(
+                f"cannot parse term {text!r}: factor {part!r} is not like 'name(k-1)' or 'name(k-1)^2'"
+            )
         lag = int(m["lag"] or 0)
         fname = f"{m['name']}(k)" if lag == 0 else f"{m['name']}(k-{lag})"
         if fname not in index:
@@ -706,7 +772,11 @@ def _frols(
     errs: list[float] = []
 
     def ic(esr: float, d: int) -> float:
-        return information_criteria(max(esr, 0.0) * sigma / n, n, d)[criterion] if criterion else np.nan
+        return (
+            information_criteria(max(esr, 0.0) * sigma / n, n, d)[criterion]
+            if criterion
+            else np.nan
+        )
 
     ic_path = [ic(1.0, 0)] if criterion else []
     stopped_by = "n_terms"
@@ -754,7 +824,9 @@ def _initial_outputs(n: int, max_lag: int, y_init: np.ndarray | None) -> np.ndar
     if y_init is not None:
         y_init = np.asarray(y_init, dtype=np.float64).reshape(-1)
         if y_init.shape[0] < min(max_lag, n):
-            raise ValueError(f"y_init needs at least max_lag={max_lag} samples, got {y_init.shape[0]}")
+            raise ValueError(
+                f"y_init needs at least max_lag={max_lag} samples, got {y_init.shape[0]}"
+            )
         m = min(max_lag, n)
         y[:m] = y_init[:m]
     return y
@@ -796,7 +868,9 @@ def _kstep_predict(
                 if lag >= s:  # at or before the origin: measured
                     ylags[:, lag - 1] = y[np.maximum(idx, 0)]
                 else:
-                    ylags[:, lag - 1] = np.where(idx < max_lag, y[np.maximum(idx, 0)], preds[s - lag])
+                    ylags[:, lag - 1] = np.where(
+                        idx < max_lag, y[np.maximum(idx, 0)], preds[s - lag]
+                    )
             inside = rows >= max_lag
             p = y[np.maximum(rows, 0)].copy()  # rows in the initial state stay measured
             p[inside] = one_step(rows[inside], ylags[inside])
@@ -814,13 +888,19 @@ class _SimulationError:
     ∂ŷ/∂θ of the same rows. Both come from one kernel pass, cached for the last θ.
     """
 
-    def __init__(self, model: NarxModel, exps: Sequence[Experiment], cols: Sequence[int] | None = None) -> None:
+    def __init__(
+        self, model: NarxModel, exps: Sequence[Experiment], cols: Sequence[int] | None = None
+    ) -> None:
         self.max_lag = model.max_lag
         self.bounds = model._bounds
         cols = np.arange(len(model.theta)) if cols is None else np.asarray(cols, dtype=np.int64)
         self.cols = cols
         self.out_lags = np.ascontiguousarray(model._out_lags[cols])
-        self.exps = [(np.ascontiguousarray(model._input_part(e.u)[:, cols]), e.y) for e in exps if e.y.shape[0] > self.max_lag]
+        self.exps = [
+            (np.ascontiguousarray(model._input_part(e.u)[:, cols]), e.y)
+            for e in exps
+            if e.y.shape[0] > self.max_lag
+        ]
         self._key: bytes | None = None
 
     def subset(self, keep: Sequence[int]) -> _SimulationError:
@@ -880,7 +960,12 @@ class _SimulationError:
             else:
                 return None
         return least_squares(
-            self.residuals, theta0, jac=self.jacobian, method="trf", x_scale="jac", max_nfev=max_nfev
+            self.residuals,
+            theta0,
+            jac=self.jacobian,
+            method="trf",
+            x_scale="jac",
+            max_nfev=max_nfev,
         )
 
 
@@ -972,10 +1057,19 @@ def _forward_simulation(full: _SimulationError, n_max, err_tol, criterion, max_n
             break
     if not keep:
         raise ValueError("no candidate term lowers the simulation error of the empty model")
-    return full.subset(keep), x, nfev, {
-        "err": errs, "esr": cur_loss / yy, "stopped_by": stopped_by,
-        "criterion_path": tuple(float(v) for v in path), "converged": converged, "message": message,
-    }  # fmt: skip
+    return (
+        full.subset(keep),
+        x,
+        nfev,
+        {
+            "err": errs,
+            "esr": cur_loss / yy,
+            "stopped_by": stopped_by,
+            "criterion_path": tuple(float(v) for v in path),
+            "converged": converged,
+            "message": message,
+        },
+    )
 
 
 def _prune(sim: _SimulationError, x: np.ndarray, criterion: str, max_nfev: int):

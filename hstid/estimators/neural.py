@@ -38,6 +38,7 @@ import numpy as np
 from numba import njit
 
 from ._base import EstimationResult, Experiment, as_experiments, information_criteria
+
 # Lag bookkeeping and the k-step chain are shared with the polynomial NARX.
 from .narx import (
     _check_finite,
@@ -162,7 +163,9 @@ def neural_narx(
     input_names, output_name = _check_names(input_names, output_name, n_inputs)
     ny, nu, nk = _check_orders(ny, nu, nk, n_inputs)
     hidden = tuple(int(h) for h in hidden)
-    _check_options(hidden, activation, loss, epochs, lr, patience, window, batch_size, window_batch, threads)
+    _check_options(
+        hidden, activation, loss, epochs, lr, patience, window, batch_size, window_batch, threads
+    )
     sim_epochs = epochs if sim_epochs is None else int(sim_epochs)
     sim_lr = lr / 3 if sim_lr is None else float(sim_lr)
     regs = _regressors(ny, nu, nk)
@@ -173,20 +176,33 @@ def neural_narx(
     if validation is not None:
         (val,) = _check_finite(as_experiments(validation))
         if val.u.shape[1] != n_inputs:
-            raise ValueError(f"validation has {val.u.shape[1]} inputs, the estimation data {n_inputs}")
+            raise ValueError(
+                f"validation has {val.u.shape[1]} inputs, the estimation data {n_inputs}"
+            )
         if val.y.shape[0] <= max_lag:
-            raise ValueError(f"validation experiment is shorter than max_lag + 1 = {max_lag + 1} samples")
+            raise ValueError(
+                f"validation experiment is shorter than max_lag + 1 = {max_lag + 1} samples"
+            )
 
     norm = _normalisation(exps)
     rows = _one_step_rows(exps, regs, max_lag, norm)
     if rows[0].shape[0] < 2:
-        raise ValueError(f"too few usable samples after the first max_lag={max_lag} of each experiment")
+        raise ValueError(
+            f"too few usable samples after the first max_lag={max_lag} of each experiment"
+        )
 
     def make_model(weights, biases):
         return NeuralNarxModel(
-            weights, biases, **norm, ny=ny, nu=nu, nk=nk, activation=activation,
-            input_names=input_names, output_name=output_name,
-        )  # fmt: skip
+            weights,
+            biases,
+            **norm,
+            ny=ny,
+            nu=nu,
+            nk=nk,
+            activation=activation,
+            input_names=input_names,
+            output_name=output_name,
+        )
 
     def val_loss(weights, biases) -> float:
         if val is None:
@@ -241,7 +257,13 @@ def neural_narx(
     return EstimationResult(
         model=model,
         family="nn",
-        orders={"ny": ny, "nu": list(nu), "nk": list(nk), "hidden": list(hidden), "activation": activation},
+        orders={
+            "ny": ny,
+            "nu": list(nu),
+            "nk": list(nk),
+            "hidden": list(hidden),
+            "activation": activation,
+        },
         params=params,
         param_names=names,
         covariance=None,
@@ -305,8 +327,12 @@ class NeuralNarxModel:
         self.activation = activation
         self._regs = _regressors(self.ny, self.nu, self.nk)
         self._check_layers()
-        self._flat = np.concatenate([np.concatenate([w.ravel(), b]) for w, b in zip(self.weights, self.biases)])
-        self._sizes = np.array([self.weights[0].shape[1]] + [w.shape[0] for w in self.weights], dtype=np.int64)
+        self._flat = np.concatenate(
+            [np.concatenate([w.ravel(), b]) for w, b in zip(self.weights, self.biases)]
+        )
+        self._sizes = np.array(
+            [self.weights[0].shape[1]] + [w.shape[0] for w in self.weights], dtype=np.int64
+        )
 
     @property
     def max_lag(self) -> int:
@@ -341,9 +367,13 @@ class NeuralNarxModel:
         yn = (y - self.y_mean) / self.y_std
         U = self._input_regressors(u)
         act = ACTIVATIONS.index(self.activation)
-        yn = _mlp_simulate_kernel(U, yn, self.ny, self._flat, self._sizes, act, self.max_lag, _DIVERGED)
+        yn = _mlp_simulate_kernel(
+            U, yn, self.ny, self._flat, self._sizes, act, self.max_lag, _DIVERGED
+        )
         out = yn * self.y_std + self.y_mean
-        out[: self.max_lag] = y[: self.max_lag]  # exact initial state, no round trip through the scaling
+        out[: self.max_lag] = y[
+            : self.max_lag
+        ]  # exact initial state, no round trip through the scaling
         return out
 
     def predict(self, u: np.ndarray, y: np.ndarray, horizon: int = 1) -> np.ndarray:
@@ -359,7 +389,9 @@ class NeuralNarxModel:
             phi = np.hstack([(ylags - self.y_mean) / self.y_std, U[rows]])
             return self._forward(phi) * self.y_std + self.y_mean
 
-        return _kstep_predict(y, self.max_lag, self.ny, horizon, one_step, lambda: self.simulate(u, y))
+        return _kstep_predict(
+            y, self.max_lag, self.ny, horizon, one_step, lambda: self.simulate(u, y)
+        )
 
     def to_arrays(self) -> dict[str, np.ndarray]:
         """``W0, b0, W1, b1, …`` (normalised units), ``u_mean``, ``u_std``, ``y_mean``, ``y_std``."""
@@ -368,9 +400,11 @@ class NeuralNarxModel:
             out[f"W{i}"] = w.copy()
             out[f"b{i}"] = b.copy()
         out.update(
-            u_mean=self.u_mean.copy(), u_std=self.u_std.copy(),
-            y_mean=np.array(self.y_mean), y_std=np.array(self.y_std),
-        )  # fmt: skip
+            u_mean=self.u_mean.copy(),
+            u_std=self.u_std.copy(),
+            y_mean=np.array(self.y_mean),
+            y_std=np.array(self.y_std),
+        )
         return out
 
     def describe(self) -> dict[str, Any]:
@@ -390,7 +424,9 @@ class NeuralNarxModel:
         }
 
     @classmethod
-    def from_arrays(cls, arrays: dict[str, np.ndarray], description: dict[str, Any]) -> NeuralNarxModel:
+    def from_arrays(
+        cls, arrays: dict[str, np.ndarray], description: dict[str, Any]
+    ) -> NeuralNarxModel:
         """Rebuild a model from :meth:`to_arrays` and :meth:`describe`."""
         if description.get("family", "nn") != "nn":
             raise ValueError(f"not a neural NARX description: family {description.get('family')!r}")
@@ -412,7 +448,9 @@ class NeuralNarxModel:
             input_names=description["input_names"],
             output_name=description["output_name"],
         )
-        if "layer_sizes" in description and list(description["layer_sizes"]) != [int(s) for s in model._sizes]:
+        if "layer_sizes" in description and list(description["layer_sizes"]) != [
+            int(s) for s in model._sizes
+        ]:
             raise ValueError("layer sizes in the description do not match the weight arrays")
         return model
 
@@ -435,7 +473,9 @@ class NeuralNarxModel:
         n_in = len(self._regs)
         for i, (w, b) in enumerate(zip(self.weights, self.biases)):
             if w.ndim != 2 or w.shape[1] != n_in or b.shape != (w.shape[0],):
-                raise ValueError(f"layer {i}: W {w.shape} and b {b.shape} do not chain from {n_in} inputs")
+                raise ValueError(
+                    f"layer {i}: W {w.shape} and b {b.shape} do not chain from {n_in} inputs"
+                )
             n_in = w.shape[0]
         if n_in != 1:
             raise ValueError(f"the last layer must have one output, has {n_in}")
@@ -468,15 +508,23 @@ def _sigmoid(x: np.ndarray) -> np.ndarray:
 _ACT_NUMPY = {"tanh": np.tanh, "relu": lambda x: np.maximum(x, 0.0), "sigmoid": _sigmoid}
 
 
-def _check_options(hidden, activation, loss, epochs, lr, patience, window, batch_size, window_batch, threads) -> None:
+def _check_options(
+    hidden, activation, loss, epochs, lr, patience, window, batch_size, window_batch, threads
+) -> None:
     if any(h < 1 for h in hidden):
         raise ValueError(f"hidden layer widths must be positive, got {hidden}")
     if activation not in ACTIVATIONS:
         raise ValueError(f"activation must be one of {ACTIVATIONS}, got {activation!r}")
     if loss not in ("one_step", "simulation"):
         raise ValueError(f"loss must be 'one_step' or 'simulation', got {loss!r}")
-    for name, v in (("epochs", epochs), ("patience", patience), ("window", window),
-                    ("batch_size", batch_size), ("window_batch", window_batch), ("threads", threads)):  # fmt: skip
+    for name, v in (
+        ("epochs", epochs),
+        ("patience", patience),
+        ("window", window),
+        ("batch_size", batch_size),
+        ("window_batch", window_batch),
+        ("threads", threads),
+    ):
         if not isinstance(v, (int, np.integer)) or v < 1:
             raise ValueError(f"{name} must be a positive integer, got {v!r}")
     if not lr > 0:
@@ -543,9 +591,27 @@ def _windows(source, ny, max_lag, window, rng) -> tuple[np.ndarray, np.ndarray, 
 
 
 def _train(
-    *, rows, windows, n_in, hidden, activation, val_loss, epochs, sim_epochs, lr, sim_lr, patience,
-    seed, window, batch_size, window_batch, weight_decay, grad_clip, threads, early_stopping,
-):  # fmt: skip
+    *,
+    rows,
+    windows,
+    n_in,
+    hidden,
+    activation,
+    val_loss,
+    epochs,
+    sim_epochs,
+    lr,
+    sim_lr,
+    patience,
+    seed,
+    window,
+    batch_size,
+    window_batch,
+    weight_decay,
+    grad_clip,
+    threads,
+    early_stopping,
+):
     """Both training phases; returns the kept weights, biases and the info dict."""
     import torch  # lazily: importing hstid must not import torch
 
@@ -557,21 +623,53 @@ def _train(
         with torch.random.fork_rng(devices=[]):  # leave the caller's global RNG alone
             torch.manual_seed(seed)
             return _train_torch(
-                torch, rows=rows, windows=windows, n_in=n_in, hidden=hidden, activation=activation,
-                val_loss=val_loss, epochs=epochs, sim_epochs=sim_epochs, lr=lr, sim_lr=sim_lr,
-                patience=patience, seed=seed, window=window, batch_size=batch_size,
-                window_batch=window_batch, weight_decay=weight_decay, grad_clip=grad_clip,
+                torch,
+                rows=rows,
+                windows=windows,
+                n_in=n_in,
+                hidden=hidden,
+                activation=activation,
+                val_loss=val_loss,
+                epochs=epochs,
+                sim_epochs=sim_epochs,
+                lr=lr,
+                sim_lr=sim_lr,
+                patience=patience,
+                seed=seed,
+                window=window,
+                batch_size=batch_size,
+                window_batch=window_batch,
+                weight_decay=weight_decay,
+                grad_clip=grad_clip,
                 early_stopping=early_stopping,
-            )  # fmt: skip
+            )
     finally:
         torch.set_num_threads(prev_threads)
         torch.use_deterministic_algorithms(prev_det)
 
 
 def _train_torch(
-    torch, *, rows, windows, n_in, hidden, activation, val_loss, epochs, sim_epochs, lr, sim_lr,
-    patience, seed, window, batch_size, window_batch, weight_decay, grad_clip, early_stopping,
-):  # fmt: skip
+    torch,
+    *,
+    rows,
+    windows,
+    n_in,
+    hidden,
+    activation,
+    val_loss,
+    epochs,
+    sim_epochs,
+    lr,
+    sim_lr,
+    patience,
+    seed,
+    window,
+    batch_size,
+    window_batch,
+    weight_decay,
+    grad_clip,
+    early_stopping,
+):
     nn = torch.nn
     rng = np.random.default_rng(seed)
     act = {"tanh": nn.Tanh, "relu": nn.ReLU, "sigmoid": nn.Sigmoid}[activation]
@@ -643,7 +741,9 @@ def _train_torch(
         opt = torch.optim.Adam(net.parameters(), lr=sim_lr, weight_decay=weight_decay)
         stopped_early = False
         for _ in range(sim_epochs):
-            U, Y0, Tw = (torch.from_numpy(a) for a in _windows(windows["source"], ny, max_lag, w_len, rng))
+            U, Y0, Tw = (
+                torch.from_numpy(a) for a in _windows(windows["source"], ny, max_lag, w_len, rng)
+            )
             order = torch.from_numpy(rng.permutation(U.shape[0]))
             total = 0.0
             for i in range(0, U.shape[0], window_batch):
@@ -661,18 +761,22 @@ def _train_torch(
                 break
 
     weights, biases = best["state"]
-    return weights, biases, {
-        "epochs_run": epoch_count,
-        "one_step_epochs": one_step_epochs,
-        "simulation_epochs": epoch_count - one_step_epochs,
-        "best_epoch": int(best["epoch"]),
-        "best_phase": best["phase"],
-        "stopped_early": stopped_early,
-        "early_stopping": early_stopping,
-        "validation_loss": float(best["loss"]) if early_stopping else None,
-        "history": _thin(history),
-        "seed": seed,
-    }
+    return (
+        weights,
+        biases,
+        {
+            "epochs_run": epoch_count,
+            "one_step_epochs": one_step_epochs,
+            "simulation_epochs": epoch_count - one_step_epochs,
+            "best_epoch": int(best["epoch"]),
+            "best_phase": best["phase"],
+            "stopped_early": stopped_early,
+            "early_stopping": early_stopping,
+            "validation_loss": float(best["loss"]) if early_stopping else None,
+            "history": _thin(history),
+            "seed": seed,
+        },
+    )
 
 
 def _free_run(torch, net, U, Y0, ny):

@@ -32,7 +32,15 @@ import numpy as np
 from scipy.signal import lfilter
 
 from ._base import EstimationResult, Experiment, as_experiments, information_criteria
-from ._regressors import gauss_newton, lag_matrix, per_input, r_factor, reflect_into_unit_circle, check_sample_count, given_start
+from ._regressors import (
+    gauss_newton,
+    lag_matrix,
+    per_input,
+    r_factor,
+    reflect_into_unit_circle,
+    check_sample_count,
+    given_start,
+)
 from .arx import arx
 
 __all__ = ["oe", "fit_simulation_error", "SimulationFit"]
@@ -93,7 +101,9 @@ def oe(
     else:
         theta0 = _steiglitz_mcbride(exps, nb, nf, nk, sm_iter)
         start = "arx + steiglitz-mcbride"
-    fit = fit_simulation_error(exps, nb, nk, nf, theta0, m, shared=False, max_iter=max_iter, tol=tol)
+    fit = fit_simulation_error(
+        exps, nb, nk, nf, theta0, m, shared=False, max_iter=max_iter, tol=tol
+    )
     b, pos = [], 0
     for nbj in nb:
         b.append(fit.theta[pos : pos + nbj])
@@ -170,7 +180,14 @@ def fit_simulation_error(
         As :func:`hstid.estimators._regressors.gauss_newton`.
     """
     problem = _SimulationError(exps, tuple(nb), tuple(nk), tuple(nden), m, shared)
-    gn = gauss_newton(problem.residuals, problem.jacobian, theta0, project=problem.project, max_iter=max_iter, tol=tol)
+    gn = gauss_newton(
+        problem.residuals,
+        problem.jacobian,
+        theta0,
+        project=problem.project,
+        max_iter=max_iter,
+        tol=tol,
+    )
     state, cost = problem.residuals(gn.theta)
     d = gn.theta.shape[0]
     r = r_factor(problem.jacobian(gn.theta, state), "gram")[:d, :d]
@@ -178,7 +195,9 @@ def fit_simulation_error(
     sigma2 = cost * n / (n - d)
     from .armax import _inv_rtr
 
-    return SimulationFit(gn.theta, cost, float(sigma2), sigma2 * _inv_rtr(r), gn.iterations, gn.converged)
+    return SimulationFit(
+        gn.theta, cost, float(sigma2), sigma2 * _inv_rtr(r), gn.iterations, gn.converged
+    )
 
 
 class _SimulationError:
@@ -275,7 +294,13 @@ def _steiglitz_mcbride(exps, nb, nf, nk, n_iter):
     den = reflect_into_unit_circle(np.r_[1.0, res.params[:na]])
     b_theta = res.params[na:]
     for _ in range(n_iter if nf_max else 0):
-        filt = [(np.column_stack([lfilter([1.0], den, e.u[:, j]) for j in range(e.u.shape[1])]), lfilter([1.0], den, e.y)) for e in exps]
+        filt = [
+            (
+                np.column_stack([lfilter([1.0], den, e.u[:, j]) for j in range(e.u.shape[1])]),
+                lfilter([1.0], den, e.y),
+            )
+            for e in exps
+        ]
         res = arx(filt, na, nb, nk)
         new_den = reflect_into_unit_circle(np.r_[1.0, res.params[:na]])
         b_theta = res.params[na:]

@@ -111,7 +111,9 @@ def select_orders(
     if val is not None and val[0].u.shape[1] != n_inputs:
         raise ValueError("validation data have a different number of inputs")
     if validation_mode not in ("prediction", "simulation"):
-        raise ValueError(f"validation_mode must be 'prediction' or 'simulation', got {validation_mode!r}")
+        raise ValueError(
+            f"validation_mode must be 'prediction' or 'simulation', got {validation_mode!r}"
+        )
     criterion = criterion or ("val_loss" if val is not None else "bic")
     if criterion not in _CRITERIA:
         raise ValueError(f"criterion must be one of {_CRITERIA}, got {criterion!r}")
@@ -155,8 +157,13 @@ def select_orders(
     if not rows:
         raise ValueError("no candidate has fewer parameters than estimation rows")
     rows.sort(key=lambda r: (r[criterion], r["n_params"]))
-    return OrderSelection(rows, criterion, validation_mode if val is not None else None, n,
-                          info={"first_row": start, "n_candidates": len(rows)})
+    return OrderSelection(
+        rows,
+        criterion,
+        validation_mode if val is not None else None,
+        n,
+        info={"first_row": start, "n_candidates": len(rows)},
+    )
 
 
 def _validation_scores(model, val: list[Experiment], mode: str) -> dict[str, float]:
@@ -164,7 +171,9 @@ def _validation_scores(model, val: list[Experiment], mode: str) -> dict[str, flo
 
     m = model.max_lag
     err, ys, yh = [], [], []
-    with np.errstate(over="ignore", invalid="ignore"):  # an unstable candidate's simulation may blow up
+    with np.errstate(
+        over="ignore", invalid="ignore"
+    ):  # an unstable candidate's simulation may blow up
         return _scores(model, val, mode, m, err, ys, yh, fit_percent)
 
 
@@ -180,5 +189,7 @@ def _scores(model, val, mode, m, err, ys, yh, fit_percent):
         return {"val_loss": np.inf, "val_fit_percent": -np.inf}
     r = np.concatenate(err)
     loss = float(r @ r / r.shape[0])
-    return {"val_loss": loss if np.isfinite(loss) else np.inf,
-            "val_fit_percent": fit_percent(np.concatenate(ys), np.concatenate(yh))}
+    return {
+        "val_loss": loss if np.isfinite(loss) else np.inf,
+        "val_fit_percent": fit_percent(np.concatenate(ys), np.concatenate(yh)),
+    }

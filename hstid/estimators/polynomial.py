@@ -207,8 +207,16 @@ class PolynomialModel:
         d = np.r_[1.0, take(o["nd"])]
         f = [np.r_[1.0, take(k)] for k in o["nf"]]
         return PolynomialModel(
-            a, b, self.nk, c, d, f,
-            family=self.family, dt=self.dt, input_names=self.input_names, output_name=self.output_name,
+            a,
+            b,
+            self.nk,
+            c,
+            d,
+            f,
+            family=self.family,
+            dt=self.dt,
+            input_names=self.input_names,
+            output_name=self.output_name,
         )
 
     def b_poly(self, j: int) -> np.ndarray:
@@ -260,7 +268,9 @@ class PolynomialModel:
         return np.array([bj.sum() / (a1 * fj.sum()) for bj, fj in zip(self.b, self.f)])
 
     # ------------------------------------------------------------------ Model protocol
-    def simulate(self, u: np.ndarray, y_init: np.ndarray | None = None, *, window: int | None = None) -> np.ndarray:
+    def simulate(
+        self, u: np.ndarray, y_init: np.ndarray | None = None, *, window: int | None = None
+    ) -> np.ndarray:
         """Free-run (noise-free) output for inputs ``u``.
 
         Parameters
@@ -317,7 +327,9 @@ class PolynomialModel:
             y[m:] = lfilter([1.0], self.a, x[m:], zi=zi)[0]
         return y
 
-    def initial_state(self, u: np.ndarray, y: np.ndarray, *, window: int | None = None) -> np.ndarray:
+    def initial_state(
+        self, u: np.ndarray, y: np.ndarray, *, window: int | None = None
+    ) -> np.ndarray:
         """Least-squares initial state of the per-branch realisation (``F ≠ 1``), (n_states,).
 
         The simulated output is ``ŷ = ŷ_forced + Φ z`` — forced response from zero state plus
@@ -351,14 +363,18 @@ class PolynomialModel:
             e = np.zeros(p)
             e[k] = 1.0
             phi[:, k] = self._branches(zero_u, e)
-        if not (np.all(np.isfinite(phi)) and np.all(np.isfinite(forced)) and np.all(np.isfinite(y[:w]))):
+        if not (
+            np.all(np.isfinite(phi)) and np.all(np.isfinite(forced)) and np.all(np.isfinite(y[:w]))
+        ):
             return np.zeros(p)  # an unstable model overflowing inside the window: no estimate
         r = y[:w] - forced
         scale = np.linalg.norm(phi, 2)
         if scale == 0.0:
             return np.zeros(p)
         lam = np.sqrt(INITIAL_STATE_RIDGE) * scale
-        z, *_ = np.linalg.lstsq(np.vstack([phi, lam * np.eye(p)]), np.r_[r, np.zeros(p)], rcond=None)
+        z, *_ = np.linalg.lstsq(
+            np.vstack([phi, lam * np.eye(p)]), np.r_[r, np.zeros(p)], rcond=None
+        )
         return z
 
     def predict(self, u: np.ndarray, y: np.ndarray, horizon: int | float = 1) -> np.ndarray:
@@ -425,7 +441,12 @@ class PolynomialModel:
 
     def to_arrays(self) -> dict[str, np.ndarray]:
         """``a, c, d, nk`` and ``b<j>, f<j>`` per input (j from 1)."""
-        out = {"a": self.a.copy(), "c": self.c.copy(), "d": self.d.copy(), "nk": np.array(self.nk, dtype=np.int64)}
+        out = {
+            "a": self.a.copy(),
+            "c": self.c.copy(),
+            "d": self.d.copy(),
+            "nk": np.array(self.nk, dtype=np.int64),
+        }
         for j in range(self.n_inputs):
             out[f"b{j + 1}"] = self.b[j].copy()
             out[f"f{j + 1}"] = self.f[j].copy()
@@ -445,7 +466,9 @@ class PolynomialModel:
         }
 
     @classmethod
-    def from_arrays(cls, arrays: Mapping[str, np.ndarray], description: Mapping[str, Any]) -> PolynomialModel:
+    def from_arrays(
+        cls, arrays: Mapping[str, np.ndarray], description: Mapping[str, Any]
+    ) -> PolynomialModel:
         """Rebuild a model from :meth:`to_arrays` and :meth:`describe` output."""
         n_inputs = int(description["n_inputs"])
         model = cls(
@@ -462,7 +485,9 @@ class PolynomialModel:
         )
         for key in ("na", "nc", "nd"):
             if key in description and description[key] != model.orders[key]:
-                raise ValueError(f"arrays give {key}={model.orders[key]}, description says {description[key]}")
+                raise ValueError(
+                    f"arrays give {key}={model.orders[key]}, description says {description[key]}"
+                )
         return model
 
     def __repr__(self) -> str:
@@ -487,7 +512,10 @@ class PolynomialModel:
 
     def _state_sizes(self) -> list[int]:
         """Initial-condition length of each branch ``B_j/F_j`` (lfilter's ``zi``), then of ``1/A``."""
-        sizes = [max(len(self.b_poly(j)), len(self.f[j])) - 1 if len(self.b[j]) else 0 for j in range(self.n_inputs)]
+        sizes = [
+            max(len(self.b_poly(j)), len(self.f[j])) - 1 if len(self.b[j]) else 0
+            for j in range(self.n_inputs)
+        ]
         return [*sizes, len(self.a) - 1]
 
     def _branches(self, u: np.ndarray, z: np.ndarray) -> np.ndarray:
@@ -513,7 +541,9 @@ class PolynomialModel:
 def _monic(p: Sequence[float], name: str) -> np.ndarray:
     p = np.atleast_1d(np.asarray(p, dtype=np.float64)).copy()
     if p.ndim != 1 or p.shape[0] == 0 or p[0] != 1.0:
-        raise ValueError(f"polynomial {name} must be 1-D and monic (leading coefficient 1), got {p}")
+        raise ValueError(
+            f"polynomial {name} must be 1-D and monic (leading coefficient 1), got {p}"
+        )
     return p
 
 

@@ -33,7 +33,12 @@ class Normalisation:
         y = np.concatenate([e.y for e in experiments])
         u_scale = u.std(axis=0)
         y_scale = float(y.std())
-        return cls(u.mean(axis=0), np.where(u_scale > 0, u_scale, 1.0), float(y.mean()), y_scale if y_scale > 0 else 1.0)
+        return cls(
+            u.mean(axis=0),
+            np.where(u_scale > 0, u_scale, 1.0),
+            float(y.mean()),
+            y_scale if y_scale > 0 else 1.0,
+        )
 
     def apply(self, experiments: list[Experiment]) -> list[Experiment]:
         return [Experiment(self.u_in(e.u), self.y_in(e.y)) for e in experiments]
@@ -48,7 +53,12 @@ class Normalisation:
         return np.asarray(y) * self.y_scale + self.y_mean
 
     def to_arrays(self) -> dict[str, np.ndarray]:
-        return {"u_mean": self.u_mean, "u_scale": self.u_scale, "y_mean": np.array(self.y_mean), "y_scale": np.array(self.y_scale)}
+        return {
+            "u_mean": self.u_mean,
+            "u_scale": self.u_scale,
+            "y_mean": np.array(self.y_mean),
+            "y_scale": np.array(self.y_scale),
+        }
 
 
 @dataclass(frozen=True)

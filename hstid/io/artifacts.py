@@ -196,11 +196,15 @@ def file_sha256(path: str | Path, chunk: int = 1 << 20) -> str:
         return known
     hashed_at = time.time_ns()
     h = hashlib.sha256()
-    fd = os.open(path, os.O_RDONLY | getattr(os, "O_NONBLOCK", 0))  # a FIFO swapped in does not block the open
+    fd = os.open(
+        path, os.O_RDONLY | getattr(os, "O_NONBLOCK", 0)
+    )  # a FIFO swapped in does not block the open
     with os.fdopen(fd, "rb") as f:
         opened = os.fstat(f.fileno())
         if not stat.S_ISREG(opened.st_mode):
-            raise InputError(f"{path}: is not a regular file ({_file_kind(opened.st_mode)}); only regular files are hashed")
+            raise InputError(
+                f"{path}: is not a regular file ({_file_kind(opened.st_mode)}); only regular files are hashed"
+            )
         while block := f.read(chunk):
             h.update(block)
     digest = h.hexdigest()
@@ -225,13 +229,20 @@ def _regular_stat(path: str | Path) -> os.stat_result:
     """``os.stat`` of a regular file; :class:`InputError` for anything else that exists."""
     st = os.stat(path)
     if not stat.S_ISREG(st.st_mode):
-        raise InputError(f"{path}: is not a regular file ({_file_kind(st.st_mode)}); only regular files are hashed")
+        raise InputError(
+            f"{path}: is not a regular file ({_file_kind(st.st_mode)}); only regular files are hashed"
+        )
     return st
 
 
 def _file_kind(mode: int) -> str:
-    for test, name in ((stat.S_ISDIR, "a folder"), (stat.S_ISFIFO, "a FIFO"), (stat.S_ISCHR, "a character device"),
-                       (stat.S_ISBLK, "a block device"), (stat.S_ISSOCK, "a socket")):  # fmt: skip
+    for test, name in (
+        (stat.S_ISDIR, "a folder"),
+        (stat.S_ISFIFO, "a FIFO"),
+        (stat.S_ISCHR, "a character device"),
+        (stat.S_ISBLK, "a block device"),
+        (stat.S_ISSOCK, "a socket"),
+    ):
         if test(mode):
             return name
     return "not a regular file"
@@ -274,7 +285,18 @@ def write_artifact(
         Time stamp to record instead of now (ISO 8601): a file regenerated from the same
         inputs is then byte-identical (the committed dataset's truth file).
     """
-    return _write(path, stage, datasets, attrs, config, parents, command, compress, created_utc, with_sha256=False)[0]
+    return _write(
+        path,
+        stage,
+        datasets,
+        attrs,
+        config,
+        parents,
+        command,
+        compress,
+        created_utc,
+        with_sha256=False,
+    )[0]
 
 
 def write_hashed_artifact(
@@ -298,10 +320,33 @@ def write_hashed_artifact(
     written (the root attributes then follow the arrays in the file), so a parent that
     another thread is still writing and hashing does not hold this write up.
     """
-    return _write(path, stage, datasets, attrs, config, parents, command, compress, created_utc, with_sha256=True)
+    return _write(
+        path,
+        stage,
+        datasets,
+        attrs,
+        config,
+        parents,
+        command,
+        compress,
+        created_utc,
+        with_sha256=True,
+    )
 
 
-def _write(path, stage, datasets, attrs, config, parents, command, compress, created_utc, *, with_sha256: bool) -> tuple[Path, str | None]:
+def _write(
+    path,
+    stage,
+    datasets,
+    attrs,
+    config,
+    parents,
+    command,
+    compress,
+    created_utc,
+    *,
+    with_sha256: bool,
+) -> tuple[Path, str | None]:
     if stage not in SCHEMA_VERSIONS:
         raise ValueError(f"unknown artifact stage {stage!r}")
     path = Path(path)
@@ -311,10 +356,20 @@ def _write(path, stage, datasets, attrs, config, parents, command, compress, cre
     late = callable(attrs) or any(callable(p) for p in parents)
     parent_records = [] if late else [_parent_record(p, path) for p in parents]
     # The arrays' part of the content digest is hashed beside the writing (hashlib releases the GIL).
-    arrays_digest = None if stage in UNSEALED_STAGES else _pool("hash", 2).submit(_datasets_digest, [(n, a, u) for n, (a, u) in datasets.items()])
+    arrays_digest = (
+        None
+        if stage in UNSEALED_STAGES
+        else _pool("hash", 2).submit(
+            _datasets_digest, [(n, a, u) for n, (a, u) in datasets.items()]
+        )
+    )
 
     def root_attrs() -> dict[str, str]:
-        records = [_parent_record(p() if callable(p) else p, path) for p in parents] if late else parent_records
+        records = (
+            [_parent_record(p() if callable(p) else p, path) for p in parents]
+            if late
+            else parent_records
+        )
         own = jsonable(dict((attrs() if callable(attrs) else attrs) or {}))
         own.pop(DIGEST_KEY, None)
         values = {
@@ -327,7 +382,9 @@ def _write(path, stage, datasets, attrs, config, parents, command, compress, cre
             "parents_json": json.dumps([r.__dict__ for r in records]),
         }
         if arrays_digest is not None:
-            own[DIGEST_KEY] = _content_digest(values, json.dumps(own, sort_keys=True), arrays_digest.result())
+            own[DIGEST_KEY] = _content_digest(
+                values, json.dumps(own, sort_keys=True), arrays_digest.result()
+            )
         values["attrs_json"] = json.dumps(own, sort_keys=True)
         return values
 
@@ -337,7 +394,9 @@ def _write(path, stage, datasets, attrs, config, parents, command, compress, cre
     sha = None
     try:
         with h5py.File(tmp, "w") as f:
-            if not late:  # the usual order: a file regenerated from the same inputs is byte-identical
+            if (
+                not late
+            ):  # the usual order: a file regenerated from the same inputs is byte-identical
                 _set_attrs(f, root_attrs())
             for name, (array, units) in datasets.items():
                 _write_dataset(f, name, array, units, compress)
@@ -351,7 +410,9 @@ def _write(path, stage, datasets, attrs, config, parents, command, compress, cre
             sha = job.result()
         else:
             _fsync(tmp)
-        os.chmod(tmp, 0o666 & ~_umask())  # mkstemp makes 0600; an artifact is as readable as any file
+        os.chmod(
+            tmp, 0o666 & ~_umask()
+        )  # mkstemp makes 0600; an artifact is as readable as any file
         aside = _set_aside(path)
         try:
             os.replace(tmp, path)
@@ -491,7 +552,9 @@ def _pool(name: str, workers: int) -> ThreadPoolExecutor:
     with _POOLS_LOCK:
         pool = _POOLS.get(name)
         if pool is None:
-            pool = _POOLS[name] = ThreadPoolExecutor(max_workers=workers, thread_name_prefix=f"hstid-{name}")
+            pool = _POOLS[name] = ThreadPoolExecutor(
+                max_workers=workers, thread_name_prefix=f"hstid-{name}"
+            )
     return pool
 
 
@@ -533,7 +596,9 @@ def content_intact(art: Artifact) -> bool | None:
         return None
     if art.intact is None:
         arrays = _datasets_digest([(n, a, art.units[n]) for n, a in art.datasets.items()])
-        art.intact = _content_digest(art.root, json.dumps(art.attrs, sort_keys=True), arrays) == recorded
+        art.intact = (
+            _content_digest(art.root, json.dumps(art.attrs, sort_keys=True), arrays) == recorded
+        )
     return art.intact
 
 
@@ -545,7 +610,9 @@ def require_intact(art: Artifact, sha256: str | None = None) -> None:
     if sha256 is not None and _WRITTEN.get(os.path.abspath(art.path)) == sha256:
         return
     if content_intact(art) is False:
-        raise LineageError(f"{art.path}: content differs from the digest recorded when it was written (edited or damaged)")
+        raise LineageError(
+            f"{art.path}: content differs from the digest recorded when it was written (edited or damaged)"
+        )
 
 
 def lineage(path: str | Path) -> list[dict[str, Any]]:
@@ -559,7 +626,15 @@ def lineage(path: str | Path) -> list[dict[str, Any]]:
     nodes: list[dict[str, Any]] = []
     head = read_artifact(path, verify=False)
     status = "edited" if content_intact(head) is False else "root"
-    nodes.append({"path": str(path), "schema": head.schema, "sha256": file_sha256(path), "status": status, "depth": 0})
+    nodes.append(
+        {
+            "path": str(path),
+            "schema": head.schema,
+            "sha256": file_sha256(path),
+            "status": status,
+            "depth": 0,
+        }
+    )
     _walk_parents(head, 1, nodes, seen={path.resolve()})
     return nodes
 
@@ -571,7 +646,9 @@ def verify_parents(artifact: Artifact) -> None:
         if not where.exists():
             raise LineageError(f"{artifact.path}: parent {p.path} is missing")
         if parent_sha256(artifact.path, p) != p.sha256:
-            raise LineageError(f"{artifact.path}: parent {p.path} changed since this artifact was made")
+            raise LineageError(
+                f"{artifact.path}: parent {p.path} changed since this artifact was made"
+            )
 
 
 def parent_sha256(artifact_path: str | Path, record: ParentRecord) -> str:
@@ -580,7 +657,9 @@ def parent_sha256(artifact_path: str | Path, record: ParentRecord) -> str:
     try:
         return file_sha256(record.resolve(Path(artifact_path)))
     except InputError as exc:
-        raise LineageError(f"{artifact_path}: parent {record.path}: {str(exc).rpartition(': ')[2]}") from None
+        raise LineageError(
+            f"{artifact_path}: parent {record.path}: {str(exc).rpartition(': ')[2]}"
+        ) from None
 
 
 # --------------------------------------------------------------------------- helpers
@@ -611,7 +690,13 @@ def _walk_parents(head: Artifact, depth: int, nodes: list, seen: set) -> None:
             _walk_parents(parent, depth + 1, nodes, seen)
 
 
-def parent_record(parent: str | Path, artifact_path: str | Path, *, sha256: str | None = None, schema: str | None = None) -> ParentRecord:
+def parent_record(
+    parent: str | Path,
+    artifact_path: str | Path,
+    *,
+    sha256: str | None = None,
+    schema: str | None = None,
+) -> ParentRecord:
     """Record ``parent`` as an input of the artifact to be written at ``artifact_path``.
 
     Pass ``sha256`` (and ``schema``) when the caller already knows them, to hash a large
@@ -622,7 +707,9 @@ def parent_record(parent: str | Path, artifact_path: str | Path, *, sha256: str 
         _regular_stat(p)
         schema = (stored_schema(p) or "") if p.suffix == ".h5" else ""
     rel = os.path.relpath(p.resolve(), Path(artifact_path).parent.resolve())
-    return ParentRecord(path=rel, sha256=sha256 or file_sha256(p), schema=schema, abspath=str(p.resolve()))
+    return ParentRecord(
+        path=rel, sha256=sha256 or file_sha256(p), schema=schema, abspath=str(p.resolve())
+    )
 
 
 def _parent_record(p: str | Path | ParentRecord, artifact_path: Path) -> ParentRecord:
@@ -637,7 +724,9 @@ _STR = h5py.string_dtype()
 
 
 def _set_str_attr(obj: h5py.h5o.ObjectID, key: str, value: str) -> None:
-    attr = h5py.h5a.create(obj, key.encode(), h5py.h5t.py_create(_STR, logical=True), h5py.h5s.create_simple(()))
+    attr = h5py.h5a.create(
+        obj, key.encode(), h5py.h5t.py_create(_STR, logical=True), h5py.h5s.create_simple(())
+    )
     try:
         attr.write(np.asarray(value, dtype=_STR), mtype=h5py.h5t.py_create(_STR))
     finally:
@@ -666,7 +755,13 @@ def _write_dataset(f: h5py.File, name: str, array: Any, units: str, compress: bo
     arr = np.asarray(arr, order="C")  # (not ascontiguousarray: it makes a 0-d array 1-d)
     dcpl = h5py.h5p.create(h5py.h5p.DATASET_CREATE)
     dcpl.set_obj_track_times(False)
-    dsid = h5py.h5d.create(group.id, leaf.encode(), h5py.h5t.py_create(arr.dtype, logical=True), h5py.h5s.create_simple(arr.shape), dcpl=dcpl)
+    dsid = h5py.h5d.create(
+        group.id,
+        leaf.encode(),
+        h5py.h5t.py_create(arr.dtype, logical=True),
+        h5py.h5s.create_simple(arr.shape),
+        dcpl=dcpl,
+    )
     try:
         dsid.write(h5py.h5s.ALL, h5py.h5s.ALL, arr)
         _set_str_attr(dsid, "units", units)
@@ -706,7 +801,13 @@ def _read_hdf5(path: Path, stage: str | None, with_data: bool) -> Artifact:
             stage=stage_name,
             version=version,
             attrs=attrs,
-            header={**{k: _attr_str(f, k) for k in ("hstid_version", "created_utc", "command", "config_hash")}, DIGEST_KEY: str(recorded)},
+            header={
+                **{
+                    k: _attr_str(f, k)
+                    for k in ("hstid_version", "created_utc", "command", "config_hash")
+                },
+                DIGEST_KEY: str(recorded),
+            },
             config_json=_attr_str(f, "config_json"),
             parents=_parent_records(path, _json_attr(path, f, "parents_json", "[]", list)),
         )
@@ -720,7 +821,9 @@ def _read_hdf5(path: Path, stage: str | None, with_data: bool) -> Artifact:
                         data = obj.asstr()[()]
                     art.datasets[name] = data
                 else:
-                    art.datasets[name] = np.empty(obj.shape, dtype=obj.dtype if obj.dtype.kind != "O" else "U1")
+                    art.datasets[name] = np.empty(
+                        obj.shape, dtype=obj.dtype if obj.dtype.kind != "O" else "U1"
+                    )
 
         f.visititems(visit)
     art.root = root
@@ -732,7 +835,9 @@ def _json_attr(path: Path, f: h5py.File, key: str, default: str, kind: type) -> 
     try:
         value = json.loads(_attr_str(f, key) or default)
     except json.JSONDecodeError as exc:
-        raise SchemaError(f"{path}: malformed attribute {key} ({exc.msg} at character {exc.pos})") from None
+        raise SchemaError(
+            f"{path}: malformed attribute {key} ({exc.msg} at character {exc.pos})"
+        ) from None
     if not isinstance(value, kind):
         raise SchemaError(f"{path}: malformed attribute {key} (a JSON {kind.__name__} expected)")
     return value
@@ -747,11 +852,17 @@ def _parent_records(path: Path, entries: list) -> list[ParentRecord]:
     records = []
     for k, d in enumerate(entries):
         ok = (
-            isinstance(d, dict) and set(d) >= {"path", "sha256"} and set(d) <= {"path", "sha256", "schema", "abspath"}
-            and all(isinstance(v, str) for v in d.values()) and _SHA256.fullmatch(d["sha256"]) is not None and d["path"] != ""
-        )  # fmt: skip
+            isinstance(d, dict)
+            and set(d) >= {"path", "sha256"}
+            and set(d) <= {"path", "sha256", "schema", "abspath"}
+            and all(isinstance(v, str) for v in d.values())
+            and _SHA256.fullmatch(d["sha256"]) is not None
+            and d["path"] != ""
+        )
         if not ok:
-            raise SchemaError(f"{path}: malformed attribute parents_json (entry {k} is not an object of path, sha256, schema, abspath strings)")
+            raise SchemaError(
+                f"{path}: malformed attribute parents_json (entry {k} is not an object of path, sha256, schema, abspath strings)"
+            )
         records.append(ParentRecord(**d))
     return records
 
@@ -796,7 +907,7 @@ def refuse_newer_schema(path: str | Path) -> None:
     schema = stored_schema(path)
     if not schema or not schema.startswith("hstid."):
         return
-    name, _, ver = schema[len("hstid."):].partition("/")
+    name, _, ver = schema[len("hstid.") :].partition("/")
     if name in SCHEMA_VERSIONS and ver.isdigit() and int(ver) > SCHEMA_VERSIONS[name]:
         raise SchemaError(_newer_message(Path(path), schema, name))
 
@@ -811,7 +922,7 @@ def _newer_message(path: Path, schema: str, name: str) -> str:
 def _parse_schema(path: Path, schema: str) -> tuple[str, int]:
     if not schema.startswith("hstid.") or "/" not in schema:
         raise SchemaError(f"{path}: not an hstid artifact (no schema attribute)")
-    name, _, ver = schema[len("hstid."):].partition("/")
+    name, _, ver = schema[len("hstid.") :].partition("/")
     if name not in SCHEMA_VERSIONS:
         raise SchemaError(f"{path}: unknown artifact schema '{schema}'")
     try:
@@ -823,7 +934,6 @@ def _parse_schema(path: Path, schema: str) -> tuple[str, int]:
     if version < 1:
         raise SchemaError(f"{path}: invalid schema version in '{schema}'")
     return name, version
-
 
 
 def _umask() -> int:
@@ -851,7 +961,8 @@ def describe(path: str | Path) -> dict[str, Any]:
         "header": head.header,
         "lineage": lineage(path),
         "datasets": [
-            {"name": k, "shape": list(v.shape), "dtype": str(v.dtype), "units": head.units[k]} for k, v in sorted(head.datasets.items())
+            {"name": k, "shape": list(v.shape), "dtype": str(v.dtype), "units": head.units[k]}
+            for k, v in sorted(head.datasets.items())
         ],
         "attrs": head.attrs,
     }

@@ -23,7 +23,9 @@ from .readers import RawTable
 __all__ = ["check_and_convert"]
 
 
-def check_and_convert(raw: RawTable, config: Config, *, gear: str | None = None, n_m_shaft: str | None = None) -> Run:
+def check_and_convert(
+    raw: RawTable, config: Config, *, gear: str | None = None, n_m_shaft: str | None = None
+) -> Run:
     """Validate ``raw`` against ``config`` and return the run in SI units.
 
     Parameters
@@ -40,7 +42,9 @@ def check_and_convert(raw: RawTable, config: Config, *, gear: str | None = None,
     label = _label(raw)
     icfg = config.ingest
     if raw.n_rows < icfg.min_samples:
-        raise InputError(f"{label}: only {raw.n_rows} data rows, need at least {icfg.min_samples} (empty or truncated file?)")
+        raise InputError(
+            f"{label}: only {raw.n_rows} data rows, need at least {icfg.min_samples} (empty or truncated file?)"
+        )
     units = {c: getattr(icfg.column_units, c) for c in CHANNELS}
     cols = {c: raw.columns[c] for c in CHANNELS}
     header = _headers(raw, config)
@@ -135,7 +139,9 @@ def _check_time(raw: RawTable, label: str, header: str, t: np.ndarray, jitter: f
     return sample_rate_of_interval(median)
 
 
-def _check_range(raw: RawTable, label: str, header: str, x: np.ndarray, lo: float, hi: float, unit: str) -> None:
+def _check_range(
+    raw: RawTable, label: str, header: str, x: np.ndarray, lo: float, hi: float, unit: str
+) -> None:
     bad = (x < lo) | (x > hi)
     if bad.any():
         i = _first(bad)

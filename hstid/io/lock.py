@@ -37,7 +37,9 @@ _HELD_LOCK = threading.Lock()
 
 
 @contextlib.contextmanager
-def workdir_lock(workdir: str | Path, *, wait: bool = True, on_wait: Callable[[str], None] | None = None) -> Iterator[Path]:
+def workdir_lock(
+    workdir: str | Path, *, wait: bool = True, on_wait: Callable[[str], None] | None = None
+) -> Iterator[Path]:
     """Hold the lock of ``workdir`` (created if needed) for the ``with`` block; yields the lock file.
 
     Parameters
@@ -88,7 +90,9 @@ def _acquire(path: Path, *, wait: bool, on_wait: Callable[[str], None] | None) -
             holder = lock_holder(path.parent)
             who = f"pid {holder}" if holder is not None else "another hstid process"
             if not wait:
-                raise InputError(f"{path.parent}: {who} is writing into this workdir (it holds {path}); not waiting (--no-wait)")
+                raise InputError(
+                    f"{path.parent}: {who} is writing into this workdir (it holds {path}); not waiting (--no-wait)"
+                )
             if on_wait is not None:
                 on_wait(f"waiting for {who}, which is writing into {path.parent} (it holds {path})")
             fcntl.flock(fd, fcntl.LOCK_EX)

@@ -136,7 +136,19 @@ def run_name_for(path: Path) -> str:
     return check_run_name(path.stem, path)
 
 
-_MAT_NUMERIC = {"double", "single", "int8", "uint8", "int16", "uint16", "int32", "uint32", "int64", "uint64", "logical"}
+_MAT_NUMERIC = {
+    "double",
+    "single",
+    "int8",
+    "uint8",
+    "int16",
+    "uint16",
+    "int32",
+    "uint32",
+    "int64",
+    "uint64",
+    "logical",
+}
 
 
 def mat_run_names(path: Path) -> list[str] | None:
@@ -156,13 +168,21 @@ def mat_run_names(path: Path) -> list[str] | None:
         if h5py.is_hdf5(path):
             with h5py.File(path, "r") as f:
                 names = [
-                    n for n in sorted(f.keys())
-                    if not n.startswith("#") and isinstance(f[n], h5py.Dataset) and f[n].dtype.kind in "fiu" and n_by_7(f[n].shape[::-1])
-                ]  # fmt: skip
+                    n
+                    for n in sorted(f.keys())
+                    if not n.startswith("#")
+                    and isinstance(f[n], h5py.Dataset)
+                    and f[n].dtype.kind in "fiu"
+                    and n_by_7(f[n].shape[::-1])
+                ]
         else:
             import scipy.io
 
-            names = [n for n, shape, cls in sorted(scipy.io.whosmat(path)) if not n.startswith("__") and cls in _MAT_NUMERIC and n_by_7(shape)]
+            names = [
+                n
+                for n, shape, cls in sorted(scipy.io.whosmat(path))
+                if not n.startswith("__") and cls in _MAT_NUMERIC and n_by_7(shape)
+            ]
     except Exception:  # an unreadable file: reading it says why
         return None
     return [check_run_name(n, path) for n in names]
@@ -173,11 +193,15 @@ def check_run_name(name: str, source: object) -> str:
     names that would escape it or collide, that hold a control character or bytes that are
     not UTF-8, or that are longer than :data:`MAX_RUN_NAME_BYTES`."""
     if name in ("", ".", "..") or any(c in name for c in "/\\+") or name.startswith("."):
-        raise InputError(f"{source}: run name {name!r} cannot name a folder of the workdir (no '/', '\\', '+', leading '.')")
+        raise InputError(
+            f"{source}: run name {name!r} cannot name a folder of the workdir (no '/', '\\', '+', leading '.')"
+        )
     shown = repr(name[:40] + ("..." if len(name) > 40 else ""))
     bad = next((c for c in name if unicodedata.category(c) in ("Cc", "Cs")), None)
     if bad is not None:
-        raise InputError(f"{source}: run name {shown} holds {_char_label(bad)}; it cannot name a folder of the workdir")
+        raise InputError(
+            f"{source}: run name {shown} holds {_char_label(bad)}; it cannot name a folder of the workdir"
+        )
     size = len(name.encode("utf-8"))
     if size > MAX_RUN_NAME_BYTES:
         raise InputError(
@@ -212,7 +236,9 @@ def check_input_file(path: str | Path) -> os.stat_result:
     if stat.S_ISDIR(st.st_mode):
         raise InputError(f"{path}: is a folder, not a data file")
     if not stat.S_ISREG(st.st_mode):
-        raise InputError(f"{path}: is {_file_kind(st.st_mode)}{_link_note(path)}, not a regular data file")
+        raise InputError(
+            f"{path}: is {_file_kind(st.st_mode)}{_link_note(path)}, not a regular data file"
+        )
     if st.st_size > MAX_FILE_BYTES:
         raise InputError(
             f"{path}: {_size(st.st_size)} is larger than {_size(MAX_FILE_BYTES)} (the cap for an input file)"
@@ -244,7 +270,12 @@ def read_input_bytes(path: str | Path, data: bytes | None = None) -> bytes:
 def _open_regular(path: Path) -> BinaryIO:
     """``path`` opened for reading, refused unless it is a regular file: opened without
     blocking (a FIFO does not wait for a writer), then checked on the open descriptor."""
-    flags = os.O_RDONLY | getattr(os, "O_NONBLOCK", 0) | getattr(os, "O_NOCTTY", 0) | getattr(os, "O_BINARY", 0)
+    flags = (
+        os.O_RDONLY
+        | getattr(os, "O_NONBLOCK", 0)
+        | getattr(os, "O_NOCTTY", 0)
+        | getattr(os, "O_BINARY", 0)
+    )
     try:
         fd = os.open(path, flags)
     except (FileNotFoundError, NotADirectoryError):
@@ -306,7 +337,13 @@ def _size(n: int) -> str:
     return f"{n} bytes"
 
 
-def read_runs(path: str | Path, columns: ColumnMap | None = None, *, data: bytes | None = None, compiled: bool = False) -> list[RawTable]:
+def read_runs(
+    path: str | Path,
+    columns: ColumnMap | None = None,
+    *,
+    data: bytes | None = None,
+    compiled: bool = False,
+) -> list[RawTable]:
     """Read every run in ``path`` (one for CSV/XLSX, one per N×7 variable for ``.mat``).
 
     ``data``: the file's bytes if the caller has already read them (to hash them), so a CSV
@@ -331,7 +368,9 @@ def read_runs(path: str | Path, columns: ColumnMap | None = None, *, data: bytes
 # --------------------------------------------------------------------------- CSV
 
 
-def _read_any_csv(path: Path, columns: ColumnMap | None, data: bytes | None, compiled: bool) -> RawTable:
+def _read_any_csv(
+    path: Path, columns: ColumnMap | None, data: bytes | None, compiled: bool
+) -> RawTable:
     """The run of a CSV or CSV.gz: by the compiled parser if ``compiled`` and it accepts the
     file, else by pandas. A ``.gz`` is inflated here, within the caps, for either."""
     text = None
@@ -379,7 +418,12 @@ def _read_plain_csv(path: Path, columns: ColumnMap | None, data: bytes) -> RawTa
     parsed = parse_numeric_csv(data, list(header_to_name))
     if parsed is None:
         return None
-    table = RawTable(run_name_for(path), path, {name: parsed[h] for h, name in header_to_name.items()}, row_offset=2)
+    table = RawTable(
+        run_name_for(path),
+        path,
+        {name: parsed[h] for h, name in header_to_name.items()},
+        row_offset=2,
+    )
     table._lines = np.empty(0, dtype=np.int64)  # no blank line: a row's line is its index + 2
     return table
 
@@ -450,7 +494,9 @@ def _read_xlsx(path: Path, columns: ColumnMap | None) -> RawTable:
     try:
         frame = pd.read_excel(path, sheet_name=0, engine="openpyxl")
     except Exception as exc:  # openpyxl raises many kinds for a damaged workbook
-        raise InputError(f"{path}: cannot read as an Excel workbook ({type(exc).__name__}: {str(exc)[:120]})") from None
+        raise InputError(
+            f"{path}: cannot read as an Excel workbook ({type(exc).__name__}: {str(exc)[:120]})"
+        ) from None
     return _table_from_frame(path, frame, _header_map(columns), row_offset=2, file_format="xlsx")
 
 
@@ -481,14 +527,18 @@ def _header_map(columns: ColumnMap | None) -> dict[str, str]:
     return {getattr(columns, c): c for c in CHANNELS}
 
 
-def _table_from_frame(path: Path, frame, header_to_name: dict[str, str], *, row_offset: int, file_format: str) -> RawTable:
+def _table_from_frame(
+    path: Path, frame, header_to_name: dict[str, str], *, row_offset: int, file_format: str
+) -> RawTable:
     headers = [str(h).strip() for h in frame.columns]
     frame.columns = headers
     expected = list(header_to_name)
     missing = [h for h in expected if h not in headers]
     if missing and len(headers) == 1 and any(sep in headers[0] for sep in ";\t"):
         sep = "';'" if ";" in headers[0] else "a tab"
-        raise InputError(f"{path}: the header looks separated by {sep}; hstid reads comma-separated files (export with ',')")
+        raise InputError(
+            f"{path}: the header looks separated by {sep}; hstid reads comma-separated files (export with ',')"
+        )
     if missing:
         raise InputError(
             f"{where(path, column=missing[0])}: missing column (header has {','.join(headers)[:120]}; "
@@ -496,13 +546,17 @@ def _table_from_frame(path: Path, frame, header_to_name: dict[str, str], *, row_
         )
     extra = [h for h in headers if h not in header_to_name]
     if extra:
-        raise InputError(f"{where(path, column=extra[0])}: unexpected column (expected exactly {','.join(expected)})")
+        raise InputError(
+            f"{where(path, column=extra[0])}: unexpected column (expected exactly {','.join(expected)})"
+        )
     if len(frame) == 0:
         raise InputError(f"{path}: no data rows after the header")
     table = RawTable(run_name_for(path), path, {}, row_offset, file_format=file_format)
     n_rows = len(frame)
     for header, name in header_to_name.items():
-        table.columns[name] = _numeric_column(path, frame[header], header, lambda i: table.row(i, n_rows=n_rows))
+        table.columns[name] = _numeric_column(
+            path, frame[header], header, lambda i: table.row(i, n_rows=n_rows)
+        )
     return table
 
 
@@ -513,14 +567,22 @@ def _numeric_column(path: Path, series, header: str, row_of: Callable[[int], int
         return series.to_numpy(dtype=np.float64, na_value=np.nan)
     text = series.astype("string").str.strip()
     values = pd.to_numeric(text, errors="coerce")
-    bad = values.isna() & text.notna() & (text != "") & ~text.str.lower().isin(["nan", "inf", "-inf", "+inf"])
+    bad = (
+        values.isna()
+        & text.notna()
+        & (text != "")
+        & ~text.str.lower().isin(["nan", "inf", "-inf", "+inf"])
+    )
     if bad.any():
         i = int(np.flatnonzero(bad.to_numpy())[0])
         cell = str(text.iloc[i])[:40]
         raise InputError(f"{where(path, column=header, row=row_of(i))}: not a number: {cell!r}")
     text_l = text.str.lower()
     out = values.to_numpy(dtype=np.float64, na_value=np.nan)
-    out[(text_l == "inf").to_numpy(dtype=bool, na_value=False) | (text_l == "+inf").to_numpy(dtype=bool, na_value=False)] = np.inf
+    out[
+        (text_l == "inf").to_numpy(dtype=bool, na_value=False)
+        | (text_l == "+inf").to_numpy(dtype=bool, na_value=False)
+    ] = np.inf
     out[(text_l == "-inf").to_numpy(dtype=bool, na_value=False)] = -np.inf
     return out
 
@@ -539,13 +601,29 @@ def _read_mat(path: Path) -> list[RawTable]:
     for name, value in matrices:
         arr = np.asarray(value)
         seen.append(f"{name} [{'×'.join(str(s) for s in arr.shape)}]")
-        if arr.ndim == 2 and arr.shape[1] == len(CHANNELS) and arr.shape[0] > len(CHANNELS) and arr.dtype.kind in "fiu":
+        if (
+            arr.ndim == 2
+            and arr.shape[1] == len(CHANNELS)
+            and arr.shape[0] > len(CHANNELS)
+            and arr.dtype.kind in "fiu"
+        ):
             arr = arr.astype(np.float64)
             cols = {c: arr[:, k].copy() for k, c in enumerate(CHANNELS)}
-            runs.append(RawTable(check_run_name(name, path), path, cols, row_offset=1, variable=name, file_format=fmt))
+            runs.append(
+                RawTable(
+                    check_run_name(name, path),
+                    path,
+                    cols,
+                    row_offset=1,
+                    variable=name,
+                    file_format=fmt,
+                )
+            )
     if not runs:
         listed = ", ".join(seen[:8]) or "none"
-        raise InputError(f"{path}: no N×7 numeric matrix (t,p_return,p,i_p,i_m,n_p,n_m) in the file; variables: {listed}")
+        raise InputError(
+            f"{path}: no N×7 numeric matrix (t,p_return,p,i_p,i_m,n_p,n_m) in the file; variables: {listed}"
+        )
     return runs
 
 
@@ -557,8 +635,14 @@ def _mat5_matrices(path: Path):
     except NotImplementedError:  # pragma: no cover - v7.3 is caught by is_hdf5 above
         raise InputError(f"{path}: MATLAB v7.3 file that is not valid HDF5") from None
     except Exception as exc:  # scipy raises ValueError, TypeError, struct.error ... for bad files
-        raise InputError(f"{path}: cannot read as a MATLAB file ({type(exc).__name__}: {str(exc)[:120]})") from None
-    return [(k, v) for k, v in sorted(data.items()) if not k.startswith("__") and isinstance(v, np.ndarray)]
+        raise InputError(
+            f"{path}: cannot read as a MATLAB file ({type(exc).__name__}: {str(exc)[:120]})"
+        ) from None
+    return [
+        (k, v)
+        for k, v in sorted(data.items())
+        if not k.startswith("__") and isinstance(v, np.ndarray)
+    ]
 
 
 def _mat73_matrices(path: Path):
@@ -592,7 +676,9 @@ def _check_link_inside(path: Path, f, name: str) -> None:
     no link is followed before it is checked."""
     problem = _link_problem(f, "/" + name, 0)
     if problem:
-        raise InputError(f"{path}: variable {name!r} {problem}; hstid reads only data inside the file it records as the run's source")
+        raise InputError(
+            f"{path}: variable {name!r} {problem}; hstid reads only data inside the file it records as the run's source"
+        )
 
 
 def _link_problem(f, target: str, hops: int) -> str | None:
@@ -624,9 +710,15 @@ def _check_dataset_inside(path: Path, name: str, obj) -> None:
     virtual dataset) or would inflate beyond :data:`MAX_INFLATED_BYTES`."""
     if obj.external:
         files = ", ".join(sorted({str(e[0]) for e in obj.external}))
-        raise InputError(f"{path}: variable {name!r} keeps its data in other files (HDF5 external storage: {files}); hstid reads only data inside the file it records as the run's source")
+        raise InputError(
+            f"{path}: variable {name!r} keeps its data in other files (HDF5 external storage: {files}); hstid reads only data inside the file it records as the run's source"
+        )
     if obj.is_virtual:
-        raise InputError(f"{path}: variable {name!r} is an HDF5 virtual dataset (its data lives in other files); hstid reads only data inside the file it records as the run's source")
+        raise InputError(
+            f"{path}: variable {name!r} is an HDF5 virtual dataset (its data lives in other files); hstid reads only data inside the file it records as the run's source"
+        )
     size = obj.size * obj.dtype.itemsize
     if size > MAX_INFLATED_BYTES:
-        raise InputError(f"{path}: variable {name!r} holds {_size(size)}, beyond {_size(MAX_INFLATED_BYTES)} (the cap for a .mat variable)")
+        raise InputError(
+            f"{path}: variable {name!r} holds {_size(size)}, beyond {_size(MAX_INFLATED_BYTES)} (the cap for a .mat variable)"
+        )

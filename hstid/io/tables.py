@@ -38,11 +38,15 @@ def read_columns(path: str | Path, names: list[str]) -> dict[str, np.ndarray]:
     out = {}
     for name in names:
         if name not in table:
-            raise InputError(f"{where(path, column=name)}: no such column (the file has {', '.join(list(table)[:12])})")
+            raise InputError(
+                f"{where(path, column=name)}: no such column (the file has {', '.join(list(table)[:12])})"
+            )
         x = np.asarray(table[name], dtype=np.float64).reshape(-1)
         bad = ~np.isfinite(x)
         if bad.any():
-            raise InputError(f"{where(path, column=name, row=int(np.flatnonzero(bad)[0]) + 1)}: value is not finite")
+            raise InputError(
+                f"{where(path, column=name, row=int(np.flatnonzero(bad)[0]) + 1)}: value is not finite"
+            )
         out[name] = x
     return out
 
@@ -59,7 +63,9 @@ def _csv_columns(path: Path) -> dict[str, np.ndarray]:
     try:
         frame = pd.read_csv(source)
     except Exception as exc:  # pandas raises many kinds for a bad file
-        raise InputError(f"{path}: cannot parse as CSV ({' '.join(str(exc).split())[:120]})") from None
+        raise InputError(
+            f"{path}: cannot parse as CSV ({' '.join(str(exc).split())[:120]})"
+        ) from None
     out = {}
     for col in frame.columns:
         values = pd.to_numeric(frame[col], errors="coerce")
@@ -67,7 +73,9 @@ def _csv_columns(path: Path) -> dict[str, np.ndarray]:
         bad = values.isna() & text.notna()
         if bad.any():
             row = int(np.flatnonzero(bad.to_numpy())[0]) + 2
-            raise InputError(f"{where(path, column=str(col), row=row)}: not a number: {str(text[bad].iloc[0])[:30]!r}")
+            raise InputError(
+                f"{where(path, column=str(col), row=row)}: not a number: {str(text[bad].iloc[0])[:30]!r}"
+            )
         out[str(col).strip()] = values.to_numpy(dtype=np.float64)
     return out
 
@@ -78,10 +86,16 @@ def _mat_columns(path: Path) -> dict[str, np.ndarray]:
     try:
         data = scipy.io.loadmat(path)
     except Exception as exc:
-        raise InputError(f"{path}: cannot read as a MATLAB v4/v5 file ({type(exc).__name__}: {str(exc)[:100]})") from None
+        raise InputError(
+            f"{path}: cannot read as a MATLAB v4/v5 file ({type(exc).__name__}: {str(exc)[:100]})"
+        ) from None
     out: dict[str, np.ndarray] = {}
     for name, value in data.items():
-        if name.startswith("__") or not isinstance(value, np.ndarray) or value.dtype.kind not in "fiu":
+        if (
+            name.startswith("__")
+            or not isinstance(value, np.ndarray)
+            or value.dtype.kind not in "fiu"
+        ):
             continue
         arr = np.atleast_2d(value)
         if 1 in arr.shape:

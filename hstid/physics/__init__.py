@@ -4,7 +4,15 @@ Thesis §3.7, eqs 3.13–3.16 (erratum fixed: ``Qm = Dm ωm / ηvm``). Shared by
 forwarder (:mod:`hstid.virtual`) and the grey-box model.
 """
 
-from .effects import EFFECT_PARAM_NAMES, EFFECTS, N_EFFECT_PARAMS, Effect, EffectParam, effect_vector, parse_effects
+from .effects import (
+    EFFECT_PARAM_NAMES,
+    EFFECTS,
+    N_EFFECT_PARAMS,
+    Effect,
+    EffectParam,
+    effect_vector,
+    parse_effects,
+)
 from .hst import (
     STATE_NAMES,
     STATE_UNITS,
@@ -16,7 +24,14 @@ from .hst import (
     simulate_hst,
     simulate_hst_batch,
 )
-from .maps import bilinear, motor_map, motor_map_from_config, pump_map_code, pump_map_from_config, pump_map_text
+from .maps import (
+    bilinear,
+    motor_map,
+    motor_map_from_config,
+    pump_map_code,
+    pump_map_from_config,
+    pump_map_text,
+)
 from .params import HstParams
 
 __all__ = [

@@ -113,7 +113,13 @@ _SRC_EXT, _SRC_DP, _SRC_P, _SRC_WP, _SRC_WM, _SRC_DU = -1, 0, 1, 2, 3, 4
 #: delay, override, sag and lag; :func:`~hstid.physics.kernels.displacement_in_use`) in the
 #: command's units, ``(D_used − pump_offset) / pump_gain``, so that a model fitted on the
 #: command sees what the pump really does.
-SIMULATED_SIGNALS = {"dp": _SRC_DP, "p": _SRC_P, "omega_p": _SRC_WP, "omega_m": _SRC_WM, "D_p_used": _SRC_DU}
+SIMULATED_SIGNALS = {
+    "dp": _SRC_DP,
+    "p": _SRC_P,
+    "omega_p": _SRC_WP,
+    "omega_m": _SRC_WM,
+    "D_p_used": _SRC_DU,
+}
 #: Td-model input names taken from the given inputs (``D_p`` is the *uncorrected* command
 #: the Td model was fitted on, i.e. ``GreyBoxInputs.D_p_cmd`` before ``pump_gain``/``pump_offset``).
 EXTERNAL_SIGNALS = ("D_p", "D_p_cmd", "D_m", "p_return", "T_L")
@@ -195,7 +201,9 @@ class GreyBoxInputs:
         steps = np.diff(t)
         dt = float(np.median(steps))
         if not dt > 0 or np.max(np.abs(steps - dt)) > 1e-6 * dt + 1e-12:
-            raise ValueError(f"GreyBoxInputs {self.name!r}: t must be uniformly sampled and increasing")
+            raise ValueError(
+                f"GreyBoxInputs {self.name!r}: t must be uniformly sampled and increasing"
+            )
         object.__setattr__(self, "t", t)
         for key in _SERIES:
             v = getattr(self, key)
@@ -203,12 +211,16 @@ class GreyBoxInputs:
                 continue
             v = np.ascontiguousarray(v, dtype=float).reshape(-1)
             if v.shape != (n,):
-                raise ValueError(f"GreyBoxInputs {self.name!r}: {key} has {v.shape[0]} samples, t has {n}")
+                raise ValueError(
+                    f"GreyBoxInputs {self.name!r}: {key} has {v.shape[0]} samples, t has {n}"
+                )
             if not np.all(np.isfinite(v)):
                 raise ValueError(f"GreyBoxInputs {self.name!r}: {key} has non-finite values")
             object.__setattr__(self, key, v)
         if self.consistent_T_L and (not self.has_states or self.alpha_m is None):
-            raise ValueError(f"GreyBoxInputs {self.name!r}: consistent_T_L needs the measured omega_p, omega_m, p and alpha_m")
+            raise ValueError(
+                f"GreyBoxInputs {self.name!r}: consistent_T_L needs the measured omega_p, omega_m, p and alpha_m"
+            )
 
     @property
     def n(self) -> int:
@@ -233,8 +245,15 @@ class GreyBoxInputs:
 
     def segment(self, start: int, stop: int) -> "GreyBoxInputs":
         """Samples ``start:stop`` as new inputs (time restarted at 0)."""
-        kw = {k: (None if getattr(self, k) is None else getattr(self, k)[start:stop]) for k in _SERIES}
-        return GreyBoxInputs(self.t[start:stop] - self.t[start], name=self.name, consistent_T_L=self.consistent_T_L, **kw)
+        kw = {
+            k: (None if getattr(self, k) is None else getattr(self, k)[start:stop]) for k in _SERIES
+        }
+        return GreyBoxInputs(
+            self.t[start:stop] - self.t[start],
+            name=self.name,
+            consistent_T_L=self.consistent_T_L,
+            **kw,
+        )
 
     def torque_terms(self) -> tuple[np.ndarray, np.ndarray]:
         """TL as ``tl + tl_terms · (ηtm, −μm, −Km, −Jmw)`` for the kernel: (tl (n,), tl_terms (n, 4)).
@@ -244,7 +263,9 @@ class GreyBoxInputs:
         """
         if not self.consistent_T_L:
             return self.T_L, np.zeros((self.n, 4))
-        terms = np.column_stack([self.D_m * (self.p - self.p_return), self.omega_m, np.sign(self.omega_m), self.alpha_m])
+        terms = np.column_stack(
+            [self.D_m * (self.p - self.p_return), self.omega_m, np.sign(self.omega_m), self.alpha_m]
+        )
         return np.zeros(self.n), terms
 
 
@@ -329,7 +350,9 @@ class TdLoopModel:
 
     def __post_init__(self) -> None:
         if self.displacement not in DISPLACEMENT_SOURCES:
-            raise ValueError(f"displacement must be one of {DISPLACEMENT_SOURCES}, got {self.displacement!r}")
+            raise ValueError(
+                f"displacement must be one of {DISPLACEMENT_SOURCES}, got {self.displacement!r}"
+            )
 
     def _source(self, name: str) -> int:
         if name == "D_p" and self.displacement == "in_use":
@@ -352,7 +375,9 @@ class TdLoopModel:
         return u
 
 
-def td_loop_model(model: Any, input_names: Sequence[str] | None = None, *, displacement: str = "in_use") -> "TdLoopModel | GovernorLoopModel":
+def td_loop_model(
+    model: Any, input_names: Sequence[str] | None = None, *, displacement: str = "in_use"
+) -> "TdLoopModel | GovernorLoopModel":
     """Compile a fitted Td model (ScaledModel or bare polynomial / NARX model) for the loop.
 
     Parameters
@@ -381,7 +406,11 @@ def td_loop_model(model: Any, input_names: Sequence[str] | None = None, *, displ
         return model
     if hasattr(model, "governor_loop"):
         return model.governor_loop()
-    inner, norm = (model.inner, model.norm) if hasattr(model, "inner") and hasattr(model, "norm") else (model, None)
+    inner, norm = (
+        (model.inner, model.norm)
+        if hasattr(model, "inner") and hasattr(model, "norm")
+        else (model, None)
+    )
     family = str(getattr(inner, "family", "?"))
     desc = inner.describe()
     arrays = inner.to_arrays()
@@ -399,7 +428,9 @@ def td_loop_model(model: Any, input_names: Sequence[str] | None = None, *, displ
         )
     names = tuple(input_names) if input_names is not None else desc.get("input_names")
     if names is None:
-        raise ValueError("the Td model does not name its inputs: give td_inputs (e.g. ['D_p', 'dp'])")
+        raise ValueError(
+            "the Td model does not name its inputs: give td_inputs (e.g. ['D_p', 'dp'])"
+        )
     names = tuple(str(s) for s in names)
     if len(names) != n_inputs:
         raise ValueError(f"{len(names)} Td-model input names for a model with {n_inputs} inputs")
@@ -418,7 +449,9 @@ def td_loop_model(model: Any, input_names: Sequence[str] | None = None, *, displ
     max_lag = int(model.max_lag)
     if tlags.size and tlags.max() > max_lag:
         raise ValueError(f"a term lag {int(tlags.max())} exceeds the model's max_lag {max_lag}")
-    return TdLoopModel(family, theta, tvars, tlags, max_lag, names, u_mean, u_scale, y_mean, y_scale, displacement)
+    return TdLoopModel(
+        family, theta, tvars, tlags, max_lag, names, u_mean, u_scale, y_mean, y_scale, displacement
+    )
 
 
 def current_from_command(D_p_cmd, current_map: Sequence[float]) -> np.ndarray:
@@ -472,9 +505,13 @@ class GovernorLoopModel:
         if gp.shape != (N_GOV_PARAMS,):
             raise ValueError(f"a governor has {N_GOV_PARAMS} parameters, got {gp.shape[0]}")
         if ki.shape != kw.shape or ki.size < 1 or np.any(np.diff(ki) <= 0.0):
-            raise ValueError("governor knots: as many currents as speeds, at least one, currents strictly increasing")
+            raise ValueError(
+                "governor knots: as many currents as speeds, at least one, currents strictly increasing"
+            )
         if not (np.all(np.isfinite(gp[:4])) and gp[GOV_TMIN] < gp[GOV_TMAX] and gp[GOV_TAU] >= 0.0):
-            raise ValueError(f"governor parameters must be finite with tau >= 0 and t_min < t_max, got {gp.tolist()}")
+            raise ValueError(
+                f"governor parameters must be finite with tau >= 0 and t_min < t_max, got {gp.tolist()}"
+            )
         object.__setattr__(self, "params", gp)
         object.__setattr__(self, "knots_i", ki)
         object.__setattr__(self, "knots_w", kw)
@@ -491,7 +528,13 @@ class GovernorLoopModel:
     def arrays(self, inputs: GreyBoxInputs) -> tuple:
         """Kernel tuple ``(1, params, knots_i, knots_w, i_p series)``."""
         c = np.ascontiguousarray
-        return (1, c(self.params), c(self.knots_i), c(self.knots_w), c(self.pump_current(inputs), dtype=float))
+        return (
+            1,
+            c(self.params),
+            c(self.knots_i),
+            c(self.knots_w),
+            c(self.pump_current(inputs), dtype=float),
+        )
 
 
 def _no_governor(n: int) -> tuple:
@@ -561,10 +604,27 @@ class GreyBoxSetup:
         td = np.empty((m, self.n))
         valid = np.empty(m, dtype=np.int64)
         greybox_batch_kernel(
-            thetas, effs, pumps, *self.grid, self.dp_cmd, self.dm, self.p_ret, self.tl, self.tl_terms, self.td_loop,
-            self.tl_loop, self.gov_loop or _no_governor(self.n), self.x0, self.dt, self.substeps, self.reinit, self.x_meas, out, td,
+            thetas,
+            effs,
+            pumps,
+            *self.grid,
+            self.dp_cmd,
+            self.dm,
+            self.p_ret,
+            self.tl,
+            self.tl_terms,
+            self.td_loop,
+            self.tl_loop,
+            self.gov_loop or _no_governor(self.n),
+            self.x0,
+            self.dt,
+            self.substeps,
+            self.reinit,
+            self.x_meas,
+            out,
+            td,
             valid,
-        )  # fmt: skip
+        )
         return out, td, valid
 
 
@@ -606,7 +666,11 @@ def prepare_greybox(
         loop = None
         td_init, m_start = td, n
     else:
-        loop = td_model if isinstance(td_model, (TdLoopModel, GovernorLoopModel)) else td_loop_model(td_model, td_inputs)
+        loop = (
+            td_model
+            if isinstance(td_model, (TdLoopModel, GovernorLoopModel))
+            else td_loop_model(td_model, td_inputs)
+        )
         m_start = loop.max_lag
         td_init = _probable_td(params, inputs, m_start)
     gov_loop = _no_governor(n)
@@ -621,8 +685,12 @@ def prepare_greybox(
         tl_loop = _loop_arrays(None, inputs, tl, n)
     else:
         if inputs.consistent_T_L:
-            raise ValueError("a TL model and consistent_T_L exclude each other: the model replaces the back-calculated TL")
-        tloop = tl_model if isinstance(tl_model, TdLoopModel) else td_loop_model(tl_model, tl_inputs)
+            raise ValueError(
+                "a TL model and consistent_T_L exclude each other: the model replaces the back-calculated TL"
+            )
+        tloop = (
+            tl_model if isinstance(tl_model, TdLoopModel) else td_loop_model(tl_model, tl_inputs)
+        )
         if isinstance(tloop, GovernorLoopModel):
             raise ValueError("a governor is an engine-torque model: it cannot be the TL model")
         # Before the model takes over, TL is the probable TL (the model's measured history).
@@ -634,11 +702,23 @@ def prepare_greybox(
         reinit = max(int(round(float(reinit_interval) / dt)), 1)
     c = np.ascontiguousarray
     return GreyBoxSetup(
-        n=n, dt=dt, substeps=substeps, grid=params.grid(), dp_cmd=c(inputs.D_p_cmd), dm=c(inputs.D_m),
-        p_ret=c(inputs.p_return), tl=c(tl), tl_terms=c(tl_terms, dtype=float), td_loop=td_loop, tl_loop=tl_loop,
-        x0=x0, reinit=reinit,
-        x_meas=c(x_meas, dtype=float), t=inputs.t - inputs.t[0], gov_loop=gov_loop,
-    )  # fmt: skip
+        n=n,
+        dt=dt,
+        substeps=substeps,
+        grid=params.grid(),
+        dp_cmd=c(inputs.D_p_cmd),
+        dm=c(inputs.D_m),
+        p_ret=c(inputs.p_return),
+        tl=c(tl),
+        tl_terms=c(tl_terms, dtype=float),
+        td_loop=td_loop,
+        tl_loop=tl_loop,
+        x0=x0,
+        reinit=reinit,
+        x_meas=c(x_meas, dtype=float),
+        t=inputs.t - inputs.t[0],
+        gov_loop=gov_loop,
+    )
 
 
 def simulate_greybox(
@@ -698,11 +778,25 @@ def simulate_greybox(
     -------
     GreyBoxTrajectory
     """
-    setup = prepare_greybox(params, inputs, td_model=td_model, td=td, td_inputs=td_inputs, tl_model=tl_model, tl_inputs=tl_inputs,
-                            x0=x0, substeps=substeps, reinit_interval=reinit_interval)  # fmt: skip
+    setup = prepare_greybox(
+        params,
+        inputs,
+        td_model=td_model,
+        td=td,
+        td_inputs=td_inputs,
+        tl_model=tl_model,
+        tl_inputs=tl_inputs,
+        x0=x0,
+        substeps=substeps,
+        reinit_interval=reinit_interval,
+    )
     pumps = np.array([[float(pump_gain), float(pump_offset) * params.D_p_max]])
-    x, tdo, valid = setup.run_checked(params.to_vector()[None, :], _effects(effects)[None, :], pumps)
-    return GreyBoxTrajectory(t=setup.t, x=x[0], T_d=tdo[0], p_return=setup.p_ret, valid=int(valid[0]))
+    x, tdo, valid = setup.run_checked(
+        params.to_vector()[None, :], _effects(effects)[None, :], pumps
+    )
+    return GreyBoxTrajectory(
+        t=setup.t, x=x[0], T_d=tdo[0], p_return=setup.p_ret, valid=int(valid[0])
+    )
 
 
 def simulate_greybox_batch(
@@ -744,17 +838,31 @@ def simulate_greybox_batch(
     thetas = np.ascontiguousarray(np.atleast_2d(np.asarray(thetas, dtype=float)))
     m = thetas.shape[0]
     if thetas.shape[1] != len(params.to_vector()):
-        raise ValueError(f"thetas must have {len(params.to_vector())} columns, got {thetas.shape[1]}")
+        raise ValueError(
+            f"thetas must have {len(params.to_vector())} columns, got {thetas.shape[1]}"
+        )
     if isinstance(effects, np.ndarray) and effects.ndim == 2:
         effs = np.ascontiguousarray(effects, dtype=float)
         if effs.shape != (m, N_EFFECT_PARAMS):
             raise ValueError(f"effects must be ({m}, {N_EFFECT_PARAMS}), got {effs.shape}")
     else:
         effs = np.tile(_effects(effects), (m, 1))
-    pumps = np.broadcast_to(np.array([1.0, 0.0]) if pumps is None else np.asarray(pumps, dtype=float), (m, 2)).copy()
+    pumps = np.broadcast_to(
+        np.array([1.0, 0.0]) if pumps is None else np.asarray(pumps, dtype=float), (m, 2)
+    ).copy()
     pumps[:, 1] *= thetas[:, I_DPMAX]
-    setup = prepare_greybox(params, inputs, td_model=td_model, td=td, td_inputs=td_inputs, tl_model=tl_model, tl_inputs=tl_inputs,
-                            x0=x0, substeps=substeps, reinit_interval=reinit_interval)  # fmt: skip
+    setup = prepare_greybox(
+        params,
+        inputs,
+        td_model=td_model,
+        td=td,
+        td_inputs=td_inputs,
+        tl_model=tl_model,
+        tl_inputs=tl_inputs,
+        x0=x0,
+        substeps=substeps,
+        reinit_interval=reinit_interval,
+    )
     return setup.run(thetas, effs, pumps)
 
 
@@ -762,8 +870,31 @@ def simulate_greybox_batch(
 
 
 @njit(cache=True)
-def greybox_kernel(theta, eff, pump_gain, pump_offset, vpd, vps, vmd, vms, dp_cmd, dm, p_ret, tl, tl_terms, td_loop, tl_loop,
-                   gov_loop, x0, dt, n_sub, reinit, x_meas, out, td_out):  # fmt: skip
+def greybox_kernel(
+    theta,
+    eff,
+    pump_gain,
+    pump_offset,
+    vpd,
+    vps,
+    vmd,
+    vms,
+    dp_cmd,
+    dm,
+    p_ret,
+    tl,
+    tl_terms,
+    td_loop,
+    tl_loop,
+    gov_loop,
+    x0,
+    dt,
+    n_sub,
+    reinit,
+    x_meas,
+    out,
+    td_out,
+):
     """One closed-loop run (see the module docstring for the timing and initial-state policy).
 
     Parameters
@@ -817,10 +948,34 @@ def greybox_kernel(theta, eff, pump_gain, pump_offset, vpd, vps, vmd, vms, dp_cm
         exceeds ``TORQUE_LIMIT``, and ``out``/``td_out`` are NaN from there on.
     """
     n = dp_cmd.shape[0]
-    m_start, td_init, tm_theta, tm_vars, tm_lags, in_src, u_ext, u_mean, u_scale, y_mean, y_scale = td_loop
+    (
+        m_start,
+        td_init,
+        tm_theta,
+        tm_vars,
+        tm_lags,
+        in_src,
+        u_ext,
+        u_mean,
+        u_scale,
+        y_mean,
+        y_scale,
+    ) = td_loop
     un = np.zeros((n, in_src.shape[0]))
     yn = np.zeros(n)
-    l_start, tl_init, lm_theta, lm_vars, lm_lags, l_src, lu_ext, lu_mean, lu_scale, ly_mean, ly_scale = tl_loop
+    (
+        l_start,
+        tl_init,
+        lm_theta,
+        lm_vars,
+        lm_lags,
+        l_src,
+        lu_ext,
+        lu_mean,
+        lu_scale,
+        ly_mean,
+        ly_scale,
+    ) = tl_loop
     l_un = np.zeros((n, l_src.shape[0]))
     l_yn = np.zeros(n)
     g_on, g_par, g_ki, g_kw, g_ip = gov_loop
@@ -835,27 +990,88 @@ def greybox_kernel(theta, eff, pump_gain, pump_offset, vpd, vps, vmd, vms, dp_cm
         out[0, j] = x[j]
     for k in range(n):
         raw0 = dp_cmd[k] if delay <= 0.0 else delayed_sample(dp_cmd, k * dt, delay, dt)
-        d_used = (displacement_in_use(x, pump_gain * raw0 + pump_offset, p_ret[k], theta, eff) - pump_offset) / pump_gain
-        td_k = _loop_step(k, x, p_ret[k], d_used, m_start, td_init, tm_theta, tm_vars, tm_lags, in_src, u_ext, u_mean,
-                          u_scale, y_mean, y_scale, un, yn)  # fmt: skip
+        d_used = (
+            displacement_in_use(x, pump_gain * raw0 + pump_offset, p_ret[k], theta, eff)
+            - pump_offset
+        ) / pump_gain
+        td_k = _loop_step(
+            k,
+            x,
+            p_ret[k],
+            d_used,
+            m_start,
+            td_init,
+            tm_theta,
+            tm_vars,
+            tm_lags,
+            in_src,
+            u_ext,
+            u_mean,
+            u_scale,
+            y_mean,
+            y_scale,
+            un,
+            yn,
+        )
         if g_on:
             if k == 0:
-                governor_init(x[0], g_ip[0], td_k - g_par[GOV_SHIFT] * x[0], g_par, g_ki, g_kw, g_state)
-            td_k = governor_step(x[0], g_ip[k], g_par, g_ki, g_kw, dt, g_state) + g_par[GOV_SHIFT] * x[0]
+                governor_init(
+                    x[0], g_ip[0], td_k - g_par[GOV_SHIFT] * x[0], g_par, g_ki, g_kw, g_state
+                )
+            td_k = (
+                governor_step(x[0], g_ip[k], g_par, g_ki, g_kw, dt, g_state)
+                + g_par[GOV_SHIFT] * x[0]
+            )
         td_out[k] = td_k
         if k == n - 1:
             break
         if l_start < n:
-            tl_k = _loop_step(k, x, p_ret[k], d_used, l_start, tl_init, lm_theta, lm_vars, lm_lags, l_src, lu_ext,
-                              lu_mean, lu_scale, ly_mean, ly_scale, l_un, l_yn)  # fmt: skip
+            tl_k = _loop_step(
+                k,
+                x,
+                p_ret[k],
+                d_used,
+                l_start,
+                tl_init,
+                lm_theta,
+                lm_vars,
+                lm_lags,
+                l_src,
+                lu_ext,
+                lu_mean,
+                lu_scale,
+                ly_mean,
+                ly_scale,
+                l_un,
+                l_yn,
+            )
         else:
-            tl_k = (tl[k] + theta[I_ETM] * tl_terms[k, 0] - theta[I_MUM] * tl_terms[k, 1] - theta[I_KM] * tl_terms[k, 2]
-                    - theta[I_JMW] * tl_terms[k, 3])  # fmt: skip
+            tl_k = (
+                tl[k]
+                + theta[I_ETM] * tl_terms[k, 0]
+                - theta[I_MUM] * tl_terms[k, 1]
+                - theta[I_KM] * tl_terms[k, 2]
+                - theta[I_JMW] * tl_terms[k, 3]
+            )
         if not (abs(td_k) <= TORQUE_LIMIT and abs(tl_k) <= TORQUE_LIMIT):
             return _stop_closed_loop(out, td_out, k + 1)
         for s in range(n_sub):
             raw = dp_cmd[k] if delay <= 0.0 else delayed_sample(dp_cmd, k * dt + s * h, delay, dt)
-            hst_substep(x, pump_gain * raw + pump_offset, dm[k], p_ret[k], td_k, tl_k, theta, eff, vpd, vps, vmd, vms, h)
+            hst_substep(
+                x,
+                pump_gain * raw + pump_offset,
+                dm[k],
+                p_ret[k],
+                td_k,
+                tl_k,
+                theta,
+                eff,
+                vpd,
+                vps,
+                vmd,
+                vms,
+                h,
+            )
             if not in_envelope(x):
                 return _stop_closed_loop(out, td_out, k + 1)
         for j in range(4):
@@ -877,7 +1093,25 @@ def _stop_closed_loop(out, td_out, k):
 
 
 @njit(cache=True)
-def _loop_step(k, x, p_ret_k, d_used_k, start, init, theta, tvars, tlags, src, u_ext, u_mean, u_scale, y_mean, y_scale, un, yn):
+def _loop_step(
+    k,
+    x,
+    p_ret_k,
+    d_used_k,
+    start,
+    init,
+    theta,
+    tvars,
+    tlags,
+    src,
+    u_ext,
+    u_mean,
+    u_scale,
+    y_mean,
+    y_scale,
+    un,
+    yn,
+):
     """Output of a loop model at sample k [SI]: its inputs from the simulated state at the start
     of the interval (``d_used_k`` the displacement in use in command units) or the given series,
     the history ``init`` before ``start``."""
@@ -914,14 +1148,60 @@ def _loop_step(k, x, p_ret_k, d_used_k, start, init, theta, tvars, tlags, src, u
 
 
 @njit(cache=True, parallel=True)
-def greybox_batch_kernel(thetas, effs, pumps, vpd, vps, vmd, vms, dp_cmd, dm, p_ret, tl, tl_terms, td_loop, tl_loop, gov_loop,
-                         x0, dt, n_sub, reinit, x_meas, out, td_out, valid):  # fmt: skip
+def greybox_batch_kernel(
+    thetas,
+    effs,
+    pumps,
+    vpd,
+    vps,
+    vmd,
+    vms,
+    dp_cmd,
+    dm,
+    p_ret,
+    tl,
+    tl_terms,
+    td_loop,
+    tl_loop,
+    gov_loop,
+    x0,
+    dt,
+    n_sub,
+    reinit,
+    x_meas,
+    out,
+    td_out,
+    valid,
+):
     """:func:`greybox_kernel` for many parameter sets (``thetas`` (m, P), ``effs`` (m, E),
     ``pumps`` (m, 2)), parallel over sets; ``out`` (m, n, 4), ``td_out`` (m, n), ``valid`` (m,)
     each set's number of valid samples."""
     for i in prange(thetas.shape[0]):
-        valid[i] = greybox_kernel(thetas[i], effs[i], pumps[i, 0], pumps[i, 1], vpd, vps, vmd, vms, dp_cmd, dm, p_ret, tl, tl_terms,
-                       td_loop, tl_loop, gov_loop, x0, dt, n_sub, reinit, x_meas, out[i], td_out[i])  # fmt: skip
+        valid[i] = greybox_kernel(
+            thetas[i],
+            effs[i],
+            pumps[i, 0],
+            pumps[i, 1],
+            vpd,
+            vps,
+            vmd,
+            vms,
+            dp_cmd,
+            dm,
+            p_ret,
+            tl,
+            tl_terms,
+            td_loop,
+            tl_loop,
+            gov_loop,
+            x0,
+            dt,
+            n_sub,
+            reinit,
+            x_meas,
+            out[i],
+            td_out[i],
+        )
 
 
 # --------------------------------------------------------------------------- the governor Td model (a loop-model kind with state)
@@ -998,17 +1278,40 @@ def _loop_arrays(loop: "TdLoopModel | None", inputs: GreyBoxInputs, init, start:
     u_scale, y_mean, y_scale); with no model, ``init`` is the series for every sample."""
     c = np.ascontiguousarray
     if loop is None:
-        return (int(start), c(init, dtype=float), np.zeros(0), np.zeros((0, 1), np.int64), np.zeros((0, 1), np.int64),
-                np.zeros(0, np.int64), np.zeros((inputs.n, 0)), np.zeros(0), np.ones(0), 0.0, 1.0)  # fmt: skip
-    return (int(start), c(init, dtype=float), c(loop.theta, dtype=float), c(loop.term_vars, dtype=np.int64),
-            c(loop.term_lags, dtype=np.int64), c(loop.sources, dtype=np.int64), c(loop.external(inputs), dtype=float),
-            c(loop.u_mean, dtype=float), c(loop.u_scale, dtype=float), float(loop.y_mean), float(loop.y_scale))  # fmt: skip
+        return (
+            int(start),
+            c(init, dtype=float),
+            np.zeros(0),
+            np.zeros((0, 1), np.int64),
+            np.zeros((0, 1), np.int64),
+            np.zeros(0, np.int64),
+            np.zeros((inputs.n, 0)),
+            np.zeros(0),
+            np.ones(0),
+            0.0,
+            1.0,
+        )
+    return (
+        int(start),
+        c(init, dtype=float),
+        c(loop.theta, dtype=float),
+        c(loop.term_vars, dtype=np.int64),
+        c(loop.term_lags, dtype=np.int64),
+        c(loop.sources, dtype=np.int64),
+        c(loop.external(inputs), dtype=float),
+        c(loop.u_mean, dtype=float),
+        c(loop.u_scale, dtype=float),
+        float(loop.y_mean),
+        float(loop.y_scale),
+    )
 
 
 def _effects(effects) -> np.ndarray:
     if isinstance(effects, np.ndarray):
         if effects.shape != (N_EFFECT_PARAMS,):
-            raise ValueError(f"an effect vector must have {N_EFFECT_PARAMS} elements, got {effects.shape}")
+            raise ValueError(
+                f"an effect vector must have {N_EFFECT_PARAMS} elements, got {effects.shape}"
+            )
         return np.ascontiguousarray(effects, dtype=float)
     return effect_vector(list(effects))
 
@@ -1035,7 +1338,9 @@ def _probable_td(params: HstParams, inputs: GreyBoxInputs, m: int) -> np.ndarray
     if m == 0:
         return np.zeros(inputs.n)
     if not inputs.has_states:
-        raise ValueError("the Td model needs an initial history: give GreyBoxInputs.T_d or the measured states")
+        raise ValueError(
+            "the Td model needs an initial history: give GreyBoxInputs.T_d or the measured states"
+        )
     theta = params.to_vector()
     dpress = inputs.p - inputs.p_return
     return theta[I_MUP] * inputs.omega_p + theta[I_KP] + inputs.D_p_cmd * dpress / theta[I_ETP]
@@ -1047,7 +1352,9 @@ def _linear_terms(arrays: dict, desc: dict) -> tuple[np.ndarray, np.ndarray, np.
     n_inputs = int(desc.get("n_inputs", len(nk)))
     a = np.asarray(arrays["a"], dtype=float).reshape(-1)
     b = [np.asarray(arrays[f"b{j + 1}"], dtype=float).reshape(-1) for j in range(n_inputs)]
-    f = [np.asarray(arrays.get(f"f{j + 1}", [1.0]), dtype=float).reshape(-1) for j in range(n_inputs)]
+    f = [
+        np.asarray(arrays.get(f"f{j + 1}", [1.0]), dtype=float).reshape(-1) for j in range(n_inputs)
+    ]
     den = a.copy()
     for fj in f:
         den = np.convolve(den, fj)
@@ -1070,4 +1377,9 @@ def _linear_terms(arrays: dict, desc: dict) -> tuple[np.ndarray, np.ndarray, np.
                 tvars.append(j + 1)
                 tlags.append(lag)
     th = np.array(theta, dtype=float)
-    return th, np.array(tvars, dtype=np.int64).reshape(-1, 1), np.array(tlags, dtype=np.int64).reshape(-1, 1), n_inputs
+    return (
+        th,
+        np.array(tvars, dtype=np.int64).reshape(-1, 1),
+        np.array(tlags, dtype=np.int64).reshape(-1, 1),
+        n_inputs,
+    )

@@ -139,7 +139,9 @@ class Effect:
         for p in self.params:
             v = float(values.get(p.name, p.default))
             if not (p.lo <= v <= p.hi) or not math.isfinite(v):
-                raise InputError(f"effect '{self.name}': {p.name}={v:g} is out of range [{p.lo:g}, {p.hi:g}] {p.unit}")
+                raise InputError(
+                    f"effect '{self.name}': {p.name}={v:g} is out of range [{p.lo:g}, {p.hi:g}] {p.unit}"
+                )
             si[p.name] = v * p.to_si
         self._si = si
 
@@ -166,11 +168,15 @@ class Effect:
             if not eq:
                 raise InputError(f"effect '{name}': expected param=value, got '{item}'")
             if key not in {p.name for p in effect_cls.params}:
-                raise InputError(_unknown_param_message(name, key, {p.name: p for p in effect_cls.params}))
+                raise InputError(
+                    _unknown_param_message(name, key, {p.name: p for p in effect_cls.params})
+                )
             try:
                 values[key] = float(text)
             except ValueError:
-                raise InputError(f"effect '{name}': {key}='{text.strip()}' is not a number") from None
+                raise InputError(
+                    f"effect '{name}': {key}='{text.strip()}' is not a number"
+                ) from None
         return effect_cls(**values)
 
     @property
@@ -538,7 +544,16 @@ class DisplacementSag(Effect):
 #: Effect name -> class, in effect-vector order.
 EFFECTS: dict[str, type[Effect]] = {
     cls.name: cls
-    for cls in (SwashplateLag, PressureOverride, ReliefValve, CoulombFriction, Leakage, AirInOil, Delay, DisplacementSag)
+    for cls in (
+        SwashplateLag,
+        PressureOverride,
+        ReliefValve,
+        CoulombFriction,
+        Leakage,
+        AirInOil,
+        Delay,
+        DisplacementSag,
+    )
 }
 
 #: Length of the effect vector.
@@ -589,7 +604,14 @@ def effects_from_vector(vector: np.ndarray, names) -> list[Effect]:
     out = []
     for name, cls in EFFECTS.items():
         if name in names:
-            out.append(cls(**{p.name: float(vector[cls.slot + i]) / p.to_si for i, p in enumerate(cls.params)}))
+            out.append(
+                cls(
+                    **{
+                        p.name: float(vector[cls.slot + i]) / p.to_si
+                        for i, p in enumerate(cls.params)
+                    }
+                )
+            )
     return out
 
 

@@ -26,7 +26,13 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .effects import N_EFFECT_PARAMS, Effect, effect_vector
-from .kernels import hose_only_kernel, hst_derivatives, hst_flows, simulate_batch_kernel, simulate_kernel
+from .kernels import (
+    hose_only_kernel,
+    hst_derivatives,
+    hst_flows,
+    simulate_batch_kernel,
+    simulate_kernel,
+)
 from .params import HstParams
 
 __all__ = [
@@ -144,7 +150,14 @@ def simulate_hst(
     out = np.empty((u.shape[0], 4))
     grid = params.grid()
     valid = simulate_kernel(
-        params.to_vector(), _effects(effects), *grid, *_columns(u, d), x0, float(dt), int(_check_substeps(substeps)), out
+        params.to_vector(),
+        _effects(effects),
+        *grid,
+        *_columns(u, d),
+        x0,
+        float(dt),
+        int(_check_substeps(substeps)),
+        out,
     )
     return HstTrajectory(t=np.arange(u.shape[0]) * float(dt), x=out, valid=int(valid))
 
@@ -185,18 +198,32 @@ def simulate_hst_batch(
     if isinstance(effects, np.ndarray) and effects.ndim == 2:
         effs = np.ascontiguousarray(effects, dtype=float)
         if effs.shape != (thetas.shape[0], N_EFFECT_PARAMS):
-            raise ValueError(f"effects must be ({thetas.shape[0]}, {N_EFFECT_PARAMS}), got {effs.shape}")
+            raise ValueError(
+                f"effects must be ({thetas.shape[0]}, {N_EFFECT_PARAMS}), got {effs.shape}"
+            )
     else:
         effs = np.ascontiguousarray(np.tile(_effects(effects), (thetas.shape[0], 1)))
     u, d = _check_inputs(u, d)
     x0 = _initial(x0, u)
     out = np.empty((thetas.shape[0], u.shape[0], 4))
     valid = np.empty(thetas.shape[0], dtype=np.int64)
-    simulate_batch_kernel(thetas, effs, *params.grid(), *_columns(u, d), x0, float(dt), int(_check_substeps(substeps)), out, valid)
+    simulate_batch_kernel(
+        thetas,
+        effs,
+        *params.grid(),
+        *_columns(u, d),
+        x0,
+        float(dt),
+        int(_check_substeps(substeps)),
+        out,
+        valid,
+    )
     return out
 
 
-def hose_only_pressure(params: HstParams, u, omega_p, omega_m, p0: float, *, dt: float, effects=()) -> np.ndarray:
+def hose_only_pressure(
+    params: HstParams, u, omega_p, omega_m, p0: float, *, dt: float, effects=()
+) -> np.ndarray:
     """Thesis §6.2: integrate the hose equation alone with (measured) speeds.
 
     No feedback from the pressure to the speeds and no valves: a steady flow error makes
@@ -224,10 +251,17 @@ def hose_only_pressure(params: HstParams, u, omega_p, omega_m, p0: float, *, dt:
     wp = np.ascontiguousarray(omega_p, dtype=float)
     wm = np.ascontiguousarray(omega_m, dtype=float)
     return hose_only_kernel(
-        params.to_vector(), _effects(effects), *params.grid(),
-        np.ascontiguousarray(u[:, 0]), np.ascontiguousarray(u[:, 1]), np.ascontiguousarray(u[:, 2]),
-        wp, wm, float(p0), float(dt),
-    )  # fmt: skip
+        params.to_vector(),
+        _effects(effects),
+        *params.grid(),
+        np.ascontiguousarray(u[:, 0]),
+        np.ascontiguousarray(u[:, 1]),
+        np.ascontiguousarray(u[:, 2]),
+        wp,
+        wm,
+        float(p0),
+        float(dt),
+    )
 
 
 def flows(params: HstParams, x, u, *, effects=()) -> dict[str, np.ndarray]:
@@ -271,7 +305,17 @@ def derivatives(params: HstParams, x, u, d, *, effects=()) -> np.ndarray:
     theta, eff, grid = params.to_vector(), _effects(effects), params.grid()
     out = np.empty((x.shape[0], 4))
     for k in range(x.shape[0]):
-        out[k] = hst_derivatives(np.ascontiguousarray(x[k]), u[k, 0], u[k, 1], u[k, 2], d[k, 0], d[k, 1], theta, eff, *grid)
+        out[k] = hst_derivatives(
+            np.ascontiguousarray(x[k]),
+            u[k, 0],
+            u[k, 1],
+            u[k, 2],
+            d[k, 0],
+            d[k, 1],
+            theta,
+            eff,
+            *grid,
+        )
     return out
 
 
@@ -281,7 +325,9 @@ def derivatives(params: HstParams, x, u, d, *, effects=()) -> np.ndarray:
 def _effects(effects) -> np.ndarray:
     if isinstance(effects, np.ndarray):
         if effects.shape != (N_EFFECT_PARAMS,):
-            raise ValueError(f"an effect vector must have {N_EFFECT_PARAMS} elements, got {effects.shape}")
+            raise ValueError(
+                f"an effect vector must have {N_EFFECT_PARAMS} elements, got {effects.shape}"
+            )
         return np.ascontiguousarray(effects, dtype=float)
     return effect_vector(list(effects))
 

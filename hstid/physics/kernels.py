@@ -50,8 +50,22 @@ from .effects import (
 from .maps import bilinear_scalar
 
 __all__ = [
-    "I_JPD", "I_JMW", "I_MUP", "I_KP", "I_MUM", "I_KM", "I_ETP", "I_ETM", "I_V", "I_BETA",
-    "I_PREL", "I_KREL", "I_KCHK", "I_DPMAX", "I_WEPS", "N_SCALARS",
+    "I_JPD",
+    "I_JMW",
+    "I_MUP",
+    "I_KP",
+    "I_MUM",
+    "I_KM",
+    "I_ETP",
+    "I_ETM",
+    "I_V",
+    "I_BETA",
+    "I_PREL",
+    "I_KREL",
+    "I_KCHK",
+    "I_DPMAX",
+    "I_WEPS",
+    "N_SCALARS",
     "hst_substep",
     "hst_derivatives",
     "hst_flows",
@@ -64,7 +78,7 @@ __all__ = [
     "OMEGA_LIMIT",
     "P_LOW",
     "P_HIGH",
-]  # fmt: skip
+]
 
 # Positions in theta (HstParams.to_vector; SCALAR_NAMES order).
 I_JPD, I_JMW, I_MUP, I_KP, I_MUM, I_KM, I_ETP, I_ETM = 0, 1, 2, 3, 4, 5, 6, 7
@@ -129,8 +143,12 @@ def hst_substep(x, dp_cmd, dm, p_ret, td, tl, theta, eff, vpd, vps, vmd, vms, h)
     # Shafts with the pressure at the start of the step (eqs 3.13, 3.14).
     t_pump = d_new * dpress / theta[I_ETP]
     t_motor = dm * dpress * theta[I_ETM]
-    wp_new = _shaft_step(wp, td - t_pump, theta[I_JPD], theta[I_MUP], theta[I_KP] + eff[_E_KP], theta[I_WEPS], h)
-    wm_new = _shaft_step(wm, t_motor - tl, theta[I_JMW], theta[I_MUM], theta[I_KM] + eff[_E_KM], theta[I_WEPS], h)
+    wp_new = _shaft_step(
+        wp, td - t_pump, theta[I_JPD], theta[I_MUP], theta[I_KP] + eff[_E_KP], theta[I_WEPS], h
+    )
+    wm_new = _shaft_step(
+        wm, t_motor - tl, theta[I_JMW], theta[I_MUM], theta[I_KM] + eff[_E_KM], theta[I_WEPS], h
+    )
 
     # Hose (eq 3.15) implicit in p with the new speeds.
     q_p = d_new * wp_new * eta_vp
@@ -156,7 +174,9 @@ def hst_derivatives(x, dp_cmd, dm, p_ret, td, tl, theta, eff, vpd, vps, vmd, vms
     ndarray (4,)
         (ω̇p [rad/s²], ω̇m [rad/s²], ṗ [Pa/s], Ḋp [m³/(rad·s)]).
     """
-    q_p, q_m, q_l, q_v, q_c, t_pump, t_motor, t_fp, t_fm, d = hst_flows(x, dp_cmd, dm, p_ret, theta, eff, vpd, vps, vmd, vms)
+    q_p, q_m, q_l, q_v, q_c, t_pump, t_motor, t_fp, t_fm, d = hst_flows(
+        x, dp_cmd, dm, p_ret, theta, eff, vpd, vps, vmd, vms
+    )
     out = np.empty(4)
     out[0] = (td - t_fp - t_pump) / theta[I_JPD]
     out[1] = (t_motor - t_fm - tl) / theta[I_JMW]
@@ -263,7 +283,9 @@ def simulate_kernel(theta, eff, vpd, vps, vmd, vms, dp_cmd, dm, p_ret, td, tl, x
 
 
 @njit(cache=True, parallel=True)
-def simulate_batch_kernel(thetas, effs, vpd, vps, vmd, vms, dp_cmd, dm, p_ret, td, tl, x0, dt, n_sub, out, valid):
+def simulate_batch_kernel(
+    thetas, effs, vpd, vps, vmd, vms, dp_cmd, dm, p_ret, td, tl, x0, dt, n_sub, out, valid
+):
     """:func:`simulate_kernel` for many parameter sets at once (parallel over sets).
 
     Parameters
@@ -276,7 +298,9 @@ def simulate_batch_kernel(thetas, effs, vpd, vps, vmd, vms, dp_cmd, dm, p_ret, t
     (the rest as in :func:`simulate_kernel`, shared by every set)
     """
     for i in prange(thetas.shape[0]):
-        valid[i] = simulate_kernel(thetas[i], effs[i], vpd, vps, vmd, vms, dp_cmd, dm, p_ret, td, tl, x0, dt, n_sub, out[i])
+        valid[i] = simulate_kernel(
+            thetas[i], effs[i], vpd, vps, vmd, vms, dp_cmd, dm, p_ret, td, tl, x0, dt, n_sub, out[i]
+        )
 
 
 @njit(cache=True)
@@ -344,7 +368,9 @@ def _shaft_step(w, torque, inertia, mu, k_coulomb, w_eps, h):
     """
     if abs(w) < w_eps:
         return (w + h * torque / inertia) / (1.0 + h * (mu + k_coulomb / w_eps) / inertia)
-    return (w + h * (torque - coulomb_torque(w, k_coulomb, w_eps)) / inertia) / (1.0 + h * mu / inertia)
+    return (w + h * (torque - coulomb_torque(w, k_coulomb, w_eps)) / inertia) / (
+        1.0 + h * mu / inertia
+    )
 
 
 @njit(cache=True)
@@ -374,4 +400,3 @@ def _implicit_pressure(p, p_ret, c_h, q_p, dq_p, q_m, g_leak, theta, eff):
         if same:
             break
     return p_new
-

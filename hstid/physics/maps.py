@@ -113,13 +113,17 @@ def motor_map(i_m, current, displacement):
     ndarray
         Motor displacement [m³/rad].
     """
-    return np.interp(np.asarray(i_m, dtype=float), np.asarray(current, float), np.asarray(displacement, float))
+    return np.interp(
+        np.asarray(i_m, dtype=float), np.asarray(current, float), np.asarray(displacement, float)
+    )
 
 
 def motor_map_from_config(config: Config):
     """The machine config's motor table as a function ``i_m [A] -> Dm [m³/rad]``."""
     cur = np.asarray(config.motor.map.current_a, dtype=float)
-    disp = cm3_per_rev_to_m3_per_rad(np.asarray(config.motor.map.displacement_cm3_per_rev, dtype=float))
+    disp = cm3_per_rev_to_m3_per_rad(
+        np.asarray(config.motor.map.displacement_cm3_per_rev, dtype=float)
+    )
     return lambda i_m: motor_map(i_m, cur, disp)
 
 
@@ -165,7 +169,9 @@ def bilinear(x_axis, y_axis, values, x, y):
     ya = np.asarray(y_axis, float)
     v = np.asarray(values, float)
     xb, yb = np.broadcast_arrays(np.asarray(x, float), np.asarray(y, float))
-    flat = _bilinear_many(xa, ya, v, np.ascontiguousarray(xb.ravel()), np.ascontiguousarray(yb.ravel()))
+    flat = _bilinear_many(
+        xa, ya, v, np.ascontiguousarray(xb.ravel()), np.ascontiguousarray(yb.ravel())
+    )
     return flat.reshape(xb.shape)
 
 

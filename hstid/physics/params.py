@@ -21,7 +21,14 @@ from ..config import Config
 from ..units import bar_to_pa, cm3_per_rev_to_m3_per_rad
 from .maps import efficiency_table_si
 
-__all__ = ["HstParams", "SCALAR_NAMES", "SCALAR_UNITS", "SCALAR_BOUNDS", "DEFAULT_RELIEF_GAIN", "DEFAULT_CHECK_GAIN"]
+__all__ = [
+    "HstParams",
+    "SCALAR_NAMES",
+    "SCALAR_UNITS",
+    "SCALAR_BOUNDS",
+    "DEFAULT_RELIEF_GAIN",
+    "DEFAULT_CHECK_GAIN",
+]
 
 #: Pressure-flow gain of the 415 bar safety relief valve [m³/(s·Pa)]: 100 L/min at 5 bar over cracking.
 DEFAULT_RELIEF_GAIN = 3.3e-9
@@ -32,24 +39,60 @@ DEFAULT_OMEGA_EPS = 0.5
 
 #: The scalar parameters, in vector order.
 SCALAR_NAMES = (
-    "J_pd", "J_mw", "mu_p", "K_p", "mu_m", "K_m", "eta_tp", "eta_tm",
-    "V", "beta", "p_relief", "k_relief", "k_check", "D_p_max", "omega_eps",
-)  # fmt: skip
+    "J_pd",
+    "J_mw",
+    "mu_p",
+    "K_p",
+    "mu_m",
+    "K_m",
+    "eta_tp",
+    "eta_tm",
+    "V",
+    "beta",
+    "p_relief",
+    "k_relief",
+    "k_check",
+    "D_p_max",
+    "omega_eps",
+)
 
 #: SI unit of each scalar parameter.
 SCALAR_UNITS = {
-    "J_pd": "kg*m^2", "J_mw": "kg*m^2", "mu_p": "N*m*s/rad", "K_p": "N*m", "mu_m": "N*m*s/rad",
-    "K_m": "N*m", "eta_tp": "1", "eta_tm": "1", "V": "m^3", "beta": "Pa", "p_relief": "Pa",
-    "k_relief": "m^3/(s*Pa)", "k_check": "m^3/(s*Pa)", "D_p_max": "m^3/rad", "omega_eps": "rad/s",
-}  # fmt: skip
+    "J_pd": "kg*m^2",
+    "J_mw": "kg*m^2",
+    "mu_p": "N*m*s/rad",
+    "K_p": "N*m",
+    "mu_m": "N*m*s/rad",
+    "K_m": "N*m",
+    "eta_tp": "1",
+    "eta_tm": "1",
+    "V": "m^3",
+    "beta": "Pa",
+    "p_relief": "Pa",
+    "k_relief": "m^3/(s*Pa)",
+    "k_check": "m^3/(s*Pa)",
+    "D_p_max": "m^3/rad",
+    "omega_eps": "rad/s",
+}
 
 #: Physically sensible box of each scalar (the optimiser's default bounds).
 SCALAR_BOUNDS = {
-    "J_pd": (0.01, 20.0), "J_mw": (0.01, 200.0), "mu_p": (0.0, 20.0), "K_p": (0.0, 500.0),
-    "mu_m": (0.0, 20.0), "K_m": (0.0, 500.0), "eta_tp": (0.5, 1.0), "eta_tm": (0.5, 1.0),
-    "V": (1e-5, 1e-2), "beta": (1e7, 2e9), "p_relief": (1e6, 6e7), "k_relief": (1e-11, 1e-6),
-    "k_check": (1e-11, 1e-5), "D_p_max": (1e-6, 1e-3), "omega_eps": (1e-3, 10.0),
-}  # fmt: skip
+    "J_pd": (0.01, 20.0),
+    "J_mw": (0.01, 200.0),
+    "mu_p": (0.0, 20.0),
+    "K_p": (0.0, 500.0),
+    "mu_m": (0.0, 20.0),
+    "K_m": (0.0, 500.0),
+    "eta_tp": (0.5, 1.0),
+    "eta_tm": (0.5, 1.0),
+    "V": (1e-5, 1e-2),
+    "beta": (1e7, 2e9),
+    "p_relief": (1e6, 6e7),
+    "k_relief": (1e-11, 1e-6),
+    "k_check": (1e-11, 1e-5),
+    "D_p_max": (1e-6, 1e-3),
+    "omega_eps": (1e-3, 10.0),
+}
 
 _ETA_BOUNDS = (0.3, 1.0)
 
@@ -119,7 +162,9 @@ class HstParams:
     # ------------------------------------------------------------------ construction
 
     @classmethod
-    def from_config(cls, config: Config, *, gear: str | None = None, J_mw: float | None = None) -> "HstParams":
+    def from_config(
+        cls, config: Config, *, gear: str | None = None, J_mw: float | None = None
+    ) -> "HstParams":
         """Nominal parameters of the machine in ``config`` (Appendix C.3), converted to SI.
 
         Parameters
@@ -168,11 +213,17 @@ class HstParams:
 
     def names(self) -> tuple[str, ...]:
         """Name of each vector element: scalars, then ``eta_vp[i,j]``, ``eta_vm[i,j]``."""
-        return SCALAR_NAMES + _table_names("eta_vp", self.eta_vp.shape) + _table_names("eta_vm", self.eta_vm.shape)
+        return (
+            SCALAR_NAMES
+            + _table_names("eta_vp", self.eta_vp.shape)
+            + _table_names("eta_vm", self.eta_vm.shape)
+        )
 
     def units(self) -> tuple[str, ...]:
         """SI unit of each vector element."""
-        return tuple(SCALAR_UNITS[n] for n in SCALAR_NAMES) + ("1",) * (self.eta_vp.size + self.eta_vm.size)
+        return tuple(SCALAR_UNITS[n] for n in SCALAR_NAMES) + ("1",) * (
+            self.eta_vp.size + self.eta_vm.size
+        )
 
     def to_vector(self) -> np.ndarray:
         """The flat parameter vector the kernels take (see :meth:`names`)."""
@@ -190,7 +241,9 @@ class HstParams:
         v = np.asarray(vector, dtype=float)
         n_s, n_p, n_m = len(SCALAR_NAMES), self.eta_vp.size, self.eta_vm.size
         if v.shape != (n_s + n_p + n_m,):
-            raise ValueError(f"parameter vector must have {n_s + n_p + n_m} elements, got {v.shape}")
+            raise ValueError(
+                f"parameter vector must have {n_s + n_p + n_m} elements, got {v.shape}"
+            )
         scalars = {n: float(x) for n, x in zip(SCALAR_NAMES, v[:n_s])}
         return self.replace(
             **scalars,
@@ -231,12 +284,22 @@ class HstParams:
     def __eq__(self, other: object) -> bool:
         if not isinstance(other, HstParams):
             return NotImplemented
-        return all(np.array_equal(np.asarray(getattr(self, f.name)), np.asarray(getattr(other, f.name))) for f in dataclasses.fields(self))
+        return all(
+            np.array_equal(np.asarray(getattr(self, f.name)), np.asarray(getattr(other, f.name)))
+            for f in dataclasses.fields(self)
+        )
 
     __hash__ = None  # type: ignore[assignment]
 
 
-_TABLE_UNITS = {"vp_disp": "m^3/rad", "vp_speed": "rad/s", "eta_vp": "1", "vm_disp": "m^3/rad", "vm_speed": "rad/s", "eta_vm": "1"}
+_TABLE_UNITS = {
+    "vp_disp": "m^3/rad",
+    "vp_speed": "rad/s",
+    "eta_vp": "1",
+    "vm_disp": "m^3/rad",
+    "vm_speed": "rad/s",
+    "eta_vm": "1",
+}
 
 
 def _table_names(prefix: str, shape: tuple[int, int]) -> tuple[str, ...]:

@@ -57,10 +57,15 @@ class TorqueParams:
         """The machine config's nominal values (Appendix C.3)."""
         f, e, j = config.friction, config.efficiency, config.inertia
         return cls(
-            mu_p=f.pump_viscous, K_p=f.pump_coulomb, eta_tp=e.torque_pump,
-            mu_m=f.motor_viscous, K_m=f.motor_coulomb, eta_tm=e.torque_motor,
-            J_pd=j.pump + j.engine, J_mw=j.motor + j.wheels,
-        )  # fmt: skip
+            mu_p=f.pump_viscous,
+            K_p=f.pump_coulomb,
+            eta_tp=e.torque_pump,
+            mu_m=f.motor_viscous,
+            K_m=f.motor_coulomb,
+            eta_tm=e.torque_motor,
+            J_pd=j.pump + j.engine,
+            J_mw=j.motor + j.wheels,
+        )
 
     def to_dict(self) -> dict[str, float]:
         return dict(self.__dict__)
@@ -120,8 +125,14 @@ def probable_torques(
     if fs is None:
         raise ValueError("the inertia terms need the sample rate fs")
     alpha_p = smoothed_derivative(omega_p, fs, derivative_window, derivative_polyorder)
-    alpha_m = smoothed_derivative(omega_m, fs, derivative_window, derivative_polyorder) if "motor" in terms else zeros
-    return ProbableTorques(T_d + params.J_pd * alpha_p, T_L - params.J_mw * alpha_m, alpha_p, alpha_m)
+    alpha_m = (
+        smoothed_derivative(omega_m, fs, derivative_window, derivative_polyorder)
+        if "motor" in terms
+        else zeros
+    )
+    return ProbableTorques(
+        T_d + params.J_pd * alpha_p, T_L - params.J_mw * alpha_m, alpha_p, alpha_m
+    )
 
 
 def _inertia_terms(inertia: bool | str) -> tuple[str, ...]:

@@ -17,9 +17,18 @@ from ..errors import ConfigError, HstidError, SchemaError
 from ..io.artifacts import Artifact, read_artifact, read_header, refuse_newer_schema
 
 __all__ = [
-    "StageResult", "run_artifact_path", "skip_key", "is_up_to_date", "reusable", "notice", "read_parent_header",
-    "recorded_config", "read_run", "run_of", "results_to_pandas",
-]  # fmt: skip
+    "StageResult",
+    "run_artifact_path",
+    "skip_key",
+    "is_up_to_date",
+    "reusable",
+    "notice",
+    "read_parent_header",
+    "recorded_config",
+    "read_run",
+    "run_of",
+    "results_to_pandas",
+]
 
 
 @dataclass(frozen=True)
@@ -53,7 +62,13 @@ class StageResult:
     sha256: str = ""
 
     def to_dict(self) -> dict[str, Any]:
-        return {"run": self.run, "stage": self.stage, "path": str(self.path), "skipped": self.skipped, **self.summary}
+        return {
+            "run": self.run,
+            "stage": self.stage,
+            "path": str(self.path),
+            "skipped": self.skipped,
+            **self.summary,
+        }
 
 
 def results_to_pandas(results: list[StageResult]):
@@ -138,7 +153,9 @@ def reusable(
     except HstidError as exc:
         say(f"{exc}; recomputing")
         return None
-    problem = _not_of(art, run, train) or _changed_parent(art, parents or {}, announce=not parents_fresh)
+    problem = _not_of(art, run, train) or _changed_parent(
+        art, parents or {}, announce=not parents_fresh
+    )
     if problem:
         say(f"{path}: {problem}; recomputing")
         return None
@@ -182,7 +199,9 @@ def read_parent_header(path: Path, stage: str, run: str | None = None) -> Artifa
     head = read_header(path, stage)
     run = Path(os.path.abspath(path)).parent.name if run is None else run
     if head.attrs.get("run") != run:
-        raise SchemaError(f"{path}: holds run {head.attrs.get('run')!r}, not {run!r} (an artifact of another run); make it again from run {run!r}'s file")
+        raise SchemaError(
+            f"{path}: holds run {head.attrs.get('run')!r}, not {run!r} (an artifact of another run); make it again from run {run!r}'s file"
+        )
     return head
 
 
@@ -197,7 +216,9 @@ def recorded_config(head: Artifact) -> Config:
     try:
         return config_from_json(head.config_json, source=str(head.path))
     except ConfigError as exc:
-        raise ConfigError(f"{exc} (the config recorded in the artifact is not valid for hstid {__version__}; pass --config)") from None
+        raise ConfigError(
+            f"{exc} (the config recorded in the artifact is not valid for hstid {__version__}; pass --config)"
+        ) from None
 
 
 def read_run(path: str | Path) -> Run:
@@ -210,10 +231,14 @@ def run_of(art: Artifact) -> Run:
     """An ingest, filter or torque artifact read with its arrays, as a :class:`~hstid.data.Run`."""
     path = art.path
     if art.stage not in RUN_STAGES:
-        raise SchemaError(f"{path}: is a '{art.stage}' artifact, expected one of {', '.join(RUN_STAGES)}")
+        raise SchemaError(
+            f"{path}: is a '{art.stage}' artifact, expected one of {', '.join(RUN_STAGES)}"
+        )
     missing = [k for k in ("t", *RUN_STAGES[art.stage]) if k not in art.datasets]
     if missing:
-        raise SchemaError(f"{path}: has no dataset '{missing[0]}' (a '{art.stage}' artifact holds t, {', '.join(RUN_STAGES[art.stage])})")
+        raise SchemaError(
+            f"{path}: has no dataset '{missing[0]}' (a '{art.stage}' artifact holds t, {', '.join(RUN_STAGES[art.stage])})"
+        )
     if not isinstance(art.attrs.get("run"), str):
         raise SchemaError(f"{path}: has no run name (attribute 'run')")
     signals = {k: art.datasets[k] for k in RUN_STAGES[art.stage]}

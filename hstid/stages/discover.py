@@ -20,16 +20,27 @@ from ..data import Run
 from ..io.artifacts import ParentRecord, refuse_newer_schema, write_artifact
 from ..validation.discovery import DiscoveryOptions, DiscoveryReport, discover
 
-__all__ = ["run_discover", "write_discover_artifact", "discovered_config_text", "check_config_rewritable"]
+__all__ = [
+    "run_discover",
+    "write_discover_artifact",
+    "discovered_config_text",
+    "check_config_rewritable",
+]
 
 _UNITS = {"p": "Pa", "n_p": "rad/s", "n_m": "rad/s"}
 
 
 def run_discover(
-    runs: Mapping[str, Run], config: Config, out_dir: Path, *, train: Sequence[str] | None = None,
-    options: DiscoveryOptions | None = None, parents: Sequence[ParentRecord | Path] = (), command: str | None = None,
+    runs: Mapping[str, Run],
+    config: Config,
+    out_dir: Path,
+    *,
+    train: Sequence[str] | None = None,
+    options: DiscoveryOptions | None = None,
+    parents: Sequence[ParentRecord | Path] = (),
+    command: str | None = None,
     on_progress=None,
-) -> tuple[DiscoveryReport, Path]:  # fmt: skip
+) -> tuple[DiscoveryReport, Path]:
     """Run discovery on ``runs`` and write ``out_dir/<train>/discover.h5``; return the report and the path.
 
     A ``discover.h5`` of a newer schema than this hstid reads is refused before discovery runs
@@ -37,14 +48,23 @@ def run_discover(
     """
     from .fit import fit_run_name
 
-    refuse_newer_schema(Path(out_dir) / fit_run_name(list(train or config.greybox.train)) / "discover.h5")
+    refuse_newer_schema(
+        Path(out_dir) / fit_run_name(list(train or config.greybox.train)) / "discover.h5"
+    )
     report = discover(runs, config, train=train, options=options, on_progress=on_progress)
     path = Path(out_dir) / fit_run_name(report.train) / "discover.h5"
     write_discover_artifact(report, config, path, parents=parents, command=command)
     return report, path
 
 
-def write_discover_artifact(report: DiscoveryReport, config: Config, out: Path, *, parents: Sequence[ParentRecord | Path], command: str | None) -> Path:
+def write_discover_artifact(
+    report: DiscoveryReport,
+    config: Config,
+    out: Path,
+    *,
+    parents: Sequence[ParentRecord | Path],
+    command: str | None,
+) -> Path:
     """``discover.h5``: traces before/after per run, the report as attributes."""
     datasets: dict[str, tuple[np.ndarray, str]] = {}
     for run, tr in report.traces.items():
@@ -52,7 +72,16 @@ def write_discover_artifact(report: DiscoveryReport, config: Config, out: Path, 
         for key, unit in _UNITS.items():
             for which in ("measured", "before", "after"):
                 datasets[f"{run}/{key}_{which}"] = (np.asarray(tr[f"{key}/{which}"]), unit)
-    write_artifact(out, stage="discover", datasets=datasets, attrs=report.to_dict(), config=config, parents=list(parents), command=command, compress=True)
+    write_artifact(
+        out,
+        stage="discover",
+        datasets=datasets,
+        attrs=report.to_dict(),
+        config=config,
+        parents=list(parents),
+        command=command,
+        compress=True,
+    )
     return out
 
 
@@ -75,7 +104,9 @@ def _with_effects(config: Config, effects: dict[str, dict[str, float]], comment:
     try:
         text = Path(config.source).read_text(encoding="utf-8")
     except (OSError, UnicodeDecodeError) as exc:
-        raise InputError(f"--write-config: cannot read the config {config.source} to write it back ({exc})") from None
+        raise InputError(
+            f"--write-config: cannot read the config {config.source} to write it back ({exc})"
+        ) from None
     try:
         return config_text_with_effects(text, effects, comment)
     except ValueError as exc:

@@ -17,12 +17,36 @@ from ..config import Config
 from ..data import SIGNAL_UNITS, Run
 from ..errors import InputError
 from ..held import interpolate_held
-from ..io.artifacts import SCHEMA_VERSIONS, file_sha256, parent_record, read_artifact, refuse_newer_schema, require_intact, write_hashed_artifact
+from ..io.artifacts import (
+    SCHEMA_VERSIONS,
+    file_sha256,
+    parent_record,
+    read_artifact,
+    refuse_newer_schema,
+    require_intact,
+    write_hashed_artifact,
+)
 from ..preprocess import decimation_indices, design_lowpass, zero_phase_columns
 from ..units import SI_UNITS
-from .common import StageResult, notice, read_parent_header, recorded_config, reusable, run_artifact_path, run_of, skip_key
+from .common import (
+    StageResult,
+    notice,
+    read_parent_header,
+    recorded_config,
+    reusable,
+    run_artifact_path,
+    run_of,
+    skip_key,
+)
 
-__all__ = ["filter_run", "filter_written", "filter_runs", "filter_signals", "ingest_paths", "list_runs"]
+__all__ = [
+    "filter_run",
+    "filter_written",
+    "filter_runs",
+    "filter_signals",
+    "ingest_paths",
+    "list_runs",
+]
 
 #: Config channel name (raw column) for each SI signal.
 _CHANNEL_OF = {si: raw for raw, (si, _) in SI_UNITS.items() if raw != "t"}
@@ -45,7 +69,9 @@ def filter_signals(run: Run, config: Config) -> tuple[Run, dict[str, dict]]:
     """
     fcfg = config.filter
     fs = run.fs
-    keep = decimation_indices(run.n_samples, fcfg.decimation, fcfg.trim_start_samples, fcfg.trim_end_samples)
+    keep = decimation_indices(
+        run.n_samples, fcfg.decimation, fcfg.trim_start_samples, fcfg.trim_end_samples
+    )
     if keep.size < 2:
         raise InputError(
             f"run '{run.name}': {run.n_samples} samples leave nothing after trimming "
@@ -57,13 +83,27 @@ def filter_signals(run: Run, config: Config) -> tuple[Run, dict[str, dict]]:
         try:
             sos = design_lowpass(spec.order, spec.cutoff_hz, fs)
         except ValueError as exc:
-            raise InputError(f"run '{run.name}': filter.channels.{_CHANNEL_OF[name]}: {exc}") from None
+            raise InputError(
+                f"run '{run.name}': filter.channels.{_CHANNEL_OF[name]}: {exc}"
+            ) from None
         if run.n_samples <= 3 * (2 * len(sos) + 1):
-            raise InputError(f"run '{run.name}': too short ({run.n_samples} samples) to filter {name}")
-        designs[name] = {"order": spec.order, "cutoff_hz": spec.cutoff_hz, "hold_rate_hz": spec.hold_rate_hz, "fs_hz": fs, "sos": sos}
+            raise InputError(
+                f"run '{run.name}': too short ({run.n_samples} samples) to filter {name}"
+            )
+        designs[name] = {
+            "order": spec.order,
+            "cutoff_hz": spec.cutoff_hz,
+            "hold_rate_hz": spec.hold_rate_hz,
+            "fs_hz": fs,
+            "sos": sos,
+        }
     # Every channel in one compiled pass, each with its own design; only the kept rows come out.
     names = list(run.signals)
-    smooth = zero_phase_columns([_unheld(run.signals[n], getattr(fcfg.channels, _CHANNEL_OF[n]), fs) for n in names], [designs[n]["sos"] for n in names], keep)
+    smooth = zero_phase_columns(
+        [_unheld(run.signals[n], getattr(fcfg.channels, _CHANNEL_OF[n]), fs) for n in names],
+        [designs[n]["sos"] for n in names],
+        keep,
+    )
     out = {name: np.ascontiguousarray(smooth[:, k]) for k, name in enumerate(names)}
     meta = dict(run.meta, fs_hz=fs / fcfg.decimation)
     return Run(run.name, np.ascontiguousarray(run.t[keep]), out, meta), designs
@@ -92,7 +132,15 @@ def filter_run(
     """
     ingest_path, out_path = Path(ingest_path), Path(out_path)
     if ingested is not None and ingest_sha256 and config is not None:
-        return filter_written(ingest_path, out_path, config, ingested=ingested, ingest_sha256=ingest_sha256, force=force, command=command)
+        return filter_written(
+            ingest_path,
+            out_path,
+            config,
+            ingested=ingested,
+            ingest_sha256=ingest_sha256,
+            force=force,
+            command=command,
+        )
     head = read_parent_header(ingest_path, "ingest", run)
     if config is None:
         config = recorded_config(head)
@@ -101,13 +149,29 @@ def filter_run(
         # The parent's hash, and the check of its content, run beside the filtering (hashlib
         # releases the GIL) unless an up-to-date artifact may make the filtering unnecessary.
         sha_job = pool.submit(file_sha256, ingest_path)
-        notices: list[str] = []  # said once the ingest artifact is read: if it is damaged, its error alone is
+        notices: list[
+            str
+        ] = []  # said once the ingest artifact is read: if it is damaged, its error alone is
         if out_path.exists():
-            skipped = _up_to_date(out_path, run_name, None if force else sha_job.result(), config, ingest_path, force=force, say=notices.append)
+            skipped = _up_to_date(
+                out_path,
+                run_name,
+                None if force else sha_job.result(),
+                config,
+                ingest_path,
+                force=force,
+                say=notices.append,
+            )
             if skipped:
                 return skipped
-        stored = None if ingested is not None else read_artifact(ingest_path, "ingest", verify=False)
-        check = None if stored is None else pool.submit(lambda: require_intact(stored, sha_job.result()))
+        stored = (
+            None if ingested is not None else read_artifact(ingest_path, "ingest", verify=False)
+        )
+        check = (
+            None
+            if stored is None
+            else pool.submit(lambda: require_intact(stored, sha_job.result()))
+        )
         source = ingested if ingested is not None else run_of(stored)
         filtered = filter_signals(source, config)
         ingest_sha = sha_job.result()
@@ -115,7 +179,15 @@ def filter_run(
             check.result()  # an edited or damaged ingest artifact: its error, and nothing written
         for message in notices:
             notice(message)
-    return _write_filtered(ingest_path, out_path, config, filtered, ingest_sha=ingest_sha, ingest_schema=head.schema, command=command)
+    return _write_filtered(
+        ingest_path,
+        out_path,
+        config,
+        filtered,
+        ingest_sha=ingest_sha,
+        ingest_schema=head.schema,
+        command=command,
+    )
 
 
 def filter_written(
@@ -139,12 +211,22 @@ def filter_written(
             refuse_newer_schema(out_path)
         else:
             ingest_sha256 = ingest_sha256() if callable(ingest_sha256) else ingest_sha256
-            skipped = _up_to_date(out_path, ingested.name, ingest_sha256, config, ingest_path, parent_fresh=True)
+            skipped = _up_to_date(
+                out_path, ingested.name, ingest_sha256, config, ingest_path, parent_fresh=True
+            )
             if skipped:
                 return skipped
     filtered = filtered if filtered is not None else filter_signals(ingested, config)
     schema = f"hstid.ingest/{SCHEMA_VERSIONS['ingest']}"
-    return _write_filtered(ingest_path, out_path, config, filtered, ingest_sha=ingest_sha256, ingest_schema=schema, command=command)
+    return _write_filtered(
+        ingest_path,
+        out_path,
+        config,
+        filtered,
+        ingest_sha=ingest_sha256,
+        ingest_schema=schema,
+        command=command,
+    )
 
 
 def _key(ingest_sha: str, config: Config) -> str:
@@ -152,7 +234,14 @@ def _key(ingest_sha: str, config: Config) -> str:
 
 
 def _up_to_date(
-    out_path: Path, run_name: str, ingest_sha: str | None, config: Config, ingest_path: Path, *, parent_fresh: bool = False, force: bool = False,
+    out_path: Path,
+    run_name: str,
+    ingest_sha: str | None,
+    config: Config,
+    ingest_path: Path,
+    *,
+    parent_fresh: bool = False,
+    force: bool = False,
     say: Callable[[str], None] | None = None,
 ) -> StageResult | None:
     """The skipped result if ``out_path`` may be reused (None under ``force``, which only
@@ -161,7 +250,15 @@ def _up_to_date(
         refuse_newer_schema(out_path)
         return None
     parents = {ingest_path: ingest_sha}
-    if reusable(out_path, "filter", _key(ingest_sha, config), run=run_name, parents=parents, parents_fresh=parent_fresh, say=say):
+    if reusable(
+        out_path,
+        "filter",
+        _key(ingest_sha, config),
+        run=run_name,
+        parents=parents,
+        parents_fresh=parent_fresh,
+        say=say,
+    ):
         return StageResult(run_name, "filter", out_path, True, {})
     return None
 
@@ -199,7 +296,11 @@ def _write_filtered(
         datasets=datasets,
         attrs=lambda: {**attrs, "skip_key": _key(sha_of_parent(), config)},
         config=config,
-        parents=[lambda: parent_record(ingest_path, out_path, sha256=sha_of_parent(), schema=ingest_schema)],
+        parents=[
+            lambda: parent_record(
+                ingest_path, out_path, sha256=sha_of_parent(), schema=ingest_schema
+            )
+        ],
         command=command,
     )
     summary = {"samples": filtered.n_samples, "fs_hz": round(filtered.meta["fs_hz"], 6)}
@@ -219,7 +320,9 @@ def filter_runs(
     All runs are checked to exist before any is filtered.
     """
     paths = ingest_paths(runs, workdir)
-    return [filter_run(p, p.parent / "filter.h5", config, force=force, command=command) for p in paths]
+    return [
+        filter_run(p, p.parent / "filter.h5", config, force=force, command=command) for p in paths
+    ]
 
 
 def ingest_paths(runs: Sequence[str], workdir: str | Path) -> list[Path]:
@@ -230,7 +333,9 @@ def ingest_paths(runs: Sequence[str], workdir: str | Path) -> list[Path]:
         p = run_artifact_path(workdir, name, "ingest")
         if not p.exists():
             known = ", ".join(list_runs(workdir)[:12]) or "none"
-            raise InputError(f"{p}: no ingest artifact for run '{name}' (runs in {workdir}: {known}); run `hstid ingest` first")
+            raise InputError(
+                f"{p}: no ingest artifact for run '{name}' (runs in {workdir}: {known}); run `hstid ingest` first"
+            )
         paths.append(p)
     return paths
 

@@ -29,14 +29,30 @@ from ..data import Run
 from ..errors import InputError
 from ..estimators._base import EstimationResult, Experiment
 from ..estimators.scaling import Normalisation, ScaledModel
-from ..errors import HstidError
-from ..io.artifacts import Artifact, ParentRecord, parent_record, read_artifact, refuse_newer_schema, write_artifact
+from ..io.artifacts import (
+    Artifact,
+    ParentRecord,
+    parent_record,
+    read_artifact,
+    refuse_newer_schema,
+    write_artifact,
+)
 from .common import rebuilt_or_none, reusable, skip_key
 
 __all__ = [
-    "TARGETS", "FitReport", "ModelScore", "fit_torque_models", "estimate_family", "experiment_of", "fit_run_name",
-    "fit_artifact_name", "fit_skip_key", "check_families", "split_for_early_stopping", "model_array_units",
-]  # fmt: skip
+    "TARGETS",
+    "FitReport",
+    "ModelScore",
+    "fit_torque_models",
+    "estimate_family",
+    "experiment_of",
+    "fit_run_name",
+    "fit_artifact_name",
+    "fit_skip_key",
+    "check_families",
+    "split_for_early_stopping",
+    "model_array_units",
+]
 
 #: The two torque targets, their config key of inputs, and the sign a step in each input must
 #: give (§6.3.1: more displacement or pressure loads the engine, so Td rises; the motor side
@@ -77,10 +93,24 @@ class ModelScore:
     @classmethod
     def of(cls, run: str, target: str, family: str, result) -> "ModelScore":
         """From a :class:`~hstid.validation.metrics.CompareResult` of a free-run simulation."""
-        stable = bool(getattr(result, "stable", True)) and bool(np.isfinite(result.fit_percent)) and bool(np.isfinite(result.rmse))
+        stable = (
+            bool(getattr(result, "stable", True))
+            and bool(np.isfinite(result.fit_percent))
+            and bool(np.isfinite(result.rmse))
+        )
         fit = float(result.fit_percent) if stable else float("nan")
         err = float(result.rmse) if stable else float("nan")
-        return cls(run, target, family, fit, err, "simulation", result.initial, int(result.n_scored), stable)
+        return cls(
+            run,
+            target,
+            family,
+            fit,
+            err,
+            "simulation",
+            result.initial,
+            int(result.n_scored),
+            stable,
+        )
 
 
 @dataclass
@@ -142,7 +172,9 @@ class FitReport:
         scores: dict[str, Any] = {}
         for s in self.scores:
             d = s.to_dict()
-            scores.setdefault(s.run, {}).setdefault(s.target, {})[s.family] = {k: d[k] for k in ("fit_percent", "rmse", "mode", "initial", "samples", "stable")}
+            scores.setdefault(s.run, {}).setdefault(s.target, {})[s.family] = {
+                k: d[k] for k in ("fit_percent", "rmse", "mode", "initial", "samples", "stable")
+            }
         return {
             "train": self.train,
             "score_policy": SCORE_POLICY,
@@ -179,16 +211,28 @@ def check_families(families: Sequence[str]) -> None:
         raise InputError(f"unknown model family '{unknown[0]}' (known: {', '.join(FAMILIES)})")
 
 
-def fit_skip_key(parents: Sequence[ParentRecord], runs: Sequence[str], config: Config, *, train: Sequence[str], families: Sequence[str]) -> str:
+def fit_skip_key(
+    parents: Sequence[ParentRecord],
+    runs: Sequence[str],
+    config: Config,
+    *,
+    train: Sequence[str],
+    families: Sequence[str],
+) -> str:
     """Hash of everything a fit depends on: the torque artifacts' SHA-256 and the runs they
     hold, the targets and their inputs, the ``[fit]`` orders of the families fitted (an edit
     of another family's orders reruns nothing), families and training runs in order, and the
     hstid version (:func:`~hstid.stages.common.skip_key`)."""
     fit = config.to_dict()["fit"]
     return skip_key(
-        parents_sha256=[p.sha256 for p in parents], runs=list(runs), train=list(train), families=list(families),
-        targets={t: fit[k] for t, k in TARGETS.items()}, orders={f: fit[f] for f in families}, score_policy=SCORE_POLICY,
-    )  # fmt: skip
+        parents_sha256=[p.sha256 for p in parents],
+        runs=list(runs),
+        train=list(train),
+        families=list(families),
+        targets={t: fit[k] for t, k in TARGETS.items()},
+        orders={f: fit[f] for f in families},
+        score_policy=SCORE_POLICY,
+    )
 
 
 def fit_torque_models(
@@ -241,18 +285,24 @@ def fit_torque_models(
     families = list(families or fcfg.models)
     missing = [r for r in train if r not in runs]
     if missing:
-        raise InputError(f"training run '{missing[0]}' is not among the runs given ({', '.join(sorted(runs)) or 'none'})")
+        raise InputError(
+            f"training run '{missing[0]}' is not among the runs given ({', '.join(sorted(runs)) or 'none'})"
+        )
     check_families(families)
     key, records = None, []
     if out_path is not None:
         out_path = Path(out_path)
         refuse_newer_schema(out_path)
-        records = [p if isinstance(p, ParentRecord) else parent_record(p, out_path) for p in parents]
+        records = [
+            p if isinstance(p, ParentRecord) else parent_record(p, out_path) for p in parents
+        ]
         if records:
             key = fit_skip_key(records, list(runs), config, train=train, families=families)
             current = {Path(r.abspath or r.resolve(out_path)): r.sha256 for r in records}
             stored = reusable(out_path, "fit", key, train=train, parents=current, force=force)
-            reused = rebuilt_or_none(stored, _reuse, "a complete fit") if stored is not None else None
+            reused = (
+                rebuilt_or_none(stored, _reuse, "a complete fit") if stored is not None else None
+            )
             if reused is not None:
                 return reused
     report = FitReport(train=train)
@@ -263,8 +313,14 @@ def fit_torque_models(
         norm = Normalisation.of(est)
         for family in families:
             t0 = time.perf_counter()
-            data, validation = split_for_early_stopping(norm.apply(est)) if family == "nn" else (norm.apply(est), None)
-            result = estimate_family(family, data, getattr(fcfg, family), inputs, target, validation=validation)
+            data, validation = (
+                split_for_early_stopping(norm.apply(est))
+                if family == "nn"
+                else (norm.apply(est), None)
+            )
+            result = estimate_family(
+                family, data, getattr(fcfg, family), inputs, target, validation=validation
+            )
             report.timing[f"{target}/{family}"] = time.perf_counter() - t0
             model = ScaledModel(result.model, norm)
             report.models.setdefault(target, {})[family] = result
@@ -272,12 +328,17 @@ def fit_torque_models(
             report.fitted.setdefault(target, {})[family] = model
             for name, run in runs.items():
                 e = experiment_of(run, inputs, target)
-                with np.errstate(all="ignore"):  # an unstable model's free run overflows: it is reported, not warned
+                with np.errstate(
+                    all="ignore"
+                ):  # an unstable model's free run overflows: it is reported, not warned
                     c = compare(model, e.u, e.y, mode="simulation", initial="measured")
                 report.scores.append(ModelScore.of(name, target, family, c))
             report.sanity.setdefault(target, {})[family] = _sanity(model, norm, inputs, target)
             train_exp = est[0]
-            report.residuals.setdefault(target, {})[family] = {"run": train[0], **resid(model, train_exp.u, train_exp.y).to_dict()}
+            report.residuals.setdefault(target, {})[family] = {
+                "run": train[0],
+                **resid(model, train_exp.u, train_exp.y).to_dict(),
+            }
             if on_model:
                 on_model(target, family)
     if out_path is not None:
@@ -297,7 +358,9 @@ def _arx(data, o, inputs, target, validation):
 def _armax(data, o, inputs, target, validation):
     from ..estimators.armax import armax
 
-    return armax(data, na=o.na, nb=[o.nb] * len(inputs), nc=o.nc, nk=[o.nk] * len(inputs), focus=o.focus)
+    return armax(
+        data, na=o.na, nb=[o.nb] * len(inputs), nc=o.nc, nk=[o.nk] * len(inputs), focus=o.focus
+    )
 
 
 def _oe(data, o, inputs, target, validation):
@@ -310,22 +373,52 @@ def _narx(data, o, inputs, target, validation):
     from ..estimators.narx import narx
 
     return narx(
-        data, input_names=inputs, output_name=target, ny=o.ny, nu=o.nu, nk=o.nk, degree=o.degree,
-        n_terms=o.max_terms, criterion="bic", focus=o.focus, selection=o.selection,
-    )  # fmt: skip
+        data,
+        input_names=inputs,
+        output_name=target,
+        ny=o.ny,
+        nu=o.nu,
+        nk=o.nk,
+        degree=o.degree,
+        n_terms=o.max_terms,
+        criterion="bic",
+        focus=o.focus,
+        selection=o.selection,
+    )
 
 
 def _nn(data, o, inputs, target, validation):
     from ..estimators.neural import neural_narx
 
-    return neural_narx(data, ny=o.ny, nu=o.nu, nk=o.nk, hidden=tuple(o.hidden), epochs=o.epochs, seed=o.seed, validation=validation)
+    return neural_narx(
+        data,
+        ny=o.ny,
+        nu=o.nu,
+        nk=o.nk,
+        hidden=tuple(o.hidden),
+        epochs=o.epochs,
+        seed=o.seed,
+        validation=validation,
+    )
 
 
-FAMILIES: dict[str, Callable[..., EstimationResult]] = {"arx": _arx, "armax": _armax, "oe": _oe, "narx": _narx, "nn": _nn}
+FAMILIES: dict[str, Callable[..., EstimationResult]] = {
+    "arx": _arx,
+    "armax": _armax,
+    "oe": _oe,
+    "narx": _narx,
+    "nn": _nn,
+}
 
 
 def estimate_family(
-    family: str, data: list[Experiment], orders: Any, inputs: list[str], target: str, *, validation: Experiment | None = None
+    family: str,
+    data: list[Experiment],
+    orders: Any,
+    inputs: list[str],
+    target: str,
+    *,
+    validation: Experiment | None = None,
 ) -> EstimationResult:
     """Estimate one model family.
 
@@ -345,7 +438,9 @@ def estimate_family(
 # --------------------------------------------------------------------------- helpers
 
 
-def split_for_early_stopping(experiments: list[Experiment], fraction: float = 0.2) -> tuple[list[Experiment], Experiment]:
+def split_for_early_stopping(
+    experiments: list[Experiment], fraction: float = 0.2
+) -> tuple[list[Experiment], Experiment]:
     """The network stops early on the last ``fraction`` of the last *training* record and trains
     on the rest: never on a run that is then scored as held out, whose score would be biased."""
     *head, last = experiments
@@ -359,11 +454,15 @@ def experiment_of(run: Run, inputs: list[str], target: str) -> Experiment:
         u = np.column_stack([run.signals[i] for i in inputs])
         y = run.signals[target]
     except KeyError as exc:
-        raise InputError(f"run '{run.name}' has no signal {exc} (torque-stage signals: {', '.join(run.signals)})") from None
+        raise InputError(
+            f"run '{run.name}' has no signal {exc} (torque-stage signals: {', '.join(run.signals)})"
+        ) from None
     return Experiment(u, y)
 
 
-def _sanity(model: ScaledModel, norm: Normalisation, inputs: list[str], target: str) -> list[dict[str, Any]]:
+def _sanity(
+    model: ScaledModel, norm: Normalisation, inputs: list[str], target: str
+) -> list[dict[str, Any]]:
     """Step tests at the training data's mean operating point: a +1 standard-deviation step
     in each input must move the output in the physically expected direction."""
     from ..validation.sanity import check_signs
@@ -399,13 +498,25 @@ def _model_summary(result: EstimationResult) -> dict[str, Any]:
     }
 
 
-def _write(report: FitReport, config: Config, out: Path, parents, command, key: str | None, families: list[str], runs: list[str]) -> Path:
+def _write(
+    report: FitReport,
+    config: Config,
+    out: Path,
+    parents,
+    command,
+    key: str | None,
+    families: list[str],
+    runs: list[str],
+) -> Path:
     datasets: dict[str, tuple[np.ndarray, str]] = {}
     descriptions: dict[str, Any] = {}
     for target, fams in report.fitted.items():
         for family, model in fams.items():
             for k, v in model.to_arrays().items():
-                datasets[f"models/{target}/{family}/{k}"] = (np.asarray(v), model_array_units(k, report.inputs[target], target))
+                datasets[f"models/{target}/{family}/{k}"] = (
+                    np.asarray(v),
+                    model_array_units(k, report.inputs[target], target),
+                )
             descriptions[f"{target}/{family}"] = model.describe()
     attrs = report.to_dict()
     attrs.pop("artifact")
@@ -417,7 +528,15 @@ def _write(report: FitReport, config: Config, out: Path, parents, command, key: 
     attrs["runs"] = runs
     if key is not None:
         attrs["skip_key"] = key
-    write_artifact(out, stage="fit", datasets=datasets, attrs=attrs, config=config, parents=list(parents), command=command)
+    write_artifact(
+        out,
+        stage="fit",
+        datasets=datasets,
+        attrs=attrs,
+        config=config,
+        parents=list(parents),
+        command=command,
+    )
     return out
 
 
@@ -429,18 +548,47 @@ def _reuse(source: Path | Artifact) -> FitReport:
     art = source if isinstance(source, Artifact) else read_artifact(source, "fit")
     path = art.path
     a = art.attrs
-    report = FitReport(train=list(a["train"]), path=path, skipped=True, timing=dict(a["timing_s"]), inputs={t: list(v) for t, v in a["inputs"].items()})
+    report = FitReport(
+        train=list(a["train"]),
+        path=path,
+        skipped=True,
+        timing=dict(a["timing_s"]),
+        inputs={t: list(v) for t, v in a["inputs"].items()},
+    )
     for target in TARGETS:
         for family in a["families"]:
             for run in a["runs"]:
                 d = a["scores"][run][target][family]
                 nan = float("nan")
-                fit, err = (nan, nan) if d["fit_percent"] is None else (float(d["fit_percent"]), float(d["rmse"]))
-                report.scores.append(ModelScore(run, target, family, fit, err, d["mode"], d["initial"], int(d["samples"]), bool(d["stable"])))
+                fit, err = (
+                    (nan, nan)
+                    if d["fit_percent"] is None
+                    else (float(d["fit_percent"]), float(d["rmse"]))
+                )
+                report.scores.append(
+                    ModelScore(
+                        run,
+                        target,
+                        family,
+                        fit,
+                        err,
+                        d["mode"],
+                        d["initial"],
+                        int(d["samples"]),
+                        bool(d["stable"]),
+                    )
+                )
             prefix = f"models/{target}/{family}/"
-            inner = MODEL_CLASSES[family].from_arrays(_group(art.datasets, prefix + "model/"), a["descriptions"][f"{target}/{family}"])
+            inner = MODEL_CLASSES[family].from_arrays(
+                _group(art.datasets, prefix + "model/"), a["descriptions"][f"{target}/{family}"]
+            )
             n = _group(art.datasets, prefix + "normalisation/")
-            norm = Normalisation(np.asarray(n["u_mean"]), np.asarray(n["u_scale"]), float(n["y_mean"]), float(n["y_scale"]))
+            norm = Normalisation(
+                np.asarray(n["u_mean"]),
+                np.asarray(n["u_scale"]),
+                float(n["y_mean"]),
+                float(n["y_scale"]),
+            )
             report.fitted.setdefault(target, {})[family] = ScaledModel(inner, norm)
             report.summaries.setdefault(target, {})[family] = a["models"][target][family]
             report.sanity.setdefault(target, {})[family] = a["sanity"][target][family]

@@ -30,7 +30,16 @@ import numpy as np
 from ..config import Config
 from ..data import Run
 
-__all__ = ["check_ml_config", "METHODS", "ML_NOISE", "ML_PHYSICAL", "ML_SECTIONS", "estimate_complete_model_ml", "ml_runs", "params_record"]
+__all__ = [
+    "check_ml_config",
+    "METHODS",
+    "ML_NOISE",
+    "ML_PHYSICAL",
+    "ML_SECTIONS",
+    "estimate_complete_model_ml",
+    "ml_runs",
+    "params_record",
+]
 
 #: Estimation methods of the complete model's physical parameters.
 METHODS = ("simulation", "ml")
@@ -52,24 +61,40 @@ def check_ml_config(config: Config) -> None:
     if config.greybox.effects:
         from ..errors import ConfigError
 
-        raise ConfigError(f"{config.source}: [greybox.effects] {', '.join(config.greybox.effects)}: the maximum-likelihood estimate "
-                          "does not take effects; use --method simulation")  # fmt: skip
+        raise ConfigError(
+            f"{config.source}: [greybox.effects] {', '.join(config.greybox.effects)}: the maximum-likelihood estimate "
+            "does not take effects; use --method simulation"
+        )
 
 
-def ml_runs(runs: Mapping[str, Run], ingested: Mapping[str, Run], train: Sequence[str], config: Config):
+def ml_runs(
+    runs: Mapping[str, Run], ingested: Mapping[str, Run], train: Sequence[str], config: Config
+):
     """The filter's view of each training run (:class:`~hstid.complete.ml.MLRun`)."""
     from ..complete.ml import MLRun
     from .observe import observer_inputs, observer_readings
 
-    rates = {"omega_p": config.filter.channels.n_p.hold_rate_hz, "omega_m": config.filter.channels.n_m.hold_rate_hz}
+    rates = {
+        "omega_p": config.filter.channels.n_p.hold_rate_hz,
+        "omega_m": config.filter.channels.n_m.hold_rate_hz,
+    }
     missing = [r for r in train if r not in ingested]
     if missing:
         raise ValueError(f"the maximum-likelihood estimate needs the ingest run of {missing[0]!r}")
-    return [MLRun(observer_inputs(runs[r]), observer_readings(runs[r], ingested[r], rates), r) for r in train]
+    return [
+        MLRun(observer_inputs(runs[r]), observer_readings(runs[r], ingested[r], rates), r)
+        for r in train
+    ]
 
 
-def estimate_complete_model_ml(runs: Mapping[str, Run], ingested: Mapping[str, Run], config: Config, *, train: Sequence[str],
-                               on_iteration=None):  # fmt: skip
+def estimate_complete_model_ml(
+    runs: Mapping[str, Run],
+    ingested: Mapping[str, Run],
+    config: Config,
+    *,
+    train: Sequence[str],
+    on_iteration=None,
+):
     """Fit the Td model and estimate the physical parameters by maximum likelihood (module docstring).
 
     Parameters
@@ -99,8 +124,16 @@ def estimate_complete_model_ml(runs: Mapping[str, Run], ingested: Mapping[str, R
     model = complete_model_without_estimate(runs, config, train, method="ml")
     data = ml_runs(runs, ingested, train, config)
     dt = 1.0 / runs[train[0]].fs
-    ml = estimate_ml(data, HstParams.from_config(config), ObserverNoise.from_config(config), MLSpec(physical=ML_PHYSICAL, noise=ML_NOISE),
-                     dt=dt, substeps=config.observer_settings.substeps, max_iterations=gcfg.max_evaluations, on_iteration=on_iteration)  # fmt: skip
+    ml = estimate_ml(
+        data,
+        HstParams.from_config(config),
+        ObserverNoise.from_config(config),
+        MLSpec(physical=ML_PHYSICAL, noise=ML_NOISE),
+        dt=dt,
+        substeps=config.observer_settings.substeps,
+        max_iterations=gcfg.max_evaluations,
+        on_iteration=on_iteration,
+    )
     model.result = _as_greybox_result(ml)
     return model
 
@@ -132,14 +165,37 @@ def _as_greybox_result(ml):
     record = describe(ml)
     se = {n: (float(v) if np.isfinite(v) else float("nan")) for n, v in ml.std_errors.items()}
     return GreyBoxResult(
-        params=ml.params, estimates=dict(ml.estimates), std_errors=se, names=ml.names, units=ml.units, initial=dict(ml.initial),
-        bounds=dict(ml.bounds), covariance=np.where(np.isfinite(ml.covariance), ml.covariance, np.nan), correlation=ml.correlation,
-        pump=dict(ml.pump), effect_vector=effect_vector(), cost_history=[ml.neg_log_likelihood_start, ml.neg_log_likelihood],
-        n_evaluations=ml.n_evaluations, n_iterations=ml.n_iterations, time=ml.time, success=ml.success, message=ml.message,
-        warnings=list(ml.warnings), noise_variance=float("nan"), n_residuals=ml.n_readings, scales={}, fit={},
-        info={"method": "ml", "criterion": "negative log-likelihood of the observer's innovations (p every sample, each new speed reading)",
-              "physical": list(ML_PHYSICAL), "identifiable": dict(ml.identifiable), "run_means": record["run_means"],
-              "noise": record["noise"], "neg_log_likelihood": record["neg_log_likelihood"],
-              "neg_log_likelihood_start": record["neg_log_likelihood_start"],
-              "standard_errors": "inverse Fisher information of the innovations at the estimate"},
-    )  # fmt: skip
+        params=ml.params,
+        estimates=dict(ml.estimates),
+        std_errors=se,
+        names=ml.names,
+        units=ml.units,
+        initial=dict(ml.initial),
+        bounds=dict(ml.bounds),
+        covariance=np.where(np.isfinite(ml.covariance), ml.covariance, np.nan),
+        correlation=ml.correlation,
+        pump=dict(ml.pump),
+        effect_vector=effect_vector(),
+        cost_history=[ml.neg_log_likelihood_start, ml.neg_log_likelihood],
+        n_evaluations=ml.n_evaluations,
+        n_iterations=ml.n_iterations,
+        time=ml.time,
+        success=ml.success,
+        message=ml.message,
+        warnings=list(ml.warnings),
+        noise_variance=float("nan"),
+        n_residuals=ml.n_readings,
+        scales={},
+        fit={},
+        info={
+            "method": "ml",
+            "criterion": "negative log-likelihood of the observer's innovations (p every sample, each new speed reading)",
+            "physical": list(ML_PHYSICAL),
+            "identifiable": dict(ml.identifiable),
+            "run_means": record["run_means"],
+            "noise": record["noise"],
+            "neg_log_likelihood": record["neg_log_likelihood"],
+            "neg_log_likelihood_start": record["neg_log_likelihood_start"],
+            "standard_errors": "inverse Fisher information of the innovations at the estimate",
+        },
+    )

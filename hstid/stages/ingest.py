@@ -66,7 +66,16 @@ def ingest_files(
         One per run, in input order.
     """
     config = config or load_config()
-    planned = plan_ingest(files, workdir, config, gear=gear, n_m_shaft=n_m_shaft, force=force, on_file=on_file, compiled_csv=compiled_csv)
+    planned = plan_ingest(
+        files,
+        workdir,
+        config,
+        gear=gear,
+        n_m_shaft=n_m_shaft,
+        force=force,
+        on_file=on_file,
+        compiled_csv=compiled_csv,
+    )
     return [p if isinstance(p, StageResult) else p.write(config, command) for p in planned]
 
 
@@ -95,10 +104,16 @@ class PendingIngest:
 
     def write(self, config: Config, command: str | None) -> StageResult:
         """Write the artifact (atomically, lineage to the source file)."""
-        sha = self.source_sha256 if isinstance(self.source_sha256, str) else self.source_sha256.result()
+        sha = (
+            self.source_sha256
+            if isinstance(self.source_sha256, str)
+            else self.source_sha256.result()
+        )
         key = skip_key(source_sha256=sha, **self.source_key)
         parent = parent_record(self.source, self.out, sha256=sha, schema="")
-        return write_ingest_artifact(self.run, self.out, config, parent=parent, key=key, command=command)
+        return write_ingest_artifact(
+            self.run, self.out, config, parent=parent, key=key, command=command
+        )
 
 
 def plan_ingest(
@@ -133,7 +148,11 @@ def plan_ingest(
             # bytes under another path are re-ingested rather than left pointing at the old one.
             source_key = {"source": str(f.resolve()), "config": section, "shaft": n_m_shaft}
             # The compiled parser reads the bytes it hashes; pandas reads the file itself.
-            data = _read_bytes(f) if compiled_csv and f.name.lower().endswith((".csv", ".csv.gz")) else None
+            data = (
+                _read_bytes(f)
+                if compiled_csv and f.name.lower().endswith((".csv", ".csv.gz"))
+                else None
+            )
             sha: Future | str = sha256_in_background(f if data is None else data)
             hashes.append(sha)
             if not f.name.lower().endswith(".mat"):
@@ -142,7 +161,16 @@ def plan_ingest(
                 out = run_artifact_path(workdir, name, "ingest")
                 if out.exists():
                     sha = sha if isinstance(sha, str) or force else sha.result()
-                    key = "" if force else skip_key(source_sha256=sha, variable="", gear=_gear(config, name, gear), **source_key)
+                    key = (
+                        ""
+                        if force
+                        else skip_key(
+                            source_sha256=sha,
+                            variable="",
+                            gear=_gear(config, name, gear),
+                            **source_key,
+                        )
+                    )
                     if _reusable(out, name, key, f, sha, force):
                         planned.append(StageResult(name, "ingest", out, True, {"source": str(f)}))
                         if on_file:
@@ -154,12 +182,18 @@ def plan_ingest(
                 if raw.variable:
                     _claim(names, raw.name, f)
                 out = run_artifact_path(workdir, raw.name, "ingest")
-                run_key = {**source_key, "variable": raw.variable, "gear": _gear(config, raw.name, gear)}
+                run_key = {
+                    **source_key,
+                    "variable": raw.variable,
+                    "gear": _gear(config, raw.name, gear),
+                }
                 if out.exists():
                     sha = sha if isinstance(sha, str) or force else sha.result()
                     key = "" if force else skip_key(source_sha256=sha, **run_key)
                     if _reusable(out, raw.name, key, f, sha, force):
-                        planned.append(StageResult(raw.name, "ingest", out, True, {"source": str(f)}))
+                        planned.append(
+                            StageResult(raw.name, "ingest", out, True, {"source": str(f)})
+                        )
                         continue
                 run = check_and_convert(raw, config, gear=run_key["gear"], n_m_shaft=n_m_shaft)
                 planned.append(PendingIngest(run, out, f, sha, run_key))
@@ -175,7 +209,9 @@ def plan_ingest(
     return planned
 
 
-def write_ingest_artifact(run: Run, out: Path, config: Config, *, parent: ParentRecord, key: str, command: str | None) -> StageResult:
+def write_ingest_artifact(
+    run: Run, out: Path, config: Config, *, parent: ParentRecord, key: str, command: str | None
+) -> StageResult:
     """Write one checked run as an ingest artifact; the result carries the run (``.data``) and
     the artifact's SHA-256."""
     datasets = {"t": (run.t, "s")}
@@ -183,13 +219,28 @@ def write_ingest_artifact(run: Run, out: Path, config: Config, *, parent: Parent
     attrs = {"run": run.name, "n_samples": run.n_samples, "skip_key": key, **run.meta}
     # Attributes given late: they follow the arrays in the file, so the content digest is
     # hashed while the arrays are written rather than before.
-    _, sha = write_hashed_artifact(out, stage="ingest", datasets=datasets, attrs=lambda: attrs, config=config, parents=[parent], command=command)
+    _, sha = write_hashed_artifact(
+        out,
+        stage="ingest",
+        datasets=datasets,
+        attrs=lambda: attrs,
+        config=config,
+        parents=[parent],
+        command=command,
+    )
     repairs = {c: r["events"] for c, r in run.meta["reflex_repairs"].items()}
-    summary = {"source": run.meta["source"], "samples": run.n_samples, "fs_hz": round(run.meta["fs_hz"], 6), "reflexes_repaired": repairs}
+    summary = {
+        "source": run.meta["source"],
+        "samples": run.n_samples,
+        "fs_hz": round(run.meta["fs_hz"], 6),
+        "reflexes_repaired": repairs,
+    }
     return StageResult(run.name, "ingest", out, False, summary, data=run, sha256=sha)
 
 
-def _reusable(out: Path, run: str, key: str, source: Path, source_sha256: Future | str, force: bool) -> bool:
+def _reusable(
+    out: Path, run: str, key: str, source: Path, source_sha256: Future | str, force: bool
+) -> bool:
     """Whether the ingest artifact ``out`` of ``run`` may be reused (:func:`~hstid.stages.common.reusable`:
     intact, of this run, its source unchanged); under ``force`` it only must not be of a newer schema."""
     if force:
@@ -212,5 +263,7 @@ def _gear(config: Config, run: str, explicit: str | None) -> str:
 
 def _claim(names: dict[str, Path], name: str, f: Path) -> None:
     if name in names:
-        raise InputError(f"{f}: run name '{name}' is also given by {names[name]}; run names must be unique")
+        raise InputError(
+            f"{f}: run name '{name}' is also given by {names[name]}; run names must be unique"
+        )
     names[name] = f

@@ -49,8 +49,18 @@ class IoOrders:
             "arx": lambda: ArxOrders(self.na, self.nb, self.nk),
             "armax": lambda: ArmaxOrders(self.na, self.nb, self.nc, self.nk, self.focus),
             "oe": lambda: OeOrders(self.nb, self.nf, self.nk),
-            "narx": lambda: NarxOrders(self.na, self.nb, self.nk, self.degree, self.max_terms, self.narx_focus, self.narx_selection),
-            "nn": lambda: NeuralOrders(self.na, self.nb, self.nk, list(self.hidden), self.epochs, self.seed),
+            "narx": lambda: NarxOrders(
+                self.na,
+                self.nb,
+                self.nk,
+                self.degree,
+                self.max_terms,
+                self.narx_focus,
+                self.narx_selection,
+            ),
+            "nn": lambda: NeuralOrders(
+                self.na, self.nb, self.nk, list(self.hidden), self.epochs, self.seed
+            ),
         }[family]()
 
 
@@ -103,8 +113,14 @@ def io_fit(
     report = IoFitReport()
     for family in families:
         t0 = time.perf_counter()
-        data, held_out = split_for_early_stopping(norm.apply([estimate])) if family == "nn" else (norm.apply([estimate]), None)
-        result = estimate_family(family, data, orders.of(family), names, output_name, validation=held_out)
+        data, held_out = (
+            split_for_early_stopping(norm.apply([estimate]))
+            if family == "nn"
+            else (norm.apply([estimate]), None)
+        )
+        result = estimate_family(
+            family, data, orders.of(family), names, output_name, validation=held_out
+        )
         model = ScaledModel(result.model, norm)
         c = compare(model, test.u, test.y, mode="simulation", initial=initial)
         report.models[family] = model

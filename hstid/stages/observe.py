@@ -49,9 +49,20 @@ from ..physics.effects import EFFECT_PARAM_NAMES, effect_vector
 from ..units import PA_PER_BAR
 
 __all__ = [
-    "ObserveRun", "observe_files", "truth_beside", "observer_inputs", "observer_readings", "torque_means", "observer_model", "observe_run", "score_run",
-    "truth_tl", "write_observe_artifact", "check_observer_effects", "P_MODES",
-]  # fmt: skip
+    "ObserveRun",
+    "observe_files",
+    "truth_beside",
+    "observer_inputs",
+    "observer_readings",
+    "torque_means",
+    "observer_model",
+    "observe_run",
+    "score_run",
+    "truth_tl",
+    "write_observe_artifact",
+    "check_observer_effects",
+    "P_MODES",
+]
 
 #: How the pressure is scored: the one-step prediction when the filter sees p, else the filtered estimate.
 P_MODES = {True: "one-step prediction", False: "filtered"}
@@ -74,7 +85,9 @@ class ObserveRun:
 def observer_inputs(run: Run) -> ObserverInputs:
     """The observer's known inputs from a torque-stage run (SI)."""
     s = run.signals
-    return ObserverInputs(np.asarray(s["D_p"], float), np.asarray(s["D_m"], float), np.asarray(s["p_return"], float))
+    return ObserverInputs(
+        np.asarray(s["D_p"], float), np.asarray(s["D_m"], float), np.asarray(s["p_return"], float)
+    )
 
 
 def observer_readings(run: Run, ingested: Run, rate_hz: Mapping[str, float]) -> ObserverReadings:
@@ -100,7 +113,9 @@ def observer_readings(run: Run, ingested: Run, rate_hz: Mapping[str, float]) -> 
     for j, name in ((1, "omega_p"), (2, "omega_m")):
         held = np.asarray(ingested.signals[name], float)
         rate = float(rate_hz[name])
-        rows = reading_rows(held, int(round(ingested.fs / rate))) if rate > 0 else np.arange(held.size)
+        rows = (
+            reading_rows(held, int(round(ingested.fs / rate))) if rate > 0 else np.arange(held.size)
+        )
         k = np.rint((ingested.t[rows] - run.t[0]) / dt).astype(np.int64)
         inside = (k >= 0) & (k < n)
         k, rows = k[inside], rows[inside]
@@ -109,7 +124,9 @@ def observer_readings(run: Run, ingested: Run, rate_hz: Mapping[str, float]) -> 
     return ObserverReadings(y, mask)
 
 
-def torque_means(params, runs: Sequence[Run], *, pump_gain: float = 1.0, pump_offset: float = 0.0) -> tuple[float, float]:
+def torque_means(
+    params, runs: Sequence[Run], *, pump_gain: float = 1.0, pump_offset: float = 0.0
+) -> tuple[float, float]:
     """Mean TL and Td [N·m] over ``runs``: eqs 6.5 and 6.3 (§6.4) with ``params``, inertia left out.
 
     ``TL = ηtm Dm Δp − μm ωm − Km sign ωm``, ``Td = μp ωp + Kp sign ωp + Dp Δp / ηtp`` with the
@@ -125,7 +142,9 @@ def torque_means(params, runs: Sequence[Run], *, pump_gain: float = 1.0, pump_of
     return float(np.mean(np.concatenate(tl))), float(np.mean(np.concatenate(td)))
 
 
-def observer_model(config: Config, dt: float, train_runs: Sequence[Run], complete_model=None) -> ObserverModel:
+def observer_model(
+    config: Config, dt: float, train_runs: Sequence[Run], complete_model=None
+) -> ObserverModel:
     """The observer's model: the grey-box estimate's parameters, pump-map correction and effect
     vector (or the config's nominal parameters and ``[greybox.effects]`` when ``complete_model``
     is None), ``[observer]``'s noises (a maximum-likelihood estimate's own noise intensities
@@ -145,7 +164,17 @@ def observer_model(config: Config, dt: float, train_runs: Sequence[Run], complet
     noise = ObserverNoise.from_config(config)
     if complete_model is not None and complete_model.method == "ml":
         noise = ObserverNoise(**complete_model.result.info["noise"])
-    return ObserverModel(params, noise, tl_mean, td_mean, float(dt), config.observer_settings.substeps, gain, offset, effects)
+    return ObserverModel(
+        params,
+        noise,
+        tl_mean,
+        td_mean,
+        float(dt),
+        config.observer_settings.substeps,
+        gain,
+        offset,
+        effects,
+    )
 
 
 def check_observer_effects(config: Config) -> None:
@@ -153,17 +182,31 @@ def check_observer_effects(config: Config) -> None:
     (:data:`~hstid.complete.observer.UNSUPPORTED_EFFECTS`)."""
     for name in config.greybox.effects or {}:
         if name in UNSUPPORTED_EFFECTS:
-            raise InputError(f"{config.source}: [greybox.effects] {name}: hstid observe cannot act with it: {UNSUPPORTED_EFFECTS[name]}")
+            raise InputError(
+                f"{config.source}: [greybox.effects] {name}: hstid observe cannot act with it: {UNSUPPORTED_EFFECTS[name]}"
+            )
 
 
-def observe_run(model: ObserverModel, run: Run, ingested: Run, config: Config, *, measure: Sequence[str] = SENSORS,
-                tl_truth: np.ndarray | None = None) -> ObserveRun:  # fmt: skip
+def observe_run(
+    model: ObserverModel,
+    run: Run,
+    ingested: Run,
+    config: Config,
+    *,
+    measure: Sequence[str] = SENSORS,
+    tl_truth: np.ndarray | None = None,
+) -> ObserveRun:
     """Filter and smooth one run, measure its observability and score it (:func:`score_run`)."""
-    rates = {"omega_p": config.filter.channels.n_p.hold_rate_hz, "omega_m": config.filter.channels.n_m.hold_rate_hz}
+    rates = {
+        "omega_p": config.filter.channels.n_p.hold_rate_hz,
+        "omega_m": config.filter.channels.n_m.hold_rate_hz,
+    }
     readings = observer_readings(run, ingested, rates)
     with np.errstate(all="ignore"):
         res = run_observer(model, observer_inputs(run), readings, measure=measure)
-    obs = observability(res.filtered, readings, model, measure=res.measure, window=config.observer_settings.window)
+    obs = observability(
+        res.filtered, readings, model, measure=res.measure, window=config.observer_settings.window
+    )
     p_meas = readings.y[:, 0]
     kind = "truth" if tl_truth is not None else "probable"
     tl_ref = tl_truth if tl_truth is not None else np.asarray(run.signals["T_L"], float)
@@ -171,7 +214,9 @@ def observe_run(model: ObserverModel, run: Run, ingested: Run, config: Config, *
     return ObserveRun(run.name, run.t, res, obs, p_meas, tl_ref, kind, scores)
 
 
-def score_run(res: ObserverResult, p_measured: np.ndarray, tl_reference: np.ndarray, tl_kind: str) -> dict[str, Any]:
+def score_run(
+    res: ObserverResult, p_measured: np.ndarray, tl_reference: np.ndarray, tl_kind: str
+) -> dict[str, Any]:
     """Scores of one run: the JSON contract's ``p``, ``p_rmse_bar``, ``p_coverage_2sigma``,
     ``T_L`` (fit % or None), with ``p_mode`` and ``T_L_reference`` saying what was compared,
     and two diagnostics of TL: ``T_L_variation`` (the fit % with both means removed) and
@@ -198,16 +243,33 @@ def score_run(res: ObserverResult, p_measured: np.ndarray, tl_reference: np.ndar
     tl_ok = np.isfinite(tl_reference[:n]) & np.isfinite(tl_hat)
     return {
         "p": round(float(fit_percent(y[ok], p_hat[ok])), 3) if stable else None,
-        "p_rmse_bar": round(float(np.sqrt(np.mean((y[ok] - p_hat[ok]) ** 2)) / PA_PER_BAR), 4) if stable else None,
-        "p_coverage_2sigma": round(float(np.mean(np.abs(y[ok] - p_hat[ok]) <= 2.0 * p_std[ok])), 4) if stable else None,
+        "p_rmse_bar": round(float(np.sqrt(np.mean((y[ok] - p_hat[ok]) ** 2)) / PA_PER_BAR), 4)
+        if stable
+        else None,
+        "p_coverage_2sigma": round(float(np.mean(np.abs(y[ok] - p_hat[ok]) <= 2.0 * p_std[ok])), 4)
+        if stable
+        else None,
         "p_std_median_bar": round(float(np.median(p_std[ok])) / PA_PER_BAR, 4) if stable else None,
         "p_mode": P_MODES[seen],
-        "T_L": round(float(fit_percent(tl_reference[:n][tl_ok], tl_hat[tl_ok])), 3) if stable and tl_ok.any() else None,
+        "T_L": round(float(fit_percent(tl_reference[:n][tl_ok], tl_hat[tl_ok])), 3)
+        if stable and tl_ok.any()
+        else None,
         # Diagnostic beside the contract's T_L: the fit with each series' own mean removed, i.e. how well
         # the variation of TL is tracked whatever level the motor friction μm ωm puts it at.
-        "T_L_variation": round(float(fit_percent(tl_reference[:n][tl_ok] - np.mean(tl_reference[:n][tl_ok]), tl_hat[tl_ok] - np.mean(tl_hat[tl_ok]))), 3)
-        if stable and tl_ok.any() else None,
-        "T_L_bias": round(float(np.mean(tl_hat[tl_ok] - tl_reference[:n][tl_ok])), 3) if stable and tl_ok.any() else None,
+        "T_L_variation": round(
+            float(
+                fit_percent(
+                    tl_reference[:n][tl_ok] - np.mean(tl_reference[:n][tl_ok]),
+                    tl_hat[tl_ok] - np.mean(tl_hat[tl_ok]),
+                )
+            ),
+            3,
+        )
+        if stable and tl_ok.any()
+        else None,
+        "T_L_bias": round(float(np.mean(tl_hat[tl_ok] - tl_reference[:n][tl_ok])), 3)
+        if stable and tl_ok.any()
+        else None,
         "T_L_estimate": "smoothed",
         "T_L_reference": tl_kind,
         "stable": bool(stable),
@@ -228,8 +290,16 @@ def truth_tl(truth_path: str | Path, run: Run) -> np.ndarray | None:
     return np.interp(run.t, t, np.asarray(art.datasets[key], float))
 
 
-def write_observe_artifact(ob: ObserveRun, config: Config, out: Path, *, parents: Sequence[ParentRecord | Path], command: str | None,
-                           model: ObserverModel, train: Sequence[str]) -> Path:  # fmt: skip
+def write_observe_artifact(
+    ob: ObserveRun,
+    config: Config,
+    out: Path,
+    *,
+    parents: Sequence[ParentRecord | Path],
+    command: str | None,
+    model: ObserverModel,
+    train: Sequence[str],
+) -> Path:
     """``observe.h5`` of one run: states (filtered, smoothed, with standard deviations), the
     one-step predicted pressure, the innovations, the TL reference, the observability summary,
     the scores, the model's noise and means."""
@@ -251,7 +321,10 @@ def write_observe_artifact(ob: ObserveRun, config: Config, out: Path, *, parents
     datasets["reference/p"] = (ob.p_measured, "Pa")
     datasets["reference/T_L"] = (ob.tl_reference, "N*m")
     datasets["observability/starts"] = (ob.observability.starts, "1")
-    datasets["observability/crb_std"] = (ob.observability.crb_std, "state units (attribute state_units)")
+    datasets["observability/crb_std"] = (
+        ob.observability.crb_std,
+        "state units (attribute state_units)",
+    )
     datasets["observability/singular_values"] = (ob.observability.singular_values, "1")
     n = model.noise
     attrs = {
@@ -262,15 +335,34 @@ def write_observe_artifact(ob: ObserveRun, config: Config, out: Path, *, parents
         "state_units": dict(STATE_UNITS),
         "scores": ob.scores,
         "observability": ob.observability.summary(),
-        "neg_log_likelihood": float(f.neg_log_likelihood) if np.isfinite(f.neg_log_likelihood) else None,
+        "neg_log_likelihood": float(f.neg_log_likelihood)
+        if np.isfinite(f.neg_log_likelihood)
+        else None,
         "model": {
-            "params": model.params.to_dict(), "pump_gain": model.pump_gain, "pump_offset": model.pump_offset,
-            "T_L_mean": model.tl_mean, "T_d_mean": model.td_mean, "dt": model.dt, "substeps": model.substeps,
-            "effect_vector": {"names": list(EFFECT_PARAM_NAMES), "values_si": model.effects_si().tolist()},
+            "params": model.params.to_dict(),
+            "pump_gain": model.pump_gain,
+            "pump_offset": model.pump_offset,
+            "T_L_mean": model.tl_mean,
+            "T_d_mean": model.td_mean,
+            "dt": model.dt,
+            "substeps": model.substeps,
+            "effect_vector": {
+                "names": list(EFFECT_PARAM_NAMES),
+                "values_si": model.effects_si().tolist(),
+            },
             "noise": {k: getattr(n, k) for k in n.__dataclass_fields__},
-        },  # fmt: skip
+        },
     }
-    write_artifact(out, stage="observe", datasets=datasets, attrs=attrs, config=config, parents=list(parents), command=command, compress=True)
+    write_artifact(
+        out,
+        stage="observe",
+        datasets=datasets,
+        attrs=attrs,
+        config=config,
+        parents=list(parents),
+        command=command,
+        compress=True,
+    )
     return out
 
 
@@ -332,18 +424,36 @@ def observe_files(
 
     measure = check_measure(measure)
     workdir = Path(workdir)
-    chains = prepare_runs(files, workdir, config, through="torque", force=force, command=command, on_run=on_prepared)
+    chains = prepare_runs(
+        files, workdir, config, through="torque", force=force, command=command, on_run=on_prepared
+    )
     runs = {c[2].run: c[2].data if c[2].data is not None else read_run(c[2].path) for c in chains}
     train = list(train or config.greybox.train)
     missing = [r for r in train if r not in runs]
     if missing:
-        raise InputError(f"--train: run '{missing[0]}' is not among the runs given ({', '.join(sorted(runs))})")
+        raise InputError(
+            f"--train: run '{missing[0]}' is not among the runs given ({', '.join(sorted(runs))})"
+        )
     complete, gb_path = None, None
     if not nominal:
         gb_path = workdir / fit_run_name(train) / "greybox.h5"
-        ingested = {c[2].run: c[0].data if c[0].data is not None else read_run(c[0].path) for c in chains} if method == "ml" else None
-        complete = build_complete_model(runs, config, train=train, out_path=gb_path, parents=[chains_path(chains, r) for r in train],
-                                        force=force, command=command, on_iteration=on_greybox, method=method, ingested=ingested)  # fmt: skip
+        ingested = (
+            {c[2].run: c[0].data if c[0].data is not None else read_run(c[0].path) for c in chains}
+            if method == "ml"
+            else None
+        )
+        complete = build_complete_model(
+            runs,
+            config,
+            train=train,
+            out_path=gb_path,
+            parents=[chains_path(chains, r) for r in train],
+            force=force,
+            command=command,
+            on_iteration=on_greybox,
+            method=method,
+            ingested=ingested,
+        )
     results, paths = [], []
     for chain in chains:
         ingest, _, torque = chain
@@ -353,9 +463,20 @@ def observe_files(
         tl_true = truth_tl(truth, run) if truth is not None else None
         ingested = ingest.data if ingest.data is not None else read_run(ingest.path)
         ob = observe_run(model, run, ingested, config, measure=measure, tl_truth=tl_true)
-        parents = [torque.path, ingest.path] + ([gb_path] if gb_path is not None else []) + ([truth] if tl_true is not None else [])
-        out = write_observe_artifact(ob, config, run_artifact_path(workdir, run.name, "observe"), parents=parents, command=command,
-                                     model=model, train=train)  # fmt: skip
+        parents = (
+            [torque.path, ingest.path]
+            + ([gb_path] if gb_path is not None else [])
+            + ([truth] if tl_true is not None else [])
+        )
+        out = write_observe_artifact(
+            ob,
+            config,
+            run_artifact_path(workdir, run.name, "observe"),
+            parents=parents,
+            command=command,
+            model=model,
+            train=train,
+        )
         results.append(ob)
         paths.append(out)
         if on_run:

@@ -39,7 +39,9 @@ def prepare_runs(
 
     config = config or load_config()
     # The compiled CSV parser needs numba, whose start-up (about 0.5 s) the filter pays anyway.
-    planned = plan_ingest(files, workdir, config, gear=gear, n_m_shaft=n_m_shaft, force=force, compiled_csv=True)
+    planned = plan_ingest(
+        files, workdir, config, gear=gear, n_m_shaft=n_m_shaft, force=force, compiled_csv=True
+    )
     out = []
     with ThreadPoolExecutor(max_workers=1) as writer:
         for k, item in enumerate(planned):
@@ -47,7 +49,16 @@ def prepare_runs(
                 chain = _ingest_and_filter(item, writer, workdir, config, force, command)
                 if through == "torque":
                     r, f = chain
-                    chain.append(torque_run(f.path, run_artifact_path(workdir, r.run, "torque"), config, force=force, command=command, filtered=f.data))
+                    chain.append(
+                        torque_run(
+                            f.path,
+                            run_artifact_path(workdir, r.run, "torque"),
+                            config,
+                            force=force,
+                            command=command,
+                            filtered=f.data,
+                        )
+                    )
             except Exception:
                 # Leave the workdir as ingesting every file, then filtering run by run, would:
                 # every ingest artifact written.
@@ -61,10 +72,26 @@ def prepare_runs(
     return out
 
 
-def _ingest_and_filter(item: StageResult | PendingIngest, writer: ThreadPoolExecutor, workdir, config: Config, force: bool, command: str | None) -> list[StageResult]:
+def _ingest_and_filter(
+    item: StageResult | PendingIngest,
+    writer: ThreadPoolExecutor,
+    workdir,
+    config: Config,
+    force: bool,
+    command: str | None,
+) -> list[StageResult]:
     """Ingest result and filter result of one planned run."""
     if isinstance(item, StageResult):  # ingest up to date: filter from the artifact
-        return [item, filter_run(item.path, run_artifact_path(workdir, item.run, "filter"), config, force=force, command=command)]
+        return [
+            item,
+            filter_run(
+                item.path,
+                run_artifact_path(workdir, item.run, "filter"),
+                config,
+                force=force,
+                command=command,
+            ),
+        ]
     written = writer.submit(item.write, config, command)
     try:
         # The numba cascade releases the GIL: filtering overlaps the ingest write and fsync.
@@ -74,5 +101,14 @@ def _ingest_and_filter(item: StageResult | PendingIngest, writer: ThreadPoolExec
         raise
     # The filter artifact's arrays are written while the ingest artifact is fsync'ed and
     # hashed; its lineage waits for that hash.
-    f = filter_written(item.out, run_artifact_path(workdir, item.run.name, "filter"), config, ingested=item.run, ingest_sha256=lambda: written.result().sha256, filtered=filtered, force=force, command=command)
+    f = filter_written(
+        item.out,
+        run_artifact_path(workdir, item.run.name, "filter"),
+        config,
+        ingested=item.run,
+        ingest_sha256=lambda: written.result().sha256,
+        filtered=filtered,
+        force=force,
+        command=command,
+    )
     return [written.result(), f]

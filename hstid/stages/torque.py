@@ -16,13 +16,22 @@ from ..data import TORQUE_UNITS, Run
 from ..io.artifacts import file_sha256, parent_record, write_artifact
 from ..physics.maps import motor_map_from_config, pump_map_from_config
 from ..physics.torques import TorqueParams, probable_torques
-from .common import StageResult, notice, read_parent_header, read_run, recorded_config, reusable, skip_key
+from .common import (
+    StageResult,
+    notice,
+    read_parent_header,
+    read_run,
+    recorded_config,
+    reusable,
+    skip_key,
+)
 
 __all__ = ["torque_run", "torque_signals"]
 
 
-
-def torque_signals(run: Run, config: Config, params: TorqueParams | None = None) -> dict[str, np.ndarray]:
+def torque_signals(
+    run: Run, config: Config, params: TorqueParams | None = None
+) -> dict[str, np.ndarray]:
     """All signals of the torque artifact for one filtered run (SI, see :data:`TORQUE_UNITS`)."""
     params = params or TorqueParams.from_config(config)
     s = run.signals
@@ -31,14 +40,29 @@ def torque_signals(run: Run, config: Config, params: TorqueParams | None = None)
     dp = s["p"] - s["p_return"]
     tq = config.torque
     torques = probable_torques(
-        s["omega_p"], s["omega_m"], dp, D_p, D_m, params,
-        inertia=tq.inertia, fs=run.fs, derivative_window=tq.derivative_window, derivative_polyorder=tq.derivative_polyorder,
-    )  # fmt: skip
+        s["omega_p"],
+        s["omega_m"],
+        dp,
+        D_p,
+        D_m,
+        params,
+        inertia=tq.inertia,
+        fs=run.fs,
+        derivative_window=tq.derivative_window,
+        derivative_polyorder=tq.derivative_polyorder,
+    )
     return {
-        "T_d": torques.T_d, "T_L": torques.T_L, "D_p": D_p, "D_m": D_m, "dp": dp,
-        "omega_p": s["omega_p"], "omega_m": s["omega_m"], "p_return": s["p_return"],
-        "alpha_p": torques.alpha_p, "alpha_m": torques.alpha_m,
-    }  # fmt: skip
+        "T_d": torques.T_d,
+        "T_L": torques.T_L,
+        "D_p": D_p,
+        "D_m": D_m,
+        "dp": dp,
+        "omega_p": s["omega_p"],
+        "omega_m": s["omega_m"],
+        "p_return": s["p_return"],
+        "alpha_p": torques.alpha_p,
+        "alpha_m": torques.alpha_m,
+    }
 
 
 def torque_run(
@@ -65,10 +89,25 @@ def torque_run(
         config = recorded_config(head)
     params = params or TorqueParams.from_config(config)
     sha = file_sha256(filter_path)
-    key = skip_key(filter_sha256=sha, config=config.section_hash("pump", "motor", "torque"), params=params.to_dict())
+    key = skip_key(
+        filter_sha256=sha,
+        config=config.section_hash("pump", "motor", "torque"),
+        params=params.to_dict(),
+    )
     parents = {filter_path: sha}
-    notices: list[str] = []  # said once the filter artifact is read: if it is damaged, its error alone is
-    if reusable(out_path, "torque", key, run=head.attrs["run"], parents=parents, parents_fresh=filtered is not None, force=force, say=notices.append):
+    notices: list[
+        str
+    ] = []  # said once the filter artifact is read: if it is damaged, its error alone is
+    if reusable(
+        out_path,
+        "torque",
+        key,
+        run=head.attrs["run"],
+        parents=parents,
+        parents_fresh=filtered is not None,
+        force=force,
+        say=notices.append,
+    ):
         return StageResult(head.attrs["run"], "torque", out_path, True, {})
     run = filtered if filtered is not None else read_run(filter_path)
     for message in notices:
@@ -87,10 +126,20 @@ def torque_run(
         "equations": "Td = mu_p*omega_p + K_p + D_p*dp/eta_tp [+ J_pd*dω_p/dt]; TL = D_m*dp*eta_tm - mu_m*omega_m - K_m*sign(omega_m) [- J_mw*dω_m/dt] (Carlsson 2006, eqs 6.3, 6.5)",
     }
     parent = parent_record(filter_path, out_path, sha256=sha, schema=head.schema)
-    write_artifact(out_path, stage="torque", datasets=datasets, attrs=attrs, config=config, parents=[parent], command=command)
+    write_artifact(
+        out_path,
+        stage="torque",
+        datasets=datasets,
+        attrs=attrs,
+        config=config,
+        parents=[parent],
+        command=command,
+    )
     summary = {
         "samples": run.n_samples,
         "T_d_mean": float(np.mean(signals["T_d"])),
         "T_L_mean": float(np.mean(signals["T_L"])),
     }
-    return StageResult(run.name, "torque", out_path, False, summary, data=Run(run.name, run.t, signals, attrs))
+    return StageResult(
+        run.name, "torque", out_path, False, summary, data=Run(run.name, run.t, signals, attrs)
+    )

@@ -11,4 +11,14 @@ from .metrics import CompareResult, compare, fit_percent, rmse
 from .residuals import ResidualAnalysis, resid
 from .sanity import StepCheck, check_signs, step_sign
 
-__all__ = ["fit_percent", "rmse", "compare", "CompareResult", "resid", "ResidualAnalysis", "step_sign", "check_signs", "StepCheck"]
+__all__ = [
+    "fit_percent",
+    "rmse",
+    "compare",
+    "CompareResult",
+    "resid",
+    "ResidualAnalysis",
+    "step_sign",
+    "check_signs",
+    "StepCheck",
+]

@@ -37,7 +37,13 @@ class ScoreChange:
         return self.new - self.baseline
 
     def to_dict(self) -> dict[str, Any]:
-        return {"path": self.path, "baseline": self.baseline, "new": self.new, "change": self.change, "regression": self.regression}
+        return {
+            "path": self.path,
+            "baseline": self.baseline,
+            "new": self.new,
+            "change": self.change,
+            "regression": self.regression,
+        }
 
 
 def collect_scores(data: Any, prefix: str = "") -> dict[str, float | None]:
@@ -48,7 +54,11 @@ def collect_scores(data: Any, prefix: str = "") -> dict[str, float | None]:
             path = f"{prefix}/{key}" if prefix else str(key)
             if "rmse" in str(key):  # errors, not scores: lower is better, compared as fit % instead
                 continue
-            if key in SCORE_KEYS and (value is None or isinstance(value, (int, float))) and not isinstance(value, bool):
+            if (
+                key in SCORE_KEYS
+                and (value is None or isinstance(value, (int, float)))
+                and not isinstance(value, bool)
+            ):
                 out[path] = None if value is None else float(value)
             else:
                 out.update(collect_scores(value, path))
@@ -68,7 +78,9 @@ def compare_scores(baseline: Any, new: Any, *, max_drop: float = 1.0) -> list[Sc
     if not base:
         raise ValueError("the baseline holds no score (fit_percent, p, n_p or n_m)")
     if not base.keys() & fresh.keys():
-        raise ValueError("the two files share no score: they are not of the same kind (fit, validate, discover)")
+        raise ValueError(
+            "the two files share no score: they are not of the same kind (fit, validate, discover)"
+        )
     changes = []
     for path, b in base.items():
         n = fresh.get(path)

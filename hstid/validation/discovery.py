@@ -110,7 +110,11 @@ __all__ = [
 ]
 
 #: Report key -> (column of the simulated state, display unit, SI per display unit).
-SIGNAL_KEYS = {"p": (2, "bar", PA_PER_BAR), "n_p": (0, "rpm", RAD_S_PER_RPM), "n_m": (1, "rpm", RAD_S_PER_RPM)}
+SIGNAL_KEYS = {
+    "p": (2, "bar", PA_PER_BAR),
+    "n_p": (0, "rpm", RAD_S_PER_RPM),
+    "n_m": (1, "rpm", RAD_S_PER_RPM),
+}
 
 _NOT_ID_REASON = (
     "not identifiable from these signals: {where}, so the back-calculated {torque} (eq {eq}) already contains "
@@ -122,7 +126,8 @@ _NOT_ID_REASON = (
 NOT_IDENTIFIABLE = {
     "coulomb_friction": _NOT_ID_REASON.format(
         where="Coulomb friction on the motor shaft acts inside the motor torque balance (eq 3.12) and on the pump shaft inside the pump torque balance (eq 3.5)",
-        torque="load torque TL and engine torque Td", eq="6.5 and 6.3",
+        torque="load torque TL and engine torque Td",
+        eq="6.5 and 6.3",
     ),
 }
 
@@ -163,15 +168,53 @@ def _q(p_bar, qs):
 CANDIDATES: dict[str, Candidate] = {
     c.name: c
     for c in (
-        Candidate("swashplate_lag", ("tau",), lambda p: [{"tau": v, "rate": RATE_NEVER} for v in (0.03, 0.1, 0.3)], "dDp/dt"),
-        Candidate("pressure_override", ("p_set_bar", "band_bar"), lambda p: [{"p_set_bar": v, "band_bar": 30.0} for v in _q(p, (80, 93, 99))], "(p - p99)+"),
-        Candidate("relief_valve", ("p_crack_bar", "gain"), lambda p: [{"p_crack_bar": v, "gain": 1.5e-9} for v in _q(p, (85, 95, 99.5))], "(p - p99)+"),
-        Candidate("coulomb_friction", ("motor",), lambda p: [{"motor": v} for v in (20.0, 40.0, 80.0)], "sign(omega_m)",
-                  identifiable=False, reason=NOT_IDENTIFIABLE["coulomb_friction"]),  # fmt: skip
-        Candidate("leakage", ("coeff",), lambda p: [{"coeff": v} for v in (3e-12, 1e-11, 3e-11)], "dp"),
-        Candidate("air_in_oil", ("fraction",), lambda p: [{"fraction": v} for v in (0.01, 0.05, 0.15)], "1/p * dp/dt"),
-        Candidate("delay", ("time",), lambda p: [{"time": v} for v in (*np.arange(0.01, 0.205, 0.01), 0.25, 0.3)], "dDp/dt"),
-        Candidate("displacement_sag", ("per_bar",), lambda p: [{"per_bar": v} for v in (2e-4, 5e-4, 1e-3)], "Dp*dp"),
+        Candidate(
+            "swashplate_lag",
+            ("tau",),
+            lambda p: [{"tau": v, "rate": RATE_NEVER} for v in (0.03, 0.1, 0.3)],
+            "dDp/dt",
+        ),
+        Candidate(
+            "pressure_override",
+            ("p_set_bar", "band_bar"),
+            lambda p: [{"p_set_bar": v, "band_bar": 30.0} for v in _q(p, (80, 93, 99))],
+            "(p - p99)+",
+        ),
+        Candidate(
+            "relief_valve",
+            ("p_crack_bar", "gain"),
+            lambda p: [{"p_crack_bar": v, "gain": 1.5e-9} for v in _q(p, (85, 95, 99.5))],
+            "(p - p99)+",
+        ),
+        Candidate(
+            "coulomb_friction",
+            ("motor",),
+            lambda p: [{"motor": v} for v in (20.0, 40.0, 80.0)],
+            "sign(omega_m)",
+            identifiable=False,
+            reason=NOT_IDENTIFIABLE["coulomb_friction"],
+        ),
+        Candidate(
+            "leakage", ("coeff",), lambda p: [{"coeff": v} for v in (3e-12, 1e-11, 3e-11)], "dp"
+        ),
+        Candidate(
+            "air_in_oil",
+            ("fraction",),
+            lambda p: [{"fraction": v} for v in (0.01, 0.05, 0.15)],
+            "1/p * dp/dt",
+        ),
+        Candidate(
+            "delay",
+            ("time",),
+            lambda p: [{"time": v} for v in (*np.arange(0.01, 0.205, 0.01), 0.25, 0.3)],
+            "dDp/dt",
+        ),
+        Candidate(
+            "displacement_sag",
+            ("per_bar",),
+            lambda p: [{"per_bar": v} for v in (2e-4, 5e-4, 1e-3)],
+            "Dp*dp",
+        ),
     )
 }
 
@@ -265,10 +308,17 @@ class AcceptanceTest:
 
     def to_dict(self) -> dict[str, Any]:
         return {
-            "v0": self.v0, "v1": self.v1, "improvement": self.improvement, "n_eff": self.n_eff, "q": self.q,
-            "f_stat": self.f_stat, "p_value": self.p_value, "delta_bic": self.delta_bic, "accepted": self.accepted,
+            "v0": self.v0,
+            "v1": self.v1,
+            "improvement": self.improvement,
+            "n_eff": self.n_eff,
+            "q": self.q,
+            "f_stat": self.f_stat,
+            "p_value": self.p_value,
+            "delta_bic": self.delta_bic,
+            "accepted": self.accepted,
             "reasons": list(self.reasons),
-        }  # fmt: skip
+        }
 
 
 @dataclass
@@ -295,13 +345,24 @@ class CandidateRecord:
 
     def to_dict(self) -> dict[str, Any]:
         return {
-            "name": self.name, "round": self.round, "score": _f(self.score), "regressor": REGRESSORS.get(self.name, ""),
-            "regressor_corr": _f(self.regressor_corr), "identifiable": self.identifiable, "reason": self.reason,
-            "probe": self.probe, "params": self.params, "accepted": self.accepted,
-            "test": None if self.test is None else jsonable(self.test.to_dict()), "refit_time": self.refit_time,
-            "v_fit_signals": None if self.v_all is None else list(self.v_all), "held_out_bic": _f(self.held_out_bic),
-            "effect_only": self.effect_only, "effect_only_gain": _f(self.effect_only_gain), "stage": self.stage,
-        }  # fmt: skip
+            "name": self.name,
+            "round": self.round,
+            "score": _f(self.score),
+            "regressor": REGRESSORS.get(self.name, ""),
+            "regressor_corr": _f(self.regressor_corr),
+            "identifiable": self.identifiable,
+            "reason": self.reason,
+            "probe": self.probe,
+            "params": self.params,
+            "accepted": self.accepted,
+            "test": None if self.test is None else jsonable(self.test.to_dict()),
+            "refit_time": self.refit_time,
+            "v_fit_signals": None if self.v_all is None else list(self.v_all),
+            "held_out_bic": _f(self.held_out_bic),
+            "effect_only": self.effect_only,
+            "effect_only_gain": _f(self.effect_only_gain),
+            "stage": self.stage,
+        }
 
 
 @dataclass
@@ -361,35 +422,41 @@ class DiscoveryReport:
         fits = self.fit_after if which == "after" else self.fit_before
         out = {}
         for k in SIGNAL_KEYS:
-            v = [fits[r][k] for r in self.held_out if fits[r].get(k) is not None and np.isfinite(fits[r][k])]
+            v = [
+                fits[r][k]
+                for r in self.held_out
+                if fits[r].get(k) is not None and np.isfinite(fits[r][k])
+            ]
             out[k] = float(np.median(v)) if v else None
         return out
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready: ``accepted``, ``candidates``, ``fit_before``/``fit_after`` (median held-out fit %), ..."""
         ranked = sorted(self.candidates, key=_rank_key)
-        return jsonable({
-            "accepted": list(self.accepted),
-            "effects": list(self.effects),
-            "effect_values": {n: dict(v) for n, v in self.effect_values.items()},
-            "configured": list(self.configured),
-            "candidates": [c.to_dict() for c in ranked],
-            "fit_before": self.median_fit("before"),
-            "fit_after": self.median_fit("after"),
-            "fit_before_per_run": self.fit_before,
-            "fit_after_per_run": self.fit_after,
-            "train": self.train,
-            "held_out": self.held_out,
-            "rounds": [[c.to_dict() for c in r] for r in self.rounds],
-            "localisation": self.localisation,
-            "localisation_after": self.localisation_after,
-            "signature": self.signature,
-            "notes": self.notes,
-            "nominal": self.nominal,
-            "final": self.final,
-            "criterion": ACCEPTANCE_CRITERION,
-            "time": self.time,
-        })  # fmt: skip
+        return jsonable(
+            {
+                "accepted": list(self.accepted),
+                "effects": list(self.effects),
+                "effect_values": {n: dict(v) for n, v in self.effect_values.items()},
+                "configured": list(self.configured),
+                "candidates": [c.to_dict() for c in ranked],
+                "fit_before": self.median_fit("before"),
+                "fit_after": self.median_fit("after"),
+                "fit_before_per_run": self.fit_before,
+                "fit_after_per_run": self.fit_after,
+                "train": self.train,
+                "held_out": self.held_out,
+                "rounds": [[c.to_dict() for c in r] for r in self.rounds],
+                "localisation": self.localisation,
+                "localisation_after": self.localisation_after,
+                "signature": self.signature,
+                "notes": self.notes,
+                "nominal": self.nominal,
+                "final": self.final,
+                "criterion": ACCEPTANCE_CRITERION,
+                "time": self.time,
+            }
+        )
 
     def to_pandas(self):
         """The ranked candidate table (one row per candidate, its deciding round)."""
@@ -398,13 +465,22 @@ class DiscoveryReport:
         rows = []
         for c in sorted(self.candidates, key=_rank_key):
             t = c.test
-            rows.append({
-                "candidate": c.name, "round": c.round, "screen_rho2": c.score, "regressor_corr": c.regressor_corr,
-                "identifiable": c.identifiable, "improvement": None if t is None else t.improvement,
-                "p_value": None if t is None else t.p_value, "delta_bic": None if t is None else t.delta_bic,
-                "accepted": c.accepted,
-                "params": ", ".join(f"{k}={v['value']:.4g}±{v['std_error']:.2g}" for k, v in c.params.items()),
-            })  # fmt: skip
+            rows.append(
+                {
+                    "candidate": c.name,
+                    "round": c.round,
+                    "screen_rho2": c.score,
+                    "regressor_corr": c.regressor_corr,
+                    "identifiable": c.identifiable,
+                    "improvement": None if t is None else t.improvement,
+                    "p_value": None if t is None else t.p_value,
+                    "delta_bic": None if t is None else t.delta_bic,
+                    "accepted": c.accepted,
+                    "params": ", ".join(
+                        f"{k}={v['value']:.4g}±{v['std_error']:.2g}" for k, v in c.params.items()
+                    ),
+                }
+            )
         return pd.DataFrame(rows).set_index("candidate")
 
 
@@ -449,9 +525,18 @@ def effective_samples(series: Sequence[np.ndarray], max_lag: int = 1000) -> floa
 
 
 def acceptance_test(
-    v0: float, v1: float, n_eff: float, q: int, *, v0_train: float, v1_train: float, n_eff_train: float,
-    alpha: float = 0.01, min_improvement: float = 0.05, identifiable: bool = True,
-) -> AcceptanceTest:  # fmt: skip
+    v0: float,
+    v1: float,
+    n_eff: float,
+    q: int,
+    *,
+    v0_train: float,
+    v1_train: float,
+    n_eff_train: float,
+    alpha: float = 0.01,
+    min_improvement: float = 0.05,
+    identifiable: bool = True,
+) -> AcceptanceTest:
     """Decide on one candidate (the criterion of the module docstring).
 
     Parameters
@@ -475,7 +560,18 @@ def acceptance_test(
     """
     reasons = []
     if not (np.isfinite(v0) and np.isfinite(v1) and v0 > 0 and v1 > 0):
-        return AcceptanceTest(v0, v1, float("nan"), n_eff, q, float("nan"), 1.0, float("nan"), False, ("held-out simulation not finite",))
+        return AcceptanceTest(
+            v0,
+            v1,
+            float("nan"),
+            n_eff,
+            q,
+            float("nan"),
+            1.0,
+            float("nan"),
+            False,
+            ("held-out simulation not finite",),
+        )
     improvement = (v0 - v1) / v0
     dof = max(n_eff, 1.0)
     f_stat = ((v0 - v1) / q) / (v1 / dof)
@@ -489,10 +585,23 @@ def acceptance_test(
     if not p_value < alpha:
         reasons.append(f"held-out F-test p = {p_value:.3g} >= {alpha:g}")
     if not improvement >= min_improvement:
-        reasons.append(f"held-out improvement {100 * improvement:.1f} % < {100 * min_improvement:.0f} %")
+        reasons.append(
+            f"held-out improvement {100 * improvement:.1f} % < {100 * min_improvement:.0f} %"
+        )
     if not delta_bic < 0:
         reasons.append(f"training BIC does not fall (dBIC = {delta_bic:+.1f})")
-    return AcceptanceTest(float(v0), float(v1), float(improvement), float(n_eff), int(q), float(f_stat), p_value, delta_bic, not reasons, tuple(reasons))
+    return AcceptanceTest(
+        float(v0),
+        float(v1),
+        float(improvement),
+        float(n_eff),
+        int(q),
+        float(f_stat),
+        p_value,
+        delta_bic,
+        not reasons,
+        tuple(reasons),
+    )
 
 
 def significant_rise(w0: float, w1: float, n_eff: float, q: int, alpha: float = 0.01) -> bool:
@@ -542,7 +651,11 @@ def signature_score(residual: np.ndarray, signature: np.ndarray) -> float:
 def _regions(s: Mapping[str, np.ndarray], dt: float) -> dict[str, dict[str, np.ndarray]]:
     p = s["dp"] + s["p_return"]
     out = {}
-    for key, x in (("pressure", p), ("motor_speed", np.abs(s["omega_m"])), ("displacement", s["D_p"])):
+    for key, x in (
+        ("pressure", p),
+        ("motor_speed", np.abs(s["omega_m"])),
+        ("displacement", s["D_p"]),
+    ):
         lo, hi = np.percentile(x, [33.3, 66.7])
         out[key] = {"low": x <= lo, "mid": (x > lo) & (x <= hi), "high": x > hi}
     ddp = np.gradient(s["D_p"], dt)
@@ -556,7 +669,9 @@ def _regions(s: Mapping[str, np.ndarray], dt: float) -> dict[str, dict[str, np.n
     return out
 
 
-def locate_residuals(runs: Mapping[str, Any], errors: Mapping[str, Mapping[str, np.ndarray]], *, max_lag: int = 25) -> dict[str, Any]:
+def locate_residuals(
+    runs: Mapping[str, Any], errors: Mapping[str, Mapping[str, np.ndarray]], *, max_lag: int = 25
+) -> dict[str, Any]:
     """Where the model disagrees: per run and signal, RMS by operating region and residual tests.
 
     Parameters
@@ -588,17 +703,37 @@ def locate_residuals(runs: Mapping[str, Any], errors: Mapping[str, Mapping[str, 
             if not np.all(np.isfinite(e)):
                 per[key] = {"rms": None, "unit": unit, "stable": False}
                 continue
-            reg = {r: {b: (float(np.sqrt(np.mean(e[m] ** 2))) if m.sum() > 10 else None) for b, m in bins.items()} for r, bins in regions.items()}
-            rec = {"rms": float(np.sqrt(np.mean(e**2))), "unit": unit, "stable": True, "regions": reg}
+            reg = {
+                r: {
+                    b: (float(np.sqrt(np.mean(e[m] ** 2))) if m.sum() > 10 else None)
+                    for b, m in bins.items()
+                }
+                for r, bins in regions.items()
+            }
+            rec = {
+                "rms": float(np.sqrt(np.mean(e**2))),
+                "unit": unit,
+                "stable": True,
+                "regions": reg,
+            }
             try:
                 ra = resid(e[::5], u[::5], max_lag=max_lag)  # 20 Hz: lags up to 1.25 s
                 cross = {}
                 for j, inp in enumerate(("D_p", "D_m", "T_L")):
                     cc = ra.crosscorr[j]
                     i = int(np.argmax(np.abs(cc)))
-                    cross[inp] = {"max_abs": float(abs(cc[i])), "lag_s": float(ra.cross_lags[i]) * 5 * dt, "pass": bool(ra.independence_pass[j])}
-                rec.update(whiteness_pass=bool(ra.whiteness_pass), autocorr_lag1=float(ra.autocorr[1]), autocorr_outside=int(ra.auto_outside.size),
-                           bound=float(ra.bound), cross=cross)  # fmt: skip
+                    cross[inp] = {
+                        "max_abs": float(abs(cc[i])),
+                        "lag_s": float(ra.cross_lags[i]) * 5 * dt,
+                        "pass": bool(ra.independence_pass[j]),
+                    }
+                rec.update(
+                    whiteness_pass=bool(ra.whiteness_pass),
+                    autocorr_lag1=float(ra.autocorr[1]),
+                    autocorr_outside=int(ra.auto_outside.size),
+                    bound=float(ra.bound),
+                    cross=cross,
+                )
             except ValueError:
                 pass
             per[key] = rec
@@ -635,7 +770,14 @@ def describe_signature(loc: Mapping[str, Any], runs: Sequence[str] | None = None
         if white:
             lag1 = np.median([x["autocorr_lag1"] for _, x in recs if "autocorr_lag1" in x])
             text += f"; autocorrelation {'inside' if all(white) else 'outside'} the 99 % band (lag-1 r = {lag1:.2f})"
-            worst = max(((inp, c["max_abs"], c["lag_s"]) for _, x in recs for inp, c in x.get("cross", {}).items()), key=lambda z: z[1])
+            worst = max(
+                (
+                    (inp, c["max_abs"], c["lag_s"])
+                    for _, x in recs
+                    for inp, c in x.get("cross", {}).items()
+                ),
+                key=lambda z: z[1],
+            )
             text += f"; strongest input cross-correlation with {worst[0]} (|r| = {worst[1]:.2f} at {worst[2]:+.2f} s)"
         lines.append(text)
     return "; ".join(lines)
@@ -645,9 +787,13 @@ def describe_signature(loc: Mapping[str, Any], runs: Sequence[str] | None = None
 
 
 def discover(
-    runs: Mapping[str, Any], config, *, train: Sequence[str] | None = None, options: DiscoveryOptions | None = None,
+    runs: Mapping[str, Any],
+    config,
+    *,
+    train: Sequence[str] | None = None,
+    options: DiscoveryOptions | None = None,
     on_progress: Callable[[str], None] | None = None,
-) -> DiscoveryReport:  # fmt: skip
+) -> DiscoveryReport:
     """Find, add and re-estimate the effects the complete model is missing.
 
     Parameters
@@ -679,20 +825,28 @@ def discover(
     train = list(train or config.greybox.train)
     missing = [r for r in train if r not in runs]
     if missing:
-        raise InputError(f"training run '{missing[0]}' is not among the runs given ({', '.join(sorted(runs))})")
+        raise InputError(
+            f"training run '{missing[0]}' is not among the runs given ({', '.join(sorted(runs))})"
+        )
     held = [r for r in runs if r not in train]
     if not held:
-        raise InputError("discovery needs at least one held-out run: give more files than --train names")
+        raise InputError(
+            "discovery needs at least one held-out run: give more files than --train names"
+        )
     names = list(opt.candidates or CANDIDATES)
     unknown = [n for n in names if n not in CANDIDATES]
     if unknown:
-        raise InputError(f"unknown candidate effect '{unknown[0]}' (known: {', '.join(CANDIDATES)})")
+        raise InputError(
+            f"unknown candidate effect '{unknown[0]}' (known: {', '.join(CANDIDATES)})"
+        )
 
     say("nominal complete model")
     nominal = estimate_complete_model(runs, config, train=train)
     configured = configured_effects(config, nominal.result.estimates)
     ctx = _Context(runs, config, nominal, train, held, opt, fixed=set(configured))
-    current = _State(effects=configured, estimates=dict(nominal.result.estimates), result=nominal.result)
+    current = _State(
+        effects=configured, estimates=dict(nominal.result.estimates), result=nominal.result
+    )
     say("nominal model on the fit signals")
     current, nominal_note = ctx.on_fit_signals(current)
     nominal_state = current
@@ -713,7 +867,10 @@ def discover(
         for rec in records:
             if rec.identifiable and rec.score > 0:
                 ctx.fit_effect_only(rec, current, sims)
-        ranked = sorted((r for r in records if r.identifiable and r.score > 0), key=lambda r: (-r.effect_only_gain, -r.score))
+        ranked = sorted(
+            (r for r in records if r.identifiable and r.score > 0),
+            key=lambda r: (-r.effect_only_gain, -r.score),
+        )
         leaders = [r for r in ranked if r.effect_only_gain > 0][: opt.n_leaders]
         # The paired reference: the current model re-estimated the way every candidate is refitted
         # (same criterion, same start), so that a gain is the effect's and not a new optimum of the rest.
@@ -751,20 +908,47 @@ def discover(
             for stage, st1, a_h, a_t, w_ref in trials:
                 s1 = ctx.simulate_all(st1)
                 test = acceptance_test(
-                    a_h, ctx.criterion(s1, held), n_eff_h, q, v0_train=a_t, v1_train=ctx.criterion(s1, train), n_eff_train=n_eff_t,
-                    alpha=opt.alpha, min_improvement=opt.min_improvement,
-                )  # fmt: skip
+                    a_h,
+                    ctx.criterion(s1, held),
+                    n_eff_h,
+                    q,
+                    v0_train=a_t,
+                    v1_train=ctx.criterion(s1, train),
+                    n_eff_train=n_eff_t,
+                    alpha=opt.alpha,
+                    min_improvement=opt.min_improvement,
+                )
                 w1_h = {c: ctx.criterion(s1, held, [c]) for c in ctx.fit_cols}
-                worse = [k for k in opt.fit_signals
-                         if significant_rise(w_ref[c := SIGNAL_KEYS[k][0]], w1_h[c], n_eff_w[c], q, opt.alpha)]  # fmt: skip
+                worse = [
+                    k
+                    for k in opt.fit_signals
+                    if significant_rise(
+                        w_ref[c := SIGNAL_KEYS[k][0]], w1_h[c], n_eff_w[c], q, opt.alpha
+                    )
+                ]
                 if test.accepted and worse:
-                    test = replace(test, accepted=False, reasons=(f"held-out V of {', '.join(worse)} rises significantly",))
+                    test = replace(
+                        test,
+                        accepted=False,
+                        reasons=(f"held-out V of {', '.join(worse)} rises significantly",),
+                    )
                 bic = held_out_bic(w1_h, n_eff_w, q)
                 key = (not test.accepted, bic if np.isfinite(bic) else np.inf)
                 if chosen is None or key < chosen[0]:
                     chosen = (key, stage, st1, s1, test, (sum(w_ref.values()), sum(w1_h.values())))
             if chosen is None:
-                rec.test = AcceptanceTest(v0_h, float("nan"), float("nan"), n_eff_h, q, float("nan"), 1.0, float("nan"), False, ("refit failed",))
+                rec.test = AcceptanceTest(
+                    v0_h,
+                    float("nan"),
+                    float("nan"),
+                    n_eff_h,
+                    q,
+                    float("nan"),
+                    1.0,
+                    float("nan"),
+                    False,
+                    ("refit failed",),
+                )
                 continue
             (_, rec.held_out_bic), rec.stage, st1, s1, rec.test, rec.v_all = chosen
             rec.params = st1.effect_params(rec.name)
@@ -790,9 +974,13 @@ def discover(
         if not CANDIDATES[n].identifiable:
             notes.append(f"{n}: {CANDIDATES[n].reason}")
     if configured:
-        notes.append(f"in the nominal model from [greybox.effects], not searched for: {', '.join(configured)}")
+        notes.append(
+            f"in the nominal model from [greybox.effects], not searched for: {', '.join(configured)}"
+        )
     if not accepted:
-        signature = "no candidate explains the residual; its signature: " + describe_signature(loc0, held)
+        signature = "no candidate explains the residual; its signature: " + describe_signature(
+            loc0, held
+        )
         notes.append(signature)
     return DiscoveryReport(
         accepted=accepted,
@@ -810,9 +998,16 @@ def discover(
         signature=signature,
         notes=notes,
         time=time.perf_counter() - t0,
-        nominal={"estimates": dict(nominal_state.estimates), "std_errors": dict(nominal_state.result.std_errors),
-                 "stage_estimates": dict(nominal.result.estimates)},  # fmt: skip
-        final={"estimates": dict(current.estimates), "std_errors": dict(current.result.std_errors), "effects": current.specs()},
+        nominal={
+            "estimates": dict(nominal_state.estimates),
+            "std_errors": dict(nominal_state.result.std_errors),
+            "stage_estimates": dict(nominal.result.estimates),
+        },
+        final={
+            "estimates": dict(current.estimates),
+            "std_errors": dict(current.result.std_errors),
+            "effects": current.specs(),
+        },
         traces=ctx.traces(sims0, sims),
     )
 
@@ -840,8 +1035,11 @@ class _State:
         out = {}
         for p in CANDIDATES[name].free:
             key = f"{name}.{p}"
-            out[p] = {"value": float(self.result.estimates[key]), "std_error": float(self.result.std_errors[key]),
-                      "unit": next(x.unit for x in _effect_cls(name).params if x.name == p)}  # fmt: skip
+            out[p] = {
+                "value": float(self.result.estimates[key]),
+                "std_error": float(self.result.std_errors[key]),
+                "unit": next(x.unit for x in _effect_cls(name).params if x.name == p),
+            }
         return out
 
 
@@ -854,31 +1052,67 @@ def _effect_cls(name):
 class _Context:
     """The data and the nominal model, shared by every step of the loop."""
 
-    def __init__(self, runs, config, nominal, train, held, opt: DiscoveryOptions, fixed: set[str] = frozenset()) -> None:
-        self.runs, self.config, self.nominal, self.train, self.held, self.opt = runs, config, nominal, train, held, opt
-        self.fixed = set(fixed)  # effects of [greybox.effects]: on, their parameters not freed by the loop
+    def __init__(
+        self,
+        runs,
+        config,
+        nominal,
+        train,
+        held,
+        opt: DiscoveryOptions,
+        fixed: set[str] = frozenset(),
+    ) -> None:
+        self.runs, self.config, self.nominal, self.train, self.held, self.opt = (
+            runs,
+            config,
+            nominal,
+            train,
+            held,
+            opt,
+        )
+        self.fixed = set(
+            fixed
+        )  # effects of [greybox.effects]: on, their parameters not freed by the loop
         self.inputs = {n: nominal.inputs(r) for n, r in runs.items()}
         self.scales = dict(nominal.result.scales)  # p, omega_p, omega_m on the training runs
         self.meas = {n: self.inputs[n].measured_states() for n in runs}  # (n, 3): ωp, ωm, p
         self.p_bar = np.concatenate([self.meas[n][:, 2] for n in train]) / PA_PER_BAR
-        self.inv = np.array([1.0 / self.scales["omega_p"], 1.0 / self.scales["omega_m"], 1.0 / self.scales["p"]])
+        self.inv = np.array(
+            [1.0 / self.scales["omega_p"], 1.0 / self.scales["omega_m"], 1.0 / self.scales["p"]]
+        )
         self.cols = [SIGNAL_KEYS[k][0] for k in opt.signals]
         self.fit_cols = [SIGNAL_KEYS[k][0] for k in opt.fit_signals]
         # Scales for the refits: the nominal estimate's, infinite (dropped) for a signal left out.
         keys = {"p": "p", "n_p": "omega_p", "n_m": "omega_m"}
-        self.weights = {keys[k]: (self.scales[keys[k]] if k in opt.fit_signals else math.inf) for k in SIGNAL_KEYS}
+        self.weights = {
+            keys[k]: (self.scales[keys[k]] if k in opt.fit_signals else math.inf)
+            for k in SIGNAL_KEYS
+        }
 
     # simulation ------------------------------------------------------------
     def _setup(self, name: str):
         from ..physics.closed_loop import prepare_greybox
 
         r = self.nominal.result
-        return prepare_greybox(r.params, self.inputs[name], td_model=self.nominal.td_model, td_inputs=self.nominal.td_inputs,
-                               tl_model=self.nominal.tl_model, tl_inputs=self.nominal.tl_inputs,
-                               substeps=self.config.greybox.substeps)  # fmt: skip
+        return prepare_greybox(
+            r.params,
+            self.inputs[name],
+            td_model=self.nominal.td_model,
+            td_inputs=self.nominal.td_inputs,
+            tl_model=self.nominal.tl_model,
+            tl_inputs=self.nominal.tl_inputs,
+            substeps=self.config.greybox.substeps,
+        )
 
     def _pump(self, result) -> np.ndarray:
-        return np.array([[result.pump.get("pump_gain", 1.0), result.pump.get("pump_offset", 0.0) * result.params.D_p_max]])
+        return np.array(
+            [
+                [
+                    result.pump.get("pump_gain", 1.0),
+                    result.pump.get("pump_offset", 0.0) * result.params.D_p_max,
+                ]
+            ]
+        )
 
     def simulate_all(self, state: _State) -> dict[str, np.ndarray]:
         """Free-run states (n, 3: ωp, ωm, p) of every run with ``state``'s model."""
@@ -889,7 +1123,9 @@ class _Context:
         out = {}
         for n in self.runs:
             with np.errstate(all="ignore"):
-                x, _ = self._setup(n).run(r.params.to_vector()[None, :], eff[None, :], self._pump(r))
+                x, _ = self._setup(n).run(
+                    r.params.to_vector()[None, :], eff[None, :], self._pump(r)
+                )
             out[n] = x[0, :, :3]
         return out
 
@@ -904,11 +1140,18 @@ class _Context:
 
     def n_eff(self, sims, names, cols: Sequence[int] | None = None) -> float:
         """Effective samples of the errors of ``names`` over ``cols`` (default: the acceptance signals)."""
-        series = [self.normalised_error(sims[n], n)[:, j] for n in names for j in (self.cols if cols is None else cols)]
+        series = [
+            self.normalised_error(sims[n], n)[:, j]
+            for n in names
+            for j in (self.cols if cols is None else cols)
+        ]
         return effective_samples(series, self.opt.max_tau)
 
     def errors(self, sims) -> dict[str, dict[str, np.ndarray]]:
-        return {n: {k: sims[n][:, c] - self.meas[n][:, c] for k, (c, _, _) in _STATE_COLS.items()} for n in self.runs}
+        return {
+            n: {k: sims[n][:, c] - self.meas[n][:, c] for k, (c, _, _) in _STATE_COLS.items()}
+            for n in self.runs
+        }
 
     def fits(self, sims) -> dict[str, dict[str, float]]:
         from .metrics import fit_percent, is_bounded
@@ -918,7 +1161,11 @@ class _Context:
             rec = {}
             for k, (c, _, _) in _STATE_COLS.items():
                 y, yh = self.meas[n][:, c], sims[n][:, c]
-                rec[k] = float(fit_percent(y, yh)) if np.all(np.isfinite(yh)) and is_bounded(yh, y) else float("nan")
+                rec[k] = (
+                    float(fit_percent(y, yh))
+                    if np.all(np.isfinite(yh)) and is_bounded(yh, y)
+                    else float("nan")
+                )
             out[n] = rec
         return out
 
@@ -945,15 +1192,23 @@ class _Context:
         thetas = np.tile(r.params.to_vector(), (len(probes), 1))
         pumps = np.tile(self._pump(r), (len(probes), 1))
         fc = self.fit_cols
-        resid = np.concatenate([self.normalised_error(sims[n], n)[:, fc].ravel() for n in self.train])
+        resid = np.concatenate(
+            [self.normalised_error(sims[n], n)[:, fc].ravel() for n in self.train]
+        )
         scores, costs = [], []
         sig_parts = [[] for _ in probes]
         stable = np.ones(len(probes), dtype=bool)
         for n in self.train:
-            x, _, valid = self._setup(n).run_checked(np.ascontiguousarray(thetas), np.ascontiguousarray(effs), np.ascontiguousarray(pumps))
+            x, _, valid = self._setup(n).run_checked(
+                np.ascontiguousarray(thetas),
+                np.ascontiguousarray(effs),
+                np.ascontiguousarray(pumps),
+            )
             stable &= valid == x.shape[1]
             for i in range(len(probes)):
-                sig_parts[i].append(((x[i, 1:, :3] - sims[n][1:]) * self.inv[None, :])[:, fc].ravel())
+                sig_parts[i].append(
+                    ((x[i, 1:, :3] - sims[n][1:]) * self.inv[None, :])[:, fc].ravel()
+                )
         for i in range(len(probes)):
             sig = np.concatenate(sig_parts[i])
             # A probe whose simulation (or the model's own) left the physical envelope carries no evidence.
@@ -972,9 +1227,14 @@ class _Context:
             if reg.std() > 0 and e.std() > 0:
                 rc.append(float(np.corrcoef(reg, e)[0, 1]))
         return CandidateRecord(
-            name=name, round=rnd + 1, score=float(max(scores)), regressor_corr=float(np.mean(rc)) if rc else float("nan"),
-            identifiable=cand.identifiable, reason=cand.reason, probe={k: float(v) for k, v in probes[best].items()},
-        )  # fmt: skip
+            name=name,
+            round=rnd + 1,
+            score=float(max(scores)),
+            regressor_corr=float(np.mean(rc)) if rc else float("nan"),
+            identifiable=cand.identifiable,
+            reason=cand.reason,
+            probe={k: float(v) for k, v in probes[best].items()},
+        )
 
     # effect-only fit --------------------------------------------------------
     def fit_effect_only(self, rec: CandidateRecord, state: _State, sims) -> None:
@@ -1013,7 +1273,15 @@ class _Context:
 
         v0 = self.criterion(sims, self.train, fc)
         try:
-            sol = least_squares(residuals, tr.z0, bounds=(tr.z_lo, tr.z_hi), method="trf", diff_step=1e-3, max_nfev=40, x_scale=1.0)
+            sol = least_squares(
+                residuals,
+                tr.z0,
+                bounds=(tr.z_lo, tr.z_hi),
+                method="trf",
+                diff_step=1e-3,
+                max_nfev=40,
+                x_scale=1.0,
+            )
         except (ValueError, InputError):
             return
         rec.effect_only = {k: float(v) for k, v in values(sol.x).items() if k in free}
@@ -1026,9 +1294,15 @@ class _Context:
         except np.linalg.LinAlgError:
             se = np.full(len(free), np.nan)
         keys = [f"{rec.name}.{k}" for k in free]
-        result = _FixedResult(r.params, dict(r.pump), {**state.estimates, **dict(zip(keys, tr.x(sol.x).tolist()))},
-                              {**dict(r.std_errors), **dict(zip(keys, se.tolist()))})  # fmt: skip
-        rec.effect_only_state = _State({**state.effects, rec.name: values(sol.x)}, dict(result.estimates), result)
+        result = _FixedResult(
+            r.params,
+            dict(r.pump),
+            {**state.estimates, **dict(zip(keys, tr.x(sol.x).tolist()))},
+            {**dict(r.std_errors), **dict(zip(keys, se.tolist()))},
+        )
+        rec.effect_only_state = _State(
+            {**state.effects, rec.name: values(sol.x)}, dict(result.estimates), result
+        )
 
     def on_fit_signals(self, state: _State) -> tuple[_State, str]:
         """``state`` re-estimated on the fit signals (same effects) when that lowers their training
@@ -1045,19 +1319,34 @@ class _Context:
         """
         new, _ = self.estimate(state.effects, state)
         if new is None:
-            return state, "the nominal model re-estimated on the fit signals failed; the stage's estimate is used"
+            return (
+                state,
+                "the nominal model re-estimated on the fit signals failed; the stage's estimate is used",
+            )
         fc = self.fit_cols
         s_old, s_new = self.simulate_all(state), self.simulate_all(new)
         t_old, t_new = self.criterion(s_old, self.train, fc), self.criterion(s_new, self.train, fc)
         h_old, h_new = self.criterion(s_old, self.held), self.criterion(s_new, self.held)
         used = t_new < t_old and h_new <= h_old
         sig = "+".join(self.opt.signals)
-        note = (f"nominal model re-estimated on {'+'.join(self.opt.fit_signals)}: training V {t_old:.4g} -> {t_new:.4g}, "
-                f"held-out V({sig}) {h_old:.4g} -> {h_new:.4g}; " + ("used as the nominal model" if used else "not used: the stage's estimate stays the nominal model"))  # fmt: skip
+        note = (
+            f"nominal model re-estimated on {'+'.join(self.opt.fit_signals)}: training V {t_old:.4g} -> {t_new:.4g}, "
+            f"held-out V({sig}) {h_old:.4g} -> {h_new:.4g}; "
+            + (
+                "used as the nominal model"
+                if used
+                else "not used: the stage's estimate stays the nominal model"
+            )
+        )
         return (new if used else state), note
 
     # refit -----------------------------------------------------------------
-    def estimate(self, effects: Mapping[str, Mapping[str, float]], state: _State, start: Mapping[str, float] | None = None) -> tuple[_State | None, float]:
+    def estimate(
+        self,
+        effects: Mapping[str, Mapping[str, float]],
+        state: _State,
+        start: Mapping[str, float] | None = None,
+    ) -> tuple[_State | None, float]:
         """Grey-box estimate on the training runs (criterion over the fit signals) with ``effects``
         switched on and the free parameters of those not configured free, with the configured
         free parameters, from ``state``'s estimates (``start`` overrides)."""
@@ -1071,21 +1360,37 @@ class _Context:
         lower = list(cfg.lower) + [None] * len(eff_free) if cfg.lower else None
         upper = list(cfg.upper) + [None] * len(eff_free) if cfg.upper else None
         spec = GreyBoxSpec(tuple(list(cfg.free) + eff_free), lower=lower, upper=upper)
-        given = {**state.estimates, **{k: effects[k.partition(".")[0]][k.partition(".")[2]] for k in eff_free}, **(start or {})}
+        given = {
+            **state.estimates,
+            **{k: effects[k.partition(".")[0]][k.partition(".")[2]] for k in eff_free},
+            **(start or {}),
+        }
         lo, hi = spec.bounds(HstParams.from_config(self.config))
-        start = {k: float(np.clip(given[k], lo[j], hi[j])) for j, k in enumerate(spec.free) if k in given}
+        start = {
+            k: float(np.clip(given[k], lo[j], hi[j])) for j, k in enumerate(spec.free) if k in given
+        }
         objs = [_effect_cls(n)(**v) for n, v in effects.items()]
         try:
             with np.errstate(all="ignore"):
                 res = estimate_greybox(
-                    [self.inputs[n] for n in self.train], HstParams.from_config(self.config), spec, td_model=self.nominal.td_model,
-                    td_inputs=self.nominal.td_inputs, tl_model=self.nominal.tl_model, tl_inputs=self.nominal.tl_inputs,
-                    effects=objs, max_nfev=self.opt.max_nfev or cfg.max_evaluations,
-                    substeps=cfg.substeps, start=start, weights=self.weights,
-                )  # fmt: skip
+                    [self.inputs[n] for n in self.train],
+                    HstParams.from_config(self.config),
+                    spec,
+                    td_model=self.nominal.td_model,
+                    td_inputs=self.nominal.td_inputs,
+                    tl_model=self.nominal.tl_model,
+                    tl_inputs=self.nominal.tl_inputs,
+                    effects=objs,
+                    max_nfev=self.opt.max_nfev or cfg.max_evaluations,
+                    substeps=cfg.substeps,
+                    start=start,
+                    weights=self.weights,
+                )
         except (ValueError, FloatingPointError, InputError):
             return None, time.perf_counter() - t0
-        return _State(_at_estimates(effects, res.estimates), dict(res.estimates), res), time.perf_counter() - t0
+        return _State(
+            _at_estimates(effects, res.estimates), dict(res.estimates), res
+        ), time.perf_counter() - t0
 
     def refit(self, rec: CandidateRecord, state: _State) -> tuple[_State | None, float]:
         """:meth:`estimate` with ``rec``'s effect added, from its effect-only fit (else its best probe)."""
@@ -1103,7 +1408,11 @@ class _FixedResult:
     std_errors: dict[str, float]
 
 
-_STATE_COLS = {"p": (2, "bar", PA_PER_BAR), "n_p": (0, "rpm", RAD_S_PER_RPM), "n_m": (1, "rpm", RAD_S_PER_RPM)}
+_STATE_COLS = {
+    "p": (2, "bar", PA_PER_BAR),
+    "n_p": (0, "rpm", RAD_S_PER_RPM),
+    "n_m": (1, "rpm", RAD_S_PER_RPM),
+}
 
 
 def configured_effects(config, estimates: Mapping[str, float]) -> dict[str, dict[str, float]]:
@@ -1114,11 +1423,22 @@ def configured_effects(config, estimates: Mapping[str, float]) -> dict[str, dict
     return _at_estimates(from_config, estimates)
 
 
-def _at_estimates(effects: Mapping[str, Mapping[str, float]], estimates: Mapping[str, float]) -> dict[str, dict[str, float]]:
+def _at_estimates(
+    effects: Mapping[str, Mapping[str, float]], estimates: Mapping[str, float]
+) -> dict[str, dict[str, float]]:
     """``effects`` with each parameter estimated (``name.param`` in ``estimates``) set to its
     estimate, clipped to the parameter's bounds."""
-    return {n: {p: (float(np.clip(estimates[f"{n}.{p}"], *_bounds(n, p))) if f"{n}.{p}" in estimates else v) for p, v in vals.items()}
-            for n, vals in effects.items()}  # fmt: skip
+    return {
+        n: {
+            p: (
+                float(np.clip(estimates[f"{n}.{p}"], *_bounds(n, p)))
+                if f"{n}.{p}" in estimates
+                else v
+            )
+            for p, v in vals.items()
+        }
+        for n, vals in effects.items()
+    }
 
 
 def _defaults(name: str) -> dict[str, float]:

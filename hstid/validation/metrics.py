@@ -170,7 +170,9 @@ def compare(
         if isinstance(mode, bool) or not isinstance(mode, (int, np.integer)) or mode < 1:
             raise ValueError(f"mode must be 'simulation' or an integer horizon >= 1, got {mode!r}")
         if initial != "measured":
-            raise ValueError("k-step prediction uses measured past outputs: initial must be 'measured'")
+            raise ValueError(
+                "k-step prediction uses measured past outputs: initial must be 'measured'"
+            )
         horizon, label = int(mode), f"{int(mode)}-step prediction"
     with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
         if horizon is None:

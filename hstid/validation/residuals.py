@@ -136,14 +136,26 @@ class ResidualAnalysis:
         import pandas as pd
 
         rows = [
-            {"test": "autocorr", "input": None, "lag": int(k), "value": float(v), "bound": self.bound,
-             "outside": bool(k > 0 and abs(v) > self.bound)}
+            {
+                "test": "autocorr",
+                "input": None,
+                "lag": int(k),
+                "value": float(v),
+                "bound": self.bound,
+                "outside": bool(k > 0 and abs(v) > self.bound),
+            }
             for k, v in zip(self.lags, self.autocorr)
         ]
         for j in range(self.crosscorr.shape[0]):
             rows += [
-                {"test": "crosscorr", "input": j, "lag": int(k), "value": float(v), "bound": self.bound,
-                 "outside": bool(abs(v) > self.bound)}
+                {
+                    "test": "crosscorr",
+                    "input": j,
+                    "lag": int(k),
+                    "value": float(v),
+                    "bound": self.bound,
+                    "outside": bool(abs(v) > self.bound),
+                }
                 for k, v in zip(self.cross_lags, self.crosscorr[j])
             ]
         return pd.DataFrame(rows)

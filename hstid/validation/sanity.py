@@ -186,5 +186,9 @@ def check_signs(
             step = float(steps[idx])
         else:
             step = 0.1 * abs(op[idx]) if op[idx] != 0 else 1.0
-        out.append(step_sign(model, op, int(idx), step, n_settle=n_settle, n_after=n_after, expected=int(sign)))
+        out.append(
+            step_sign(
+                model, op, int(idx), step, n_settle=n_settle, n_after=n_after, expected=int(sign)
+            )
+        )
     return out

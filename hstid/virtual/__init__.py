@@ -13,7 +13,15 @@ from pathlib import Path
 
 from ..config import Config
 from ..physics.effects import Effect, parse_effects
-from .campaign import CAMPAIGNS, RunResult, prepare_run, run_plant, run_plant_batch, simulate_campaign, simulate_run
+from .campaign import (
+    CAMPAIGNS,
+    RunResult,
+    prepare_run,
+    run_plant,
+    run_plant_batch,
+    simulate_campaign,
+    simulate_run,
+)
 from .settings import VirtualSettings, default_settings, load_settings, settings_hash, true_params
 from .variation import PLANT_RANGES, PlantDraw, draw_plant
 from .writers import OutputFormat, write_runs, write_truth
@@ -113,7 +121,15 @@ def make_campaign(
     except ValueError as exc:
         raise InputError(str(exc)) from None
     settings = draw.settings
-    results = simulate_campaign(config, settings, effects=effects, seed=seed, n_m_shaft=n_m_shaft, duration_scale=duration_scale, runs=runs)
+    results = simulate_campaign(
+        config,
+        settings,
+        effects=effects,
+        seed=seed,
+        n_m_shaft=n_m_shaft,
+        duration_scale=duration_scale,
+        runs=runs,
+    )
     if runs is not None and not results:
         raise InputError(f"no run of campaign '{campaign}' is named {', '.join(runs)}")
     files = write_runs(results, out, fmt, quantum_rpm=settings.sensors.speed_quantum_rpm)
@@ -122,14 +138,22 @@ def make_campaign(
         truth_path = write_truth(
             Path(out) / "truth.h5",
             results,
-            params_by_gear={g: true_params(config, settings, g).to_dict() for g in sorted({r.gear for r in results})},
+            params_by_gear={
+                g: true_params(config, settings, g).to_dict()
+                for g in sorted({r.gear for r in results})
+            },
             effects=[e.to_dict() for e in effects],
             seed=seed,
             settings_hash=settings_hash(settings),
             settings=settings.to_dict(),
             config=config,
-            extra={"campaign": campaign, "format": str(OutputFormat(fmt).value), "duration_scale": duration_scale, "files": [f.name for f in files],
-                   **({"plant_variation": draw.to_dict()} if draw.scale > 0 else {})},  # fmt: skip
+            extra={
+                "campaign": campaign,
+                "format": str(OutputFormat(fmt).value),
+                "duration_scale": duration_scale,
+                "files": [f.name for f in files],
+                **({"plant_variation": draw.to_dict()} if draw.scale > 0 else {}),
+            },
             float32=truth_float32,
         )
     return CampaignOutput(files=files, truth=truth_path, results=results)

@@ -33,7 +33,17 @@ from .ground import GroundProfile, make_ground
 from .sensors import measure
 from .settings import RunSpec, VirtualSettings, overall_ratio, true_motor_table, true_params
 
-__all__ = ["RunResult", "PlantInputs", "simulate_run", "simulate_campaign", "prepare_run", "run_plant", "run_plant_batch", "column_decimals", "CAMPAIGNS"]
+__all__ = [
+    "RunResult",
+    "PlantInputs",
+    "simulate_run",
+    "simulate_campaign",
+    "prepare_run",
+    "run_plant",
+    "run_plant_batch",
+    "column_decimals",
+    "CAMPAIGNS",
+]
 
 #: Campaign names the CLI accepts.
 CAMPAIGNS = ("thesis",)
@@ -108,7 +118,16 @@ def simulate_campaign(
     for index, run in enumerate(settings.campaign.runs):
         if runs is None or run.name in runs:
             out.append(
-                simulate_run(config, settings, run, index, effects=effects, seed=seed, n_m_shaft=n_m_shaft, duration_scale=duration_scale)
+                simulate_run(
+                    config,
+                    settings,
+                    run,
+                    index,
+                    effects=effects,
+                    seed=seed,
+                    n_m_shaft=n_m_shaft,
+                    duration_scale=duration_scale,
+                )
             )
     return out
 
@@ -144,18 +163,39 @@ def simulate_run(
     effects = parse_effects(effects)
     streams = np.random.SeedSequence([int(seed), int(index)]).spawn(4)
     rng_sensor = np.random.default_rng(streams[3])
-    plant = prepare_run(config, settings, run, index, effects=effects, seed=seed, duration_scale=duration_scale, streams=streams)
+    plant = prepare_run(
+        config,
+        settings,
+        run,
+        index,
+        effects=effects,
+        seed=seed,
+        duration_scale=duration_scale,
+        streams=streams,
+    )
     rec = run_plant(plant)
     fs = settings.campaign.sample_rate_hz
     n_w = plant.n_warmup
     n = rec.shape[0] - n_w
     t = np.round(np.arange(n) / fs, 9)
-    series = {name: rec[:, j] for j, name in enumerate(("omega_p", "omega_m", "p", "D_p", "Td", "TL", "p_return", "position"))}
+    series = {
+        name: rec[:, j]
+        for j, name in enumerate(
+            ("omega_p", "omega_m", "p", "D_p", "Td", "TL", "p_return", "position")
+        )
+    }
     series["i_p"], series["i_m"] = plant.i_p, plant.i_m
     table, missed = measure(
-        t, series, settings.sensors, d_p_max=plant.params.D_p_max, n_skip=n_w, fs=fs,
-        n_m_shaft=n_m_shaft, gear_ratio=plant.ratio_gearbox, rng=rng_sensor,
-    )  # fmt: skip
+        t,
+        series,
+        settings.sensors,
+        d_p_max=plant.params.D_p_max,
+        n_skip=n_w,
+        fs=fs,
+        n_m_shaft=n_m_shaft,
+        gear_ratio=plant.ratio_gearbox,
+        rng=rng_sensor,
+    )
     table = _round_to_file_precision(table, settings.sensors.speed_quantum_rpm)
     sl = slice(n_w, None)
     truth = {
@@ -224,35 +264,78 @@ def prepare_run(
     rl = settings.return_line
     a = math.exp(-dt / rl.drift_time)
     white = rng_drift.standard_normal(pedal.size)
-    drift, _ = lfilter([rl.drift_bar * PA_PER_BAR * math.sqrt(1 - a * a)], [1.0, -a], white, zi=[a * rl.drift_bar * PA_PER_BAR * white[0]])
+    drift, _ = lfilter(
+        [rl.drift_bar * PA_PER_BAR * math.sqrt(1 - a * a)],
+        [1.0, -a],
+        white,
+        zi=[a * rl.drift_bar * PA_PER_BAR * white[0]],
+    )
     gv = settings.governor
     gov = np.array([gv.kp, gv.ki, gv.torque_max, gv.torque_min, gv.time_constant, gv.droop])
     veh = np.array([r_over_n, settings.ground.drag])
-    ret = np.array([rl.charge_bar * PA_PER_BAR, rl.flow_bar_per_lpm * PA_PER_BAR / _LPM, rl.stump_bar * PA_PER_BAR, rl.time_constant, ground.nominal])
+    ret = np.array(
+        [
+            rl.charge_bar * PA_PER_BAR,
+            rl.flow_bar_per_lpm * PA_PER_BAR / _LPM,
+            rl.stump_bar * PA_PER_BAR,
+            rl.time_constant,
+            ground.nominal,
+        ]
+    )
     eff = effect_vector(list(effects))
-    x0, extra0 = _initial_state(params, eff, dp_cmd[0], dm[0], w_ref[0], ground, r_over_n, settings, ret[0])
+    x0, extra0 = _initial_state(
+        params, eff, dp_cmd[0], dm[0], w_ref[0], ground, r_over_n, settings, ret[0]
+    )
     return PlantInputs(
-        params=params, eff=eff, dp_cmd=dp_cmd, dm=dm, w_ref=w_ref, drift=np.ascontiguousarray(drift),
-        gov=gov, veh=veh, ret=ret, ground=ground, x0=x0, extra0=extra0, dt=dt,
-        substeps=settings.campaign.substeps, n_warmup=int(round(settings.driver.warmup * fs)),
-        pedal=pedal, i_p=i_p, i_m=i_m, gear=run.gear, ratio_gearbox=config.gearbox.ratio(run.gear),
-    )  # fmt: skip
+        params=params,
+        eff=eff,
+        dp_cmd=dp_cmd,
+        dm=dm,
+        w_ref=w_ref,
+        drift=np.ascontiguousarray(drift),
+        gov=gov,
+        veh=veh,
+        ret=ret,
+        ground=ground,
+        x0=x0,
+        extra0=extra0,
+        dt=dt,
+        substeps=settings.campaign.substeps,
+        n_warmup=int(round(settings.driver.warmup * fs)),
+        pedal=pedal,
+        i_p=i_p,
+        i_m=i_m,
+        gear=run.gear,
+        ratio_gearbox=config.gearbox.ratio(run.gear),
+    )
 
 
 def run_plant(plant: PlantInputs, *, substeps: int | None = None) -> np.ndarray:
     """Run the closed-loop kernel on prepared inputs; returns (n, N_OUT) including the warm-up."""
     out = np.empty((plant.dp_cmd.size, N_OUT))
-    forwarder_kernel(*_kernel_args(plant, plant.params.to_vector(), plant.eff), plant.dt, int(substeps or plant.substeps), out)
+    forwarder_kernel(
+        *_kernel_args(plant, plant.params.to_vector(), plant.eff),
+        plant.dt,
+        int(substeps or plant.substeps),
+        out,
+    )
     return out
 
 
-def run_plant_batch(plant: PlantInputs, thetas: np.ndarray, effs: np.ndarray | None = None) -> np.ndarray:
+def run_plant_batch(
+    plant: PlantInputs, thetas: np.ndarray, effs: np.ndarray | None = None
+) -> np.ndarray:
     """Run the closed-loop kernel for many plant parameter vectors (parallel); (m, n, N_OUT)."""
     thetas = np.ascontiguousarray(np.atleast_2d(thetas), dtype=float)
     if effs is None:
         effs = np.tile(plant.eff, (thetas.shape[0], 1))
     out = np.empty((thetas.shape[0], plant.dp_cmd.size, N_OUT))
-    forwarder_batch_kernel(*_kernel_args(plant, thetas, np.ascontiguousarray(effs, dtype=float)), plant.dt, plant.substeps, out)
+    forwarder_batch_kernel(
+        *_kernel_args(plant, thetas, np.ascontiguousarray(effs, dtype=float)),
+        plant.dt,
+        plant.substeps,
+        out,
+    )
     return out
 
 
@@ -262,10 +345,23 @@ def run_plant_batch(plant: PlantInputs, thetas: np.ndarray, effs: np.ndarray | N
 def _kernel_args(plant: PlantInputs, theta: np.ndarray, eff: np.ndarray) -> tuple:
     g = plant.ground
     return (
-        theta, eff, *plant.params.grid(),
-        np.ascontiguousarray(plant.dp_cmd), np.ascontiguousarray(plant.dm), np.ascontiguousarray(plant.w_ref), plant.drift,
-        plant.gov, plant.veh, plant.ret, g.rolling, g.stump, g.slope, g.ds, plant.x0, plant.extra0,
-    )  # fmt: skip
+        theta,
+        eff,
+        *plant.params.grid(),
+        np.ascontiguousarray(plant.dp_cmd),
+        np.ascontiguousarray(plant.dm),
+        np.ascontiguousarray(plant.w_ref),
+        plant.drift,
+        plant.gov,
+        plant.veh,
+        plant.ret,
+        g.rolling,
+        g.stump,
+        g.slope,
+        g.ds,
+        plant.x0,
+        plant.extra0,
+    )
 
 
 def _initial_state(params, eff, dp0, dm0, w0, ground, r_over_n, settings, p_ret0):
@@ -276,7 +372,9 @@ def _initial_state(params, eff, dp0, dm0, w0, ground, r_over_n, settings, p_ret0
     x0 = np.array([w0, wm0, p_ret0 + dpress, dp0])
     t_eng = dp0 * dpress / params.eta_tp + params.mu_p * w0 + params.K_p
     theta = params.to_vector()
-    _ = hst_flows(x0, dp0, dm0, p_ret0, theta, eff, *params.grid())  # compiles and checks the state is finite
+    _ = hst_flows(
+        x0, dp0, dm0, p_ret0, theta, eff, *params.grid()
+    )  # compiles and checks the state is finite
     return x0, np.array([t_eng, t_eng, 0.0, p_ret0])
 
 
@@ -292,4 +390,3 @@ def column_decimals(quantum_rpm: float) -> tuple[int, ...]:
     """Decimals per column: t 1 ms, pressures 0.01 bar, currents 0.1 mA, speeds the sensor's quantum."""
     speed_dec = max(0, int(math.ceil(-math.log10(quantum_rpm) - 1e-9)))
     return (3, 2, 2, 4, 4, speed_dec, speed_dec)
-

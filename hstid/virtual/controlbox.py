@@ -18,7 +18,9 @@ from .settings import ControlBoxSettings
 __all__ = ["control_box"]
 
 
-def control_box(pedal: np.ndarray, box: ControlBoxSettings, fs: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def control_box(
+    pedal: np.ndarray, box: ControlBoxSettings, fs: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Currents and engine-speed reference from the pedal.
 
     Parameters

@@ -17,7 +17,9 @@ from .settings import DriverSettings, RunSpec
 __all__ = ["pedal_profile"]
 
 
-def pedal_profile(run: RunSpec, driver: DriverSettings, duration: float, fs: float, rng: np.random.Generator) -> np.ndarray:
+def pedal_profile(
+    run: RunSpec, driver: DriverSettings, duration: float, fs: float, rng: np.random.Generator
+) -> np.ndarray:
     """Pedal position [1] at ``fs`` over ``warmup + duration`` seconds (warm-up at the first level).
 
     Parameters
@@ -47,9 +49,23 @@ def pedal_profile(run: RunSpec, driver: DriverSettings, duration: float, fs: flo
         ramp = rng.uniform(driver.step_ramp_min, driver.step_ramp_max)
         delta = levels[k + 1] - levels[k]
         frac = np.clip((t - t0) / max(ramp, 1e-3), 0.0, 1.0)
-        overshoot = 0.15 * delta * np.where(t > t0 + ramp, np.exp(-(t - t0 - ramp) / 0.8) * np.sin(np.clip(t - t0 - ramp, 0, None) * 2.5 + 1e-9), 0.0)
+        overshoot = (
+            0.15
+            * delta
+            * np.where(
+                t > t0 + ramp,
+                np.exp(-(t - t0 - ramp) / 0.8)
+                * np.sin(np.clip(t - t0 - ramp, 0, None) * 2.5 + 1e-9),
+                0.0,
+            )
+        )
         pedal += delta * (0.5 - 0.5 * np.cos(np.pi * frac)) + overshoot
     a = math.exp(-1.0 / (driver.wobble_time * fs))
     white = rng.standard_normal(t.size)
-    wobble, _ = lfilter([driver.wobble_std * math.sqrt(1 - a * a)], [1.0, -a], white, zi=[a * driver.wobble_std * white[0]])
+    wobble, _ = lfilter(
+        [driver.wobble_std * math.sqrt(1 - a * a)],
+        [1.0, -a],
+        white,
+        zi=[a * driver.wobble_std * white[0]],
+    )
     return np.clip(pedal + wobble, 0.0, 1.0)

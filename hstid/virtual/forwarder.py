@@ -27,7 +27,14 @@ from numba import njit, prange
 from ..physics.effects import delayed_sample
 from ..physics.kernels import hst_substep
 
-__all__ = ["forwarder_kernel", "forwarder_batch_kernel", "N_OUT", "OUT_NAMES", "V_ROLL_EPS", "V_STUMP"]
+__all__ = [
+    "forwarder_kernel",
+    "forwarder_batch_kernel",
+    "N_OUT",
+    "OUT_NAMES",
+    "V_ROLL_EPS",
+    "V_STUMP",
+]
 
 #: Recorded per sample: states, then torques, return pressure and position.
 OUT_NAMES = ("omega_p", "omega_m", "p", "D_p", "Td", "TL", "p_return", "position")
@@ -44,12 +51,29 @@ V_STUMP = 0.05
 
 @njit(cache=True)
 def forwarder_kernel(
-    theta, eff, vpd, vps, vmd, vms,
-    dp_cmd, dm, w_ref, drift,
-    gov, veh, ret,
-    g_roll, g_stump, g_slope, ds,
-    x0, extra0, dt, n_sub, out,
-):  # fmt: skip
+    theta,
+    eff,
+    vpd,
+    vps,
+    vmd,
+    vms,
+    dp_cmd,
+    dm,
+    w_ref,
+    drift,
+    gov,
+    veh,
+    ret,
+    g_roll,
+    g_stump,
+    g_slope,
+    ds,
+    x0,
+    extra0,
+    dt,
+    n_sub,
+    out,
+):
     """Simulate the closed-loop forwarder; fills ``out`` (n, N_OUT) (see :data:`OUT_NAMES`).
 
     Parameters
@@ -130,18 +154,55 @@ def forwarder_kernel(
 
 @njit(cache=True, parallel=True)
 def forwarder_batch_kernel(
-    thetas, effs, vpd, vps, vmd, vms,
-    dp_cmd, dm, w_ref, drift,
-    gov, veh, ret,
-    g_roll, g_stump, g_slope, ds,
-    x0, extra0, dt, n_sub, out,
-):  # fmt: skip
+    thetas,
+    effs,
+    vpd,
+    vps,
+    vmd,
+    vms,
+    dp_cmd,
+    dm,
+    w_ref,
+    drift,
+    gov,
+    veh,
+    ret,
+    g_roll,
+    g_stump,
+    g_slope,
+    ds,
+    x0,
+    extra0,
+    dt,
+    n_sub,
+    out,
+):
     """:func:`forwarder_kernel` for many plant parameter sets (parallel); ``out`` is (m, n, N_OUT)."""
     for i in prange(thetas.shape[0]):
         forwarder_kernel(
-            thetas[i], effs[i], vpd, vps, vmd, vms, dp_cmd, dm, w_ref, drift,
-            gov, veh, ret, g_roll, g_stump, g_slope, ds, x0, extra0, dt, n_sub, out[i],
-        )  # fmt: skip
+            thetas[i],
+            effs[i],
+            vpd,
+            vps,
+            vmd,
+            vms,
+            dp_cmd,
+            dm,
+            w_ref,
+            drift,
+            gov,
+            veh,
+            ret,
+            g_roll,
+            g_stump,
+            g_slope,
+            ds,
+            x0,
+            extra0,
+            dt,
+            n_sub,
+            out[i],
+        )
 
 
 @njit(cache=True)
@@ -155,4 +216,3 @@ def _lookup(table, pos, ds):
         return table[table.shape[0] - 1]
     w = f - i
     return table[i] + w * (table[i + 1] - table[i])
-

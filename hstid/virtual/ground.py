@@ -58,7 +58,9 @@ class GroundProfile:
     stumps: np.ndarray
 
 
-def make_ground(ground: GroundSettings, vehicle: VehicleSettings, length: float, rng: np.random.Generator) -> GroundProfile:
+def make_ground(
+    ground: GroundSettings, vehicle: VehicleSettings, length: float, rng: np.random.Generator
+) -> GroundProfile:
     """Draw a random track of ``length`` metres.
 
     Parameters
@@ -75,12 +77,18 @@ def make_ground(ground: GroundSettings, vehicle: VehicleSettings, length: float,
     nominal = weight * ground.rolling_resistance
     grade = _ou(rng.standard_normal(n), ds / ground.slope_length, ground.slope_std)
     theta = np.arctan(grade)
-    rough = _ou(_ou(rng.standard_normal(n), ds / ground.roughness_length, 1.0), ds / ground.roughness_length, 1.0)
+    rough = _ou(
+        _ou(rng.standard_normal(n), ds / ground.roughness_length, 1.0),
+        ds / ground.roughness_length,
+        1.0,
+    )
     rough *= ground.roughness_std / max(float(np.std(rough)), 1e-12)
     rolling = nominal * (np.cos(theta) + rough)
     slope = weight * np.sin(theta)
     stump, stumps = _stumps(ground, nominal, n, ds, rng)
-    return GroundProfile(ds=ds, rolling=rolling, stump=stump, slope=slope, nominal=nominal, stumps=stumps)
+    return GroundProfile(
+        ds=ds, rolling=rolling, stump=stump, slope=slope, nominal=nominal, stumps=stumps
+    )
 
 
 def _ou(white: np.ndarray, a_step: float, std: float) -> np.ndarray:
@@ -108,7 +116,9 @@ def _stumps(ground: GroundSettings, nominal: float, n: int, ds: float, rng: np.r
     return out, rec
 
 
-def _add_pulse(out: np.ndarray, start: float, width: float, peak: float, descent: float, ds: float) -> None:
+def _add_pulse(
+    out: np.ndarray, start: float, width: float, peak: float, descent: float, ds: float
+) -> None:
     """Raised-cosine climb over ``width``, then a push forward ``descent·peak`` over ``0.6·width``."""
     down = 0.6 * width
     i0 = int(start / ds)

@@ -74,7 +74,9 @@ def measure(
     ripple = np.sin(phase) + 0.3 * np.sin(2.0 * phase + 0.7)
     p = pa_to_bar(truth["p"]) + sensors.pressure_ripple_bar * (0.25 + 0.75 * disp) * ripple
     p = p + sensors.pressure_noise_bar * rng.standard_normal(n_all)
-    p_ret = pa_to_bar(truth["p_return"]) + sensors.return_ripple_bar * (0.25 + 0.75 * disp) * np.sin(phase + 1.9)
+    p_ret = pa_to_bar(truth["p_return"]) + sensors.return_ripple_bar * (
+        0.25 + 0.75 * disp
+    ) * np.sin(phase + 1.9)
     p_ret = p_ret + sensors.return_noise_bar * rng.standard_normal(n_all)
     i_p = _pwm(truth["i_p"], t_all, sensors.pump_pwm_hz, sensors, rng)
     i_m = _pwm(truth["i_m"], t_all, sensors.motor_pwm_hz, sensors, rng)
@@ -82,8 +84,18 @@ def measure(
         motor_like, reflex_m = truth["omega_m"] / gear_ratio, sensors.reflexes_drive_shaft
     else:
         motor_like, reflex_m = truth["omega_m"], sensors.reflexes_motor
-    n_p, miss_p = speed_readings(truth["omega_p"], fs, sensors, sensors.reflexes_pump, sensors.miss_probability_pump, n_skip, rng)
-    n_m, miss_m = speed_readings(motor_like, fs, sensors, reflex_m, sensors.miss_probability_motor, n_skip, rng)
+    n_p, miss_p = speed_readings(
+        truth["omega_p"],
+        fs,
+        sensors,
+        sensors.reflexes_pump,
+        sensors.miss_probability_pump,
+        n_skip,
+        rng,
+    )
+    n_m, miss_m = speed_readings(
+        motor_like, fs, sensors, reflex_m, sensors.miss_probability_motor, n_skip, rng
+    )
     sl = slice(n_skip, n_skip + t.size)
     table = np.column_stack([t, p_ret[sl], p[sl], i_p[sl], i_m[sl], n_p, n_m])
     return table, {"missed_reflex_rows_n_p": miss_p, "missed_reflex_rows_n_m": miss_m}
@@ -125,8 +137,18 @@ def speed_readings(
     return held, [int(r) for r in rows[missed]]
 
 
-def _pwm(i_mean: np.ndarray, t: np.ndarray, freq: float, sensors: SensorSettings, rng: np.random.Generator) -> np.ndarray:
+def _pwm(
+    i_mean: np.ndarray,
+    t: np.ndarray,
+    freq: float,
+    sensors: SensorSettings,
+    rng: np.random.Generator,
+) -> np.ndarray:
     """Mean current + a logged PWM square wave (random phase) + noise [A]."""
     phase = 2.0 * math.pi * freq * t + rng.uniform(0.0, 2.0 * math.pi)
     square = np.where(np.sin(phase) >= 0.0, 0.5, -0.5)
-    return i_mean + sensors.pwm_amplitude_a * square + sensors.current_noise_a * rng.standard_normal(t.size)
+    return (
+        i_mean
+        + sensors.pwm_amplitude_a * square
+        + sensors.current_noise_a * rng.standard_normal(t.size)
+    )

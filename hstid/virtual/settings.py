@@ -125,7 +125,10 @@ class GroundSettings:
     descent_fraction: float = bounded(0.0, 1.0)
 
     def check(self, key: str) -> None:
-        if self.stump_force_max < self.stump_force_min or self.stump_width_max < self.stump_width_min:
+        if (
+            self.stump_force_max < self.stump_force_min
+            or self.stump_width_max < self.stump_width_min
+        ):
             raise ValueError(f"{key}: stump_*_max must not be below stump_*_min")
         if len(self.axle_offsets) != len(self.axle_shares):
             raise ValueError(f"{key}.axle_offsets and {key}.axle_shares must have the same length")
@@ -319,7 +322,11 @@ def effective_motor_inertia(config: Config, settings: VirtualSettings, gear: str
     """
     v = settings.vehicle
     n = overall_ratio(config, settings, gear)
-    return settings.plant.inertia_motor + v.driveline_inertia + (v.wheel_inertia + v.mass * v.wheel_radius**2) / n**2
+    return (
+        settings.plant.inertia_motor
+        + v.driveline_inertia
+        + (v.wheel_inertia + v.mass * v.wheel_radius**2) / n**2
+    )
 
 
 def true_params(config: Config, settings: VirtualSettings, gear: str) -> HstParams:
@@ -356,5 +363,8 @@ def true_motor_table(config: Config, settings: VirtualSettings) -> tuple[np.ndar
     """The true motor map: (current [A], displacement [m³/rad]) of the shifted, scaled machine table."""
     mm = settings.plant.motor_map
     cur = np.asarray(config.motor.map.current_a, float) + mm.current_shift_a
-    disp = cm3_per_rev_to_m3_per_rad(np.asarray(config.motor.map.displacement_cm3_per_rev, float)) * mm.displacement_scale
+    disp = (
+        cm3_per_rev_to_m3_per_rad(np.asarray(config.motor.map.displacement_cm3_per_rev, float))
+        * mm.displacement_scale
+    )
     return cur, np.asarray(disp)

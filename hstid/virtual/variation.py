@@ -28,7 +28,15 @@ import numpy as np
 from ..config import from_dict
 from .settings import VirtualSettings
 
-__all__ = ["PLANT_RANGES", "TABLE_SHIFT", "TABLE_CELL_SHIFT", "REFERENCE_LEVEL_FACTOR", "ParameterRange", "PlantDraw", "draw_plant"]
+__all__ = [
+    "PLANT_RANGES",
+    "TABLE_SHIFT",
+    "TABLE_CELL_SHIFT",
+    "REFERENCE_LEVEL_FACTOR",
+    "ParameterRange",
+    "PlantDraw",
+    "draw_plant",
+]
 
 
 @dataclass(frozen=True)
@@ -44,7 +52,10 @@ class ParameterRange:
     def draw(self, nominal: float, scale: float, rng: np.random.Generator) -> float:
         """The drawn value of a key whose nominal value is ``nominal``."""
         if self.kind == "factor":
-            return float(nominal * math.exp(rng.uniform(scale * math.log(self.lo), scale * math.log(self.hi))))
+            return float(
+                nominal
+                * math.exp(rng.uniform(scale * math.log(self.lo), scale * math.log(self.hi)))
+            )
         return float(nominal + rng.uniform(scale * self.lo, scale * self.hi))
 
 
@@ -58,18 +69,30 @@ def _shift(lo: float, hi: float, why: str) -> ParameterRange:
 
 #: Dotted settings key → its range at variation scale 1.
 PLANT_RANGES: dict[str, ParameterRange] = {
-    "plant.inertia_engine": _factor(0.6, 1.7, "flywheel and crank of another engine build (thesis Jd = 0.17 kg·m²)"),
+    "plant.inertia_engine": _factor(
+        0.6, 1.7, "flywheel and crank of another engine build (thesis Jd = 0.17 kg·m²)"
+    ),
     "plant.inertia_pump": _factor(0.7, 1.4, "pump size within the Series 90 frame"),
     "plant.inertia_motor": _factor(0.7, 1.4, "motor size within the Series 51 frame"),
     "vehicle.mass": _factor(0.85, 1.6, "empty to loaded (14 t machine, 11 t payload)"),
     "vehicle.wheel_inertia": _factor(0.7, 1.4, "tyres, chains and hubs"),
-    "plant.pump_viscous": _factor(0.5, 2.0, "engine, pump and charge-pump drag: oil temperature and wear"),
+    "plant.pump_viscous": _factor(
+        0.5, 2.0, "engine, pump and charge-pump drag: oil temperature and wear"
+    ),
     "plant.pump_coulomb": _factor(0.5, 2.0, "pump-side dry friction"),
     "plant.motor_viscous": _factor(0.5, 2.0, "motor, gearbox and bogie drag"),
-    "plant.motor_coulomb": _shift(0.0, 15.0, "motor-side dry friction [N·m] (zero on the nominal plant)"),
-    "plant.torque_efficiency_pump": _shift(-0.03, 0.03, "ηtp around the data sheet's value (§6.1.4)"),
-    "plant.torque_efficiency_motor": _shift(-0.03, 0.02, "ηtm around the data sheet's value (§6.1.4)"),
-    "plant.bulk_modulus": _factor(0.6, 1.5, "oil, entrained air and hose wall (thesis β = 3.7e8 Pa, §6.2)"),
+    "plant.motor_coulomb": _shift(
+        0.0, 15.0, "motor-side dry friction [N·m] (zero on the nominal plant)"
+    ),
+    "plant.torque_efficiency_pump": _shift(
+        -0.03, 0.03, "ηtp around the data sheet's value (§6.1.4)"
+    ),
+    "plant.torque_efficiency_motor": _shift(
+        -0.03, 0.02, "ηtm around the data sheet's value (§6.1.4)"
+    ),
+    "plant.bulk_modulus": _factor(
+        0.6, 1.5, "oil, entrained air and hose wall (thesis β = 3.7e8 Pa, §6.2)"
+    ),
     "plant.hose_length": _factor(0.8, 1.4, "hose volume: routing and fittings (eq 6.1)"),
     "governor.kp": _factor(0.5, 2.0, "another engine governor's proportional gain"),
     "governor.ki": _factor(0.5, 2.0, "and its integral gain"),
@@ -113,7 +136,12 @@ class PlantDraw:
 
     def to_dict(self) -> dict:
         """Plain data for the truth file."""
-        return {"scale": self.scale, "seed": self.seed, "values": self.values, "ranges": _ranges_as_dict()}
+        return {
+            "scale": self.scale,
+            "seed": self.seed,
+            "values": self.values,
+            "ranges": _ranges_as_dict(),
+        }
 
 
 def draw_plant(settings: VirtualSettings, scale: float, seed: int) -> PlantDraw:
@@ -157,22 +185,39 @@ def draw_plant(settings: VirtualSettings, scale: float, seed: int) -> PlantDraw:
     for table in ("volumetric_pump", "volumetric_motor"):
         data["plant"][table]["values"] = _drawn_table(data["plant"][table]["values"], scale, rng)
         values[f"plant.{table}.values"] = data["plant"][table]["values"]
-    data["control_box"]["engine_speed_rpm"] = _drawn_levels(data["control_box"]["engine_speed_rpm"], scale, rng)
+    data["control_box"]["engine_speed_rpm"] = _drawn_levels(
+        data["control_box"]["engine_speed_rpm"], scale, rng
+    )
     values["control_box.engine_speed_rpm"] = data["control_box"]["engine_speed_rpm"]
-    return PlantDraw(from_dict(VirtualSettings, data, source=f"plant drawn at scale {scale} with seed {seed}"), float(scale), int(seed), values)
+    return PlantDraw(
+        from_dict(VirtualSettings, data, source=f"plant drawn at scale {scale} with seed {seed}"),
+        float(scale),
+        int(seed),
+        values,
+    )
 
 
-def _drawn_table(values: list[list[float]], scale: float, rng: np.random.Generator) -> list[list[float]]:
+def _drawn_table(
+    values: list[list[float]], scale: float, rng: np.random.Generator
+) -> list[list[float]]:
     """A volumetric-efficiency table moved as a whole and cell by cell, clipped."""
     v = np.asarray(values, dtype=float)
-    v = v + rng.uniform(-scale * TABLE_SHIFT, scale * TABLE_SHIFT) + rng.uniform(-scale * TABLE_CELL_SHIFT, scale * TABLE_CELL_SHIFT, v.shape)
+    v = (
+        v
+        + rng.uniform(-scale * TABLE_SHIFT, scale * TABLE_SHIFT)
+        + rng.uniform(-scale * TABLE_CELL_SHIFT, scale * TABLE_CELL_SHIFT, v.shape)
+    )
     return np.clip(v, *_EFFICIENCY_CLIP).round(4).tolist()
 
 
 def _drawn_levels(levels: list[float], scale: float, rng: np.random.Generator) -> list[float]:
     """Engine-speed reference levels [rpm] moved by one common factor and each by a small one,
     kept strictly increasing."""
-    common = math.exp(rng.uniform(scale * math.log(REFERENCE_LEVEL_FACTOR[0]), scale * math.log(REFERENCE_LEVEL_FACTOR[1])))
+    common = math.exp(
+        rng.uniform(
+            scale * math.log(REFERENCE_LEVEL_FACTOR[0]), scale * math.log(REFERENCE_LEVEL_FACTOR[1])
+        )
+    )
     lo, hi = (scale * math.log(b) for b in _REFERENCE_LEVEL_SPREAD)
     out = [float(x * common * math.exp(rng.uniform(lo, hi))) for x in levels]
     for i in range(1, len(out)):
@@ -182,8 +227,25 @@ def _drawn_levels(levels: list[float], scale: float, rng: np.random.Generator) -
 
 def _ranges_as_dict() -> dict[str, Mapping]:
     table_ranges = {
-        "plant.volumetric_pump.values": {"kind": "shift", "lo": -TABLE_SHIFT, "hi": TABLE_SHIFT, "cell": TABLE_CELL_SHIFT},
-        "plant.volumetric_motor.values": {"kind": "shift", "lo": -TABLE_SHIFT, "hi": TABLE_SHIFT, "cell": TABLE_CELL_SHIFT},
-        "control_box.engine_speed_rpm": {"kind": "factor", "lo": REFERENCE_LEVEL_FACTOR[0], "hi": REFERENCE_LEVEL_FACTOR[1]},
+        "plant.volumetric_pump.values": {
+            "kind": "shift",
+            "lo": -TABLE_SHIFT,
+            "hi": TABLE_SHIFT,
+            "cell": TABLE_CELL_SHIFT,
+        },
+        "plant.volumetric_motor.values": {
+            "kind": "shift",
+            "lo": -TABLE_SHIFT,
+            "hi": TABLE_SHIFT,
+            "cell": TABLE_CELL_SHIFT,
+        },
+        "control_box.engine_speed_rpm": {
+            "kind": "factor",
+            "lo": REFERENCE_LEVEL_FACTOR[0],
+            "hi": REFERENCE_LEVEL_FACTOR[1],
+        },
     }
-    return {**{k: {"kind": r.kind, "lo": r.lo, "hi": r.hi} for k, r in PLANT_RANGES.items()}, **table_ranges}
+    return {
+        **{k: {"kind": r.kind, "lo": r.lo, "hi": r.hi} for k, r in PLANT_RANGES.items()},
+        **table_ranges,
+    }

@@ -33,9 +33,18 @@ from ..config import CHANNELS, Config
 from .campaign import RunResult, column_decimals
 
 __all__ = [
-    "OutputFormat", "write_runs", "write_csv", "write_mat", "write_xlsx", "write_truth", "ConfigSections",
-    "HEADER", "MAT_FILE_NAME", "TRUTH_FILE_NAME", "SIMULATED_SECTIONS",
-]  # fmt: skip
+    "OutputFormat",
+    "write_runs",
+    "write_csv",
+    "write_mat",
+    "write_xlsx",
+    "write_truth",
+    "ConfigSections",
+    "HEADER",
+    "MAT_FILE_NAME",
+    "TRUTH_FILE_NAME",
+    "SIMULATED_SECTIONS",
+]
 
 HEADER = ",".join(CHANNELS)
 MAT_FILE_NAME = "campaign.mat"
@@ -67,7 +76,9 @@ class ConfigSections:
 
     def to_json(self) -> str:
         d = self.config.to_dict()
-        return json.dumps({s: d.get(s) for s in self.sections}, sort_keys=True, separators=(",", ":"))
+        return json.dumps(
+            {s: d.get(s) for s in self.sections}, sort_keys=True, separators=(",", ":")
+        )
 
     def hash(self) -> str:
         return self.config.section_hash(*self.sections)
@@ -82,7 +93,9 @@ class OutputFormat(str, enum.Enum):
     xlsx = "xlsx"
 
 
-def write_runs(results: Sequence[RunResult], out: str | Path, fmt: OutputFormat | str, *, quantum_rpm: float) -> list[Path]:
+def write_runs(
+    results: Sequence[RunResult], out: str | Path, fmt: OutputFormat | str, *, quantum_rpm: float
+) -> list[Path]:
     """Write every run's logged table to ``out`` in ``fmt``; returns the files written."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
@@ -143,7 +156,13 @@ def write_mat(path: str | Path, runs: dict[str, np.ndarray]) -> Path:
     from scipy.io import savemat
 
     path = Path(path)
-    savemat(path, {name: np.asarray(t, dtype=float) for name, t in runs.items()}, format="5", do_compression=True, oned_as="column")
+    savemat(
+        path,
+        {name: np.asarray(t, dtype=float) for name, t in runs.items()},
+        format="5",
+        do_compression=True,
+        oned_as="column",
+    )
     # The first 116 bytes are free text holding the creation time: make them fixed.
     with open(path, "r+b") as f:
         f.seek(0)
@@ -231,9 +250,15 @@ def write_truth(
     # No wall-clock time in the file: the same seed must give the same bytes; and no config
     # section the simulation does not read, so that editing one leaves the bytes alone.
     return write_artifact(
-        path, stage="truth", datasets=datasets, attrs=attrs, config=ConfigSections(config, SIMULATED_SECTIONS), compress=True,
-        command="hstid simulate", created_utc="unrecorded (byte-reproducible file)",
-    )  # fmt: skip
+        path,
+        stage="truth",
+        datasets=datasets,
+        attrs=attrs,
+        config=ConfigSections(config, SIMULATED_SECTIONS),
+        compress=True,
+        command="hstid simulate",
+        created_utc="unrecorded (byte-reproducible file)",
+    )
 
 
 def _float32_16bit(a: np.ndarray) -> np.ndarray:
@@ -254,7 +279,11 @@ def _reproducible_zip(data: bytes) -> bytes:
         for info in src.infolist():
             content = src.read(info.filename)
             if info.filename == "docProps/core.xml":
-                content = re.sub(rb"(<dcterms:(created|modified)[^>]*>)[^<]*", rb"\g<1>" + _FIXED_DOC_TIME.encode(), content)
+                content = re.sub(
+                    rb"(<dcterms:(created|modified)[^>]*>)[^<]*",
+                    rb"\g<1>" + _FIXED_DOC_TIME.encode(),
+                    content,
+                )
             zi = zipfile.ZipInfo(info.filename, date_time=_FIXED_ZIP_TIME)
             zi.compress_type = zipfile.ZIP_DEFLATED
             zi.external_attr = info.external_attr
