@@ -80,11 +80,11 @@ def truth_fit(
     in a poorer valley than the nominal model found, and the truth would then look worse than
     the model without the effect; the best is the strictest target for the gap."""
     from hstid.config import load_config
-    from hstid.estimators.greybox import GreyBoxSpec, estimate_greybox
-    from hstid.physics.closed_loop import simulate_greybox
-    from hstid.physics.params import HstParams
+    from hstid.complete.estimation import GreyBoxSpec, estimate_greybox
+    from hstid.complete.simulation import simulate_greybox
+    from hstid.configure import hst_params_from_config
     from hstid.stages.common import read_run
-    from hstid.stages.greybox import estimate_complete_model
+    from hstid.complete.model import estimate_complete_model
     from hstid.stages.pipeline import prepare_runs
     from hstid.validation.discovery import DiscoveryOptions
     from hstid.validation.metrics import fit_percent
@@ -103,7 +103,7 @@ def truth_fit(
     spec = GreyBoxSpec(
         tuple(cfg.greybox.free), lower=cfg.greybox.lower or None, upper=cfg.greybox.upper or None
     )
-    lo, hi = spec.bounds(HstParams.from_config(cfg))
+    lo, hi = spec.bounds(hst_params_from_config(cfg))
     results = []
     for given in (None, nominal.result.estimates, *starts):
         start = (
@@ -119,7 +119,7 @@ def truth_fit(
             results.append(
                 estimate_greybox(
                     [nominal.inputs(runs[r]) for r in train],
-                    HstParams.from_config(cfg),
+                    hst_params_from_config(cfg),
                     spec,
                     td_model=nominal.td_model,
                     td_inputs=nominal.td_inputs,

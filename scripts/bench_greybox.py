@@ -26,10 +26,11 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from hstid.config import default_config  # noqa: E402
 from hstid.estimators import arx  # noqa: E402
-from hstid.estimators.greybox import GreyBoxSpec, estimate_greybox  # noqa: E402
+from hstid.complete.estimation import GreyBoxSpec, estimate_greybox  # noqa: E402
 from hstid.estimators.scaling import Normalisation, ScaledModel  # noqa: E402
 from hstid.estimators._base import Experiment  # noqa: E402
-from hstid.physics.closed_loop import GreyBoxInputs, simulate_greybox  # noqa: E402
+from hstid.complete.inputs import GreyBoxInputs  # noqa: E402
+from hstid.complete.simulation import simulate_greybox  # noqa: E402
 from hstid.virtual import default_settings, simulate_run, true_params  # noqa: E402
 
 FREE = ("V_over_beta", "mu_p", "mu_m", "J_mw", "J_pd", "eta_vp_scale")

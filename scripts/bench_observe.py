@@ -27,10 +27,11 @@ sys.path.insert(0, str(ROOT))
 
 from hstid.complete.observer import observability, run_observer  # noqa: E402
 from hstid.config import default_config  # noqa: E402
-from hstid.physics.closed_loop import simulate_greybox  # noqa: E402
+from hstid.complete.simulation import simulate_greybox  # noqa: E402
 from hstid.stages.common import read_run  # noqa: E402
-from hstid.stages.greybox import greybox_inputs  # noqa: E402
-from hstid.stages.observe import observer_inputs, observer_model, observer_readings  # noqa: E402
+from hstid.complete.runs import greybox_inputs  # noqa: E402
+from hstid.complete.runs import observer_inputs, observer_readings  # noqa: E402
+from hstid.stages.observe import observer_model  # noqa: E402
 from hstid.stages.pipeline import prepare_runs  # noqa: E402
 
 

@@ -17,7 +17,7 @@ import numpy as np
 import hstid
 from hstid.plots import complete_model_figure, measured_vs_simulated
 from hstid.stages.fit import fit_torque_models
-from hstid.stages.greybox import estimate_complete_model, validate_runs
+from hstid.complete.model import estimate_complete_model, validate_runs
 from hstid.validation import fit_percent
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -53,7 +53,7 @@ def main() -> int:
     # Figure 6.17: the motor equation (6.4) alone, driven by the probable TL and the *measured* Δp.
     run8 = runs["run_08"]
     s = run8.signals
-    p = hstid.physics.torques.TorqueParams.from_config(cfg)
+    p = hstid.configure.torque_params_from_config(cfg)
     omega = _motor_alone(
         run8.t, s["D_m"], s["dp"], s["T_L"], s["omega_m"][0], p.J_mw, p.mu_m, p.eta_tm
     )

@@ -12,7 +12,8 @@ from __future__ import annotations
 import numpy as np
 
 from hstid.config import default_config
-from hstid.physics.closed_loop import GreyBoxInputs, simulate_greybox
+from hstid.complete.inputs import GreyBoxInputs
+from hstid.complete.simulation import simulate_greybox
 from hstid.virtual import default_settings, simulate_run, true_params
 
 NOISE = {"omega_p": 0.3, "omega_m": 0.5, "p": 1e5}  # rad/s, rad/s, Pa

@@ -12,7 +12,8 @@ import numpy as np
 import pytest
 from greybox_data import virtual_run
 
-from hstid.physics.closed_loop import GreyBoxInputs, simulate_greybox
+from hstid.complete.inputs import GreyBoxInputs
+from hstid.complete.simulation import simulate_greybox
 from hstid.physics.torques import TorqueParams, probable_torques, smoothed_derivative
 from hstid.validation.metrics import fit_percent
 

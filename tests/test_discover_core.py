@@ -216,12 +216,12 @@ def test_fit_signals_leave_the_pump_speed_out_and_say_why():
 
 
 def test_effect_only_transform_round_trips_inside_the_box():
-    from hstid.estimators.greybox import _Transform  # the scaling of the effect-only fit
+    from hstid.complete.estimation import ParameterScaling  # the scaling of the effect-only fit
 
     x0 = np.array([260.0, 1.5e-9, 0.0, 0.08])  # a positive box (log), a zero start, a linear box
     lo = np.array([50.0, 1e-12, 0.0, 0.0])
     hi = np.array([600.0, 1e-6, 1e-9, 1.0])
-    tr = _Transform(x0, lo, hi)
+    tr = ParameterScaling(x0, lo, hi)
     np.testing.assert_allclose(tr.x(tr.z0), x0, rtol=1e-8, atol=1e-15)
     np.testing.assert_allclose(tr.x(tr.z_lo), lo, rtol=1e-12)
     np.testing.assert_allclose(tr.x(tr.z_hi), hi, rtol=1e-12)

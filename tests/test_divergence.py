@@ -9,13 +9,9 @@ from greybox_data import measured, virtual_run
 
 from hstid.config import default_config
 from hstid.physics import simulate_hst, simulate_hst_batch
-from hstid.physics.closed_loop import (
-    TORQUE_LIMIT,
-    GreyBoxInputs,
-    prepare_greybox,
-    simulate_greybox,
-    simulate_greybox_batch,
-)
+from hstid.physics.closed_loop import TORQUE_LIMIT
+from hstid.complete.inputs import GreyBoxInputs
+from hstid.complete.simulation import prepare_greybox, simulate_greybox, simulate_greybox_batch
 from hstid.physics.kernels import OMEGA_LIMIT, P_HIGH, P_LOW
 from hstid.units import cm3_per_rev_to_m3_per_rad
 from hstid.virtual import default_settings, true_params

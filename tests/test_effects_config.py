@@ -152,13 +152,13 @@ def run_09(tmp_path_factory):
 
 
 def test_the_model_is_estimated_as_with_the_effect_passed_explicitly(run_09):
-    from hstid.estimators.greybox import GreyBoxSpec, estimate_greybox
-    from hstid.physics.params import HstParams
+    from hstid.complete.estimation import GreyBoxSpec, estimate_greybox
+    from hstid.configure import hst_params_from_config
 
     m, cfg = run_09.model, run_09.cfg
     explicit = estimate_greybox(
         [m.inputs(run_09.runs["run_09"])],
-        HstParams.from_config(cfg),
+        hst_params_from_config(cfg),
         GreyBoxSpec(tuple(cfg.greybox.free)),
         td_model=m.td_model,
         td_inputs=m.td_inputs,
@@ -201,7 +201,8 @@ def test_greybox_h5_records_the_effects_and_rebuilds_bit_for_bit(run_09):
 
 def test_the_observer_acts_with_the_models_effects(run_09):
     from hstid.complete.observer import observer_transition
-    from hstid.stages.observe import observer_inputs, observer_model
+    from hstid.complete.runs import observer_inputs
+    from hstid.stages.observe import observer_model
 
     run = run_09.runs["run_09"]
     with_effect = observer_model(run_09.cfg, 1.0 / run.fs, [run], run_09.model)

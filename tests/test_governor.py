@@ -9,23 +9,14 @@ import numpy as np
 import pytest
 
 from hstid.config import ConfigError, load_config
-from hstid.estimators.governor import (
-    GovernorData,
-    GovernorTdModel,
-    current_map_from_config,
-    fit_governor,
-)
-from hstid.physics.closed_loop import (
-    GOV_SHIFT,
-    N_GOV_PARAMS,
-    GovernorLoopModel,
-    GreyBoxInputs,
-    TdLoopModel,
-    governor_series,
-    simulate_greybox,
-)
-from hstid.physics.maps import pump_map_from_config
-from hstid.physics.params import HstParams
+from hstid.complete.governor import GovernorData, GovernorTdModel, fit_governor
+from hstid.configure import current_map_from_config
+from hstid.physics.closed_loop import GOV_SHIFT, N_GOV_PARAMS, governor_series
+from hstid.complete.loops import GovernorLoopModel, TdLoopModel
+from hstid.complete.inputs import GreyBoxInputs
+from hstid.complete.simulation import simulate_greybox
+from hstid.configure import pump_map_from_config
+from hstid.configure import hst_params_from_config
 
 DATA = Path(__file__).resolve().parents[1] / "datasets" / "virtual-840"
 DT = 0.01
@@ -58,7 +49,7 @@ def _constant_inputs(n, D_p=1.2e-5, D_m=2.0e-5, p_ret=25e5, T_L=300.0, i_p=0.65)
 
 
 def test_the_governor_in_the_loop_settles_at_the_steady_state_of_the_equations():
-    params = HstParams.from_config(load_config()).replace(mu_p=0.45, K_p=12.0)
+    params = hst_params_from_config(load_config()).replace(mu_p=0.45, K_p=12.0)
     loop = _loop(_gp())
     inputs = _constant_inputs(4000)
     traj = simulate_greybox(params, inputs, td_model=loop, x0=(140.0, 120.0, 150e5))
@@ -80,7 +71,7 @@ def test_the_shift_runs_the_governor_as_if_the_model_had_the_governors_friction(
     9.55·ωp higher) settles where the plain governor in a model with μp = 0.45 settles (eq 3.13
     only sees Td − μp ωp). The transients differ a little: the shift is held over a sample,
     the friction is implicit in every substep."""
-    base = HstParams.from_config(load_config())
+    base = hst_params_from_config(load_config())
     n = 600
     c = np.ones(n)
 
@@ -112,7 +103,7 @@ def test_a_pure_p_governor_matches_the_same_law_as_a_polynomial_loop_model():
     """kp only (no integral, lag, droop, limits): Td = I0 + kp·(ref − ωp), which a polynomial
     loop model can also state; both loop kinds read the simulated ωp at the start of the
     interval, so the trajectories agree (the loop timing of the new kind is the old one's)."""
-    params = HstParams.from_config(load_config())
+    params = hst_params_from_config(load_config())
     n = 800
     rng = np.random.default_rng(1)
     inputs = GreyBoxInputs(
@@ -231,7 +222,8 @@ def test_config_governor_table():
 
 def test_the_stage_fits_runs_stores_and_rebuilds_the_governor(tmp_path):
     from hstid.stages.common import read_run
-    from hstid.stages.greybox import build_complete_model, read_complete_model, validate_runs
+    from hstid.stages.greybox import build_complete_model, read_complete_model
+    from hstid.complete.model import validate_runs
     from hstid.stages.pipeline import prepare_runs
 
     (chain,) = prepare_runs(

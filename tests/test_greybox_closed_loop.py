@@ -7,12 +7,9 @@ from greybox_data import measured, virtual_run
 from hstid.estimators import NarxModel, PolynomialModel
 from hstid.estimators.scaling import Normalisation, ScaledModel
 from hstid.physics import simulate_hst
-from hstid.physics.closed_loop import (
-    GreyBoxInputs,
-    simulate_greybox,
-    simulate_greybox_batch,
-    td_loop_model,
-)
+from hstid.complete.inputs import GreyBoxInputs
+from hstid.complete.simulation import simulate_greybox, simulate_greybox_batch
+from hstid.complete.loops import td_loop_model
 
 
 @pytest.fixture(scope="module")

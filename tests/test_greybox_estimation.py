@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 from greybox_data import measured, virtual_run
 
-from hstid.estimators.greybox import GreyBoxSpec, estimate_greybox
+from hstid.complete.estimation import GreyBoxSpec, estimate_greybox
 
 FREE = ("V_over_beta", "mu_p", "mu_m", "J_mw", "J_pd", "eta_vp_scale")
 #: Relative tolerance on top of the reported uncertainty: the data are the model's own output

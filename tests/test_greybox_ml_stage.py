@@ -16,13 +16,9 @@ from hstid.cli import app
 from hstid.config import load_config
 from hstid.io.artifacts import parent_record, read_artifact
 from hstid.stages.common import read_run
-from hstid.stages.greybox import (
-    build_complete_model,
-    greybox_skip_key,
-    read_complete_model,
-    validate_runs,
-)
-from hstid.stages.greybox_ml import params_record
+from hstid.stages.greybox import build_complete_model, greybox_skip_key, read_complete_model
+from hstid.complete.model import validate_runs
+from hstid.stages.greybox import params_record
 from hstid.stages.observe import observer_model
 from hstid.stages.pipeline import prepare_runs
 

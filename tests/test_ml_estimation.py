@@ -10,6 +10,7 @@ import dataclasses
 import numpy as np
 import pytest
 
+from hstid.configure import hst_params_from_config, observer_noise_from_config
 from hstid.complete.ml import MLRun, MLSpec, _innovations, estimate_ml, neg_log_likelihood
 from hstid.complete.observer import (
     ObserverInputs,
@@ -28,7 +29,7 @@ SUBSTEPS = DEFAULT_OBSERVER.substeps
 
 def _true_params() -> HstParams:
     """A plausible plant: the nominal config with physical inertia and frictions."""
-    return HstParams.from_config(default_config()).replace(J_mw=0.5, mu_m=0.4, mu_p=0.5)
+    return hst_params_from_config(default_config()).replace(J_mw=0.5, mu_m=0.4, mu_p=0.5)
 
 
 def _inputs(rng: np.random.Generator, n: int) -> ObserverInputs:
@@ -49,7 +50,7 @@ def _noise() -> ObserverNoise:
     between the charge check valve and the relief valve, whose switching the filter's
     likelihood does not follow smoothly."""
     return dataclasses.replace(
-        ObserverNoise.from_config(default_config()), tl_std=80.0, td_std=80.0
+        observer_noise_from_config(default_config()), tl_std=80.0, td_std=80.0
     )
 
 

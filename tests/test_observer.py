@@ -9,11 +9,11 @@ import dataclasses
 import numpy as np
 import pytest
 
+from hstid.configure import hst_params_from_config, observer_noise_from_config
 from hstid.complete.observer import (
     STATES,
     ObserverInputs,
     ObserverModel,
-    ObserverNoise,
     observability,
     observer_transition,
     reading_rows,
@@ -23,7 +23,8 @@ from hstid.complete.observer import (
 from hstid.config import DEFAULT_OBSERVER, default_config
 from hstid.data import Run
 from hstid.physics.params import HstParams
-from hstid.stages.observe import check_measure, observer_readings, score_run, torque_means
+from hstid.stages.observe import check_measure, score_run, torque_means
+from hstid.complete.runs import observer_readings
 from hstid.errors import InputError
 
 DT = 0.01
@@ -33,7 +34,7 @@ CM3_PER_REV = 1e-6 / (2 * np.pi)
 
 def _params() -> HstParams:
     """A plausible plant: the nominal config with physical motor-side inertia and friction."""
-    return HstParams.from_config(default_config()).replace(J_mw=0.5, mu_m=0.4, mu_p=0.5)
+    return hst_params_from_config(default_config()).replace(J_mw=0.5, mu_m=0.4, mu_p=0.5)
 
 
 def _inputs(rng: np.random.Generator) -> ObserverInputs:
@@ -62,7 +63,7 @@ def _equilibrium(
 
 def _model(params: HstParams, tl: float, td: float) -> ObserverModel:
     return ObserverModel(
-        params, ObserverNoise.from_config(default_config()), tl, td, DT, DEFAULT_OBSERVER.substeps
+        params, observer_noise_from_config(default_config()), tl, td, DT, DEFAULT_OBSERVER.substeps
     )
 
 
@@ -215,7 +216,7 @@ def test_torque_means_are_eqs_6_3_and_6_5_with_the_models_parameters():
 def test_observer_config_section_is_the_default_and_converted_to_si():
     cfg = default_config()
     assert cfg.observer == DEFAULT_OBSERVER
-    noise = ObserverNoise.from_config(cfg)
+    noise = observer_noise_from_config(cfg)
     assert noise.pressure_std == pytest.approx(cfg.observer.pressure_noise_bar * 1e5)
     r = noise.reading_variance()
     q = cfg.observer.speed_quantum_rpm * 2 * np.pi / 60

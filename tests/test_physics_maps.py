@@ -3,15 +3,10 @@
 import numpy as np
 import pytest
 
+from hstid.configure import hst_params_from_config
 from hstid.config import default_config
-from hstid.physics import (
-    HstParams,
-    bilinear,
-    motor_map_from_config,
-    pump_map_code,
-    pump_map_from_config,
-    pump_map_text,
-)
+from hstid.physics import bilinear, pump_map_code, pump_map_text
+from hstid.configure import motor_map_from_config, pump_map_from_config
 from hstid.units import cm3_per_rev_to_m3_per_rad, rpm_to_rad_s
 
 CM3 = float(cm3_per_rev_to_m3_per_rad(1.0))
@@ -53,7 +48,7 @@ def test_bilinear_hits_table_points_and_clamps_outside():
 
 def test_params_from_config_are_si_and_vector_round_trips():
     cfg = default_config()
-    p = HstParams.from_config(cfg)
+    p = hst_params_from_config(cfg)
     assert p.J_pd == pytest.approx(0.0023 + 0.17)
     assert p.V == pytest.approx(1.22 * np.pi * 0.0125**2)
     assert p.p_relief == pytest.approx(415e5)

@@ -3,17 +3,10 @@
 import numpy as np
 import pytest
 
+from hstid.configure import hst_params_from_config
 from hstid.config import default_config
-from hstid.physics import (
-    HstParams,
-    derivatives,
-    flows,
-    hose_only_pressure,
-    motor_map_from_config,
-    pump_map_from_config,
-    simulate_hst,
-    simulate_hst_batch,
-)
+from hstid.physics import derivatives, flows, hose_only_pressure, simulate_hst, simulate_hst_batch
+from hstid.configure import motor_map_from_config, pump_map_from_config
 from hstid.units import cm3_per_rev_to_m3_per_rad
 from hstid.virtual import default_settings, simulate_run, true_params
 
@@ -146,7 +139,7 @@ def test_pressure_stays_between_charge_and_relief_limits(plant, run09):
 def test_hose_equation_alone_drifts_while_complete_model_stays_bounded(run09):
     """Thesis §6.2 with nominal parameters (machine config) on data from the true plant."""
     cfg = default_config()
-    nominal = HstParams.from_config(cfg)
+    nominal = hst_params_from_config(cfg)
     tr, _, d, x0 = _inputs(run09)
     u = np.column_stack(
         [

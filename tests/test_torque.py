@@ -7,6 +7,7 @@ import pytest
 from typer.testing import CliRunner
 
 from conftest import synthetic_run, write_csv
+from hstid.configure import torque_params_from_config
 from hstid.cli import app
 from hstid.config import default_config
 from hstid.physics.torques import TorqueParams, probable_torques, smoothed_derivative
@@ -27,7 +28,7 @@ def test_equations_6_3_and_6_5_by_hand():
 
 
 def test_thesis_defaults_are_the_config_values():
-    p = TorqueParams.from_config(default_config())
+    p = torque_params_from_config(default_config())
     assert (p.mu_p, p.K_p, p.eta_tp, p.mu_m, p.K_m, p.eta_tm) == (10.0, 0.0, 0.92, 5.0, 0.0, 0.97)
     assert p.J_pd == pytest.approx(0.1723) and p.J_mw == pytest.approx(5.02)
 

@@ -56,7 +56,7 @@ COMMANDS: dict[str, tuple[str, str, str]] = {
         "Show an artifact's schema, provenance, lineage (parents' hashes checked) and datasets.",
     ),
     "greybox": (
-        "validate",
+        "greybox",
         "greybox",
         "Estimate the complete model's free parameters (simulation error on p, ωp, ωm, or maximum likelihood through the observer).",
     ),
@@ -156,7 +156,8 @@ def usage_error_line(message: str, command_path: str = "hstid") -> str:
 
 def _load(name: str) -> Any:
     """The click command of ``name``, built by typer from its function in its module."""
-    from ._common import guarded
+    from ._common import guarded  # here, not at the top: it loads the config (~30 ms), --help need not
+
 
     module, function, _ = COMMANDS[name]
     fn = getattr(importlib.import_module(f"{__name__}.{module}"), function)

@@ -35,7 +35,7 @@ from ._common import (
 from ._checks import check_held_out
 from ._lock import NoWait, writing_into
 from .fit import split_names
-from .validate import check_greybox_before_work, check_greybox_training
+from .greybox import check_greybox_before_work, check_greybox_training
 
 __all__ = ["discover"]
 

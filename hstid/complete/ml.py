@@ -13,7 +13,7 @@ over the sequential innovations ``ε`` and their variances ``s``. The estimate m
 sum over the training runs (each run filtered from its own initial state: the first readings,
 the torques at their means) over
 
-- *physical* parameters, named as in :class:`hstid.estimators.greybox.GreyBoxSpec`
+- *physical* parameters, named as in :class:`hstid.complete.estimation.GreyBoxSpec`
   (``V_over_beta`` [m³/Pa] — the hose capacitance V/β with β fixed, so ``V`` follows —,
   ``J_mw`` [kg·m²], ``mu_m``, ``mu_p`` [N·m·s/rad], ``pump_gain`` [1], ``pump_offset``
   [fraction of D_p_max], …);
@@ -28,7 +28,7 @@ the torques at their means) over
 The optimiser is a bounded Gauss–Newton (Fisher scoring, Levenberg–Marquardt damped) on
 scaled unknowns: ``z = log(x / x0)`` for a parameter with a positive box, ``z = x / x_typ``
 otherwise (the transform of the simulation-error estimate,
-:class:`hstid.estimators.greybox._Transform`). At every sample the readings' joint
+:class:`hstid.complete.estimation.ParameterScaling`). At every sample the readings' joint
 innovation ``e_k`` and its covariance ``S_k = H P_{k|k−1} Hᵀ + R`` give the likelihood term
 ``½ (ln det 2πS_k + e_kᵀ S_k⁻¹ e_k)`` (the same sum the filter accumulates reading by
 reading); their sensitivities to each unknown, by forward differences over a fifth of its
@@ -57,7 +57,7 @@ from typing import Any
 
 import numpy as np
 
-from ..estimators.greybox import GreyBoxSpec, _Transform
+from .estimation import GreyBoxSpec, ParameterScaling
 from ..physics.params import HstParams
 from .observer import (
     SENSOR_STATE,
@@ -326,7 +326,7 @@ def estimate_ml(
     phys = spec.physical_spec(params0) if spec.physical else None
     names = spec.names(runs)
     x0, lo, hi, units = _start_and_box(spec, phys, runs, params0, noise0, pump0, means0)
-    tr = _Transform(x0, lo, hi)
+    tr = ParameterScaling(x0, lo, hi)
     unpack = _Unpacker(spec, phys, runs, params0, noise0, pump0, means0, dt, substeps)
     count = {"evaluations": 0}
 
@@ -574,7 +574,7 @@ def _innovations(model: ObserverModel, run: MLRun) -> _Innovations | None:
 
 
 def _scores(
-    terms, z: np.ndarray, cur: list[_Innovations], tr: _Transform, steps: np.ndarray
+    terms, z: np.ndarray, cur: list[_Innovations], tr: ParameterScaling, steps: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray]:
     """Gradient of −ln L and Fisher information in ``z`` from forward-difference
     sensitivities (steps ``steps`` in ``z``) of the innovations and their covariances
@@ -640,7 +640,7 @@ def _flat(terms: list[_Innovations]):
 
 
 def _damped_step(
-    grad: np.ndarray, fisher: np.ndarray, damping: float, z: np.ndarray, tr: _Transform
+    grad: np.ndarray, fisher: np.ndarray, damping: float, z: np.ndarray, tr: ParameterScaling
 ) -> tuple[np.ndarray, float]:
     """Levenberg–Marquardt step ``(F + λ diag F) δ = −g``, no component longer than
     :data:`MAX_STEP`, kept inside the box (an unknown pushed against its bound is held

@@ -47,6 +47,7 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
+from ..held import update_phase
 from ..estimators.kalman import KalmanResult, kalman_filter, rts_smoother
 from ..physics.effects import EFFECTS, delayed_sample, effect_vector
 from ..physics.kernels import hst_substep, in_envelope
@@ -124,25 +125,6 @@ class ObserverNoise:
     tl_time_constant: float
     td_std: float
     td_time_constant: float
-
-    @classmethod
-    def from_config(cls, config) -> "ObserverNoise":
-        """From a :class:`~hstid.config.Config`'s ``[observer]`` section (bar, rpm converted)."""
-        from ..units import PA_PER_BAR, RAD_S_PER_RPM
-
-        o = config.observer_settings
-        return cls(
-            pressure_std=o.pressure_noise_bar * PA_PER_BAR,
-            speed_quantum=o.speed_quantum_rpm * RAD_S_PER_RPM,
-            speed_jitter_std=o.speed_jitter_rpm * RAD_S_PER_RPM,
-            pump_torque_std=o.pump_torque_noise,
-            motor_torque_std=o.motor_torque_noise,
-            flow_std=o.flow_noise,
-            tl_std=o.tl_std,
-            tl_time_constant=o.tl_time_constant,
-            td_std=o.td_std,
-            td_time_constant=o.td_time_constant,
-        )
 
     def reading_variance(self) -> np.ndarray:
         """Variance of each sensor's reading (:data:`SENSORS` order) [Pa², (rad/s)², (rad/s)²]."""
@@ -604,8 +586,6 @@ def reading_rows(held: np.ndarray, hold: int) -> np.ndarray:
     ndarray of int
         Row indices (empty if the channel never changes).
     """
-    from ..held import update_phase
-
     phase = update_phase(held, hold)
     if phase is None:
         return np.zeros(0, dtype=np.int64)

@@ -27,9 +27,7 @@ from .hst import (
 from .maps import (
     bilinear,
     motor_map,
-    motor_map_from_config,
     pump_map_code,
-    pump_map_from_config,
     pump_map_text,
 )
 from .params import HstParams
@@ -54,8 +52,6 @@ __all__ = [
     "initial_state",
     "bilinear",
     "motor_map",
-    "motor_map_from_config",
     "pump_map_code",
     "pump_map_text",
-    "pump_map_from_config",
 ]

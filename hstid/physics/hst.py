@@ -1,6 +1,6 @@
 """Python entry points to the HST model: free-run simulation, batches, flows, the §6.2 test.
 
-Time-axis convention (style habit 3): time first, shape ``(n_samples, n_channels)``.
+Time-axis convention: time first, shape ``(n_samples, n_channels)``.
 
 - ``u`` (n, 3): pump displacement command ``Dp(i_p)`` [m³/rad], motor displacement
   ``Dm(i_m)`` [m³/rad], return pressure [Pa] — the thesis's u (eq 3.17).
@@ -8,12 +8,12 @@ Time-axis convention (style habit 3): time first, shape ``(n_samples, n_channels
   (positive resists motion, eq 3.14) — the thesis's d.
 - ``x`` (n, 4): ``ωp`` [rad/s], ``ωm`` [rad/s], ``p`` [Pa], ``Dp`` [m³/rad].
 
-Prediction mode (style habit 7): these are *free-run* simulations from a stated initial
+Prediction mode: these are *free-run* simulations from a stated initial
 state; nothing is reset to measurements along the way.
 
 Example (the grey-box model)::
 
-    params = HstParams.from_config(config)
+    params = hst_params_from_config(config)      # hstid.configure
     traj = simulate_hst(params, u, d, x0=(wp0, wm0, p0), dt=0.01, effects=["swashplate_lag:tau=0.05"])
     states = simulate_hst_batch(params, thetas, u, d, x0, dt=0.01)   # (m, n, 4)
 """

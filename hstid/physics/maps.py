@@ -19,19 +19,14 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from ..config import Config
-from ..units import cm3_per_rev_to_m3_per_rad, rpm_to_rad_s
 
 __all__ = [
     "pump_map_text",
     "pump_map_code",
-    "pump_map_from_config",
     "motor_map",
-    "motor_map_from_config",
     "bilinear",
     "bilinear_scalar",
     "interp1_scalar",
-    "efficiency_table_si",
 ]
 
 
@@ -83,19 +78,6 @@ def pump_map_code(i_p, offset: float, gain: float, gain_current: float, d_max: f
     return np.clip(d, 0.0, d_max)
 
 
-def pump_map_from_config(config: Config):
-    """The machine config's chosen pump map as a function ``i_p [A] -> Dp [m³/rad]``."""
-    pump = config.pump
-    d_max = float(cm3_per_rev_to_m3_per_rad(pump.max_displacement_cm3_per_rev))
-    if pump.map == "text":
-        zero, full = pump.map_text.zero_current_a, pump.map_text.full_current_a
-        return lambda i_p: pump_map_text(i_p, zero, full, d_max)
-    code = pump.map_code
-    offset = float(cm3_per_rev_to_m3_per_rad(code.offset_cm3_per_rev))
-    gain = float(cm3_per_rev_to_m3_per_rad(code.gain_cm3_per_rev))
-    return lambda i_p: pump_map_code(i_p, offset, gain, code.gain_current_a, d_max)
-
-
 def motor_map(i_m, current, displacement):
     """Motor table (§6.1.1): piecewise linear, held constant beyond its end points.
 
@@ -115,34 +97,6 @@ def motor_map(i_m, current, displacement):
     """
     return np.interp(
         np.asarray(i_m, dtype=float), np.asarray(current, float), np.asarray(displacement, float)
-    )
-
-
-def motor_map_from_config(config: Config):
-    """The machine config's motor table as a function ``i_m [A] -> Dm [m³/rad]``."""
-    cur = np.asarray(config.motor.map.current_a, dtype=float)
-    disp = cm3_per_rev_to_m3_per_rad(
-        np.asarray(config.motor.map.displacement_cm3_per_rev, dtype=float)
-    )
-    return lambda i_m: motor_map(i_m, cur, disp)
-
-
-def efficiency_table_si(table) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """A config :class:`~hstid.config.Table2D` as SI arrays.
-
-    Returns
-    -------
-    displacement : ndarray (r,)
-        Row axis [m³/rad].
-    speed : ndarray (c,)
-        Column axis [rad/s].
-    values : ndarray (r, c)
-        Efficiencies [1].
-    """
-    return (
-        np.asarray(cm3_per_rev_to_m3_per_rad(np.asarray(table.displacement_cm3_per_rev, float))),
-        np.asarray(rpm_to_rad_s(np.asarray(table.speed_rpm, float))),
-        np.asarray(table.values, dtype=float),
     )
 
 

@@ -1,4 +1,4 @@
-"""The transmission's physical parameters as one named object ↔ a flat vector (style habit 5).
+"""The transmission's physical parameters as one named object ↔ a flat vector.
 
 :class:`HstParams` holds every number the HST equations of §3.7 (eqs 3.13–3.16) need, in SI,
 including the two volumetric-efficiency tables (Tables 6.1, 6.2) as values on fixed axes.
@@ -6,8 +6,9 @@ The grey-box optimiser works on :meth:`HstParams.to_vector` (names :meth:`HstPar
 box :meth:`HstParams.bounds`); :meth:`HstParams.from_vector` rebuilds the object, keeping
 the table axes (structure, not parameters) from a template.
 
-Build the nominal parameters of a machine with :meth:`HstParams.from_config`; the virtual
-forwarder builds its *true* plant in :mod:`hstid.virtual.settings`.
+The nominal parameters of a machine config come from
+:func:`hstid.configure.hst_params_from_config`; the virtual forwarder builds its *true* plant
+in :mod:`hstid.virtual.settings`.
 """
 
 from __future__ import annotations
@@ -17,9 +18,6 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..config import Config
-from ..units import bar_to_pa, cm3_per_rev_to_m3_per_rad
-from .maps import efficiency_table_si
 
 __all__ = [
     "HstParams",
@@ -160,50 +158,6 @@ class HstParams:
     eta_vm: np.ndarray = field(repr=False)
 
     # ------------------------------------------------------------------ construction
-
-    @classmethod
-    def from_config(
-        cls, config: Config, *, gear: str | None = None, J_mw: float | None = None
-    ) -> "HstParams":
-        """Nominal parameters of the machine in ``config`` (Appendix C.3), converted to SI.
-
-        Parameters
-        ----------
-        config : Config
-            Machine config.
-        gear : {"low", "high"}, optional
-            Unused by the nominal machine config (its ``inertia.wheels`` is already referred
-            to the motor shaft, Appendix C.3); kept so callers state the gear explicitly.
-        J_mw : float, optional
-            Override of the motor-side inertia [kg·m²] (it depends on gear in reality).
-        """
-        del gear  # the machine config has one Jw; see the docstring
-        vpd, vps, vpv = efficiency_table_si(config.efficiency.volumetric_pump)
-        vmd, vms, vmv = efficiency_table_si(config.efficiency.volumetric_motor)
-        inertia, fr = config.inertia, config.friction
-        return cls(
-            J_pd=inertia.pump + inertia.engine,
-            J_mw=J_mw if J_mw is not None else inertia.motor + inertia.wheels,
-            mu_p=fr.pump_viscous,
-            K_p=fr.pump_coulomb,
-            mu_m=fr.motor_viscous,
-            K_m=fr.motor_coulomb,
-            eta_tp=config.efficiency.torque_pump,
-            eta_tm=config.efficiency.torque_motor,
-            V=config.hose.volume,
-            beta=config.hose.bulk_modulus,
-            p_relief=float(bar_to_pa(config.valves.relief_bar)),
-            k_relief=DEFAULT_RELIEF_GAIN,
-            k_check=DEFAULT_CHECK_GAIN,
-            D_p_max=float(cm3_per_rev_to_m3_per_rad(config.pump.max_displacement_cm3_per_rev)),
-            omega_eps=DEFAULT_OMEGA_EPS,
-            vp_disp=vpd,
-            vp_speed=vps,
-            eta_vp=vpv,
-            vm_disp=vmd,
-            vm_speed=vms,
-            eta_vm=vmv,
-        )
 
     def replace(self, **changes) -> "HstParams":
         """A copy with some attributes changed."""

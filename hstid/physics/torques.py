@@ -52,21 +52,6 @@ class TorqueParams:
     J_pd: float
     J_mw: float
 
-    @classmethod
-    def from_config(cls, config) -> "TorqueParams":
-        """The machine config's nominal values (Appendix C.3)."""
-        f, e, j = config.friction, config.efficiency, config.inertia
-        return cls(
-            mu_p=f.pump_viscous,
-            K_p=f.pump_coulomb,
-            eta_tp=e.torque_pump,
-            mu_m=f.motor_viscous,
-            K_m=f.motor_coulomb,
-            eta_tm=e.torque_motor,
-            J_pd=j.pump + j.engine,
-            J_mw=j.motor + j.wheels,
-        )
-
     def to_dict(self) -> dict[str, float]:
         return dict(self.__dict__)
 

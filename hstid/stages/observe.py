@@ -19,7 +19,7 @@ true TL of a ``truth.h5`` beside the run files when there is one, else against t
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -32,28 +32,30 @@ from ..complete.observer import (
     STATES,
     UNSUPPORTED_EFFECTS,
     Observability,
-    ObserverInputs,
     ObserverModel,
     ObserverNoise,
-    ObserverReadings,
     ObserverResult,
     observability,
-    reading_rows,
     run_observer,
 )
+from ..complete.runs import observer_inputs, observer_readings
 from ..config import Config
+from ..configure import hst_params_from_config, observer_noise_from_config
 from ..data import Run
 from ..errors import InputError
-from ..io.artifacts import ParentRecord, write_artifact
+from ..io.artifacts import ParentRecord, read_artifact, read_header, write_artifact
 from ..physics.effects import EFFECT_PARAM_NAMES, effect_vector
 from ..units import PA_PER_BAR
+from ..validation.metrics import fit_percent
+from .common import read_run, run_artifact_path
+from .fit import fit_run_name
+from .greybox import build_complete_model
+from .pipeline import prepare_runs
 
 __all__ = [
     "ObserveRun",
     "observe_files",
     "truth_beside",
-    "observer_inputs",
-    "observer_readings",
     "torque_means",
     "observer_model",
     "observe_run",
@@ -82,48 +84,6 @@ class ObserveRun:
     scores: dict[str, Any]
 
 
-def observer_inputs(run: Run) -> ObserverInputs:
-    """The observer's known inputs from a torque-stage run (SI)."""
-    s = run.signals
-    return ObserverInputs(
-        np.asarray(s["D_p"], float), np.asarray(s["D_m"], float), np.asarray(s["p_return"], float)
-    )
-
-
-def observer_readings(run: Run, ingested: Run, rate_hz: Mapping[str, float]) -> ObserverReadings:
-    """Readings at the torque run's samples: p every sample, each speed at the sample nearest
-    the instant its new reading arrived in the ingest artifact's held values.
-
-    Parameters
-    ----------
-    run : Run
-        Torque-stage run (100 Hz after decimation): ``dp + p_return`` is the pressure reading.
-    ingested : Run
-        Ingest-stage run of the same file (raw rate, held speeds in rad/s).
-    rate_hz : mapping
-        Reading rate of ``omega_p`` and ``omega_m`` [Hz] (``[filter.channels.n_p] hold_rate_hz`` …).
-    """
-    s = run.signals
-    n = run.t.size
-    dt = 1.0 / run.fs
-    y = np.full((n, 3), np.nan)
-    mask = np.zeros((n, 3), dtype=bool)
-    y[:, 0] = s["dp"] + s["p_return"]
-    mask[:, 0] = np.isfinite(y[:, 0])
-    for j, name in ((1, "omega_p"), (2, "omega_m")):
-        held = np.asarray(ingested.signals[name], float)
-        rate = float(rate_hz[name])
-        rows = (
-            reading_rows(held, int(round(ingested.fs / rate))) if rate > 0 else np.arange(held.size)
-        )
-        k = np.rint((ingested.t[rows] - run.t[0]) / dt).astype(np.int64)
-        inside = (k >= 0) & (k < n)
-        k, rows = k[inside], rows[inside]
-        y[k, j] = held[rows]
-        mask[k, j] = True
-    return ObserverReadings(y, mask)
-
-
 def torque_means(
     params, runs: Sequence[Run], *, pump_gain: float = 1.0, pump_offset: float = 0.0
 ) -> tuple[float, float]:
@@ -149,8 +109,6 @@ def observer_model(
     vector (or the config's nominal parameters and ``[greybox.effects]`` when ``complete_model``
     is None), ``[observer]``'s noises (a maximum-likelihood estimate's own noise intensities
     instead), the torque means of :func:`torque_means` over ``train_runs``."""
-    from ..physics.params import HstParams
-
     check_observer_effects(config)
     if complete_model is not None:
         params = complete_model.result.params
@@ -158,10 +116,10 @@ def observer_model(
         offset = float(complete_model.result.pump.get("pump_offset", 0.0))
         effects = np.asarray(complete_model.result.effect_vector, dtype=float)
     else:
-        params, gain, offset = HstParams.from_config(config), 1.0, 0.0
+        params, gain, offset = hst_params_from_config(config), 1.0, 0.0
         effects = effect_vector(config.greybox.effect_objects())
     tl_mean, td_mean = torque_means(params, train_runs, pump_gain=gain, pump_offset=offset)
-    noise = ObserverNoise.from_config(config)
+    noise = observer_noise_from_config(config)
     if complete_model is not None and complete_model.method == "ml":
         noise = ObserverNoise(**complete_model.result.info["noise"])
     return ObserverModel(
@@ -227,8 +185,6 @@ def score_run(
     coverage is the fraction of samples where the measured p lies within ±2σ of it. TL is the
     smoothed estimate against the reference.
     """
-    from ..validation.metrics import fit_percent
-
     seen = "p" in res.measure
     f = res.filtered
     n = f.valid
@@ -280,8 +236,6 @@ def score_run(
 def truth_tl(truth_path: str | Path, run: Run) -> np.ndarray | None:
     """The true TL [N·m] of ``run`` from a simulator's ``truth.h5``, at the run's samples (None
     if the file holds no such run)."""
-    from ..io.artifacts import read_artifact
-
     art = read_artifact(truth_path, "truth")
     key = f"{run.name}/TL"
     if key not in art.datasets:
@@ -417,11 +371,6 @@ def observe_files(
     greybox_path : Path or None
         The ``greybox.h5`` whose parameters were used (None with ``nominal``).
     """
-    from ..stages.common import read_run, run_artifact_path
-    from .fit import fit_run_name
-    from .greybox import build_complete_model
-    from .pipeline import prepare_runs
-
     measure = check_measure(measure)
     workdir = Path(workdir)
     chains = prepare_runs(
@@ -487,8 +436,6 @@ def observe_files(
 def truth_beside(ingest_path: Path) -> Path | None:
     """The simulator's ``truth.h5`` in the folder of the raw file an ingest artifact was made
     from, or None if there is none."""
-    from ..io.artifacts import read_header
-
     for parent in read_header(ingest_path, "ingest").parents:
         candidate = Path(parent.abspath).parent / "truth.h5"
         if candidate.exists():

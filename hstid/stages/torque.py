@@ -14,7 +14,7 @@ import numpy as np
 from ..config import Config
 from ..data import TORQUE_UNITS, Run
 from ..io.artifacts import file_sha256, parent_record, write_artifact
-from ..physics.maps import motor_map_from_config, pump_map_from_config
+from ..configure import motor_map_from_config, pump_map_from_config, torque_params_from_config
 from ..physics.torques import TorqueParams, probable_torques
 from .common import (
     StageResult,
@@ -33,7 +33,7 @@ def torque_signals(
     run: Run, config: Config, params: TorqueParams | None = None
 ) -> dict[str, np.ndarray]:
     """All signals of the torque artifact for one filtered run (SI, see :data:`TORQUE_UNITS`)."""
-    params = params or TorqueParams.from_config(config)
+    params = params or torque_params_from_config(config)
     s = run.signals
     D_p = pump_map_from_config(config)(s["i_p"])
     D_m = motor_map_from_config(config)(s["i_m"])
@@ -87,7 +87,7 @@ def torque_run(
     head = read_parent_header(filter_path, "filter", run)
     if config is None:
         config = recorded_config(head)
-    params = params or TorqueParams.from_config(config)
+    params = params or torque_params_from_config(config)
     sha = file_sha256(filter_path)
     key = skip_key(
         filter_sha256=sha,

@@ -817,7 +817,7 @@ def discover(
     InputError
         Unknown training run, no held-out run, unknown candidate.
     """
-    from ..stages.greybox import estimate_complete_model
+    from ..complete.model import estimate_complete_model
 
     t0 = time.perf_counter()
     opt = options or DiscoveryOptions()
@@ -1091,7 +1091,7 @@ class _Context:
 
     # simulation ------------------------------------------------------------
     def _setup(self, name: str):
-        from ..physics.closed_loop import prepare_greybox
+        from ..complete.simulation import prepare_greybox
 
         r = self.nominal.result
         return prepare_greybox(
@@ -1243,7 +1243,7 @@ class _Context:
         values) and ``rec.effect_only_gain`` (relative fall of the training V over the fit signals)."""
         from scipy.optimize import least_squares
 
-        from ..estimators.greybox import _Transform
+        from ..complete.estimation import ParameterScaling
         from ..physics.effects import effect_vector
 
         cls = _effect_cls(rec.name)
@@ -1252,7 +1252,7 @@ class _Context:
         fixed = {**_defaults(rec.name), **rec.probe}
         x0 = np.array([fixed[k] for k in free], dtype=float)
         lo, hi = np.array([spec[k].lo for k in free]), np.array([spec[k].hi for k in free])
-        tr = _Transform(x0, lo, hi)  # the grey-box estimator's scaling: log on a positive box
+        tr = ParameterScaling(x0, lo, hi)  # the grey-box estimator's scaling: log on a positive box
         base = state.effect_objects()
         r = state.result
         theta, pump = r.params.to_vector()[None, :], self._pump(r)
@@ -1350,8 +1350,8 @@ class _Context:
         """Grey-box estimate on the training runs (criterion over the fit signals) with ``effects``
         switched on and the free parameters of those not configured free, with the configured
         free parameters, from ``state``'s estimates (``start`` overrides)."""
-        from ..estimators.greybox import GreyBoxSpec, estimate_greybox
-        from ..physics.params import HstParams
+        from ..complete.estimation import GreyBoxSpec, estimate_greybox
+        from ..configure import hst_params_from_config
 
         t0 = time.perf_counter()
         cfg = self.config.greybox
@@ -1365,7 +1365,7 @@ class _Context:
             **{k: effects[k.partition(".")[0]][k.partition(".")[2]] for k in eff_free},
             **(start or {}),
         }
-        lo, hi = spec.bounds(HstParams.from_config(self.config))
+        lo, hi = spec.bounds(hst_params_from_config(self.config))
         start = {
             k: float(np.clip(given[k], lo[j], hi[j])) for j, k in enumerate(spec.free) if k in given
         }
@@ -1374,7 +1374,7 @@ class _Context:
             with np.errstate(all="ignore"):
                 res = estimate_greybox(
                     [self.inputs[n] for n in self.train],
-                    HstParams.from_config(self.config),
+                    hst_params_from_config(self.config),
                     spec,
                     td_model=self.nominal.td_model,
                     td_inputs=self.nominal.td_inputs,

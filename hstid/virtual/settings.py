@@ -22,7 +22,7 @@ from typing import Literal
 import numpy as np
 
 from ..config import Config, Table2D, bounded, canonical_hash, load_toml
-from ..physics.maps import efficiency_table_si
+from ..configure import efficiency_table_si
 from ..physics.params import DEFAULT_OMEGA_EPS, HstParams
 from ..units import bar_to_pa, cm3_per_rev_to_m3_per_rad
 

@@ -46,16 +46,15 @@ from ..physics.closed_loop import (
     GOV_TMAX,
     GOV_TMIN,
     N_GOV_PARAMS,
-    GovernorLoopModel,
     governor_series,
 )
+from .loops import GovernorLoopModel
 
 __all__ = [
     "GovernorData",
     "GovernorTdModel",
     "fit_governor",
     "GOVERNOR_INPUTS",
-    "current_map_from_config",
 ]
 
 #: What the governor reads (for records): the simulated pump speed and the pump current.
@@ -119,7 +118,7 @@ class GovernorTdModel:
     max_lag: int = 0
 
     def governor_loop(self) -> GovernorLoopModel:
-        """The compiled loop model (:func:`hstid.physics.closed_loop.td_loop_model` calls this)."""
+        """The compiled loop model (:func:`hstid.complete.loops.td_loop_model` calls this)."""
         return self.loop
 
     @property
@@ -195,24 +194,6 @@ class GovernorTdModel:
         return cls(loop, float(mu[0]), float(mu[1]), dict((description or {}).get("fit", {})))
 
 
-def current_map_from_config(config) -> tuple[float, float, float]:
-    """``(i0, di_dD, D_max)`` of the config's pump map (§6.1.1 text or Appendix C.3 code map,
-    both affine between zero and full displacement): the current [A] read back from the
-    displacement command [m³/rad] as ``i0 + di_dD·D`` (``i0`` the zero-displacement current)."""
-    from ..units import cm3_per_rev_to_m3_per_rad
-
-    pump = config.pump
-    d_max = float(cm3_per_rev_to_m3_per_rad(pump.max_displacement_cm3_per_rev))
-    if pump.map == "text":
-        i0, i1 = pump.map_text.zero_current_a, pump.map_text.full_current_a
-        return float(i0), float((i1 - i0) / d_max), d_max
-    code = pump.map_code
-    offset = float(cm3_per_rev_to_m3_per_rad(code.offset_cm3_per_rev))
-    gain = float(cm3_per_rev_to_m3_per_rad(code.gain_cm3_per_rev))
-    slope = code.gain_current_a / gain
-    return float(-offset * slope), float(slope), d_max
-
-
 def fit_governor(
     data: Sequence[GovernorData],
     *,
@@ -235,7 +216,7 @@ def fit_governor(
     data : sequence of GovernorData
         Training runs.
     current_map : (i0, di_dD, D_max)
-        Pump current from the command, stored with the model (:func:`current_map_from_config`).
+        Pump current from the command, stored with the model (:func:`hstid.configure.current_map_from_config`).
     mu_p_probable : float
         μp of the probable Td [N·m·s/rad] (eq 6.3).
     knots : int

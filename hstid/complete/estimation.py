@@ -1,7 +1,7 @@
 """Grey-box estimation of the HST's physical parameters by simulation error (thesis §6.5).
 
 Criterion: the free-run simulation error of the complete model
-(:func:`hstid.physics.closed_loop.simulate_greybox`) on the high-side pressure ``p`` and the
+(:func:`hstid.complete.simulation.simulate_greybox`) on the high-side pressure ``p`` and the
 two shaft speeds ``ωp``, ``ωm``, each divided by a scale (default: its standard deviation
 over all the estimation data), summed over samples 1…n−1 of every run (sample 0 is the
 measured initial state) and over several runs at once::
@@ -37,7 +37,7 @@ Parameters that can be free
   :data:`~hstid.physics.effects.EFFECT_PARAM_NAMES` (``swashplate_lag.tau``), in the effect's
   *user* unit (the spec's: ``pressure_override.p_set_bar`` in bar).
 
-Initial state and multiple shooting (style habit 7): each run starts from its measured
+Initial state and multiple shooting: each run starts from its measured
 state at sample 0; the Td model (closed loop) starts from the probable Td. With
 ``multiple_shooting = L`` [s] the states are *re-initialised from the measurement* every
 ``L`` seconds (no extra unknowns; the Td model keeps its own history). That removes the
@@ -57,19 +57,23 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
-from scipy.optimize import least_squares
+from scipy.optimize import OptimizeResult, least_squares
 
-from ..physics.closed_loop import GreyBoxInputs, prepare_greybox, td_loop_model
+from .._json import jsonable
 from ..physics.effects import EFFECTS, N_EFFECT_PARAMS, effect_vector, parse_effects
 from ..physics.kernels import I_BETA, I_DPMAX, I_V, N_SCALARS
 from ..physics.params import SCALAR_NAMES, SCALAR_UNITS, HstParams
-from .._json import jsonable
+from .inputs import GreyBoxInputs
+from .loops import td_loop_model
+from .simulation import GreyBoxSetup, prepare_greybox
 
 __all__ = [
     "DERIVED",
     "TARGETS",
     "GreyBoxSpec",
     "GreyBoxResult",
+    "GreyBoxProblem",
+    "ParameterScaling",
     "estimate_greybox",
     "greybox_residuals",
 ]
@@ -418,7 +422,7 @@ def estimate_greybox(
         One engine-torque series per run [N·m] (open loop). With neither, each run's
         ``T_d`` (the probable Td) is the series.
     td_inputs : sequence of str, optional
-        Names of the Td model's inputs (see :func:`~hstid.physics.closed_loop.td_loop_model`).
+        Names of the Td model's inputs (see :func:`~hstid.complete.loops.td_loop_model`).
     tl_model, tl_inputs : optional
         A black-box TL model run in the loop instead of the given TL, and its input names.
     effects : iterable of Effect or spec str
@@ -463,222 +467,60 @@ def estimate_greybox(
     """
     t_start = time.perf_counter()
     runs = list(runs)
-    if not runs:
-        raise ValueError("estimate_greybox needs at least one run")
-    for r in runs:
-        if not r.has_states:
-            raise ValueError(f"run {r.name!r} has no measured p, omega_p and omega_m")
-    dts = [r.dt for r in runs]
-    if max(dts) - min(dts) > 1e-9 * max(dts):
-        raise ValueError(f"all runs must have the same sample interval, got {sorted(set(dts))}")
-    if td is not None and len(td) != len(runs):
-        raise ValueError(f"td has {len(td)} series for {len(runs)} runs")
-    if method not in ("trf", "dogbox"):
-        raise ValueError(f"method must be 'trf' or 'dogbox' (bounded), got {method!r}")
+    reinit = _check_options(runs, td, method, multiple_shooting)
     _check_effect_params(spec, effects)
-
-    names = spec.free
-    lo, hi = spec.bounds(params0)
-    x0 = spec.values(params0, effects)
-    for k, v in (start or {}).items():
-        if k not in names:
-            raise ValueError(f"start value for {k!r}, which is not free")
-        x0[names.index(k)] = float(v)
-    for n, v, a, b in zip(names, x0, lo, hi):
-        if not (a <= v <= b):
-            raise ValueError(f"start value {n} = {v:g} is outside its bounds [{a:g}, {b:g}]")
-    tr = _Transform(x0, lo, hi)
-    z_lo, z_hi = tr.z_lo, tr.z_hi
-    z0 = tr.z0
-
-    loop = None if td_model is None else td_loop_model(td_model, td_inputs)
-    tl_loop = None if tl_model is None else td_loop_model(tl_model, tl_inputs)
-    reinit = None if multiple_shooting is None else float(multiple_shooting)
-    if reinit is not None and not reinit > 0:
-        raise ValueError(
-            f"multiple_shooting must be a positive segment length [s], got {multiple_shooting}"
-        )
-    scales = _scales(runs, weights)
-    cols = list(TARGETS.values())  # measured_states() has the state's column order
-    meas = [np.ascontiguousarray(r.measured_states()[1:, cols]) for r in runs]
-    inv = np.array([1.0 / scales[s] for s in TARGETS])
-    mapper = _Mapper(spec, params0, effects)
-
-    state = {"n_sets": 0, "iteration": 0, "cache": None, "setups": None, "stage": ""}
-    history: list[float] = []
-
-    def residuals(Z: np.ndarray) -> np.ndarray:
-        """Normalised residuals (m, N) of the parameter sets ``Z`` (m, d) in scaled units."""
-        thetas, effs, pumps = mapper(tr.x(Z))
-        state["n_sets"] += Z.shape[0]
-        parts = []
-        for setup, y in zip(state["setups"], meas):
-            x, _ = setup.run(thetas, effs, pumps)
-            parts.append(((x[:, 1:, :][:, :, cols] - y[None, :, :]) * inv).reshape(Z.shape[0], -1))
-        r = np.concatenate(parts, axis=1)
-        # A diverged simulation (a loop model gone unstable) is NaN from its first sample outside
-        # the physical envelope: each of those residuals, and any beyond 1e6, counts 1e6.
-        return np.clip(np.nan_to_num(r, nan=1e6, posinf=1e6, neginf=-1e6), -1e6, 1e6)
-
-    def fun(z: np.ndarray) -> np.ndarray:
-        r = residuals(z[None, :])[0]
-        state["cache"] = (z.copy(), r)
-        return r
-
-    def jac(z: np.ndarray) -> np.ndarray:
-        cached = state["cache"]
-        r0 = cached[1] if cached is not None and np.array_equal(cached[0], z) else fun(z)
-        cost = 0.5 * float(r0 @ r0)
-        history.append(cost)
-        if on_iteration is not None:
-            on_iteration(
-                {
-                    "iteration": state["iteration"],
-                    "stage": state["stage"],
-                    "cost": cost,
-                    "estimates": dict(zip(names, tr.x(z).tolist())),
-                    "n_evaluations": state["n_sets"],
-                    "time": time.perf_counter() - t_start,
-                }
-            )
-        state["iteration"] += 1
-        h = diff_step * np.maximum(1.0, np.abs(z))
-        h = np.where(z + h > z_hi, -h, h)
-        Z = np.tile(z, (len(z), 1)) + np.diag(h)
-        R = residuals(Z)
-        return ((R - r0[None, :]) / h[:, None]).T
-
-    def solve(z_init: np.ndarray, reinit_s: float | None, stage: str):
-        state["setups"] = [
-            prepare_greybox(
-                params0,
-                r,
-                td_model=loop,
-                td=None if td is None else td[i],
-                tl_model=tl_loop,
-                substeps=substeps,
-                reinit_interval=reinit_s,
-            )
-            for i, r in enumerate(runs)
-        ]
-        state["cache"], state["stage"] = None, stage
-        return least_squares(
-            fun,
-            z_init,
-            jac=jac,
-            bounds=(z_lo, z_hi),
-            method=method,
-            x_scale=1.0,
-            max_nfev=max_nfev,
-            ftol=ftol,
-            xtol=xtol,
-            gtol=gtol,
-        )
-
-    stages = []
-    if reinit is not None:
-        sol = solve(z0, reinit, "multiple_shooting")
-        stages.append(
-            {
-                "stage": "multiple_shooting",
-                "nfev": int(sol.nfev),
-                "cost": float(sol.cost),
-                "message": str(sol.message),
-            }
-        )
-        history.append(float(sol.cost))
-        if refine:
-            z_ms = np.clip(sol.x, z_lo + 1e-10 * (z_hi - z_lo), z_hi - 1e-10 * (z_hi - z_lo))
-            sol = solve(z_ms, None, "free_run")
-            stages.append(
-                {
-                    "stage": "free_run",
-                    "nfev": int(sol.nfev),
-                    "cost": float(sol.cost),
-                    "message": str(sol.message),
-                }
-            )
-    else:
-        sol = solve(z0, None, "free_run")
-        stages.append(
-            {
-                "stage": "free_run",
-                "nfev": int(sol.nfev),
-                "cost": float(sol.cost),
-                "message": str(sol.message),
-            }
-        )
-    z_hat = sol.x
-    r = sol.fun
-    J = sol.jac if sol.jac is not None else jac(z_hat)
-    history.append(float(sol.cost))
-    x_hat = tr.x(z_hat)
-
-    n_res, d = r.size, len(names)
-    sigma2 = float(r @ r) / max(n_res - d, 1)
-    cov_z, sv_scaled, vt_scaled, col_norm = _covariance(J, sigma2)
-    dxdz = tr.dxdz(z_hat)
-    cov = cov_z * np.outer(dxdz, dxdz)
-    se = np.sqrt(np.clip(np.diag(cov), 0.0, None))
-    with np.errstate(invalid="ignore", divide="ignore"):
-        corr = cov / np.outer(se, se)
-    corr = np.where(np.isfinite(corr), corr, 0.0)
-    np.fill_diagonal(corr, 1.0)
-
+    lo, hi, x0 = _start(spec, params0, effects, start)
+    scaling = ParameterScaling(x0, lo, hi)
+    problem = GreyBoxProblem(
+        runs,
+        params0,
+        spec,
+        scaling,
+        td_loop=None if td_model is None else td_loop_model(td_model, td_inputs),
+        tl_loop=None if tl_model is None else td_loop_model(tl_model, tl_inputs),
+        td=td,
+        effects=effects,
+        scales=_scales(runs, weights),
+        substeps=substeps,
+        diff_step=diff_step,
+        on_iteration=on_iteration,
+        t_start=t_start,
+    )
+    options = {"method": method, "max_nfev": max_nfev, "ftol": ftol, "xtol": xtol, "gtol": gtol}
+    sol, stages = _solve_stages(problem, reinit, refine, options)
+    J = sol.jac if sol.jac is not None else problem.jac(sol.x)
+    problem.history.append(float(sol.cost))
+    x_hat = scaling.x(sol.x)
+    unc = _uncertainty(J, sol.fun, scaling.dxdz(sol.x), len(spec.free))
     warnings = spec.structural_warnings()
-    warnings += _identifiability_warnings(names, corr, sv_scaled, vt_scaled, col_norm)
-    for n, v, a, b in zip(names, x_hat, lo, hi):
-        if np.isclose(v, a, rtol=1e-6, atol=1e-12 * max(abs(a), abs(b), 1e-300)) or np.isclose(
-            v, b, rtol=1e-6, atol=0.0
-        ):
-            warnings.append(
-                f"{n} = {v:g} is at its bound [{a:g}, {b:g}]: the optimum may lie outside and its standard error is not meaningful"
-            )
-
+    warnings += _identifiability_warnings(spec.free, unc.correlation, *unc.scaled_svd)
+    warnings += _bound_warnings(spec.free, x_hat, lo, hi)
     params_hat, eff_hat, pump = spec.apply(params0, x_hat, effects)
-    fit = _free_run_fit(params0, runs, loop, tl_loop, td, substeps, mapper, x_hat, scales)
+    names = spec.free
     return GreyBoxResult(
         params=params_hat,
         estimates=dict(zip(names, map(float, x_hat))),
-        std_errors=dict(zip(names, map(float, se))),
+        std_errors=dict(zip(names, map(float, unc.std_errors))),
         names=names,
         units=spec.units(),
         initial=dict(zip(names, map(float, x0))),
         bounds={n: (float(a), float(b)) for n, a, b in zip(names, lo, hi)},
-        covariance=cov,
-        correlation=corr,
+        covariance=unc.covariance,
+        correlation=unc.correlation,
         pump=pump,
         effect_vector=eff_hat,
-        cost_history=history,
-        n_evaluations=int(state["n_sets"]),
-        n_iterations=int(state["iteration"]),
+        cost_history=problem.history,
+        n_evaluations=int(problem.n_sets),
+        n_iterations=int(problem.iteration),
         time=time.perf_counter() - t_start,
         success=bool(sol.success),
         message=str(sol.message),
         warnings=warnings,
-        noise_variance=sigma2,
-        n_residuals=int(n_res),
-        scales=scales,
-        fit=fit,
-        info={
-            "method": method,
-            "criterion": "simulation error on p, omega_p, omega_m (normalised)",
-            "weights": weights if isinstance(weights, str) else dict(weights),
-            "multiple_shooting": reinit,
-            "substeps": int(substeps),
-            "td": "model" if loop is not None else ("series" if td is not None else "probable"),
-            "tl": "model"
-            if tl_loop is not None
-            else ("consistent" if any(r.consistent_T_L for r in runs) else "given"),
-            "td_family": None if loop is None else loop.family,
-            "n_runs": len(runs),
-            "nfev": int(sol.nfev),
-            "njev": None if sol.njev is None else int(sol.njev),
-            "singular_values_scaled_jacobian": sv_scaled.tolist(),
-            "initial_state": "measured at sample 0 of every run; Td model history from the probable Td",
-            "stages": stages,
-            "refine": bool(refine),
-        },
+        noise_variance=unc.noise_variance,
+        n_residuals=int(sol.fun.size),
+        scales=problem.scales,
+        fit=problem.free_run_fit(x_hat),
+        info=_info(problem, sol, stages, unc, weights, method, reinit, refine, substeps),
     )
 
 
@@ -726,10 +568,25 @@ def greybox_residuals(
 # --------------------------------------------------------------------------- helpers
 
 
-class _Transform:
-    """The optimiser's unknowns: ``z = log(x / x0)`` for a parameter whose box is positive
-    (relative steps: a capacitance or inertia never jumps by orders of magnitude in one
-    step), ``z = x / x_typ`` otherwise (``x_typ = |x0|``, or a tenth of the box for x0 = 0)."""
+class ParameterScaling:
+    """The optimiser's unknowns ``z`` of the physical values ``x`` inside a box ``[lo, hi]``.
+
+    ``z = log(x / x_typ)`` for a parameter whose box is positive (relative steps: a capacitance
+    or an inertia never jumps by orders of magnitude in one step), ``z = x / x_typ`` otherwise,
+    with ``x_typ = |x0|``, or a tenth of the box width for ``x0 = 0``; every unknown is O(1).
+
+    Parameters
+    ----------
+    x0, lo, hi : ndarray (d,)
+        Start values and box of each parameter (its own unit).
+
+    Attributes
+    ----------
+    z_lo, z_hi : ndarray (d,)
+        The box in ``z``.
+    z0 : ndarray (d,)
+        The start in ``z``, moved strictly inside the box (``trf`` needs a strictly feasible start).
+    """
 
     def __init__(self, x0: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> None:
         self.log = lo > 0.0
@@ -738,18 +595,197 @@ class _Transform:
             self.z_lo = np.where(self.log, np.log(lo / self.x_typ), lo / self.x_typ)
             self.z_hi = np.where(self.log, np.log(hi / self.x_typ), hi / self.x_typ)
         margin = 1e-10 * (self.z_hi - self.z_lo)
-        # trf needs a strictly feasible start.
         self.z0 = np.clip(self.z(x0), self.z_lo + margin, self.z_hi - margin)
 
     def z(self, x: np.ndarray) -> np.ndarray:
+        """Scaled unknowns of the values ``x`` (..., d)."""
         with np.errstate(divide="ignore", invalid="ignore"):
             return np.where(self.log, np.log(np.maximum(x, 1e-300) / self.x_typ), x / self.x_typ)
 
     def x(self, z: np.ndarray) -> np.ndarray:
+        """Values of the scaled unknowns ``z`` (..., d)."""
         return np.where(self.log, self.x_typ * np.exp(np.where(self.log, z, 0.0)), z * self.x_typ)
 
     def dxdz(self, z: np.ndarray) -> np.ndarray:
+        """Derivative ``dx/dz`` at ``z`` (d,), to carry a covariance from ``z`` to ``x``."""
         return np.where(self.log, self.x(z), self.x_typ)
+
+
+class GreyBoxProblem:
+    """The simulation-error least-squares problem of :func:`estimate_greybox` in the scaled
+    unknowns ``z`` (:class:`ParameterScaling`): residuals and their forward-difference Jacobian
+    over all runs, the kernel setups of the current stage, the evaluation and iteration counts.
+
+    Parameters
+    ----------
+    runs : list of GreyBoxInputs
+        Estimation runs with measured states.
+    params0 : HstParams
+        Nominal parameters (the fixed ones, and the table axes).
+    spec : GreyBoxSpec
+        Free parameters.
+    scaling : ParameterScaling
+        The unknowns' scaling and box.
+    td_loop, tl_loop : TdLoopModel or GovernorLoopModel, optional
+        Compiled Td and TL loop models.
+    td : sequence of ndarray, optional
+        Engine-torque series per run [N·m] (open loop).
+    effects : iterable of Effect or spec str, or ndarray
+        Effects switched on.
+    scales : dict of str -> float
+        σ_s of each signal in the criterion [Pa, rad/s, rad/s].
+    substeps : int
+        Integration substeps per sample.
+    diff_step : float
+        Forward-difference step in ``z``.
+    on_iteration : callable, optional
+        Called at every iteration (see :func:`estimate_greybox`).
+    t_start : float
+        ``time.perf_counter()`` at the start of the estimate [s].
+    """
+
+    def __init__(
+        self,
+        runs: list[GreyBoxInputs],
+        params0: HstParams,
+        spec: GreyBoxSpec,
+        scaling: ParameterScaling,
+        *,
+        td_loop: Any,
+        tl_loop: Any,
+        td: Sequence[np.ndarray] | None,
+        effects,
+        scales: dict[str, float],
+        substeps: int,
+        diff_step: float,
+        on_iteration: Callable[[dict[str, Any]], None] | None,
+        t_start: float,
+    ) -> None:
+        self.runs, self.params0, self.names, self.scaling = runs, params0, spec.free, scaling
+        self.td_loop, self.tl_loop, self.td = td_loop, tl_loop, td
+        self.scales, self.substeps, self.diff_step = scales, substeps, diff_step
+        self.on_iteration, self.t_start = on_iteration, t_start
+        self.mapper = _Mapper(spec, params0, effects)
+        self.cols = list(TARGETS.values())  # measured_states() has the state's column order
+        self.meas = [np.ascontiguousarray(r.measured_states()[1:, self.cols]) for r in runs]
+        self.inv = np.array([1.0 / scales[s] for s in TARGETS])
+        self.n_sets, self.iteration, self.stage = 0, 0, ""
+        self.history: list[float] = []
+        self._cache: tuple[np.ndarray, np.ndarray] | None = None
+        self._setups: list[GreyBoxSetup] = []
+
+    def setups(self, reinit_interval: float | None = None) -> list[GreyBoxSetup]:
+        """Kernel setups of every run (re-initialised every ``reinit_interval`` seconds if given)."""
+        return [
+            prepare_greybox(
+                self.params0,
+                r,
+                td_model=self.td_loop,
+                td=None if self.td is None else self.td[i],
+                tl_model=self.tl_loop,
+                substeps=self.substeps,
+                reinit_interval=reinit_interval,
+            )
+            for i, r in enumerate(self.runs)
+        ]
+
+    def residuals(self, Z: np.ndarray) -> np.ndarray:
+        """Normalised residuals (m, N) of the parameter sets ``Z`` (m, d) in scaled units."""
+        thetas, effs, pumps = self.mapper(self.scaling.x(Z))
+        self.n_sets += Z.shape[0]
+        parts = []
+        for setup, y in zip(self._setups, self.meas):
+            x, _ = setup.run(thetas, effs, pumps)
+            e = (x[:, 1:, :][:, :, self.cols] - y[None, :, :]) * self.inv
+            parts.append(e.reshape(Z.shape[0], -1))
+        r = np.concatenate(parts, axis=1)
+        # A diverged simulation (a loop model gone unstable) is NaN from its first sample outside
+        # the physical envelope: each of those residuals, and any beyond 1e6, counts 1e6.
+        return np.clip(np.nan_to_num(r, nan=1e6, posinf=1e6, neginf=-1e6), -1e6, 1e6)
+
+    def fun(self, z: np.ndarray) -> np.ndarray:
+        """Residuals (N,) at ``z`` (kept for the Jacobian at the same point)."""
+        r = self.residuals(z[None, :])[0]
+        self._cache = (z.copy(), r)
+        return r
+
+    def jac(self, z: np.ndarray) -> np.ndarray:
+        """Forward-difference Jacobian (N, d) at ``z``, all perturbed sets in one batch per run;
+        it starts an iteration: the cost is recorded and ``on_iteration`` called."""
+        cached = self._cache
+        r0 = cached[1] if cached is not None and np.array_equal(cached[0], z) else self.fun(z)
+        cost = 0.5 * float(r0 @ r0)
+        self.history.append(cost)
+        if self.on_iteration is not None:
+            self.on_iteration(
+                {
+                    "iteration": self.iteration,
+                    "stage": self.stage,
+                    "cost": cost,
+                    "estimates": dict(zip(self.names, self.scaling.x(z).tolist())),
+                    "n_evaluations": self.n_sets,
+                    "time": time.perf_counter() - self.t_start,
+                }
+            )
+        self.iteration += 1
+        h = self.diff_step * np.maximum(1.0, np.abs(z))
+        h = np.where(z + h > self.scaling.z_hi, -h, h)
+        Z = np.tile(z, (len(z), 1)) + np.diag(h)
+        R = self.residuals(Z)
+        return ((R - r0[None, :]) / h[:, None]).T
+
+    def solve(
+        self, z_init: np.ndarray, reinit_interval: float | None, stage: str, options: dict
+    ) -> OptimizeResult:
+        """One :func:`scipy.optimize.least_squares` stage from ``z_init``; ``options``: method,
+        max_nfev, ftol, xtol, gtol."""
+        self._setups = self.setups(reinit_interval)
+        self._cache, self.stage = None, stage
+        return least_squares(
+            self.fun,
+            z_init,
+            jac=self.jac,
+            bounds=(self.scaling.z_lo, self.scaling.z_hi),
+            x_scale=1.0,
+            **options,
+        )
+
+    def free_run_fit(self, x_hat: np.ndarray) -> dict[str, dict[str, float]]:
+        """Per signal the fit % and RMSE of the plain free run (no re-initialisation) at the
+        values ``x_hat`` over all runs."""
+        thetas, effs, pumps = self.mapper(x_hat[None, :])
+        err = {s: [] for s in TARGETS}
+        ys = {s: [] for s in TARGETS}
+        for setup, r in zip(self.setups(), self.runs):
+            x, _ = setup.run(thetas, effs, pumps)
+            y = r.measured_states()
+            for s, c in TARGETS.items():
+                err[s].append(x[0, 1:, c] - y[1:, c])
+                ys[s].append(y[1:, c])
+        out = {}
+        for s in TARGETS:
+            e, y = np.concatenate(err[s]), np.concatenate(ys[s])
+            den = np.linalg.norm(y - y.mean())
+            out[s] = {
+                "fit_percent": float(100.0 * (1.0 - np.linalg.norm(e) / den))
+                if den > 0
+                else float("nan"),
+                "rmse": float(np.sqrt(np.mean(e**2))),
+                "mode": "simulation",
+                "initial": "measured",
+            }
+        return out
+
+
+@dataclass(frozen=True)
+class _Uncertainty:
+    """The covariance at the optimum and what the warnings read from it."""
+
+    noise_variance: float
+    covariance: np.ndarray
+    std_errors: np.ndarray
+    correlation: np.ndarray
+    scaled_svd: tuple  # relative singular values, right singular vectors, column norms of J
 
 
 class _Mapper:
@@ -879,36 +915,136 @@ def _identifiability_warnings(names, corr, sv, vt, col_norm) -> list[str]:
     return out
 
 
-def _free_run_fit(
-    params0, runs, loop, tl_loop, td, substeps, mapper, x_hat, scales
-) -> dict[str, dict[str, float]]:
-    thetas, effs, pumps = mapper(x_hat[None, :])
-    err = {s: [] for s in TARGETS}
-    ys = {s: [] for s in TARGETS}
-    for i, r in enumerate(runs):
-        setup = prepare_greybox(
-            params0,
-            r,
-            td_model=loop,
-            td=None if td is None else td[i],
-            tl_model=tl_loop,
-            substeps=substeps,
+def _check_options(
+    runs: list[GreyBoxInputs], td, method: str, multiple_shooting: float | None
+) -> float | None:
+    """Refuse runs and options :func:`estimate_greybox` cannot honour; the multiple-shooting
+    segment length [s] (None: one free run per run)."""
+    if not runs:
+        raise ValueError("estimate_greybox needs at least one run")
+    for r in runs:
+        if not r.has_states:
+            raise ValueError(f"run {r.name!r} has no measured p, omega_p and omega_m")
+    dts = [r.dt for r in runs]
+    if max(dts) - min(dts) > 1e-9 * max(dts):
+        raise ValueError(f"all runs must have the same sample interval, got {sorted(set(dts))}")
+    if td is not None and len(td) != len(runs):
+        raise ValueError(f"td has {len(td)} series for {len(runs)} runs")
+    if method not in ("trf", "dogbox"):
+        raise ValueError(f"method must be 'trf' or 'dogbox' (bounded), got {method!r}")
+    reinit = None if multiple_shooting is None else float(multiple_shooting)
+    if reinit is not None and not reinit > 0:
+        raise ValueError(
+            f"multiple_shooting must be a positive segment length [s], got {multiple_shooting}"
         )
-        x, _ = setup.run(thetas, effs, pumps)
-        y = r.measured_states()
-        for s, c in TARGETS.items():
-            err[s].append(x[0, 1:, c] - y[1:, c])
-            ys[s].append(y[1:, c])
-    out = {}
-    for s in TARGETS:
-        e, y = np.concatenate(err[s]), np.concatenate(ys[s])
-        den = np.linalg.norm(y - y.mean())
-        out[s] = {
-            "fit_percent": float(100.0 * (1.0 - np.linalg.norm(e) / den))
-            if den > 0
-            else float("nan"),
-            "rmse": float(np.sqrt(np.mean(e**2))),
-            "mode": "simulation",
-            "initial": "measured",
-        }
+    return reinit
+
+
+def _start(
+    spec: GreyBoxSpec, params0: HstParams, effects, start: Mapping[str, float] | None
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Bounds and start values of the free parameters: ``params0``'s values overridden by
+    ``start``, each checked to lie inside its bounds."""
+    names = spec.free
+    lo, hi = spec.bounds(params0)
+    x0 = spec.values(params0, effects)
+    for k, v in (start or {}).items():
+        if k not in names:
+            raise ValueError(f"start value for {k!r}, which is not free")
+        x0[names.index(k)] = float(v)
+    for n, v, a, b in zip(names, x0, lo, hi):
+        if not (a <= v <= b):
+            raise ValueError(f"start value {n} = {v:g} is outside its bounds [{a:g}, {b:g}]")
+    return lo, hi, x0
+
+
+def _solve_stages(
+    problem: GreyBoxProblem, reinit: float | None, refine: bool, options: dict
+) -> tuple[OptimizeResult, list[dict[str, Any]]]:
+    """The free-run fit, or a multiple-shooting fit refined (``refine``) on the free run; the
+    last solution and a record of each stage."""
+    scaling = problem.scaling
+    z_lo, z_hi = scaling.z_lo, scaling.z_hi
+    stages = []
+    if reinit is not None:
+        sol = problem.solve(scaling.z0, reinit, "multiple_shooting", options)
+        stages.append(_stage_record("multiple_shooting", sol))
+        problem.history.append(float(sol.cost))
+        if not refine:
+            return sol, stages
+        z_ms = np.clip(sol.x, z_lo + 1e-10 * (z_hi - z_lo), z_hi - 1e-10 * (z_hi - z_lo))
+        sol = problem.solve(z_ms, None, "free_run", options)
+    else:
+        sol = problem.solve(scaling.z0, None, "free_run", options)
+    stages.append(_stage_record("free_run", sol))
+    return sol, stages
+
+
+def _stage_record(stage: str, sol: OptimizeResult) -> dict[str, Any]:
+    return {
+        "stage": stage,
+        "nfev": int(sol.nfev),
+        "cost": float(sol.cost),
+        "message": str(sol.message),
+    }
+
+
+def _uncertainty(J: np.ndarray, r: np.ndarray, dxdz: np.ndarray, d: int) -> _Uncertainty:
+    """``cov = σ² (JᵀJ)⁻¹`` carried from ``z`` to the parameters' units, ``σ² = Σr²/(N − d)``."""
+    sigma2 = float(r @ r) / max(r.size - d, 1)
+    cov_z, sv_scaled, vt_scaled, col_norm = _covariance(J, sigma2)
+    cov = cov_z * np.outer(dxdz, dxdz)
+    se = np.sqrt(np.clip(np.diag(cov), 0.0, None))
+    with np.errstate(invalid="ignore", divide="ignore"):
+        corr = cov / np.outer(se, se)
+    corr = np.where(np.isfinite(corr), corr, 0.0)
+    np.fill_diagonal(corr, 1.0)
+    return _Uncertainty(sigma2, cov, se, corr, (sv_scaled, vt_scaled, col_norm))
+
+
+def _bound_warnings(names, x_hat, lo, hi) -> list[str]:
+    """A warning for each estimate at one of its bounds."""
+    out = []
+    for n, v, a, b in zip(names, x_hat, lo, hi):
+        if np.isclose(v, a, rtol=1e-6, atol=1e-12 * max(abs(a), abs(b), 1e-300)) or np.isclose(
+            v, b, rtol=1e-6, atol=0.0
+        ):
+            out.append(
+                f"{n} = {v:g} is at its bound [{a:g}, {b:g}]: the optimum may lie outside and "
+                "its standard error is not meaningful"
+            )
     return out
+
+
+def _info(
+    problem: GreyBoxProblem,
+    sol: OptimizeResult,
+    stages: list[dict[str, Any]],
+    unc: _Uncertainty,
+    weights,
+    method: str,
+    reinit: float | None,
+    refine: bool,
+    substeps: int,
+) -> dict[str, Any]:
+    """The result's ``info``: method, options, what drove Td and TL, the stages."""
+    loop, tl_loop, td, runs = problem.td_loop, problem.tl_loop, problem.td, problem.runs
+    return {
+        "method": method,
+        "criterion": "simulation error on p, omega_p, omega_m (normalised)",
+        "weights": weights if isinstance(weights, str) else dict(weights),
+        "multiple_shooting": reinit,
+        "substeps": int(substeps),
+        "td": "model" if loop is not None else ("series" if td is not None else "probable"),
+        "tl": "model"
+        if tl_loop is not None
+        else ("consistent" if any(r.consistent_T_L for r in runs) else "given"),
+        "td_family": None if loop is None else loop.family,
+        "n_runs": len(runs),
+        "nfev": int(sol.nfev),
+        "njev": None if sol.njev is None else int(sol.njev),
+        "singular_values_scaled_jacobian": unc.scaled_svd[0].tolist(),
+        "initial_state": "measured at sample 0 of every run; Td model history from the probable Td",
+        "stages": stages,
+        "refine": bool(refine),
+    }
