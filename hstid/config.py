@@ -28,6 +28,7 @@ import dataclasses
 import functools
 import hashlib
 import json
+import math
 import re
 import tomllib
 import types
@@ -195,8 +196,6 @@ class HoseConfig:
     @property
     def volume(self) -> float:
         """Hose volume [m³], eq 6.1."""
-        import math
-
         return self.length * math.pi * self.bore**2 / 4.0
 
 
@@ -424,7 +423,7 @@ class FitConfig:
 
 @dataclass(frozen=True)
 class GovernorTdConfig:
-    """The governor Td model (``[greybox] td_model = "governor"``, :mod:`hstid.estimators.governor`):
+    """The governor Td model (``[greybox] td_model = "governor"``, :mod:`hstid.complete.governor`):
     PI on the simulated pump speed toward a reference map of the pump current (§3.2)."""
 
     knots: int = bounded(1, 10)
@@ -478,7 +477,7 @@ class GreyBoxConfig:
         given takes the effect's default); empty when the table is absent."""
         if not self.effects:
             return []
-        from .physics.effects import EFFECTS
+        from .physics.effects import EFFECTS  # here: it loads numba (~0.5 s), for the table only
 
         return [cls(**self.effects[name]) for name, cls in EFFECTS.items() if name in self.effects]
 
@@ -897,7 +896,7 @@ def _toml_type(value: Any) -> str:
 def _check_effects(key: str, effects: dict[str, dict[str, float]]) -> None:
     """Every effect of ``[greybox.effects]`` known, each parameter its own and inside its
     bounds (:class:`~hstid.physics.effects.EffectParam`, in the parameter's unit)."""
-    from .physics.effects import EFFECTS
+    from .physics.effects import EFFECTS  # here: it loads numba (~0.5 s), for the table only
 
     for name, values in effects.items():
         if name not in EFFECTS:

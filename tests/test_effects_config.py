@@ -82,7 +82,8 @@ def test_a_good_table_switches_its_effects_on_with_the_defaults_for_what_it_leav
         ),
         (
             "relief_valve = { p_crak_bar = 260.0 }",
-            "unknown key 'greybox.effects.relief_valve.p_crak_bar': effect 'relief_valve' has the parameters p_crack_bar, gain",
+            "unknown key 'greybox.effects.relief_valve.p_crak_bar': "
+            "effect 'relief_valve' has the parameters p_crack_bar, gain",
         ),
         (
             "relief_valve = { p_crack_bar = 900.0 }",

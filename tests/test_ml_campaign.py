@@ -118,7 +118,8 @@ def _ratios(g: dict, true: dict) -> dict[str, float]:
 @pytest.mark.xfail(
     strict=True,
     reason=(
-        "measured (estimate / truth, seeds 41 / 42 / 43): V/beta 1.23 / 0.88 / 1.54, J_mw 5.7 / 10.2 / 8.0, mu_m 6.2 / 16.6 / 4.7: "
+        "measured (estimate / truth, seeds 41 / 42 / 43): V/beta 1.23 / 0.88 / 1.54, "
+        "J_mw 5.7 / 10.2 / 8.0, mu_m 6.2 / 16.6 / 4.7: "
         "the observer's likelihood on the virtual forwarder does not put V/beta and J_mw within 20 %, mu_m within 30 % "
         "(docs/observer.md, 'Parameters by maximum likelihood')"
     ),

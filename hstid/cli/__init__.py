@@ -58,7 +58,7 @@ COMMANDS: dict[str, tuple[str, str, str]] = {
     "greybox": (
         "greybox",
         "greybox",
-        "Estimate the complete model's free parameters (simulation error on p, ωp, ωm, or maximum likelihood through the observer).",
+        "Estimate the complete model's free parameters (simulation error, or maximum likelihood through the observer).",
     ),
     "validate": (
         "validate",
@@ -78,7 +78,7 @@ COMMANDS: dict[str, tuple[str, str, str]] = {
     "observe": (
         "observe",
         "observe",
-        "Estimate the ground torque TL, the engine torque and the pressure online with a Kalman filter on the HST model.",
+        "Estimate the ground torque TL, the engine torque and the pressure online (a Kalman filter on the HST model).",
     ),
     "simulate": (
         "simulate",
@@ -156,8 +156,9 @@ def usage_error_line(message: str, command_path: str = "hstid") -> str:
 
 def _load(name: str) -> Any:
     """The click command of ``name``, built by typer from its function in its module."""
-    from ._common import guarded  # here, not at the top: it loads the config (~30 ms), --help need not
-
+    from ._common import (
+        guarded,
+    )  # here, not at the top: it loads the config (~30 ms), --help need not
 
     module, function, _ = COMMANDS[name]
     fn = getattr(importlib.import_module(f"{__name__}.{module}"), function)

@@ -59,14 +59,16 @@ __all__ = [
 
 #: What an up-to-date greybox.h5 depends on (the --help texts).
 REUSE = (
-    "A W/<train>/greybox.h5 whose training runs' torque artifacts, config sections (\\[greybox], \\[torque], \\[pump], \\[efficiency], "
-    "\\[inertia], \\[friction], \\[hose], \\[valves], and of \\[fit] the Td/TL inputs and the orders of the families in the loop) "
-    "and hstid version are unchanged is reused, not estimated again (says 'up to date, skipped'); --force estimates."
+    "A W/<train>/greybox.h5 whose training runs' torque artifacts, config sections (\\[greybox], \\[torque], "
+    "\\[pump], \\[efficiency], \\[inertia], \\[friction], \\[hose], \\[valves], and of \\[fit] the Td/TL "
+    "inputs and the orders of the families in the loop) and hstid version are unchanged is reused, not "
+    "estimated again (says 'up to date, skipped'); --force estimates."
 )
 FORCE = "Recompute even where the artifacts (ingest, filter, torque, greybox) are up to date."
 METHOD = (
-    "How the physical parameters are estimated: simulation (free-run simulation error on p, ωp, ωm) or ml (maximum likelihood "
-    "through the observer's Kalman filter, TL and Td as states with free means per run); greybox.h5 records it and is reused only for the same method."
+    "How the physical parameters are estimated: simulation (free-run simulation error on p, ωp, ωm) or ml "
+    "(maximum likelihood through the observer's Kalman filter, TL and Td as states with free means per run); "
+    "greybox.h5 records it and is reused only for the same method."
 )
 
 
@@ -184,7 +186,7 @@ def greybox(
     method: Annotated[str, typer.Option("--method", help=METHOD)] = "simulation",
     no_wait: NoWait = False,
 ) -> None:
-    """Estimate the complete model's free parameters (simulation error on p, ωp, ωm, or maximum likelihood through the observer).
+    """Estimate the complete model's free parameters (simulation error, or maximum likelihood through the observer).
 
     {reuse}
     """
@@ -223,7 +225,8 @@ def print_estimates(model: CompleteModel) -> None:
     """The estimates table, the effects switched on and the warnings, on stdout."""
     r = model.result
     table = Table(
-        title=f"grey-box estimates on {', '.join(model.train)} by {model.method} ({r.n_iterations} iterations, {r.time:.1f} s)"
+        title=f"grey-box estimates on {', '.join(model.train)} by {model.method} "
+        f"({r.n_iterations} iterations, {r.time:.1f} s)"
     )
     for col in ("parameter", "estimate", "std error", "unit", "start"):
         table.add_column(col, justify="right")
@@ -234,8 +237,7 @@ def print_estimates(model: CompleteModel) -> None:
     out = stdout()
     out.print(table)
     if model.effects:
-        out.print(
-            f"effects switched on ([greybox.effects]): {'; '.join(e.spec() for e in effects_from_vector(r.effect_vector, model.effects))}"
-        )
+        on = effects_from_vector(r.effect_vector, model.effects)
+        out.print(f"effects switched on ([greybox.effects]): {'; '.join(e.spec() for e in on)}")
     for w in r.warnings:
         out.print(f"[yellow]warning: {escape(w)}[/yellow]")

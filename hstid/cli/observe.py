@@ -13,7 +13,9 @@ from pathlib import Path
 from typing import Annotated, Optional
 
 import typer
+from rich.table import Table
 
+from ..plots import observer_figure
 from ..stages.observe import check_measure, check_observer_effects, observe_files
 from ._common import (
     check_outputs,
@@ -43,7 +45,8 @@ def observe(
         Optional[str],
         typer.Option(
             "--train",
-            help="Training run(s), comma-separated: the grey-box estimate and the torques' means; default: \\[greybox] train.",
+            help="Training run(s), comma-separated: the grey-box estimate and the torques' means; "
+            "default: \\[greybox] train.",
         ),
     ] = None,
     workdir: Annotated[
@@ -71,7 +74,8 @@ def observe(
         Optional[Path],
         typer.Option(
             "--json",
-            help="Write {measure, runs: {RUN: {p, p_rmse_bar, p_coverage_2sigma, T_L, p_mode, T_L_reference, ...}}} to this file.",
+            help="Write {measure, runs: {RUN: {p, p_rmse_bar, p_coverage_2sigma, T_L, p_mode, "
+            "T_L_reference, ...}}} to this file.",
         ),
     ] = None,
     plots: Annotated[
@@ -96,7 +100,7 @@ def observe(
     ] = "simulation",
     no_wait: NoWait = False,
 ) -> None:
-    """Estimate the ground torque TL, the engine torque and the pressure online with a Kalman filter on the HST model."""
+    """Estimate the ground torque TL, the engine torque and the pressure online (a Kalman filter on the HST model)."""
     check_outputs(folders=[workdir, plots], files=[json_file])
     check_method(method)
     sensors = list(check_measure(split_names(measure, "a sensor would count double") or []))
@@ -150,8 +154,6 @@ def observe(
 
 
 def _print_scores(results, measured) -> None:
-    from rich.table import Table
-
     p_mode = results[0].scores["p_mode"] if results else ""
     table = Table(
         title=f"ground-torque observer, measuring {', '.join(measured)}: p as {p_mode}, TL smoothed"
@@ -188,8 +190,6 @@ def _print_scores(results, measured) -> None:
 
 
 def _figure(folder: Path, ob) -> Path:
-    from ..plots import observer_figure
-
     r = ob.result
     f = r.filtered
     seen = "p" in r.measure

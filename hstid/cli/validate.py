@@ -64,7 +64,8 @@ def validate(
         Optional[Path],
         typer.Option(
             "--json",
-            help="Write {run: {p, n_p, n_m, rmse, ..., greybox_skipped}} to this file (greybox_skipped: true when the model was read from an up-to-date greybox.h5).",
+            help="Write {run: {p, n_p, n_m, rmse, ..., greybox_skipped}} to this file (greybox_skipped: "
+            "true when the model was read from an up-to-date greybox.h5).",
         ),
     ] = None,
     plots: Annotated[
@@ -78,7 +79,8 @@ def validate(
         bool,
         typer.Option(
             "--matrix",
-            help="Also train on every run and score on every run (p fit %); these models are estimated again on every call and not stored.",
+            help="Also train on every run and score on every run (p fit %); these models are estimated "
+            "again on every call and not stored.",
         ),
     ] = False,
     force: Annotated[bool, typer.Option("--force", help=FORCE)] = False,
@@ -120,7 +122,8 @@ def validate(
             _matrix(runs, cfg, plot_dir)
         reused = " (up to date, reused)" if model.skipped else ""
         stderr().print(
-            f"artifacts: {folder / 'greybox.h5'}{reused}, {folder / 'validate.h5'}; plots: {plot_dir} ({len(shown)} PNG)"
+            f"artifacts: {folder / 'greybox.h5'}{reused}, {folder / 'validate.h5'}; "
+            f"plots: {plot_dir} ({len(shown)} PNG)"
         )
 
 

@@ -161,7 +161,8 @@ class GreyBoxSpec:
             else:
                 if name not in names:
                     raise ValueError(
-                        f"{name!r} is not a parameter of these HstParams (table shape {params.eta_vp.shape}, {params.eta_vm.shape})"
+                        f"{name!r} is not a parameter of these HstParams "
+                        f"(table shape {params.eta_vp.shape}, {params.eta_vm.shape})"
                     )
                 i = names.index(name)
                 a, b = lo_all[i], hi_all[i]
@@ -245,7 +246,8 @@ class GreyBoxSpec:
             )
         if "V_over_beta" in free and free & {"V", "beta"}:
             out.append(
-                f"non-identifiable: V_over_beta is free together with {sorted(free & {'V', 'beta'})}; they act as one parameter V/beta"
+                "non-identifiable: V_over_beta is free together with "
+                f"{sorted(free & {'V', 'beta'})}; they act as one parameter V/beta"
             )
         for scale, prefix in (("eta_vp_scale", "eta_vp["), ("eta_vm_scale", "eta_vm[")):
             entries = sorted(n for n in free if n.startswith(prefix))
@@ -362,7 +364,7 @@ class GreyBoxResult:
 
     def to_pandas(self):
         """Parameter table: value, std_error, relative std error, unit, initial, bounds."""
-        import pandas as pd
+        import pandas as pd  # here: pandas loads in ~0.5 s, for this method only
 
         rows = []
         for n, u in zip(self.names, self.units):
@@ -903,7 +905,8 @@ def _identifiability_warnings(names, corr, sv, vt, col_norm) -> list[str]:
         for j in range(i + 1, d):
             if abs(corr[i, j]) > _CORR_WARN:
                 out.append(
-                    f"poorly identifiable: {names[i]} and {names[j]} are correlated (rho = {corr[i, j]:+.4f}); the data do not separate them"
+                    f"poorly identifiable: {names[i]} and {names[j]} are correlated "
+                    f"(rho = {corr[i, j]:+.4f}); the data do not separate them"
                 )
     for k, s in enumerate(sv):
         if s < _SV_WARN:

@@ -73,7 +73,8 @@ _BOUNDS = {
 
 @dataclass(frozen=True)
 class GovernorData:
-    """One run for the governor fit: measured pump speed [rad/s], pump current [A], probable Td [N·m], sample interval [s]."""
+    """One run for the governor fit: measured pump speed [rad/s], pump current [A], probable Td
+    [N·m], sample interval [s]."""
 
     omega_p: np.ndarray
     i_p: np.ndarray
@@ -142,7 +143,8 @@ class GovernorTdModel:
         return out
 
     def probable_td(self, omega_p, i_p, dt: float, td0: float) -> np.ndarray:
-        """The model's Td in the probable Td's terms (eq 6.3 with ``mu_p_probable``), started at the probable ``td0``."""
+        """The model's Td in the probable Td's terms (eq 6.3 with ``mu_p_probable``), started at
+        the probable ``td0``."""
         w = np.asarray(omega_p, dtype=float)
         shift = float(self.loop.params[GOV_SHIFT])
         return self.engine_torque(w, i_p, dt, td0 - shift * w[0]) + shift * w

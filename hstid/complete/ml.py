@@ -129,7 +129,7 @@ class MLSpec:
     Attributes
     ----------
     physical : tuple of str
-        Free physical parameters (names of :class:`~hstid.estimators.greybox.GreyBoxSpec`).
+        Free physical parameters (names of :class:`~hstid.complete.estimation.GreyBoxSpec`).
     run_means : tuple of str
         Torque means free per run: any of ``"T_L_mean"``, ``"T_d_mean"``.
     noise : tuple of str

@@ -419,7 +419,8 @@ def _as_greybox_result(ml) -> GreyBoxResult:
         fit={},
         info={
             "method": "ml",
-            "criterion": "negative log-likelihood of the observer's innovations (p every sample, each new speed reading)",
+            "criterion": "negative log-likelihood of the observer's innovations "
+            "(p every sample, each new speed reading)",
             "physical": list(ML_PHYSICAL),
             "identifiable": dict(ml.identifiable),
             "run_means": record["run_means"],

@@ -381,8 +381,9 @@ class Observability:
             parts.append(f"not observable: {', '.join(bad)}.")
         if "p" not in self.measure and "p" in weak + bad:
             parts.append(
-                "The pressure level is not pinned by the speeds: without a pressure-dependent flow loss a common shift of p, "
-                "TL and Td changes no speed; the estimate's band rests on the torques' prior spread."
+                "The pressure level is not pinned by the speeds: without a pressure-dependent flow "
+                "loss a common shift of p, TL and Td changes no speed; the estimate's band rests on "
+                "the torques' prior spread."
             )
         return " ".join(parts)
 

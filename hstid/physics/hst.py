@@ -101,7 +101,7 @@ class HstTrajectory:
 
     def to_pandas(self):
         """The trajectory as a DataFrame indexed by time (pandas imported only here)."""
-        import pandas as pd
+        import pandas as pd  # here: pandas loads in ~0.5 s, for this method only
 
         return pd.DataFrame(self.x, index=pd.Index(self.t, name="t"), columns=list(STATE_NAMES))
 

@@ -56,9 +56,10 @@ __all__ = [
 
 #: Config sections the complete model reads whole (besides some keys of ``[fit]``): ``[greybox]``
 #: (estimate_complete_model; ``[greybox.effects]`` with it), ``[torque]`` (the consistent TL's
-#: derivative), and what ``HstParams.from_config`` reads: ``[pump]`` (max displacement), ``[efficiency]``, ``[inertia]``,
-#: ``[friction]``, ``[hose]``, ``[valves]``. ``[motor]`` is not read here: the motor map reaches
-#: the model through the torque artifacts' Dm, whose SHA-256 are in the skip key.
+#: derivative), and what :func:`~hstid.configure.hst_params_from_config` reads: ``[pump]`` (max
+#: displacement), ``[efficiency]``, ``[inertia]``, ``[friction]``, ``[hose]``, ``[valves]``.
+#: ``[motor]`` is not read here: the motor map reaches the model through the torque artifacts'
+#: Dm, whose SHA-256 are in the skip key.
 GREYBOX_SECTIONS = (
     "greybox",
     "torque",

@@ -141,7 +141,8 @@ def check_observer_effects(config: Config) -> None:
     for name in config.greybox.effects or {}:
         if name in UNSUPPORTED_EFFECTS:
             raise InputError(
-                f"{config.source}: [greybox.effects] {name}: hstid observe cannot act with it: {UNSUPPORTED_EFFECTS[name]}"
+                f"{config.source}: [greybox.effects] {name}: hstid observe cannot act with it: "
+                f"{UNSUPPORTED_EFFECTS[name]}"
             )
 
 

@@ -12,6 +12,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from ..config import Config
+from ..errors import InputError
 from ..physics.effects import Effect, parse_effects
 from .campaign import (
     CAMPAIGNS,
@@ -107,8 +108,6 @@ def make_campaign(
     InputError
         Unknown campaign or effect.
     """
-    from ..errors import InputError
-
     if campaign not in CAMPAIGNS:
         raise InputError(f"unknown campaign '{campaign}' (known: {', '.join(CAMPAIGNS)})")
     if n_m_shaft not in ("motor", "drive_shaft"):

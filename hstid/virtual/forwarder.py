@@ -46,7 +46,8 @@ V_STUMP = 0.05
 
 # gov = (kp, ki, torque_max, torque_min, time_constant, droop)
 # veh = (r_over_n, drag)
-# ret = (charge [Pa], flow coefficient [Pa/(m³/s)], stump [Pa per unit stump force], time_constant [s], nominal force [N])
+# ret = (charge [Pa], flow coefficient [Pa/(m³/s)], stump [Pa per unit stump force],
+#        time_constant [s], nominal force [N])
 
 
 @njit(cache=True)

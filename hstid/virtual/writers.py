@@ -153,7 +153,7 @@ def csv_bytes(table: np.ndarray, *, quantum_rpm: float = 1.0) -> bytes:
 
 def write_mat(path: str | Path, runs: dict[str, np.ndarray]) -> Path:
     """Write runs as N×7 variables of one MATLAB v5 file (compressed), reproducibly."""
-    from scipy.io import savemat
+    from scipy.io import savemat  # here: scipy.io loads in ~0.5 s, for the .mat format only
 
     path = Path(path)
     savemat(
@@ -172,7 +172,7 @@ def write_mat(path: str | Path, runs: dict[str, np.ndarray]) -> Path:
 
 def write_xlsx(path: str | Path, table: np.ndarray, *, quantum_rpm: float = 1.0) -> Path:
     """Write one run as an Excel workbook: first sheet, header row, values in file units."""
-    from openpyxl import Workbook
+    from openpyxl import Workbook  # here: openpyxl loads in ~0.2 s, for the .xlsx format only
 
     path = Path(path)
     wb = Workbook(write_only=True)
@@ -225,7 +225,7 @@ def write_truth(
         Store series (not time) as float32 rounded to 16 mantissa bits (relative precision
         2⁻¹⁷ ≈ 8e-6: 0.001 bar at 100 bar), which compresses well; for a committed dataset.
     """
-    from ..io.artifacts import write_artifact
+    from ..io.artifacts import write_artifact  # here: h5py loads in ~0.1 s, for truth.h5 only
 
     datasets: dict[str, tuple[np.ndarray, str]] = {}
     runs_attrs = {}
