@@ -7,11 +7,12 @@ import numpy as np
 import pytest
 from greybox_data import measured, virtual_run
 
+from hstid.complete.inputs import GreyBoxInputs
+from hstid.complete.simulation import prepare_greybox, simulate_greybox, simulate_greybox_batch
 from hstid.config import default_config
 from hstid.physics import simulate_hst, simulate_hst_batch
 from hstid.physics.closed_loop import TORQUE_LIMIT
-from hstid.complete.inputs import GreyBoxInputs
-from hstid.complete.simulation import prepare_greybox, simulate_greybox, simulate_greybox_batch
+from hstid.physics.effects import N_EFFECT_PARAMS, effect_vector
 from hstid.physics.kernels import OMEGA_LIMIT, P_HIGH, P_LOW
 from hstid.units import cm3_per_rev_to_m3_per_rad
 from hstid.virtual import default_settings, true_params
@@ -101,8 +102,6 @@ def test_closed_loop_batch_reports_valid_samples_per_set():
 
 
 def _effects() -> np.ndarray:
-    from hstid.physics.effects import N_EFFECT_PARAMS, effect_vector
-
     vec = effect_vector([])
     assert vec.shape == (N_EFFECT_PARAMS,)
     return vec[None, :]

@@ -11,9 +11,13 @@ from types import SimpleNamespace
 
 import numpy as np
 import pytest
+from conftest import synthetic_run, write_csv
 from typer.testing import CliRunner
 
 from hstid.cli import app
+from hstid.complete.estimation import GreyBoxSpec, estimate_greybox
+from hstid.complete.observer import delayed_command, observer_transition
+from hstid.complete.runs import observer_inputs
 from hstid.config import (
     config_from_dict,
     config_text_with_effects,
@@ -21,11 +25,15 @@ from hstid.config import (
     default_config_path,
     load_config,
 )
+from hstid.configure import hst_params_from_config
 from hstid.io.artifacts import parent_record, read_artifact
 from hstid.physics.effects import Leakage, ReliefValve, effect_vector
 from hstid.stages.common import read_run
+from hstid.stages.discover import discovered_config_text
 from hstid.stages.greybox import build_complete_model, greybox_skip_key, read_complete_model
+from hstid.stages.observe import observer_model
 from hstid.stages.pipeline import prepare_runs
+from hstid.validation.discovery import configured_effects
 
 DATA = Path(__file__).resolve().parents[1] / "datasets" / "virtual-840"
 #: Cracks inside run 9's pressure range (its high side reaches about 190 bar).
@@ -40,8 +48,6 @@ def _config_file(tmp_path: Path, table: str, name: str = "c.toml") -> Path:
 
 
 def _csv(tmp_path: Path) -> Path:
-    from conftest import synthetic_run, write_csv
-
     return write_csv(synthetic_run(n=2000), tmp_path / "run_01.csv")
 
 
@@ -153,9 +159,6 @@ def run_09(tmp_path_factory):
 
 
 def test_the_model_is_estimated_as_with_the_effect_passed_explicitly(run_09):
-    from hstid.complete.estimation import GreyBoxSpec, estimate_greybox
-    from hstid.configure import hst_params_from_config
-
     m, cfg = run_09.model, run_09.cfg
     explicit = estimate_greybox(
         [m.inputs(run_09.runs["run_09"])],
@@ -201,10 +204,6 @@ def test_greybox_h5_records_the_effects_and_rebuilds_bit_for_bit(run_09):
 
 
 def test_the_observer_acts_with_the_models_effects(run_09):
-    from hstid.complete.observer import observer_transition
-    from hstid.complete.runs import observer_inputs
-    from hstid.stages.observe import observer_model
-
     run = run_09.runs["run_09"]
     with_effect = observer_model(run_09.cfg, 1.0 / run.fs, [run], run_09.model)
     assert np.array_equal(with_effect.effects_si(), run_09.model.result.effect_vector)
@@ -225,8 +224,6 @@ def test_the_observer_acts_with_the_models_effects(run_09):
 
 
 def test_the_observer_reads_a_delayed_pump_command():
-    from hstid.complete.observer import delayed_command
-
     d = np.arange(10.0)
     assert np.allclose(delayed_command(d, 0.02, 0.01), np.r_[0.0, 0.0, d[:-2]], rtol=0.0, atol=1e-9)
     assert np.allclose(
@@ -263,8 +260,6 @@ def test_observe_refuses_an_effect_it_cannot_act_with_before_work(tmp_path):
 
 
 def test_discovery_starts_from_the_configured_effects_with_every_parameter():
-    from hstid.validation.discovery import configured_effects
-
     cfg = default_config().replace(
         greybox={"effects": {"relief_valve": {"p_crack_bar": 260.0}, "leakage": {}}}
     )
@@ -281,8 +276,6 @@ def test_discovery_starts_from_the_configured_effects_with_every_parameter():
 
 
 def test_the_written_config_keeps_the_comments_and_holds_the_effects_exactly(tmp_path):
-    from hstid.stages.discover import discovered_config_text
-
     found = {"relief_valve": {"p_crack_bar": 260.00412345678, "gain": 1.4312345678e-9}}
     report = SimpleNamespace(
         accepted=["relief_valve"],

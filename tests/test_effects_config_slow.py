@@ -18,6 +18,9 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
+from hstid.cli import app
+from hstid.config import load_config
+
 pytestmark = pytest.mark.slow
 
 RUNS = ("run_09", "run_05", "run_11", "run_12")
@@ -26,8 +29,6 @@ HELD_OUT = ("run_05", "run_11")
 
 
 def _invoke(args: list[str]):
-    from hstid.cli import app
-
     result = CliRunner().invoke(app, args)
     assert result.exit_code == 0, result.output
     return result
@@ -71,8 +72,6 @@ def _held_out_p_fit(tmp_path: Path, files: list[str], name: str, config: Path | 
 
 
 def test_discover_writes_a_config_that_validates_better_with_the_effect(tmp_path):
-    from hstid.config import load_config
-
     files = _campaign(tmp_path / "c")
     written = tmp_path / "with_effect.toml"
     _invoke(

@@ -8,15 +8,17 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from hstid.config import ConfigError, load_config
 from hstid.complete.governor import GovernorData, GovernorTdModel, fit_governor
-from hstid.configure import current_map_from_config
-from hstid.physics.closed_loop import GOV_SHIFT, N_GOV_PARAMS, governor_series
-from hstid.complete.loops import GovernorLoopModel, TdLoopModel
 from hstid.complete.inputs import GreyBoxInputs
+from hstid.complete.loops import GovernorLoopModel, TdLoopModel
+from hstid.complete.model import validate_runs
 from hstid.complete.simulation import simulate_greybox
-from hstid.configure import pump_map_from_config
-from hstid.configure import hst_params_from_config
+from hstid.config import ConfigError, load_config
+from hstid.configure import current_map_from_config, hst_params_from_config, pump_map_from_config
+from hstid.physics.closed_loop import GOV_SHIFT, N_GOV_PARAMS, governor_reference, governor_series
+from hstid.stages.common import read_run
+from hstid.stages.greybox import build_complete_model, read_complete_model
+from hstid.stages.pipeline import prepare_runs
 
 DATA = Path(__file__).resolve().parents[1] / "datasets" / "virtual-840"
 DT = 0.01
@@ -175,7 +177,6 @@ def test_fitted_on_data_of_a_known_governor_it_recovers_its_gains(friction):
     else:
         assert m.mu_p == mu_prob and m.loop.params[GOV_SHIFT] == 0.0
     # The reference at the knots (they sit at the training currents' quantiles).
-    from hstid.physics.closed_loop import governor_reference
 
     for i in m.loop.knots_i:
         assert governor_reference(i, m.loop.knots_i, m.loop.knots_w) == pytest.approx(
@@ -221,11 +222,6 @@ def test_config_governor_table():
 
 
 def test_the_stage_fits_runs_stores_and_rebuilds_the_governor(tmp_path):
-    from hstid.stages.common import read_run
-    from hstid.stages.greybox import build_complete_model, read_complete_model
-    from hstid.complete.model import validate_runs
-    from hstid.stages.pipeline import prepare_runs
-
     (chain,) = prepare_runs(
         [DATA / "run_09.csv.gz"], tmp_path / "w", load_config(), through="torque"
     )

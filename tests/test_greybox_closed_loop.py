@@ -1,15 +1,18 @@
 """The closed-loop grey-box kernel: open-loop equivalence, the Td model in the loop, steady state."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 from greybox_data import measured, virtual_run
 
+from hstid.complete.inputs import GreyBoxInputs
+from hstid.complete.loops import td_loop_model
+from hstid.complete.simulation import simulate_greybox, simulate_greybox_batch
 from hstid.estimators import NarxModel, PolynomialModel
 from hstid.estimators.scaling import Normalisation, ScaledModel
 from hstid.physics import simulate_hst
-from hstid.complete.inputs import GreyBoxInputs
-from hstid.complete.simulation import simulate_greybox, simulate_greybox_batch
-from hstid.complete.loops import td_loop_model
+from hstid.physics.effects import override_factor
 
 
 @pytest.fixture(scope="module")
@@ -219,8 +222,6 @@ def test_tl_model_on_the_simulated_pressure_settles_where_the_equations_balance(
 
 
 def test_tl_model_and_consistent_tl_exclude_each_other(run):
-    import dataclasses
-
     data, truth, _ = run
     consistent = dataclasses.replace(data, alpha_m=np.zeros(data.n), consistent_T_L=True)
     with pytest.raises(ValueError, match="exclude each other"):
@@ -232,8 +233,6 @@ def test_tl_model_and_consistent_tl_exclude_each_other(run):
 def test_d_p_input_is_the_displacement_in_use(run):
     """A loop model's D_p input is the simulated displacement in use (in command units): cut by an
     override, lagged by the swashplate, read through the pump-map correction; "command" keeps the series."""
-    from hstid.physics.effects import override_factor
-
     data, truth, _ = run
     g = 1.5e7  # Td = g·D_p [N·m per m³/rad]: of the order of Dp·Δp at 150 bar
     model = PolynomialModel([1.0], [[g]], [0], input_names=["D_p"])

@@ -5,6 +5,7 @@ import pytest
 from greybox_data import measured, virtual_run
 
 from hstid.complete.estimation import GreyBoxSpec, estimate_greybox
+from hstid.estimators import PolynomialModel
 
 FREE = ("V_over_beta", "mu_p", "mu_m", "J_mw", "J_pd", "eta_vp_scale")
 #: Relative tolerance on top of the reported uncertainty: the data are the model's own output
@@ -85,8 +86,6 @@ def test_v_and_beta_warning(case):
 
 def test_closed_loop_recovery(case):
     """With a Td model (gain on the simulated Δp) in the loop, mu_m and V/β are recovered."""
-    from hstid.estimators import PolynomialModel
-
     data, truth, _, values = case
     model = PolynomialModel([1.0, -0.5], [[1.2e-5]], [0], input_names=["dp"])
     cl = measured(

@@ -13,12 +13,16 @@ import pytest
 from typer.testing import CliRunner
 
 from hstid.cli import app
-from hstid.config import load_config
+from hstid.complete.model import validate_runs
+from hstid.config import default_config_path, load_config
 from hstid.io.artifacts import parent_record, read_artifact
 from hstid.stages.common import read_run
-from hstid.stages.greybox import build_complete_model, greybox_skip_key, read_complete_model
-from hstid.complete.model import validate_runs
-from hstid.stages.greybox import params_record
+from hstid.stages.greybox import (
+    build_complete_model,
+    greybox_skip_key,
+    params_record,
+    read_complete_model,
+)
 from hstid.stages.observe import observer_model
 from hstid.stages.pipeline import prepare_runs
 
@@ -134,7 +138,6 @@ def test_an_unknown_method_is_a_one_line_error_before_any_work(tmp_path):
 def test_greybox_json_says_the_method(tmp_path):
     out = tmp_path / "g.json"
     cfg = tmp_path / "c.toml"
-    from hstid.config import default_config_path
 
     cfg.write_text(
         default_config_path().read_text().replace("max_evaluations = 60", "max_evaluations = 1")

@@ -8,11 +8,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from hstid.config import load_config
-from hstid.stages.common import read_run
-from hstid.io.artifacts import ParentRecord, parent_record
-from hstid.stages.greybox import build_complete_model, greybox_skip_key, read_complete_model
 from hstid.complete.model import validate_runs
+from hstid.config import load_config
+from hstid.io.artifacts import ParentRecord, parent_record
+from hstid.stages.common import read_run
+from hstid.stages.greybox import build_complete_model, greybox_skip_key, read_complete_model
 from hstid.stages.pipeline import prepare_runs
 
 DATA = Path(__file__).resolve().parents[1] / "datasets" / "virtual-840"

@@ -7,15 +7,20 @@ denominator ``ΠF_j`` with measured outputs instead was catastrophic on the forw
 torque (F roots 0.9996 and 0.99997, B ≈ b(1 − q⁻¹)): fit −2e8 % against 84.6 % from zero.
 """
 
+import json
+import warnings
 from pathlib import Path
 
 import numpy as np
 import pytest
 from scipy.signal import lfilter, lfiltic
 
+from hstid.estimators import Normalisation, ScaledModel, oe
 from hstid.estimators.armax import armax
 from hstid.estimators.arx import arx
 from hstid.estimators.polynomial import PolynomialModel
+from hstid.stages import prepare_runs, read_run
+from hstid.stages.fit import experiment_of
 from hstid.validation.metrics import compare, fit_percent
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -193,9 +198,6 @@ def test_bj_k_step_prediction_converges_to_simulation():
 def forwarder_torque(tmp_path_factory):
     if not (DATA / "run_09.csv.gz").exists():
         pytest.skip("bundled virtual-840 campaign not present")
-    from hstid.estimators import Normalisation, oe
-    from hstid.stages import prepare_runs, read_run
-    from hstid.stages.fit import experiment_of
 
     chains = prepare_runs(
         [DATA / "run_09.csv.gz", DATA / "run_05.csv.gz"],
@@ -212,7 +214,6 @@ def forwarder_torque(tmp_path_factory):
 
 def test_forwarder_oe_measured_initial_state_is_not_catastrophic(forwarder_torque):
     model, e, norm, val = forwarder_torque
-    from hstid.estimators import ScaledModel
 
     zero = fit_percent(e.y[10:], model.simulate(e.u)[10:])
     measured = fit_percent(e.y[10:], model.simulate(e.u, e.y)[10:])
@@ -233,13 +234,7 @@ def test_forwarder_oe_measured_initial_state_is_not_catastrophic(forwarder_torqu
 
 
 def test_forwarder_unstable_arx_is_flagged(forwarder_torque):
-    import json
-    import warnings
-
-    from hstid.estimators import ScaledModel
-
     _, e, norm, val = forwarder_torque
-    from hstid.estimators import PolynomialModel
 
     fitted = arx([e], 2, [2, 2], [1, 1]).model
     # The same input part with poles at 1.08 and 0.5: what one-step least squares on

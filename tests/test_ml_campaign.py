@@ -17,6 +17,9 @@ import statistics
 import pytest
 from typer.testing import CliRunner
 
+from hstid.cli import app
+from hstid.io.artifacts import read_artifact
+
 pytestmark = pytest.mark.slow
 
 SEEDS = (41, 42, 43)
@@ -26,8 +29,6 @@ HELD_OUT = ("run_05", "run_11", "run_12")
 
 
 def _app():
-    from hstid.cli import app
-
     return app
 
 
@@ -39,8 +40,6 @@ def _invoke(args: list[str]) -> None:
 @pytest.fixture(scope="module")
 def reports(tmp_path_factory):
     """Per seed: the greybox JSON, the observe JSON, the true parameters of run 9's gear."""
-    from hstid.io.artifacts import read_artifact
-
     out = {}
     for seed in SEEDS:
         base = tmp_path_factory.mktemp(f"seed{seed}")

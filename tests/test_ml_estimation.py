@@ -10,7 +10,6 @@ import dataclasses
 import numpy as np
 import pytest
 
-from hstid.configure import hst_params_from_config, observer_noise_from_config
 from hstid.complete.ml import MLRun, MLSpec, _innovations, estimate_ml, neg_log_likelihood
 from hstid.complete.observer import (
     ObserverInputs,
@@ -19,6 +18,7 @@ from hstid.complete.observer import (
     simulate_observer_model,
 )
 from hstid.config import DEFAULT_OBSERVER, default_config
+from hstid.configure import hst_params_from_config, observer_noise_from_config
 from hstid.physics.params import HstParams
 
 DT = 0.01

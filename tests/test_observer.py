@@ -8,8 +8,9 @@ import dataclasses
 
 import numpy as np
 import pytest
+from typer.testing import CliRunner
 
-from hstid.configure import hst_params_from_config, observer_noise_from_config
+from hstid.cli import app
 from hstid.complete.observer import (
     STATES,
     ObserverInputs,
@@ -20,12 +21,13 @@ from hstid.complete.observer import (
     run_observer,
     simulate_observer_model,
 )
-from hstid.config import DEFAULT_OBSERVER, default_config
+from hstid.complete.runs import observer_readings
+from hstid.config import DEFAULT_OBSERVER, config_from_dict, default_config
+from hstid.configure import hst_params_from_config, observer_noise_from_config
 from hstid.data import Run
+from hstid.errors import InputError
 from hstid.physics.params import HstParams
 from hstid.stages.observe import check_measure, score_run, torque_means
-from hstid.complete.runs import observer_readings
-from hstid.errors import InputError
 
 DT = 0.01
 N = 3000  # 30 s at 100 Hz
@@ -224,7 +226,6 @@ def test_observer_config_section_is_the_default_and_converted_to_si():
     assert r[1] == r[2] == pytest.approx(q**2 / 12 + j**2)
     no_table = cfg.to_dict()
     no_table.pop("observer")
-    from hstid.config import config_from_dict
 
     assert config_from_dict(no_table).observer_settings == DEFAULT_OBSERVER
 
@@ -246,10 +247,6 @@ def test_a_state_leaving_the_envelope_stops_the_filter():
 
 
 def test_cli_refuses_a_measure_without_both_speeds_before_any_work(tmp_path):
-    from typer.testing import CliRunner
-
-    from hstid.cli import app
-
     r = CliRunner().invoke(
         app,
         [

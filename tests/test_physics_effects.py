@@ -5,9 +5,9 @@ import pytest
 
 from hstid.config import default_config
 from hstid.errors import InputError
-from hstid.physics import EFFECTS, N_EFFECT_PARAMS, Effect, effect_vector
+from hstid.physics import EFFECTS, N_EFFECT_PARAMS, Effect, effect_vector, simulate_hst
 from hstid.physics.effects import air_bulk_modulus, neutral_effect_vector
-from hstid.virtual import default_settings, prepare_run, run_plant
+from hstid.virtual import default_settings, prepare_run, run_plant, true_params
 
 NAMES = [
     "swashplate_lag",
@@ -143,9 +143,6 @@ def test_leakage_slows_the_motor():
 
 def test_air_in_oil_slows_the_pressure_response():
     """Open-loop step in pump displacement at 40 bar: the pressure rises slower with air."""
-    from hstid.physics import simulate_hst
-    from hstid.virtual import true_params
-
     plant = true_params(default_config(), default_settings(), "low")
     cm3 = 1e-6 / (2 * np.pi)
     n = 3000

@@ -3,10 +3,9 @@
 import numpy as np
 import pytest
 
-from hstid.configure import hst_params_from_config
 from hstid.config import default_config
+from hstid.configure import hst_params_from_config, motor_map_from_config, pump_map_from_config
 from hstid.physics import derivatives, flows, hose_only_pressure, simulate_hst, simulate_hst_batch
-from hstid.configure import motor_map_from_config, pump_map_from_config
 from hstid.units import cm3_per_rev_to_m3_per_rad
 from hstid.virtual import default_settings, simulate_run, true_params
 

@@ -8,6 +8,7 @@ from pathlib import Path
 from typer.testing import CliRunner
 
 from hstid.cli import app
+from hstid.config import default_config_path
 from hstid.io.artifacts import read_artifact, read_header
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -63,8 +64,6 @@ def test_validate_scores_every_run_and_writes_artifacts(tmp_path):
 
 
 def _small_config(tmp_path, max_evaluations: int) -> str:
-    from hstid.config import default_config_path
-
     cfg = tmp_path / f"max{max_evaluations}.toml"
     text = default_config_path().read_text()
     assert "max_evaluations = 60" in text
@@ -138,8 +137,6 @@ def test_validate_with_an_unknown_training_run_is_a_clear_error(tmp_path):
 
 def test_a_tl_model_in_the_loop_replaces_the_back_calculated_tl(tmp_path):
     """``tl_source = "model"``: the TL model is fitted, stored and run in the loop."""
-    from hstid.config import default_config_path
-
     cfg = tmp_path / "tl.toml"
     text = default_config_path().read_text()
     assert 'tl_source = "consistent"' in text

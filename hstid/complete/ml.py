@@ -57,8 +57,8 @@ from typing import Any
 
 import numpy as np
 
-from .estimation import GreyBoxSpec, ParameterScaling
 from ..physics.params import HstParams
+from .estimation import GreyBoxSpec, ParameterScaling
 from .observer import (
     SENSOR_STATE,
     SENSORS,

@@ -39,8 +39,8 @@ from ..stages.fit import estimate_family, experiment_of
 from ..units import PA_PER_BAR, RAD_S_PER_RPM
 from ..validation.metrics import compare, fit_percent, is_bounded, rmse
 from .estimation import GreyBoxResult, GreyBoxSpec, estimate_greybox
-from .inputs import GreyBoxInputs
 from .governor import GOVERNOR_INPUTS, fit_governor
+from .inputs import GreyBoxInputs
 from .ml import MLRun, MLSpec, describe, estimate_ml
 from .runs import governor_data, greybox_inputs, observer_inputs, observer_readings
 from .simulation import GreyBoxTrajectory, simulate_greybox

@@ -47,8 +47,8 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
-from ..held import update_phase
 from ..estimators.kalman import KalmanResult, kalman_filter, rts_smoother
+from ..held import update_phase
 from ..physics.effects import EFFECTS, delayed_sample, effect_vector
 from ..physics.kernels import hst_substep, in_envelope
 from ..physics.params import HstParams

@@ -19,7 +19,6 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-
 __all__ = [
     "pump_map_text",
     "pump_map_code",

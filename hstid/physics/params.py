@@ -18,7 +18,6 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-
 __all__ = [
     "HstParams",
     "SCALAR_NAMES",
