@@ -498,6 +498,7 @@ def estimate_greybox(
     warnings += _identifiability_warnings(spec.free, unc.correlation, *unc.scaled_svd)
     warnings += _bound_warnings(spec.free, x_hat, lo, hi)
     params_hat, eff_hat, pump = spec.apply(params0, x_hat, effects)
+    fit = problem.free_run_fit(x_hat)
     names = spec.free
     return GreyBoxResult(
         params=params_hat,
@@ -521,7 +522,7 @@ def estimate_greybox(
         noise_variance=unc.noise_variance,
         n_residuals=int(sol.fun.size),
         scales=problem.scales,
-        fit=problem.free_run_fit(x_hat),
+        fit=fit,
         info=_info(problem, sol, stages, unc, weights, method, reinit, refine, substeps),
     )
 

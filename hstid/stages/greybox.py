@@ -191,53 +191,17 @@ def build_complete_model(
 def read_complete_model(source: str | Path | Artifact) -> CompleteModel:
     """The complete model stored in a ``greybox.h5`` (a path, or the artifact read): the
     estimated HstParams, the pump-map correction, the effect vector, the Td and (optional) TL
-    models rebuilt from their arrays, the TL policy; it simulates bit for bit like the model that was written.
-    ``skipped`` is True."""
+    models rebuilt from their arrays, the TL policy; it simulates bit for bit like the model
+    that was written. ``skipped`` is True."""
     art = source if isinstance(source, Artifact) else read_artifact(Path(source), "greybox")
     path = art.path
-    a, est = art.attrs, art.attrs["estimation"]
+    a = art.attrs
     if "tl_policy" not in a:
         raise InputError(
-            f"{path}: written by an older hstid without the TL policy; run with --force to re-estimate"
+            f"{path}: written by an older hstid without the TL policy; "
+            "run with --force to re-estimate"
         )
-
-    params = HstParams(
-        **{
-            k: (
-                np.asarray(v["value"], dtype=float)
-                if isinstance(v["value"], list)
-                else float(v["value"])
-            )
-            for k, v in est["params"].items()
-        }
-    )
-    names = tuple(est["names"])
-    e = est["estimates"]
-    result = GreyBoxResult(
-        params=params,
-        estimates={n: float(e[n]["value"]) for n in names},
-        std_errors={n: _num(e[n]["std_error"]) for n in names},
-        names=names,
-        units=tuple(e[n]["unit"] for n in names),
-        initial={n: float(e[n]["initial"]) for n in names},
-        bounds={n: (float(e[n]["bounds"][0]), float(e[n]["bounds"][1])) for n in names},
-        covariance=np.asarray(art["covariance"]),
-        correlation=np.asarray(art["correlation"]),
-        pump=dict(est["pump"]),
-        effect_vector=_stored_effect_vector(a, path),
-        cost_history=[float(c) for c in art["cost_history"]],
-        n_evaluations=int(est["n_evaluations"]),
-        n_iterations=int(est["n_iterations"]),
-        time=float(est["time"]),
-        success=bool(est["success"]),
-        message=str(est["message"]),
-        warnings=list(est["warnings"]),
-        noise_variance=_num(est["noise_variance"]),
-        n_residuals=int(est["n_residuals"]),
-        scales=dict(est["scales"]),
-        fit={k: dict(v) for k, v in est["fit"].items()},
-        info=dict(est["info"]),
-    )
+    result = _stored_result(art)
     td, tl, policy = a["td_model"], a.get("tl_model"), a["tl_policy"]
     if td["family"] == "governor":
         arrays = {
@@ -266,6 +230,48 @@ def read_complete_model(source: str | Path | Artifact) -> CompleteModel:
         path=path,
         effects=[e["name"] for e in a.get("effects", [])],
         method=str(a.get("method", "simulation")),
+    )
+
+
+def _stored_result(art: Artifact) -> GreyBoxResult:
+    """The estimation record of a ``greybox.h5`` as the :class:`GreyBoxResult` it was written from."""
+    est = art.attrs["estimation"]
+    params = HstParams(
+        **{
+            k: (
+                np.asarray(v["value"], dtype=float)
+                if isinstance(v["value"], list)
+                else float(v["value"])
+            )
+            for k, v in est["params"].items()
+        }
+    )
+    names = tuple(est["names"])
+    e = est["estimates"]
+    return GreyBoxResult(
+        params=params,
+        estimates={n: float(e[n]["value"]) for n in names},
+        std_errors={n: _num(e[n]["std_error"]) for n in names},
+        names=names,
+        units=tuple(e[n]["unit"] for n in names),
+        initial={n: float(e[n]["initial"]) for n in names},
+        bounds={n: (float(e[n]["bounds"][0]), float(e[n]["bounds"][1])) for n in names},
+        covariance=np.asarray(art["covariance"]),
+        correlation=np.asarray(art["correlation"]),
+        pump=dict(est["pump"]),
+        effect_vector=_stored_effect_vector(art.attrs, art.path),
+        cost_history=[float(c) for c in art["cost_history"]],
+        n_evaluations=int(est["n_evaluations"]),
+        n_iterations=int(est["n_iterations"]),
+        time=float(est["time"]),
+        success=bool(est["success"]),
+        message=str(est["message"]),
+        warnings=list(est["warnings"]),
+        noise_variance=_num(est["noise_variance"]),
+        n_residuals=int(est["n_residuals"]),
+        scales=dict(est["scales"]),
+        fit={k: dict(v) for k, v in est["fit"].items()},
+        info=dict(est["info"]),
     )
 
 
