@@ -9,7 +9,7 @@ parameters, ``[observer]``'s noises and substeps, the torque means of the run it
 best of ``--repeat`` after one call that compiles: the filter alone (the online observer),
 the filter with the Rauch–Tung–Striebel smoother (the offline estimate), the observability
 report; and the complete model's open-loop simulation of the same run
-(:func:`hstid.physics.closed_loop.simulate_greybox` with the probable Td and TL, the same
+(:func:`hstid.complete.simulation.simulate_greybox` with the probable Td and TL, the same
 substeps). The compile time of the first call is printed too.
 """
 
@@ -29,8 +29,7 @@ from hstid.complete.observer import observability, run_observer  # noqa: E402
 from hstid.config import default_config  # noqa: E402
 from hstid.complete.simulation import simulate_greybox  # noqa: E402
 from hstid.stages.common import read_run  # noqa: E402
-from hstid.complete.runs import greybox_inputs  # noqa: E402
-from hstid.complete.runs import observer_inputs, observer_readings  # noqa: E402
+from hstid.complete.runs import greybox_inputs, observer_inputs, observer_readings  # noqa: E402
 from hstid.stages.observe import observer_model  # noqa: E402
 from hstid.stages.pipeline import prepare_runs  # noqa: E402
 

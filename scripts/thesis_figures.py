@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 
 import hstid
+import hstid.configure
 from hstid.plots import complete_model_figure, measured_vs_simulated
 from hstid.stages.fit import fit_torque_models
 from hstid.complete.model import estimate_complete_model, validate_runs
