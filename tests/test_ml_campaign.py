@@ -17,6 +17,9 @@ import statistics
 import pytest
 from typer.testing import CliRunner
 
+from hstid.cli import app
+from hstid.io.artifacts import read_artifact
+
 pytestmark = pytest.mark.slow
 
 SEEDS = (41, 42, 43)
@@ -26,8 +29,6 @@ HELD_OUT = ("run_05", "run_11", "run_12")
 
 
 def _app():
-    from hstid.cli import app
-
     return app
 
 
@@ -39,8 +40,6 @@ def _invoke(args: list[str]) -> None:
 @pytest.fixture(scope="module")
 def reports(tmp_path_factory):
     """Per seed: the greybox JSON, the observe JSON, the true parameters of run 9's gear."""
-    from hstid.io.artifacts import read_artifact
-
     out = {}
     for seed in SEEDS:
         base = tmp_path_factory.mktemp(f"seed{seed}")
@@ -118,7 +117,8 @@ def _ratios(g: dict, true: dict) -> dict[str, float]:
 @pytest.mark.xfail(
     strict=True,
     reason=(
-        "measured (estimate / truth, seeds 41 / 42 / 43): V/beta 1.23 / 0.88 / 1.54, J_mw 5.7 / 10.2 / 8.0, mu_m 6.2 / 16.6 / 4.7: "
+        "measured (estimate / truth, seeds 41 / 42 / 43): V/beta 1.23 / 0.88 / 1.54, "
+        "J_mw 5.7 / 10.2 / 8.0, mu_m 6.2 / 16.6 / 4.7: "
         "the observer's likelihood on the virtual forwarder does not put V/beta and J_mw within 20 %, mu_m within 30 % "
         "(docs/observer.md, 'Parameters by maximum likelihood')"
     ),

@@ -18,6 +18,7 @@ from hstid.complete.observer import (
     simulate_observer_model,
 )
 from hstid.config import DEFAULT_OBSERVER, default_config
+from hstid.configure import hst_params_from_config, observer_noise_from_config
 from hstid.physics.params import HstParams
 
 DT = 0.01
@@ -28,7 +29,7 @@ SUBSTEPS = DEFAULT_OBSERVER.substeps
 
 def _true_params() -> HstParams:
     """A plausible plant: the nominal config with physical inertia and frictions."""
-    return HstParams.from_config(default_config()).replace(J_mw=0.5, mu_m=0.4, mu_p=0.5)
+    return hst_params_from_config(default_config()).replace(J_mw=0.5, mu_m=0.4, mu_p=0.5)
 
 
 def _inputs(rng: np.random.Generator, n: int) -> ObserverInputs:
@@ -49,7 +50,7 @@ def _noise() -> ObserverNoise:
     between the charge check valve and the relief valve, whose switching the filter's
     likelihood does not follow smoothly."""
     return dataclasses.replace(
-        ObserverNoise.from_config(default_config()), tl_std=80.0, td_std=80.0
+        observer_noise_from_config(default_config()), tl_std=80.0, td_std=80.0
     )
 
 

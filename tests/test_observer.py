@@ -8,23 +8,26 @@ import dataclasses
 
 import numpy as np
 import pytest
+from typer.testing import CliRunner
 
+from hstid.cli import app
 from hstid.complete.observer import (
     STATES,
     ObserverInputs,
     ObserverModel,
-    ObserverNoise,
     observability,
     observer_transition,
     reading_rows,
     run_observer,
     simulate_observer_model,
 )
-from hstid.config import DEFAULT_OBSERVER, default_config
+from hstid.complete.runs import observer_readings
+from hstid.config import DEFAULT_OBSERVER, config_from_dict, default_config
+from hstid.configure import hst_params_from_config, observer_noise_from_config
 from hstid.data import Run
-from hstid.physics.params import HstParams
-from hstid.stages.observe import check_measure, observer_readings, score_run, torque_means
 from hstid.errors import InputError
+from hstid.physics.params import HstParams
+from hstid.stages.observe import check_measure, score_run, torque_means
 
 DT = 0.01
 N = 3000  # 30 s at 100 Hz
@@ -33,7 +36,7 @@ CM3_PER_REV = 1e-6 / (2 * np.pi)
 
 def _params() -> HstParams:
     """A plausible plant: the nominal config with physical motor-side inertia and friction."""
-    return HstParams.from_config(default_config()).replace(J_mw=0.5, mu_m=0.4, mu_p=0.5)
+    return hst_params_from_config(default_config()).replace(J_mw=0.5, mu_m=0.4, mu_p=0.5)
 
 
 def _inputs(rng: np.random.Generator) -> ObserverInputs:
@@ -62,7 +65,7 @@ def _equilibrium(
 
 def _model(params: HstParams, tl: float, td: float) -> ObserverModel:
     return ObserverModel(
-        params, ObserverNoise.from_config(default_config()), tl, td, DT, DEFAULT_OBSERVER.substeps
+        params, observer_noise_from_config(default_config()), tl, td, DT, DEFAULT_OBSERVER.substeps
     )
 
 
@@ -215,7 +218,7 @@ def test_torque_means_are_eqs_6_3_and_6_5_with_the_models_parameters():
 def test_observer_config_section_is_the_default_and_converted_to_si():
     cfg = default_config()
     assert cfg.observer == DEFAULT_OBSERVER
-    noise = ObserverNoise.from_config(cfg)
+    noise = observer_noise_from_config(cfg)
     assert noise.pressure_std == pytest.approx(cfg.observer.pressure_noise_bar * 1e5)
     r = noise.reading_variance()
     q = cfg.observer.speed_quantum_rpm * 2 * np.pi / 60
@@ -223,7 +226,6 @@ def test_observer_config_section_is_the_default_and_converted_to_si():
     assert r[1] == r[2] == pytest.approx(q**2 / 12 + j**2)
     no_table = cfg.to_dict()
     no_table.pop("observer")
-    from hstid.config import config_from_dict
 
     assert config_from_dict(no_table).observer_settings == DEFAULT_OBSERVER
 
@@ -245,10 +247,6 @@ def test_a_state_leaving_the_envelope_stops_the_filter():
 
 
 def test_cli_refuses_a_measure_without_both_speeds_before_any_work(tmp_path):
-    from typer.testing import CliRunner
-
-    from hstid.cli import app
-
     r = CliRunner().invoke(
         app,
         [
