@@ -54,7 +54,7 @@ def fit_args(files: list[Path], work: Path, *extra: str) -> list[str]:
 def strict_clean(work: Path) -> tuple[bool, int]:
     """Whether every artifact passes ``inspect --strict``, and how many hidden temporaries remain."""
     ok = all(run("inspect", str(p), "--strict").returncode == 0 for p in sorted(work.rglob("*.h5")))
-    hidden = sum(1 for p in work.rglob(".*") if ".tmp-" in p.name or ".old-" in p.name)
+    hidden = sum(1 for p in work.rglob(".*") if ".tmp-" in p.name)
     return ok, hidden
 
 

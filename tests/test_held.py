@@ -1,11 +1,11 @@
-"""Reconstruction of sample-and-hold channels (hstid.held)."""
+"""Reconstruction of sample-and-hold channels (hstid.conditioning.held)."""
 
 import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from hstid.held import interpolate_held, update_phase
+from hstid.conditioning.held import interpolate_held, update_phase
 
 
 def staircase(true: np.ndarray, hold: int, phase: int) -> np.ndarray:

@@ -1,6 +1,7 @@
-"""Artifacts are written with h5py's low-level API for speed; the files must be byte for byte
-those the high-level calls (``f.attrs[k] = v``, ``f.create_dataset(...).attrs["units"]``)
-write, so files regenerated from the same inputs stay byte-identical across the change."""
+"""An artifact is byte for byte the file of h5py's plain calls (``f.attrs[k] = v``,
+``f.create_dataset(...).attrs["units"] = u``) in its schema's order: the header before the
+datasets, or after them in the stages of ``HEADER_AFTER_ARRAYS``. Files regenerated from the
+same inputs are then byte-identical."""
 
 from __future__ import annotations
 
@@ -9,7 +10,7 @@ import numpy as np
 import pytest
 
 from hstid.config import default_config
-from hstid.io.artifacts import read_artifact, write_artifact
+from hstid.io.artifacts import HEADER_AFTER_ARRAYS, read_artifact, write_artifact
 
 RNG = np.random.default_rng(0)
 CASES = {
@@ -45,16 +46,17 @@ ROOT = [
 ]
 
 
-def _high_level_copy(src, dst, case: str) -> None:
-    """Rewrite ``src`` with h5py's high-level calls in the order write_artifact uses."""
+def _high_level_copy(src, dst, case: str, header_last: bool) -> None:
+    """Rewrite ``src`` with h5py's high-level calls in the order of its schema."""
     compress = case == "compressed"
     art = read_artifact(src)
     with h5py.File(src, "r") as f:
         root = {k: f.attrs[k] for k in ROOT}
         assert sorted(f.attrs) == sorted(ROOT)
     with h5py.File(dst, "w") as f:
-        for k, v in root.items():
-            f.attrs[k] = v
+        if not header_last:
+            for k, v in root.items():
+                f.attrs[k] = v
         for name, (arr, _) in CASES[case].items():
             data = np.asarray(arr)
             if data.dtype.kind == "U":
@@ -65,13 +67,17 @@ def _high_level_copy(src, dst, case: str) -> None:
                 else {}
             )
             f.create_dataset(name, data=data, **kw).attrs["units"] = art.units[name]
+        if header_last:
+            for k, v in root.items():
+                f.attrs[k] = v
 
 
+@pytest.mark.parametrize("stage", ["fit", "ingest"])
 @pytest.mark.parametrize("case", list(CASES))
-def test_low_level_writes_give_the_high_level_bytes(tmp_path, case):
+def test_artifact_bytes_are_those_of_the_plain_calls_in_schema_order(tmp_path, case, stage):
     path = write_artifact(
         tmp_path / "a.h5",
-        stage="fit",
+        stage=stage,
         datasets=CASES[case],
         attrs={"a": 1},
         config=default_config(),
@@ -79,7 +85,7 @@ def test_low_level_writes_give_the_high_level_bytes(tmp_path, case):
         created_utc="2020-01-01T00:00:00+00:00",
         compress=case == "compressed",
     )
-    _high_level_copy(path, tmp_path / "b.h5", case)
+    _high_level_copy(path, tmp_path / "b.h5", case, header_last=stage in HEADER_AFTER_ARRAYS)
     assert path.read_bytes() == (tmp_path / "b.h5").read_bytes()
     art = read_artifact(path)
     for name, (arr, units) in CASES[case].items():

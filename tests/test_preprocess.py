@@ -8,13 +8,9 @@ from scipy import signal
 
 from hstid.config import default_config
 from hstid.data import Run
-from hstid.preprocess import (
-    decimation_indices,
-    design_lowpass,
-    repair_missed_reflexes,
-    settling_samples,
-    zero_phase,
-)
+from hstid.conditioning.butterworth import design_lowpass, settling_samples, zero_phase
+from hstid.conditioning.chain import decimation_indices
+from hstid.conditioning.reflexes import repair_missed_reflexes
 from hstid.stages.filter import filter_signals
 
 FS = 1000.0

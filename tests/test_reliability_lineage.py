@@ -20,8 +20,7 @@ from typer.testing import CliRunner
 
 from conftest import synthetic_run, write_csv
 from hstid.cli import app
-from hstid.io import artifacts
-from hstid.io.artifacts import file_sha256, read_artifact
+from hstid.io.artifacts import read_artifact
 
 runner = CliRunner()
 HSTID = str(Path(sys.executable).with_name("hstid"))
@@ -75,7 +74,7 @@ def _assert_strict_clean(work: Path) -> None:
     for path in _artifacts(work):
         result = runner.invoke(app, ["inspect", str(path), "--strict"])
         assert result.exit_code == 0, (path, result.output)
-    hidden = [p for p in work.rglob(".*") if ".tmp-" in p.name or ".old-" in p.name]
+    hidden = [p for p in work.rglob(".*") if ".tmp-" in p.name]
     assert hidden == []
 
 
@@ -344,25 +343,6 @@ def test_a_parent_that_is_no_regular_file_is_refused_not_hashed(workdir, kind):
     )
 
 
-def test_hashes_are_kept_per_file_until_it_changes(tmp_path):
-    path = tmp_path / "a.bin"
-    path.write_bytes(b"x" * 1000)
-    settled = time.time() - 60
-    os.utime(path, (settled, settled))
-    first = file_sha256(path)
-    st = os.stat(path)
-    assert artifacts._HASHES[(st.st_dev, st.st_ino, st.st_size, st.st_mtime_ns)] == first
-    path.write_bytes(b"y" * 1000)  # same size, new time stamp: hashed again
-    assert file_sha256(path) != first
-    fresh = tmp_path / "b.bin"
-    fresh.write_bytes(
-        b"z"
-    )  # modified just now: its hash is not kept (a change in the same time stamp would not show)
-    file_sha256(fresh)
-    st = os.stat(fresh)
-    assert (st.st_dev, st.st_ino, st.st_size, st.st_mtime_ns) not in artifacts._HASHES
-
-
 # --------------------------------------------------------------------------- locks, temporaries, kills
 
 _HOLDER = textwrap.dedent(
@@ -424,7 +404,7 @@ def test_temporaries_of_dead_writers_are_removed_and_a_live_writers_kept(workdir
     try:
         stale = [
             folder / f".filter.h5.tmp-{dead_pid}-k2j4h5",
-            folder / f".ingest.h5.old-{dead_pid}-0",
+            folder / f".ingest.h5.tmp-{dead_pid}-0",
             folder / ".fit.json.tmp-abc123",
         ]
         kept = folder / f".filter.h5.tmp-{live.pid}-q8w7e6"

@@ -604,7 +604,7 @@ def reading_rows(held: np.ndarray, hold: int) -> np.ndarray:
     ndarray of int
         Row indices (empty if the channel never changes).
     """
-    from ..held import update_phase
+    from ..conditioning.held import update_phase
 
     phase = update_phase(held, hold)
     if phase is None:

@@ -2,15 +2,15 @@
 
 Layout of an artifact (``WORKDIR/<run>/<stage>.h5``)::
 
-    /                      root attributes:
+    /                      root attributes (the header), in this order:
                              schema          "hstid.<stage>/<version>"
                              hstid_version   version of the hstid that wrote it
                              created_utc     ISO 8601 UTC time
                              command         command line (or the calling function)
                              config_hash     SHA-256 of the canonical config ("" if none)
                              config_json     the whole config, canonical JSON ("" if none)
-                             parents_json    [{"path", "sha256", "schema"}], paths relative
-                                             to the artifact's folder
+                             parents_json    [{"path", "sha256", "schema", "abspath"}], paths
+                                             relative to the artifact's folder
                              attrs_json      the stage's own attributes (JSON object), with
                                              ``content_sha256``: the SHA-256 of every other
                                              root attribute and every dataset (name, dtype,
@@ -18,17 +18,19 @@ Layout of an artifact (``WORKDIR/<run>/<stage>.h5``)::
                                              damaged artifact is told from the one written
     /<name>                one dataset per array, attribute ``units``; time is axis 0
 
-Only arrays, strings and JSON live in the file: never a pickle (NeXus ``datarules``,
-equinox serialisation: structure is rebuilt in code).
+The header is written before the datasets, except in the stages of
+:data:`HEADER_AFTER_ARRAYS`, where it follows them; the placement is part of a stage's
+schema, so a file regenerated from the same inputs is byte-identical. Only arrays, strings
+and JSON live in the file: never a pickle (structure is rebuilt in code).
 
-Writes are atomic: the file is written under a hidden temporary name in the target's
-folder, flushed, fsync'ed and renamed over the target. A process killed mid-write leaves
-at most a ``.<name>.tmp-<pid>-*`` file that no reader opens; the next write into that
-folder removes it once its writer is gone (:func:`remove_stale_temporaries`). An artifact
-whose schema is newer than this hstid reads is never overwritten.
+Writes are atomic (:func:`_atomic_write`): the file is written under a hidden temporary
+name in the target's folder, flushed, fsync'ed and renamed over the target. A process
+killed mid-write leaves at most a ``.<name>.tmp-<pid>-*`` file that no reader opens; the
+next write into that folder removes it once its writer is gone
+(:func:`remove_stale_temporaries`). An artifact whose schema is newer than this hstid reads
+is never overwritten.
 
-Parents are hashed by SHA-256, each file once per process while it is unchanged
-(:func:`file_sha256`); only regular files are hashed.
+Parents are recorded by SHA-256 (:func:`file_sha256`); only regular files are hashed.
 
 This module is the only importer of h5py in hstid, together with the ``.mat`` v7.3
 reader in :mod:`hstid.io.readers`.
@@ -37,17 +39,14 @@ reader in :mod:`hstid.io.readers`.
 from __future__ import annotations
 
 import hashlib
-import itertools
 import json
 import os
 import re
 import stat
 import sys
 import tempfile
-import threading
 import time
 from collections.abc import Callable, Mapping, Sequence
-from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
 from datetime import datetime, timezone
 from pathlib import Path
@@ -56,21 +55,21 @@ from typing import Any
 import h5py
 import numpy as np
 
+from .._json import jsonable
 from .._version import __version__
 from ..errors import HstidError, InputError, LineageError, SchemaError
-from .._json import jsonable
 
 __all__ = [
     "Artifact",
     "ParentRecord",
     "parent_record",
     "SCHEMA_VERSIONS",
+    "HEADER_AFTER_ARRAYS",
     "write_artifact",
     "write_hashed_artifact",
     "read_artifact",
     "read_header",
     "file_sha256",
-    "sha256_in_background",
     "lineage",
     "verify_parents",
     "parent_sha256",
@@ -82,6 +81,8 @@ __all__ = [
     "DIGEST_KEY",
     "describe",
 ]
+
+# --------------------------------------------------------------------------- the schema
 
 #: Newest schema version of each stage that this hstid can write and read.
 #: Raising a version: keep the reader able to read the old ones.
@@ -96,6 +97,9 @@ SCHEMA_VERSIONS: dict[str, int] = {
     "discover": 1,
     "observe": 1,
 }
+
+#: Stages whose artifacts hold the header after the datasets (every other: before them).
+HEADER_AFTER_ARRAYS = frozenset({"ingest", "filter"})
 
 #: Key in ``attrs_json`` of the SHA-256 of an artifact's content (:func:`_content_digest`).
 DIGEST_KEY = "content_sha256"
@@ -174,78 +178,7 @@ class Artifact:
         return self.datasets[name]
 
 
-def file_sha256(path: str | Path, chunk: int = 1 << 20) -> str:
-    """SHA-256 hex digest of a regular file's bytes.
-
-    A file is hashed once per process while its (device, inode, size, mtime_ns) stay the
-    same; a file modified less than :data:`_SETTLED_NS` before it was hashed is hashed again
-    next time, since a change within one time stamp of the file system would not show.
-
-    Raises
-    ------
-    InputError
-        ``path`` is a device, FIFO, socket or folder: its bytes could be endless.
-    OSError
-        The file cannot be read (missing, no permission).
-    """
-    st = _regular_stat(path)
-    key = _stat_key(st)
-    with _HASHES_LOCK:
-        known = _HASHES.get(key)
-    if known is not None:
-        return known
-    hashed_at = time.time_ns()
-    h = hashlib.sha256()
-    fd = os.open(
-        path, os.O_RDONLY | getattr(os, "O_NONBLOCK", 0)
-    )  # a FIFO swapped in does not block the open
-    with os.fdopen(fd, "rb") as f:
-        opened = os.fstat(f.fileno())
-        if not stat.S_ISREG(opened.st_mode):
-            raise InputError(
-                f"{path}: is not a regular file ({_file_kind(opened.st_mode)}); only regular files are hashed"
-            )
-        while block := f.read(chunk):
-            h.update(block)
-    digest = h.hexdigest()
-    if _stat_key(opened) == key and hashed_at - st.st_mtime_ns >= _SETTLED_NS:
-        with _HASHES_LOCK:
-            _HASHES[key] = digest
-    return digest
-
-
-#: How long before it is hashed a file must have been last modified for its hash to be kept:
-#: more than any file system's time-stamp granularity (FAT: 2 s).
-_SETTLED_NS = 2_500_000_000
-_HASHES: dict[tuple[int, int, int, int], str] = {}
-_HASHES_LOCK = threading.Lock()
-
-
-def _stat_key(st: os.stat_result) -> tuple[int, int, int, int]:
-    return (st.st_dev, st.st_ino, st.st_size, st.st_mtime_ns)
-
-
-def _regular_stat(path: str | Path) -> os.stat_result:
-    """``os.stat`` of a regular file; :class:`InputError` for anything else that exists."""
-    st = os.stat(path)
-    if not stat.S_ISREG(st.st_mode):
-        raise InputError(
-            f"{path}: is not a regular file ({_file_kind(st.st_mode)}); only regular files are hashed"
-        )
-    return st
-
-
-def _file_kind(mode: int) -> str:
-    for test, name in (
-        (stat.S_ISDIR, "a folder"),
-        (stat.S_ISFIFO, "a FIFO"),
-        (stat.S_ISCHR, "a character device"),
-        (stat.S_ISBLK, "a block device"),
-        (stat.S_ISSOCK, "a socket"),
-    ):
-        if test(mode):
-            return name
-    return "not a regular file"
+# --------------------------------------------------------------------------- writing
 
 
 def write_artifact(
@@ -286,16 +219,7 @@ def write_artifact(
         inputs is then byte-identical (the committed dataset's truth file).
     """
     return _write(
-        path,
-        stage,
-        datasets,
-        attrs,
-        config,
-        parents,
-        command,
-        compress,
-        created_utc,
-        with_sha256=False,
+        path, stage, datasets, attrs, config, parents, command, compress, created_utc, False
     )[0]
 
 
@@ -304,48 +228,24 @@ def write_hashed_artifact(
     *,
     stage: str,
     datasets: Mapping[str, tuple[np.ndarray, str]],
-    attrs: Mapping[str, Any] | Callable[[], Mapping[str, Any]] | None = None,
+    attrs: Mapping[str, Any] | None = None,
     config: Any = None,
-    parents: Sequence[str | Path | ParentRecord | Callable[[], ParentRecord]] = (),
+    parents: Sequence[str | Path | ParentRecord] = (),
     command: str | None = None,
     compress: bool = False,
     created_utc: str | None = None,
 ) -> tuple[Path, str]:
-    """:func:`write_artifact`, also returning the SHA-256 of the bytes written.
-
-    The hash is taken from the finished temporary file (still in the page cache) while it
-    is fsync'ed, so the next stage can record this artifact as its parent without reading
-    it again. Same parameters as :func:`write_artifact`, except that ``attrs`` and each
-    parent may also be a callable returning them: these are called after the arrays are
-    written (the root attributes then follow the arrays in the file), so a parent that
-    another thread is still writing and hashing does not hold this write up.
-    """
-    return _write(
-        path,
-        stage,
-        datasets,
-        attrs,
-        config,
-        parents,
-        command,
-        compress,
-        created_utc,
-        with_sha256=True,
+    """:func:`write_artifact`, also returning the SHA-256 of the file written, so that the
+    next stage can record it as its parent without reading it again."""
+    path, sha = _write(
+        path, stage, datasets, attrs, config, parents, command, compress, created_utc, True
     )
+    assert sha is not None
+    return path, sha
 
 
 def _write(
-    path,
-    stage,
-    datasets,
-    attrs,
-    config,
-    parents,
-    command,
-    compress,
-    created_utc,
-    *,
-    with_sha256: bool,
+    path, stage, datasets, attrs, config, parents, command, compress, created_utc, hashed: bool
 ) -> tuple[Path, str | None]:
     if stage not in SCHEMA_VERSIONS:
         raise ValueError(f"unknown artifact stage {stage!r}")
@@ -353,108 +253,118 @@ def _write(
     path.parent.mkdir(parents=True, exist_ok=True)
     refuse_newer_schema(path)
     remove_stale_temporaries(path.parent)
-    late = callable(attrs) or any(callable(p) for p in parents)
-    parent_records = [] if late else [_parent_record(p, path) for p in parents]
-    # The arrays' part of the content digest is hashed beside the writing (hashlib releases the GIL).
-    arrays_digest = (
-        None
-        if stage in UNSEALED_STAGES
-        else _pool("hash", 2).submit(
-            _datasets_digest, [(n, a, u) for n, (a, u) in datasets.items()]
-        )
+    header = _header(
+        stage,
+        datasets,
+        attrs,
+        config,
+        [_parent_record(p, path) for p in parents],
+        command,
+        created_utc,
     )
 
-    def root_attrs() -> dict[str, str]:
-        records = (
-            [_parent_record(p() if callable(p) else p, path) for p in parents]
-            if late
-            else parent_records
-        )
-        own = jsonable(dict((attrs() if callable(attrs) else attrs) or {}))
-        own.pop(DIGEST_KEY, None)
-        values = {
-            "schema": f"hstid.{stage}/{SCHEMA_VERSIONS[stage]}",
-            "hstid_version": __version__,
-            "created_utc": created_utc or datetime.now(timezone.utc).isoformat(timespec="seconds"),
-            "command": command if command is not None else " ".join(sys.argv),
-            "config_hash": config.hash() if config is not None else "",
-            "config_json": config.to_json() if config is not None else "",
-            "parents_json": json.dumps([r.__dict__ for r in records]),
-        }
-        if arrays_digest is not None:
-            own[DIGEST_KEY] = _content_digest(
-                values, json.dumps(own, sort_keys=True), arrays_digest.result()
-            )
-        values["attrs_json"] = json.dumps(own, sort_keys=True)
-        return values
+    def fill(f: h5py.File) -> None:
+        if stage not in HEADER_AFTER_ARRAYS:
+            _set_attrs(f, header)
+        for name, (array, units) in datasets.items():
+            _write_dataset(f, name, array, units, compress)
+        if stage in HEADER_AFTER_ARRAYS:
+            _set_attrs(f, header)
 
+    return path, _atomic_write(path, fill, hashed=hashed)
+
+
+def _header(
+    stage: str,
+    datasets: Mapping[str, tuple[Any, str]],
+    attrs: Mapping[str, Any] | None,
+    config: Any,
+    parents: Sequence[ParentRecord],
+    command: str | None,
+    created_utc: str | None,
+) -> dict[str, str]:
+    """The root attributes of an artifact, in the order they are written (module docstring)."""
+    own = jsonable(dict(attrs or {}))
+    own.pop(DIGEST_KEY, None)
+    values = {
+        "schema": f"hstid.{stage}/{SCHEMA_VERSIONS[stage]}",
+        "hstid_version": __version__,
+        "created_utc": created_utc or datetime.now(timezone.utc).isoformat(timespec="seconds"),
+        "command": command if command is not None else " ".join(sys.argv),
+        "config_hash": config.hash() if config is not None else "",
+        "config_json": config.to_json() if config is not None else "",
+        "parents_json": json.dumps([r.__dict__ for r in parents]),
+    }
+    if stage not in UNSEALED_STAGES:
+        arrays = _datasets_digest([(n, a, u) for n, (a, u) in datasets.items()])
+        own[DIGEST_KEY] = _content_digest(values, json.dumps(own, sort_keys=True), arrays)
+    values["attrs_json"] = json.dumps(own, sort_keys=True)
+    return values
+
+
+def _atomic_write(path: Path, fill: Callable[[h5py.File], None], *, hashed: bool) -> str | None:
+    """Write the HDF5 file that ``fill`` makes to ``path`` atomically; with ``hashed``, return
+    the SHA-256 of its bytes.
+
+    The file is made under a hidden temporary name in ``path``'s folder, fsync'ed (after a
+    crash the target is either the old file or the complete new one, never a torn mix) and
+    renamed over ``path``; on any error the temporary is removed and ``path`` is untouched.
+    """
     fd, tmp_name = tempfile.mkstemp(prefix=f".{path.name}.tmp-{os.getpid()}-", dir=path.parent)
     os.close(fd)
     tmp = Path(tmp_name)
-    sha = None
     try:
         with h5py.File(tmp, "w") as f:
-            if (
-                not late
-            ):  # the usual order: a file regenerated from the same inputs is byte-identical
-                _set_attrs(f, root_attrs())
-            for name, (array, units) in datasets.items():
-                _write_dataset(f, name, array, units, compress)
-            if late:
-                _set_attrs(f, root_attrs())
-        if with_sha256:
-            # Hash the finished bytes beside the fsync (both release the GIL); the rename
-            # below does not change them.
-            job = sha256_in_background(tmp)
-            _fsync(tmp)
-            sha = job.result()
-        else:
-            _fsync(tmp)
-        os.chmod(
-            tmp, 0o666 & ~_umask()
-        )  # mkstemp makes 0600; an artifact is as readable as any file
-        aside = _set_aside(path)
-        try:
-            os.replace(tmp, path)
-        finally:
-            if aside is not None:
-                _discard(aside)
+            fill(f)
+        _fsync(tmp)
+        sha = file_sha256(tmp) if hashed else None  # the rename does not change the bytes
+        # mkstemp makes 0600; an artifact is as readable as any file the user makes.
+        os.chmod(tmp, 0o666 & ~_umask())
+        os.replace(tmp, path)
     except BaseException:
         tmp.unlink(missing_ok=True)
         raise
-    if sha is not None:
-        _WRITTEN[os.path.abspath(path)] = sha
-    return path, sha
+    return sha
 
 
-#: SHA-256 of each artifact this process wrote with :func:`write_hashed_artifact`, by absolute path.
-_WRITTEN: dict[str, str] = {}
-
-
-def _set_aside(path: Path) -> Path | None:
-    """A second, hidden name for the artifact at ``path`` that a write is about to replace
-    (None if there is none, or the file system has no hard links): the rename then does not
-    free the old file's blocks and pages, which costs 0.5-3 ms for an ingest artifact
-    (measured), and :func:`_discard` frees them in the background. A crash in between
-    leaves a hidden ``.<name>.old-*`` file that no reader opens, as a temporary may."""
-    aside = path.with_name(f".{path.name}.old-{os.getpid()}-{next(_ASIDE_COUNT)}")
+def _fsync(path: Path) -> None:
+    """Flush a file's bytes to disk."""
+    fd = os.open(path, os.O_RDONLY)
     try:
-        os.link(path, aside)
-    except OSError:
-        return None
-    return aside
+        os.fsync(fd)
+    finally:
+        os.close(fd)
 
 
-_ASIDE_COUNT = itertools.count()
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
 
 
-def _discard(aside: Path) -> None:
-    _pool("discard", 1).submit(aside.unlink, missing_ok=True)
+def _set_attrs(f: h5py.File, values: Mapping[str, str]) -> None:
+    for key, value in values.items():
+        f.attrs[key] = value
 
 
-#: A hidden temporary or set-aside name of :func:`_write` (``.<name>.tmp-<pid>-*``,
-#: ``.<name>.old-<pid>-<n>``), or of an atomic writer that records no pid (``.<name>.tmp-*``).
-_HIDDEN_NAME = re.compile(r"^\..+\.(?:tmp|old)-(?:(\d+)-)?")
+def _write_dataset(f: h5py.File, name: str, array: Any, units: str, compress: bool) -> None:
+    if not isinstance(units, str):
+        raise TypeError(f"dataset {name!r}: units must be a string")
+    arr = np.asarray(array)
+    if arr.dtype == object or arr.dtype.kind in "OV":
+        raise TypeError(f"dataset {name!r}: only numeric or string arrays can be stored")
+    if arr.dtype.kind == "U":
+        arr = arr.astype(h5py.string_dtype())
+    gzip = {"compression": "gzip", "compression_opts": 4, "shuffle": True}
+    options = gzip if compress and arr.size > 1024 else {}
+    f.create_dataset(name, data=arr, **options).attrs["units"] = units
+
+
+# --------------------------------------------------------------------------- temporaries
+
+#: A hidden temporary of :func:`_atomic_write` (``.<name>.tmp-<pid>-*``), or of an atomic
+#: writer that records no pid (``.<name>.tmp-*``).
+_HIDDEN_NAME = re.compile(r"^\..+\.tmp-(?:(\d+)-)?")
 
 #: Age after which a hidden temporary whose writer may still live is removed anyway: a write
 #: takes milliseconds, so such a file's pid belongs to another process by then.
@@ -502,6 +412,9 @@ def _running(pid: int) -> bool:
     return True
 
 
+# --------------------------------------------------------------------------- content digest
+
+
 def _datasets_digest(items: Sequence[tuple[str, Any, str]]) -> str:
     """SHA-256 of the arrays of an artifact as they read back: per dataset, in name order, its
     name, units, dtype, shape and values (strings as UTF-8)."""
@@ -529,37 +442,7 @@ def _content_digest(root: Mapping[str, str], attrs_text: str, arrays: str) -> st
     return h.hexdigest()
 
 
-def sha256_in_background(source: str | Path | bytes) -> Future:
-    """A future of the SHA-256 hex digest of a file, or of bytes already read, computed on a
-    thread kept for the process: hashlib releases the GIL, so the hash runs beside a
-    parser, a filter or an fsync, and no thread is started per file (0.1-0.3 ms each)."""
-    if isinstance(source, (bytes, bytearray, memoryview)):
-        return _pool("hash", 2).submit(_bytes_sha256, source)
-    return _pool("hash", 2).submit(file_sha256, source)
-
-
-def _bytes_sha256(data: bytes) -> str:
-    return hashlib.sha256(data).hexdigest()
-
-
-_POOLS: dict[str, ThreadPoolExecutor] = {}
-_POOLS_LOCK = threading.Lock()
-
-
-def _pool(name: str, workers: int) -> ThreadPoolExecutor:
-    """The process's pool ``name`` (its threads are joined at interpreter exit; a forked
-    child makes its own)."""
-    with _POOLS_LOCK:
-        pool = _POOLS.get(name)
-        if pool is None:
-            pool = _POOLS[name] = ThreadPoolExecutor(
-                max_workers=workers, thread_name_prefix=f"hstid-{name}"
-            )
-    return pool
-
-
-if hasattr(os, "register_at_fork"):  # POSIX
-    os.register_at_fork(after_in_child=_POOLS.clear)
+# --------------------------------------------------------------------------- reading
 
 
 def read_header(path: str | Path, stage: str | None = None) -> Artifact:
@@ -602,171 +485,13 @@ def content_intact(art: Artifact) -> bool | None:
     return art.intact
 
 
-def require_intact(art: Artifact, sha256: str | None = None) -> None:
+def require_intact(art: Artifact) -> None:
     """Raise :class:`LineageError` naming the file if ``art`` (read with its arrays) was edited
-    or damaged since it was written. ``sha256`` is the file's hash, if known: a file this
-    process wrote with that hash (:func:`write_hashed_artifact`) is intact without hashing
-    its content again."""
-    if sha256 is not None and _WRITTEN.get(os.path.abspath(art.path)) == sha256:
-        return
+    or damaged since it was written."""
     if content_intact(art) is False:
         raise LineageError(
             f"{art.path}: content differs from the digest recorded when it was written (edited or damaged)"
         )
-
-
-def lineage(path: str | Path) -> list[dict[str, Any]]:
-    """The chain of parents of an artifact, each verified against its recorded hash.
-
-    Returns a flat list of nodes ``{"path", "schema", "sha256", "status", "depth"}`` in
-    depth-first order, the artifact itself first; ``status`` is ``"ok"``, ``"changed"``
-    (the file's hash differs from the one recorded), ``"missing"``, or ``"root"``.
-    """
-    path = Path(path)
-    nodes: list[dict[str, Any]] = []
-    head = read_artifact(path, verify=False)
-    status = "edited" if content_intact(head) is False else "root"
-    nodes.append(
-        {
-            "path": str(path),
-            "schema": head.schema,
-            "sha256": file_sha256(path),
-            "status": status,
-            "depth": 0,
-        }
-    )
-    _walk_parents(head, 1, nodes, seen={path.resolve()})
-    return nodes
-
-
-def verify_parents(artifact: Artifact) -> None:
-    """Raise :class:`LineageError` if any recorded parent is missing, changed or not a regular file."""
-    for p in artifact.parents:
-        where = p.resolve(artifact.path)
-        if not where.exists():
-            raise LineageError(f"{artifact.path}: parent {p.path} is missing")
-        if parent_sha256(artifact.path, p) != p.sha256:
-            raise LineageError(
-                f"{artifact.path}: parent {p.path} changed since this artifact was made"
-            )
-
-
-def parent_sha256(artifact_path: str | Path, record: ParentRecord) -> str:
-    """SHA-256 of a recorded parent where it is now; :class:`LineageError` naming the artifact
-    if that is a device, FIFO or folder (never hashed: its bytes could be endless)."""
-    try:
-        return file_sha256(record.resolve(Path(artifact_path)))
-    except InputError as exc:
-        raise LineageError(
-            f"{artifact_path}: parent {record.path}: {str(exc).rpartition(': ')[2]}"
-        ) from None
-
-
-# --------------------------------------------------------------------------- helpers
-
-
-def _walk_parents(head: Artifact, depth: int, nodes: list, seen: set) -> None:
-    for p in head.parents:
-        where = p.resolve(head.path)
-        node = {"path": str(where), "schema": p.schema, "sha256": p.sha256, "depth": depth}
-        nodes.append(node)
-        if not os.path.lexists(where) or not where.exists():
-            node["status"] = "missing"
-            continue
-        try:
-            node["status"] = "ok" if parent_sha256(head.path, p) == p.sha256 else "changed"
-        except OSError:
-            node["status"] = "unreadable"
-            continue
-        if p.schema.startswith("hstid.") and where.resolve() not in seen:
-            seen.add(where.resolve())
-            try:
-                parent = read_artifact(where, verify=False)
-            except (SchemaError, InputError):
-                node["status"] = "unreadable"
-                continue
-            if content_intact(parent) is False:
-                node["status"] = "edited"
-            _walk_parents(parent, depth + 1, nodes, seen)
-
-
-def parent_record(
-    parent: str | Path,
-    artifact_path: str | Path,
-    *,
-    sha256: str | None = None,
-    schema: str | None = None,
-) -> ParentRecord:
-    """Record ``parent`` as an input of the artifact to be written at ``artifact_path``.
-
-    Pass ``sha256`` (and ``schema``) when the caller already knows them, to hash a large
-    file only once.
-    """
-    p = Path(parent)
-    if schema is None:
-        _regular_stat(p)
-        schema = (stored_schema(p) or "") if p.suffix == ".h5" else ""
-    rel = os.path.relpath(p.resolve(), Path(artifact_path).parent.resolve())
-    return ParentRecord(
-        path=rel, sha256=sha256 or file_sha256(p), schema=schema, abspath=str(p.resolve())
-    )
-
-
-def _parent_record(p: str | Path | ParentRecord, artifact_path: Path) -> ParentRecord:
-    return p if isinstance(p, ParentRecord) else parent_record(p, artifact_path)
-
-
-# The writes below use h5py's low-level API: the files are byte for byte those of
-# ``f.attrs[k] = v`` and ``f.create_dataset(name, data=arr).attrs["units"] = u`` (same
-# property lists: no time stamps, default fill, contiguous), in about two thirds of the time
-# (1.5-2 ms less per ingest+filter pair of artifacts, measured).
-_STR = h5py.string_dtype()
-
-
-def _set_str_attr(obj: h5py.h5o.ObjectID, key: str, value: str) -> None:
-    attr = h5py.h5a.create(
-        obj, key.encode(), h5py.h5t.py_create(_STR, logical=True), h5py.h5s.create_simple(())
-    )
-    try:
-        attr.write(np.asarray(value, dtype=_STR), mtype=h5py.h5t.py_create(_STR))
-    finally:
-        attr.close()
-
-
-def _set_attrs(f: h5py.File, values: Mapping[str, str]) -> None:
-    for key, value in values.items():
-        _set_str_attr(f.id, key, value)
-
-
-def _write_dataset(f: h5py.File, name: str, array: Any, units: str, compress: bool) -> None:
-    if not isinstance(units, str):
-        raise TypeError(f"dataset {name!r}: units must be a string")
-    arr = np.asarray(array)
-    if arr.dtype == object or arr.dtype.kind in "OV":
-        raise TypeError(f"dataset {name!r}: only numeric or string arrays can be stored")
-    if arr.dtype.kind == "U":
-        arr = arr.astype(h5py.string_dtype())
-    if compress and arr.size > 1024:
-        ds = f.create_dataset(name, data=arr, compression="gzip", compression_opts=4, shuffle=True)
-        ds.attrs["units"] = units
-        return
-    parent, _, leaf = name.rpartition("/")
-    group = f.require_group(parent) if parent else f
-    arr = np.asarray(arr, order="C")  # (not ascontiguousarray: it makes a 0-d array 1-d)
-    dcpl = h5py.h5p.create(h5py.h5p.DATASET_CREATE)
-    dcpl.set_obj_track_times(False)
-    dsid = h5py.h5d.create(
-        group.id,
-        leaf.encode(),
-        h5py.h5t.py_create(arr.dtype, logical=True),
-        h5py.h5s.create_simple(arr.shape),
-        dcpl=dcpl,
-    )
-    try:
-        dsid.write(h5py.h5s.ALL, h5py.h5s.ALL, arr)
-        _set_str_attr(dsid, "units", units)
-    finally:
-        dsid.close()
 
 
 def _read(path: Path, stage: str | None, with_data: bool) -> Artifact:
@@ -861,7 +586,8 @@ def _parent_records(path: Path, entries: list) -> list[ParentRecord]:
         )
         if not ok:
             raise SchemaError(
-                f"{path}: malformed attribute parents_json (entry {k} is not an object of path, sha256, schema, abspath strings)"
+                f"{path}: malformed attribute parents_json (entry {k} is not an object of "
+                "path, sha256, schema, abspath strings)"
             )
         records.append(ParentRecord(**d))
     return records
@@ -873,32 +599,21 @@ def _attr_str(f: h5py.File, key: str) -> str:
 
 
 def stored_schema(path: str | Path) -> str | None:
-    """The ``schema`` attribute of the file at ``path`` (read without opening the whole file
-    the high-level way: 0.1 ms); "" if it has none, None if it is no regular, readable HDF5 file."""
+    """The ``schema`` attribute of the file at ``path``; "" if it has none (or not a string),
+    None if it is no regular, readable HDF5 file."""
     path = Path(path)
     try:
         if not stat.S_ISREG(os.stat(path).st_mode) or not h5py.is_hdf5(path):
             return None
-        fid = h5py.h5f.open(os.fsencode(path), h5py.h5f.ACC_RDONLY)
-    except Exception:
-        return None
-    try:
-        if not h5py.h5a.exists(fid, b"schema"):
-            return ""
-        attr = h5py.h5a.open(fid, b"schema")
-        try:
-            if attr.get_type().get_class() != h5py.h5t.STRING or attr.shape != ():
+        with h5py.File(path, "r") as f:
+            if "schema" not in f.attrs:
                 return ""
-            buf = np.empty((), dtype=_STR)
-            attr.read(buf, mtype=h5py.h5t.py_create(_STR))
-        finally:
-            attr.close()
-        value = buf[()]
-        return value.decode(errors="replace") if isinstance(value, bytes) else str(value)
+            value = f.attrs["schema"]
     except Exception:
         return None
-    finally:
-        fid.close()
+    if isinstance(value, bytes):
+        return value.decode(errors="replace")
+    return value if isinstance(value, str) else ""
 
 
 def refuse_newer_schema(path: str | Path) -> None:
@@ -936,20 +651,156 @@ def _parse_schema(path: Path, schema: str) -> tuple[str, int]:
     return name, version
 
 
-def _umask() -> int:
-    mask = os.umask(0)
-    os.umask(mask)
-    return mask
+# --------------------------------------------------------------------------- hashing
 
 
-def _fsync(path: Path) -> None:
-    """Flush a file's bytes to disk before it is renamed into place: after a crash the
-    target is either the old file or the complete new one, never a torn mix."""
-    fd = os.open(path, os.O_RDONLY)
+def file_sha256(path: str | Path, chunk: int = 1 << 20) -> str:
+    """SHA-256 hex digest of a regular file's bytes.
+
+    Raises
+    ------
+    InputError
+        ``path`` is a device, FIFO, socket or folder: its bytes could be endless.
+    OSError
+        The file cannot be read (missing, no permission).
+    """
+    _regular_stat(path)
+    h = hashlib.sha256()
+    # O_NONBLOCK: a FIFO swapped in after the stat does not block the open.
+    fd = os.open(path, os.O_RDONLY | getattr(os, "O_NONBLOCK", 0))
+    with os.fdopen(fd, "rb") as f:
+        opened = os.fstat(f.fileno())
+        if not stat.S_ISREG(opened.st_mode):
+            raise InputError(_not_regular(path, opened.st_mode))
+        while block := f.read(chunk):
+            h.update(block)
+    return h.hexdigest()
+
+
+def _regular_stat(path: str | Path) -> os.stat_result:
+    """``os.stat`` of a regular file; :class:`InputError` for anything else that exists."""
+    st = os.stat(path)
+    if not stat.S_ISREG(st.st_mode):
+        raise InputError(_not_regular(path, st.st_mode))
+    return st
+
+
+def _not_regular(path: str | Path, mode: int) -> str:
+    return f"{path}: is not a regular file ({_file_kind(mode)}); only regular files are hashed"
+
+
+def _file_kind(mode: int) -> str:
+    for test, name in (
+        (stat.S_ISDIR, "a folder"),
+        (stat.S_ISFIFO, "a FIFO"),
+        (stat.S_ISCHR, "a character device"),
+        (stat.S_ISBLK, "a block device"),
+        (stat.S_ISSOCK, "a socket"),
+    ):
+        if test(mode):
+            return name
+    return "not a regular file"
+
+
+# --------------------------------------------------------------------------- lineage
+
+
+def lineage(path: str | Path) -> list[dict[str, Any]]:
+    """The chain of parents of an artifact, each verified against its recorded hash.
+
+    Returns a flat list of nodes ``{"path", "schema", "sha256", "status", "depth"}`` in
+    depth-first order, the artifact itself first; ``status`` is ``"ok"``, ``"changed"``
+    (the file's hash differs from the one recorded), ``"missing"``, or ``"root"``.
+    """
+    path = Path(path)
+    nodes: list[dict[str, Any]] = []
+    head = read_artifact(path, verify=False)
+    status = "edited" if content_intact(head) is False else "root"
+    nodes.append(
+        {
+            "path": str(path),
+            "schema": head.schema,
+            "sha256": file_sha256(path),
+            "status": status,
+            "depth": 0,
+        }
+    )
+    _walk_parents(head, 1, nodes, seen={path.resolve()})
+    return nodes
+
+
+def verify_parents(artifact: Artifact) -> None:
+    """Raise :class:`LineageError` if any recorded parent is missing, changed or not a regular file."""
+    for p in artifact.parents:
+        where = p.resolve(artifact.path)
+        if not where.exists():
+            raise LineageError(f"{artifact.path}: parent {p.path} is missing")
+        if parent_sha256(artifact.path, p) != p.sha256:
+            raise LineageError(
+                f"{artifact.path}: parent {p.path} changed since this artifact was made"
+            )
+
+
+def parent_sha256(artifact_path: str | Path, record: ParentRecord) -> str:
+    """SHA-256 of a recorded parent where it is now; :class:`LineageError` naming the artifact
+    if that is a device, FIFO or folder (never hashed: its bytes could be endless)."""
     try:
-        os.fsync(fd)
-    finally:
-        os.close(fd)
+        return file_sha256(record.resolve(Path(artifact_path)))
+    except InputError as exc:
+        raise LineageError(
+            f"{artifact_path}: parent {record.path}: {str(exc).rpartition(': ')[2]}"
+        ) from None
+
+
+def _walk_parents(head: Artifact, depth: int, nodes: list, seen: set) -> None:
+    for p in head.parents:
+        where = p.resolve(head.path)
+        node = {"path": str(where), "schema": p.schema, "sha256": p.sha256, "depth": depth}
+        nodes.append(node)
+        if not os.path.lexists(where) or not where.exists():
+            node["status"] = "missing"
+            continue
+        try:
+            node["status"] = "ok" if parent_sha256(head.path, p) == p.sha256 else "changed"
+        except OSError:
+            node["status"] = "unreadable"
+            continue
+        if p.schema.startswith("hstid.") and where.resolve() not in seen:
+            seen.add(where.resolve())
+            try:
+                parent = read_artifact(where, verify=False)
+            except (SchemaError, InputError):
+                node["status"] = "unreadable"
+                continue
+            if content_intact(parent) is False:
+                node["status"] = "edited"
+            _walk_parents(parent, depth + 1, nodes, seen)
+
+
+def parent_record(
+    parent: str | Path,
+    artifact_path: str | Path,
+    *,
+    sha256: str | None = None,
+    schema: str | None = None,
+) -> ParentRecord:
+    """Record ``parent`` as an input of the artifact to be written at ``artifact_path``.
+
+    Pass ``sha256`` (and ``schema``) when the caller already knows them, to hash a large
+    file only once.
+    """
+    p = Path(parent)
+    if schema is None:
+        _regular_stat(p)
+        schema = (stored_schema(p) or "") if p.suffix == ".h5" else ""
+    rel = os.path.relpath(p.resolve(), Path(artifact_path).parent.resolve())
+    return ParentRecord(
+        path=rel, sha256=sha256 or file_sha256(p), schema=schema, abspath=str(p.resolve())
+    )
+
+
+def _parent_record(p: str | Path | ParentRecord, artifact_path: Path) -> ParentRecord:
+    return p if isinstance(p, ParentRecord) else parent_record(p, artifact_path)
 
 
 def describe(path: str | Path) -> dict[str, Any]:

@@ -16,7 +16,7 @@ import numpy as np
 from ..config import CHANNELS, Config
 from ..data import Run, sample_rate_of_interval
 from ..errors import InputError, where
-from ..preprocess import repair_missed_reflexes
+from ..conditioning.reflexes import repair_missed_reflexes
 from ..units import SI_UNITS, to_si
 from .readers import RawTable
 

@@ -8,15 +8,14 @@ did (Appendix C.1, C.3). The design (sos, cut-offs) is stored in the artifact.
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
-from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import numpy as np
 
+from ..conditioning.chain import channel_design, condition_signals, decimation_indices
 from ..config import Config
 from ..data import SIGNAL_UNITS, Run
 from ..errors import InputError
-from ..held import interpolate_held
 from ..io.artifacts import (
     SCHEMA_VERSIONS,
     file_sha256,
@@ -26,7 +25,6 @@ from ..io.artifacts import (
     require_intact,
     write_hashed_artifact,
 )
-from ..preprocess import decimation_indices, design_lowpass, zero_phase_columns
 from ..units import SI_UNITS
 from .common import (
     StageResult,
@@ -52,13 +50,9 @@ __all__ = [
 _CHANNEL_OF = {si: raw for raw, (si, _) in SI_UNITS.items() if raw != "t"}
 
 
-def _unheld(x: np.ndarray, spec, fs: float) -> np.ndarray:
-    """A sample-and-hold channel's staircase as straight lines through its readings (else as is)."""
-    return interpolate_held(x, fs, spec.hold_rate_hz) if spec.hold_rate_hz > 0 else x
-
-
 def filter_signals(run: Run, config: Config) -> tuple[Run, dict[str, dict]]:
-    """Filter, decimate and trim one run; return the new run and the design per signal.
+    """Filter, decimate and trim one run (:mod:`hstid.conditioning.chain`); return the new run
+    and the design of each signal (:func:`~hstid.conditioning.chain.channel_design`).
 
     Parameters
     ----------
@@ -79,32 +73,18 @@ def filter_signals(run: Run, config: Config) -> tuple[Run, dict[str, dict]]:
         )
     designs: dict[str, dict] = {}
     for name in run.signals:
-        spec = getattr(fcfg.channels, _CHANNEL_OF[name])
+        channel = _CHANNEL_OF[name]
+        spec = getattr(fcfg.channels, channel)
         try:
-            sos = design_lowpass(spec.order, spec.cutoff_hz, fs)
+            design = channel_design(spec.order, spec.cutoff_hz, spec.hold_rate_hz, fs)
         except ValueError as exc:
-            raise InputError(
-                f"run '{run.name}': filter.channels.{_CHANNEL_OF[name]}: {exc}"
-            ) from None
-        if run.n_samples <= 3 * (2 * len(sos) + 1):
+            raise InputError(f"run '{run.name}': filter.channels.{channel}: {exc}") from None
+        if run.n_samples <= 3 * (2 * len(design["sos"]) + 1):
             raise InputError(
                 f"run '{run.name}': too short ({run.n_samples} samples) to filter {name}"
             )
-        designs[name] = {
-            "order": spec.order,
-            "cutoff_hz": spec.cutoff_hz,
-            "hold_rate_hz": spec.hold_rate_hz,
-            "fs_hz": fs,
-            "sos": sos,
-        }
-    # Every channel in one compiled pass, each with its own design; only the kept rows come out.
-    names = list(run.signals)
-    smooth = zero_phase_columns(
-        [_unheld(run.signals[n], getattr(fcfg.channels, _CHANNEL_OF[n]), fs) for n in names],
-        [designs[n]["sos"] for n in names],
-        keep,
-    )
-    out = {name: np.ascontiguousarray(smooth[:, k]) for k, name in enumerate(names)}
+        designs[name] = design
+    out = condition_signals(run.signals, designs, keep)
     meta = dict(run.meta, fs_hz=fs / fcfg.decimation)
     return Run(run.name, np.ascontiguousarray(run.t[keep]), out, meta), designs
 
@@ -145,40 +125,27 @@ def filter_run(
     if config is None:
         config = recorded_config(head)
     run_name = head.attrs["run"]
-    with ThreadPoolExecutor(max_workers=2) as pool:
-        # The parent's hash, and the check of its content, run beside the filtering (hashlib
-        # releases the GIL) unless an up-to-date artifact may make the filtering unnecessary.
-        sha_job = pool.submit(file_sha256, ingest_path)
-        notices: list[
-            str
-        ] = []  # said once the ingest artifact is read: if it is damaged, its error alone is
-        if out_path.exists():
-            skipped = _up_to_date(
-                out_path,
-                run_name,
-                None if force else sha_job.result(),
-                config,
-                ingest_path,
-                force=force,
-                say=notices.append,
-            )
-            if skipped:
-                return skipped
-        stored = (
-            None if ingested is not None else read_artifact(ingest_path, "ingest", verify=False)
+    ingest_sha = file_sha256(ingest_path)
+    # Said once the ingest artifact is read: if it is damaged, its error alone is.
+    notices: list[str] = []
+    if out_path.exists():
+        skipped = _up_to_date(
+            out_path,
+            run_name,
+            None if force else ingest_sha,
+            config,
+            ingest_path,
+            force=force,
+            say=notices.append,
         )
-        check = (
-            None
-            if stored is None
-            else pool.submit(lambda: require_intact(stored, sha_job.result()))
-        )
-        source = ingested if ingested is not None else run_of(stored)
-        filtered = filter_signals(source, config)
-        ingest_sha = sha_job.result()
-        if check is not None:
-            check.result()  # an edited or damaged ingest artifact: its error, and nothing written
-        for message in notices:
-            notice(message)
+        if skipped:
+            return skipped
+    stored = None if ingested is not None else read_artifact(ingest_path, "ingest", verify=False)
+    filtered = filter_signals(ingested if ingested is not None else run_of(stored), config)
+    if stored is not None:
+        require_intact(stored)  # an edited or damaged ingest artifact: its error, nothing written
+    for message in notices:
+        notice(message)
     return _write_filtered(
         ingest_path,
         out_path,
@@ -196,21 +163,18 @@ def filter_written(
     config: Config,
     *,
     ingested: Run,
-    ingest_sha256: str | Callable[[], str],
+    ingest_sha256: str,
     filtered: tuple[Run, dict[str, dict]] | None = None,
     force: bool = False,
     command: str | None = None,
 ) -> StageResult:
-    """:func:`filter_run` of an ingest artifact this process writes: ``ingested`` is its run
-    and ``ingest_sha256`` its hash, so the file is not read again. The hash may be a callable
-    that waits for it (the artifact still being written by another thread): then this
-    artifact's arrays are written first and its lineage when the hash is known. ``filtered``
-    is :func:`filter_signals` of the run if already computed."""
+    """:func:`filter_run` of an ingest artifact this process has written: ``ingested`` is its
+    run and ``ingest_sha256`` its hash, so the file is not read again. ``filtered`` is
+    :func:`filter_signals` of the run if already computed."""
     if out_path.exists():
         if force:
             refuse_newer_schema(out_path)
         else:
-            ingest_sha256 = ingest_sha256() if callable(ingest_sha256) else ingest_sha256
             skipped = _up_to_date(
                 out_path, ingested.name, ingest_sha256, config, ingest_path, parent_fresh=True
             )
@@ -269,7 +233,7 @@ def _write_filtered(
     config: Config,
     result: tuple[Run, dict[str, dict]],
     *,
-    ingest_sha: str | Callable[[], str],
+    ingest_sha: str,
     ingest_schema: str,
     command: str | None,
 ) -> StageResult:
@@ -286,21 +250,15 @@ def _write_filtered(
         "trim_start_samples": fcfg.trim_start_samples,
         "trim_end_samples": fcfg.trim_end_samples,
         "filters": {k: {kk: vv for kk, vv in d.items() if kk != "sos"} for k, d in designs.items()},
+        "skip_key": _key(ingest_sha, config),
     }
-    # The skip key and the lineage need the parent's hash; if it is still being computed,
-    # the arrays are written first and these when it is known.
-    sha_of_parent = ingest_sha if callable(ingest_sha) else lambda: ingest_sha
     _, sha = write_hashed_artifact(
         out_path,
         stage="filter",
         datasets=datasets,
-        attrs=lambda: {**attrs, "skip_key": _key(sha_of_parent(), config)},
+        attrs=attrs,
         config=config,
-        parents=[
-            lambda: parent_record(
-                ingest_path, out_path, sha256=sha_of_parent(), schema=ingest_schema
-            )
-        ],
+        parents=[parent_record(ingest_path, out_path, sha256=ingest_sha, schema=ingest_schema)],
         command=command,
     )
     summary = {"samples": filtered.n_samples, "fs_hz": round(filtered.meta["fs_hz"], 6)}

@@ -6,16 +6,16 @@ good ones leaves the workdir as it was.
 
 from __future__ import annotations
 
+import hashlib
 import sys
 from collections.abc import Callable, Sequence
-from concurrent.futures import Future
 from dataclasses import dataclass
 from pathlib import Path
 
 from ..config import Config, load_config
 from ..data import SIGNAL_UNITS, Run
 from ..errors import InputError
-from ..io.artifacts import ParentRecord, parent_record, sha256_in_background, write_hashed_artifact
+from ..io.artifacts import ParentRecord, file_sha256, parent_record, write_hashed_artifact
 from ..io.checks import check_and_convert
 from ..io.readers import check_input_file, read_runs, run_name_for
 from .common import StageResult, reusable, run_artifact_path, skip_key
@@ -90,8 +90,8 @@ class PendingIngest:
     out : Path
         Where its artifact goes.
     source : Path
-    source_sha256 : Future or str
-        SHA-256 of the source file (a future while it is being computed).
+    source_sha256 : str
+        SHA-256 of the source file.
     source_key : dict
         Everything but that hash that the artifact's skip key depends on.
     """
@@ -99,16 +99,12 @@ class PendingIngest:
     run: Run
     out: Path
     source: Path
-    source_sha256: Future | str
+    source_sha256: str
     source_key: dict
 
     def write(self, config: Config, command: str | None) -> StageResult:
         """Write the artifact (atomically, lineage to the source file)."""
-        sha = (
-            self.source_sha256
-            if isinstance(self.source_sha256, str)
-            else self.source_sha256.result()
-        )
+        sha = self.source_sha256
         key = skip_key(source_sha256=sha, **self.source_key)
         parent = parent_record(self.source, self.out, sha256=sha, schema="")
         return write_ingest_artifact(
@@ -136,76 +132,51 @@ def plan_ingest(
     section = config.section_hash("ingest", "gearbox", "campaign", "sensors")
     planned: list[StageResult | PendingIngest] = []
     names: dict[str, Path] = {}
-    # Hashing a file costs about as much as parsing it with the compiled parser; hashlib
-    # releases the GIL, so the hash runs beside the parser and the checks.
-    hashes: list[Future] = []
-    done = False
-    try:
-        for f in map(Path, files):
-            # A regular file of bounded size, checked before its hash starts reading it.
-            check_input_file(f)
-            # The path is part of the key: the artifact records where its parent is, so the same
-            # bytes under another path are re-ingested rather than left pointing at the old one.
-            source_key = {"source": str(f.resolve()), "config": section, "shaft": n_m_shaft}
-            # The compiled parser reads the bytes it hashes; pandas reads the file itself.
-            data = (
-                _read_bytes(f)
-                if compiled_csv and f.name.lower().endswith((".csv", ".csv.gz"))
-                else None
-            )
-            sha: Future | str = sha256_in_background(f if data is None else data)
-            hashes.append(sha)
-            if not f.name.lower().endswith(".mat"):
-                name = run_name_for(f)
-                _claim(names, name, f)
-                out = run_artifact_path(workdir, name, "ingest")
-                if out.exists():
-                    sha = sha if isinstance(sha, str) or force else sha.result()
-                    key = (
-                        ""
-                        if force
-                        else skip_key(
-                            source_sha256=sha,
-                            variable="",
-                            gear=_gear(config, name, gear),
-                            **source_key,
-                        )
-                    )
-                    if _reusable(out, name, key, f, sha, force):
-                        planned.append(StageResult(name, "ingest", out, True, {"source": str(f)}))
-                        if on_file:
-                            on_file(f)
-                        continue
-            tables = read_runs(f, config.ingest.columns, data=data, compiled=compiled_csv)
-            del data
-            for raw in tables:
-                if raw.variable:
-                    _claim(names, raw.name, f)
-                out = run_artifact_path(workdir, raw.name, "ingest")
-                run_key = {
-                    **source_key,
-                    "variable": raw.variable,
-                    "gear": _gear(config, raw.name, gear),
-                }
-                if out.exists():
-                    sha = sha if isinstance(sha, str) or force else sha.result()
-                    key = "" if force else skip_key(source_sha256=sha, **run_key)
-                    if _reusable(out, raw.name, key, f, sha, force):
-                        planned.append(
-                            StageResult(raw.name, "ingest", out, True, {"source": str(f)})
-                        )
-                        continue
-                run = check_and_convert(raw, config, gear=run_key["gear"], n_m_shaft=n_m_shaft)
-                planned.append(PendingIngest(run, out, f, sha, run_key))
-            if on_file:
-                on_file(f)
-        done = True
-    finally:
-        # A hash still running finishes beside the next stage's work (PendingIngest.write
-        # waits for it); after an error the ones not started are dropped.
-        if not done:
-            for job in hashes:
-                job.cancel()
+    for f in map(Path, files):
+        # A regular file of bounded size, checked before anything reads it.
+        check_input_file(f)
+        # The path is part of the key: the artifact records where its parent is, so the same
+        # bytes under another path are re-ingested rather than left pointing at the old one.
+        source_key = {"source": str(f.resolve()), "config": section, "shaft": n_m_shaft}
+        # The compiled parser reads the bytes it hashes; pandas reads the file itself.
+        data = (
+            _read_bytes(f)
+            if compiled_csv and f.name.lower().endswith((".csv", ".csv.gz"))
+            else None
+        )
+        # The source's hash, once needed: a file that cannot be read is the reader's error.
+        sha = hashlib.sha256(data).hexdigest() if data is not None else ""
+        if not f.name.lower().endswith(".mat"):
+            name = run_name_for(f)
+            _claim(names, name, f)
+            out = run_artifact_path(workdir, name, "ingest")
+            if out.exists():
+                sha = sha or file_sha256(f)
+                run_key = {**source_key, "variable": "", "gear": _gear(config, name, gear)}
+                if _reusable(out, name, run_key, f, sha, force):
+                    planned.append(StageResult(name, "ingest", out, True, {"source": str(f)}))
+                    if on_file:
+                        on_file(f)
+                    continue
+        tables = read_runs(f, config.ingest.columns, data=data, compiled=compiled_csv)
+        del data
+        for raw in tables:
+            if raw.variable:
+                _claim(names, raw.name, f)
+            out = run_artifact_path(workdir, raw.name, "ingest")
+            run_key = {
+                **source_key,
+                "variable": raw.variable,
+                "gear": _gear(config, raw.name, gear),
+            }
+            sha = sha or file_sha256(f)
+            if out.exists() and _reusable(out, raw.name, run_key, f, sha, force):
+                planned.append(StageResult(raw.name, "ingest", out, True, {"source": str(f)}))
+                continue
+            run = check_and_convert(raw, config, gear=run_key["gear"], n_m_shaft=n_m_shaft)
+            planned.append(PendingIngest(run, out, f, sha, run_key))
+        if on_file:
+            on_file(f)
     return planned
 
 
@@ -217,13 +188,11 @@ def write_ingest_artifact(
     datasets = {"t": (run.t, "s")}
     datasets.update({k: (run.signals[k], SIGNAL_UNITS[k]) for k in SIGNAL_UNITS})
     attrs = {"run": run.name, "n_samples": run.n_samples, "skip_key": key, **run.meta}
-    # Attributes given late: they follow the arrays in the file, so the content digest is
-    # hashed while the arrays are written rather than before.
     _, sha = write_hashed_artifact(
         out,
         stage="ingest",
         datasets=datasets,
-        attrs=lambda: attrs,
+        attrs=attrs,
         config=config,
         parents=[parent],
         command=command,
@@ -238,14 +207,14 @@ def write_ingest_artifact(
     return StageResult(run.name, "ingest", out, False, summary, data=run, sha256=sha)
 
 
-def _reusable(
-    out: Path, run: str, key: str, source: Path, source_sha256: Future | str, force: bool
-) -> bool:
+def _reusable(out: Path, run: str, run_key: dict, source: Path, sha: str, force: bool) -> bool:
     """Whether the ingest artifact ``out`` of ``run`` may be reused (:func:`~hstid.stages.common.reusable`:
-    intact, of this run, its source unchanged); under ``force`` it only must not be of a newer schema."""
+    intact, of this run, its source unchanged, recorded with the skip key of ``sha`` and
+    ``run_key``); under ``force`` it only must not be of a newer schema."""
     if force:
-        return reusable(out, "ingest", key, force=True) is not None
-    return reusable(out, "ingest", key, run=run, parents={source: source_sha256}) is not None
+        return reusable(out, "ingest", "", force=True) is not None
+    key = skip_key(source_sha256=sha, **run_key)
+    return reusable(out, "ingest", key, run=run, parents={source: sha}) is not None
 
 
 def _read_bytes(f: Path) -> bytes | None:

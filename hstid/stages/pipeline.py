@@ -4,13 +4,12 @@ filtered runs (and probable torques) out, reusing whatever in the workdir is up 
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
-from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import Literal
 
 from ..config import Config, load_config
 from .common import StageResult, run_artifact_path
-from .filter import filter_run, filter_signals, filter_written
+from .filter import filter_run, filter_written
 from .ingest import PendingIngest, plan_ingest
 
 __all__ = ["prepare_runs"]
@@ -32,9 +31,9 @@ def prepare_runs(
 
     Artifacts that are up to date are reused. As with :func:`~hstid.stages.ingest_files`,
     every file is read and checked before any artifact is written. A run ingested now is
-    filtered while its ingest artifact is being written, and handed to the next stage in
-    memory rather than read back.
+    handed to the next stage in memory rather than read back.
     """
+    # Imported here: the torque stage loads scipy.signal (1-3 s), which `hstid ingest` never needs.
     from .torque import torque_run
 
     config = config or load_config()
@@ -43,38 +42,36 @@ def prepare_runs(
         files, workdir, config, gear=gear, n_m_shaft=n_m_shaft, force=force, compiled_csv=True
     )
     out = []
-    with ThreadPoolExecutor(max_workers=1) as writer:
-        for k, item in enumerate(planned):
-            try:
-                chain = _ingest_and_filter(item, writer, workdir, config, force, command)
-                if through == "torque":
-                    r, f = chain
-                    chain.append(
-                        torque_run(
-                            f.path,
-                            run_artifact_path(workdir, r.run, "torque"),
-                            config,
-                            force=force,
-                            command=command,
-                            filtered=f.data,
-                        )
+    for k, item in enumerate(planned):
+        try:
+            chain = _ingest_and_filter(item, workdir, config, force, command)
+            if through == "torque":
+                r, f = chain
+                chain.append(
+                    torque_run(
+                        f.path,
+                        run_artifact_path(workdir, r.run, "torque"),
+                        config,
+                        force=force,
+                        command=command,
+                        filtered=f.data,
                     )
-            except Exception:
-                # Leave the workdir as ingesting every file, then filtering run by run, would:
-                # every ingest artifact written.
-                for rest in planned[k + 1 :]:
-                    if isinstance(rest, PendingIngest):
-                        rest.write(config, command)
-                raise
-            out.append(chain)
-            if on_run:
-                on_run(chain[0].run)
+                )
+        except Exception:
+            # Leave the workdir as ingesting every file, then filtering run by run, would:
+            # every ingest artifact written.
+            for rest in planned[k + 1 :]:
+                if isinstance(rest, PendingIngest):
+                    rest.write(config, command)
+            raise
+        out.append(chain)
+        if on_run:
+            on_run(chain[0].run)
     return out
 
 
 def _ingest_and_filter(
     item: StageResult | PendingIngest,
-    writer: ThreadPoolExecutor,
     workdir,
     config: Config,
     force: bool,
@@ -82,33 +79,16 @@ def _ingest_and_filter(
 ) -> list[StageResult]:
     """Ingest result and filter result of one planned run."""
     if isinstance(item, StageResult):  # ingest up to date: filter from the artifact
-        return [
-            item,
-            filter_run(
-                item.path,
-                run_artifact_path(workdir, item.run, "filter"),
-                config,
-                force=force,
-                command=command,
-            ),
-        ]
-    written = writer.submit(item.write, config, command)
-    try:
-        # The numba cascade releases the GIL: filtering overlaps the ingest write and fsync.
-        filtered = filter_signals(item.run, config)
-    except BaseException:
-        written.result()  # the ingest artifact is still written, then the error stands
-        raise
-    # The filter artifact's arrays are written while the ingest artifact is fsync'ed and
-    # hashed; its lineage waits for that hash.
-    f = filter_written(
+        filter_path = run_artifact_path(workdir, item.run, "filter")
+        return [item, filter_run(item.path, filter_path, config, force=force, command=command)]
+    written = item.write(config, command)
+    filtered = filter_written(
         item.out,
         run_artifact_path(workdir, item.run.name, "filter"),
         config,
         ingested=item.run,
-        ingest_sha256=lambda: written.result().sha256,
-        filtered=filtered,
+        ingest_sha256=written.sha256,
         force=force,
         command=command,
     )
-    return [written.result(), f]
+    return [written, filtered]

@@ -1,8 +1,8 @@
 """Torque stage: ``filter.h5`` -> ``torque.h5`` (schema ``hstid.torque/1``).
 
 Displacements from the currents (§6.1.1), Δp = p − p_return, then the probable torques of
-eqs 6.3 and 6.5 (:mod:`hstid.physics.torques`). Parameters come from the config; a grey-box
-artifact's estimates can be passed instead (``params``).
+eqs 6.3 and 6.5 (:mod:`hstid.physics.back_calculation`). Parameters come from the config; a
+grey-box artifact's estimates can be passed instead (``params``).
 """
 
 from __future__ import annotations
@@ -14,8 +14,9 @@ import numpy as np
 from ..config import Config
 from ..data import TORQUE_UNITS, Run
 from ..io.artifacts import file_sha256, parent_record, write_artifact
+from ..physics.back_calculation import back_calculate_torques
 from ..physics.maps import motor_map_from_config, pump_map_from_config
-from ..physics.torques import TorqueParams, probable_torques
+from ..physics.torques import TorqueParams
 from .common import (
     StageResult,
     notice,
@@ -28,41 +29,31 @@ from .common import (
 
 __all__ = ["torque_run", "torque_signals"]
 
+#: The equations, as recorded in every torque artifact.
+_EQUATIONS = (
+    "Td = mu_p*omega_p + K_p + D_p*dp/eta_tp [+ J_pd*dω_p/dt]; "
+    "TL = D_m*dp*eta_tm - mu_m*omega_m - K_m*sign(omega_m) [- J_mw*dω_m/dt] "
+    "(Carlsson 2006, eqs 6.3, 6.5)"
+)
+
 
 def torque_signals(
     run: Run, config: Config, params: TorqueParams | None = None
 ) -> dict[str, np.ndarray]:
-    """All signals of the torque artifact for one filtered run (SI, see :data:`TORQUE_UNITS`)."""
-    params = params or TorqueParams.from_config(config)
-    s = run.signals
-    D_p = pump_map_from_config(config)(s["i_p"])
-    D_m = motor_map_from_config(config)(s["i_m"])
-    dp = s["p"] - s["p_return"]
+    """All signals of the torque artifact for one filtered run (SI, see :data:`TORQUE_UNITS`):
+    :func:`~hstid.physics.back_calculation.back_calculate_torques` with the config's maps,
+    inertia terms and derivative filter, and ``params`` (default: the config's)."""
     tq = config.torque
-    torques = probable_torques(
-        s["omega_p"],
-        s["omega_m"],
-        dp,
-        D_p,
-        D_m,
-        params,
+    return back_calculate_torques(
+        run.signals,
+        pump_map_from_config(config),
+        motor_map_from_config(config),
+        params or TorqueParams.from_config(config),
         inertia=tq.inertia,
         fs=run.fs,
         derivative_window=tq.derivative_window,
         derivative_polyorder=tq.derivative_polyorder,
     )
-    return {
-        "T_d": torques.T_d,
-        "T_L": torques.T_L,
-        "D_p": D_p,
-        "D_m": D_m,
-        "dp": dp,
-        "omega_p": s["omega_p"],
-        "omega_m": s["omega_m"],
-        "p_return": s["p_return"],
-        "alpha_p": torques.alpha_p,
-        "alpha_m": torques.alpha_m,
-    }
 
 
 def torque_run(
@@ -95,9 +86,8 @@ def torque_run(
         params=params.to_dict(),
     )
     parents = {filter_path: sha}
-    notices: list[
-        str
-    ] = []  # said once the filter artifact is read: if it is damaged, its error alone is
+    # Said once the filter artifact is read: if it is damaged, its error alone is.
+    notices: list[str] = []
     if reusable(
         out_path,
         "torque",
@@ -123,7 +113,7 @@ def torque_run(
         "params": params.to_dict(),
         "inertia_terms": config.torque.inertia,
         "pump_map": config.pump.map,
-        "equations": "Td = mu_p*omega_p + K_p + D_p*dp/eta_tp [+ J_pd*dω_p/dt]; TL = D_m*dp*eta_tm - mu_m*omega_m - K_m*sign(omega_m) [- J_mw*dω_m/dt] (Carlsson 2006, eqs 6.3, 6.5)",
+        "equations": _EQUATIONS,
     }
     parent = parent_record(filter_path, out_path, sha256=sha, schema=head.schema)
     write_artifact(

@@ -1,102 +1,17 @@
-"""Signal conditioning, pure numerics: missed-reflex repair, zero-phase Butterworth,
-decimation and trimming (thesis §5.2.3, Appendix C.1 and C.3).
+"""Zero-phase Butterworth low-pass filtering (thesis Appendix C.1): the design as
+second-order sections and the forward-backward pass, one column or many at once.
 
-Nothing here knows files or configs; :mod:`hstid.stages` wires it to artifacts. scipy and
-numba are imported on first use, so importing this module (``hstid ingest``, ``--help``)
-stays cheap.
+Pure numerics: arrays in, arrays out.
 """
 
 from __future__ import annotations
 
 import functools
 from collections.abc import Sequence
-from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = [
-    "ReflexRepair",
-    "repair_missed_reflexes",
-    "design_lowpass",
-    "zero_phase",
-    "zero_phase_columns",
-    "settling_samples",
-    "decimation_indices",
-]
-
-
-@dataclass(frozen=True)
-class ReflexRepair:
-    """Result of :func:`repair_missed_reflexes`.
-
-    Attributes
-    ----------
-    values : ndarray (n,)
-        Repaired signal.
-    events : int
-        Number of missed-reflex events repaired (a run of low held values counts once).
-    samples : int
-        Number of samples replaced.
-    """
-
-    values: np.ndarray
-    events: int
-    samples: int
-
-
-def repair_missed_reflexes(
-    x: np.ndarray, *, drop_fraction: float, max_samples: int, min_level: float
-) -> ReflexRepair:
-    """Replace the low readings of a missed reflex with the previous value (§5.2.3).
-
-    The speed channels are sampled and held at 10 Hz, so the signal is a sequence of
-    *held values* (runs of equal samples). A missed reflex makes one or a few held values
-    read too low, after which the reading recovers. A dip is repaired when it is more than
-    ``drop_fraction`` below the last good value and the signal comes back above that
-    threshold within ``max_samples``; a drop that does not recover is a real deceleration
-    and is kept.
-
-    Parameters
-    ----------
-    x : ndarray (n,)
-        Speed signal, any unit.
-    drop_fraction : float
-        Relative drop that marks a suspect value, e.g. 0.2 for 20 %.
-    max_samples : int
-        Longest dip, in samples, that still counts as a missed reflex.
-    min_level : float
-        Last good values at or below this level (same unit as ``x``) are never repaired: the
-        shaft may really be stopping.
-    """
-    x = np.asarray(x, dtype=np.float64)
-    out = x.copy()
-    if x.size < 3:
-        return ReflexRepair(out, 0, 0)
-    starts = np.flatnonzero(np.r_[True, x[1:] != x[:-1]])
-    levels = x[starts]
-    ends = np.r_[starts[1:], x.size]
-    events = samples = 0
-    last_good = levels[0]
-    k = 1
-    while k < levels.size:
-        threshold = (1.0 - drop_fraction) * last_good
-        if last_good > min_level and levels[k] < threshold:
-            j = k
-            while j < levels.size and levels[j] < threshold and ends[j] - starts[k] <= max_samples:
-                j += 1
-            if (
-                j < levels.size
-                and levels[j] >= threshold
-                and ends[j - 1] - starts[k] <= max_samples
-            ):
-                out[starts[k] : ends[j - 1]] = last_good
-                events += 1
-                samples += int(ends[j - 1] - starts[k])
-                k = j
-                continue
-        last_good = levels[k]
-        k += 1
-    return ReflexRepair(out, events, samples)
+__all__ = ["design_lowpass", "zero_phase", "zero_phase_columns", "settling_samples"]
 
 
 def design_lowpass(order: int, cutoff_hz: float, fs_hz: float) -> np.ndarray:
@@ -121,6 +36,7 @@ def design_lowpass(order: int, cutoff_hz: float, fs_hz: float) -> np.ndarray:
 @functools.lru_cache(maxsize=64)
 def _butter_sos(order: int, cutoff_hz: float, fs_hz: float) -> np.ndarray:
     # scipy's design costs about a millisecond; every run of a campaign asks for the same few.
+    # Imported here: scipy.signal takes 1-3 s to import, which `hstid ingest` and --help never pay.
     from scipy import signal
 
     return signal.butter(order, cutoff_hz, btype="low", output="sos", fs=fs_hz)
@@ -166,7 +82,8 @@ def zero_phase_columns(
     -------
     ndarray (len(rows), m)
     """
-    from ._zero_phase import sosfiltfilt_columns
+    # Imported here: numba takes 0.7-1.3 s to import, paid only by a process that filters.
+    from ._cascade import sosfiltfilt_columns
 
     if isinstance(columns, np.ndarray) and columns.ndim == 2:
         columns = list(columns.T)
@@ -201,7 +118,7 @@ def _prepared(sos: np.ndarray) -> tuple[np.ndarray, np.ndarray, int]:
     key = (sos.shape, sos.tobytes())
     hit = _PREPARED.get(key)
     if hit is None:
-        from scipy import signal
+        from scipy import signal  # 1-3 s to import, paid only by a process that filters
 
         hit = (sos.copy(), signal.sosfilt_zi(sos), settling_samples(sos))
         if len(_PREPARED) > 256:
@@ -220,21 +137,3 @@ def settling_samples(sos: np.ndarray) -> int:
     if radius <= 0.0:
         return 3 * (2 * len(sos) + 1)
     return max(3 * (2 * len(sos) + 1), int(np.ceil(-5.0 / np.log(radius))))
-
-
-def decimation_indices(n: int, factor: int, trim_start: int, trim_end: int) -> np.ndarray:
-    """Indices kept by the thesis's ``x(start:factor:end-trim_end)`` (Appendix C.3).
-
-    Parameters
-    ----------
-    n : int
-        Number of samples at the full rate.
-    factor : int
-        Keep every ``factor``-th sample.
-    trim_start, trim_end : int
-        Full-rate samples dropped at the start and at the end.
-    """
-    stop = n - trim_end
-    if stop <= trim_start:
-        return np.empty(0, dtype=np.int64)
-    return np.arange(trim_start, stop, factor, dtype=np.int64)

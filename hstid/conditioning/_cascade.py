@@ -1,5 +1,5 @@
-"""Compiled zero-phase second-order-section cascades (the kernels behind
-:func:`hstid.preprocess.zero_phase`); numba is imported only when a run is filtered.
+"""Compiled zero-phase second-order-section cascades, the kernels behind
+:func:`hstid.conditioning.butterworth.zero_phase_columns`.
 
 Every column has its own cascade, padding length and initial state; all columns advance
 sample by sample in one loop, so the independent recursions (columns, and sections of a

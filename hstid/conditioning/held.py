@@ -10,10 +10,8 @@ What the staircase really holds is one sample per update. :func:`interpolate_hel
 the update instants (the rows where the value changes, on a grid of ``fs / rate`` rows
 whose phase is estimated from the data), puts each reading at the instant it was taken and
 joins the readings by straight lines. The configured Butterworth then only has to smooth the
-corners. Measured on the bundled virtual campaign (the truth is known there), the fit % of
-the filtered speed to the true speed rises from 64 % (pump) / 77 % (motor) with the thesis's
-filter to 89 % / 94 % with this interpolation and a 2nd-order 4 Hz filter (medians over the
-twelve runs).
+corners; the filtered speed follows the true one far more closely than with the filter
+alone (docs/results.md).
 
 This module is pure numerics: arrays in, arrays out.
 """
