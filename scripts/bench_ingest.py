@@ -83,7 +83,12 @@ def main() -> None:
         f"file: 120 s x 7 channels at 1 kHz, {size_mb:.1f} MB CSV; median (best) of {args.repeat} repeats, same run"
     )
     print(
-        f"CSV parser: {'compiled (hstid.io._fast_csv)' if compiled else 'pandas (the compiled parser refuses the file)'}"
+        "CSV parser: "
+        + (
+            "compiled (hstid.io._fast_csv)"
+            if compiled
+            else "pandas (the compiled parser refuses the file)"
+        )
     )
     b, b_best = float(np.median(bare)), min(bare)
     print(
@@ -95,7 +100,8 @@ def main() -> None:
     ):
         m = float(np.median(times))
         print(
-            f"{label} : {m * 1e3:6.1f} ms ({min(times) * 1e3:5.1f})   ratio {m / b:5.2f} ({min(times) / b_best:4.2f}){note}"
+            f"{label} : {m * 1e3:6.1f} ms ({min(times) * 1e3:5.1f})   "
+            f"ratio {m / b:5.2f} ({min(times) / b_best:4.2f}){note}"
         )
 
 

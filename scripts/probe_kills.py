@@ -108,7 +108,8 @@ def main() -> None:
         clean_after_rerun += ok and rerun.returncode == 0
         hidden_after_rerun += hidden
         print(
-            f"kill {i + 1}/{a.kills}: strict-clean as the kill left it {clean_after_kill}, after the rerun {clean_after_rerun}",
+            f"kill {i + 1}/{a.kills}: strict-clean as the kill left it {clean_after_kill}, "
+            f"after the rerun {clean_after_rerun}",
             flush=True,
         )
     procs = [

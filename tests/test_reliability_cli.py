@@ -326,7 +326,8 @@ def test_simulate_refuses_an_unknown_run_before_simulating(tmp_path):
     [
         (
             "fit",
-            "column 'i_p': constant (0.63 A) in training run 'run_03'; a model of Td on D_p, dp cannot be estimated from it",
+            "column 'i_p': constant (0.63 A) in training run 'run_03'; "
+            "a model of Td on D_p, dp cannot be estimated from it",
         ),
         (
             "validate",

@@ -408,7 +408,8 @@ def test_a_read_only_install_without_a_writable_home_caches_in_a_private_temp_fo
         # The setting reproduces the failure: without the hook, numba finds no cache folder.
         unhooked = _run(
             env,
-            "import sys, hstid._numba_cache as c\nsys.meta_path[:] = [f for f in sys.meta_path if not isinstance(f, c._BeforeNumba)]\n"
+            "import sys, hstid._numba_cache as c\n"
+            "sys.meta_path[:] = [f for f in sys.meta_path if not isinstance(f, c._BeforeNumba)]\n"
             + _RUN_KERNEL,
             site,
         )
@@ -417,7 +418,8 @@ def test_a_read_only_install_without_a_writable_home_caches_in_a_private_temp_fo
         assert done.returncode == 0, done.stderr
         folder = tmp_path / "temp" / f"hstid-{os.getuid()}" / "numba"
         assert done.stderr.splitlines() == [
-            f"hstid: note: compiled kernels are cached in {folder} (the package's __pycache__ folders and numba's user cache "
+            f"hstid: note: compiled kernels are cached in {folder} "
+            "(the package's __pycache__ folders and numba's user cache "
             f"{tmp_path / 'home' / '.cache' / 'numba'} cannot be written; NUMBA_CACHE_DIR chooses another)"
         ]
         assert list(folder.rglob("_fast_csv._parse_rows-*.nbi"))

@@ -150,14 +150,16 @@ def run_folder(workdir: Path, run: str) -> Path:
         return workdir / target.name
     if root in target.parents:
         raise InputError(
-            f"run '{run}': {target} is not a folder directly in the workdir {workdir}; give the run's name (e.g. run_09)"
+            f"run '{run}': {target} is not a folder directly in the workdir {workdir}; "
+            "give the run's name (e.g. run_09)"
         )
     if (workdir / run).is_symlink():
         raise InputError(
             f"run '{run}': {workdir / run} is a symbolic link leading out of the workdir (to {target})"
         )
     raise InputError(
-        f"run '{run}': leads outside the workdir {workdir} (to {target}); give the name of a run folder in it (e.g. run_09)"
+        f"run '{run}': leads outside the workdir {workdir} (to {target}); "
+        "give the name of a run folder in it (e.g. run_09)"
     )
 
 
@@ -208,7 +210,8 @@ def check_runs_named(
     missing = [n for n in names if n not in runs]
     if missing:
         raise InputError(
-            f"{what} '{missing[0]}' is not among the runs given ({', '.join(runs if listed is None else listed) or 'none'})"
+            f"{what} '{missing[0]}' is not among the runs given "
+            f"({', '.join(runs if listed is None else listed) or 'none'})"
         )
 
 
@@ -289,14 +292,16 @@ def check_training_columns_vary(
                         )
                     ):
                         raise InputError(
-                            f"{source}, columns 'p' and 'p_return': their difference is constant in {_runs_label(group)}; {purpose} cannot be estimated from it"
+                            f"{source}, columns 'p' and 'p_return': their difference is constant "
+                            f"in {_runs_label(group)}; {purpose} cannot be estimated from it"
                         )
                     continue
                 for c in _RAW_COLUMNS.get(signal, ()):
                     values = np.concatenate([tables[r].columns[c] for r in group])
                     if _is_constant(values):
                         raise InputError(
-                            f"{source}, column '{c}': constant ({float(values[0]):g} {FILE_UNITS[c]}) in {_runs_label(group)}; {purpose} cannot be estimated from it"
+                            f"{source}, column '{c}': constant ({float(values[0]):g} {FILE_UNITS[c]}) "
+                            f"in {_runs_label(group)}; {purpose} cannot be estimated from it"
                         )
 
 

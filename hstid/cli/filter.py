@@ -20,7 +20,8 @@ def filter_command(
     runs: Annotated[
         Optional[list[str]],
         typer.Argument(
-            help="Run names (run_01 …): folders directly in the workdir (a path leaving it is refused); default: every ingested run in the workdir.",
+            help="Run names (run_01 …): folders directly in the workdir (a path leaving it is "
+            "refused); default: every ingested run in the workdir.",
             show_default=False,
         ),
     ] = None,

@@ -22,7 +22,8 @@ def torque(
     runs: Annotated[
         Optional[list[str]],
         typer.Argument(
-            help="Run names: folders directly in the workdir (a path leaving it is refused); default: every filtered run in the workdir.",
+            help="Run names: folders directly in the workdir (a path leaving it is refused); "
+            "default: every filtered run in the workdir.",
             show_default=False,
         ),
     ] = None,

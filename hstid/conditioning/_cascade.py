@@ -4,9 +4,8 @@
 Every column has its own cascade, padding length and initial state; all columns advance
 sample by sample in one loop, so the independent recursions (columns, and sections of a
 cascade at successive samples) overlap in the CPU instead of each waiting on its own
-latency. The kernels release the GIL: a thread writing an artifact runs beside them.
-The arithmetic per section is scipy's ``sosfilt`` (direct form II transposed) in the same
-order, so the result equals ``scipy.signal.sosfiltfilt`` to rounding.
+latency. The arithmetic per section is scipy's ``sosfilt`` (direct form II transposed) in
+the same order, so the result equals ``scipy.signal.sosfiltfilt`` to rounding.
 """
 
 from __future__ import annotations

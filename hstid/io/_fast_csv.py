@@ -15,9 +15,8 @@ exact integer ``m < 2**53`` and ``10**|e|`` an exact double, and pandas' ``m * 1
 ``m / 10**-e`` is one correctly rounded operation, which this parser repeats. A number
 outside those bounds sends the whole file to pandas.
 
-The kernel is compiled by numba on first use and cached on disk (``cache=True``), and
-releases the GIL (the file's hash runs beside it). One thread: two halves on two threads
-measured no faster on the 2-core machine, the hash taking the other core.
+The kernel is compiled by numba on first use and cached on disk (``cache=True``); it runs
+on one thread.
 """
 
 from __future__ import annotations

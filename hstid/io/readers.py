@@ -304,7 +304,8 @@ def _inflate(path: Path, raw: BinaryIO) -> bytes:
             if total > RATIO_FREE_BYTES and total > MAX_INFLATE_RATIO * max(raw.tell(), 1):
                 raise InputError(
                     f"{path}: inflates more than {MAX_INFLATE_RATIO} times its compressed size (the cap for a .gz "
-                    f"input beyond its first {_size(RATIO_FREE_BYTES)}); unpack it yourself if it is really that compressible"
+                    f"input beyond its first {_size(RATIO_FREE_BYTES)}); "
+                    "unpack it yourself if it is really that compressible"
                 )
             chunks.append(chunk)
     return b"".join(chunks)
@@ -711,14 +712,17 @@ def _check_dataset_inside(path: Path, name: str, obj) -> None:
     if obj.external:
         files = ", ".join(sorted({str(e[0]) for e in obj.external}))
         raise InputError(
-            f"{path}: variable {name!r} keeps its data in other files (HDF5 external storage: {files}); hstid reads only data inside the file it records as the run's source"
+            f"{path}: variable {name!r} keeps its data in other files (HDF5 external storage: "
+            f"{files}); hstid reads only data inside the file it records as the run's source"
         )
     if obj.is_virtual:
         raise InputError(
-            f"{path}: variable {name!r} is an HDF5 virtual dataset (its data lives in other files); hstid reads only data inside the file it records as the run's source"
+            f"{path}: variable {name!r} is an HDF5 virtual dataset (its data lives in other "
+            "files); hstid reads only data inside the file it records as the run's source"
         )
     size = obj.size * obj.dtype.itemsize
     if size > MAX_INFLATED_BYTES:
         raise InputError(
-            f"{path}: variable {name!r} holds {_size(size)}, beyond {_size(MAX_INFLATED_BYTES)} (the cap for a .mat variable)"
+            f"{path}: variable {name!r} holds {_size(size)}, beyond {_size(MAX_INFLATED_BYTES)} "
+            "(the cap for a .mat variable)"
         )

@@ -200,7 +200,8 @@ def read_parent_header(path: Path, stage: str, run: str | None = None) -> Artifa
     run = Path(os.path.abspath(path)).parent.name if run is None else run
     if head.attrs.get("run") != run:
         raise SchemaError(
-            f"{path}: holds run {head.attrs.get('run')!r}, not {run!r} (an artifact of another run); make it again from run {run!r}'s file"
+            f"{path}: holds run {head.attrs.get('run')!r}, not {run!r} (an artifact of another "
+            f"run); make it again from run {run!r}'s file"
         )
     return head
 
@@ -237,7 +238,8 @@ def run_of(art: Artifact) -> Run:
     missing = [k for k in ("t", *RUN_STAGES[art.stage]) if k not in art.datasets]
     if missing:
         raise SchemaError(
-            f"{path}: has no dataset '{missing[0]}' (a '{art.stage}' artifact holds t, {', '.join(RUN_STAGES[art.stage])})"
+            f"{path}: has no dataset '{missing[0]}' "
+            f"(a '{art.stage}' artifact holds t, {', '.join(RUN_STAGES[art.stage])})"
         )
     if not isinstance(art.attrs.get("run"), str):
         raise SchemaError(f"{path}: has no run name (attribute 'run')")

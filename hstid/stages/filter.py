@@ -1,8 +1,9 @@
 """Filter stage: ``ingest.h5`` -> ``filter.h5`` (schema ``hstid.filter/1``).
 
-Zero-phase Butterworth per channel with the config's orders and cut-offs, then
-decimation and trimming, as the thesis's ``filtrera.m`` and ``Hydrostatic_transmission.m``
-did (Appendix C.1, C.3). The design (sos, cut-offs) is stored in the artifact.
+Zero-phase Butterworth per channel with the config's orders and cut-offs, then decimation
+and trimming, as the thesis's ``filtrera.m`` and ``Hydrostatic_transmission.m`` did
+(Appendix C.1, C.3); the numerics are :mod:`hstid.conditioning.chain`. The design (sos,
+cut-offs) is stored in the artifact.
 """
 
 from __future__ import annotations

@@ -1,7 +1,9 @@
 """Ingest stage: raw logger files -> ``WORKDIR/<run>/ingest.h5`` (schema ``hstid.ingest/1``).
 
-Every input file is read and checked before anything is written, so a bad file among
-good ones leaves the workdir as it was.
+Files are read by :mod:`hstid.io.readers` and checked and converted to SI by
+:mod:`hstid.io.checks`; this stage decides what is up to date and writes the artifacts.
+Every input file is read and checked before anything is written, so a bad file among good
+ones leaves the workdir as it was.
 """
 
 from __future__ import annotations
