@@ -91,7 +91,7 @@ class Run:
 
     def to_pandas(self):
         """The run as a DataFrame indexed by time [s]; columns carry their unit: ``p [Pa]``."""
-        import pandas as pd
+        import pandas as pd  # 0.6 s to import: paid only by a caller that asks for a DataFrame
 
         data = {f"{k} [{self.units(k)}]": v for k, v in self.signals.items()}
         return pd.DataFrame(data, index=pd.Index(self.t, name="t [s]"))

@@ -177,6 +177,7 @@ def run_sources(files: Sequence[Path]) -> dict[str, Path] | None:
     a ``.mat`` file's N×7 numeric variables), read from names and ``.mat`` headers alone;
     None when a file cannot be listed (ingest then says why). A file that is missing, not a
     regular file or too large is refused here, before anything is written."""
+    # Imported here: every command loads this module, and hstid.io.readers 0.25 s with numpy.
     from ..io.readers import check_input_file, mat_run_names, run_name_for
 
     out: dict[str, Path] = {}
@@ -227,7 +228,7 @@ def _is_constant(x: Any) -> bool:
     """True if the finite values of ``x`` (two or more; fewer are for the ingest checks to
     refuse) vary by no more than 1e-9 of their magnitude (a filtered constant keeps rounding
     noise)."""
-    import numpy as np
+    import numpy as np  # 0.16 s to import: every command loads this module, few need numpy
 
     x = np.asarray(x, dtype=float)
     x = x[np.isfinite(x)]
@@ -271,6 +272,7 @@ def check_training_columns_vary(
     training run in which a raw column behind a signal is constant. ``needs``: what is to be
     estimated (as the message says it) -> the signals it is estimated from. ``together``: only
     where the column is constant over all training runs together."""
+    # Imported here: every command loads this module; these take 0.25 s (numpy with them).
     import numpy as np
 
     from ..io.readers import read_runs
@@ -316,7 +318,7 @@ def check_training_signals_vary(
     """Refuse a training run (a :class:`~hstid.data.Run` of the torque stage) in which one of
     ``signals`` is constant (``p``: ``dp + p_return``): ``purpose`` cannot be estimated from
     it. ``together``: only where it is constant over all training runs together."""
-    import numpy as np
+    import numpy as np  # 0.16 s to import: every command loads this module, few need numpy
 
     def values(run: Any, name: str):
         s = run.signals

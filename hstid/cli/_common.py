@@ -9,6 +9,7 @@ import json
 import os
 import shlex
 import sys
+import tempfile
 from collections.abc import Callable, Iterable, Iterator
 from pathlib import Path
 from typing import Any
@@ -48,13 +49,13 @@ class Shaft(str, enum.Enum):
 
 
 def stdout():
-    from rich.console import Console
+    from rich.console import Console  # 40 ms to import: paid only by a command that prints
 
     return Console(soft_wrap=True, highlight=False)
 
 
 def stderr():
-    from rich.console import Console
+    from rich.console import Console  # 40 ms to import: paid only by a command that prints
 
     return Console(stderr=True, soft_wrap=True, highlight=False)
 
@@ -119,7 +120,7 @@ def command_line() -> str:
 @contextlib.contextmanager
 def progress(total: int, description: str) -> Iterator[Callable[..., None]]:
     """A progress bar on stderr when it is a terminal (silent otherwise); yields ``advance()``."""
-    from rich.progress import Progress
+    from rich.progress import Progress  # 60 ms to import: paid only with a progress bar
 
     console = stderr()
     with Progress(console=console, disable=not console.is_terminal, transient=True) as bar:
@@ -177,8 +178,6 @@ def write_json(path: Path, data: Any) -> None:
 
 def write_text(path: Path, text: str) -> None:
     """Write ``text`` (UTF-8) atomically: temporary file beside ``path``, fsync, rename."""
-    import tempfile
-
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.tmp-", dir=path.parent)
     try:

@@ -25,6 +25,7 @@ NoWait = Annotated[
 def writing_into(folder: Path, no_wait: bool) -> Iterator[None]:
     """Hold ``folder``'s workdir lock (waiting, with one line on stderr, unless ``no_wait``)
     and remove the temporaries that killed writers left in it and in its run folders."""
+    # Imported here: hstid.io.artifacts loads h5py and numpy (0.3 s), which --help never needs.
     from ..io.artifacts import remove_stale_temporaries
     from ..io.lock import workdir_lock
 

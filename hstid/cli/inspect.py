@@ -47,7 +47,7 @@ def inspect(
 
 
 def _print(info: dict) -> None:
-    from rich.table import Table
+    from rich.table import Table  # 30 ms to import: --json never pays it
 
     out = stdout()
     out.print(f"[bold]{info['path']}[/bold]  {info['schema']}")

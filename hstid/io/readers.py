@@ -35,6 +35,8 @@ import posixpath
 import re
 import stat
 import unicodedata
+import warnings
+import zipfile
 import zlib
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -155,12 +157,11 @@ def mat_run_names(path: Path) -> list[str] | None:
     """Run names of a ``.mat`` file (v4/v5 or v7.3) read from its headers alone: its N×7
     numeric variables, each checked by :func:`check_run_name`; None if the file cannot be
     listed (reading it then says why)."""
-    from ..config import CHANNELS
 
     def n_by_7(shape) -> bool:
         return len(shape) == 2 and shape[1] == len(CHANNELS) and shape[0] > len(CHANNELS)
 
-    import h5py
+    import h5py  # 0.2 s to import: paid only where a .mat is read
 
     try:
         if not path.is_file():
@@ -176,7 +177,7 @@ def mat_run_names(path: Path) -> list[str] | None:
                     and n_by_7(f[n].shape[::-1])
                 ]
         else:
-            import scipy.io
+            import scipy.io  # 0.45 s to import: paid only where a v4/v5 .mat is read
 
             names = [
                 n
@@ -387,7 +388,7 @@ def _read_any_csv(
 def _read_csv(path: Path, columns: ColumnMap | None, text: bytes | None = None) -> RawTable:
     """The run of a CSV parsed by pandas from ``text`` (the inflated bytes of a ``.gz``) or,
     if None, from the file."""
-    import pandas as pd
+    import pandas as pd  # 0.6 s to import: the compiled parser's plain CSVs never pay it
 
     def source():
         return path if text is None else io.BytesIO(text)
@@ -413,7 +414,7 @@ def _read_plain_csv(path: Path, columns: ColumnMap | None, data: bytes) -> RawTa
     """The run of a CSV in the plain canonical form, parsed by the compiled parser from
     ``data`` (the file's bytes, inflated for a ``.gz``); None for any other file (pandas
     then reads it, and reports what is wrong)."""
-    from ._fast_csv import parse_numeric_csv
+    from ._fast_csv import parse_numeric_csv  # numba, 0.6-1.3 s to import: paid only when asked
 
     header_to_name = _header_map(columns)
     parsed = parse_numeric_csv(data, list(header_to_name))
@@ -434,9 +435,7 @@ _CSV_FAILURES = (ValueError, Warning, EOFError, OSError, zlib.error, OverflowErr
 
 
 def _pandas_csv(source, **kwargs):
-    import warnings
-
-    import pandas as pd
+    import pandas as pd  # 0.6 s to import: the compiled parser's plain CSVs never pay it
 
     with warnings.catch_warnings():
         # index_col=False: a row with more cells than the header must not silently turn the
@@ -446,7 +445,7 @@ def _pandas_csv(source, **kwargs):
 
 
 def _csv_error(path: Path, exc: BaseException) -> InputError:
-    import pandas as pd
+    import pandas as pd  # 0.6 s to import: paid only for a CSV pandas reads
 
     if isinstance(exc, pd.errors.EmptyDataError):
         return InputError(f"{path}: file is empty (no header row)")
@@ -489,7 +488,7 @@ def _csv_data_lines(path: Path, n_rows: int) -> np.ndarray | None:
 
 
 def _read_xlsx(path: Path, columns: ColumnMap | None) -> RawTable:
-    import pandas as pd
+    import pandas as pd  # 0.6 s to import: paid only where a workbook is read
 
     _check_xlsx_size(path)
     try:
@@ -505,8 +504,6 @@ def _check_xlsx_size(path: Path) -> None:
     """Refuse a workbook whose parts inflate beyond :data:`MAX_INFLATED_BYTES` (the sizes its
     zip directory declares, which the zip reader holds each part to). A file that is not a
     zip is left to the workbook reader, which says what is wrong."""
-    import zipfile
-
     try:
         with zipfile.ZipFile(path) as z:
             total = sum(info.file_size for info in z.infolist())
@@ -562,7 +559,7 @@ def _table_from_frame(
 
 
 def _numeric_column(path: Path, series, header: str, row_of: Callable[[int], int]) -> np.ndarray:
-    import pandas as pd
+    import pandas as pd  # 0.6 s to import: paid only for a file pandas reads
 
     if pd.api.types.is_numeric_dtype(series.dtype) and not pd.api.types.is_bool_dtype(series.dtype):
         return series.to_numpy(dtype=np.float64, na_value=np.nan)
@@ -592,7 +589,7 @@ def _numeric_column(path: Path, series, header: str, row_of: Callable[[int], int
 
 
 def _read_mat(path: Path) -> list[RawTable]:
-    import h5py
+    import h5py  # 0.2 s to import: paid only where a .mat is read
 
     if h5py.is_hdf5(path):
         matrices, fmt = _mat73_matrices(path), "mat-v7.3"
@@ -629,7 +626,7 @@ def _read_mat(path: Path) -> list[RawTable]:
 
 
 def _mat5_matrices(path: Path):
-    import scipy.io
+    import scipy.io  # 0.45 s to import: paid only where a v4/v5 .mat is read
 
     try:
         data = scipy.io.loadmat(path)
@@ -647,7 +644,7 @@ def _mat5_matrices(path: Path):
 
 
 def _mat73_matrices(path: Path):
-    import h5py
+    import h5py  # 0.2 s to import: paid only where a .mat is read
 
     out = []
     try:
@@ -684,7 +681,7 @@ def _check_link_inside(path: Path, f, name: str) -> None:
 
 def _link_problem(f, target: str, hops: int) -> str | None:
     """What is wrong with reaching ``target`` (an absolute path) in ``f``, or None."""
-    import h5py
+    import h5py  # 0.2 s to import: paid only where a .mat is read
 
     if hops > _MAX_LINK_HOPS:
         return "is reached through a loop of soft links"

@@ -52,7 +52,7 @@ def read_columns(path: str | Path, names: list[str]) -> dict[str, np.ndarray]:
 
 
 def _csv_columns(path: Path) -> dict[str, np.ndarray]:
-    import pandas as pd
+    import pandas as pd  # 0.6 s to import: paid only where a CSV is read
 
     source = path
     if path.name.lower().endswith(".gz"):
@@ -81,7 +81,7 @@ def _csv_columns(path: Path) -> dict[str, np.ndarray]:
 
 
 def _mat_columns(path: Path) -> dict[str, np.ndarray]:
-    import scipy.io
+    import scipy.io  # 0.45 s to import: paid only where a .mat is read
 
     try:
         data = scipy.io.loadmat(path)

@@ -73,7 +73,7 @@ class StageResult:
 
 def results_to_pandas(results: list[StageResult]):
     """Stage results as a DataFrame, one row per run."""
-    import pandas as pd
+    import pandas as pd  # 0.6 s to import: paid only by a caller that asks for a DataFrame
 
     return pd.DataFrame([r.to_dict() for r in results])
 
