@@ -9,6 +9,8 @@ from typer.testing import CliRunner
 from conftest import synthetic_run, write_csv
 from hstid.cli import app
 from hstid.config import default_config
+from hstid.data import TORQUE_UNITS
+from hstid.physics.back_calculation import back_calculate_torques
 from hstid.physics.torques import TorqueParams, probable_torques, smoothed_derivative
 from hstid.stages import prepare_runs, read_run
 from hstid.units import cm3_per_rev_to_m3_per_rad
@@ -24,6 +26,32 @@ def test_equations_6_3_and_6_5_by_hand():
     out = probable_torques(omega_p, omega_m, dp, D_p, D_m, PARAMS)
     assert out.T_d[0] == pytest.approx(10 * 150 + 20 + 2e-5 * 1e7 / 0.92)
     assert out.T_L[0] == pytest.approx(1.5e-5 * 1e7 * 0.97 - 5 * -100 - 30 * -1)
+
+
+def test_back_calculation_maps_currents_and_subtracts_the_return_pressure():
+    signals = {
+        "p": np.array([2.0e7, 1.5e7]),
+        "p_return": np.array([2.0e6, 2.5e6]),
+        "i_p": np.array([0.5, 0.6]),
+        "i_m": np.array([0.4, 0.3]),
+        "omega_p": np.array([150.0, 160.0]),
+        "omega_m": np.array([-100.0, 90.0]),
+    }
+    out = back_calculate_torques(signals, lambda i: 4e-5 * i, lambda i: 3e-5 * i, PARAMS)
+    dp = signals["p"] - signals["p_return"]
+    want = probable_torques(
+        signals["omega_p"],
+        signals["omega_m"],
+        dp,
+        4e-5 * signals["i_p"],
+        3e-5 * signals["i_m"],
+        PARAMS,
+    )
+    np.testing.assert_array_equal(out["dp"], dp)
+    np.testing.assert_array_equal(out["D_p"], 4e-5 * signals["i_p"])
+    np.testing.assert_array_equal(out["T_d"], want.T_d)
+    np.testing.assert_array_equal(out["T_L"], want.T_L)
+    assert set(out) == set(TORQUE_UNITS)
 
 
 def test_thesis_defaults_are_the_config_values():
