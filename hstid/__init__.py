@@ -16,9 +16,11 @@ Everything the ``hstid`` command does is a function here::
     model = hstid.estimate_complete_model(runs, cfg)       # model.result.to_pandas()
     scores = hstid.validate_runs(model, runs)
 
-Layout: :mod:`hstid.physics` (the transmission), :mod:`hstid.preprocess` (signal
-conditioning), :mod:`hstid.io` (files and artifacts), :mod:`hstid.stages` (artifact in,
-artifact out), :mod:`hstid.cli` (the command).
+Layout: :mod:`hstid.physics` (the transmission's equations and compiled kernels),
+:mod:`hstid.conditioning` (signal conditioning), :mod:`hstid.estimators` (black-box and
+Kalman estimators), :mod:`hstid.complete` (the complete model, its observer and discovery),
+:mod:`hstid.validation` (metrics and residual tests), :mod:`hstid.io` (files and artifacts),
+:mod:`hstid.stages` (artifact in, artifact out), :mod:`hstid.cli` (the command).
 """
 
 from . import _numba_cache

@@ -318,7 +318,7 @@ class FilterChannel:
 
     ``hold_rate_hz`` > 0 marks a sample-and-hold channel (a sensor updating at that rate,
     logged faster): its staircase is first replaced by straight lines through the readings
-    (:func:`hstid.held.interpolate_held`), then filtered. 0: filter as logged.
+    (:func:`hstid.conditioning.held.interpolate_held`), then filtered. 0: filter as logged.
     """
 
     order: int = bounded(1, 12)

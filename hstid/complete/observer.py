@@ -48,7 +48,7 @@ import numpy as np
 from numba import njit
 
 from ..estimators.kalman import KalmanResult, kalman_filter, rts_smoother
-from ..held import update_phase
+from ..conditioning.held import update_phase
 from ..physics.effects import EFFECTS, delayed_sample, effect_vector
 from ..physics.kernels import hst_substep, in_envelope
 from ..physics.params import HstParams
@@ -573,7 +573,7 @@ def reading_rows(held: np.ndarray, hold: int) -> np.ndarray:
     """Rows where a sample-and-hold channel logged at a fast rate delivered a new reading.
 
     The readings fall on a grid of ``hold`` rows whose phase is that of the value changes
-    (:func:`hstid.held.update_phase`); a reading equal to the previous one is still a reading.
+    (:func:`hstid.conditioning.held.update_phase`); a reading equal to the previous one is still a reading.
 
     Parameters
     ----------
