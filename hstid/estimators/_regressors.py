@@ -37,6 +37,7 @@ __all__ = [
     "lstsq_qr",
     "r_factor",
     "solve_upper",
+    "inv_rtr",
     "per_input",
     "GaussNewtonResult",
     "gauss_newton",
@@ -193,6 +194,16 @@ def solve_upper(r: np.ndarray, b: np.ndarray) -> np.ndarray:
             x[i] -= r[i, i + 1 :] @ x[i + 1 :]
         x[i] /= r[i, i]
     return x
+
+
+def inv_rtr(r: np.ndarray) -> np.ndarray:
+    """``(RᵀR)⁻¹`` for an upper-triangular (d, d) ``R``; pseudo-inverse if singular."""
+    d = r.shape[0]
+    diag = np.abs(np.diag(r))
+    if d and diag.min() > d * np.finfo(float).eps * diag.max():
+        rinv = solve_upper(r, np.eye(d))
+        return rinv @ rinv.T
+    return np.linalg.pinv(r.T @ r)
 
 
 def per_input(

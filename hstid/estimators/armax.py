@@ -18,7 +18,7 @@ Method (Ljung 1999, §10.2–10.3, the same as MATLAB ``armax``):
 described in the SITB manual: the noise model is estimated as above, then the dynamics are
 re-estimated for the simulation criterion with the noise polynomial kept. Exactly:
 after steps 1–3, C is frozen, and A and B are refined by Gauss–Newton on the simulation error
-``y − Σ B_j/A u_j`` (see :func:`hstid.estimators.oe.fit_simulation_error`; zero initial state at
+``y − Σ B_j/A u_j`` (see :func:`hstid.estimators.simulation_error.fit_simulation_error`; zero initial state at
 the first sample of each experiment, scored from ``max_lag`` on), with A kept stable the same
 way. The returned ``noise_variance`` and ``criteria`` are then those of the simulation error, the
 covariance of ``a, b`` is the nominal ``σ²_sim (ψ_simᵀψ_sim)⁻¹`` (it assumes a white simulation
@@ -37,18 +37,19 @@ from scipy.signal import lfilter
 
 from ._base import EstimationResult, Experiment, as_experiments, information_criteria
 from ._regressors import (
+    check_sample_count,
     gauss_newton,
+    given_start,
+    inv_rtr,
     lag_matrix,
     lstsq_qr,
     r_factor,
     reflect_into_unit_circle,
     scalar_order,
-    solve_upper,
-    check_sample_count,
-    given_start,
 )
 from .arx import _check_orders, arx_terms
 from .polynomial import PolynomialModel
+from .simulation_error import fit_simulation_error
 
 __all__ = ["armax"]
 
@@ -108,57 +109,17 @@ def armax(
     n = check_sample_count(exps, m, d)
 
     if init is not None:
-        theta0 = given_start(init, d)
-        start = "init"
+        theta0, start = given_start(init, d), "init"
     else:
-        theta0 = _hannan_rissanen(exps, na, nb, nc, nk, m, n_high)
-        start = "hannan-rissanen"
-
-    problem = _PredictionError(exps, na, nb, nc, nk, m)
-    gn = gauss_newton(
-        problem.residuals,
-        problem.jacobian,
-        theta0,
-        project=problem.project,
-        max_iter=max_iter,
-        tol=tol,
+        theta0, start = _hannan_rissanen(exps, na, nb, nc, nk, m, n_high), "hannan-rissanen"
+    info = {"method": "prediction-error (Gauss-Newton/LM)", "focus": focus, "start": start}
+    theta, cov, cost, sigma2 = _refine_prediction_error(
+        exps, (na, nb, nc, nk), m, theta0, max_iter, tol, info
     )
-    theta = gn.theta
-    state, cost = problem.residuals(theta)
-    r = r_factor(problem.jacobian(theta, state), "gram")[:d, :d]
-    rss = cost * n
-    sigma2 = rss / (n - d)
-    cov = sigma2 * _inv_rtr(r)
-    info = {
-        "method": "prediction-error (Gauss-Newton/LM)",
-        "focus": focus,
-        "start": start,
-        "iterations": gn.iterations,
-        "converged": gn.converged,
-        "message": gn.message,
-        "prediction_loss": cost,
-    }
-
     if focus == "simulation":
-        from .oe import fit_simulation_error
-
-        c = np.r_[1.0, theta[na + sum(nb) :]]
-        sim = fit_simulation_error(
-            exps, nb, nk, [na], theta[: na + sum(nb)], m, shared=True, max_iter=max_iter, tol=tol
+        theta, cov, cost, sigma2 = _refine_simulation_error(
+            exps, (na, nb, nc, nk), m, theta, cov, max_iter, tol, info
         )
-        d_ab = na + sum(nb)
-        cov_full = np.zeros((d, d))
-        cov_full[:d_ab, :d_ab] = sim.covariance
-        cov_full[d_ab:, d_ab:] = cov[d_ab:, d_ab:]
-        theta = np.r_[sim.theta, c[1:]]
-        cov, cost, sigma2 = cov_full, sim.cost, sim.sigma2
-        info.update(
-            method="prediction-error for C, then simulation error for A, B (Gauss-Newton/LM)",
-            sim_iterations=sim.iterations,
-            sim_converged=sim.converged,
-            simulation_loss=sim.cost,
-        )
-
     model = _armax_model(theta, na, nb, nc, nk)
     info["time_s"] = time.perf_counter() - t0
     return EstimationResult(
@@ -175,12 +136,67 @@ def armax(
     )
 
 
+def _refine_prediction_error(exps, orders, m, theta0, max_iter, tol, info):
+    """Gauss–Newton on the one-step prediction error from ``theta0`` (step 2 of the module
+    docstring); returns θ, its covariance ``σ² (ψᵀψ)⁻¹``, the mean squared prediction error
+    and ``σ²``, and records the iterations in ``info``."""
+    na, nb, nc, nk = orders
+    problem = _PredictionError(exps, na, nb, nc, nk, m)
+    gn = gauss_newton(
+        problem.residuals,
+        problem.jacobian,
+        theta0,
+        project=problem.project,
+        max_iter=max_iter,
+        tol=tol,
+    )
+    theta = gn.theta
+    d = theta.shape[0]
+    n = problem.n_rows
+    state, cost = problem.residuals(theta)
+    r = r_factor(problem.jacobian(theta, state), "gram")[:d, :d]
+    rss = cost * n
+    sigma2 = rss / (n - d)
+    cov = sigma2 * inv_rtr(r)
+    info.update(
+        iterations=gn.iterations,
+        converged=gn.converged,
+        message=gn.message,
+        prediction_loss=cost,
+    )
+    return theta, cov, cost, sigma2
+
+
+def _refine_simulation_error(exps, orders, m, theta, cov, max_iter, tol, info):
+    """``focus="simulation"``: C kept, A and B refined on the simulation error; returns θ,
+    the block-diagonal covariance (``a, b`` from the simulation fit, ``c`` from the prediction
+    fit), the mean squared simulation error and its ``σ²``, and records them in ``info``."""
+    na, nb, nc, nk = orders
+    d_ab = na + sum(nb)
+    d = d_ab + nc
+    c = np.r_[1.0, theta[d_ab:]]
+    sim = fit_simulation_error(
+        exps, nb, nk, [na], theta[:d_ab], m, shared=True, max_iter=max_iter, tol=tol
+    )
+    cov_full = np.zeros((d, d))
+    cov_full[:d_ab, :d_ab] = sim.covariance
+    cov_full[d_ab:, d_ab:] = cov[d_ab:, d_ab:]
+    info.update(
+        method="prediction-error for C, then simulation error for A, B (Gauss-Newton/LM)",
+        sim_iterations=sim.iterations,
+        sim_converged=sim.converged,
+        simulation_loss=sim.cost,
+    )
+    return np.r_[sim.theta, c[1:]], cov_full, sim.cost, sim.sigma2
+
+
 class _PredictionError:
     """Residuals and gradient of the conditional one-step prediction error of an ARMAX model."""
 
     def __init__(self, exps, na, nb, nc, nk, m):
         self.exps, self.na, self.nb, self.nc, self.nk, self.m = exps, na, nb, nc, nk, m
         self.n_inputs = len(nb)
+        self.n_rows = sum(max(0, e.y.shape[0] - m) for e in exps)
         _, terms = arx_terms(na, nb, nk)
         eps_sig = 1 + self.n_inputs
         # Columns: +y(t−i) (negated after filtering), u_j lags, ε(t−i); last column ε(t).
@@ -275,16 +291,6 @@ def _hannan_rissanen(exps, na, nb, nc, nk, m, n_high):
     c = reflect_into_unit_circle(np.r_[1.0, theta[na + sum(nb) :]])
     theta[na + sum(nb) :] = c[1:]
     return theta
-
-
-def _inv_rtr(r: np.ndarray) -> np.ndarray:
-    """``(RᵀR)⁻¹`` for an upper-triangular ``R``; pseudo-inverse if singular."""
-    d = r.shape[0]
-    diag = np.abs(np.diag(r))
-    if d and diag.min() > d * np.finfo(float).eps * diag.max():
-        rinv = solve_upper(r, np.eye(d))
-        return rinv @ rinv.T
-    return np.linalg.pinv(r.T @ r)
 
 
 def _armax_model(theta, na, nb, nc, nk) -> PolynomialModel:

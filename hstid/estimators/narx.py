@@ -40,12 +40,12 @@ import re
 import time
 from collections.abc import Callable, Sequence
 from itertools import combinations_with_replacement
-from typing import Any, Literal
+from typing import Any, Literal, NamedTuple
 
 import numpy as np
-from numba import njit
 
 from ._base import EstimationResult, Experiment, as_experiments, information_criteria
+from .simulation_error import NarxSimulationError, narx_free_run
 
 __all__ = ["narx", "NarxModel", "CONSTANT"]
 
@@ -59,9 +59,6 @@ _DEPENDENCE_TOL = 1e-10
 # A free run more than this many output ranges outside the estimation output's range has
 # diverged (NarxModel.simulate returns NaN from there on).
 _DIVERGENCE_FACTOR = 1e6
-
-# Output-coefficient shrink factors tried as starting points of the simulation-error fit.
-_SHRINK = (0.95, 0.9, 0.8, 0.6, 0.3, 0.0)
 
 
 def narx(
@@ -181,6 +178,99 @@ def narx(
     n_inputs = exps[0].u.shape[1]
     input_names, output_name = _check_names(input_names, output_name, n_inputs)
     ny, nu, nk = _check_orders(ny, nu, nk, n_inputs)
+    selection = _check_options(
+        degree, output_degree, criterion, n_terms, err_tol, focus, selection, max_nfev
+    )
+    structure = _candidate_structure(
+        ny, nu, nk, degree, output_degree, constant, candidates, input_names, output_name
+    )
+    X, y = _estimation_rows(exps, structure)
+    structure = structure._replace(output_range=_output_range(exps))
+    n_max = _largest_term_count(n_terms, len(structure.terms), y.shape[0])
+    chosen, errs, stopped_by, ic_path = _frols(X, y, n_max, err_tol, criterion)
+    if stopped_by == "n_terms" and n_terms is None:
+        stopped_by = "candidates_exhausted"
+    theta, *_ = np.linalg.lstsq(X[:, chosen], y, rcond=None)
+    info: dict[str, Any] = {
+        "selection": selection,
+        "focus": focus,
+        "output_degree": int(output_degree),
+        "err": tuple(float(e) for e in errs),
+        "esr": float(1.0 - sum(errs)),
+        "stopped_by": stopped_by,
+        "criterion": criterion,
+        "criterion_path": tuple(float(v) for v in ic_path),
+        "n_candidates": len(structure.terms),
+        "n_experiments": len(exps),
+    }
+    if focus == "prediction":
+        fit = _one_step_fit(structure, exps, X, y, chosen, theta, info)
+    else:
+        search = _SearchRule(n_max, err_tol, criterion, prune, max_nfev)
+        fit = _simulation_fit(structure, exps, chosen, errs, theta, selection, search, info)
+    info["time"] = time.perf_counter() - t0
+    return _narx_result(fit, structure, info)
+
+
+class _Structure(NamedTuple):
+    """The candidate set of a NARX fit: orders, signal names, lagged regressors and terms."""
+
+    ny: int
+    nu: tuple[int, ...]
+    nk: tuple[int, ...]
+    degree: int
+    output_degree: int
+    input_names: tuple[str, ...]
+    output_name: str
+    regs: list[tuple[int, int]]  # (signal, lag) of every lagged regressor
+    terms: list[tuple[int, ...]]  # candidate terms as sorted regressor indices
+    output_range: tuple[float, float] | None = None  # smallest and largest estimation output
+
+    @property
+    def max_lag(self) -> int:
+        return _max_lag(self.ny, self.nu, self.nk)
+
+    def model(self, idx: Sequence[int], theta: np.ndarray) -> NarxModel:
+        """The model of the candidate terms at positions ``idx`` with coefficients ``theta``."""
+        tv, tl = _term_arrays([self.terms[i] for i in idx], self.regs, self.degree)
+        return NarxModel(
+            theta,
+            tv,
+            tl,
+            ny=self.ny,
+            nu=self.nu,
+            nk=self.nk,
+            degree=self.degree,
+            input_names=self.input_names,
+            output_name=self.output_name,
+            output_range=self.output_range,
+        )
+
+
+class _SearchRule(NamedTuple):
+    """How the simulation-error term search stops and how long each refit may run."""
+
+    n_max: int  # largest number of terms
+    err_tol: float | None  # error-to-signal ratio at which the search stops
+    criterion: str | None  # "aic", "bic" or None
+    prune: bool  # backward elimination after the search
+    max_nfev: int  # residual evaluations per optimisation
+
+
+class _NarxFit(NamedTuple):
+    """The estimate of one NARX fit, whichever criterion made it."""
+
+    model: NarxModel
+    theta: np.ndarray
+    covariance: np.ndarray
+    sigma2: float
+    loss: float  # mean squared error of the criterion the parameters minimise
+    n_samples: int
+
+
+def _check_options(degree, output_degree, criterion, n_terms, err_tol, focus, selection, max_nfev):
+    """Refuse bad structure, stopping and focus options; returns ``selection`` resolved
+    (its default follows ``focus``)."""
     if not isinstance(degree, (int, np.integer)) or degree < 1:
         raise ValueError(f"degree must be an integer >= 1, got {degree!r}")
     if not isinstance(output_degree, (int, np.integer)) or not 0 <= output_degree <= degree:
@@ -205,11 +295,16 @@ def narx(
         raise ValueError("selection='simulation' needs focus='simulation'")
     if not isinstance(max_nfev, (int, np.integer)) or max_nfev < 1:
         raise ValueError(f"max_nfev must be a positive integer, got {max_nfev!r}")
+    return selection
 
+
+def _candidate_structure(
+    ny, nu, nk, degree, output_degree, constant, candidates, input_names, output_name
+) -> _Structure:
+    """Regressors and candidate terms of the orders (or the given ``candidates``)."""
     regs = _regressors(ny, nu, nk)
     if not regs:
         raise ValueError("no regressor: ny and every nu are zero")
-    max_lag = _max_lag(ny, nu, nk)
     names = _regressor_names(regs, input_names, output_name)
     terms = _candidate_terms(len(regs), degree, constant, ny, output_degree)
     if candidates is not None:
@@ -227,8 +322,19 @@ def narx(
             )
     if not terms:
         raise ValueError("no candidate term (output_degree=0 with ny only?)")
+    return _Structure(ny, nu, nk, degree, output_degree, input_names, output_name, regs, terms)
 
-    X, y = _stack(exps, regs, terms, max_lag)
+
+def _output_range(exps) -> tuple[float, float]:
+    """Smallest and largest output over all estimation experiments."""
+    y_all = np.concatenate([e.y for e in exps])
+    return float(y_all.min()), float(y_all.max())
+
+
+def _estimation_rows(exps, structure: _Structure) -> tuple[np.ndarray, np.ndarray]:
+    """Candidate matrix and target over all experiments; refuse too few or all-zero rows."""
+    max_lag = structure.max_lag
+    X, y = _stack(exps, structure.regs, structure.terms, max_lag)
     n = y.shape[0]
     if n < 2:
         raise ValueError(
@@ -236,122 +342,105 @@ def narx(
         )
     if not np.any(y):
         raise ValueError("the output is identically zero on the estimation rows")
+    return X, y
 
-    n_max = min(len(terms), n - 1) if n_terms is None else min(n_terms, len(terms), n - 1)
-    chosen, errs, stopped_by, ic_path = _frols(X, y, n_max, err_tol, criterion)
-    if stopped_by == "n_terms" and n_terms is None:
-        stopped_by = "candidates_exhausted"
 
+def _largest_term_count(n_terms: int | None, n_candidates: int, n_rows: int) -> int:
+    """At most ``n_terms`` (default every candidate) and fewer terms than rows."""
+    if n_terms is None:
+        return min(n_candidates, n_rows - 1)
+    return min(n_terms, n_candidates, n_rows - 1)
+
+
+def _one_step_fit(structure, exps, X, y, chosen, theta, info) -> _NarxFit:
+    """``focus="prediction"``: the least-squares estimate on the FROLS terms, its covariance
+    ``σ²(XᵀX)⁺`` and one-step loss; the free run's loss on the estimation data into ``info``."""
+    model = structure.model(chosen, theta)
+    sim_loss = model.simulation_error(exps).loss(theta)
     Xs = X[:, chosen]
-    theta, *_ = np.linalg.lstsq(Xs, y, rcond=None)
-    y_all = np.concatenate([e.y for e in exps])
-    output_range = (float(y_all.min()), float(y_all.max()))
+    n = y.shape[0]
+    resid = y - Xs @ theta
+    rss = float(resid @ resid)
+    d = len(chosen)
+    sigma2 = rss / (n - d) if n > d else np.nan
+    covariance = sigma2 * np.linalg.pinv(Xs.T @ Xs)
+    info.update(simulation_bounded=bool(np.isfinite(sim_loss)), simulation_loss=sim_loss)
+    return _NarxFit(model, theta, covariance, sigma2, rss / n, n)
 
-    def make_model(idx, th):
-        tv, tl = _term_arrays([terms[i] for i in idx], regs, degree)
-        return NarxModel(
-            th,
-            tv,
-            tl,
-            ny=ny,
-            nu=nu,
-            nk=nk,
-            degree=degree,
-            input_names=input_names,
-            output_name=output_name,
-            output_range=output_range,
+
+def _simulation_fit(structure, exps, chosen, errs, theta, selection, search, info) -> _NarxFit:
+    """``focus="simulation"``: terms chosen by FROLS or by the simulation-error search, then
+    optionally pruned; parameters and covariance from the simulation error."""
+    n_candidates = len(structure.terms)
+    full = structure.model(range(n_candidates), np.zeros(n_candidates)).simulation_error(exps)
+    sim = full.subset(chosen)
+    one_step_loss = sim.loss(theta)
+    info.update(
+        one_step_bounded=bool(np.isfinite(one_step_loss)),
+        one_step_simulation_loss=one_step_loss,
+    )
+    if selection == "frols":
+        start, sol = sim.start_and_fit(theta, one_step_loss, search.max_nfev)
+        x, nfev, step_err = sol.x, int(sol.nfev), dict(zip(chosen, errs))
+        info.update(
+            start=start, converged=bool(sol.status > 0), optimizer_message=str(sol.message)
         )
-
-    info: dict[str, Any] = {
-        "selection": selection,
-        "focus": focus,
-        "output_degree": int(output_degree),
-        "err": tuple(float(e) for e in errs),
-        "esr": float(1.0 - sum(errs)),
-        "stopped_by": stopped_by,
-        "criterion": criterion,
-        "criterion_path": tuple(float(v) for v in ic_path),
-        "n_candidates": len(terms),
-        "n_experiments": len(exps),
-    }
-    if focus == "prediction":
-        model = make_model(chosen, theta)
-        sim_loss = _SimulationError(model, exps).loss(theta)
-        resid = y - Xs @ theta
-        rss = float(resid @ resid)
-        d = len(chosen)
-        sigma2 = rss / (n - d) if n > d else np.nan
-        covariance = sigma2 * np.linalg.pinv(Xs.T @ Xs)
-        loss = rss / n
-        info.update(simulation_bounded=bool(np.isfinite(sim_loss)), simulation_loss=sim_loss)
     else:
-        full = _SimulationError(make_model(range(len(terms)), np.zeros(len(terms))), exps)
-        sim = full.subset(chosen)
-        one_step_loss = sim.loss(theta)
-        info.update(
-            one_step_bounded=bool(np.isfinite(one_step_loss)),
-            one_step_simulation_loss=one_step_loss,
+        sim, x, nfev, fwd = _forward_simulation(
+            full, search.n_max, search.err_tol, search.criterion, search.max_nfev
         )
-        if selection == "frols":
-            start, sol = _start_and_fit(sim, theta, one_step_loss, max_nfev)
-            x, nfev, step_err = sol.x, int(sol.nfev), dict(zip(chosen, errs))
-            info.update(
-                start=start, converged=bool(sol.status > 0), optimizer_message=str(sol.message)
-            )
-        else:
-            sim, x, nfev, fwd = _forward_simulation(full, n_max, err_tol, criterion, max_nfev)
-            step_err = dict(zip(sim.cols.tolist(), fwd["err"]))
-            info.update(
-                start="zero",
-                stopped_by=fwd["stopped_by"],
-                criterion_path=fwd["criterion_path"],
-                esr=fwd["esr"],
-                converged=fwd["converged"],
-                optimizer_message=fwd["message"],
-            )
-        info["selected_terms"] = tuple(make_model(sim.cols, x).term_names)
-        pruned: list[str] = []
-        if prune and criterion is not None:
-            sim, x, n_prune, removed, path = _prune(sim, x, criterion, max_nfev)
-            nfev += n_prune
-            pruned = list(make_model(removed, np.zeros(len(removed))).term_names) if removed else []
-            info["pruning_path"] = tuple(float(v) for v in path)
-        chosen = sim.cols.tolist()
-        theta = np.asarray(x, dtype=np.float64)
-        model = make_model(chosen, theta)
-        r = sim.residuals(theta)
-        J = sim.jacobian(theta)
-        d = len(chosen)
-        rss = float(r @ r)
-        n = r.size
-        sigma2 = rss / (n - d) if n > d else np.nan
-        covariance = sigma2 * np.linalg.pinv(J.T @ J)
-        loss = rss / n
+        step_err = dict(zip(sim.cols.tolist(), fwd["err"]))
         info.update(
-            err=tuple(float(step_err[i]) for i in chosen),
-            pruned=tuple(pruned),
-            nfev=nfev,
-            simulation_bounded=bool(np.all(np.isfinite(r))),
-            simulation_loss=float(loss) if np.isfinite(loss) else np.inf,
+            start="zero",
+            stopped_by=fwd["stopped_by"],
+            criterion_path=fwd["criterion_path"],
+            esr=fwd["esr"],
+            converged=fwd["converged"],
+            optimizer_message=fwd["message"],
         )
-    info["time"] = time.perf_counter() - t0
+    info["selected_terms"] = tuple(structure.model(sim.cols, x).term_names)
+    pruned: list[str] = []
+    if search.prune and search.criterion is not None:
+        sim, x, n_prune, removed, path = _prune(sim, x, search.criterion, search.max_nfev)
+        nfev += n_prune
+        if removed:
+            pruned = list(structure.model(removed, np.zeros(len(removed))).term_names)
+        info["pruning_path"] = tuple(float(v) for v in path)
+    chosen = sim.cols.tolist()
+    theta = np.asarray(x, dtype=np.float64)
+    stats = sim.summary(theta, nfev, bool(info["converged"]))
+    loss = stats.cost
+    info.update(
+        err=tuple(float(step_err[i]) for i in chosen),
+        pruned=tuple(pruned),
+        nfev=nfev,
+        simulation_bounded=bool(np.all(np.isfinite(sim.residuals(theta)))),
+        simulation_loss=float(loss) if np.isfinite(loss) else np.inf,
+    )
+    model = structure.model(chosen, theta)
+    return _NarxFit(model, theta, stats.covariance, stats.sigma2, loss, sim.residuals(theta).size)
+
+
+def _narx_result(fit: _NarxFit, structure: _Structure, info: dict[str, Any]) -> EstimationResult:
+    """The shared result type of a NARX fit."""
+    d = fit.theta.size
     return EstimationResult(
-        model=model,
+        model=fit.model,
         family="narx",
         orders={
-            "ny": ny,
-            "nu": list(nu),
-            "nk": list(nk),
-            "degree": degree,
-            "output_degree": int(output_degree),
+            "ny": structure.ny,
+            "nu": list(structure.nu),
+            "nk": list(structure.nk),
+            "degree": structure.degree,
+            "output_degree": int(structure.output_degree),
             "n_terms": d,
         },
-        params=theta,
-        param_names=tuple(model.term_names),
-        covariance=covariance,
-        noise_variance=float(sigma2),
-        n_samples=n,
-        criteria=information_criteria(loss, n, d),
+        params=fit.theta,
+        param_names=tuple(fit.model.term_names),
+        covariance=fit.covariance,
+        noise_variance=float(fit.sigma2),
+        n_samples=fit.n_samples,
+        criteria=information_criteria(fit.loss, fit.n_samples, d),
         info=info,
     )
 
@@ -454,9 +543,7 @@ class NarxModel:
         u = self._check_u(u)
         y = _initial_outputs(u.shape[0], self.max_lag, y_init)
         P = self._input_part(u)
-        _simulate_kernel(
-            P, self._out_lags, self.theta, y, self.max_lag, *self._bounds, _NO_JAC, False
-        )
+        narx_free_run(P, self._out_lags, self.theta, y, self.max_lag, self._bounds)
         return y
 
     def predict(self, u: np.ndarray, y: np.ndarray, horizon: int = 1) -> np.ndarray:
@@ -494,6 +581,19 @@ class NarxModel:
 
         return _kstep_predict(
             y, self.max_lag, self.ny, horizon, one_step, lambda: self.simulate(u, y)
+        )
+
+    def simulation_error(self, exps: Sequence[Experiment]) -> NarxSimulationError:
+        """The free-run simulation error of this term set on ``exps`` (measured initial
+        outputs) as a function of the coefficients; experiments of at most ``max_lag``
+        samples are left out."""
+        long = [e for e in exps if e.y.shape[0] > self.max_lag]
+        return NarxSimulationError(
+            [self._input_part(e.u) for e in long],
+            [e.y for e in long],
+            self._out_lags,
+            self._bounds,
+            self.max_lag,
         )
 
     def to_arrays(self) -> dict[str, np.ndarray]:
@@ -880,112 +980,7 @@ def _kstep_predict(
     return out
 
 
-class _SimulationError:
-    """Free-run simulation error of a fixed term set over all experiments, with its Jacobian.
-
-    ``residuals(θ)`` is ŷ − y on the rows k >= max_lag of every experiment (measured
-    initial outputs), NaN from where a run diverged; ``jacobian(θ)`` the sensitivities
-    ∂ŷ/∂θ of the same rows. Both come from one kernel pass, cached for the last θ.
-    """
-
-    def __init__(
-        self, model: NarxModel, exps: Sequence[Experiment], cols: Sequence[int] | None = None
-    ) -> None:
-        self.max_lag = model.max_lag
-        self.bounds = model._bounds
-        cols = np.arange(len(model.theta)) if cols is None else np.asarray(cols, dtype=np.int64)
-        self.cols = cols
-        self.out_lags = np.ascontiguousarray(model._out_lags[cols])
-        self.exps = [
-            (np.ascontiguousarray(model._input_part(e.u)[:, cols]), e.y)
-            for e in exps
-            if e.y.shape[0] > self.max_lag
-        ]
-        self._key: bytes | None = None
-
-    def subset(self, keep: Sequence[int]) -> _SimulationError:
-        """The same data on the terms ``keep`` (positions in this term set)."""
-        out = object.__new__(_SimulationError)
-        keep = np.asarray(keep, dtype=np.int64)
-        out.max_lag, out.bounds, out.cols = self.max_lag, self.bounds, self.cols[keep]
-        out.out_lags = np.ascontiguousarray(self.out_lags[keep])
-        out.exps = [(np.ascontiguousarray(P[:, keep]), y) for P, y in self.exps]
-        out._key = None
-        return out
-
-    def _run(self, theta: np.ndarray) -> None:
-        theta = np.ascontiguousarray(theta, dtype=np.float64)
-        key = theta.tobytes()
-        if key == self._key:
-            return
-        m, L = theta.size, self.max_lag
-        res, jac = [], []
-        for P, y in self.exps:
-            ys = np.zeros(y.shape[0])
-            ys[:L] = y[:L]
-            S = np.zeros((y.shape[0], m))
-            _simulate_kernel(P, self.out_lags, theta, ys, L, *self.bounds, S, True)
-            res.append(ys[L:] - y[L:])
-            jac.append(S[L:])
-        self._res, self._jac, self._key = np.concatenate(res), np.vstack(jac), key
-
-    def residuals(self, theta: np.ndarray) -> np.ndarray:
-        self._run(theta)
-        return self._res
-
-    def jacobian(self, theta: np.ndarray) -> np.ndarray:
-        self._run(theta)
-        return self._jac
-
-    def loss(self, theta: np.ndarray) -> float:
-        """Mean squared simulation error; inf when a run diverged."""
-        r = self.residuals(theta)
-        return float(np.mean(r * r)) if np.all(np.isfinite(r)) else np.inf
-
-    def fit(self, theta0: np.ndarray, max_nfev: int):
-        """Minimise the simulation error from ``theta0`` (trust-region reflective).
-
-        If the free run from ``theta0`` diverges, the output terms are shrunk first (see
-        :func:`_start_and_fit`); ``None`` if even the model without them diverges.
-        """
-        from scipy.optimize import least_squares  # lazily: scipy.optimize is slow to import
-
-        theta0 = np.asarray(theta0, dtype=np.float64)
-        if not np.isfinite(self.loss(theta0)):
-            out_lag_sum = self.out_lags.sum(axis=1)
-            for rho in _SHRINK:
-                if np.isfinite(self.loss(theta0 * rho**out_lag_sum)):
-                    theta0 = theta0 * rho**out_lag_sum
-                    break
-            else:
-                return None
-        return least_squares(
-            self.residuals,
-            theta0,
-            jac=self.jacobian,
-            method="trf",
-            x_scale="jac",
-            max_nfev=max_nfev,
-        )
-
-
-def _start_and_fit(sim: _SimulationError, theta: np.ndarray, theta_loss: float, max_nfev: int):
-    """Simulation-error fit of the one-step estimate ``theta`` (free-run loss ``theta_loss``).
-
-    It starts from ``theta`` or, when that is worse or diverges, from ``theta`` with its
-    output terms shrunk towards zero (each by ``rho^(sum of its output lags)``: the poles
-    of the linear part scaled by ``rho``), whichever of them runs free best.
-    """
-    out_lag_sum = sim.out_lags.sum(axis=1)
-    starts = [("one_step", theta, theta_loss)]
-    for rho in _SHRINK:
-        th = theta * rho**out_lag_sum
-        starts.append((f"shrunk rho={rho:g}", th, sim.loss(th)))
-    start, x0, _ = min(starts, key=lambda s: s[2])  # the first of equals: one_step wins ties
-    return start, sim.fit(x0, max_nfev)
-
-
-def _forward_simulation(full: _SimulationError, n_max, err_tol, criterion, max_nfev):
+def _forward_simulation(full: NarxSimulationError, n_max, err_tol, criterion, max_nfev):
     """Forward selection on the simulation error (a simulation-error ERR, after Piroddi &
     Spinelli 2003, with the score of a candidate computed from sensitivities).
 
@@ -1072,7 +1067,7 @@ def _forward_simulation(full: _SimulationError, n_max, err_tol, criterion, max_n
     )
 
 
-def _prune(sim: _SimulationError, x: np.ndarray, criterion: str, max_nfev: int):
+def _prune(sim: NarxSimulationError, x: np.ndarray, criterion: str, max_nfev: int):
     """Backward elimination on the simulation error: remove the term whose removal (the
     rest re-estimated from the current parameters) lowers the criterion most, while one
     does. Returns the pruned error object, parameters, evaluations, removed term indices
@@ -1118,47 +1113,3 @@ def _divergence_bounds(output_range: tuple[float, float] | None) -> tuple[float,
     if not width > 0:
         width = max(abs(hi), 1.0)
     return lo - _DIVERGENCE_FACTOR * width, hi + _DIVERGENCE_FACTOR * width
-
-
-_NO_JAC = np.zeros((1, 1))
-
-
-@njit(cache=True)
-def _simulate_kernel(P, out_lags, theta, y, start, lo, hi, S, jac):  # pragma: no cover - compiled
-    """Free run y(k) = Σ_i θ_i P[k, i] Π_j y(k − out_lags[i, j]) for k >= start, in place.
-
-    With ``jac`` also the sensitivities S[k, q] = ∂y(k)/∂θ_q (S zero before ``start``:
-    the initial outputs are measured). From the first k whose output is not finite or
-    lies outside [lo, hi], y (and S) are NaN. Returns that k, or -1 if the run stayed
-    bounded.
-    """
-    n, m = P.shape
-    d = out_lags.shape[1]
-    for k in range(start, n):
-        acc = 0.0
-        for i in range(m):
-            base = theta[i] * P[k, i]
-            prod = 1.0
-            for j in range(d):
-                lag = out_lags[i, j]
-                if lag > 0:
-                    prod *= y[k - lag]
-            acc += base * prod
-            if jac:
-                S[k, i] += P[k, i] * prod
-                for j in range(d):
-                    lag = out_lags[i, j]
-                    if lag > 0 and k - lag >= start:
-                        other = base
-                        for j2 in range(d):
-                            if j2 != j and out_lags[i, j2] > 0:
-                                other *= y[k - out_lags[i, j2]]
-                        for q in range(m):
-                            S[k, q] += other * S[k - lag, q]
-        if not (np.isfinite(acc) and lo <= acc <= hi):
-            y[k:] = np.nan
-            if jac:
-                S[k:, :] = np.nan
-            return k
-        y[k] = acc
-    return -1
