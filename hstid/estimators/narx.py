@@ -382,9 +382,7 @@ def _simulation_fit(structure, exps, chosen, errs, theta, selection, search, inf
     if selection == "frols":
         start, sol = sim.start_and_fit(theta, one_step_loss, search.max_nfev)
         x, nfev, step_err = sol.x, int(sol.nfev), dict(zip(chosen, errs))
-        info.update(
-            start=start, converged=bool(sol.status > 0), optimizer_message=str(sol.message)
-        )
+        info.update(start=start, converged=bool(sol.status > 0), optimizer_message=str(sol.message))
     else:
         sim, x, nfev, fwd = _forward_simulation(
             full, search.n_max, search.err_tol, search.criterion, search.max_nfev

@@ -32,7 +32,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Sequence
-from typing import Any, Literal
+from typing import Any, Literal, NamedTuple
 
 import numpy as np
 from numba import njit
@@ -108,11 +108,9 @@ def neural_narx(
         Hidden-layer activation.
     loss : {"simulation", "one_step"}
         The one-step fit followed by windowed free-run (simulation) training (default), or
-        the teacher-forced one-step error only. The default was ``"one_step"``; on the
-        100 Hz torque data (run 9 estimates, run 8 stops early, ny = nu = 2) that fit
-        learns little more than ``y(k) ≈ y(k-1)`` — oversampled data make the one-step
-        error small for any model that copies the last output — and its free run on run 5
-        scored 13 % against 54 % with ``"simulation"``.
+        the teacher-forced one-step error only. On oversampled data the one-step error is
+        small for any model that copies the last output, so the one-step fit alone learns
+        little more than ``y(k) ≈ y(k-1)`` and runs free poorly.
     validation : Experiment or (u, y), optional
         Held-out experiment for early stopping on its free-run simulation error (measured
         initial outputs). Without it every epoch runs and the last weights are kept.
@@ -172,53 +170,21 @@ def neural_narx(
     if not regs:
         raise ValueError("no regressor: ny and every nu are zero")
     max_lag = _max_lag(ny, nu, nk)
-    val = None
-    if validation is not None:
-        (val,) = _check_finite(as_experiments(validation))
-        if val.u.shape[1] != n_inputs:
-            raise ValueError(
-                f"validation has {val.u.shape[1]} inputs, the estimation data {n_inputs}"
-            )
-        if val.y.shape[0] <= max_lag:
-            raise ValueError(
-                f"validation experiment is shorter than max_lag + 1 = {max_lag + 1} samples"
-            )
-
+    val = _validation_experiment(validation, n_inputs, max_lag)
     norm = _normalisation(exps)
     rows = _one_step_rows(exps, regs, max_lag, norm)
     if rows[0].shape[0] < 2:
         raise ValueError(
             f"too few usable samples after the first max_lag={max_lag} of each experiment"
         )
-
-    def make_model(weights, biases):
-        return NeuralNarxModel(
-            weights,
-            biases,
-            **norm,
-            ny=ny,
-            nu=nu,
-            nk=nk,
-            activation=activation,
-            input_names=input_names,
-            output_name=output_name,
-        )
-
-    def val_loss(weights, biases) -> float:
-        if val is None:
-            return np.nan
-        ys = make_model(weights, biases).simulate(val.u, val.y)
-        with np.errstate(over="ignore", invalid="ignore"):  # a diverging candidate is just bad
-            v = float(np.mean(((ys[max_lag:] - val.y[max_lag:]) / norm["y_std"]) ** 2))
-        return v if np.isfinite(v) else np.inf
-
+    spec = _Network(norm, ny, nu, nk, activation, input_names, output_name)
     weights, biases, info = _train(
         rows=rows,
         windows=_window_source(exps, regs, ny, max_lag, norm) if loss == "simulation" else None,
         n_in=len(regs),
         hidden=hidden,
         activation=activation,
-        val_loss=val_loss,
+        val_loss=_ValidationLoss(spec, val),
         epochs=int(epochs),
         sim_epochs=sim_epochs if loss == "simulation" else 0,
         lr=float(lr),
@@ -233,9 +199,79 @@ def neural_narx(
         threads=int(threads),
         early_stopping=val is not None,
     )
-    model = make_model(weights, biases)
+    model = spec.model(weights, biases)
+    mse, n = _estimation_error(model, exps, loss)
+    info.update(
+        focus="prediction" if loss == "one_step" else "simulation",
+        loss=loss,
+        n_experiments=len(exps),
+        time=time.perf_counter() - t0,
+    )
+    return _neural_result(model, weights, biases, mse, n, info)
 
-    # Error on the estimation data in the mode the fit was made for.
+
+class _Network(NamedTuple):
+    """What a fitted network's model needs besides its weights."""
+
+    norm: dict[str, Any]
+    ny: int
+    nu: tuple[int, ...]
+    nk: tuple[int, ...]
+    activation: str
+    input_names: tuple[str, ...]
+    output_name: str
+
+    def model(self, weights, biases) -> NeuralNarxModel:
+        return NeuralNarxModel(
+            weights,
+            biases,
+            **self.norm,
+            ny=self.ny,
+            nu=self.nu,
+            nk=self.nk,
+            activation=self.activation,
+            input_names=self.input_names,
+            output_name=self.output_name,
+        )
+
+
+class _ValidationLoss:
+    """Mean squared free-run error (normalised units) of the weights on the validation
+    experiment, measured initial outputs; NaN without one, inf when the run diverges."""
+
+    def __init__(self, spec: _Network, val: Experiment | None) -> None:
+        self.spec, self.val = spec, val
+
+    def __call__(self, weights, biases) -> float:
+        val = self.val
+        if val is None:
+            return np.nan
+        model = self.spec.model(weights, biases)
+        ys = model.simulate(val.u, val.y)
+        m = model.max_lag
+        with np.errstate(over="ignore", invalid="ignore"):  # a diverging candidate is just bad
+            v = float(np.mean(((ys[m:] - val.y[m:]) / self.spec.norm["y_std"]) ** 2))
+        return v if np.isfinite(v) else np.inf
+
+
+def _validation_experiment(validation, n_inputs: int, max_lag: int) -> Experiment | None:
+    """The held-out experiment, checked against the estimation data's inputs and lags."""
+    if validation is None:
+        return None
+    (val,) = _check_finite(as_experiments(validation))
+    if val.u.shape[1] != n_inputs:
+        raise ValueError(f"validation has {val.u.shape[1]} inputs, the estimation data {n_inputs}")
+    if val.y.shape[0] <= max_lag:
+        raise ValueError(
+            f"validation experiment is shorter than max_lag + 1 = {max_lag + 1} samples"
+        )
+    return val
+
+
+def _estimation_error(model: NeuralNarxModel, exps, loss: str) -> tuple[float, int]:
+    """Mean squared error on the estimation data in the mode the fit was made for (free run
+    for ``loss="simulation"``, one-step otherwise; inf when it diverges) and its sample count."""
+    max_lag = model.max_lag
     errs = []
     for e in exps:
         if e.y.shape[0] <= max_lag:
@@ -243,26 +279,23 @@ def neural_narx(
         yh = model.simulate(e.u, e.y) if loss == "simulation" else model.predict(e.u, e.y, 1)
         errs.append(e.y[max_lag:] - yh[max_lag:])
     err = np.concatenate(errs)
-    n = err.size
     with np.errstate(over="ignore", invalid="ignore"):
         mse = float(np.mean(err**2))
-    mse = mse if np.isfinite(mse) else np.inf
+    return (mse if np.isfinite(mse) else np.inf), err.size
+
+
+def _neural_result(model, weights, biases, mse, n, info) -> EstimationResult:
+    """The shared result type of a neural NARX fit."""
     params, names = _flatten(weights, biases)
-    info.update(
-        focus="prediction" if loss == "one_step" else "simulation",
-        loss=loss,
-        n_experiments=len(exps),
-        time=time.perf_counter() - t0,
-    )
     return EstimationResult(
         model=model,
         family="nn",
         orders={
-            "ny": ny,
-            "nu": list(nu),
-            "nk": list(nk),
-            "hidden": list(hidden),
-            "activation": activation,
+            "ny": model.ny,
+            "nu": list(model.nu),
+            "nk": list(model.nk),
+            "hidden": list(model.hidden),
+            "activation": model.activation,
         },
         params=params,
         param_names=names,
@@ -670,8 +703,47 @@ def _train_torch(
     grad_clip,
     early_stopping,
 ):
-    nn = torch.nn
+    """Build the network, run the one-step phase, then (with ``windows``) the simulation
+    phase from the best one-step weights; returns the kept weights, biases and the info."""
     rng = np.random.default_rng(seed)
+    net, linears = _mlp(torch, n_in, hidden, activation)
+    keeper = _BestWeights(torch, linears, val_loss, early_stopping, patience)
+    stopped_early = _one_step_phase(
+        torch, net, keeper, rows, rng, epochs, lr, batch_size, weight_decay
+    )
+    one_step_epochs = keeper.epoch_count
+    if sim_epochs and windows is not None:
+        keeper.restore_best()
+        stopped_early = _simulation_phase(
+            torch,
+            net,
+            keeper,
+            windows,
+            rng,
+            (sim_epochs, sim_lr, window, window_batch, weight_decay, grad_clip),
+        )
+    weights, biases = keeper.best["state"]
+    return (
+        weights,
+        biases,
+        {
+            "epochs_run": keeper.epoch_count,
+            "one_step_epochs": one_step_epochs,
+            "simulation_epochs": keeper.epoch_count - one_step_epochs,
+            "best_epoch": int(keeper.best["epoch"]),
+            "best_phase": keeper.best["phase"],
+            "stopped_early": stopped_early,
+            "early_stopping": early_stopping,
+            "validation_loss": float(keeper.best["loss"]) if early_stopping else None,
+            "history": _thin(keeper.history),
+            "seed": seed,
+        },
+    )
+
+
+def _mlp(torch, n_in, hidden, activation):
+    """The float64 MLP (hidden layers with ``activation``, a linear output) and its layers."""
+    nn = torch.nn
     act = {"tanh": nn.Tanh, "relu": nn.ReLU, "sigmoid": nn.Sigmoid}[activation]
     layers, width = [], n_in
     for h in hidden:
@@ -679,40 +751,56 @@ def _train_torch(
         width = h
     layers.append(nn.Linear(width, 1, dtype=torch.float64))
     net = nn.Sequential(*layers)
-    linears = [m for m in net if isinstance(m, nn.Linear)]
+    return net, [m for m in net if isinstance(m, nn.Linear)]
 
-    def export():
-        with torch.no_grad():
-            weights = [m.weight.detach().numpy().copy() for m in linears]
-            return weights, [m.bias.detach().numpy().copy() for m in linears]
 
-    history: list[tuple[int, str, float, float]] = []
-    best = {"loss": val_loss(*export()), "state": export(), "epoch": 0, "phase": "init"}
-    epoch_count = 0
-    since_best = 0  # epochs of the current phase without a lower validation loss
-    stopped_early = False
+class _BestWeights:
+    """Epoch bookkeeping across both phases: the history, the weights with the lowest
+    validation loss (or the last, without early stopping) and the patience count."""
 
-    def end_epoch(phase: str, train_loss: float) -> bool:
+    def __init__(self, torch, linears, val_loss, early_stopping: bool, patience: int) -> None:
+        self.torch, self.linears, self.val_loss = torch, linears, val_loss
+        self.early_stopping, self.patience = early_stopping, patience
+        self.history: list[tuple[int, str, float, float]] = []
+        self.best = {
+            "loss": val_loss(*self.export()),
+            "state": self.export(),
+            "epoch": 0,
+            "phase": "init",
+        }
+        self.epoch_count = 0
+        self.since_best = 0  # epochs of the current phase without a lower validation loss
+
+    def export(self):
+        """Weights and biases as numpy copies."""
+        with self.torch.no_grad():
+            weights = [m.weight.detach().numpy().copy() for m in self.linears]
+            return weights, [m.bias.detach().numpy().copy() for m in self.linears]
+
+    def end_epoch(self, phase: str, train_loss: float) -> bool:
         """Record the epoch, keep the best weights; True when patience has run out."""
-        nonlocal epoch_count, since_best
-        epoch_count += 1
-        state = export()
-        v = val_loss(*state)
-        history.append((epoch_count, phase, train_loss, v))
-        if not early_stopping or v < best["loss"]:
-            best.update(loss=v, state=state, epoch=epoch_count, phase=phase)
-            since_best = 0
+        self.epoch_count += 1
+        state = self.export()
+        v = self.val_loss(*state)
+        self.history.append((self.epoch_count, phase, train_loss, v))
+        if not self.early_stopping or v < self.best["loss"]:
+            self.best.update(loss=v, state=state, epoch=self.epoch_count, phase=phase)
+            self.since_best = 0
             return False
-        since_best += 1
-        return since_best >= patience
+        self.since_best += 1
+        return self.since_best >= self.patience
 
-    def set_state(state):
-        with torch.no_grad():
-            for m, w, b in zip(linears, *state):
-                m.weight.copy_(torch.from_numpy(w))
-                m.bias.copy_(torch.from_numpy(b))
+    def restore_best(self) -> None:
+        """Load the best weights into the network; patience counts afresh from here."""
+        with self.torch.no_grad():
+            for m, w, b in zip(self.linears, *self.best["state"]):
+                m.weight.copy_(self.torch.from_numpy(w))
+                m.bias.copy_(self.torch.from_numpy(b))
+        self.since_best = 0
 
-    # Phase 1: one-step (teacher forcing).
+
+def _one_step_phase(torch, net, keeper, rows, rng, epochs, lr, batch_size, weight_decay) -> bool:
+    """Teacher forcing: minibatch Adam on the one-step error; True if it stopped early."""
     X = torch.from_numpy(rows[0])
     T = torch.from_numpy(rows[1])[:, None]
     opt = torch.optim.Adam(net.parameters(), lr=lr, weight_decay=weight_decay)
@@ -727,56 +815,39 @@ def _train_torch(
             lossv.backward()
             opt.step()
             total += lossv.item() * idx.numel()
-        if end_epoch("one_step", total / n):
-            stopped_early = True
-            break
-    one_step_epochs = epoch_count
+        if keeper.end_epoch("one_step", total / n):
+            return True
+    return False
 
-    # Phase 2: free-run over windows, from the best one-step weights.
-    if sim_epochs and windows is not None:
-        set_state(best["state"])
-        since_best = 0  # patience counts from the start of this phase
-        ny, max_lag = windows["ny"], windows["max_lag"]
-        w_len = min(window, min(Ureg.shape[0] for Ureg, _ in windows["source"]))
-        opt = torch.optim.Adam(net.parameters(), lr=sim_lr, weight_decay=weight_decay)
-        stopped_early = False
-        for _ in range(sim_epochs):
-            U, Y0, Tw = (
-                torch.from_numpy(a) for a in _windows(windows["source"], ny, max_lag, w_len, rng)
-            )
-            order = torch.from_numpy(rng.permutation(U.shape[0]))
-            total = 0.0
-            for i in range(0, U.shape[0], window_batch):
-                idx = order[i : i + window_batch]
-                opt.zero_grad()
-                pred = _free_run(torch, net, U[idx], Y0[idx], ny)
-                lossv = torch.mean((pred - Tw[idx]) ** 2)
-                lossv.backward()
-                if grad_clip is not None:
-                    nn.utils.clip_grad_norm_(net.parameters(), grad_clip)
-                opt.step()
-                total += lossv.item() * idx.numel()
-            if end_epoch("simulation", total / U.shape[0]):
-                stopped_early = True
-                break
 
-    weights, biases = best["state"]
-    return (
-        weights,
-        biases,
-        {
-            "epochs_run": epoch_count,
-            "one_step_epochs": one_step_epochs,
-            "simulation_epochs": epoch_count - one_step_epochs,
-            "best_epoch": int(best["epoch"]),
-            "best_phase": best["phase"],
-            "stopped_early": stopped_early,
-            "early_stopping": early_stopping,
-            "validation_loss": float(best["loss"]) if early_stopping else None,
-            "history": _thin(history),
-            "seed": seed,
-        },
-    )
+def _simulation_phase(torch, net, keeper, windows, rng, settings) -> bool:
+    """Free run over windows (truncated backpropagation through time); True if it stopped early.
+
+    ``settings`` is ``(sim_epochs, sim_lr, window, window_batch, weight_decay, grad_clip)``.
+    """
+    sim_epochs, sim_lr, window, window_batch, weight_decay, grad_clip = settings
+    ny, max_lag = windows["ny"], windows["max_lag"]
+    w_len = min(window, min(Ureg.shape[0] for Ureg, _ in windows["source"]))
+    opt = torch.optim.Adam(net.parameters(), lr=sim_lr, weight_decay=weight_decay)
+    for _ in range(sim_epochs):
+        U, Y0, Tw = (
+            torch.from_numpy(a) for a in _windows(windows["source"], ny, max_lag, w_len, rng)
+        )
+        order = torch.from_numpy(rng.permutation(U.shape[0]))
+        total = 0.0
+        for i in range(0, U.shape[0], window_batch):
+            idx = order[i : i + window_batch]
+            opt.zero_grad()
+            pred = _free_run(torch, net, U[idx], Y0[idx], ny)
+            lossv = torch.mean((pred - Tw[idx]) ** 2)
+            lossv.backward()
+            if grad_clip is not None:
+                torch.nn.utils.clip_grad_norm_(net.parameters(), grad_clip)
+            opt.step()
+            total += lossv.item() * idx.numel()
+        if keeper.end_epoch("simulation", total / U.shape[0]):
+            return True
+    return False
 
 
 def _free_run(torch, net, U, Y0, ny):
