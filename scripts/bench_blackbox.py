@@ -126,6 +126,7 @@ def bench_armax(n: int = 60_000) -> None:
 
 
 def _sarimax(u, y):
+    # The peers are optional (the bench extra): imported only where they are compared.
     from statsmodels.tsa.statespace.sarimax import SARIMAX
 
     exog = np.column_stack([-y[1:-1], -y[:-2], u[1:-1, 0], u[:-2, 0], u[1:-1, 1], u[:-2, 1]])
@@ -138,6 +139,7 @@ def _sarimax(u, y):
 
 
 def _sysidentpy(u, y):
+    # Optional peer (the bench extra), imported only here.
     from sysidentpy.basis_function import Polynomial
     from sysidentpy.model_structure_selection import FROLS
     from sysidentpy.parameter_estimation import LeastSquares
@@ -167,6 +169,7 @@ def _sysidentpy(u, y):
 
 
 def _sippy(u, y):
+    # Optional peer (the bench extra), imported only here.
     from sippy_unipi import armaxMIMO
 
     t0 = time.perf_counter()

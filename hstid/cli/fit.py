@@ -12,10 +12,19 @@ from pathlib import Path
 from typing import Annotated, Optional
 
 import typer
+from rich.table import Table
 
 from ..errors import InputError
+from ..plots import measured_vs_simulated
 from ..stages.common import read_run
-from ..stages.fit import TARGETS, check_families, fit_artifact_name, fit_run_name, fit_torque_models
+from ..stages.fit import (
+    TARGETS,
+    check_families,
+    experiment_of,
+    fit_artifact_name,
+    fit_run_name,
+    fit_torque_models,
+)
 from ..stages.pipeline import prepare_runs
 from ._checks import (
     check_run_folders,
@@ -80,7 +89,10 @@ def fit(
         Optional[str],
         typer.Option(
             "--models",
-            help="Model families, comma-separated: arx, armax, oe, narx, nn; default: \\[fit] models. Another set is stored beside that fit, as W/<train>/fit-<families>.h5 (e.g. fit-arx.h5).",
+            help=(
+                "Model families, comma-separated: arx, armax, oe, narx, nn; default: \\[fit] models. "
+                "Another set is stored beside that fit, as W/<train>/fit-<families>.h5 (e.g. fit-arx.h5)."
+            ),
         ),
     ] = None,
     json_file: Annotated[
@@ -91,14 +103,20 @@ def fit(
         Optional[Path],
         typer.Option(
             "--plots",
-            help="Folder for the PNG plots; default: W/<train>/plots, or plots-<families> beside fit-<families>.h5.",
+            help=(
+                "Folder for the PNG plots; default: W/<train>/plots, "
+                "or plots-<families> beside fit-<families>.h5."
+            ),
         ),
     ] = None,
     plot_run: Annotated[
         Optional[str],
         typer.Option(
             "--plot-run",
-            help="Run to plot (the thesis validated on run_05); default: run_05 if given, else the first run not trained on.",
+            help=(
+                "Run to plot (the thesis validated on run_05); "
+                "default: run_05 if given, else the first run not trained on."
+            ),
         ),
     ] = None,
     force: Annotated[
@@ -112,9 +130,14 @@ def fit(
 ) -> None:
     """Estimate black-box models of the probable torques Td and TL and score them on every run.
 
-    The fit is stored as W/<train>/fit.h5 for the families of \\[fit] models, and as W/<train>/fit-<families>.h5 for another --models set (families in the order arx, armax, oe, narx, nn: --models narx,arx writes fit-arx-narx.h5), so a fit of some families never replaces a fit of others.
+    The fit is stored as W/<train>/fit.h5 for the families of \\[fit] models, and as
+    W/<train>/fit-<families>.h5 for another --models set (families in the order arx, armax, oe,
+    narx, nn: --models narx,arx writes fit-arx-narx.h5), so a fit of some families never
+    replaces a fit of others.
 
-    A fit whose torque artifacts, \\[fit] settings of its families, families, training runs and hstid version are unchanged is reused, not recomputed (the output and the JSON's "skipped" say so); --force recomputes.
+    A fit whose torque artifacts, \\[fit] settings of its families, families, training runs
+    and hstid version are unchanged is reused, not recomputed (the output and the JSON's
+    "skipped" say so); --force recomputes.
     """
     check_outputs(folders=[workdir, plots], files=[json_file])
     cfg = load_user_config(config)
@@ -123,42 +146,13 @@ def fit(
     train_names = split_names(train) or list(cfg.fit.train)
     _check_before_work(files, workdir, cfg, train_names, plot_run)
     with writing_into(workdir, no_wait):
-        with progress(len(files), "ingest, filter, torques") as advance:
-            chains = prepare_runs(
-                files,
-                workdir,
-                cfg,
-                through="torque",
-                force=force,
-                command=command_line(),
-                on_run=lambda _r: advance(),
-            )
-        runs = {
-            c[2].run: c[2].data if c[2].data is not None else read_run(c[2].path) for c in chains
-        }
-        if plot_run is not None and plot_run not in runs:
-            raise InputError(
-                f"--plot-run '{plot_run}' is not among the runs given ({', '.join(runs)})"
-            )
-        for target, inputs in _fit_signals(cfg).items():
-            check_training_signals_vary(
-                runs, train_names, [target, *inputs], _purpose(target, inputs)
-            )
+        chains, runs = _torque_runs(files, workdir, cfg, force)
+        _check_runs(runs, cfg, train_names, plot_run)
         name = fit_artifact_name(families or cfg.fit.models, cfg)
         out = workdir / fit_run_name(train_names) / name
-        n_models = len(TARGETS) * len(families or cfg.fit.models)
-        with progress(n_models, "fit") as advance:
-            report = fit_torque_models(
-                runs,
-                cfg,
-                train=train_names,
-                families=families,
-                out_path=out,
-                parents=[c[2].path for c in chains],
-                force=force,
-                command=command_line(),
-                on_model=lambda *_: advance(),
-            )
+        report = _fit_models(
+            runs, [c[2].path for c in chains], cfg, train_names, families, out, force
+        )
         if report.skipped:
             stdout().print(f"fit: up to date, skipped ({out}; --force recomputes)")
         _print_table(report)
@@ -171,6 +165,49 @@ def fit(
         err = stderr()
         err.print(f"fit artifact: {out}" + (" (up to date, reused)" if report.skipped else ""))
         err.print(f"plots: {', '.join(str(p) for p in shown)}")
+
+
+def _torque_runs(files: list[Path], workdir: Path, cfg, force: bool):
+    """Ingest, filter and back-calculate the torques of every file (reusing what is up to
+    date); returns the stage chains and the torque runs by name."""
+    with progress(len(files), "ingest, filter, torques") as advance:
+        chains = prepare_runs(
+            files,
+            workdir,
+            cfg,
+            through="torque",
+            force=force,
+            command=command_line(),
+            on_run=lambda _r: advance(),
+        )
+    runs = {c[2].run: c[2].data if c[2].data is not None else read_run(c[2].path) for c in chains}
+    return chains, runs
+
+
+def _check_runs(runs, cfg, train: list[str], plot_run: str | None) -> None:
+    """Refuse a --plot-run the runs do not hold and a training run whose model signals are
+    constant."""
+    if plot_run is not None and plot_run not in runs:
+        raise InputError(f"--plot-run '{plot_run}' is not among the runs given ({', '.join(runs)})")
+    for target, inputs in _fit_signals(cfg).items():
+        check_training_signals_vary(runs, train, [target, *inputs], _purpose(target, inputs))
+
+
+def _fit_models(runs, parents: list[Path], cfg, train, families, out: Path, force: bool):
+    """The fit stage with a progress bar over the models."""
+    n_models = len(TARGETS) * len(families or cfg.fit.models)
+    with progress(n_models, "fit") as advance:
+        return fit_torque_models(
+            runs,
+            cfg,
+            train=train,
+            families=families,
+            out_path=out,
+            parents=parents,
+            force=force,
+            command=command_line(),
+            on_model=lambda *_: advance(),
+        )
 
 
 def _check_before_work(
@@ -204,13 +241,12 @@ def _purpose(target: str, inputs: list[str]) -> str:
 
 
 def _print_table(report) -> None:
-    from rich.table import Table
-
     out = stdout()
     for target, fams in report.fitted.items():
         label = _LABEL[target][0]
         table = Table(
-            title=f"{label}: free-run fit % (RMSE N·m), trained on {', '.join(report.train)} (*); initial state from the measurement"
+            title=f"{label}: free-run fit % (RMSE N·m), trained on {', '.join(report.train)} (*); "
+            "initial state from the measurement"
         )
         table.add_column("run")
         for fam in fams:
@@ -225,15 +261,13 @@ def _print_table(report) -> None:
         for fam, checks in report.sanity[target].items():
             bad = [c for c in checks if not c["passed"]]
             if bad:
+                moved = ", ".join(c["input"] for c in bad)
                 out.print(
-                    f"[yellow]sanity: {label} {fam}: a step in {', '.join(c['input'] for c in bad)} moves it the wrong way[/yellow]"
+                    f"[yellow]sanity: {label} {fam}: a step in {moved} moves it the wrong way[/yellow]"
                 )
 
 
 def _plots(report, runs, folder: Path, plot_run: str | None) -> list[Path]:
-    from ..plots import measured_vs_simulated
-    from ..stages.fit import experiment_of
-
     if plot_run is None:
         others = [r for r in runs if r not in report.train]
         plot_run = "run_05" if "run_05" in runs else (others[0] if others else report.train[0])
@@ -256,7 +290,8 @@ def _plots(report, runs, folder: Path, plot_run: str | None) -> list[Path]:
                 run.t,
                 e.y,
                 sims,
-                title=f"{_LABEL[target][1]} on {plot_run}, models trained on {', '.join(report.train)} (cf. thesis {figure})",
+                title=f"{_LABEL[target][1]} on {plot_run}, models trained on "
+                f"{', '.join(report.train)} (cf. thesis {figure})",
                 ylabel=_LABEL[target][0],
                 si_unit="N*m",
                 measured_label="probable (eq 6.3)" if target == "T_d" else "probable (eq 6.5)",

@@ -11,10 +11,12 @@ from typing import Annotated, Optional
 
 import numpy as np
 import typer
+from rich.table import Table
 
 from ..errors import InputError
 from ..estimators._base import Experiment
 from ..io.tables import read_columns
+from ..plots import measured_vs_simulated
 from ..stages.iofit import IoOrders, io_fit
 from ._common import check_outputs, stdout, write_json
 from .fit import split_names
@@ -75,7 +77,8 @@ def io_fit_command(
     initial: Annotated[
         str,
         typer.Option(
-            help="Initial state of the test simulation: measured (first samples from the data) or zero."
+            help="Initial state of the test simulation: "
+            "measured (first samples from the data) or zero."
         ),
     ] = "measured",
     json_file: Annotated[
@@ -93,16 +96,6 @@ def io_fit_command(
     families = split_names(models)
     if initial not in ("measured", "zero"):
         raise InputError(f"--initial must be 'measured' or 'zero', got {initial!r}")
-    try:
-        hidden_sizes = tuple(int(h) for h in split_names(hidden))
-    except ValueError:
-        raise InputError(f"--hidden must be integers separated by commas, got {hidden!r}") from None
-    t_in = split_names(test_input) if test_input else None
-    names = inputs + [out_name] + (t_in or []) + ([test_output] if test_output else [])
-    cols = read_columns(data, list(dict.fromkeys(names)))
-    est_exp, test_exp = _records(
-        data, cols, inputs, out_name, split, estimate, test, t_in, test_output
-    )
     orders = IoOrders(
         na=na,
         nb=nb,
@@ -111,9 +104,15 @@ def io_fit_command(
         nf=nf,
         degree=degree,
         max_terms=max_terms,
-        hidden=hidden_sizes,
+        hidden=_hidden_sizes(hidden),
         epochs=epochs,
         seed=seed,
+    )
+    t_in = split_names(test_input) if test_input else None
+    names = inputs + [out_name] + (t_in or []) + ([test_output] if test_output else [])
+    cols = read_columns(data, list(dict.fromkeys(names)))
+    est_exp, test_exp = _records(
+        data, cols, inputs, out_name, split, estimate, test, t_in, test_output
     )
     try:
         report = io_fit(
@@ -131,22 +130,33 @@ def io_fit_command(
     if json_file is not None:
         write_json(json_file, report.to_dict())
     if plot is not None:
-        from ..plots import measured_vs_simulated
+        _plot(plot, report, data, test_exp, out_name)
 
-        sims = {
-            f"{f} (RMS {s['sim_rms']:.3g})": report.simulations[f]
-            for f, s in report.scores.items()
-            if s["stable"]
-        }
-        measured_vs_simulated(
-            plot,
-            np.arange(len(test_exp.y)),
-            test_exp.y,
-            sims,
-            title=f"{data.name}: test record, free-run simulation",
-            ylabel=out_name,
-            si_unit="",
-        )
+
+def _hidden_sizes(hidden: str) -> tuple[int, ...]:
+    """``"32,16"`` -> ``(32, 16)``."""
+    try:
+        return tuple(int(h) for h in split_names(hidden))
+    except ValueError:
+        raise InputError(f"--hidden must be integers separated by commas, got {hidden!r}") from None
+
+
+def _plot(path: Path, report, data: Path, test_exp: Experiment, out_name: str) -> None:
+    """The test record, measured against every stable model's free run."""
+    sims = {
+        f"{f} (RMS {s['sim_rms']:.3g})": report.simulations[f]
+        for f, s in report.scores.items()
+        if s["stable"]
+    }
+    measured_vs_simulated(
+        path,
+        np.arange(len(test_exp.y)),
+        test_exp.y,
+        sims,
+        title=f"{data.name}: test record, free-run simulation",
+        ylabel=out_name,
+        si_unit="",
+    )
 
 
 def _records(
@@ -169,7 +179,8 @@ def _records(
         yt = cols[t_out]
         if len(ut) != len(yt) or ut.shape[1] != u.shape[1]:
             raise InputError(
-                f"{data}: test columns do not match (lengths {len(ut)} vs {len(yt)}, {ut.shape[1]} vs {u.shape[1]} inputs)"
+                f"{data}: test columns do not match (lengths {len(ut)} vs {len(yt)}, "
+                f"{ut.shape[1]} vs {u.shape[1]} inputs)"
             )
         e = _slice(data, estimate, len(y)) if estimate else slice(None)
         return Experiment(u[e], y[e]), Experiment(ut, yt)
@@ -200,10 +211,9 @@ def _slice(data, text: str, n: int) -> slice:
 
 
 def _print(report, data, n_est, n_test) -> None:
-    from rich.table import Table
-
     table = Table(
-        title=f"{data.name}: estimated on {n_est} samples, free-run simulation of the {n_test} test samples"
+        title=f"{data.name}: estimated on {n_est} samples, "
+        f"free-run simulation of the {n_test} test samples"
     )
     for col in ("model", "sim RMS", "fit %", "initial", "s"):
         table.add_column(col, justify="right")

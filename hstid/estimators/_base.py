@@ -148,7 +148,7 @@ class EstimationResult:
 
     def to_pandas(self):
         """Parameters with standard errors as a DataFrame indexed by name."""
-        import pandas as pd
+        import pandas as pd  # pandas takes ~0.5 s to import; only this method needs it
 
         se = self.std_errors
         return pd.DataFrame(

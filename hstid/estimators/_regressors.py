@@ -14,10 +14,9 @@ The matrix is built column by column into one preallocated Fortran-ordered float
 :func:`qr_r` returns the triangular factor of a tall matrix by a two-level *tall-skinny QR*
 (TSQR): ``numpy.linalg.qr(mode="r")`` on a batch of cache-sized row blocks, then once more on
 the stacked block factors. ``R`` is the same (up to row signs) as a direct QR, but the blocks
-stay in cache, which makes it several times faster than ``numpy.linalg.lstsq`` on
-10⁶ × 10 matrices. Least squares is then ``R θ = z`` from the QR of ``[Φ | y]`` (Ljung 1999,
-§10.1, eqs. 10.9–10.11): no Q is formed, and the residual sum of squares is ``ρ²``, the last
-diagonal element squared.
+stay in cache, so it is faster than ``numpy.linalg.lstsq`` on tall matrices. Least squares
+is then ``R θ = z`` from the QR of ``[Φ | y]`` (Ljung 1999, §10.1, eqs. 10.9–10.11): no Q is
+formed, and the residual sum of squares is ``ρ²``, the last diagonal element squared.
 """
 
 from __future__ import annotations
@@ -138,8 +137,8 @@ def r_factor(aug: np.ndarray, method: str = "qr") -> np.ndarray:
 
     ``"gram"`` squares the condition number, so it is used only where an approximate factor
     is enough (Gauss–Newton search directions, start values); it is one large matrix product,
-    which stays fast when the BLAS thread pool competes with other processes for the cores
-    (many small blocked QRs then slow down by an order of magnitude).
+    which stays fast when the BLAS thread pool competes with other processes for the cores,
+    where many small blocked QRs do not.
     """
     if method == "qr":
         return qr_r(aug)
@@ -186,7 +185,7 @@ def solve_upper(r: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Back substitution ``r⁻¹ b`` for an upper-triangular (d, d) ``r``; ``b`` (d,) or (d, k).
 
     Written in numpy on purpose: scipy's LAPACK wrappers run on a second OpenBLAS thread
-    pool, and calling them right after numpy's QR made a 6 × 6 solve cost milliseconds.
+    pool, whose wake-up after numpy's QR costs more than a small solve itself.
     """
     x = np.array(b, dtype=np.float64, copy=True)
     for i in range(r.shape[0] - 1, -1, -1):

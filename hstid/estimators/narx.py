@@ -115,8 +115,8 @@ def narx(
         Stop when the next term would not lower this criterion (computed from the
         orthogonal residual). Pass ``None`` to select exactly ``n_terms`` terms. BIC is the
         default because a greedy search over many candidates makes AIC's penalty (2 per
-        term) too weak: on 10⁴ samples with 165 degree-3 candidates and 5 true terms, AIC
-        kept 23 terms and BIC 6. With ``focus="simulation"`` it also drives the pruning.
+        term) too weak to keep spurious terms out. With ``focus="simulation"`` it also drives
+        the pruning.
     candidates : sequence of str, optional
         Restrict the candidate set to these term names (order and factor order do not
         matter, ``x*x`` equals ``x^2``); each must lie inside

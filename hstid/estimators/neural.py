@@ -178,13 +178,9 @@ def neural_narx(
             f"too few usable samples after the first max_lag={max_lag} of each experiment"
         )
     spec = _Network(norm, ny, nu, nk, activation, input_names, output_name)
-    weights, biases, info = _train(
-        rows=rows,
-        windows=_window_source(exps, regs, ny, max_lag, norm) if loss == "simulation" else None,
-        n_in=len(regs),
+    settings = _Training(
         hidden=hidden,
         activation=activation,
-        val_loss=_ValidationLoss(spec, val),
         epochs=int(epochs),
         sim_epochs=sim_epochs if loss == "simulation" else 0,
         lr=float(lr),
@@ -199,6 +195,8 @@ def neural_narx(
         threads=int(threads),
         early_stopping=val is not None,
     )
+    windows = _window_source(exps, regs, ny, max_lag, norm) if loss == "simulation" else None
+    weights, biases, info = _train(rows, windows, len(regs), _ValidationLoss(spec, val), settings)
     model = spec.model(weights, biases)
     mse, n = _estimation_error(model, exps, loss)
     info.update(
@@ -623,105 +621,57 @@ def _windows(source, ny, max_lag, window, rng) -> tuple[np.ndarray, np.ndarray, 
     return np.stack(U), np.stack(Y0), np.stack(T)
 
 
-def _train(
-    *,
-    rows,
-    windows,
-    n_in,
-    hidden,
-    activation,
-    val_loss,
-    epochs,
-    sim_epochs,
-    lr,
-    sim_lr,
-    patience,
-    seed,
-    window,
-    batch_size,
-    window_batch,
-    weight_decay,
-    grad_clip,
-    threads,
-    early_stopping,
-):
+class _Training(NamedTuple):
+    """The training options of :func:`neural_narx`, checked (``sim_epochs`` 0 without the
+    simulation phase; ``early_stopping`` whether a validation experiment was given)."""
+
+    hidden: tuple[int, ...]
+    activation: str
+    epochs: int
+    sim_epochs: int
+    lr: float
+    sim_lr: float
+    patience: int
+    seed: int
+    window: int  # [samples]
+    batch_size: int
+    window_batch: int
+    weight_decay: float
+    grad_clip: float | None
+    threads: int
+    early_stopping: bool
+
+
+def _train(rows, windows, n_in, val_loss, s: _Training):
     """Both training phases; returns the kept weights, biases and the info dict."""
-    import torch  # lazily: importing hstid must not import torch
+    import torch  # torch takes ~2 s to import; only the neural family needs it
 
     prev_threads = torch.get_num_threads()
     prev_det = torch.are_deterministic_algorithms_enabled()
     try:
-        torch.set_num_threads(max(1, min(threads, 2)))
+        torch.set_num_threads(max(1, min(s.threads, 2)))
         torch.use_deterministic_algorithms(True)
         with torch.random.fork_rng(devices=[]):  # leave the caller's global RNG alone
-            torch.manual_seed(seed)
-            return _train_torch(
-                torch,
-                rows=rows,
-                windows=windows,
-                n_in=n_in,
-                hidden=hidden,
-                activation=activation,
-                val_loss=val_loss,
-                epochs=epochs,
-                sim_epochs=sim_epochs,
-                lr=lr,
-                sim_lr=sim_lr,
-                patience=patience,
-                seed=seed,
-                window=window,
-                batch_size=batch_size,
-                window_batch=window_batch,
-                weight_decay=weight_decay,
-                grad_clip=grad_clip,
-                early_stopping=early_stopping,
-            )
+            torch.manual_seed(s.seed)
+            return _train_torch(torch, rows, windows, n_in, val_loss, s)
     finally:
         torch.set_num_threads(prev_threads)
         torch.use_deterministic_algorithms(prev_det)
 
 
-def _train_torch(
-    torch,
-    *,
-    rows,
-    windows,
-    n_in,
-    hidden,
-    activation,
-    val_loss,
-    epochs,
-    sim_epochs,
-    lr,
-    sim_lr,
-    patience,
-    seed,
-    window,
-    batch_size,
-    window_batch,
-    weight_decay,
-    grad_clip,
-    early_stopping,
-):
+def _train_torch(torch, rows, windows, n_in, val_loss, s: _Training):
     """Build the network, run the one-step phase, then (with ``windows``) the simulation
     phase from the best one-step weights; returns the kept weights, biases and the info."""
-    rng = np.random.default_rng(seed)
-    net, linears = _mlp(torch, n_in, hidden, activation)
-    keeper = _BestWeights(torch, linears, val_loss, early_stopping, patience)
+    rng = np.random.default_rng(s.seed)
+    net, linears = _mlp(torch, n_in, s.hidden, s.activation)
+    keeper = _BestWeights(torch, linears, val_loss, s.early_stopping, s.patience)
     stopped_early = _one_step_phase(
-        torch, net, keeper, rows, rng, epochs, lr, batch_size, weight_decay
+        torch, net, keeper, rows, rng, s.epochs, s.lr, s.batch_size, s.weight_decay
     )
     one_step_epochs = keeper.epoch_count
-    if sim_epochs and windows is not None:
+    if s.sim_epochs and windows is not None:
         keeper.restore_best()
-        stopped_early = _simulation_phase(
-            torch,
-            net,
-            keeper,
-            windows,
-            rng,
-            (sim_epochs, sim_lr, window, window_batch, weight_decay, grad_clip),
-        )
+        stopped_early = _simulation_phase(torch, net, keeper, windows, rng, s)
     weights, biases = keeper.best["state"]
     return (
         weights,
@@ -733,10 +683,10 @@ def _train_torch(
             "best_epoch": int(keeper.best["epoch"]),
             "best_phase": keeper.best["phase"],
             "stopped_early": stopped_early,
-            "early_stopping": early_stopping,
-            "validation_loss": float(keeper.best["loss"]) if early_stopping else None,
+            "early_stopping": s.early_stopping,
+            "validation_loss": float(keeper.best["loss"]) if s.early_stopping else None,
             "history": _thin(keeper.history),
-            "seed": seed,
+            "seed": s.seed,
         },
     )
 
@@ -820,15 +770,17 @@ def _one_step_phase(torch, net, keeper, rows, rng, epochs, lr, batch_size, weigh
     return False
 
 
-def _simulation_phase(torch, net, keeper, windows, rng, settings) -> bool:
-    """Free run over windows (truncated backpropagation through time); True if it stopped early.
-
-    ``settings`` is ``(sim_epochs, sim_lr, window, window_batch, weight_decay, grad_clip)``.
-    """
-    sim_epochs, sim_lr, window, window_batch, weight_decay, grad_clip = settings
+def _simulation_phase(torch, net, keeper, windows, rng, s: _Training) -> bool:
+    """Free run over windows (truncated backpropagation through time); True if it stopped early."""
+    sim_epochs, sim_lr, window_batch, grad_clip = (
+        s.sim_epochs,
+        s.sim_lr,
+        s.window_batch,
+        s.grad_clip,
+    )
     ny, max_lag = windows["ny"], windows["max_lag"]
-    w_len = min(window, min(Ureg.shape[0] for Ureg, _ in windows["source"]))
-    opt = torch.optim.Adam(net.parameters(), lr=sim_lr, weight_decay=weight_decay)
+    w_len = min(s.window, min(Ureg.shape[0] for Ureg, _ in windows["source"]))
+    opt = torch.optim.Adam(net.parameters(), lr=sim_lr, weight_decay=s.weight_decay)
     for _ in range(sim_epochs):
         U, Y0, Tw = (
             torch.from_numpy(a) for a in _windows(windows["source"], ny, max_lag, w_len, rng)

@@ -9,7 +9,8 @@ Method (Ljung 1999, §10.2; MATLAB ``oe``):
 2. *Refine* — damped Gauss–Newton / Levenberg–Marquardt on the simulation error
    ``ε(t) = y(t) − Σ_j w_j(t)``, ``w_j = B_j/F_j u_j``, with gradients
    ``∂w_j/∂b_ji = (1/F_j) u_j(t − nk_j − i + 1)`` and ``∂w_j/∂f_ji = −(1/F_j) w_j(t − i)``
-   (Ljung 1999, eq. 10.53) — one ``lfilter`` per signal, then a lagged matrix.
+   (Ljung 1999, eq. 10.53) — one ``lfilter`` per signal, then a lagged matrix
+   (:func:`hstid.estimators.simulation_error.fit_simulation_error`, shared with ARMAX).
 3. *Stability* — after every step roots of each ``F_j`` outside the unit circle are reflected
    inside (the simulation error of an unstable F is unbounded).
 

@@ -27,6 +27,7 @@ import numpy as np
 
 from ._base import Experiment, as_experiments, information_criteria
 from ._regressors import lag_matrix, lstsq_qr, per_input, scalar_order
+from ..validation.metrics import fit_percent
 from .arx import _model_from_theta, arx_terms
 
 __all__ = ["select_orders", "OrderSelection"]
@@ -65,7 +66,7 @@ class OrderSelection:
 
     def to_pandas(self):
         """The ranked table as a DataFrame (rank 1 = chosen)."""
-        import pandas as pd
+        import pandas as pd  # pandas takes ~0.5 s to import; only this method needs it
 
         df = pd.DataFrame(self.rows)
         df.insert(0, "rank", np.arange(1, len(df) + 1))
@@ -167,29 +168,24 @@ def select_orders(
 
 
 def _validation_scores(model, val: list[Experiment], mode: str) -> dict[str, float]:
-    from hstid.validation.metrics import fit_percent
-
+    """Mean squared error and fit % of ``model`` on the validation experiments in ``mode``
+    (one-step prediction or free run, measured initial outputs); inf and -inf without rows."""
     m = model.max_lag
     err, ys, yh = [], [], []
-    with np.errstate(
-        over="ignore", invalid="ignore"
-    ):  # an unstable candidate's simulation may blow up
-        return _scores(model, val, mode, m, err, ys, yh, fit_percent)
-
-
-def _scores(model, val, mode, m, err, ys, yh, fit_percent):
-    for e in val:
-        if e.y.shape[0] <= m:
-            continue
-        y_hat = model.predict(e.u, e.y, 1) if mode == "prediction" else model.simulate(e.u, e.y)
-        err.append(e.y[m:] - y_hat[m:])
-        ys.append(e.y[m:])
-        yh.append(y_hat[m:])
-    if not err:
-        return {"val_loss": np.inf, "val_fit_percent": -np.inf}
-    r = np.concatenate(err)
-    loss = float(r @ r / r.shape[0])
-    return {
-        "val_loss": loss if np.isfinite(loss) else np.inf,
-        "val_fit_percent": fit_percent(np.concatenate(ys), np.concatenate(yh)),
-    }
+    # An unstable candidate's simulation may blow up.
+    with np.errstate(over="ignore", invalid="ignore"):
+        for e in val:
+            if e.y.shape[0] <= m:
+                continue
+            y_hat = model.predict(e.u, e.y, 1) if mode == "prediction" else model.simulate(e.u, e.y)
+            err.append(e.y[m:] - y_hat[m:])
+            ys.append(e.y[m:])
+            yh.append(y_hat[m:])
+        if not err:
+            return {"val_loss": np.inf, "val_fit_percent": -np.inf}
+        r = np.concatenate(err)
+        loss = float(r @ r / r.shape[0])
+        return {
+            "val_loss": loss if np.isfinite(loss) else np.inf,
+            "val_fit_percent": fit_percent(np.concatenate(ys), np.concatenate(yh)),
+        }

@@ -25,9 +25,15 @@ from typing import Any
 import numpy as np
 
 from ..config import Config
-from ..data import Run
+from ..data import UNITS, Run
 from ..errors import InputError
+from ..estimators import MODEL_CLASSES
 from ..estimators._base import EstimationResult, Experiment
+from ..estimators.armax import armax
+from ..estimators.arx import arx
+from ..estimators.narx import narx
+from ..estimators.neural import neural_narx
+from ..estimators.oe import oe
 from ..estimators.scaling import Normalisation, ScaledModel
 from ..io.artifacts import (
     Artifact,
@@ -37,6 +43,9 @@ from ..io.artifacts import (
     refuse_newer_schema,
     write_artifact,
 )
+from ..validation.metrics import compare
+from ..validation.residuals import resid
+from ..validation.sanity import check_signs
 from .common import rebuilt_or_none, reusable, skip_key
 
 __all__ = [
@@ -157,7 +166,7 @@ class FitReport:
 
     def to_pandas(self):
         """Scores as a DataFrame: one row per (run, target, family)."""
-        import pandas as pd
+        import pandas as pd  # pandas takes ~0.5 s to import; only this method needs it
 
         return pd.DataFrame([s.to_dict() for s in self.scores])
 
@@ -277,16 +286,14 @@ def fit_torque_models(
     on_model : callable (target, family), optional
         Called after each model is estimated and scored (a progress bar).
     """
-    from ..validation.metrics import compare
-    from ..validation.residuals import resid
-
     fcfg = config.fit
     train = list(train or fcfg.train)
     families = list(families or fcfg.models)
     missing = [r for r in train if r not in runs]
     if missing:
         raise InputError(
-            f"training run '{missing[0]}' is not among the runs given ({', '.join(sorted(runs)) or 'none'})"
+            f"training run '{missing[0]}' is not among the runs given "
+            f"({', '.join(sorted(runs)) or 'none'})"
         )
     check_families(families)
     key, records = None, []
@@ -298,11 +305,7 @@ def fit_torque_models(
         ]
         if records:
             key = fit_skip_key(records, list(runs), config, train=train, families=families)
-            current = {Path(r.abspath or r.resolve(out_path)): r.sha256 for r in records}
-            stored = reusable(out_path, "fit", key, train=train, parents=current, force=force)
-            reused = (
-                rebuilt_or_none(stored, _reuse, "a complete fit") if stored is not None else None
-            )
+            reused = _reused_fit(out_path, records, key, train, force)
             if reused is not None:
                 return reused
     report = FitReport(train=train)
@@ -312,33 +315,7 @@ def fit_torque_models(
         est = [experiment_of(runs[r], inputs, target) for r in train]
         norm = Normalisation.of(est)
         for family in families:
-            t0 = time.perf_counter()
-            data, validation = (
-                split_for_early_stopping(norm.apply(est))
-                if family == "nn"
-                else (norm.apply(est), None)
-            )
-            result = estimate_family(
-                family, data, getattr(fcfg, family), inputs, target, validation=validation
-            )
-            report.timing[f"{target}/{family}"] = time.perf_counter() - t0
-            model = ScaledModel(result.model, norm)
-            report.models.setdefault(target, {})[family] = result
-            report.summaries.setdefault(target, {})[family] = _model_summary(result)
-            report.fitted.setdefault(target, {})[family] = model
-            for name, run in runs.items():
-                e = experiment_of(run, inputs, target)
-                with np.errstate(
-                    all="ignore"
-                ):  # an unstable model's free run overflows: it is reported, not warned
-                    c = compare(model, e.u, e.y, mode="simulation", initial="measured")
-                report.scores.append(ModelScore.of(name, target, family, c))
-            report.sanity.setdefault(target, {})[family] = _sanity(model, norm, inputs, target)
-            train_exp = est[0]
-            report.residuals.setdefault(target, {})[family] = {
-                "run": train[0],
-                **resid(model, train_exp.u, train_exp.y).to_dict(),
-            }
+            _fit_and_score(report, runs, est, norm, family, getattr(fcfg, family), target, inputs)
             if on_model:
                 on_model(target, family)
     if out_path is not None:
@@ -346,32 +323,60 @@ def fit_torque_models(
     return report
 
 
+def _reused_fit(out_path: Path, records, key: str, train: list[str], force: bool):
+    """The report of the fit at ``out_path`` if its skip key, training runs and recorded
+    torque artifacts match (and it is intact); else None."""
+    current = {Path(r.abspath or r.resolve(out_path)): r.sha256 for r in records}
+    stored = reusable(out_path, "fit", key, train=train, parents=current, force=force)
+    return rebuilt_or_none(stored, _reuse, "a complete fit") if stored is not None else None
+
+
+def _fit_and_score(report, runs, est, norm, family, orders, target, inputs) -> None:
+    """Estimate one family on the normalised training data ``est``, score its free run on
+    every run, step-test it and analyse its residuals on the first training run, all into
+    ``report``."""
+    t0 = time.perf_counter()
+    data, validation = (
+        split_for_early_stopping(norm.apply(est)) if family == "nn" else (norm.apply(est), None)
+    )
+    result = estimate_family(family, data, orders, inputs, target, validation=validation)
+    report.timing[f"{target}/{family}"] = time.perf_counter() - t0
+    model = ScaledModel(result.model, norm)
+    report.models.setdefault(target, {})[family] = result
+    report.summaries.setdefault(target, {})[family] = _model_summary(result)
+    report.fitted.setdefault(target, {})[family] = model
+    for name, run in runs.items():
+        e = experiment_of(run, inputs, target)
+        # An unstable model's free run overflows: it is reported, not warned about.
+        with np.errstate(all="ignore"):
+            c = compare(model, e.u, e.y, mode="simulation", initial="measured")
+        report.scores.append(ModelScore.of(name, target, family, c))
+    report.sanity.setdefault(target, {})[family] = _sanity(model, norm, inputs, target)
+    train_exp = est[0]
+    report.residuals.setdefault(target, {})[family] = {
+        "run": report.train[0],
+        **resid(model, train_exp.u, train_exp.y).to_dict(),
+    }
+
+
 # --------------------------------------------------------------------------- estimation
 
 
 def _arx(data, o, inputs, target, validation):
-    from ..estimators.arx import arx
-
     return arx(data, na=o.na, nb=[o.nb] * len(inputs), nk=[o.nk] * len(inputs))
 
 
 def _armax(data, o, inputs, target, validation):
-    from ..estimators.armax import armax
-
     return armax(
         data, na=o.na, nb=[o.nb] * len(inputs), nc=o.nc, nk=[o.nk] * len(inputs), focus=o.focus
     )
 
 
 def _oe(data, o, inputs, target, validation):
-    from ..estimators.oe import oe
-
     return oe(data, nb=[o.nb] * len(inputs), nf=[o.nf] * len(inputs), nk=[o.nk] * len(inputs))
 
 
 def _narx(data, o, inputs, target, validation):
-    from ..estimators.narx import narx
-
     return narx(
         data,
         input_names=inputs,
@@ -388,8 +393,6 @@ def _narx(data, o, inputs, target, validation):
 
 
 def _nn(data, o, inputs, target, validation):
-    from ..estimators.neural import neural_narx
-
     return neural_narx(
         data,
         ny=o.ny,
@@ -465,8 +468,6 @@ def _sanity(
 ) -> list[dict[str, Any]]:
     """Step tests at the training data's mean operating point: a +1 standard-deviation step
     in each input must move the output in the physically expected direction."""
-    from ..validation.sanity import check_signs
-
     expected = {k: s for k, s in enumerate(EXPECTED_SIGN[target].get(i, 0) for i in inputs) if s}
     checks = check_signs(model, norm.u_mean, expected, steps=norm.u_scale)
     return [dict(c.to_dict(), input=inputs[c.input_index]) for c in checks]
@@ -475,8 +476,6 @@ def _sanity(
 def model_array_units(key: str, inputs: Sequence[str], target: str) -> str:
     """Units of a stored model array: the normalisation's offsets and scales are SI (one unit
     per input column, comma-separated); the coefficients act on normalised signals ("1")."""
-    from ..data import UNITS
-
     name = key.rsplit("/", 1)[-1]
     if key.startswith("normalisation/") and name in ("u_mean", "u_scale"):
         return ",".join(UNITS.get(i, "") for i in inputs)
@@ -543,8 +542,6 @@ def _write(
 def _reuse(source: Path | Artifact) -> FitReport:
     """The report of an up-to-date fit artifact (a path, or the artifact read), its models
     rebuilt from the stored arrays."""
-    from ..estimators import MODEL_CLASSES
-
     art = source if isinstance(source, Artifact) else read_artifact(source, "fit")
     path = art.path
     a = art.attrs

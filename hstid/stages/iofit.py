@@ -20,6 +20,7 @@ import numpy as np
 from ..config import ArmaxOrders, ArxOrders, NarxOrders, NeuralOrders, OeOrders
 from ..estimators._base import Experiment
 from ..estimators.scaling import Normalisation, ScaledModel
+from ..validation.metrics import compare
 from .fit import FAMILIES, estimate_family, split_for_early_stopping
 
 __all__ = ["IoOrders", "IoFitReport", "io_fit"]
@@ -76,7 +77,8 @@ class IoFitReport:
         return {k: dict(v) for k, v in self.scores.items()}
 
     def to_pandas(self):
-        import pandas as pd
+        """Scores as a DataFrame, one row per family."""
+        import pandas as pd  # pandas takes ~0.5 s to import; only this method needs it
 
         return pd.DataFrame(self.scores).T
 
@@ -103,8 +105,6 @@ def io_fit(
     initial : {"measured", "zero"}
         Initial-state policy of the test simulation.
     """
-    from ..validation.metrics import compare
-
     unknown = [f for f in families if f not in FAMILIES]
     if unknown:
         raise ValueError(f"unknown model family '{unknown[0]}' (known: {', '.join(FAMILIES)})")
