@@ -3,6 +3,7 @@
 import numpy as np
 import pytest
 from scipy.signal import lfilter
+from statsmodels.tsa.statespace.sarimax import SARIMAX
 
 from hstid.estimators._regressors import lag_matrix, qr_r, reflect_into_unit_circle
 from hstid.estimators.armax import armax
@@ -240,8 +241,6 @@ def _armax_data(seed, n, sigma=0.3):
 
 def _sarimax_armax(u, y):
     """ARMAX(2,[2,2],2) by exact Gaussian ML: statsmodels SARIMAX, MA(2) errors, lagged regressors."""
-    from statsmodels.tsa.statespace.sarimax import SARIMAX
-
     exog = np.column_stack([-y[1:-1], -y[:-2], u[1:-1, 0], u[:-2, 0], u[1:-1, 1], u[:-2, 1]])
     fit = SARIMAX(y[2:], exog=exog, order=(0, 0, 2), trend="n").fit(disp=False)
     return np.asarray(fit.params[:8])

@@ -11,6 +11,7 @@ import sys
 
 import numpy as np
 import pytest
+import torch
 
 from hstid.estimators._base import Model
 from hstid.estimators.neural import NeuralNarxModel, neural_narx
@@ -155,8 +156,6 @@ def test_round_trip_and_numpy_equals_torch(saturating_data, saturating_fit):
     )
 
     # The numpy one-step prediction equals the torch network with the same weights.
-    import torch
-
     net = torch.nn.Sequential(
         torch.nn.Linear(4, 16, dtype=torch.float64),
         torch.nn.Tanh(),
@@ -185,8 +184,6 @@ def test_round_trip_and_numpy_equals_torch(saturating_data, saturating_fit):
 
 
 def test_training_leaves_torch_global_state_alone(saturating_data):
-    import torch
-
     train, _, _ = saturating_data
     torch.manual_seed(123)
     expected = torch.rand(3)

@@ -10,7 +10,10 @@ import pytest
 from typer.testing import CliRunner
 
 from hstid.cli import app
-from hstid.io.artifacts import read_artifact
+from hstid.io.artifacts import file_sha256, read_artifact
+from hstid.stages import read_run
+from hstid.stages.fit import _reuse, experiment_of
+from hstid.validation.metrics import compare
 
 ROOT = Path(__file__).resolve().parents[1]
 DATA = ROOT / "datasets" / "virtual-840"
@@ -60,8 +63,6 @@ def _fit(files, work, config, *extra):
 
 
 def test_fit_is_reused_when_up_to_date_and_a_family_subset_never_replaces_the_default_fit(tmp_path):
-    from hstid.io.artifacts import file_sha256
-
     files = [str(DATA / f"run_{k:02d}.csv.gz") for k in (5, 9)]
     work = tmp_path / "w"
     text = (ROOT / "configs" / "valmet-840.toml").read_text()
@@ -93,10 +94,6 @@ def test_fit_is_reused_when_up_to_date_and_a_family_subset_never_replaces_the_de
     }
     assert all(Path(p).exists() for p in again["plots"])
     # The models rebuilt from the stored arrays simulate as the fitted ones did.
-    from hstid.stages import read_run
-    from hstid.stages.fit import _reuse, experiment_of
-    from hstid.validation.metrics import compare
-
     reused = _reuse(default)
     e = experiment_of(read_run(work / "run_05" / "torque.h5"), reused.inputs["T_d"], "T_d")
     c = compare(reused.fitted["T_d"]["oe"], e.u, e.y, mode="simulation", initial="measured")
@@ -163,8 +160,6 @@ def test_fit_refuses_an_unknown_training_run_or_family(tmp_path):
 
 
 def test_io_fit_on_the_cascaded_tanks_benchmark(tmp_path):
-    from hstid.io.artifacts import file_sha256
-
     assert file_sha256(TANKS) == "cb2f88d4388be4d3f2a24c6402fba804976aac5f2e1f26cda59ea0a38d016eab"
     out = tmp_path / "tanks.json"
     args = [

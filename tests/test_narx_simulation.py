@@ -12,7 +12,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from hstid.estimators import Normalisation
 from hstid.estimators.narx import NarxModel, narx
+from hstid.estimators.neural import NeuralNarxModel
+from hstid.stages import prepare_runs, read_run
+from hstid.stages.fit import experiment_of
 
 ROOT = Path(__file__).resolve().parents[1]
 DATA = ROOT / "datasets" / "virtual-840"
@@ -165,10 +169,6 @@ def test_fit_reports_whether_its_free_run_stayed_bounded():
 def torque_slices(tmp_path_factory):
     if not (DATA / "run_09.csv.gz").exists():
         pytest.skip("bundled virtual-840 campaign not present")
-    from hstid.estimators import Normalisation
-    from hstid.stages import prepare_runs, read_run
-    from hstid.stages.fit import experiment_of
-
     files = [DATA / f"run_{k:02d}.csv.gz" for k in (5, 9)]
     runs = {
         c[2].run: read_run(c[2].path)
@@ -190,9 +190,8 @@ def test_simulation_focus_beats_one_step_on_torque_data(torque_slices):
         sim = narx(est, focus="simulation", **kw)
         f_one = fit_percent(val.y, one.model.simulate(val.u, val.y), 2)
         f_sim = fit_percent(val.y, sim.model.simulate(val.u, val.y), 2)
-    # Measured with the thesis's filters: one-step NaN (its free run diverged), simulation focus
-    # 64 % on the run-5 slice. With the 2 Hz current filter and the held-speed reconstruction
-    # (2026-12-16): one-step 94.6 %, simulation focus 96.7 %.
+    # The one-step fit's free run may diverge (NaN) on oversampled torque data; the simulation
+    # focus must run free at least as well.
     assert not (f_one > f_sim)  # also true when f_one is NaN
     assert f_sim > 50.0
     assert sim.info["simulation_bounded"] and sim.info["time"] < 5.0
@@ -200,8 +199,6 @@ def test_simulation_focus_beats_one_step_on_torque_data(torque_slices):
 
 
 def test_diverging_network_free_run_is_nan_without_warnings():
-    from hstid.estimators.neural import NeuralNarxModel
-
     # relu network y(k) = 2 relu(y(k-1)): explodes from a positive start.
     model = NeuralNarxModel(
         [np.array([[2.0, 0.0]]), np.array([[1.0]])],

@@ -10,6 +10,8 @@ narx        :func:`narx` (FROLS term selection)              :class:`NarxModel`
 nn          :func:`neural_narx` (torch MLP, numpy inference) :class:`NeuralNarxModel`
 ==========  ===============================================  =========================
 
+The simulation-error criterion that OE, ARMAX (``focus="simulation"``) and NARX
+(``focus="simulation"``) minimise lives in :mod:`~hstid.estimators.simulation_error`.
 Order selection: :func:`select_orders` (AIC, BIC, validation loss; like ``arxstruc``).
 Stored models are rebuilt with ``MODEL_CLASSES[family].from_arrays(arrays, description)``.
 """
