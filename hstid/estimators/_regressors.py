@@ -40,6 +40,8 @@ __all__ = [
     "per_input",
     "GaussNewtonResult",
     "gauss_newton",
+    "GaussNewtonFit",
+    "gauss_newton_fit",
     "reflect_into_unit_circle",
     "scalar_order",
 ]
@@ -310,6 +312,45 @@ def gauss_newton(
         if rel < tol:
             return GaussNewtonResult(theta, cost, it, True, "relative cost decrease below tol")
     return GaussNewtonResult(theta, cost, max_iter, False, "max_iter reached")
+
+
+class GaussNewtonFit(NamedTuple):
+    """Outcome of :func:`gauss_newton_fit`."""
+
+    theta: np.ndarray  # (d,) parameters at the optimum
+    cost: float  # mean squared residual at theta
+    sigma2: float  # RSS / (N − d)
+    covariance: np.ndarray  # (d, d) sigma2 (ψᵀψ)⁻¹
+    iterations: int
+    converged: bool
+    message: str
+
+
+def gauss_newton_fit(
+    problem: Any, theta0: np.ndarray, *, max_iter: int, tol: float
+) -> GaussNewtonFit:
+    """:func:`gauss_newton` on ``problem`` from ``theta0``, then the statistics at the optimum:
+    ``σ² = RSS/(N − d)`` and the covariance ``σ² (ψᵀψ)⁻¹`` (Ljung 1999, eq. 9.18 with eq. 9.29).
+
+    ``problem`` has ``residuals``, ``jacobian`` and ``project`` as :func:`gauss_newton` takes
+    them and ``n_rows``, the number N of residuals.
+    """
+    gn = gauss_newton(
+        problem.residuals,
+        problem.jacobian,
+        theta0,
+        project=problem.project,
+        max_iter=max_iter,
+        tol=tol,
+    )
+    state, cost = problem.residuals(gn.theta)
+    d = gn.theta.shape[0]
+    r = r_factor(problem.jacobian(gn.theta, state), "gram")[:d, :d]
+    n = problem.n_rows
+    sigma2 = cost * n / (n - d)
+    return GaussNewtonFit(
+        gn.theta, cost, sigma2, sigma2 * inv_rtr(r), gn.iterations, gn.converged, gn.message
+    )
 
 
 def reflect_into_unit_circle(p: np.ndarray, *, margin: float = 1e-6) -> np.ndarray:

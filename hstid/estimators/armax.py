@@ -38,12 +38,10 @@ from scipy.signal import lfilter
 from ._base import EstimationResult, Experiment, as_experiments, information_criteria
 from ._regressors import (
     check_sample_count,
-    gauss_newton,
+    gauss_newton_fit,
     given_start,
-    inv_rtr,
     lag_matrix,
     lstsq_qr,
-    r_factor,
     reflect_into_unit_circle,
     scalar_order,
 )
@@ -141,30 +139,16 @@ def _refine_prediction_error(exps, orders, m, theta0, max_iter, tol, info):
     docstring); returns θ, its covariance ``σ² (ψᵀψ)⁻¹``, the mean squared prediction error
     and ``σ²``, and records the iterations in ``info``."""
     na, nb, nc, nk = orders
-    problem = _PredictionError(exps, na, nb, nc, nk, m)
-    gn = gauss_newton(
-        problem.residuals,
-        problem.jacobian,
-        theta0,
-        project=problem.project,
-        max_iter=max_iter,
-        tol=tol,
+    fit = gauss_newton_fit(
+        _PredictionError(exps, na, nb, nc, nk, m), theta0, max_iter=max_iter, tol=tol
     )
-    theta = gn.theta
-    d = theta.shape[0]
-    n = problem.n_rows
-    state, cost = problem.residuals(theta)
-    r = r_factor(problem.jacobian(theta, state), "gram")[:d, :d]
-    rss = cost * n
-    sigma2 = rss / (n - d)
-    cov = sigma2 * inv_rtr(r)
     info.update(
-        iterations=gn.iterations,
-        converged=gn.converged,
-        message=gn.message,
-        prediction_loss=cost,
+        iterations=fit.iterations,
+        converged=fit.converged,
+        message=fit.message,
+        prediction_loss=fit.cost,
     )
-    return theta, cov, cost, sigma2
+    return fit.theta, fit.covariance, fit.cost, fit.sigma2
 
 
 def _refine_simulation_error(exps, orders, m, theta, cov, max_iter, tol, info):

@@ -31,7 +31,7 @@ from scipy.optimize import OptimizeResult, least_squares
 from scipy.signal import lfilter
 
 from ._base import Experiment
-from ._regressors import gauss_newton, inv_rtr, lag_matrix, r_factor, reflect_into_unit_circle
+from ._regressors import gauss_newton_fit, lag_matrix, reflect_into_unit_circle
 
 __all__ = ["SimulationFit", "fit_simulation_error", "NarxSimulationError", "narx_free_run"]
 
@@ -87,21 +87,9 @@ def fit_simulation_error(
         As :func:`hstid.estimators._regressors.gauss_newton`.
     """
     problem = _TransferFunctionError(exps, tuple(nb), tuple(nk), tuple(nden), m, shared)
-    gn = gauss_newton(
-        problem.residuals,
-        problem.jacobian,
-        theta0,
-        project=problem.project,
-        max_iter=max_iter,
-        tol=tol,
-    )
-    state, cost = problem.residuals(gn.theta)
-    d = gn.theta.shape[0]
-    r = r_factor(problem.jacobian(gn.theta, state), "gram")[:d, :d]
-    n = problem.n_rows
-    sigma2 = cost * n / (n - d)
+    fit = gauss_newton_fit(problem, theta0, max_iter=max_iter, tol=tol)
     return SimulationFit(
-        gn.theta, cost, float(sigma2), sigma2 * inv_rtr(r), gn.iterations, gn.converged
+        fit.theta, fit.cost, float(fit.sigma2), fit.covariance, fit.iterations, fit.converged
     )
 
 
