@@ -64,68 +64,86 @@ def split_names(text: str | None, what: str = "a run would count double") -> lis
     return names
 
 
+# The options of fit, one alias each, so that the command reads as its option table.
+_Files = Annotated[
+    list[Path],
+    typer.Argument(
+        help="Raw run files, anywhere (.csv, .csv.gz, .xlsx, .mat).", show_default=False
+    ),
+]
+
+_Workdir = Annotated[Path, typer.Option("--workdir", "-w", help="Folder of the artifacts.")]
+
+_Config = Annotated[
+    Optional[Path],
+    typer.Option("--config", "-c", help="Machine config; default: the bundled Valmet 840.2."),
+]
+
+_Train = Annotated[
+    Optional[str],
+    typer.Option(
+        "--train",
+        help="Training run name(s), comma-separated; default: \\[fit] train (run_09).",
+    ),
+]
+
+_Models = Annotated[
+    Optional[str],
+    typer.Option(
+        "--models",
+        help=(
+            "Model families, comma-separated: arx, armax, oe, narx, nn; default: \\[fit] models. "
+            "Another set is stored beside that fit, as W/<train>/fit-<families>.h5 (e.g. fit-arx.h5)."
+        ),
+    ),
+]
+
+_JsonFile = Annotated[
+    Optional[Path],
+    typer.Option("--json", help="Write the scores and models as JSON to this file."),
+]
+
+_Plots = Annotated[
+    Optional[Path],
+    typer.Option(
+        "--plots",
+        help=(
+            "Folder for the PNG plots; default: W/<train>/plots, "
+            "or plots-<families> beside fit-<families>.h5."
+        ),
+    ),
+]
+
+_PlotRun = Annotated[
+    Optional[str],
+    typer.Option(
+        "--plot-run",
+        help=(
+            "Run to plot (the thesis validated on run_05); "
+            "default: run_05 if given, else the first run not trained on."
+        ),
+    ),
+]
+
+_Force = Annotated[
+    bool,
+    typer.Option(
+        "--force",
+        help="Recompute even where the artifacts (ingest, filter, torque, fit) are up to date.",
+    ),
+]
+
+
 def fit(
-    files: Annotated[
-        list[Path],
-        typer.Argument(
-            help="Raw run files, anywhere (.csv, .csv.gz, .xlsx, .mat).", show_default=False
-        ),
-    ],
-    workdir: Annotated[
-        Path, typer.Option("--workdir", "-w", help="Folder of the artifacts.")
-    ] = Path("work"),
-    config: Annotated[
-        Optional[Path],
-        typer.Option("--config", "-c", help="Machine config; default: the bundled Valmet 840.2."),
-    ] = None,
-    train: Annotated[
-        Optional[str],
-        typer.Option(
-            "--train",
-            help="Training run name(s), comma-separated; default: \\[fit] train (run_09).",
-        ),
-    ] = None,
-    models: Annotated[
-        Optional[str],
-        typer.Option(
-            "--models",
-            help=(
-                "Model families, comma-separated: arx, armax, oe, narx, nn; default: \\[fit] models. "
-                "Another set is stored beside that fit, as W/<train>/fit-<families>.h5 (e.g. fit-arx.h5)."
-            ),
-        ),
-    ] = None,
-    json_file: Annotated[
-        Optional[Path],
-        typer.Option("--json", help="Write the scores and models as JSON to this file."),
-    ] = None,
-    plots: Annotated[
-        Optional[Path],
-        typer.Option(
-            "--plots",
-            help=(
-                "Folder for the PNG plots; default: W/<train>/plots, "
-                "or plots-<families> beside fit-<families>.h5."
-            ),
-        ),
-    ] = None,
-    plot_run: Annotated[
-        Optional[str],
-        typer.Option(
-            "--plot-run",
-            help=(
-                "Run to plot (the thesis validated on run_05); "
-                "default: run_05 if given, else the first run not trained on."
-            ),
-        ),
-    ] = None,
-    force: Annotated[
-        bool,
-        typer.Option(
-            "--force",
-            help="Recompute even where the artifacts (ingest, filter, torque, fit) are up to date.",
-        ),
-    ] = False,
+    files: _Files,
+    workdir: _Workdir = Path("work"),
+    config: _Config = None,
+    train: _Train = None,
+    models: _Models = None,
+    json_file: _JsonFile = None,
+    plots: _Plots = None,
+    plot_run: _PlotRun = None,
+    force: _Force = False,
     no_wait: NoWait = False,
 ) -> None:
     """Estimate black-box models of the probable torques Td and TL and score them on every run.

@@ -24,71 +24,108 @@ from .fit import split_names
 __all__ = ["io_fit_command"]
 
 
+# The options of io-fit, one alias each, so that the command reads as its option table.
+_Data = Annotated[
+    Path,
+    typer.Argument(
+        help="Data file: .csv, .csv.gz or .mat (variables are columns).", show_default=False
+    ),
+]
+
+_Input = Annotated[str, typer.Option("--input", help="Input column(s), comma-separated.")]
+
+_Output = Annotated[str, typer.Option("--output", help="Output column.")]
+
+_Split = Annotated[
+    Optional[int],
+    typer.Option("--split", help="Estimate on the first N samples, test on the rest."),
+]
+
+_Estimate = Annotated[
+    Optional[str],
+    typer.Option("--estimate", help="Estimation samples A:B (0-based, end excluded)."),
+]
+
+_Test = Annotated[
+    Optional[str], typer.Option("--test", help="Test samples C:D (0-based, end excluded).")
+]
+
+_TestInput = Annotated[
+    Optional[str],
+    typer.Option(
+        "--test-input", help="Test record's input column(s), where it sits in other columns."
+    ),
+]
+
+_TestOutput = Annotated[
+    Optional[str], typer.Option("--test-output", help="Test record's output column.")
+]
+
+_Models = Annotated[
+    str, typer.Option("--models", help="Families, comma-separated: arx, armax, oe, narx, nn.")
+]
+
+_Na = Annotated[int, typer.Option(help="Output lags (ARX/ARMAX na; NARX/network ny).")]
+
+_Nb = Annotated[int, typer.Option(help="Input coefficients per input (nb; NARX/network nu).")]
+
+_Nk = Annotated[int, typer.Option(help="Input delay in samples.")]
+
+_Nc = Annotated[int, typer.Option(help="ARMAX noise order.")]
+
+_Nf = Annotated[int, typer.Option(help="OE denominator order.")]
+
+_Degree = Annotated[int, typer.Option(help="NARX polynomial degree.")]
+
+_MaxTerms = Annotated[int, typer.Option("--max-terms", help="NARX largest number of terms.")]
+
+_Hidden = Annotated[str, typer.Option(help="Network hidden layer sizes, comma-separated.")]
+
+_Epochs = Annotated[int, typer.Option(help="Network training epochs (at most; early stopping).")]
+
+_Seed = Annotated[int, typer.Option(help="Random seed of the network.")]
+
+_Initial = Annotated[
+    str,
+    typer.Option(
+        help="Initial state of the test simulation: measured (first samples from the data) or zero."
+    ),
+]
+
+_JsonFile = Annotated[
+    Optional[Path],
+    typer.Option("--json", help="Write {model: {sim_rms, fit_percent, ...}} to this file."),
+]
+
+_Plot = Annotated[
+    Optional[Path],
+    typer.Option("--plot", help="PNG of the test record, measured vs each model's simulation."),
+]
+
+
 def io_fit_command(
-    data: Annotated[
-        Path,
-        typer.Argument(
-            help="Data file: .csv, .csv.gz or .mat (variables are columns).", show_default=False
-        ),
-    ],
-    input: Annotated[str, typer.Option("--input", help="Input column(s), comma-separated.")],
-    output: Annotated[str, typer.Option("--output", help="Output column.")],
-    split: Annotated[
-        Optional[int],
-        typer.Option("--split", help="Estimate on the first N samples, test on the rest."),
-    ] = None,
-    estimate: Annotated[
-        Optional[str],
-        typer.Option("--estimate", help="Estimation samples A:B (0-based, end excluded)."),
-    ] = None,
-    test: Annotated[
-        Optional[str], typer.Option("--test", help="Test samples C:D (0-based, end excluded).")
-    ] = None,
-    test_input: Annotated[
-        Optional[str],
-        typer.Option(
-            "--test-input", help="Test record's input column(s), where it sits in other columns."
-        ),
-    ] = None,
-    test_output: Annotated[
-        Optional[str], typer.Option("--test-output", help="Test record's output column.")
-    ] = None,
-    models: Annotated[
-        str, typer.Option("--models", help="Families, comma-separated: arx, armax, oe, narx, nn.")
-    ] = "arx,armax,oe,narx,nn",
-    na: Annotated[int, typer.Option(help="Output lags (ARX/ARMAX na; NARX/network ny).")] = 2,
-    nb: Annotated[
-        int, typer.Option(help="Input coefficients per input (nb; NARX/network nu).")
-    ] = 2,
-    nk: Annotated[int, typer.Option(help="Input delay in samples.")] = 1,
-    nc: Annotated[int, typer.Option(help="ARMAX noise order.")] = 2,
-    nf: Annotated[int, typer.Option(help="OE denominator order.")] = 2,
-    degree: Annotated[int, typer.Option(help="NARX polynomial degree.")] = 2,
-    max_terms: Annotated[
-        int, typer.Option("--max-terms", help="NARX largest number of terms.")
-    ] = 10,
-    hidden: Annotated[
-        str, typer.Option(help="Network hidden layer sizes, comma-separated.")
-    ] = "16",
-    epochs: Annotated[
-        int, typer.Option(help="Network training epochs (at most; early stopping).")
-    ] = 300,
-    seed: Annotated[int, typer.Option(help="Random seed of the network.")] = 0,
-    initial: Annotated[
-        str,
-        typer.Option(
-            help="Initial state of the test simulation: "
-            "measured (first samples from the data) or zero."
-        ),
-    ] = "measured",
-    json_file: Annotated[
-        Optional[Path],
-        typer.Option("--json", help="Write {model: {sim_rms, fit_percent, ...}} to this file."),
-    ] = None,
-    plot: Annotated[
-        Optional[Path],
-        typer.Option("--plot", help="PNG of the test record, measured vs each model's simulation."),
-    ] = None,
+    data: _Data,
+    input: _Input,
+    output: _Output,
+    split: _Split = None,
+    estimate: _Estimate = None,
+    test: _Test = None,
+    test_input: _TestInput = None,
+    test_output: _TestOutput = None,
+    models: _Models = "arx,armax,oe,narx,nn",
+    na: _Na = 2,
+    nb: _Nb = 2,
+    nk: _Nk = 1,
+    nc: _Nc = 2,
+    nf: _Nf = 2,
+    degree: _Degree = 2,
+    max_terms: _MaxTerms = 10,
+    hidden: _Hidden = "16",
+    epochs: _Epochs = 300,
+    seed: _Seed = 0,
+    initial: _Initial = "measured",
+    json_file: _JsonFile = None,
+    plot: _Plot = None,
 ) -> None:
     """Fit the estimators on generic input-output data and score free-run simulation on a test part."""
     check_outputs(files=[json_file, plot])
