@@ -16,7 +16,8 @@ lower the information criterion; the parameters are then re-estimated by ordinar
 squares on the chosen terms over all experiments (``focus="prediction"``).
 
 With ``focus="simulation"`` the parameters minimise the free-run simulation error instead
-(trust-region least squares, Jacobian from the sensitivity recursion), and by default the
+(trust-region least squares, Jacobian from the sensitivity recursion; the criterion and its
+kernel are :class:`hstid.estimators.simulation_error.NarxSimulationError`), and by default the
 terms are chosen on it too: a forward search whose score is the Gauss–Newton reduction of
 the simulation error a candidate would bring (a simulation-error ERR, after Piroddi &
 Spinelli 2003), optionally followed by backward pruning. ``selection="frols"`` keeps the

@@ -160,24 +160,12 @@ def neural_narx(
     n_inputs = exps[0].u.shape[1]
     input_names, output_name = _check_names(input_names, output_name, n_inputs)
     ny, nu, nk = _check_orders(ny, nu, nk, n_inputs)
-    settings = _training_settings(
-        hidden,
-        activation,
-        loss,
-        epochs,
-        sim_epochs,
-        lr,
-        sim_lr,
-        patience,
-        seed,
-        window,
-        batch_size,
-        window_batch,
-        weight_decay,
-        grad_clip,
-        threads,
-        validation is not None,
+    hidden = tuple(int(h) for h in hidden)
+    _check_options(
+        hidden, activation, loss, epochs, lr, patience, window, batch_size, window_batch, threads
     )
+    sim_epochs = epochs if sim_epochs is None else int(sim_epochs)
+    sim_lr = lr / 3 if sim_lr is None else float(sim_lr)
     regs = _regressors(ny, nu, nk)
     if not regs:
         raise ValueError("no regressor: ny and every nu are zero")
@@ -190,6 +178,23 @@ def neural_narx(
             f"too few usable samples after the first max_lag={max_lag} of each experiment"
         )
     spec = _Network(norm, ny, nu, nk, activation, input_names, output_name)
+    settings = _Training(
+        hidden=hidden,
+        activation=activation,
+        epochs=int(epochs),
+        sim_epochs=sim_epochs if loss == "simulation" else 0,
+        lr=float(lr),
+        sim_lr=sim_lr,
+        patience=int(patience),
+        seed=int(seed),
+        window=int(window),
+        batch_size=int(batch_size),
+        window_batch=int(window_batch),
+        weight_decay=float(weight_decay),
+        grad_clip=grad_clip,
+        threads=int(threads),
+        early_stopping=val is not None,
+    )
     windows = _window_source(exps, regs, ny, max_lag, norm) if loss == "simulation" else None
     weights, biases, info = _train(rows, windows, len(regs), _ValidationLoss(spec, val), settings)
     model = spec.model(weights, biases)
@@ -245,50 +250,6 @@ class _ValidationLoss:
         with np.errstate(over="ignore", invalid="ignore"):  # a diverging candidate is just bad
             v = float(np.mean(((ys[m:] - val.y[m:]) / self.spec.norm["y_std"]) ** 2))
         return v if np.isfinite(v) else np.inf
-
-
-def _training_settings(
-    hidden,
-    activation,
-    loss,
-    epochs,
-    sim_epochs,
-    lr,
-    sim_lr,
-    patience,
-    seed,
-    window,
-    batch_size,
-    window_batch,
-    weight_decay,
-    grad_clip,
-    threads,
-    early_stopping,
-) -> _Training:
-    """The options of :func:`neural_narx` checked, with their defaults resolved."""
-    hidden = tuple(int(h) for h in hidden)
-    _check_options(
-        hidden, activation, loss, epochs, lr, patience, window, batch_size, window_batch, threads
-    )
-    sim_epochs = epochs if sim_epochs is None else int(sim_epochs)
-    sim_lr = lr / 3 if sim_lr is None else float(sim_lr)
-    return _Training(
-        hidden=hidden,
-        activation=activation,
-        epochs=int(epochs),
-        sim_epochs=sim_epochs if loss == "simulation" else 0,
-        lr=float(lr),
-        sim_lr=sim_lr,
-        patience=int(patience),
-        seed=int(seed),
-        window=int(window),
-        batch_size=int(batch_size),
-        window_batch=int(window_batch),
-        weight_decay=float(weight_decay),
-        grad_clip=grad_clip,
-        threads=int(threads),
-        early_stopping=early_stopping,
-    )
 
 
 def _validation_experiment(validation, n_inputs: int, max_lag: int) -> Experiment | None:
