@@ -26,6 +26,7 @@ import warnings
 
 import numpy as np
 from scipy.signal import lfilter
+from statsmodels.tsa.statespace.sarimax import SARIMAX
 
 from hstid.estimators._regressors import lag_matrix
 from hstid.estimators.armax import armax
@@ -126,9 +127,6 @@ def bench_armax(n: int = 60_000) -> None:
 
 
 def _sarimax(u, y):
-    # The peers are optional (the bench extra): imported only where they are compared.
-    from statsmodels.tsa.statespace.sarimax import SARIMAX
-
     exog = np.column_stack([-y[1:-1], -y[:-2], u[1:-1, 0], u[:-2, 0], u[1:-1, 1], u[:-2, 1]])
     t0 = time.perf_counter()
     with warnings.catch_warnings():
@@ -139,7 +137,7 @@ def _sarimax(u, y):
 
 
 def _sysidentpy(u, y):
-    # Optional peer (the bench extra), imported only here.
+    # An optional peer (the bench extra): imported here, so that its absence is reported.
     from sysidentpy.basis_function import Polynomial
     from sysidentpy.model_structure_selection import FROLS
     from sysidentpy.parameter_estimation import LeastSquares
@@ -169,7 +167,7 @@ def _sysidentpy(u, y):
 
 
 def _sippy(u, y):
-    # Optional peer (the bench extra), imported only here.
+    # An optional peer (the bench extra): imported here, so that its absence is reported.
     from sippy_unipi import armaxMIMO
 
     t0 = time.perf_counter()
