@@ -11,10 +11,12 @@ from typing import Annotated, Optional
 
 import numpy as np
 import typer
+from rich.table import Table
 
 from ..errors import InputError
 from ..estimators._base import Experiment
 from ..io.tables import read_columns
+from ..plots import measured_vs_simulated
 from ..stages.iofit import IoOrders, io_fit
 from ._common import check_outputs, stdout, write_json
 from .fit import split_names
@@ -22,70 +24,108 @@ from .fit import split_names
 __all__ = ["io_fit_command"]
 
 
+# The options of io-fit, one alias each, so that the command reads as its option table.
+_Data = Annotated[
+    Path,
+    typer.Argument(
+        help="Data file: .csv, .csv.gz or .mat (variables are columns).", show_default=False
+    ),
+]
+
+_Input = Annotated[str, typer.Option("--input", help="Input column(s), comma-separated.")]
+
+_Output = Annotated[str, typer.Option("--output", help="Output column.")]
+
+_Split = Annotated[
+    Optional[int],
+    typer.Option("--split", help="Estimate on the first N samples, test on the rest."),
+]
+
+_Estimate = Annotated[
+    Optional[str],
+    typer.Option("--estimate", help="Estimation samples A:B (0-based, end excluded)."),
+]
+
+_Test = Annotated[
+    Optional[str], typer.Option("--test", help="Test samples C:D (0-based, end excluded).")
+]
+
+_TestInput = Annotated[
+    Optional[str],
+    typer.Option(
+        "--test-input", help="Test record's input column(s), where it sits in other columns."
+    ),
+]
+
+_TestOutput = Annotated[
+    Optional[str], typer.Option("--test-output", help="Test record's output column.")
+]
+
+_Models = Annotated[
+    str, typer.Option("--models", help="Families, comma-separated: arx, armax, oe, narx, nn.")
+]
+
+_Na = Annotated[int, typer.Option(help="Output lags (ARX/ARMAX na; NARX/network ny).")]
+
+_Nb = Annotated[int, typer.Option(help="Input coefficients per input (nb; NARX/network nu).")]
+
+_Nk = Annotated[int, typer.Option(help="Input delay in samples.")]
+
+_Nc = Annotated[int, typer.Option(help="ARMAX noise order.")]
+
+_Nf = Annotated[int, typer.Option(help="OE denominator order.")]
+
+_Degree = Annotated[int, typer.Option(help="NARX polynomial degree.")]
+
+_MaxTerms = Annotated[int, typer.Option("--max-terms", help="NARX largest number of terms.")]
+
+_Hidden = Annotated[str, typer.Option(help="Network hidden layer sizes, comma-separated.")]
+
+_Epochs = Annotated[int, typer.Option(help="Network training epochs (at most; early stopping).")]
+
+_Seed = Annotated[int, typer.Option(help="Random seed of the network.")]
+
+_Initial = Annotated[
+    str,
+    typer.Option(
+        help="Initial state of the test simulation: measured (first samples from the data) or zero."
+    ),
+]
+
+_JsonFile = Annotated[
+    Optional[Path],
+    typer.Option("--json", help="Write {model: {sim_rms, fit_percent, ...}} to this file."),
+]
+
+_Plot = Annotated[
+    Optional[Path],
+    typer.Option("--plot", help="PNG of the test record, measured vs each model's simulation."),
+]
+
+
 def io_fit_command(
-    data: Annotated[
-        Path,
-        typer.Argument(
-            help="Data file: .csv, .csv.gz or .mat (variables are columns).", show_default=False
-        ),
-    ],
-    input: Annotated[str, typer.Option("--input", help="Input column(s), comma-separated.")],
-    output: Annotated[str, typer.Option("--output", help="Output column.")],
-    split: Annotated[
-        Optional[int],
-        typer.Option("--split", help="Estimate on the first N samples, test on the rest."),
-    ] = None,
-    estimate: Annotated[
-        Optional[str],
-        typer.Option("--estimate", help="Estimation samples A:B (0-based, end excluded)."),
-    ] = None,
-    test: Annotated[
-        Optional[str], typer.Option("--test", help="Test samples C:D (0-based, end excluded).")
-    ] = None,
-    test_input: Annotated[
-        Optional[str],
-        typer.Option(
-            "--test-input", help="Test record's input column(s), where it sits in other columns."
-        ),
-    ] = None,
-    test_output: Annotated[
-        Optional[str], typer.Option("--test-output", help="Test record's output column.")
-    ] = None,
-    models: Annotated[
-        str, typer.Option("--models", help="Families, comma-separated: arx, armax, oe, narx, nn.")
-    ] = "arx,armax,oe,narx,nn",
-    na: Annotated[int, typer.Option(help="Output lags (ARX/ARMAX na; NARX/network ny).")] = 2,
-    nb: Annotated[
-        int, typer.Option(help="Input coefficients per input (nb; NARX/network nu).")
-    ] = 2,
-    nk: Annotated[int, typer.Option(help="Input delay in samples.")] = 1,
-    nc: Annotated[int, typer.Option(help="ARMAX noise order.")] = 2,
-    nf: Annotated[int, typer.Option(help="OE denominator order.")] = 2,
-    degree: Annotated[int, typer.Option(help="NARX polynomial degree.")] = 2,
-    max_terms: Annotated[
-        int, typer.Option("--max-terms", help="NARX largest number of terms.")
-    ] = 10,
-    hidden: Annotated[
-        str, typer.Option(help="Network hidden layer sizes, comma-separated.")
-    ] = "16",
-    epochs: Annotated[
-        int, typer.Option(help="Network training epochs (at most; early stopping).")
-    ] = 300,
-    seed: Annotated[int, typer.Option(help="Random seed of the network.")] = 0,
-    initial: Annotated[
-        str,
-        typer.Option(
-            help="Initial state of the test simulation: measured (first samples from the data) or zero."
-        ),
-    ] = "measured",
-    json_file: Annotated[
-        Optional[Path],
-        typer.Option("--json", help="Write {model: {sim_rms, fit_percent, ...}} to this file."),
-    ] = None,
-    plot: Annotated[
-        Optional[Path],
-        typer.Option("--plot", help="PNG of the test record, measured vs each model's simulation."),
-    ] = None,
+    data: _Data,
+    input: _Input,
+    output: _Output,
+    split: _Split = None,
+    estimate: _Estimate = None,
+    test: _Test = None,
+    test_input: _TestInput = None,
+    test_output: _TestOutput = None,
+    models: _Models = "arx,armax,oe,narx,nn",
+    na: _Na = 2,
+    nb: _Nb = 2,
+    nk: _Nk = 1,
+    nc: _Nc = 2,
+    nf: _Nf = 2,
+    degree: _Degree = 2,
+    max_terms: _MaxTerms = 10,
+    hidden: _Hidden = "16",
+    epochs: _Epochs = 300,
+    seed: _Seed = 0,
+    initial: _Initial = "measured",
+    json_file: _JsonFile = None,
+    plot: _Plot = None,
 ) -> None:
     """Fit the estimators on generic input-output data and score free-run simulation on a test part."""
     check_outputs(files=[json_file, plot])
@@ -93,16 +133,6 @@ def io_fit_command(
     families = split_names(models)
     if initial not in ("measured", "zero"):
         raise InputError(f"--initial must be 'measured' or 'zero', got {initial!r}")
-    try:
-        hidden_sizes = tuple(int(h) for h in split_names(hidden))
-    except ValueError:
-        raise InputError(f"--hidden must be integers separated by commas, got {hidden!r}") from None
-    t_in = split_names(test_input) if test_input else None
-    names = inputs + [out_name] + (t_in or []) + ([test_output] if test_output else [])
-    cols = read_columns(data, list(dict.fromkeys(names)))
-    est_exp, test_exp = _records(
-        data, cols, inputs, out_name, split, estimate, test, t_in, test_output
-    )
     orders = IoOrders(
         na=na,
         nb=nb,
@@ -111,9 +141,15 @@ def io_fit_command(
         nf=nf,
         degree=degree,
         max_terms=max_terms,
-        hidden=hidden_sizes,
+        hidden=_hidden_sizes(hidden),
         epochs=epochs,
         seed=seed,
+    )
+    t_in = split_names(test_input) if test_input else None
+    names = inputs + [out_name] + (t_in or []) + ([test_output] if test_output else [])
+    cols = read_columns(data, list(dict.fromkeys(names)))
+    est_exp, test_exp = _records(
+        data, cols, inputs, out_name, split, estimate, test, t_in, test_output
     )
     try:
         report = io_fit(
@@ -131,22 +167,33 @@ def io_fit_command(
     if json_file is not None:
         write_json(json_file, report.to_dict())
     if plot is not None:
-        from ..plots import measured_vs_simulated
+        _plot(plot, report, data, test_exp, out_name)
 
-        sims = {
-            f"{f} (RMS {s['sim_rms']:.3g})": report.simulations[f]
-            for f, s in report.scores.items()
-            if s["stable"]
-        }
-        measured_vs_simulated(
-            plot,
-            np.arange(len(test_exp.y)),
-            test_exp.y,
-            sims,
-            title=f"{data.name}: test record, free-run simulation",
-            ylabel=out_name,
-            si_unit="",
-        )
+
+def _hidden_sizes(hidden: str) -> tuple[int, ...]:
+    """``"32,16"`` -> ``(32, 16)``."""
+    try:
+        return tuple(int(h) for h in split_names(hidden))
+    except ValueError:
+        raise InputError(f"--hidden must be integers separated by commas, got {hidden!r}") from None
+
+
+def _plot(path: Path, report, data: Path, test_exp: Experiment, out_name: str) -> None:
+    """The test record, measured against every stable model's free run."""
+    sims = {
+        f"{f} (RMS {s['sim_rms']:.3g})": report.simulations[f]
+        for f, s in report.scores.items()
+        if s["stable"]
+    }
+    measured_vs_simulated(
+        path,
+        np.arange(len(test_exp.y)),
+        test_exp.y,
+        sims,
+        title=f"{data.name}: test record, free-run simulation",
+        ylabel=out_name,
+        si_unit="",
+    )
 
 
 def _records(
@@ -169,7 +216,8 @@ def _records(
         yt = cols[t_out]
         if len(ut) != len(yt) or ut.shape[1] != u.shape[1]:
             raise InputError(
-                f"{data}: test columns do not match (lengths {len(ut)} vs {len(yt)}, {ut.shape[1]} vs {u.shape[1]} inputs)"
+                f"{data}: test columns do not match (lengths {len(ut)} vs {len(yt)}, "
+                f"{ut.shape[1]} vs {u.shape[1]} inputs)"
             )
         e = _slice(data, estimate, len(y)) if estimate else slice(None)
         return Experiment(u[e], y[e]), Experiment(ut, yt)
@@ -200,10 +248,9 @@ def _slice(data, text: str, n: int) -> slice:
 
 
 def _print(report, data, n_est, n_test) -> None:
-    from rich.table import Table
-
     table = Table(
-        title=f"{data.name}: estimated on {n_est} samples, free-run simulation of the {n_test} test samples"
+        title=f"{data.name}: estimated on {n_est} samples, "
+        f"free-run simulation of the {n_test} test samples"
     )
     for col in ("model", "sim RMS", "fit %", "initial", "s"):
         table.add_column(col, justify="right")

@@ -14,10 +14,9 @@ The matrix is built column by column into one preallocated Fortran-ordered float
 :func:`qr_r` returns the triangular factor of a tall matrix by a two-level *tall-skinny QR*
 (TSQR): ``numpy.linalg.qr(mode="r")`` on a batch of cache-sized row blocks, then once more on
 the stacked block factors. ``R`` is the same (up to row signs) as a direct QR, but the blocks
-stay in cache, which makes it several times faster than ``numpy.linalg.lstsq`` on
-10⁶ × 10 matrices. Least squares is then ``R θ = z`` from the QR of ``[Φ | y]`` (Ljung 1999,
-§10.1, eqs. 10.9–10.11): no Q is formed, and the residual sum of squares is ``ρ²``, the last
-diagonal element squared.
+stay in cache, so it is faster than ``numpy.linalg.lstsq`` on tall matrices. Least squares
+is then ``R θ = z`` from the QR of ``[Φ | y]`` (Ljung 1999, §10.1, eqs. 10.9–10.11): no Q is
+formed, and the residual sum of squares is ``ρ²``, the last diagonal element squared.
 """
 
 from __future__ import annotations
@@ -37,9 +36,12 @@ __all__ = [
     "lstsq_qr",
     "r_factor",
     "solve_upper",
+    "inv_rtr",
     "per_input",
     "GaussNewtonResult",
     "gauss_newton",
+    "GaussNewtonFit",
+    "gauss_newton_fit",
     "reflect_into_unit_circle",
     "scalar_order",
 ]
@@ -137,8 +139,8 @@ def r_factor(aug: np.ndarray, method: str = "qr") -> np.ndarray:
 
     ``"gram"`` squares the condition number, so it is used only where an approximate factor
     is enough (Gauss–Newton search directions, start values); it is one large matrix product,
-    which stays fast when the BLAS thread pool competes with other processes for the cores
-    (many small blocked QRs then slow down by an order of magnitude).
+    which stays fast when the BLAS thread pool competes with other processes for the cores,
+    where many small blocked QRs do not.
     """
     if method == "qr":
         return qr_r(aug)
@@ -185,7 +187,7 @@ def solve_upper(r: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Back substitution ``r⁻¹ b`` for an upper-triangular (d, d) ``r``; ``b`` (d,) or (d, k).
 
     Written in numpy on purpose: scipy's LAPACK wrappers run on a second OpenBLAS thread
-    pool, and calling them right after numpy's QR made a 6 × 6 solve cost milliseconds.
+    pool, whose wake-up after numpy's QR costs more than a small solve itself.
     """
     x = np.array(b, dtype=np.float64, copy=True)
     for i in range(r.shape[0] - 1, -1, -1):
@@ -193,6 +195,16 @@ def solve_upper(r: np.ndarray, b: np.ndarray) -> np.ndarray:
             x[i] -= r[i, i + 1 :] @ x[i + 1 :]
         x[i] /= r[i, i]
     return x
+
+
+def inv_rtr(r: np.ndarray) -> np.ndarray:
+    """``(RᵀR)⁻¹`` for an upper-triangular (d, d) ``R``; pseudo-inverse if singular."""
+    d = r.shape[0]
+    diag = np.abs(np.diag(r))
+    if d and diag.min() > d * np.finfo(float).eps * diag.max():
+        rinv = solve_upper(r, np.eye(d))
+        return rinv @ rinv.T
+    return np.linalg.pinv(r.T @ r)
 
 
 def per_input(
@@ -300,6 +312,45 @@ def gauss_newton(
         if rel < tol:
             return GaussNewtonResult(theta, cost, it, True, "relative cost decrease below tol")
     return GaussNewtonResult(theta, cost, max_iter, False, "max_iter reached")
+
+
+class GaussNewtonFit(NamedTuple):
+    """Outcome of :func:`gauss_newton_fit`."""
+
+    theta: np.ndarray  # (d,) parameters at the optimum
+    cost: float  # mean squared residual at theta
+    sigma2: float  # RSS / (N − d)
+    covariance: np.ndarray  # (d, d) sigma2 (ψᵀψ)⁻¹
+    iterations: int
+    converged: bool
+    message: str
+
+
+def gauss_newton_fit(
+    problem: Any, theta0: np.ndarray, *, max_iter: int, tol: float
+) -> GaussNewtonFit:
+    """:func:`gauss_newton` on ``problem`` from ``theta0``, then the statistics at the optimum:
+    ``σ² = RSS/(N − d)`` and the covariance ``σ² (ψᵀψ)⁻¹`` (Ljung 1999, eq. 9.18 with eq. 9.29).
+
+    ``problem`` has ``residuals``, ``jacobian`` and ``project`` as :func:`gauss_newton` takes
+    them and ``n_rows``, the number N of residuals.
+    """
+    gn = gauss_newton(
+        problem.residuals,
+        problem.jacobian,
+        theta0,
+        project=problem.project,
+        max_iter=max_iter,
+        tol=tol,
+    )
+    state, cost = problem.residuals(gn.theta)
+    d = gn.theta.shape[0]
+    r = r_factor(problem.jacobian(gn.theta, state), "gram")[:d, :d]
+    n = problem.n_rows
+    sigma2 = cost * n / (n - d)
+    return GaussNewtonFit(
+        gn.theta, cost, sigma2, sigma2 * inv_rtr(r), gn.iterations, gn.converged, gn.message
+    )
 
 
 def reflect_into_unit_circle(p: np.ndarray, *, margin: float = 1e-6) -> np.ndarray:
