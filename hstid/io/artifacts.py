@@ -95,6 +95,7 @@ SCHEMA_VERSIONS: dict[str, int] = {
     "validate": 1,
     "discover": 1,
     "observe": 1,
+    "predict": 1,
 }
 
 #: Key in ``attrs_json`` of the SHA-256 of an artifact's content (:func:`_content_digest`).

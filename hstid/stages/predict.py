@@ -1,0 +1,339 @@
+"""Prediction stage: per run ``observe.h5`` + ``torque.h5`` + ``ingest.h5`` -> ``predict.h5``
+(schema ``hstid.predict/1``).
+
+The observer stage (:func:`hstid.stages.observe.observe_files`: preparation, the grey-box
+estimate of the training runs, the filter) runs first and writes ``W/<run>/observe.h5``; its
+filtered states and the model it records (parameters, pump-map correction, effect vector,
+torque means, noise) are what the complete model is run forward from
+(:func:`hstid.complete.predict.observer_predictions`) over each horizon. The baselines of
+:mod:`hstid.complete.predict` are scored beside it: persistence, and a direct k-step ARX
+predictor of p estimated on the training runs' torque and ingest artifacts.
+
+The artifact holds, per horizon, the predicted states and the two baselines' p at every sample
+(NaN where no prediction reaches), the measured p, ωp and ωm, and the scores
+(:func:`hstid.complete.predict.score_horizon`).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ..complete.observer import (
+    SENSORS,
+    STATE_UNITS,
+    STATES,
+    ObserverModel,
+    ObserverNoise,
+    ObserverReadings,
+)
+from ..complete.predict import (
+    BlackBoxPredictor,
+    blackbox_signals,
+    fit_blackbox,
+    held_readings,
+    horizon_steps,
+    observer_predictions,
+    persistence,
+    score_horizon,
+)
+from ..config import Config
+from ..data import Run
+from ..errors import InputError
+from ..io.artifacts import ParentRecord, read_header, write_artifact
+from ..physics.params import SCALAR_NAMES, HstParams
+from .common import read_run, run_artifact_path
+from .observe import observe_files, observer_inputs, observer_readings
+
+__all__ = [
+    "PredictRun",
+    "check_horizons",
+    "model_of_record",
+    "run_readings",
+    "run_blackbox_signals",
+    "fit_blackboxes",
+    "predict_run",
+    "write_predict_artifact",
+    "predict_files",
+]
+
+
+@dataclass
+class PredictRun:
+    """The predictions of one run over every horizon, with their scores.
+
+    ``predictions[i]`` (n, 5) are the model's states (:data:`~hstid.complete.observer.STATES`)
+    predicted ``steps[i]`` samples ahead; ``persistence[i]``, ``blackbox[i]`` (n,) the
+    baselines' p [Pa]; ``scores[label]`` the scores of horizon ``labels[i]``.
+    """
+
+    run: str
+    t: np.ndarray = field(repr=False)
+    labels: list[str]
+    horizons_s: list[float]
+    steps: list[int]
+    predictions: np.ndarray = field(repr=False)
+    persistence: np.ndarray = field(repr=False)
+    blackbox: np.ndarray = field(repr=False)
+    p_measured: np.ndarray = field(repr=False)
+    omega_measured: np.ndarray = field(repr=False)
+    scores: dict[str, dict[str, Any]]
+
+
+def check_horizons(text: str) -> list[tuple[str, float]]:
+    """``--horizon "0.1,0.5,1.0"`` -> ``[("0.1", 0.1), ("0.5", 0.5), ("1.0", 1.0)]``: each
+    horizon as written and in seconds; refused: empty, not a number, not positive, twice."""
+    parts = [s.strip() for s in text.split(",") if s.strip()]
+    if not parts:
+        raise InputError(f"--horizon: empty list: {text!r}")
+    out: list[tuple[str, float]] = []
+    for s in parts:
+        try:
+            h = float(s)
+        except ValueError:
+            raise InputError(f"--horizon: '{s}' is not a number of seconds") from None
+        if not (np.isfinite(h) and h > 0):
+            raise InputError(f"--horizon: '{s}' is not a positive number of seconds")
+        same = [label for label, v in out if v == h]
+        if same:
+            raise InputError(f"--horizon: '{s}' is the horizon '{same[0]}' again")
+        out.append((s, h))
+    return out
+
+
+def model_of_record(record: dict) -> ObserverModel:
+    """The observer's model rebuilt from the ``model`` record of an ``observe.h5``
+    (:func:`~hstid.stages.observe.write_observe_artifact`): the one the filter ran with."""
+    p = record["params"]
+    tables = ("vp_disp", "vp_speed", "eta_vp", "vm_disp", "vm_speed", "eta_vm")
+    params = HstParams(
+        **{n: float(p[n]["value"]) for n in SCALAR_NAMES},
+        **{n: np.asarray(p[n]["value"], dtype=float) for n in tables},
+    )
+    return ObserverModel(
+        params,
+        ObserverNoise(**record["noise"]),
+        float(record["T_L_mean"]),
+        float(record["T_d_mean"]),
+        float(record["dt"]),
+        int(record["substeps"]),
+        float(record["pump_gain"]),
+        float(record["pump_offset"]),
+        np.asarray(record["effect_vector"]["values_si"], dtype=float),
+    )
+
+
+def run_readings(run: Run, ingested: Run, config: Config) -> ObserverReadings:
+    """The observer's readings of one run (:func:`~hstid.stages.observe.observer_readings`
+    with the speed channels' reading rates of ``[filter.channels]``)."""
+    rates = {
+        "omega_p": config.filter.channels.n_p.hold_rate_hz,
+        "omega_m": config.filter.channels.n_m.hold_rate_hz,
+    }
+    return observer_readings(run, ingested, rates)
+
+
+def run_blackbox_signals(run: Run, readings: ObserverReadings) -> np.ndarray:
+    """The black box's signals of one run (:func:`~hstid.complete.predict.blackbox_signals`):
+    the pressure reading, the speed readings held from their arrival, Dp and Dm."""
+    held = held_readings(readings.y[:, 1:], readings.mask[:, 1:])
+    s = run.signals
+    return blackbox_signals(readings.y[:, 0], held, s["D_p"], s["D_m"])
+
+
+def fit_blackboxes(train_signals: Sequence[np.ndarray], steps: Sequence[int]) -> list:
+    """One direct k-step ARX predictor per horizon, on the training runs' signals."""
+    try:
+        return [fit_blackbox(train_signals, int(k)) for k in steps]
+    except ValueError as exc:
+        raise InputError(f"--train: {exc}") from None
+
+
+def predict_run(
+    model: ObserverModel,
+    x_filt: np.ndarray,
+    run: Run,
+    readings: ObserverReadings,
+    horizons: Sequence[tuple[str, float]],
+    blackboxes: Sequence[BlackBoxPredictor],
+) -> PredictRun:
+    """The model's predictions from the filtered states ``x_filt`` (n, 5) of one run over each
+    horizon, the two baselines on the same run, and the scores."""
+    try:
+        steps = horizon_steps([h for _, h in horizons], model.dt)
+    except ValueError as exc:
+        raise InputError(f"--horizon: {exc} (the runs' sample interval)") from None
+    pred = observer_predictions(model, observer_inputs(run), x_filt, steps)
+    p = readings.y[:, 0]
+    signals = run_blackbox_signals(run, readings)
+    omega = np.column_stack([run.signals["omega_p"], run.signals["omega_m"]]).astype(float)
+    pers = np.array([persistence(p, int(k)) for k in steps])
+    bb = np.array([b.predict(signals) for b in blackboxes])
+    scores = {
+        label: score_horizon(p, pred[i, :, 2], pers[i], bb[i], omega, pred[i, :, :2])
+        for i, (label, _) in enumerate(horizons)
+    }
+    return PredictRun(
+        run.name,
+        run.t,
+        [label for label, _ in horizons],
+        [h for _, h in horizons],
+        [int(k) for k in steps],
+        pred,
+        pers,
+        bb,
+        p,
+        omega,
+        scores,
+    )
+
+
+def write_predict_artifact(
+    pr: PredictRun,
+    config: Config,
+    out: Path,
+    *,
+    parents: Sequence[ParentRecord | Path],
+    command: str | None,
+    train: Sequence[str],
+    measure: Sequence[str],
+    blackboxes: Sequence[BlackBoxPredictor],
+) -> Path:
+    """``predict.h5`` of one run: per horizon ``horizon_<h>/<state>`` (the model's predicted
+    states), ``horizon_<h>/persistence`` and ``horizon_<h>/blackbox`` (p [Pa]); the measured
+    p, ωp, ωm; the scores and the baselines' structure."""
+    datasets: dict[str, tuple[np.ndarray, str]] = {"t": (pr.t, "s")}
+    for i, label in enumerate(pr.labels):
+        g = f"horizon_{label}"
+        for j, s in enumerate(STATES):
+            datasets[f"{g}/{s}"] = (pr.predictions[i, :, j], STATE_UNITS[s])
+        datasets[f"{g}/persistence"] = (pr.persistence[i], "Pa")
+        datasets[f"{g}/blackbox"] = (pr.blackbox[i], "Pa")
+    datasets["measured/p"] = (pr.p_measured, "Pa")
+    datasets["measured/omega_p"] = (pr.omega_measured[:, 0], "rad/s")
+    datasets["measured/omega_m"] = (pr.omega_measured[:, 1], "rad/s")
+    attrs = {
+        "run": pr.run,
+        "train": list(train),
+        "measure": list(measure),
+        "states": list(STATES),
+        "horizons_s": pr.horizons_s,
+        "horizon_labels": pr.labels,
+        "horizon_samples": pr.steps,
+        "scores": pr.scores,
+        "blackbox": {label: b.describe() for label, b in zip(pr.labels, blackboxes)},
+        "persistence": "p(t) = p(t - k)",
+        "model": "the observer's model of the parent observe.h5, from its filtered state",
+    }
+    write_artifact(
+        out,
+        stage="predict",
+        datasets=datasets,
+        attrs=attrs,
+        config=config,
+        parents=list(parents),
+        command=command,
+        compress=True,
+    )
+    return out
+
+
+def predict_files(
+    files: Sequence[str | Path],
+    workdir: str | Path,
+    config: Config,
+    *,
+    horizons: Sequence[tuple[str, float]],
+    train: Sequence[str] | None = None,
+    nominal: bool = False,
+    measure: Sequence[str] = SENSORS,
+    force: bool = False,
+    command: str | None = None,
+    on_prepared=None,
+    on_greybox=None,
+    on_observed=None,
+    on_run=None,
+    method: str = "simulation",
+) -> tuple[list[PredictRun], list[Path], Path | None, list[BlackBoxPredictor]]:
+    """The stage: the observer stage on ``files`` (``W/<run>/observe.h5``), the black boxes on
+    the training runs, then per run the predictions over ``horizons`` and ``W/<run>/predict.h5``.
+
+    Parameters
+    ----------
+    files, workdir, config, train, nominal, measure, force, command, method
+        As :func:`~hstid.stages.observe.observe_files`.
+    horizons : sequence of (str, float)
+        Each horizon as written and in seconds (:func:`check_horizons`).
+    on_prepared, on_greybox, on_observed : callable, optional
+        The observer stage's progress callbacks (``on_observed`` is its ``on_run``).
+    on_run : callable, optional
+        Called with each run's name after its predictions.
+
+    Returns
+    -------
+    results : list of PredictRun
+    paths : list of Path
+        The ``predict.h5`` written, in the order of ``results``.
+    greybox_path : Path or None
+        The ``greybox.h5`` whose parameters the observer used (None with ``nominal``).
+    blackboxes : list of BlackBoxPredictor
+        One per horizon.
+    """
+    workdir = Path(workdir)
+    observed, observe_paths, gb = observe_files(
+        files,
+        workdir,
+        config,
+        train=train,
+        nominal=nominal,
+        measure=measure,
+        force=force,
+        command=command,
+        on_prepared=on_prepared,
+        on_greybox=on_greybox,
+        on_run=on_observed,
+        method=method,
+    )
+    train = list(train or config.greybox.train)
+    art = {
+        ob.run: {s: run_artifact_path(workdir, ob.run, s) for s in ("torque", "ingest")}
+        for ob in observed
+    }
+    data = {r: (read_run(paths["torque"]), read_run(paths["ingest"])) for r, paths in art.items()}
+    readings = {r: run_readings(run, ing, config) for r, (run, ing) in data.items()}
+    dt = 1.0 / data[train[0]][0].fs
+    try:
+        steps = horizon_steps([h for _, h in horizons], dt)
+    except ValueError as exc:
+        raise InputError(f"--horizon: {exc} (the runs' sample interval)") from None
+    blackboxes = fit_blackboxes(
+        [run_blackbox_signals(data[r][0], readings[r]) for r in train], steps
+    )
+    train_parents = [art[r][s] for r in train for s in ("torque", "ingest")]
+    results, paths = [], []
+    for ob, obs_path in zip(observed, observe_paths):
+        run = data[ob.run][0]
+        model = model_of_record(read_header(obs_path, "observe").attrs["model"])
+        pr = predict_run(
+            model, ob.result.filtered.x_filt, run, readings[ob.run], horizons, blackboxes
+        )
+        own = [obs_path, art[ob.run]["torque"], art[ob.run]["ingest"]]
+        out = write_predict_artifact(
+            pr,
+            config,
+            run_artifact_path(workdir, ob.run, "predict"),
+            parents=own + [p for p in train_parents if p not in own],
+            command=command,
+            train=train,
+            measure=ob.result.measure,
+            blackboxes=blackboxes,
+        )
+        results.append(pr)
+        paths.append(out)
+        if on_run:
+            on_run(ob.run)
+    return results, paths, gb, blackboxes
