@@ -80,6 +80,11 @@ COMMANDS: dict[str, tuple[str, str, str]] = {
         "observe",
         "Estimate the ground torque TL, the engine torque and the pressure online with a Kalman filter on the HST model.",
     ),
+    "predict": (
+        "predict",
+        "predict",
+        "Predict the pressure over each horizon from the observer's state, beside persistence and an ARX predictor.",
+    ),
     "simulate": (
         "simulate",
         "simulate",
