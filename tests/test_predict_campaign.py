@@ -70,11 +70,12 @@ def _fits(data: dict, horizon: str, key: str) -> list[float]:
 
 @pytest.mark.xfail(
     strict=True,
-    reason="measured on seed 61, held-out p fit % model / persistence: at 0.5 s run_05 -58.7 / -30.0, run_10 -84.8 / "
-    "-59.8, run_12 -23.3 / 24.6; at 1.0 s -50.0 / -14.5, -60.5 / -32.9, -102.5 / -16.9. The forward runs are exact (the "
-    "fast tests); the default grey-box estimate is not physical (TL mean -559 N·m, mu_m and J_mw several times the "
-    "truth), so the predicted p moves with the wrong friction and inertia torques. With the true plant parameters and "
-    "each run's own TL mean the same predictor beats persistence on all three runs at both horizons",
+    reason="measured on seed 61, held-out p fit % model / persistence: at 0.5 s run_05 -58.7 / -30.0, "
+    "run_10 -84.8 / -59.8, run_12 -23.3 / 24.6; at 1.0 s -50.0 / -14.5, -60.5 / -32.9, -102.5 / -16.9. "
+    "The forward runs are exact (the fast tests); the default grey-box estimate is not physical "
+    "(TL mean -559 N·m, mu_m and J_mw several times the truth), so the predicted p moves with the wrong "
+    "friction and inertia torques. With the true plant parameters and each run's own TL mean the same "
+    "predictor beats persistence on all three runs at both horizons",
 )
 def test_the_model_beats_persistence_at_half_a_second_and_one_second(report):
     data, *_ = report
