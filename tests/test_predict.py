@@ -220,7 +220,7 @@ def test_cli_artifact_one_step_is_the_observers_prediction_with_lineage(campaign
     # the model rebuilt from observe.h5's record predicts one step as the filter did
     assert np.array_equal(one[1:], obs.datasets["predicted/p"][1:])
     assert pred.attrs["horizon_samples"] == [1, 100] and pred.attrs["train"] == ["run_09"]
-    parents = {(Path(p.path).parent.name, Path(p.path).name) for p in pred.parents}
+    parents = {(p.resolve(pred.path).parent.name, p.resolve(pred.path).name) for p in pred.parents}
     assert {("run_05", "observe.h5"), ("run_05", "torque.h5"), ("run_09", "torque.h5")} <= parents
     assert (
         pred.attrs["scores"]["1.0"]["p"]
