@@ -13,7 +13,9 @@ from pathlib import Path
 from typing import Annotated, Optional
 
 import typer
+from rich.table import Table
 
+from ..plots import measured_vs_simulated
 from ..stages.observe import check_measure, check_observer_effects
 from ..stages.predict import check_horizons, predict_files
 from ._common import (
@@ -161,8 +163,6 @@ def predict(
 
 
 def _print_scores(results, measured) -> None:
-    from rich.table import Table
-
     table = Table(
         title=f"k-step prediction from the observer measuring {', '.join(measured)}: p fit % "
         "(model / persistence / ARX) and at the peaks"
@@ -203,8 +203,6 @@ def _print_scores(results, measured) -> None:
 
 
 def _figure(folder: Path, pr) -> Path:
-    from ..plots import measured_vs_simulated
-
     i = max(range(len(pr.labels)), key=lambda j: pr.horizons_s[j])
     label, s = pr.labels[i], pr.scores[pr.labels[i]]
     return measured_vs_simulated(
