@@ -5,7 +5,6 @@ and the CLI's JSON contract and artifact on a short virtual campaign."""
 from __future__ import annotations
 
 import json
-from pathlib import Path
 
 import numpy as np
 import pytest
