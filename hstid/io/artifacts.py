@@ -96,6 +96,7 @@ SCHEMA_VERSIONS: dict[str, int] = {
     "validate": 1,
     "discover": 1,
     "observe": 1,
+    "predict": 1,
 }
 
 #: Stages whose artifacts hold the header after the datasets (every other: before them).
