@@ -29,7 +29,7 @@ from ._common import (
 )
 from ._lock import NoWait, writing_into
 from .fit import split_names
-from .validate import check_greybox_before_work, check_method
+from .greybox import check_greybox_before_work, check_method
 
 __all__ = ["predict"]
 

@@ -41,13 +41,14 @@ from ..complete.predict import (
     persistence,
     score_horizon,
 )
+from ..complete.runs import observer_inputs, observer_readings
 from ..config import Config
 from ..data import Run
 from ..errors import InputError
 from ..io.artifacts import ParentRecord, read_header, write_artifact
 from ..physics.params import SCALAR_NAMES, HstParams
 from .common import read_run, run_artifact_path
-from .observe import observe_files, observer_inputs, observer_readings
+from .observe import observe_files
 
 __all__ = [
     "PredictRun",
