@@ -86,7 +86,7 @@ def truth_fit(
     from hstid.stages.common import read_run
     from hstid.stages.greybox import estimate_complete_model
     from hstid.stages.pipeline import prepare_runs
-    from hstid.validation.discovery import DiscoveryOptions
+    from hstid.complete.discovery import DiscoveryOptions
     from hstid.validation.metrics import fit_percent
 
     cfg = load_config(config)

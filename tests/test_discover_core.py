@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from hstid.validation.discovery import (
+from hstid.complete.discovery import (
     CANDIDATES,
     FIT_SIGNALS_REASON,
     DiscoveryOptions,
@@ -20,7 +20,7 @@ from hstid.validation.discovery import (
     signature_score,
 )
 from hstid.physics.effects import EFFECTS
-from hstid.validation import discovery as D
+from hstid.complete import discovery as D
 
 
 def _ar1(n, phi, seed=0):
@@ -123,7 +123,7 @@ def test_acceptance_nonfinite():
 def test_significant_rise_weighs_the_rise_against_the_effective_samples():
     from scipy import stats
 
-    from hstid.validation.discovery import significant_rise
+    from hstid.complete.discovery import significant_rise
 
     # 5 % more V: noise with N_eff = 30 (F = 1.5), evidence with N_eff = 300 (F = 15)
     assert not significant_rise(1.0, 1.05, 30.0, 1)
@@ -232,7 +232,7 @@ def test_effect_only_transform_round_trips_inside_the_box():
 def test_held_out_bic_ranks_by_relative_fit_per_signal():
     import math
 
-    from hstid.validation.discovery import held_out_bic
+    from hstid.complete.discovery import held_out_bic
 
     n = {2: 50.0, 1: 20.0}
     # A 10 % better pressure outweighs a 10 % worse motor speed when the pressure has more effective samples,

@@ -261,7 +261,7 @@ def test_observe_refuses_an_effect_it_cannot_act_with_before_work(tmp_path):
 
 
 def test_discovery_starts_from_the_configured_effects_with_every_parameter():
-    from hstid.validation.discovery import configured_effects
+    from hstid.complete.discovery import configured_effects
 
     cfg = default_config().replace(
         greybox={"effects": {"relief_valve": {"p_crack_bar": 260.0}, "leakage": {}}}

@@ -21,7 +21,7 @@ from ..errors import InputError
 from ..stages.common import read_run
 from ..stages.discover import check_config_rewritable, discovered_config_text, run_discover
 from ..stages.pipeline import prepare_runs
-from ..validation.discovery import ACCEPTANCE_CRITERION, DiscoveryOptions
+from ..complete.discovery import ACCEPTANCE_CRITERION, DiscoveryOptions
 from ._common import (
     check_outputs,
     command_line,

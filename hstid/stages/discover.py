@@ -1,8 +1,8 @@
-"""Discover stage: torque-stage runs → :func:`hstid.validation.discovery.discover` → ``W/<train>/discover.h5``.
+"""Discover stage: torque-stage runs → :func:`hstid.complete.discovery.discover` → ``W/<train>/discover.h5``.
 
 The artifact (schema ``hstid.discover/1``) stores per run the measured and the simulated
 (before/after) p [Pa], ωp, ωm [rad/s] and, as attributes, the whole report
-(:meth:`~hstid.validation.discovery.DiscoveryReport.to_dict`). :func:`discovered_config_text`
+(:meth:`~hstid.complete.discovery.DiscoveryReport.to_dict`). :func:`discovered_config_text`
 is the config that was used with the final model's effects in ``[greybox.effects]``, the text
 a ``validate --config`` runs with.
 """
@@ -18,7 +18,7 @@ from ..config import Config, config_text_with_effects
 from ..errors import InputError
 from ..data import Run
 from ..io.artifacts import ParentRecord, refuse_newer_schema, write_artifact
-from ..validation.discovery import DiscoveryOptions, DiscoveryReport, discover
+from ..complete.discovery import DiscoveryOptions, DiscoveryReport, discover
 
 __all__ = [
     "run_discover",
@@ -87,7 +87,7 @@ def write_discover_artifact(
 
 def discovered_config_text(report: DiscoveryReport, config: Config) -> str:
     """The TOML text of ``config`` (its file, comments kept) with ``[greybox.effects]`` set to the
-    final model's effects (:attr:`~hstid.validation.discovery.DiscoveryReport.effect_values`:
+    final model's effects (:attr:`~hstid.complete.discovery.DiscoveryReport.effect_values`:
     the configured ones and the accepted ones at their estimates, in the parameters' units)."""
     accepted = ", ".join(report.accepted) or "none"
     comment = f"hstid discover: accepted {accepted}; trained on {'+'.join(report.train)}, held out {', '.join(report.held_out)}"

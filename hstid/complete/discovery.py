@@ -689,7 +689,7 @@ def locate_residuals(
         ``{run: {signal: {"rms", "unit", "regions": {region: {bin: rms}}, "whiteness_pass",
         "autocorr_outside", "cross": {input: {"max_abs", "lag", "pass"}}}}}`` (display units).
     """
-    from .residuals import resid
+    from ..validation.residuals import resid
 
     out: dict[str, Any] = {}
     for name, run in runs.items():
@@ -1154,7 +1154,7 @@ class _Context:
         }
 
     def fits(self, sims) -> dict[str, dict[str, float]]:
-        from .metrics import fit_percent, is_bounded
+        from ..validation.metrics import fit_percent, is_bounded
 
         out = {}
         for n in self.runs:
