@@ -2,8 +2,12 @@
 
 from __future__ import annotations
 
+import math
+from types import SimpleNamespace
+
 import numpy as np
 import pytest
+from scipy import stats
 
 from hstid.complete.discovery import (
     CANDIDATES,
@@ -16,11 +20,15 @@ from hstid.complete.discovery import (
     acceptance_test,
     describe_signature,
     effective_samples,
+    held_out_bic,
     integrated_time,
     signature_score,
+    significant_rise,
 )
+from hstid.complete.discovery.fits import nominal_on_fit_signals
+from hstid.complete.discovery.model import ModelState
+from hstid.estimators.greybox import _Transform  # the scaling of the effect-only fit
 from hstid.physics.effects import EFFECTS
-from hstid.complete import discovery as D
 
 
 def _ar1(n, phi, seed=0):
@@ -121,10 +129,6 @@ def test_acceptance_nonfinite():
 
 
 def test_significant_rise_weighs_the_rise_against_the_effective_samples():
-    from scipy import stats
-
-    from hstid.complete.discovery import significant_rise
-
     # 5 % more V: noise with N_eff = 30 (F = 1.5), evidence with N_eff = 300 (F = 15)
     assert not significant_rise(1.0, 1.05, 30.0, 1)
     assert significant_rise(1.0, 1.05, 300.0, 1)
@@ -216,8 +220,6 @@ def test_fit_signals_leave_the_pump_speed_out_and_say_why():
 
 
 def test_effect_only_transform_round_trips_inside_the_box():
-    from hstid.estimators.greybox import _Transform  # the scaling of the effect-only fit
-
     x0 = np.array([260.0, 1.5e-9, 0.0, 0.08])  # a positive box (log), a zero start, a linear box
     lo = np.array([50.0, 1e-12, 0.0, 0.0])
     hi = np.array([600.0, 1e-6, 1e-9, 1.0])
@@ -230,10 +232,6 @@ def test_effect_only_transform_round_trips_inside_the_box():
 
 
 def test_held_out_bic_ranks_by_relative_fit_per_signal():
-    import math
-
-    from hstid.complete.discovery import held_out_bic
-
     n = {2: 50.0, 1: 20.0}
     # A 10 % better pressure outweighs a 10 % worse motor speed when the pressure has more effective samples,
     # however much larger the motor speed's V is in absolute terms.
@@ -246,6 +244,21 @@ def test_held_out_bic_ranks_by_relative_fit_per_signal():
     assert held_out_bic({2: 0.1, 1: float("inf")}, n, 1) == math.inf
 
 
+def _nominal_on_fit_signals(old, new, v):
+    """:func:`nominal_on_fit_signals` with the re-estimate ``new`` and the criterion ``v``
+    (keyed by the model's estimate and the run name) standing in for the fits."""
+    return nominal_on_fit_signals(
+        old,
+        refitter=SimpleNamespace(estimate=lambda effects, state: (new, 0.0)),
+        sim=SimpleNamespace(simulate=lambda state: state),
+        crit=SimpleNamespace(
+            fit_cols=[2, 1], v=lambda sims, names, cols=None: v[(sims.estimates["x"], names[0])]
+        ),
+        split=SimpleNamespace(train=["train"], held=["held"]),
+        options=DiscoveryOptions(),
+    )
+
+
 @pytest.mark.parametrize(
     "train_new, held_new, used",
     [(0.5, 1.0, True), (0.5, 0.9, True), (0.5, 1.1, False), (1.5, 0.5, False)],
@@ -253,26 +266,19 @@ def test_held_out_bic_ranks_by_relative_fit_per_signal():
 def test_nominal_on_fit_signals_only_when_it_fits_training_better_and_held_out_no_worse(
     train_new, held_new, used
 ):
-    old, new = D._State({}, {"x": 1.0}, None), D._State({}, {"x": 2.0}, None)
+    old, new = ModelState({}, {"x": 1.0}, None), ModelState({}, {"x": 2.0}, None)
     v = {
         (1.0, "train"): 1.0,
         (1.0, "held"): 1.0,
         (2.0, "train"): train_new,
         (2.0, "held"): held_new,
     }
-    ctx = object.__new__(D._Context)
-    ctx.train, ctx.held, ctx.fit_cols, ctx.opt = ["train"], ["held"], [2, 1], D.DiscoveryOptions()
-    ctx.estimate = lambda effects, state: (new, 0.0)
-    ctx.simulate_all = lambda state: state
-    ctx.criterion = lambda sims, names, cols=None: v[(sims.estimates["x"], names[0])]
-    chosen, note = ctx.on_fit_signals(old)
+    chosen, note = _nominal_on_fit_signals(old, new, v)
     assert (chosen is new) is used
     assert note.endswith("used as the nominal model") is used and "p+n_m" in note
 
 
 def test_nominal_on_fit_signals_keeps_the_stage_estimate_when_the_re_estimate_fails():
-    old = D._State({}, {"x": 1.0}, None)
-    ctx = object.__new__(D._Context)
-    ctx.estimate = lambda effects, state: (None, 0.0)
-    chosen, note = ctx.on_fit_signals(old)
+    old = ModelState({}, {"x": 1.0}, None)
+    chosen, note = _nominal_on_fit_signals(old, None, {})
     assert chosen is old and "failed" in note
