@@ -1,6 +1,7 @@
 """Discovery benchmark: hide effects in virtual-forwarder campaigns, run ``hstid discover``, score it.
 
-    python scripts/bench_discover.py [--seeds 1 2 3] [--effects ... | --pairs] [--plant-variation S] [--duration-scale 0.4] [--out DIR] [--config C]
+    python scripts/bench_discover.py [--seeds 1 2 3] [--effects ... | --pairs]
+        [--plant-variation S] [--duration-scale 0.4] [--out DIR] [--config C]
 
 Per hidden effect (or pair of effects hidden at once, ``--pairs``; named = both named) and
 seed: simulate a four-run campaign (run_09, run_05 low gear; run_11, run_12 high gear; with
@@ -25,13 +26,27 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 import numpy as np
+from typer.testing import CliRunner
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+# hstid from this checkout (the path above), not an installed one.
+from hstid.cli import app  # noqa: E402
+from hstid.complete.discovery import DiscoveryOptions  # noqa: E402
+from hstid.config import load_config  # noqa: E402
+from hstid.estimators.greybox import GreyBoxSpec, estimate_greybox  # noqa: E402
+from hstid.io.artifacts import read_artifact  # noqa: E402
+from hstid.physics.closed_loop import simulate_greybox  # noqa: E402
+from hstid.physics.params import HstParams  # noqa: E402
+from hstid.stages.common import read_run  # noqa: E402
+from hstid.stages.greybox import estimate_complete_model  # noqa: E402
+from hstid.stages.pipeline import prepare_runs  # noqa: E402
+from hstid.validation.metrics import fit_percent  # noqa: E402
 
 RUNS = ("run_09", "run_05", "run_11", "run_12")
 TRAIN = "run_09,run_12"
 #: Pairs hidden at once (``--pairs``): a pressure-limiting valve with a dynamic effect, and the
-#: two flow losses at high pressure that the workflow does not yet tell apart (README).
+#: two flow losses at high pressure that the workflow does not tell apart (README).
 DEFAULT_PAIRS = (
     "relief_valve:p_crack_bar=260+swashplate_lag:tau=0.15,rate=1e12",
     "pressure_override:p_set_bar=250+swashplate_lag:tau=0.15,rate=1e12",
@@ -54,10 +69,6 @@ DEFAULT_EFFECTS = (
 
 def hstid(*args: str) -> None:
     """Run an ``hstid`` command in-process."""
-    from typer.testing import CliRunner
-
-    from hstid.cli import app
-
     r = CliRunner().invoke(app, list(args))
     if r.exit_code != 0:
         raise RuntimeError(f"hstid {' '.join(args)} failed ({r.exit_code}): {r.output[-500:]}")
@@ -79,16 +90,6 @@ def truth_fit(
     final model). The best held-out fit among them is the target: one estimate alone can stop
     in a poorer valley than the nominal model found, and the truth would then look worse than
     the model without the effect; the best is the strictest target for the gap."""
-    from hstid.config import load_config
-    from hstid.estimators.greybox import GreyBoxSpec, estimate_greybox
-    from hstid.physics.closed_loop import simulate_greybox
-    from hstid.physics.params import HstParams
-    from hstid.stages.common import read_run
-    from hstid.stages.greybox import estimate_complete_model
-    from hstid.stages.pipeline import prepare_runs
-    from hstid.complete.discovery import DiscoveryOptions
-    from hstid.validation.metrics import fit_percent
-
     cfg = load_config(config)
     chains = prepare_runs(sorted(folder.glob("run_*.csv")), work, cfg, through="torque")
     runs = {c[2].run: c[2].data if c[2].data is not None else read_run(c[2].path) for c in chains}
@@ -174,8 +175,6 @@ def one(
 ) -> dict:
     """One case: ``spec`` is an effect spec, several joined by ``+`` (hidden at once), or "none";
     the plant drawn at ``plant_variation`` with ``seed`` (0: the nominal plant)."""
-    from hstid.io.artifacts import read_artifact
-
     parts = [] if spec == "none" else spec.split("+")
     folder = root / f"{'+'.join(x.split(':')[0] for x in parts) or 'none'}_{seed}"
     args = [
@@ -303,17 +302,18 @@ def main() -> None:
             fits = (
                 ""
                 if r.get("fit_truth") is None
-                else f" (p fit {r['fit_before']:.1f} -> {r['fit_after']:.1f}, truth {r['fit_truth']:.1f})"
+                else f" (p fit {r['fit_before']:.1f} -> {r['fit_after']:.1f}, "
+                f"truth {r['fit_truth']:.1f})"
             )
             print(
-                f"{spec:40s} seed {seed}: accepted {r['accepted'] or 'none'}; named {r['named']}; param error {pe}; gap shrink {gs}{fits}; "
+                f"{spec:40s} seed {seed}: accepted {r['accepted'] or 'none'}; "
+                f"named {r['named']}; param error {pe}; gap shrink {gs}{fits}; "
                 f"gap halved {r.get('gap_halved')}; false positive {r['false_positive']}; {r['time']:.0f} s",
                 flush=True,
             )
     ident = [r for r in rows if r["named"] is not None]
-    print(
-        f"identification rate: {np.mean([r['named'] for r in ident]) if ident else float('nan'):.2f} ({len(ident)} cases)"
-    )
+    rate = np.mean([r["named"] for r in ident]) if ident else float("nan")
+    print(f"identification rate: {rate:.2f} ({len(ident)} cases)")
     print(
         f"false-positive rate: {np.mean([r['false_positive'] for r in rows]):.2f} ({len(rows)} cases)"
     )
@@ -322,9 +322,8 @@ def main() -> None:
         f"median gap shrink: {np.median(gs) if gs else float('nan'):.2f} (cases with a positive gap: {len(gs)})"
     )
     named = [r for r in ident if r["named"]]
-    print(
-        f"gap halved where named: {np.mean([r['gap_halved'] for r in named]) if named else float('nan'):.2f} ({len(named)} cases)"
-    )
+    halved = np.mean([r["gap_halved"] for r in named]) if named else float("nan")
+    print(f"gap halved where named: {halved:.2f} ({len(named)} cases)")
     (root / "bench.json").write_text(json.dumps(rows, indent=2, default=str))
     print(f"results: {root / 'bench.json'}")
 

@@ -16,6 +16,7 @@ from pathlib import Path
 from typing import Annotated, Optional
 
 import typer
+from rich.table import Table
 
 from ..errors import InputError
 from ..stages.common import read_run
@@ -76,7 +77,8 @@ def discover(
         Optional[Path],
         typer.Option(
             "--write-config",
-            help="Write the config used, with the final model's effects (accepted ones at their estimates) in \\[greybox.effects], to this TOML file for validate --config.",
+            help="Write the config used, with the final model's effects (accepted ones at their "
+            "estimates) in \\[greybox.effects], to this TOML file for validate --config.",
         ),
     ] = None,
     no_wait: NoWait = False,
@@ -122,14 +124,17 @@ def discover(
         _print(report)
         shown = []
         if plots is not None:
-            from ..plots import before_after_figure
+            from ..plots import (
+                before_after_figure,
+            )  # matplotlib: 0.4 s to import, only with --plots
 
             for run in report.held_out:
                 shown.append(
                     before_after_figure(
                         plots / f"discover_{run}.png",
                         report.traces[run],
-                        title=f"{run}: worst 10 s of the nominal pressure; effects {', '.join(report.accepted) or 'none'}",
+                        title=f"{run}: worst 10 s of the nominal pressure; "
+                        f"effects {', '.join(report.accepted) or 'none'}",
                     )
                 )
         if json_file is not None:
@@ -148,8 +153,6 @@ def discover(
 
 
 def _print(report) -> None:
-    from rich.table import Table
-
     out = stdout()
     table = Table(
         title=f"candidate effects (trained on {', '.join(report.train)}; held out {', '.join(report.held_out)})"
@@ -166,14 +169,7 @@ def _print(report) -> None:
         "accepted",
     ):
         table.add_column(col, justify="right")
-    for c in sorted(
-        report.candidates,
-        key=lambda c: (
-            not c.accepted,
-            -(c.test.improvement if c.test and c.test.improvement == c.test.improvement else -9e9),
-            -c.score,
-        ),
-    ):
+    for c in report.ranked():
         t = c.test
         params = ", ".join(
             f"{k}={v['value']:.4g}±{v['std_error']:.2g} {v['unit']}" for k, v in c.params.items()

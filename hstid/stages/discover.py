@@ -19,6 +19,7 @@ from ..errors import InputError
 from ..data import Run
 from ..io.artifacts import ParentRecord, refuse_newer_schema, write_artifact
 from ..complete.discovery import DiscoveryOptions, DiscoveryReport, discover
+from .fit import fit_run_name
 
 __all__ = [
     "run_discover",
@@ -46,8 +47,6 @@ def run_discover(
     A ``discover.h5`` of a newer schema than this hstid reads is refused before discovery runs
     (:class:`~hstid.errors.SchemaError`): it is never overwritten.
     """
-    from .fit import fit_run_name
-
     refuse_newer_schema(
         Path(out_dir) / fit_run_name(list(train or config.greybox.train)) / "discover.h5"
     )
@@ -90,7 +89,10 @@ def discovered_config_text(report: DiscoveryReport, config: Config) -> str:
     final model's effects (:attr:`~hstid.complete.discovery.DiscoveryReport.effect_values`:
     the configured ones and the accepted ones at their estimates, in the parameters' units)."""
     accepted = ", ".join(report.accepted) or "none"
-    comment = f"hstid discover: accepted {accepted}; trained on {'+'.join(report.train)}, held out {', '.join(report.held_out)}"
+    comment = (
+        f"hstid discover: accepted {accepted}; trained on {'+'.join(report.train)}, "
+        f"held out {', '.join(report.held_out)}"
+    )
     return _with_effects(config, report.effect_values, comment)
 
 

@@ -214,17 +214,20 @@ class DiscoveryReport:
             out[k] = float(np.median(v)) if v else None
         return out
 
+    def ranked(self) -> list[CandidateRecord]:
+        """The candidates, accepted first, then by held-out improvement, then by screen score."""
+        return sorted(self.candidates, key=_rank_key)
+
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready: ``accepted``, ``candidates`` (ranked), ``fit_before``/``fit_after``
         (median held-out fit %), the rounds, the localisations, the criterion, ..."""
-        ranked = sorted(self.candidates, key=_rank_key)
         return jsonable(
             {
                 "accepted": list(self.accepted),
                 "effects": list(self.effects),
                 "effect_values": {n: dict(v) for n, v in self.effect_values.items()},
                 "configured": list(self.configured),
-                "candidates": [c.to_dict() for c in ranked],
+                "candidates": [c.to_dict() for c in self.ranked()],
                 "fit_before": self.median_fit("before"),
                 "fit_after": self.median_fit("after"),
                 "fit_before_per_run": self.fit_before,
@@ -249,7 +252,7 @@ class DiscoveryReport:
         import pandas as pd
 
         rows = []
-        for c in sorted(self.candidates, key=_rank_key):
+        for c in self.ranked():
             t = c.test
             rows.append(
                 {
