@@ -38,8 +38,9 @@ def discover(
 ) -> DiscoveryReport:
     """Find, add and re-estimate the effects the complete model is missing.
 
-    Estimate the nominal model and take it to the fit signals; localise its residual; then
-    search, round by round (:func:`_search`), and report.
+    Estimate the nominal model, take it to the fit signals and localise its residual
+    (:func:`_nominal`); then search round by round (:func:`_search`, :func:`_round`: screen,
+    fit alone, refit, test, accept) and report.
 
     Parameters
     ----------
@@ -67,57 +68,12 @@ def discover(
     say = on_progress or (lambda _m: None)
     train, held, names = _check_request(runs, list(train or config.greybox.train), opt)
     say("nominal complete model")
-    nominal = estimate_complete_model(runs, config, train=train)
-    configured = configured_effects(config, nominal.result.estimates)
-    problem = _problem(runs, config, nominal, train, held, opt, frozenset(configured))
-    start = ModelState(configured, dict(nominal.result.estimates), nominal.result)
-    say("nominal model on the fit signals")
-    first, note = nominal_on_fit_signals(
-        start,
-        refitter=problem.refitter,
-        sim=problem.sim,
-        crit=problem.crit,
-        split=problem.split,
-        options=opt,
-    )
-    sims0 = problem.sim.simulate(first)
-    loc0 = locate_residuals(runs, problem.crit.errors(sims0))
-    found = _search(problem, names, first, sims0, say)
-    notes = [note, *_notes(names, configured)]
-    signature = None
-    if not found.accepted:
-        signature = "no candidate explains the residual; its signature: " + describe_signature(
-            loc0, held
-        )
-        notes.append(signature)
-    return DiscoveryReport(
-        accepted=found.accepted,
-        effects=found.model.specs(),
-        effect_values={n: dict(v) for n, v in found.model.effects.items()},
-        configured=list(configured),
-        candidates=[found.deciding[n] for n in names if n in found.deciding],
-        rounds=found.rounds,
-        fit_before=problem.crit.fits(sims0),
-        fit_after=problem.crit.fits(found.sims),
-        train=train,
-        held_out=held,
-        localisation=loc0,
-        localisation_after=locate_residuals(runs, problem.crit.errors(found.sims)),
-        signature=signature,
-        notes=notes,
-        time=time.perf_counter() - t0,
-        nominal={
-            "estimates": dict(first.estimates),
-            "std_errors": dict(first.result.std_errors),
-            "stage_estimates": dict(nominal.result.estimates),
-        },
-        final={
-            "estimates": dict(found.model.estimates),
-            "std_errors": dict(found.model.result.std_errors),
-            "effects": found.model.specs(),
-        },
-        traces=_traces(problem.split, problem.crit, sims0, found.sims),
-    )
+    stage = estimate_complete_model(runs, config, train=train)
+    configured = configured_effects(config, stage.result.estimates)
+    problem = _problem(runs, config, stage, train, held, opt, frozenset(configured))
+    nominal = _nominal(problem, stage, configured, say)
+    found = _search(problem, names, nominal.model, nominal.sims, say)
+    return _report(problem, nominal, found, names, configured, t0)
 
 
 @dataclass(frozen=True)
@@ -129,6 +85,19 @@ class _Problem:
     crit: Criterion
     refitter: Refitter
     opt: DiscoveryOptions
+
+
+@dataclass(frozen=True)
+class _Nominal:
+    """Where the search starts: the stage's complete model, the nominal model on the fit
+    signals (:func:`~.fits.nominal_on_fit_signals`), its simulations and localisation, and the
+    note saying which estimate it is."""
+
+    stage: CompleteModel
+    model: ModelState
+    sims: Sims
+    localisation: dict[str, Any]
+    note: str
 
 
 @dataclass
@@ -264,6 +233,19 @@ def _problem(
         refitter,
         opt,
     )
+
+
+def _nominal(
+    p: _Problem, stage: CompleteModel, configured: dict[str, dict[str, float]], say
+) -> _Nominal:
+    """The nominal model with the configured effects, taken to the fit signals, and localised."""
+    start = ModelState(configured, dict(stage.result.estimates), stage.result)
+    say("nominal model on the fit signals")
+    model, note = nominal_on_fit_signals(
+        start, refitter=p.refitter, sim=p.sim, crit=p.crit, split=p.split, options=p.opt
+    )
+    sims = p.sim.simulate(model)
+    return _Nominal(stage, model, sims, locate_residuals(p.split.runs, p.crit.errors(sims)), note)
 
 
 def _search(problem: _Problem, names: list[str], model: ModelState, sims: Sims, say) -> _Found:
@@ -437,6 +419,54 @@ def _test(p: _Problem, trial: _Trial, q: int, base: _Baseline) -> _Outcome:
         test,
         bic if np.isfinite(bic) else np.inf,
         (sum(trial.w_ref.values()), sum(w1.values())),
+    )
+
+
+def _report(
+    p: _Problem,
+    nominal: _Nominal,
+    found: _Found,
+    names: list[str],
+    configured: dict[str, dict[str, float]],
+    t0: float,
+) -> DiscoveryReport:
+    """The report of the search ``found`` over the candidates ``names`` from ``nominal``, with
+    the residual's signature in words when nothing was accepted; ``t0`` the start
+    (:func:`time.perf_counter`) [s]."""
+    notes = [nominal.note, *_notes(names, configured)]
+    signature = None
+    if not found.accepted:
+        signature = "no candidate explains the residual; its signature: " + describe_signature(
+            nominal.localisation, p.split.held
+        )
+        notes.append(signature)
+    return DiscoveryReport(
+        accepted=found.accepted,
+        effects=found.model.specs(),
+        effect_values={n: dict(v) for n, v in found.model.effects.items()},
+        configured=list(configured),
+        candidates=[found.deciding[n] for n in names if n in found.deciding],
+        rounds=found.rounds,
+        fit_before=p.crit.fits(nominal.sims),
+        fit_after=p.crit.fits(found.sims),
+        train=p.split.train,
+        held_out=p.split.held,
+        localisation=nominal.localisation,
+        localisation_after=locate_residuals(p.split.runs, p.crit.errors(found.sims)),
+        signature=signature,
+        notes=notes,
+        time=time.perf_counter() - t0,
+        nominal={
+            "estimates": dict(nominal.model.estimates),
+            "std_errors": dict(nominal.model.result.std_errors),
+            "stage_estimates": dict(nominal.stage.result.estimates),
+        },
+        final={
+            "estimates": dict(found.model.estimates),
+            "std_errors": dict(found.model.result.std_errors),
+            "effects": found.model.specs(),
+        },
+        traces=_traces(p.split, p.crit, nominal.sims, found.sims),
     )
 
 
