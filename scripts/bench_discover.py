@@ -46,7 +46,7 @@ from hstid.validation.metrics import fit_percent  # noqa: E402
 RUNS = ("run_09", "run_05", "run_11", "run_12")
 TRAIN = "run_09,run_12"
 #: Pairs hidden at once (``--pairs``): a pressure-limiting valve with a dynamic effect, and the
-#: two flow losses at high pressure that the workflow does not tell apart (README).
+#: two flow losses at high pressure that the workflow does not tell apart (docs/results.md).
 DEFAULT_PAIRS = (
     "relief_valve:p_crack_bar=260+swashplate_lag:tau=0.15,rate=1e12",
     "pressure_override:p_set_bar=250+swashplate_lag:tau=0.15,rate=1e12",
@@ -158,7 +158,7 @@ def truth_fit(
 
 
 def gap_halved(before: float, after: float, truth: float) -> bool:
-    """The issue's "the held-out pressure fit gap to the truth model shrinks by at least half",
+    """Whether the held-out pressure fit gap to the truth model shrinks by at least half,
     signed: ``truth − after <= (truth − before) / 2``. Where the nominal model already fits
     better than the truth model (a weak effect, a nominal model that absorbed it), the gap is
     negative and this asks the accepted model to widen the lead by half, not merely to hold it."""

@@ -2,7 +2,7 @@
 
 Four short runs (run_09, run_05 low gear; run_11, run_12 high gear, 40 % of their length),
 trained on run_09 and run_12, seed fixed. The truth is read here only, never by discovery.
-Tolerance of a recovered parameter: ±25 % (the issue's). Gap shrink: the held-out median
+Tolerance of a recovered parameter: ±25 %. Gap shrink: the held-out median
 pressure fit's gap to the complete model with the true effects switched on (at its best:
 ``bench_discover.truth_fit``) must shrink by at least half, signed
 (``bench_discover.gap_halved``: where the nominal model already beats the truth model, the
@@ -18,22 +18,17 @@ from pathlib import Path
 import pytest
 from typer.testing import CliRunner
 
+from hstid.cli import app
+
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "scripts"))
+from bench_discover import gap_halved, truth_fit  # noqa: E402  (scripts/, put on the path above)
 
 pytestmark = pytest.mark.slow
 
 RUNS = ("run_09", "run_05", "run_11", "run_12")
 
 
-def _app():
-    from hstid.cli import app
-
-    return app
-
-
 def _campaign(tmp_path: Path, effects: list[str], seed: int = 1) -> Path:
-    from hstid.cli import app
-
     args = [
         "simulate",
         "--campaign",
@@ -58,7 +53,7 @@ def _discover(tmp_path: Path, folder: Path) -> dict:
     out = tmp_path / "report.json"
     files = [str(p) for p in sorted(folder.glob("run_*.csv"))]
     r = CliRunner().invoke(
-        _app(),
+        app,
         [
             "discover",
             *files,
@@ -88,7 +83,7 @@ def _param(report: dict, name: str, param: str) -> float:
 _SAG_EXTRA = pytest.mark.xfail(
     strict=True,
     reason="the sag is named and recovered (-12 %), then a leakage is accepted too: it closes half the held-out "
-    "pressure error the sag leaves (README)",
+    "pressure error the sag leaves (docs/results.md)",
 )
 
 
@@ -108,8 +103,6 @@ _SAG_EXTRA = pytest.mark.xfail(
     ],
 )
 def test_hidden_effect_is_named_recovered_and_closes_the_gap(tmp_path, spec, param, true):
-    from bench_discover import gap_halved, truth_fit
-
     folder = _campaign(tmp_path, [spec])
     rep = _discover(tmp_path, folder)
     name = spec.split(":")[0]
@@ -127,8 +120,6 @@ def test_hidden_effect_is_named_recovered_and_closes_the_gap(tmp_path, spec, par
 
 def test_two_hidden_effects_are_both_found(tmp_path):
     """A relief valve and a swashplate lag hidden at once: both named, both recovered, the gap halved."""
-    from bench_discover import gap_halved, truth_fit
-
     specs = ["relief_valve:p_crack_bar=260", "swashplate_lag:tau=0.15,rate=1e12"]
     folder = _campaign(tmp_path, specs)
     rep = _discover(tmp_path, folder)
@@ -151,7 +142,7 @@ def test_two_hidden_effects_are_both_found(tmp_path):
 @pytest.mark.xfail(
     strict=True,
     reason="two flow losses at high pressure: the relief valve is found (259 bar), the leakage is not; "
-    "with the valve in, its fit shrinks to nothing on this campaign's poor nominal motor speed (README)",
+    "with the valve in, its fit shrinks to nothing on this campaign's poor nominal motor speed (docs/results.md)",
 )
 def test_leakage_and_relief_valve_hidden_at_once_are_both_found(tmp_path):
     rep = _discover(
