@@ -33,7 +33,7 @@ from hstid.stages.discover import discovered_config_text
 from hstid.stages.greybox import build_complete_model, greybox_skip_key, read_complete_model
 from hstid.stages.observe import observer_model
 from hstid.stages.pipeline import prepare_runs
-from hstid.validation.discovery import configured_effects
+from hstid.complete.discovery import configured_effects
 
 DATA = Path(__file__).resolve().parents[1] / "datasets" / "virtual-840"
 #: Cracks inside run 9's pressure range (its high side reaches about 190 bar).
@@ -260,6 +260,7 @@ def test_observe_refuses_an_effect_it_cannot_act_with_before_work(tmp_path):
 
 
 def test_discovery_starts_from_the_configured_effects_with_every_parameter():
+
     cfg = default_config().replace(
         greybox={"effects": {"relief_valve": {"p_crack_bar": 260.0}, "leakage": {}}}
     )

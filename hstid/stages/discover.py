@@ -1,8 +1,8 @@
-"""Discover stage: torque-stage runs → :func:`hstid.validation.discovery.discover` → ``W/<train>/discover.h5``.
+"""Discover stage: torque-stage runs → :func:`hstid.complete.discovery.discover` → ``W/<train>/discover.h5``.
 
 The artifact (schema ``hstid.discover/1``) stores per run the measured and the simulated
 (before/after) p [Pa], ωp, ωm [rad/s] and, as attributes, the whole report
-(:meth:`~hstid.validation.discovery.DiscoveryReport.to_dict`). :func:`discovered_config_text`
+(:meth:`~hstid.complete.discovery.DiscoveryReport.to_dict`). :func:`discovered_config_text`
 is the config that was used with the final model's effects in ``[greybox.effects]``, the text
 a ``validate --config`` runs with.
 """
@@ -18,7 +18,8 @@ from ..config import Config, config_text_with_effects
 from ..errors import InputError
 from ..data import Run
 from ..io.artifacts import ParentRecord, refuse_newer_schema, write_artifact
-from ..validation.discovery import DiscoveryOptions, DiscoveryReport, discover
+from ..complete.discovery import DiscoveryOptions, DiscoveryReport, discover
+from .fit import fit_run_name
 
 __all__ = [
     "run_discover",
@@ -46,8 +47,6 @@ def run_discover(
     A ``discover.h5`` of a newer schema than this hstid reads is refused before discovery runs
     (:class:`~hstid.errors.SchemaError`): it is never overwritten.
     """
-    from .fit import fit_run_name
-
     refuse_newer_schema(
         Path(out_dir) / fit_run_name(list(train or config.greybox.train)) / "discover.h5"
     )
@@ -87,10 +86,13 @@ def write_discover_artifact(
 
 def discovered_config_text(report: DiscoveryReport, config: Config) -> str:
     """The TOML text of ``config`` (its file, comments kept) with ``[greybox.effects]`` set to the
-    final model's effects (:attr:`~hstid.validation.discovery.DiscoveryReport.effect_values`:
+    final model's effects (:attr:`~hstid.complete.discovery.DiscoveryReport.effect_values`:
     the configured ones and the accepted ones at their estimates, in the parameters' units)."""
     accepted = ", ".join(report.accepted) or "none"
-    comment = f"hstid discover: accepted {accepted}; trained on {'+'.join(report.train)}, held out {', '.join(report.held_out)}"
+    comment = (
+        f"hstid discover: accepted {accepted}; trained on {'+'.join(report.train)}, "
+        f"held out {', '.join(report.held_out)}"
+    )
     return _with_effects(config, report.effect_values, comment)
 
 
