@@ -80,11 +80,13 @@ def choose(environ: dict[str, str] | None = None) -> CacheChoice:
             return CacheChoice(
                 "folder",
                 folder,
-                f"compiled kernels are cached in {folder} ({unwritable} cannot be written; NUMBA_CACHE_DIR chooses another)",
+                f"compiled kernels are cached in {folder} ({unwritable} cannot be written; "
+                f"NUMBA_CACHE_DIR chooses another)",
             )
     return CacheChoice(
         "off",
-        note=f"compiled kernels are not cached, so each run compiles them anew ({unwritable}, {', '.join(tried) or 'a temp folder'} cannot be written; set NUMBA_CACHE_DIR to a writable folder)",
+        note=f"compiled kernels are not cached, so each run compiles them anew ({unwritable}, "
+        f"{', '.join(tried) or 'a temp folder'} cannot be written; set NUMBA_CACHE_DIR to a writable folder)",
     )
 
 

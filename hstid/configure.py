@@ -1,5 +1,5 @@
 """The physics objects of a machine config: a :class:`~hstid.config.Config` read into the
-parameter objects and maps of :mod:`hstid.physics` and :mod:`hstid.complete`, in SI.
+parameter objects and maps of :mod:`hstid.physics`, in SI.
 
 The numerical core takes these objects and never a config; this module is the one place
 that reads the config's sections for them (units converted by :mod:`hstid.units`):
@@ -8,8 +8,7 @@ that reads the config's sections for them (units converted by :mod:`hstid.units`
 - :func:`torque_params_from_config`: the parameters of eqs 6.3 and 6.5;
 - :func:`pump_map_from_config`, :func:`motor_map_from_config`: the current → displacement
   maps (§6.1.1), and :func:`current_map_from_config`, the pump map read backwards;
-- :func:`efficiency_table_si`: a volumetric-efficiency table (Tables 6.1, 6.2) as SI arrays;
-- :func:`observer_noise_from_config`: the observer's stochastic model (``[observer]``).
+- :func:`efficiency_table_si`: a volumetric-efficiency table (Tables 6.1, 6.2) as SI arrays.
 """
 
 from __future__ import annotations
@@ -18,19 +17,17 @@ from collections.abc import Callable
 
 import numpy as np
 
-from .complete.observer import ObserverNoise
 from .config import Config, Table2D
 from .physics.maps import motor_map, pump_map_code, pump_map_text
 from .physics.params import DEFAULT_CHECK_GAIN, DEFAULT_OMEGA_EPS, DEFAULT_RELIEF_GAIN, HstParams
 from .physics.torques import TorqueParams
-from .units import PA_PER_BAR, RAD_S_PER_RPM, bar_to_pa, cm3_per_rev_to_m3_per_rad, rpm_to_rad_s
+from .units import bar_to_pa, cm3_per_rev_to_m3_per_rad, rpm_to_rad_s
 
 __all__ = [
     "current_map_from_config",
     "efficiency_table_si",
     "hst_params_from_config",
     "motor_map_from_config",
-    "observer_noise_from_config",
     "pump_map_from_config",
     "torque_params_from_config",
 ]
@@ -149,21 +146,4 @@ def efficiency_table_si(table: Table2D) -> tuple[np.ndarray, np.ndarray, np.ndar
         np.asarray(cm3_per_rev_to_m3_per_rad(np.asarray(table.displacement_cm3_per_rev, float))),
         np.asarray(rpm_to_rad_s(np.asarray(table.speed_rpm, float))),
         np.asarray(table.values, dtype=float),
-    )
-
-
-def observer_noise_from_config(config: Config) -> ObserverNoise:
-    """The observer's noise model from the config's ``[observer]`` section (bar, rpm converted)."""
-    o = config.observer_settings
-    return ObserverNoise(
-        pressure_std=o.pressure_noise_bar * PA_PER_BAR,
-        speed_quantum=o.speed_quantum_rpm * RAD_S_PER_RPM,
-        speed_jitter_std=o.speed_jitter_rpm * RAD_S_PER_RPM,
-        pump_torque_std=o.pump_torque_noise,
-        motor_torque_std=o.motor_torque_noise,
-        flow_std=o.flow_noise,
-        tl_std=o.tl_std,
-        tl_time_constant=o.tl_time_constant,
-        td_std=o.td_std,
-        td_time_constant=o.td_time_constant,
     )

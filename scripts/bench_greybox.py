@@ -148,7 +148,8 @@ def main(argv: list[str] | None = None) -> int:
         f"{best * 1e3:.1f} ms ({args.sim_duration / best:.0f}x real time)"
     )
     print(
-        f"hstid validate on the bundled 12-run campaign (ingest..validate, fresh workdir): {_validate_seconds():.1f} s (target < 120 s)"
+        f"hstid validate on the bundled 12-run campaign (ingest..validate, fresh workdir): "
+        f"{_validate_seconds():.1f} s (target < 120 s)"
     )
     return 0
 

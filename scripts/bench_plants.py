@@ -109,10 +109,13 @@ def markdown(result: dict) -> str:
         "# The complete model on drawn plants",
         "",
         f"`scripts/bench_plants.py`: per seed a plant drawn at `--plant-variation {result['plant_variation']:g}` "
-        f"(ranges in `plant-variation.md`), runs run_09, run_05, run_11, run_12 at {100 * result['duration_scale']:.0f} % "
-        f"of their length, `hstid greybox` and `hstid validate` with the default settings trained on {result['train']}; "
+        f"(ranges in `plant-variation.md`), runs run_09, run_05, run_11, run_12 at "
+        f"{100 * result['duration_scale']:.0f} % "
+        f"of their length, `hstid greybox` and `hstid validate` with the default settings trained on "
+        f"{result['train']}; "
         "free-run fit % of the held-out runs (median), and the grey-box estimates as ratios to the truth "
-        "(in the training run's gear); a parameter not among `[greybox] free` keeps the config's value (μp: the thesis's "
+        "(in the training run's gear); a parameter not among `[greybox] free` keeps the config's value "
+        "(μp: the thesis's "
         "10 N·m·s). This page is written by the script from `data/bench_plants.json`.",
         "",
         "| plant (seed) | p | ωp | ωm | V/β est./true | J_mw est./true | μm est./true | μp est./true |",

@@ -53,7 +53,8 @@ def main(argv: list[str] | None = None) -> int:
     thetas = theta * (1.0 + 0.02 * rng.standard_normal((args.sets, theta.size)))
     thetas[:, 10:13] = theta[10:13]  # keep valve settings
     print(
-        f"cores: {os.cpu_count()}, run: {args.duration:g} s at {1 / plant.dt:g} Hz, substeps {plant.substeps}, batch {args.sets}"
+        f"cores: {os.cpu_count()}, run: {args.duration:g} s at {1 / plant.dt:g} Hz, substeps "
+        f"{plant.substeps}, batch {args.sets}"
     )
 
     rec = run_plant(plant)  # compile

@@ -41,9 +41,11 @@ def page() -> str:
         )
     lines += [
         f"| `plant.volumetric_pump.values`, `plant.volumetric_motor.values` | Tables 6.1, 6.2 (true plant) | shift | "
-        f"{-TABLE_SHIFT:g} | {TABLE_SHIFT:g} | whole table, then ±{TABLE_CELL_SHIFT:g} per cell; clipped to [0.3, 0.99] |",
+        f"{-TABLE_SHIFT:g} | {TABLE_SHIFT:g} | whole table, then ±{TABLE_CELL_SHIFT:g} per cell; "
+        f"clipped to [0.3, 0.99] |",
         f"| `control_box.engine_speed_rpm` | {', '.join(f'{x:g}' for x in s.control_box.engine_speed_rpm)} | factor | "
-        f"{REFERENCE_LEVEL_FACTOR[0]:g} | {REFERENCE_LEVEL_FACTOR[1]:g} | the engine-speed reference levels: one common factor, then ±2 % each, kept increasing |",
+        f"{REFERENCE_LEVEL_FACTOR[0]:g} | {REFERENCE_LEVEL_FACTOR[1]:g} | the engine-speed reference "
+        f"levels: one common factor, then ±2 % each, kept increasing |",
         "",
         "Torque efficiencies are capped at 0.995. This page is written by `scripts/plant_ranges_table.py`.",
         "",

@@ -135,7 +135,12 @@ def test_help_lists_every_command_without_importing_them():
     result = runner.invoke(app, ["--help"])
     assert result.exit_code == 0
     assert all(name in result.stdout for name in COMMANDS)
-    code = "import sys; from hstid.cli import main; sys.argv = ['hstid', '--help']\ntry:\n    main()\nexcept SystemExit:\n    pass\nprint(sorted(m for m in ('hstid.cli.fit', 'hstid.cli.simulate', 'hstid.cli.validate') if m in sys.modules))"
+    code = (
+        "import sys; from hstid.cli import main; sys.argv = ['hstid', '--help']\n"
+        "try:\n    main()\nexcept SystemExit:\n    pass\n"
+        "print(sorted(m for m in ('hstid.cli.fit', 'hstid.cli.simulate', 'hstid.cli.validate') "
+        "if m in sys.modules))"
+    )
     out = subprocess.run(
         [sys.executable, "-c", code], capture_output=True, text=True, check=True
     ).stdout

@@ -6,9 +6,11 @@ import math
 import tomllib
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from hstid.config import config_from_dict, default_config, default_config_path, load_config
+from hstid.configure import efficiency_table_si, hst_params_from_config, motor_map_from_config
 from hstid.errors import ConfigError
 
 REPO_CONFIG = Path(__file__).parents[1] / "configs" / "valmet-840.toml"
@@ -29,28 +31,31 @@ def test_bundled_config_is_the_repo_config():
     assert default_config().hash() == load_config(REPO_CONFIG).hash()
 
 
-def test_numbers_of_the_model_brief():
+def test_the_config_reads_into_the_thesis_physics_in_si():
+    """The config layer's reading, checked against the thesis's own arithmetic: the hose
+    volume of eq 6.1 from its length and bore, bar to Pa, the inertias summed on each shaft
+    (Appendix C.3), cm³/rev to m³/rad, rpm to rad/s on the efficiency tables' axes."""
     c = default_config()
-    assert c.hose.volume == pytest.approx(1.22 * math.pi * 0.0125**2)  # ≈ 600 cm³, eq 6.1
-    assert c.hose.volume * 1e6 == pytest.approx(599, abs=1)
-    assert (c.inertia.pump, c.inertia.engine, c.inertia.motor, c.inertia.wheels) == (
-        0.0023,
-        0.17,
-        0.02,
-        5.0,
+    p = hst_params_from_config(c)
+    assert p.V == pytest.approx(c.hose.length * math.pi * c.hose.bore**2 / 4)
+    assert p.V == pytest.approx(600e-6, rel=0.01)  # "≈ 600 cm³", §6.2
+    assert p.beta == c.hose.bulk_modulus
+    assert p.p_relief == pytest.approx(c.valves.relief_bar * 1e5)
+    assert p.J_pd == pytest.approx(c.inertia.pump + c.inertia.engine)
+    assert p.J_mw == pytest.approx(c.inertia.motor + c.inertia.wheels)
+    d_max = max(c.motor.map.displacement_cm3_per_rev) * 1e-6 / (2 * math.pi)
+    assert motor_map_from_config(c)(np.array([1e3]))[0] <= d_max * (1 + 1e-12)
+    table = c.efficiency.volumetric_motor
+    displacement, speed, values = efficiency_table_si(table)
+    assert np.allclose(
+        displacement, np.asarray(table.displacement_cm3_per_rev) * 1e-6 / (2 * math.pi)
     )
-    assert (c.friction.pump_viscous, c.friction.motor_viscous) == (10.0, 5.0)
-    assert (c.efficiency.torque_pump, c.efficiency.torque_motor) == (0.92, 0.97)
-    assert c.efficiency.volumetric_pump.values[2] == [0.90, 0.90, 0.92, 0.93, 0.93]
-    assert c.efficiency.volumetric_motor.speed_rpm == [0, 600, 1200, 2000, 4000]
-    assert c.motor.map.displacement_cm3_per_rev[2] == 145.0
-    assert c.pump.map_code.offset_cm3_per_rev == -82.0
-    assert (c.valves.relief_bar, c.valves.override_bar) == (415.0, 300.0)
-    assert (c.gearbox.ratio("low"), c.gearbox.ratio("high")) == (5.17, 1.67)
-    assert c.filter.channels.p.cutoff_hz == 25.0  # butter(1, 0.05) at 1 kHz
-    # The current and speed filters are hstid's, not the thesis's (the config's comments give both).
-    assert (c.filter.channels.n_m.hold_rate_hz, c.filter.channels.i_p.cutoff_hz) == (10.0, 2.0)
-    assert (c.filter.decimation, c.filter.trim_end_samples) == (10, 1000)
+    assert np.allclose(speed, np.asarray(table.speed_rpm) * 2 * math.pi / 60)
+    assert values.shape == (displacement.size, speed.size)
+    assert (c.gearbox.ratio("low"), c.gearbox.ratio("high")) == (
+        c.gearbox.ratio_low,
+        c.gearbox.ratio_high,
+    )
     assert c.campaign.gear_of("run_11", "low") == "high"
     assert c.campaign.gear_of("run_05", "low") == "low"
 

@@ -71,7 +71,7 @@ def test_bundled_campaign_regenerates_byte_for_byte():
 
 
 def test_campaign_fit_and_validate_reach_the_reported_numbers(tmp_path):
-    """The numbers the README reports for the bundled campaign (estimated on run 9)."""
+    """The numbers docs/results.md reports for the bundled campaign (estimated on run 9)."""
     work = tmp_path / "work"
     files = [str(DATA / f"{r}.csv.gz") for r in RUNS]
     fit_json, val_json = tmp_path / "fit.json", tmp_path / "validate.json"
@@ -92,4 +92,4 @@ def test_campaign_fit_and_validate_reach_the_reported_numbers(tmp_path):
     held = [v for r, v in val.items() if r != "run_09"]
     assert all(v["stable"] for v in val.values())
     median_p = float(np.median([v["p"] for v in held]))
-    assert median_p > 50.0  # measured 68.7 % (README); the issue aims at 85 %
+    assert median_p > 50.0  # docs/results.md gives the measured median

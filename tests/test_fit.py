@@ -12,7 +12,8 @@ from typer.testing import CliRunner
 from hstid.cli import app
 from hstid.io.artifacts import file_sha256, read_artifact
 from hstid.stages import read_run
-from hstid.stages.fit import _reuse, experiment_of
+from hstid.estimators.families import experiment_of
+from hstid.stages.fit import _reuse
 from hstid.validation.metrics import compare
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -20,7 +20,7 @@ from hstid.estimators.armax import armax
 from hstid.estimators.arx import arx
 from hstid.estimators.polynomial import PolynomialModel
 from hstid.stages import prepare_runs, read_run
-from hstid.stages.fit import experiment_of
+from hstid.estimators.families import experiment_of
 from hstid.validation.metrics import compare, fit_percent
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -18,7 +18,8 @@ from hstid.complete.observer import (
     simulate_observer_model,
 )
 from hstid.config import DEFAULT_OBSERVER, default_config
-from hstid.configure import hst_params_from_config, observer_noise_from_config
+from hstid.complete.model import observer_noise_from_config
+from hstid.configure import hst_params_from_config
 from hstid.physics.params import HstParams
 
 DT = 0.01

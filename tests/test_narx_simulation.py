@@ -16,7 +16,7 @@ from hstid.estimators import Normalisation
 from hstid.estimators.narx import NarxModel, narx
 from hstid.estimators.neural import NeuralNarxModel
 from hstid.stages import prepare_runs, read_run
-from hstid.stages.fit import experiment_of
+from hstid.estimators.families import experiment_of
 
 ROOT = Path(__file__).resolve().parents[1]
 DATA = ROOT / "datasets" / "virtual-840"

@@ -143,9 +143,12 @@ def test_with_speeds_alone_the_pressure_band_covers_the_measured_pressure(report
 
 @pytest.mark.xfail(
     strict=True,
-    reason="measured on seeds 31-33: held-out TL fit against the true TL -825 % to -58 % (median -173 %); the smoothed TL is "
-    "100-260 N·m below the truth, (mu_m estimated - mu_m true)·omega_m: the grey-box estimate with the consistent TL leaves "
-    "the motor friction mu_m (and J_mw) unidentified, and TL and mu_m·omega_m are one torque to the observer. With the true "
+    reason="measured on seeds 31-33: held-out TL fit against the true TL -825 % to -58 % (median -173 "
+    "%); the smoothed TL is "
+    "100-260 N·m below the truth, (mu_m estimated - mu_m true)·omega_m: the grey-box estimate with the "
+    "consistent TL leaves "
+    "the motor friction mu_m (and J_mw) unidentified, and TL and mu_m·omega_m are one torque to the "
+    "observer. With the true "
     "plant parameters the same observer reaches 43-86 % (median 64 %; high-gear stumps are the worst)",
 )
 def test_with_all_sensors_tl_tracks_the_true_ground_torque(reports):

@@ -23,7 +23,8 @@ from hstid.complete.observer import (
 )
 from hstid.complete.runs import observer_readings
 from hstid.config import DEFAULT_OBSERVER, config_from_dict, default_config
-from hstid.configure import hst_params_from_config, observer_noise_from_config
+from hstid.complete.model import observer_noise_from_config
+from hstid.configure import hst_params_from_config
 from hstid.data import Run
 from hstid.errors import InputError
 from hstid.physics.params import HstParams

@@ -13,7 +13,10 @@ def test_every_public_name_resolves():
 
 
 def test_import_and_help_do_not_load_the_numerics():
-    code = "import sys, hstid, hstid.cli; print(' '.join(m for m in ('scipy', 'numba', 'torch', 'statsmodels') if m in sys.modules))"
+    code = (
+        "import sys, hstid, hstid.cli; print(' '.join(m for m in "
+        "('scipy', 'numba', 'torch', 'statsmodels') if m in sys.modules))"
+    )
     out = subprocess.run(
         [sys.executable, "-c", code], capture_output=True, text=True, check=True
     ).stdout.strip()

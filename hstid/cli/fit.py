@@ -16,11 +16,11 @@ from rich.table import Table
 
 from ..errors import InputError
 from ..plots import measured_vs_simulated
+from ..estimators.families import experiment_of
 from ..stages.common import read_run
 from ..stages.fit import (
     TARGETS,
     check_families,
-    experiment_of,
     fit_artifact_name,
     fit_run_name,
     fit_torque_models,

@@ -73,7 +73,8 @@ def simulate(
         typer.Option(
             "--plant-variation",
             min=0.0,
-            help="Draw the plant around the nominal one at this scale with --seed (0: nominal; 1: the documented ranges).",
+            help="Draw the plant around the nominal one at this scale with --seed (0: nominal; 1: the "
+            "documented ranges).",
         ),
     ] = 0.0,
 ) -> None:

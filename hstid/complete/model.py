@@ -30,23 +30,25 @@ from typing import Any
 import numpy as np
 
 from ..config import Config
-from ..configure import current_map_from_config, hst_params_from_config, observer_noise_from_config
+from ..configure import current_map_from_config, hst_params_from_config
 from ..data import Run
 from ..errors import ConfigError, InputError
 from ..estimators.scaling import Normalisation, ScaledModel
 from ..physics.effects import effect_vector
-from ..stages.fit import estimate_family, experiment_of
+from ..estimators.families import estimate_family, experiment_of
 from ..units import PA_PER_BAR, RAD_S_PER_RPM
 from ..validation.metrics import compare, fit_percent, is_bounded, rmse
 from .estimation import GreyBoxResult, GreyBoxSpec, estimate_greybox
 from .governor import GOVERNOR_INPUTS, fit_governor
 from .inputs import GreyBoxInputs
 from .ml import MLRun, MLSpec, describe, estimate_ml
+from .observer import ObserverNoise
 from .runs import governor_data, greybox_inputs, observer_inputs, observer_readings
 from .simulation import GreyBoxTrajectory, simulate_greybox
 
 __all__ = [
     "CompleteModel",
+    "observer_noise_from_config",
     "RunValidation",
     "INITIAL_STATE_POLICY",
     "SIGNALS",
@@ -429,4 +431,21 @@ def _as_greybox_result(ml) -> GreyBoxResult:
             "neg_log_likelihood_start": record["neg_log_likelihood_start"],
             "standard_errors": "inverse Fisher information of the innovations at the estimate",
         },
+    )
+
+
+def observer_noise_from_config(config: Config) -> ObserverNoise:
+    """The observer's noise model from the config's ``[observer]`` section (bar, rpm converted)."""
+    o = config.observer_settings
+    return ObserverNoise(
+        pressure_std=o.pressure_noise_bar * PA_PER_BAR,
+        speed_quantum=o.speed_quantum_rpm * RAD_S_PER_RPM,
+        speed_jitter_std=o.speed_jitter_rpm * RAD_S_PER_RPM,
+        pump_torque_std=o.pump_torque_noise,
+        motor_torque_std=o.motor_torque_noise,
+        flow_std=o.flow_noise,
+        tl_std=o.tl_std,
+        tl_time_constant=o.tl_time_constant,
+        td_std=o.td_std,
+        td_time_constant=o.td_time_constant,
     )

@@ -29,11 +29,7 @@ from ..data import UNITS, Run
 from ..errors import InputError
 from ..estimators import MODEL_CLASSES
 from ..estimators._base import EstimationResult, Experiment
-from ..estimators.armax import armax
-from ..estimators.arx import arx
-from ..estimators.narx import narx
-from ..estimators.neural import neural_narx
-from ..estimators.oe import oe
+from ..estimators.families import FAMILIES, estimate_family, experiment_of
 from ..estimators.scaling import Normalisation, ScaledModel
 from ..io.artifacts import (
     Artifact,
@@ -53,8 +49,6 @@ __all__ = [
     "FitReport",
     "ModelScore",
     "fit_torque_models",
-    "estimate_family",
-    "experiment_of",
     "fit_run_name",
     "fit_artifact_name",
     "fit_skip_key",
@@ -359,85 +353,6 @@ def _fit_and_score(report, runs, est, norm, family, orders, target, inputs) -> N
     }
 
 
-# --------------------------------------------------------------------------- estimation
-
-
-def _arx(data, o, inputs, target, validation):
-    return arx(data, na=o.na, nb=[o.nb] * len(inputs), nk=[o.nk] * len(inputs))
-
-
-def _armax(data, o, inputs, target, validation):
-    return armax(
-        data, na=o.na, nb=[o.nb] * len(inputs), nc=o.nc, nk=[o.nk] * len(inputs), focus=o.focus
-    )
-
-
-def _oe(data, o, inputs, target, validation):
-    return oe(data, nb=[o.nb] * len(inputs), nf=[o.nf] * len(inputs), nk=[o.nk] * len(inputs))
-
-
-def _narx(data, o, inputs, target, validation):
-    return narx(
-        data,
-        input_names=inputs,
-        output_name=target,
-        ny=o.ny,
-        nu=o.nu,
-        nk=o.nk,
-        degree=o.degree,
-        n_terms=o.max_terms,
-        criterion="bic",
-        focus=o.focus,
-        selection=o.selection,
-    )
-
-
-def _nn(data, o, inputs, target, validation):
-    return neural_narx(
-        data,
-        ny=o.ny,
-        nu=o.nu,
-        nk=o.nk,
-        hidden=tuple(o.hidden),
-        epochs=o.epochs,
-        seed=o.seed,
-        validation=validation,
-    )
-
-
-FAMILIES: dict[str, Callable[..., EstimationResult]] = {
-    "arx": _arx,
-    "armax": _armax,
-    "oe": _oe,
-    "narx": _narx,
-    "nn": _nn,
-}
-
-
-def estimate_family(
-    family: str,
-    data: list[Experiment],
-    orders: Any,
-    inputs: list[str],
-    target: str,
-    *,
-    validation: Experiment | None = None,
-) -> EstimationResult:
-    """Estimate one model family.
-
-    Parameters
-    ----------
-    family : {"arx", "armax", "oe", "narx", "nn"}
-    data : list of Experiment
-        Normalised estimation data.
-    orders : the family's orders (``config.fit.<family>``: ArxOrders, ArmaxOrders, ...)
-    inputs, target : names of the input signals and of the output (term names for NARX)
-    validation : Experiment, optional
-        Held-out data for the network's early stopping.
-    """
-    return FAMILIES[family](data, orders, inputs, target, validation)
-
-
 # --------------------------------------------------------------------------- helpers
 
 
@@ -449,18 +364,6 @@ def split_for_early_stopping(
     *head, last = experiments
     cut = int(round(len(last.y) * (1 - fraction)))
     return [*head, Experiment(last.u[:cut], last.y[:cut])], Experiment(last.u[cut:], last.y[cut:])
-
-
-def experiment_of(run: Run, inputs: list[str], target: str) -> Experiment:
-    """The (u, y) pair of one torque run: the named input signals and the target torque."""
-    try:
-        u = np.column_stack([run.signals[i] for i in inputs])
-        y = run.signals[target]
-    except KeyError as exc:
-        raise InputError(
-            f"run '{run.name}' has no signal {exc} (torque-stage signals: {', '.join(run.signals)})"
-        ) from None
-    return Experiment(u, y)
 
 
 def _sanity(

@@ -21,7 +21,8 @@ from ..config import ArmaxOrders, ArxOrders, NarxOrders, NeuralOrders, OeOrders
 from ..estimators._base import Experiment
 from ..estimators.scaling import Normalisation, ScaledModel
 from ..validation.metrics import compare
-from .fit import FAMILIES, estimate_family, split_for_early_stopping
+from ..estimators.families import FAMILIES, estimate_family
+from .fit import split_for_early_stopping
 
 __all__ = ["IoOrders", "IoFitReport", "io_fit"]
 

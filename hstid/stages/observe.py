@@ -40,7 +40,8 @@ from ..complete.observer import (
 )
 from ..complete.runs import observer_inputs, observer_readings
 from ..config import Config
-from ..configure import hst_params_from_config, observer_noise_from_config
+from ..complete.model import observer_noise_from_config
+from ..configure import hst_params_from_config
 from ..data import Run
 from ..errors import InputError
 from ..io.artifacts import ParentRecord, read_artifact, read_header, write_artifact

@@ -4,7 +4,7 @@
 runs, in this sequence:
 
 1. **Nominal model.** Estimate the complete model on the training runs
-   (:func:`hstid.stages.greybox.estimate_complete_model`), then re-estimate it on the fit
+   (:func:`hstid.complete.model.estimate_complete_model`), then re-estimate it on the fit
    signals (:func:`~.fits.nominal_on_fit_signals`); the re-estimate is the nominal model when
    it lowers their training V and does not predict the held-out runs worse.
 2. **Localise** the disagreement (:func:`~.localise.locate_residuals`): per run and signal the
@@ -62,7 +62,7 @@ parameters), never candidates.
 
 :func:`~.workflow.discover` returns a :class:`~.report.DiscoveryReport`. Every score is a
 free-run simulation from the measured state at sample 0 (see
-:data:`hstid.stages.greybox.INITIAL_STATE_POLICY`). The discovery never reads the truth.
+:data:`hstid.complete.model.INITIAL_STATE_POLICY`). The discovery never reads the truth.
 """
 
 from .acceptance import (
