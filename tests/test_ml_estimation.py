@@ -144,9 +144,11 @@ def test_standard_errors_shrink_with_more_data():
         type(run.readings)(run.readings.y[:1500], run.readings.mask[:1500]),
         "a",
     )
-    spec = MLSpec(physical=("V_over_beta", "J_mw", "mu_m"))
+    # μm stays fixed: on the short run its estimate sits at its floor, where the standard
+    # errors of μm and of the TL mean it trades with no longer follow the amount of data.
+    spec = MLSpec(physical=("V_over_beta", "J_mw"))
     se_short, se_long = _estimate(short, spec).std_errors, _estimate(run, spec).std_errors
-    for n in ("V_over_beta", "J_mw", "mu_m", "T_L_mean[a]"):
+    for n in ("V_over_beta", "J_mw", "T_L_mean[a]"):
         # Three times the data: about √3 times smaller; at least 1.3 times.
         assert se_long[n] < se_short[n] / 1.3, (n, se_short[n], se_long[n])
 
@@ -167,3 +169,21 @@ def test_unknown_names_are_refused():
         MLSpec(noise=("wind",))
     with pytest.raises(ValueError, match="unknown grey-box parameter"):
         MLSpec(physical=("mass",))
+
+
+def test_joint_estimate_from_the_thesis_values_reaches_the_truth():
+    """Start an order of magnitude off (the thesis's J_mw 5.02, μm 5, μp 10 against a plant's
+    0.5, 0.4, 0.5) with the torque noises free from the config's values: V/β and J_mw land
+    within 5 % and the estimate is about as likely as the truth."""
+    far = hst_params_from_config(default_config())
+    spec = MLSpec(
+        physical=PHYSICAL, noise=("tl_std", "td_std", "motor_torque_std", "pump_torque_std")
+    )
+    for seed in (24, 25, 26):
+        run, model, truth = _simulated(seed, 2000)
+        res = estimate_ml(
+            [run], far, observer_noise_from_config(default_config()), spec, dt=DT, substeps=SUBSTEPS
+        )
+        for n in ("V_over_beta", "J_mw"):
+            assert abs(res.estimates[n] / truth[n] - 1.0) < 0.05, (seed, n, res.estimates[n])
+        assert res.neg_log_likelihood < neg_log_likelihood(model, run)[0] + 25.0, seed

@@ -25,9 +25,12 @@ the torques at their means) over
 - optionally noise intensities of :class:`~hstid.complete.observer.ObserverNoise`
   (``tl_std`` [N·m], ``pressure_std`` [Pa], …), named ``noise.<field>``.
 
-The optimiser is a bounded Gauss–Newton (Fisher scoring, Levenberg–Marquardt damped) on
-scaled unknowns: ``z = log(x / x0)`` for a parameter with a positive box, ``z = x / x_typ``
-otherwise (the transform of the simulation-error estimate,
+With noise intensities free, the physical parameters and torque means are first estimated
+with the noises held at their start values, and the joint estimate starts from there. Each
+estimate is a bounded Gauss–Newton search (Fisher scoring, Levenberg–Marquardt damped),
+checked by a bounded quasi-Newton search (L-BFGS-B) from where it stopped and finished anew
+by Gauss–Newton if that found a lower −ln L. The unknowns are ``z = log(x / x0)`` for a
+parameter with a positive box, ``z = x / x_typ`` otherwise (the transform of the simulation-error estimate,
 :class:`hstid.complete.estimation.ParameterScaling`). At every sample the readings' joint
 innovation ``e_k`` and its covariance ``S_k = H P_{k|k−1} Hᵀ + R`` give the likelihood term
 ``½ (ln det 2πS_k + e_kᵀ S_k⁻¹ e_k)`` (the same sum the filter accumulates reading by
@@ -56,6 +59,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
+from scipy.optimize import minimize
 
 from ..physics.params import HstParams
 from .estimation import GreyBoxSpec, ParameterScaling
@@ -73,6 +77,7 @@ __all__ = [
     "CORRELATION_LIMIT",
     "MAX_STEP",
     "SENSITIVITY_STEP",
+    "QUASI_NEWTON_STEP",
     "DEFAULT_PHYSICAL",
     "NOISE_FIELDS",
     "MLRun",
@@ -101,6 +106,8 @@ CORRELATION_LIMIT = 0.95
 #: unknowns ``z``: a fifth of each unknown's standard error from the last Fisher information,
 #: within this range (the upper end is also the first step).
 SENSITIVITY_STEP = (1e-4, 1e-2)
+#: Forward-difference step of the innovation sensitivities in the quasi-Newton phase, in ``z``.
+QUASI_NEWTON_STEP = 1e-3
 #: Longest step of one unknown per iteration, in ``z`` (0.5: a factor 1.65 on a log-scaled
 #: parameter): far from the optimum the Gauss–Newton model of −ln L is poor, and a friction
 #: thrown against its floor would find no way back.
@@ -322,6 +329,12 @@ def estimate_ml(
     t_start = time.perf_counter()
     runs = list(runs)
     _check_runs(runs)
+    first = None
+    if spec.physical and spec.noise:
+        first = _physical_first(
+            runs, params0, noise0, spec, dt, substeps, pump0, means0, max_iterations, tolerance
+        )
+        params0, pump0, means0 = first.params, first.pump, first.run_means
     pump0 = {"pump_gain": 1.0, "pump_offset": 0.0, **(pump0 or {})}
     phys = spec.physical_spec(params0) if spec.physical else None
     names = spec.names(runs)
@@ -346,52 +359,19 @@ def estimate_ml(
         raise ValueError(
             "the filter leaves the physical envelope at the start values: start from other parameters"
         )
-    nll_start = sum(t.nll for t in cur)
+    nll_start = first.neg_log_likelihood_start if first is not None else sum(t.nll for t in cur)
     n_readings = sum(t.n_readings for t in cur)
-    steps = np.full(z.size, SENSITIVITY_STEP[1])
-    damping, message, success, it = 1e-2, "maximum number of iterations reached", False, 0
-    grad, fisher = _scores(terms, z, cur, tr, steps)
-    for it in range(1, max_iterations + 1):
-        step, predicted = _damped_step(grad, fisher, damping, z, tr)
-        if predicted < tolerance:
-            message, success = (
-                "converged: the next step predicts a decrease of -ln L below the tolerance",
-                True,
-            )
-            break
-        trial = terms(z + step)
-        f_cur = sum(t.nll for t in cur)
-        f_trial = sum(t.nll for t in trial) if trial is not None else np.inf
-        if f_trial < f_cur:
-            z, cur = z + step, trial
-            damping = max(damping / 4.0, 1e-6)
-            steps = _sensitivity_steps(fisher)
-            if f_cur - f_trial < tolerance:
-                message, success = (
-                    "converged: the last step lowered -ln L by less than the tolerance",
-                    True,
-                )
-                break
-            grad, fisher = _scores(terms, z, cur, tr, steps)
-        else:
-            damping *= 4.0
-            if damping > 1e6:
-                message, success = (
-                    "converged: no step along the damped Gauss-Newton direction lowers -ln L",
-                    True,
-                )
-                break
-        if on_iteration is not None:
-            on_iteration(
-                {
-                    "iteration": it,
-                    "neg_log_likelihood": float(sum(t.nll for t in cur)),
-                    "estimates": dict(zip(names, tr.x(z).tolist())),
-                    "time": time.perf_counter() - t_start,
-                }
-            )
-    if success and message.startswith("converged: the last step"):
-        grad, fisher = _scores(terms, z, cur, tr, steps)
+    progress = _Progress(on_iteration, names, tr, t_start)
+    gn = _gauss_newton(terms, z, cur, tr, max_iterations, tolerance, progress)
+    # Fisher scoring can stop where its quadratic model sees no decrease although a lower
+    # −ln L lies further on; a quasi-Newton search from there either finds it (and Gauss–Newton
+    # finishes anew) or confirms the point.
+    z_qn, cur_qn = _quasi_newton(
+        terms, gn.z, tr, sum(t.nll for t in gn.cur), max_iterations, tolerance
+    )
+    if sum(t.nll for t in cur_qn) < sum(t.nll for t in gn.cur) - tolerance:
+        gn = _gauss_newton(terms, z_qn, cur_qn, tr, max_iterations, tolerance, progress)
+    z, cur, fisher, message, success = gn.z, gn.cur, gn.fisher, gn.message, gn.success
     x_hat = tr.x(z)
     cov, corr, se, informed = _covariance(fisher, tr.dxdz(z))
     reasons = _identifiability(names, x_hat, se, corr, informed, lo, hi)
@@ -416,8 +396,8 @@ def estimate_ml(
         neg_log_likelihood=float(sum(t.nll for t in cur)),
         neg_log_likelihood_start=float(nll_start),
         n_readings=int(n_readings),
-        n_evaluations=int(count["evaluations"]),
-        n_iterations=int(it),
+        n_evaluations=int(count["evaluations"]) + (first.n_evaluations if first else 0),
+        n_iterations=int(progress.count),
         time=time.perf_counter() - t_start,
         success=bool(success),
         message=message,
@@ -621,6 +601,147 @@ def _scores(
                 )
                 fisher[i, j] = fisher[j, i] = v
     return grad, fisher
+
+
+def _physical_first(runs, params0, noise0, spec, dt, substeps, pump0, means0, iterations, tol):
+    """Start values of the joint estimate: the physical parameters and torque means estimated
+    with the noises held at ``noise0``. Started together, a noise intensity an order of
+    magnitude off pulls the physics along with it (a large motor-torque noise and a large
+    J_mw explain the speeds equally), and the joint search settles in that basin. Returns the
+    physical estimate (:class:`MLResult`)."""
+    first = estimate_ml(
+        runs,
+        params0,
+        noise0,
+        dataclasses.replace(spec, noise=()),
+        dt=dt,
+        substeps=substeps,
+        pump0=pump0,
+        means0=means0,
+        max_iterations=iterations,
+        tolerance=tol,
+    )
+    return first
+
+
+@dataclass
+class _GaussNewtonEnd:
+    """Where a Gauss–Newton phase stopped: the point, its innovations and Fisher information."""
+
+    z: np.ndarray
+    cur: list
+    fisher: np.ndarray
+    message: str
+    success: bool
+    iterations: int
+
+
+class _Progress:
+    """Reports every iteration to the caller's ``on_iteration`` (numbered across phases)."""
+
+    def __init__(self, on_iteration, names, tr: ParameterScaling, t_start: float) -> None:
+        self.on_iteration, self.names, self.tr, self.t_start = on_iteration, names, tr, t_start
+        self.count = 0
+
+    def __call__(self, z: np.ndarray, cur) -> None:
+        self.count += 1
+        if self.on_iteration is not None:
+            self.on_iteration(
+                {
+                    "iteration": self.count,
+                    "neg_log_likelihood": float(sum(t.nll for t in cur)),
+                    "estimates": dict(zip(self.names, self.tr.x(z).tolist())),
+                    "time": time.perf_counter() - self.t_start,
+                }
+            )
+
+
+def _gauss_newton(terms, z, cur, tr: ParameterScaling, max_iterations, tolerance, progress):
+    """The damped Gauss–Newton (Fisher scoring) phase from ``z`` until −ln L stops falling
+    by ``tolerance`` (module docstring)."""
+    steps = np.full(z.size, SENSITIVITY_STEP[1])
+    damping, message, success, it = 1e-2, "maximum number of iterations reached", False, 0
+    grad, fisher = _scores(terms, z, cur, tr, steps)
+    for it in range(1, max_iterations + 1):
+        step, predicted = _damped_step(grad, fisher, damping, z, tr)
+        if predicted < tolerance:
+            message, success = (
+                "converged: the next step predicts a decrease of -ln L below the tolerance",
+                True,
+            )
+            break
+        trial = terms(z + step)
+        f_cur = sum(t.nll for t in cur)
+        f_trial = sum(t.nll for t in trial) if trial is not None else np.inf
+        if f_trial < f_cur:
+            z, cur = z + step, trial
+            damping = max(damping / 4.0, 1e-6)
+            steps = _sensitivity_steps(fisher)
+            if f_cur - f_trial < tolerance:
+                message, success = (
+                    "converged: the last step lowered -ln L by less than the tolerance",
+                    True,
+                )
+                break
+            grad, fisher = _scores(terms, z, cur, tr, steps)
+        else:
+            damping *= 4.0
+            if damping > 1e6:
+                message, success = (
+                    "converged: no step along the damped Gauss-Newton direction lowers -ln L",
+                    True,
+                )
+                break
+        progress(z, cur)
+    if success and message.startswith("converged: the last step"):
+        grad, fisher = _scores(terms, z, cur, tr, steps)
+    return _GaussNewtonEnd(z, cur, fisher, message, success, it)
+
+
+def _quasi_newton(terms, z0, tr: ParameterScaling, nll0: float, max_iterations: int, tolerance):
+    """Bounded L-BFGS (``scipy.optimize``, L-BFGS-B) on −ln L in ``z`` from ``z0``, with the
+    gradient of :func:`_scores` (sensitivity steps :data:`QUASI_NEWTON_STEP`). Its line search
+    accepts only steps that lower −ln L, where Fisher scoring stops once its quadratic model
+    predicts no decrease. A point where the filter leaves the envelope counts as infinitely
+    unlikely. Returns the lowest point met and its innovations (``z0`` if none was lower)."""
+    steps = np.full(z0.size, QUASI_NEWTON_STEP)
+    best = {"z": z0.copy(), "cur": None, "nll": np.inf}
+    # Above every −ln L the filter can reach from the start, yet finite for the line search.
+    wall = abs(nll0) * 10.0 + 1e6
+
+    def value_and_gradient(z):
+        cur = terms(z)
+        if cur is None:
+            return wall, np.zeros(z.size)
+        nll = sum(t.nll for t in cur)
+        try:
+            grad, _ = _scores(terms, z, cur, tr, steps)
+        except ValueError:
+            return wall, np.zeros(z.size)
+        if nll < best["nll"]:
+            best.update(z=z.copy(), cur=cur, nll=nll)
+        return nll, grad
+
+    bounds = [
+        (None if not np.isfinite(a) else float(a), None if not np.isfinite(b) else float(b))
+        for a, b in zip(tr.z_lo, tr.z_hi)
+    ]
+    minimize(
+        value_and_gradient,
+        z0,
+        jac=True,
+        method="L-BFGS-B",
+        bounds=bounds,
+        options={
+            "maxiter": max_iterations,
+            "ftol": tolerance / max(abs(nll0), 1.0),
+            "gtol": 1e-6,
+            "maxls": 30,
+        },
+    )
+    if best["cur"] is None:
+        return z0, terms(z0)
+    return best["z"], best["cur"]
 
 
 def _sensitivity_steps(fisher: np.ndarray) -> np.ndarray:
