@@ -10,7 +10,9 @@ best of ``--repeat`` after one call that compiles: the filter alone (the online 
 the filter with the Rauch–Tung–Striebel smoother (the offline estimate), the observability
 report; and the complete model's open-loop simulation of the same run
 (:func:`hstid.complete.simulation.simulate_greybox` with the probable Td and TL, the same
-substeps). The compile time of the first call is printed too.
+substeps). The compile time of the first call is printed too. Then one maximum-likelihood
+estimate (``hstid greybox --method ml``'s physical parameters and noises) on the run's first
+``--ml-seconds`` (60 s), from the config's values, timed once (target < 60 s on 2 cores).
 """
 
 from __future__ import annotations
@@ -25,7 +27,11 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from hstid.complete.ml import MLRun, MLSpec, estimate_ml  # noqa: E402
+from hstid.complete.model import ML_NOISE, ML_PHYSICAL, observer_noise_from_config  # noqa: E402
+from hstid.complete.observer import ObserverInputs, ObserverReadings  # noqa: E402
 from hstid.complete.observer import observability, run_observer  # noqa: E402
+from hstid.configure import hst_params_from_config  # noqa: E402
 from hstid.config import default_config  # noqa: E402
 from hstid.complete.simulation import simulate_greybox  # noqa: E402
 from hstid.stages.common import read_run  # noqa: E402
@@ -49,6 +55,7 @@ def main() -> None:
     ap.add_argument("--run", default="run_09")
     ap.add_argument("--repeat", type=int, default=5)
     ap.add_argument("--measure", default="p,n_p,n_m")
+    ap.add_argument("--ml-seconds", type=float, default=60.0)
     a = ap.parse_args()
     cfg = default_config()
     measure = tuple(a.measure.split(","))
@@ -100,6 +107,28 @@ def main() -> None:
         print(f"  {name:<48s} {t * 1e3:8.1f} ms   {duration / t:8.0f} x real time")
     print(f"  first observer call (compiles the filter loop)   {compile_s:8.1f} s")
     print(f"  observer filter / plain simulation: {t_filter / t_sim:.1f} x the time")
+    n = min(run.t.size, int(round(a.ml_seconds * run.fs)))
+    part = MLRun(
+        ObserverInputs(inputs.D_p_cmd[:n], inputs.D_m[:n], inputs.p_return[:n]),
+        ObserverReadings(readings.y[:n], readings.mask[:n]),
+        a.run,
+    )
+    t0 = time.perf_counter()
+    ml = estimate_ml(
+        [part],
+        hst_params_from_config(cfg),
+        observer_noise_from_config(cfg),
+        MLSpec(physical=ML_PHYSICAL, noise=ML_NOISE),
+        dt=1.0 / run.fs,
+        substeps=cfg.observer_settings.substeps,
+        max_iterations=cfg.greybox.max_evaluations,
+    )
+    t_ml = time.perf_counter() - t0
+    print(
+        f"  maximum-likelihood estimate on {n / run.fs:.0f} s: {t_ml:.1f} s "
+        f"({ml.n_evaluations} filter runs, {ml.n_iterations} iterations; target < 60 s), "
+        f"{t_ml / 60.0:.2f} x the target"
+    )
 
 
 if __name__ == "__main__":

@@ -242,7 +242,7 @@ def page(root: Path = ROOT) -> str:
         "- the thesis's chapter 6 redone step by step, with its figures:",
         "  [thesis-walkthrough.md](thesis-walkthrough.md);",
         "- discovery of hidden effects: run `scripts/bench_discover.py` ([benchmarks.md](benchmarks.md)); its slow",
-        "  tests (`tests/test_discover_campaign.py`) state what it must name and recover.",
+        "  tests (`tests/end_to_end/test_discover_campaign.py`) state what it must name and recover.",
     ]
     return "\n".join(lines) + "\n"
 

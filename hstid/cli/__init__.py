@@ -22,7 +22,7 @@ __all__ = ["app", "main", "COMMANDS", "usage_error_line"]
 
 #: Every command: name -> (module of hstid.cli, function, the one-line summary ``--help``
 #: lists). A command's module (and so numpy, scipy, torch ...) is imported only when that
-#: command runs or shows its own help; tests/test_cli.py checks each summary is the first
+#: command runs or shows its own help; tests/cli/test_cli.py checks each summary is the first
 #: line of its function's docstring.
 COMMANDS: dict[str, tuple[str, str, str]] = {
     "ingest": (

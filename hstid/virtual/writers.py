@@ -56,7 +56,7 @@ _FIXED_DOC_TIME = "2006-01-01T00:00:00Z"
 #: The machine-config sections the simulator reads (everything else of the plant is in the
 #: virtual settings): ``[gearbox]`` for the gear ratios (:func:`~hstid.virtual.settings.overall_ratio`,
 #: the drive-shaft speed) and ``[motor]`` for the machine table the true motor map is derived
-#: from (:func:`~hstid.virtual.settings.true_motor_table`). ``tests/test_virtual_campaign.py``
+#: from (:func:`~hstid.virtual.settings.true_motor_table`). ``tests/virtual/test_campaign.py``
 #: simulates with a config that has only these sections.
 SIMULATED_SECTIONS = ("gearbox", "motor")
 

@@ -16,7 +16,7 @@ from hstid.estimators.families import experiment_of
 from hstid.stages.fit import _reuse
 from hstid.validation.metrics import compare
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 DATA = ROOT / "datasets" / "virtual-840"
 TANKS = ROOT / "datasets" / "cascaded_tanks" / "dataBenchmark.mat"
 runner = CliRunner()

@@ -20,7 +20,7 @@ from typer.testing import CliRunner
 
 from hstid.cli import app
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "scripts"))
+sys.path.insert(0, str(Path(__file__).resolve().parents[2] / "scripts"))
 from bench_discover import gap_halved, truth_fit  # noqa: E402  (scripts/, put on the path above)
 
 pytestmark = pytest.mark.slow

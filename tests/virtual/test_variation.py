@@ -154,7 +154,7 @@ def test_simulate_refuses_a_negative_variation(tmp_path):
     assert not (tmp_path / "c").exists()
 
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 
 
 def _script(name: str):

@@ -17,7 +17,7 @@ from hstid.stages import read_run
 
 pytestmark = pytest.mark.slow
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 DATA = ROOT / "datasets" / "virtual-840"
 RUNS = [f"run_{k:02d}" for k in range(1, 13)]
 runner = CliRunner()

@@ -26,7 +26,7 @@ from hstid.stages.greybox import (
 from hstid.stages.observe import observer_model
 from hstid.stages.pipeline import prepare_runs
 
-DATA = Path(__file__).resolve().parents[1] / "datasets" / "virtual-840"
+DATA = Path(__file__).resolve().parents[2] / "datasets" / "virtual-840"
 runner = CliRunner()
 
 

@@ -35,7 +35,7 @@ from hstid.stages.observe import observer_model
 from hstid.stages.pipeline import prepare_runs
 from hstid.complete.discovery import configured_effects
 
-DATA = Path(__file__).resolve().parents[1] / "datasets" / "virtual-840"
+DATA = Path(__file__).resolve().parents[2] / "datasets" / "virtual-840"
 #: Cracks inside run 9's pressure range (its high side reaches about 190 bar).
 RELIEF = {"relief_valve": {"p_crack_bar": 150.0, "gain": 1.4e-9}}
 runner = CliRunner()

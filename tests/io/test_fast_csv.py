@@ -20,7 +20,7 @@ from hstid.io.checks import check_and_convert
 from hstid.io.readers import _pandas_csv, read_runs
 
 HEADER = ",".join(CHANNELS)
-DATASETS = Path(__file__).resolve().parents[1] / "datasets" / "virtual-840"
+DATASETS = Path(__file__).resolve().parents[2] / "datasets" / "virtual-840"
 CONFIG = default_config().replace(ingest={"min_samples": 2})
 
 

@@ -27,7 +27,7 @@ from hstid.cli import app
 from hstid.errors import InputError
 
 runner = CliRunner()
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 BUNDLED = sorted((ROOT / "datasets" / "virtual-840").glob("run_*.csv.gz"))
 HEADER = b"t,p_return,p,i_p,i_m,n_p,n_m\n"
 

@@ -20,7 +20,7 @@ from hstid.stages.common import read_run
 from hstid.stages.greybox import build_complete_model, read_complete_model
 from hstid.stages.pipeline import prepare_runs
 
-DATA = Path(__file__).resolve().parents[1] / "datasets" / "virtual-840"
+DATA = Path(__file__).resolve().parents[2] / "datasets" / "virtual-840"
 DT = 0.01
 
 

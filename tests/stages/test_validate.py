@@ -11,7 +11,7 @@ from hstid.cli import app
 from hstid.config import default_config_path
 from hstid.io.artifacts import read_artifact, read_header
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 DATA = ROOT / "datasets" / "virtual-840"
 runner = CliRunner()
 

@@ -225,7 +225,7 @@ def test_internal_fault_exits_1_with_one_line(tmp_path, monkeypatch):
     ]
 
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 RUN_09 = str(ROOT / "datasets" / "virtual-840" / "run_09.csv.gz")
 
 

@@ -23,7 +23,7 @@ from hstid.stages import prepare_runs, read_run
 from hstid.estimators.families import experiment_of
 from hstid.validation.metrics import compare, fit_percent
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 DATA = ROOT / "datasets" / "virtual-840"
 
 # The OE model hstid fits to the forwarder's normalised engine torque (run_09, inputs D_p and
