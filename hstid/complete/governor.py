@@ -247,38 +247,15 @@ def fit_governor(
     knots = int(knots)
     if knots < 1:
         raise ValueError("knots must be at least 1")
-    i_all = np.concatenate([d.i_p for d in data])
-    w_all = np.concatenate([d.omega_p for d in data])
-    if knots == 1:
-        k_i = np.array([float(np.median(i_all))])
-    else:
-        k_i = np.quantile(i_all, np.linspace(0.05, 0.95, knots))
-        if np.any(np.diff(k_i) <= 0.0):
-            raise ValueError(
-                f"the training pump currents do not spread over {knots} distinct knots"
-            )
-    st = dict(start or {})
+    k_i = _reference_knots(np.concatenate([d.i_p for d in data]), knots)
     names = ["kp", "ki"] + (["tau"] if lag else []) + (["droop"] if droop else [])
     names += (
         [f"ref[{j}]" for j in range(knots)]
         + (["mu_p"] if friction == "fit" else [])
         + (["t_max"] if fit_torque_max else [])
     )
-    x0 = {
-        "kp": 5.0,
-        "ki": 20.0,
-        "tau": 0.05,
-        "droop": 0.0,
-        "mu_p": float(mu_p_probable),
-        "t_max": float(torque_max),
-    }
-    x0.update({k: float(v) for k, v in st.items()})
-    w0 = float(np.median(w_all))
-    vec0 = np.array([x0[n] if n in x0 else w0 for n in names])
-    lo = np.array([_BOUNDS[n][0] if n in _BOUNDS else 0.0 for n in names])
-    hi = np.array([_BOUNDS[n][1] if n in _BOUNDS else 1000.0 for n in names])
-    vec0 = np.clip(vec0, lo + 1e-9 * (hi - lo), hi - 1e-9 * (hi - lo))
-    scale = np.array([max(abs(v), 1e-3 * (b - a)) for v, a, b in zip(vec0, lo, hi)])
+    w0 = float(np.median(np.concatenate([d.omega_p for d in data])))
+    vec0, lo, hi, scale = _start_and_box(names, start, w0, mu_p_probable, torque_max)
     ref_cols = [names.index(f"ref[{j}]") for j in range(knots)]
     y_all = np.concatenate([d.T_d for d in data])
     y_scale = float(np.std(y_all)) or 1.0
@@ -333,3 +310,36 @@ def fit_governor(
         ],
     }
     return model_of(sol.x, info)
+
+
+def _reference_knots(i_all: np.ndarray, knots: int) -> np.ndarray:
+    """Pump-current knots of the speed reference [A]: the 5–95 % quantiles of the training
+    currents (the median for a single knot)."""
+    if knots == 1:
+        return np.array([float(np.median(i_all))])
+    k_i = np.quantile(i_all, np.linspace(0.05, 0.95, knots))
+    if np.any(np.diff(k_i) <= 0.0):
+        raise ValueError(f"the training pump currents do not spread over {knots} distinct knots")
+    return k_i
+
+
+def _start_and_box(names, start, w0: float, mu_p_probable: float, torque_max: float):
+    """Start vector, bounds and scales of the governor's unknowns ``names``: the defaults
+    (``kp`` 5, ``ki`` 20, ``tau`` 0.05 s, no droop, μp of the probable Td, the torque limit,
+    every reference knot at the median pump speed ``w0`` [rad/s]) overridden by ``start``,
+    kept strictly inside :data:`_BOUNDS`."""
+    x0 = {
+        "kp": 5.0,
+        "ki": 20.0,
+        "tau": 0.05,
+        "droop": 0.0,
+        "mu_p": float(mu_p_probable),
+        "t_max": float(torque_max),
+    }
+    x0.update({k: float(v) for k, v in dict(start or {}).items()})
+    vec0 = np.array([x0[n] if n in x0 else w0 for n in names])
+    lo = np.array([_BOUNDS[n][0] if n in _BOUNDS else 0.0 for n in names])
+    hi = np.array([_BOUNDS[n][1] if n in _BOUNDS else 1000.0 for n in names])
+    vec0 = np.clip(vec0, lo + 1e-9 * (hi - lo), hi - 1e-9 * (hi - lo))
+    scale = np.array([max(abs(v), 1e-3 * (b - a)) for v, a, b in zip(vec0, lo, hi)])
+    return vec0, lo, hi, scale

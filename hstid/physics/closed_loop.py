@@ -97,6 +97,10 @@ def greybox_kernel(
 ):
     """One closed-loop run (timing and initial state: :mod:`hstid.complete.simulation`).
 
+    One long loop on purpose: numba compiles it to a single machine loop whose per-sample state
+    (the HST, the Td/TL/governor loop states, the delay buffers) stays in registers; split into
+    helper kernels it would pass that state through arrays every substep.
+
     Parameters
     ----------
     theta, eff : ndarray
