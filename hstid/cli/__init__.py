@@ -161,9 +161,8 @@ def usage_error_line(message: str, command_path: str = "hstid") -> str:
 
 def _load(name: str) -> Any:
     """The click command of ``name``, built by typer from its function in its module."""
-    from ._common import (
-        guarded,
-    )  # here, not at the top: it loads the config (~30 ms), --help need not
+    # Here, not at the top: it loads the config (~30 ms), which --help need not.
+    from ._common import guarded
 
     module, function, _ = COMMANDS[name]
     fn = getattr(importlib.import_module(f"{__name__}.{module}"), function)

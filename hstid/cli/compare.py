@@ -73,7 +73,7 @@ def _load(path: Path):
 
 
 def _print(changes, max_drop: float) -> None:
-    from rich.table import Table
+    from rich.table import Table  # ~0.1 s to import (-X importtime): --json never pays it
 
     def show(x):
         return "—" if x is None else f"{x:.2f}"

@@ -111,6 +111,7 @@ def _check_run_names(names: list[str], known: list[str], campaign: str) -> None:
 
 
 def _print_summary(result, effects, out: Path) -> None:
+    # rich's console and table: ~0.15 s to import (-X importtime), paid only for the summary.
     from rich.console import Console
     from rich.table import Table
 
@@ -134,6 +135,6 @@ def _print_summary(result, effects, out: Path) -> None:
 
 
 def _pct(x, q: float) -> float:
-    import numpy as np
+    import numpy as np  # 0.16 s to import: `simulate --help` need not pay it
 
     return float(np.percentile(x, q))
