@@ -100,15 +100,15 @@ def greybox_kernel(
     Parameters
     ----------
     theta, eff : ndarray
-        Parameter and effect vectors.
+        Parameter and effect vectors [SI].
     pump_gain, pump_offset : float
         Displacement used = ``pump_gain · dp_cmd + pump_offset`` [1], [m³/rad].
     vpd, vps, vmd, vms : ndarray
-        Efficiency-table axes.
+        Efficiency-table axes [m³/rad], [rad/s].
     dp_cmd, dm, p_ret, tl : ndarray (n,)
         Pump command [m³/rad], motor displacement [m³/rad], return pressure [Pa], TL [N·m].
     tl_terms : ndarray (n, 4)
-        The TL used is ``tl + ηtm·T0 − μm·T1 − Km·T2 − Jmw·T3`` with this theta's parameters
+        Torque terms [SI]. The TL used is ``tl + ηtm·T0 − μm·T1 − Km·T2 − Jmw·T3`` with this theta's parameters
         (:meth:`~hstid.complete.inputs.GreyBoxInputs.torque_terms`; zeros for a given TL).
     td_loop, tl_loop : tuple
         The Td and the TL loop model (:func:`hstid.complete.loops.loop_arrays`): ``(start, history, theta,
@@ -126,7 +126,7 @@ def greybox_kernel(
         from the Td loop's history value (the probable Td) by :func:`governor_init`; the states of a
         multiple-shooting reset do not reset the governor.
     x0 : ndarray (4,)
-        Initial state.
+        Initial state (ωp [rad/s], ωm [rad/s], p [Pa], Dp [m³/rad]).
     dt : float
         Sample interval [s].
     n_sub : int
@@ -134,9 +134,9 @@ def greybox_kernel(
     reinit : int
         Reset the states to ``x_meas`` every ``reinit`` samples (0: never).
     x_meas : ndarray (n, 3)
-        Measured (ωp, ωm, p).
+        Measured (ωp [rad/s], ωm [rad/s], p [Pa]).
     out : ndarray (n, 4)
-        Filled with the states (before any reset at that sample).
+        Filled with the states [SI] (before any reset at that sample).
     td_out : ndarray (n,)
         Filled with Td [N·m].
 
@@ -373,9 +373,39 @@ def greybox_batch_kernel(
     td_out,
     valid,
 ):
-    """:func:`greybox_kernel` for many parameter sets (``thetas`` (m, P), ``effs`` (m, E),
-    ``pumps`` (m, 2)), parallel over sets; ``out`` (m, n, 4), ``td_out`` (m, n), ``valid`` (m,)
-    each set's number of valid samples."""
+    """:func:`greybox_kernel` for many parameter sets, parallel over sets.
+
+    Parameters
+    ----------
+    thetas, effs : ndarray (m, P), (m, E)
+        Parameter and effect vectors [SI], one set a row.
+    pumps : ndarray (m, 2)
+        Each set's ``(pump_gain [1], pump_offset [m³/rad])``.
+    vpd, vps, vmd, vms : ndarray
+        Efficiency-table axes [m³/rad], [rad/s].
+    dp_cmd, dm, p_ret, tl : ndarray (n,)
+        Pump command [m³/rad], motor displacement [m³/rad], return pressure [Pa], TL [N·m].
+    tl_terms : ndarray (n, 4)
+        Torque terms [SI] of the TL (as in :func:`greybox_kernel`).
+    td_loop, tl_loop, gov_loop : tuple
+        The loop models' arrays, shared by every set (as in :func:`greybox_kernel`).
+    x0 : ndarray (4,)
+        Initial state (ωp [rad/s], ωm [rad/s], p [Pa], Dp [m³/rad]).
+    dt : float
+        Sample interval [s].
+    n_sub : int
+        Substeps per sample.
+    reinit : int
+        Reset the states to ``x_meas`` every ``reinit`` samples (0: never).
+    x_meas : ndarray (n, 3)
+        Measured (ωp [rad/s], ωm [rad/s], p [Pa]).
+    out : ndarray (m, n, 4)
+        Filled with each set's states [SI].
+    td_out : ndarray (m, n)
+        Filled with each set's Td [N·m].
+    valid : ndarray (m,) of int64
+        Filled with each set's number of valid samples.
+    """
     for i in prange(thetas.shape[0]):
         valid[i] = greybox_kernel(
             thetas[i],
@@ -414,7 +444,15 @@ N_GOV_PARAMS = 7
 @njit(cache=True)
 def governor_reference(i_p, knots_i, knots_w):
     """Speed reference [rad/s] of the pump current ``i_p`` [A]: piecewise linear through the
-    knots, held beyond the end knots (one knot: a constant reference)."""
+    knots, held beyond the end knots (one knot: a constant reference).
+
+    Parameters
+    ----------
+    i_p : float
+        Pump current [A].
+    knots_i, knots_w : ndarray (k,)
+        Reference knots: pump currents [A] and speeds [rad/s].
+    """
     n = knots_i.shape[0]
     if n == 1 or i_p <= knots_i[0]:
         return knots_w[0]
@@ -431,7 +469,24 @@ def governor_reference(i_p, knots_i, knots_w):
 def governor_init(omega_p, i_p, torque, gp, knots_i, knots_w, state):
     """Start a governor at the torque ``torque`` [N·m] (clipped to its limits) with the speed
     ``omega_p`` [rad/s]: the integral is set so that the PI command equals that torque, so
-    the governor starts without a jump. ``state = (integral [N·m], torque [N·m])``."""
+    the governor starts without a jump.
+
+    Parameters
+    ----------
+    omega_p : float
+        Pump speed [rad/s].
+    i_p : float
+        Pump current [A].
+    torque : float
+        Starting torque [N·m].
+    gp : ndarray (N_GOV_PARAMS,)
+        Governor parameters [SI]: ``kp`` [N·m·s/rad], ``ki`` [N·m/rad], ``tau`` [s], ``droop``
+        [1/(N·m)], ``t_min``, ``t_max`` [N·m], ``shift`` [N·m·s/rad] (``GOV_*`` slots).
+    knots_i, knots_w : ndarray (k,)
+        Reference knots: pump currents [A] and speeds [rad/s].
+    state : ndarray (2,)
+        Filled with (integral [N·m], torque [N·m]).
+    """
     t0 = min(max(torque, gp[GOV_TMIN]), gp[GOV_TMAX])
     target = governor_reference(i_p, knots_i, knots_w) * (1.0 - gp[GOV_DROOP] * t0)
     state[0] = t0 - gp[GOV_KP] * (target - omega_p)
@@ -444,7 +499,24 @@ def governor_step(omega_p, i_p, gp, knots_i, knots_w, dt, state):
     Komatsu box asks for): PI on the pump speed toward ``ref(i_p)·(1 − droop·T)``, command
     limited to ``[t_min, t_max]`` (integration stopped while saturated, unless it unwinds),
     then a first-order torque lag of time constant ``tau`` (0: none). Returns the engine
-    torque [N·m] held over the coming interval and updates ``state`` (integral, torque)."""
+    torque [N·m] held over the coming interval and updates ``state`` (integral, torque).
+
+    Parameters
+    ----------
+    omega_p : float
+        Pump speed at the start of the interval [rad/s].
+    i_p : float
+        Pump current [A].
+    gp : ndarray (N_GOV_PARAMS,)
+        Governor parameters [SI]: ``kp`` [N·m·s/rad], ``ki`` [N·m/rad], ``tau`` [s], ``droop``
+        [1/(N·m)], ``t_min``, ``t_max`` [N·m], ``shift`` [N·m·s/rad] (``GOV_*`` slots).
+    knots_i, knots_w : ndarray (k,)
+        Reference knots: pump currents [A] and speeds [rad/s].
+    dt : float
+        Sample interval [s].
+    state : ndarray (2,)
+        (integral [N·m], torque [N·m]), updated in place.
+    """
     kp, ki, tau = gp[GOV_KP], gp[GOV_KI], gp[GOV_TAU]
     t_min, t_max = gp[GOV_TMIN], gp[GOV_TMAX]
     torque = state[1]
@@ -463,7 +535,26 @@ def governor_step(omega_p, i_p, gp, knots_i, knots_w, dt, state):
 @njit(cache=True)
 def governor_series(omega_p, i_p, torque0, gp, knots_i, knots_w, dt, out):
     """The governor driven by a given speed series (e.g. the *measured* ωp): ``out[k]`` is the
-    torque over interval k; started at ``torque0`` (:func:`governor_init`)."""
+    torque over interval k; started at ``torque0`` (:func:`governor_init`).
+
+    Parameters
+    ----------
+    omega_p : ndarray (n,)
+        Pump speed [rad/s].
+    i_p : ndarray (n,)
+        Pump current [A].
+    torque0 : float
+        Starting torque [N·m].
+    gp : ndarray (N_GOV_PARAMS,)
+        Governor parameters [SI]: ``kp`` [N·m·s/rad], ``ki`` [N·m/rad], ``tau`` [s], ``droop``
+        [1/(N·m)], ``t_min``, ``t_max`` [N·m], ``shift`` [N·m·s/rad] (``GOV_*`` slots).
+    knots_i, knots_w : ndarray (k,)
+        Reference knots: pump currents [A] and speeds [rad/s].
+    dt : float
+        Sample interval [s].
+    out : ndarray (n,)
+        Filled with the engine torque [N·m].
+    """
     state = np.zeros(2)
     governor_init(omega_p[0], i_p[0], torque0, gp, knots_i, knots_w, state)
     for k in range(omega_p.shape[0]):

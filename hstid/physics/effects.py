@@ -149,6 +149,11 @@ class Effect:
     def from_spec(cls, spec: str) -> "Effect":
         """Parse ``"name"`` or ``"name:param=value,param=value"`` into an effect.
 
+        Parameters
+        ----------
+        spec : str
+            The effect's name, then its parameters in their documented units.
+
         Raises
         ------
         InputError
@@ -283,7 +288,15 @@ def override_factor(p, p_set, band):
 
 @njit(cache=True)
 def sag_factor(dp, per_pa):
-    """Displacement sag: factor ``1 - per_pa·Δp`` (≥ 0) and its slope in pressure [1/Pa]."""
+    """Displacement sag: factor ``1 - per_pa·Δp`` (≥ 0) and its slope in pressure [1/Pa].
+
+    Parameters
+    ----------
+    dp : float
+        Pressure difference Δp [Pa].
+    per_pa : float
+        Sag per pascal [1/Pa].
+    """
     f = 1.0 - per_pa * max(dp, 0.0)
     if f <= 0.0:
         return 0.0, 0.0
@@ -346,7 +359,13 @@ def coulomb_torque(omega, k, omega_eps):
 
 @njit(cache=True)
 def leakage_conductance(coeff):
-    """Laminar leakage from the high side (eq 3.8's Ql): conductance [m³/(s·Pa)] on Δp."""
+    """Laminar leakage from the high side (eq 3.8's Ql): conductance [m³/(s·Pa)] on Δp.
+
+    Parameters
+    ----------
+    coeff : float
+        The effect's leakage coefficient [m³/(s·Pa)].
+    """
     return coeff
 
 
@@ -402,7 +421,7 @@ def delayed_sample(u, t, delay, dt):
     Parameters
     ----------
     u : ndarray (n,)
-        Input samples at ``k·dt``.
+        Input samples at ``k·dt`` [SI].
     t : float
         Time [s].
     delay : float
@@ -591,7 +610,13 @@ def effect_vector(effects=()) -> np.ndarray:
 
 
 def parse_effects(effects) -> list[Effect]:
-    """Effects from a mix of :class:`Effect` objects and spec strings."""
+    """Effects from a mix of :class:`Effect` objects and spec strings.
+
+    Parameters
+    ----------
+    effects : iterable of Effect or str
+        Effects or their specs (:meth:`Effect.from_spec`).
+    """
     out = []
     for e in effects:
         out.append(e if isinstance(e, Effect) else Effect.from_spec(e))
@@ -599,8 +624,16 @@ def parse_effects(effects) -> list[Effect]:
 
 
 def effects_from_vector(vector: np.ndarray, names) -> list[Effect]:
-    """The effects ``names`` with their parameters read from the effect vector ``vector`` (SI),
-    in effect-vector order."""
+    """The effects ``names`` with their parameters read from an effect vector, in effect-vector
+    order.
+
+    Parameters
+    ----------
+    vector : ndarray (N_EFFECT_PARAMS,)
+        Effect vector [SI].
+    names : collection of str
+        Effects to read.
+    """
     out = []
     for name, cls in EFFECTS.items():
         if name in names:

@@ -107,7 +107,17 @@ class HstTrajectory:
 
 
 def initial_state(omega_p: float, omega_m: float, p: float, d_p: float = 0.0) -> np.ndarray:
-    """State vector from its parts: ωp [rad/s], ωm [rad/s], p [Pa], Dp [m³/rad]."""
+    """State vector (4,) from its parts.
+
+    Parameters
+    ----------
+    omega_p, omega_m : float
+        Pump and motor speeds [rad/s].
+    p : float
+        High-side pressure [Pa].
+    d_p : float
+        Pump displacement [m³/rad].
+    """
     return np.array([omega_p, omega_m, p, d_p], dtype=float)
 
 
@@ -180,9 +190,17 @@ def simulate_hst_batch(
     params : HstParams
         Template: supplies the efficiency-table axes (structure).
     thetas : array_like (m, n_params)
-        Parameter vectors (:meth:`HstParams.to_vector` layout).
-    u, d, x0, dt, substeps
-        As in :func:`simulate_hst`.
+        Parameter vectors [SI] (:meth:`HstParams.to_vector` layout).
+    u : array_like (n, 3)
+        ``Dp_cmd`` [m³/rad], ``Dm`` [m³/rad], ``p_return`` [Pa], held over each interval.
+    d : array_like (n, 2)
+        ``Td`` [N·m], ``TL`` [N·m] at the motor shaft.
+    x0 : array_like (3,) or (4,)
+        Initial ``ωp`` [rad/s], ``ωm`` [rad/s], ``p`` [Pa] (and ``Dp`` [m³/rad]).
+    dt : float
+        Sample interval of ``u`` and ``d`` [s].
+    substeps : int
+        Integration substeps per sample.
     effects : iterable of Effect or str, or ndarray (N_EFFECT_PARAMS,) or (m, N_EFFECT_PARAMS)
         Effects shared by all sets, or one effect vector per set.
 
@@ -271,10 +289,11 @@ def flows(params: HstParams, x, u, *, effects=()) -> dict[str, np.ndarray]:
     ----------
     params : HstParams
     x : array_like (n, 4)
-        States.
+        States (ωp [rad/s], ωm [rad/s], p [Pa], Dp [m³/rad]).
     u : array_like (n, 3)
-        Inputs.
-    effects : effects in the model.
+        ``Dp_cmd`` [m³/rad], ``Dm`` [m³/rad], ``p_return`` [Pa], held over each interval.
+    effects : iterable of Effect or str, or ndarray (N_EFFECT_PARAMS,)
+        Effects in the model.
 
     Returns
     -------
@@ -293,6 +312,18 @@ def flows(params: HstParams, x, u, *, effects=()) -> dict[str, np.ndarray]:
 
 def derivatives(params: HstParams, x, u, d, *, effects=()) -> np.ndarray:
     """Right-hand side ``dx/dt = f(x, u, d; θ)`` along a trajectory (eq 3.16, erratum fixed).
+
+    Parameters
+    ----------
+    params : HstParams
+    x : array_like (n, 4)
+        States (ωp [rad/s], ωm [rad/s], p [Pa], Dp [m³/rad]).
+    u : array_like (n, 3)
+        ``Dp_cmd`` [m³/rad], ``Dm`` [m³/rad], ``p_return`` [Pa], held over each interval.
+    d : array_like (n, 2)
+        ``Td`` [N·m], ``TL`` [N·m] at the motor shaft.
+    effects : iterable of Effect or str, or ndarray (N_EFFECT_PARAMS,)
+        Effects in the model.
 
     Returns
     -------

@@ -113,7 +113,7 @@ def hst_substep(x, dp_cmd, dm, p_ret, td, tl, theta, eff, vpd, vps, vmd, vms, h)
     td, tl : float
         Engine torque and load torque at the motor shaft [N·m].
     theta, eff : ndarray
-        Parameter and effect vectors (SI).
+        Parameter and effect vectors [SI].
     vpd, vps, vmd, vms : ndarray
         Efficiency table axes [m³/rad], [rad/s].
     h : float
@@ -169,6 +169,23 @@ def hst_derivatives(x, dp_cmd, dm, p_ret, td, tl, theta, eff, vpd, vps, vmd, vms
     Without ``swashplate_lag`` the displacement is algebraic: its derivative is returned as 0
     and the displacement used is the command cut by override and sag (``x[3]`` is ignored).
 
+    Parameters
+    ----------
+    x : ndarray (4,)
+        State (ωp [rad/s], ωm [rad/s], p [Pa], Dp [m³/rad]).
+    dp_cmd : float
+        Pump displacement command [m³/rad].
+    dm : float
+        Motor displacement [m³/rad].
+    p_ret : float
+        Return pressure [Pa].
+    td, tl : float
+        Engine torque and load torque at the motor shaft [N·m].
+    theta, eff : ndarray
+        Parameter and effect vectors [SI].
+    vpd, vps, vmd, vms : ndarray
+        Efficiency table axes [m³/rad], [rad/s].
+
     Returns
     -------
     ndarray (4,)
@@ -194,6 +211,21 @@ def hst_derivatives(x, dp_cmd, dm, p_ret, td, tl, theta, eff, vpd, vps, vmd, vms
 @njit(cache=True)
 def hst_flows(x, dp_cmd, dm, p_ret, theta, eff, vpd, vps, vmd, vms):
     """Flows and torques of the model at state ``x`` (for balances, truth and tests).
+
+    Parameters
+    ----------
+    x : ndarray (4,)
+        State (ωp [rad/s], ωm [rad/s], p [Pa], Dp [m³/rad]).
+    dp_cmd : float
+        Pump displacement command [m³/rad].
+    dm : float
+        Motor displacement [m³/rad].
+    p_ret : float
+        Return pressure [Pa].
+    theta, eff : ndarray
+        Parameter and effect vectors [SI].
+    vpd, vps, vmd, vms : ndarray
+        Efficiency table axes [m³/rad], [rad/s].
 
     Returns
     -------
@@ -226,7 +258,19 @@ def hst_flows(x, dp_cmd, dm, p_ret, theta, eff, vpd, vps, vmd, vms):
 @njit(cache=True)
 def displacement_in_use(x, dp_cmd, p_ret, theta, eff):
     """The pump displacement [m³/rad] at state ``x``: the state ``x[3]`` when a swashplate lag
-    or rate limit makes it one, else the clipped command cut by override and sag at ``x[2]``."""
+    or rate limit makes it one, else the clipped command cut by override and sag at ``x[2]``.
+
+    Parameters
+    ----------
+    x : ndarray (4,)
+        State (ωp [rad/s], ωm [rad/s], p [Pa], Dp [m³/rad]).
+    dp_cmd : float
+        Pump displacement command [m³/rad].
+    p_ret : float
+        Return pressure [Pa].
+    theta, eff : ndarray
+        Parameter and effect vectors [SI].
+    """
     if eff[_E_TAU] > 0.0 or eff[_E_RATE] < 0.5 * RATE_NEVER:
         return x[3]
     f_ov, _ = override_factor(x[2], eff[_E_OVP], eff[_E_OVB])
@@ -245,20 +289,20 @@ def simulate_kernel(theta, eff, vpd, vps, vmd, vms, dp_cmd, dm, p_ret, td, tl, x
     Parameters
     ----------
     theta, eff : ndarray
-        Parameter and effect vectors.
+        Parameter and effect vectors [SI].
     vpd, vps, vmd, vms : ndarray
-        Efficiency table axes.
+        Efficiency table axes [m³/rad], [rad/s].
     dp_cmd, dm, p_ret, td, tl : ndarray (n,)
         Pump displacement command [m³/rad], motor displacement [m³/rad], return pressure
         [Pa], engine torque [N·m], load torque [N·m].
     x0 : ndarray (4,)
-        Initial state.
+        Initial state (ωp [rad/s], ωm [rad/s], p [Pa], Dp [m³/rad]).
     dt : float
         Sample interval [s].
     n_sub : int
         Substeps per sample.
     out : ndarray (n, 4)
-        Filled with the states (NaN from the first sample outside the envelope).
+        Filled with the states [SI] (NaN from the first sample outside the envelope).
 
     Returns
     -------
@@ -291,11 +335,24 @@ def simulate_batch_kernel(
     Parameters
     ----------
     thetas : ndarray (m, n_params)
+        Parameter vectors [SI], one a row.
     effs : ndarray (m, n_effect_params)
+        Effect vectors [SI], one a row.
+    vpd, vps, vmd, vms : ndarray
+        Efficiency table axes [m³/rad], [rad/s].
+    dp_cmd, dm, p_ret, td, tl : ndarray (n,)
+        Pump displacement command [m³/rad], motor displacement [m³/rad], return pressure
+        [Pa], engine torque [N·m], load torque [N·m], shared by every set.
+    x0 : ndarray (4,)
+        Initial state (ωp [rad/s], ωm [rad/s], p [Pa], Dp [m³/rad]).
+    dt : float
+        Sample interval [s].
+    n_sub : int
+        Substeps per sample.
     out : ndarray (m, n, 4)
+        Filled with each set's states [SI].
     valid : ndarray (m,) of int64
         Filled with each set's number of valid samples.
-    (the rest as in :func:`simulate_kernel`, shared by every set)
     """
     for i in prange(thetas.shape[0]):
         valid[i] = simulate_kernel(
@@ -309,6 +366,21 @@ def hose_only_kernel(theta, eff, vpd, vps, vmd, vms, dp_cmd, dm, p_ret, omega_p,
 
     ``(V/β) ṗ = Dp ωp ηvp − Dm ωm / ηvm`` integrated by forward Euler, with no valves and no
     feedback from p to the speeds — on purpose: this is the model that drifts (§6.2).
+
+    Parameters
+    ----------
+    theta, eff : ndarray
+        Parameter and effect vectors [SI].
+    vpd, vps, vmd, vms : ndarray
+        Efficiency table axes [m³/rad], [rad/s].
+    dp_cmd, dm, p_ret : ndarray (n,)
+        Pump displacement command [m³/rad], motor displacement [m³/rad], return pressure [Pa].
+    omega_p, omega_m : ndarray (n,)
+        Measured pump and motor speeds [rad/s].
+    p0 : float
+        Pressure at sample 0 [Pa].
+    dt : float
+        Sample interval [s].
 
     Returns
     -------
@@ -339,7 +411,13 @@ def hose_only_kernel(theta, eff, vpd, vps, vmd, vms, dp_cmd, dm, p_ret, omega_p,
 @njit(cache=True)
 def in_envelope(x):
     """True while the state ``x`` (ωp, ωm, p, Dp) is finite and inside the physical envelope
-    (``|ω| ≤ OMEGA_LIMIT`` [rad/s], ``P_LOW ≤ p ≤ P_HIGH`` [Pa]). NaN fails every comparison."""
+    (``|ω| ≤ OMEGA_LIMIT`` [rad/s], ``P_LOW ≤ p ≤ P_HIGH`` [Pa]). NaN fails every comparison.
+
+    Parameters
+    ----------
+    x : ndarray (4,)
+        State (ωp [rad/s], ωm [rad/s], p [Pa], Dp [m³/rad]).
+    """
     return (
         abs(x[0]) <= OMEGA_LIMIT
         and abs(x[1]) <= OMEGA_LIMIT
@@ -351,7 +429,15 @@ def in_envelope(x):
 @njit(cache=True)
 def stop_outside_envelope(out, k):
     """Mark a diverged run: every sample from ``k`` on (all columns of ``out``) becomes NaN;
-    returns ``k``, the number of valid samples."""
+    returns ``k``, the number of valid samples.
+
+    Parameters
+    ----------
+    out : ndarray (n, m)
+        Simulated states [SI], overwritten from row ``k`` on.
+    k : int
+        First invalid sample.
+    """
     for i in range(k, out.shape[0]):
         for j in range(out.shape[1]):
             out[i, j] = np.nan

@@ -109,9 +109,9 @@ def bilinear(x_axis, y_axis, values, x, y):
     y_axis : ndarray (c,)
         Column axis, strictly increasing (speed [rad/s]).
     values : ndarray (r, c)
-        Table values.
+        Table values (an efficiency [1]).
     x, y : array_like
-        Query points, broadcast together.
+        Query points, broadcast together [m³/rad], [rad/s].
 
     Returns
     -------
@@ -130,7 +130,17 @@ def bilinear(x_axis, y_axis, values, x, y):
 
 @njit(cache=True)
 def interp1_scalar(axis, values, x):
-    """Piecewise-linear interpolation of one point, held constant outside ``axis``."""
+    """Piecewise-linear interpolation of one point, held constant outside ``axis``.
+
+    Parameters
+    ----------
+    axis : ndarray (k,)
+        Strictly increasing abscissae [SI].
+    values : ndarray (k,)
+        Ordinates [SI].
+    x : float
+        Query point [SI], in the axis's unit.
+    """
     n = axis.shape[0]
     if x <= axis[0]:
         return values[0]
@@ -145,7 +155,17 @@ def interp1_scalar(axis, values, x):
 
 @njit(cache=True)
 def bilinear_scalar(x_axis, y_axis, values, x, y):
-    """Bilinear lookup of one point, clamped to the table's edges (kernel version of :func:`bilinear`)."""
+    """Bilinear lookup of one point, clamped to the table's edges (kernel :func:`bilinear`).
+
+    Parameters
+    ----------
+    x_axis, y_axis : ndarray (r,), (c,)
+        Strictly increasing axes: displacement [m³/rad], speed [rad/s].
+    values : ndarray (r, c)
+        Table values (an efficiency [1]).
+    x, y : float
+        Query point [m³/rad], [rad/s].
+    """
     i, wx = _segment(x_axis, x)
     j, wy = _segment(y_axis, y)
     v00 = values[i, j]

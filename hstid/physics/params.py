@@ -159,7 +159,13 @@ class HstParams:
     # ------------------------------------------------------------------ construction
 
     def replace(self, **changes) -> "HstParams":
-        """A copy with some attributes changed."""
+        """A copy with some attributes changed.
+
+        Parameters
+        ----------
+        **changes : float or ndarray
+            New values of attributes, by name, in their SI units [SI].
+        """
         return dataclasses.replace(self, **changes)
 
     # ------------------------------------------------------------------ flat vector
@@ -185,6 +191,11 @@ class HstParams:
 
     def from_vector(self, vector) -> "HstParams":
         """Rebuild from a flat vector, keeping this object's table axes.
+
+        Parameters
+        ----------
+        vector : array_like (n_params,)
+            Parameters [SI] in the :meth:`to_vector` layout.
 
         Raises
         ------

@@ -135,6 +135,17 @@ def smoothed_derivative(x: np.ndarray, fs: float, window: float, polyorder: int 
 
     The window is rounded to an odd number of samples, at least ``polyorder + 2``; the ends
     use a polynomial fit to the edge window (``mode="interp"``), so there is no edge spike.
+
+    Parameters
+    ----------
+    x : ndarray (n,)
+        Signal [SI], any unit.
+    fs : float
+        Sample rate [Hz].
+    window : float
+        Filter window [s].
+    polyorder : int
+        Polynomial order of the filter.
     """
     n = _odd(max(int(round(window * fs)), polyorder + 2))
     if n > len(x):
