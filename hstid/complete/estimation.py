@@ -148,7 +148,13 @@ class GreyBoxSpec:
                 )
 
     def bounds(self, params: HstParams) -> tuple[np.ndarray, np.ndarray]:
-        """Lower and upper bound of each free parameter (its unit as in :meth:`units`)."""
+        """Lower and upper bound of each free parameter (its unit as in :meth:`units`).
+
+        Parameters
+        ----------
+        params : HstParams
+            Nominal parameters.
+        """
         names = params.names()
         lo_all, hi_all = params.bounds()
         lo, hi = [], []
@@ -193,7 +199,15 @@ class GreyBoxSpec:
         return tuple(out)
 
     def values(self, params: HstParams, effects=()) -> np.ndarray:
-        """Values of the free parameters in ``params`` (derived: V/β, scale 1, gain 1, offset 0)."""
+        """Values of the free parameters in ``params`` (derived: V/β, scale 1, gain 1, offset 0).
+
+        Parameters
+        ----------
+        params : HstParams
+            Nominal parameters.
+        effects : iterable of Effect or spec str, or ndarray (N_EFFECT_PARAMS,)
+            Effects switched on (their parameters may be free).
+        """
         theta = params.to_vector()
         names = params.names()
         eff = _effect_vec(effects)
@@ -216,6 +230,15 @@ class GreyBoxSpec:
         self, params: HstParams, values, effects=()
     ) -> tuple[HstParams, np.ndarray, dict[str, float]]:
         """``params`` with the free parameters set to ``values``.
+
+        Parameters
+        ----------
+        params : HstParams
+            Nominal parameters.
+        values : array_like (d,)
+            Free parameters' values [units of :meth:`units`], in :attr:`free` order.
+        effects : iterable of Effect or spec str, or ndarray (N_EFFECT_PARAMS,)
+            Effects switched on (their parameters may be free).
 
         Returns
         -------
@@ -453,9 +476,9 @@ def estimate_greybox(
     start : mapping, optional
         Start values overriding those taken from ``params0`` (e.g. ``{"eta_vp_scale": 0.9}``).
     diff_step : float
-        Forward-difference step in the scaled unknowns ``z`` (module docstring).
+        Forward-difference step in the scaled unknowns ``z`` [1] (module docstring).
     ftol, xtol, gtol : float
-        scipy's termination tolerances.
+        scipy's relative termination tolerances [1].
 
     Returns
     -------
@@ -540,7 +563,31 @@ def greybox_residuals(
     substeps: int = 4,
     scales: Mapping[str, float] | None = None,
 ) -> dict[str, np.ndarray]:
-    """Free-run simulation errors ``ŷ − y`` per signal over all runs (concatenated, sample 0 dropped).
+    """Free-run simulation errors ``ŷ − y`` per signal over all runs (concatenated, sample 0
+    dropped).
+
+    Parameters
+    ----------
+    runs : sequence of GreyBoxInputs
+        Runs with measured ``p``, ``omega_p``, ``omega_m``.
+    params : HstParams
+        Model parameters.
+    td_model : ScaledModel, PolynomialModel or NarxModel, optional
+        Td model run in the loop (as in :func:`estimate_greybox`).
+    td : sequence of ndarray (n_r,), optional
+        One engine-torque series per run [N·m] (open loop).
+    td_inputs : sequence of str, optional
+        Names of the Td model's inputs.
+    tl_model : model, optional
+        A black-box TL model run in the loop instead of the given TL.
+    tl_inputs : sequence of str, optional
+        Names of the TL model's inputs.
+    effects : iterable of Effect or spec str, or ndarray (N_EFFECT_PARAMS,)
+        Effects switched on in the model.
+    substeps : int
+        Integration substeps per sample.
+    scales : mapping of str -> float, optional
+        Divisor of each signal's error [Pa], [rad/s].
 
     Returns
     -------
@@ -601,16 +648,34 @@ class ParameterScaling:
         self.z0 = np.clip(self.z(x0), self.z_lo + margin, self.z_hi - margin)
 
     def z(self, x: np.ndarray) -> np.ndarray:
-        """Scaled unknowns of the values ``x`` (..., d)."""
+        """Scaled unknowns of the values ``x`` (..., d).
+
+        Parameters
+        ----------
+        x : ndarray (..., d)
+            Parameter values [units of :meth:`GreyBoxSpec.units`].
+        """
         with np.errstate(divide="ignore", invalid="ignore"):
             return np.where(self.log, np.log(np.maximum(x, 1e-300) / self.x_typ), x / self.x_typ)
 
     def x(self, z: np.ndarray) -> np.ndarray:
-        """Values of the scaled unknowns ``z`` (..., d)."""
+        """Values of the scaled unknowns ``z`` (..., d).
+
+        Parameters
+        ----------
+        z : ndarray (..., d)
+            Scaled unknowns [1].
+        """
         return np.where(self.log, self.x_typ * np.exp(np.where(self.log, z, 0.0)), z * self.x_typ)
 
     def dxdz(self, z: np.ndarray) -> np.ndarray:
-        """Derivative ``dx/dz`` at ``z`` (d,), to carry a covariance from ``z`` to ``x``."""
+        """Derivative ``dx/dz`` at ``z`` (d,), to carry a covariance from ``z`` to ``x``.
+
+        Parameters
+        ----------
+        z : ndarray (d,)
+            Scaled unknowns [1].
+        """
         return np.where(self.log, self.x(z), self.x_typ)
 
 
@@ -678,7 +743,13 @@ class GreyBoxProblem:
         self._setups: list[GreyBoxSetup] = []
 
     def setups(self, reinit_interval: float | None = None) -> list[GreyBoxSetup]:
-        """Kernel setups of every run (re-initialised every ``reinit_interval`` seconds if given)."""
+        """Kernel setups of every run.
+
+        Parameters
+        ----------
+        reinit_interval : float, optional
+            Re-initialise the states from the measurement every this many seconds [s].
+        """
         return [
             prepare_greybox(
                 self.params0,
@@ -693,7 +764,13 @@ class GreyBoxProblem:
         ]
 
     def residuals(self, Z: np.ndarray) -> np.ndarray:
-        """Normalised residuals (m, N) of the parameter sets ``Z`` (m, d) in scaled units."""
+        """Normalised residuals (m, N) of the parameter sets ``Z``.
+
+        Parameters
+        ----------
+        Z : ndarray (m, d)
+            Parameter sets in the scaled unknowns [1].
+        """
         thetas, effs, pumps = self.mapper(self.scaling.x(Z))
         self.n_sets += Z.shape[0]
         parts = []
@@ -707,14 +784,26 @@ class GreyBoxProblem:
         return np.clip(np.nan_to_num(r, nan=1e6, posinf=1e6, neginf=-1e6), -1e6, 1e6)
 
     def fun(self, z: np.ndarray) -> np.ndarray:
-        """Residuals (N,) at ``z`` (kept for the Jacobian at the same point)."""
+        """Residuals (N,) at ``z`` (kept for the Jacobian at the same point).
+
+        Parameters
+        ----------
+        z : ndarray (d,)
+            Scaled unknowns [1].
+        """
         r = self.residuals(z[None, :])[0]
         self._cache = (z.copy(), r)
         return r
 
     def jac(self, z: np.ndarray) -> np.ndarray:
         """Forward-difference Jacobian (N, d) at ``z``, all perturbed sets in one batch per run;
-        it starts an iteration: the cost is recorded and ``on_iteration`` called."""
+        it starts an iteration: the cost is recorded and ``on_iteration`` called.
+
+        Parameters
+        ----------
+        z : ndarray (d,)
+            Scaled unknowns [1].
+        """
         cached = self._cache
         r0 = cached[1] if cached is not None and np.array_equal(cached[0], z) else self.fun(z)
         cost = 0.5 * float(r0 @ r0)
@@ -740,8 +829,19 @@ class GreyBoxProblem:
     def solve(
         self, z_init: np.ndarray, reinit_interval: float | None, stage: str, options: dict
     ) -> OptimizeResult:
-        """One :func:`scipy.optimize.least_squares` stage from ``z_init``; ``options``: method,
-        max_nfev, ftol, xtol, gtol."""
+        """One :func:`scipy.optimize.least_squares` stage from ``z_init``.
+
+        Parameters
+        ----------
+        z_init : ndarray (d,)
+            Start in the scaled unknowns [1].
+        reinit_interval : float or None
+            Multiple-shooting segment [s]; ``None``: free run.
+        stage : str
+            ``"multiple_shooting"`` or ``"free_run"`` (reported to ``on_iteration``).
+        options : dict
+            ``method``, ``max_nfev``, ``ftol``, ``xtol``, ``gtol`` of the solver.
+        """
         self._setups = self.setups(reinit_interval)
         self._cache, self.stage = None, stage
         return least_squares(
@@ -754,8 +854,14 @@ class GreyBoxProblem:
         )
 
     def free_run_fit(self, x_hat: np.ndarray) -> dict[str, dict[str, float]]:
-        """Per signal the fit % and RMSE of the plain free run (no re-initialisation) at the
-        values ``x_hat`` over all runs."""
+        """Per signal the fit % and RMSE of the plain free run (no re-initialisation) over all
+        runs.
+
+        Parameters
+        ----------
+        x_hat : ndarray (d,)
+            Free parameters' values [units of :meth:`GreyBoxSpec.units`].
+        """
         thetas, effs, pumps = self.mapper(x_hat[None, :])
         err = {s: [] for s in TARGETS}
         ys = {s: [] for s in TARGETS}

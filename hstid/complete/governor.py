@@ -127,7 +127,20 @@ class GovernorTdModel:
         return GOVERNOR_INPUTS
 
     def engine_torque(self, omega_p, i_p, dt: float, torque0: float) -> np.ndarray:
-        """The governor driven by a given speed series (e.g. the measured ωp) [N·m], started at ``torque0``."""
+        """The governor driven by a given speed series (e.g. the measured ωp) [N·m], started at
+        ``torque0``.
+
+        Parameters
+        ----------
+        omega_p : ndarray (n,)
+            Pump speed [rad/s].
+        i_p : ndarray (n,)
+            Pump current [A].
+        dt : float
+            Sample interval [s].
+        torque0 : float
+            Starting torque [N·m].
+        """
         w = np.ascontiguousarray(omega_p, dtype=float)
         out = np.empty_like(w)
         governor_series(
@@ -144,13 +157,31 @@ class GovernorTdModel:
 
     def probable_td(self, omega_p, i_p, dt: float, td0: float) -> np.ndarray:
         """The model's Td in the probable Td's terms (eq 6.3 with ``mu_p_probable``), started at
-        the probable ``td0``."""
+        the probable ``td0``.
+
+        Parameters
+        ----------
+        omega_p : ndarray (n,)
+            Pump speed [rad/s].
+        i_p : ndarray (n,)
+            Pump current [A].
+        dt : float
+            Sample interval [s].
+        td0 : float
+            Probable Td at sample 0 [N·m].
+        """
         w = np.asarray(omega_p, dtype=float)
         shift = float(self.loop.params[GOV_SHIFT])
         return self.engine_torque(w, i_p, dt, td0 - shift * w[0]) + shift * w
 
     def fit_percent(self, data: GovernorData) -> float:
-        """Fit % of :meth:`probable_td` (driven by the measured ωp and i_p) to the probable Td."""
+        """Fit % of :meth:`probable_td` (driven by the measured ωp and i_p) to the probable Td.
+
+        Parameters
+        ----------
+        data : GovernorData
+            One run's measured ωp, i_p and probable Td.
+        """
         y = data.T_d
         yh = self.probable_td(data.omega_p, data.i_p, data.dt, y[0])
         den = np.linalg.norm(y - y.mean())
@@ -188,6 +219,15 @@ class GovernorTdModel:
     def from_arrays(
         cls, arrays: Mapping[str, np.ndarray], description: Mapping[str, Any] | None = None
     ) -> "GovernorTdModel":
+        """The model stored by :meth:`to_arrays`.
+
+        Parameters
+        ----------
+        arrays : mapping of str -> ndarray
+            The stored arrays (optionally prefixed ``governor/``), in their stored units [SI].
+        description : mapping, optional
+            The stored description; its ``"fit"`` entry becomes the fit record.
+        """
         a = {k.removeprefix("governor/"): np.asarray(v) for k, v in arrays.items()}
         loop = GovernorLoopModel(
             a["params"], a["knots_i"], a["knots_w"], tuple(a["current_map"].tolist())
@@ -229,7 +269,9 @@ def fit_governor(
     lag, droop : bool
         Fit the torque time constant / the droop (else 0).
     torque_min, torque_max : float
-        Torque limits [N·m] (engine-torque terms); ``fit_torque_max`` fits the upper one.
+        Torque limits [N·m] (engine-torque terms).
+    fit_torque_max : bool
+        Fit the upper torque limit.
     start : mapping, optional
         Start values (``kp``, ``ki``, ``tau``, ``droop``, ``mu_p``, ``t_max``).
     max_nfev : int

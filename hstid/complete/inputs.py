@@ -125,7 +125,13 @@ class GreyBoxInputs:
         return np.column_stack([self.omega_p, self.omega_m, self.p])
 
     def segment(self, start: int, stop: int) -> "GreyBoxInputs":
-        """Samples ``start:stop`` as new inputs (time restarted at 0)."""
+        """Samples ``start:stop`` as new inputs (time restarted at 0).
+
+        Parameters
+        ----------
+        start, stop : int
+            First and one-past-last sample.
+        """
         kw = {
             k: (None if getattr(self, k) is None else getattr(self, k)[start:stop]) for k in _SERIES
         }

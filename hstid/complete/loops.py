@@ -133,7 +133,12 @@ class TdLoopModel:
         return np.array([self._source(n) for n in self.input_names], dtype=np.int64)
 
     def external(self, inputs: GreyBoxInputs) -> np.ndarray:
-        """The given-series inputs (n, n_inputs) in SI; columns of simulated inputs are 0."""
+        """The given-series inputs (n, n_inputs) in SI; columns of simulated inputs are 0.
+
+        Parameters
+        ----------
+        inputs : GreyBoxInputs
+        """
         u = np.zeros((inputs.n, len(self.input_names)))
         for j, name in enumerate(self.input_names):
             if self._source(name) != SRC_EXT:
@@ -224,7 +229,15 @@ def td_loop_model(
 
 def current_from_command(D_p_cmd, current_map: Sequence[float]) -> np.ndarray:
     """Pump current [A] read back from the displacement command [m³/rad] through an affine pump
-    map ``current_map = (i0, di_dD, D_max)``: ``i0 + di_dD·D`` for ``D > 0``, ``i0`` at ``D <= 0``."""
+    map: ``i0 + di_dD·D`` for ``D > 0``, ``i0`` at ``D <= 0``.
+
+    Parameters
+    ----------
+    D_p_cmd : array_like (n,)
+        Pump displacement command [m³/rad].
+    current_map : (i0, di_dD, D_max)
+        Current at zero [A], slope [A·rad/m³], largest displacement [m³/rad].
+    """
     i0, slope, _ = current_map
     d = np.asarray(D_p_cmd, dtype=float)
     return np.where(d > 0.0, i0 + slope * d, i0)
@@ -286,15 +299,32 @@ class GovernorLoopModel:
         object.__setattr__(self, "current_map", tuple(float(v) for v in self.current_map))
 
     def current(self, D_p_cmd) -> np.ndarray:
-        """Pump current [A] read back from the displacement command [m³/rad] (:attr:`current_map`)."""
+        """Pump current [A] read back from the displacement command (:attr:`current_map`).
+
+        Parameters
+        ----------
+        D_p_cmd : array_like (n,)
+            Pump displacement command [m³/rad].
+        """
         return current_from_command(D_p_cmd, self.current_map)
 
     def pump_current(self, inputs: GreyBoxInputs) -> np.ndarray:
-        """The reference's input: ``inputs.i_p`` when given, else :meth:`current` of the command."""
+        """The reference's input [A]: ``inputs.i_p`` when given, else :meth:`current` of the
+        command.
+
+        Parameters
+        ----------
+        inputs : GreyBoxInputs
+        """
         return inputs.i_p if inputs.i_p is not None else self.current(inputs.D_p_cmd)
 
     def arrays(self, inputs: GreyBoxInputs) -> tuple:
-        """Kernel tuple ``(1, params, knots_i, knots_w, i_p series)``."""
+        """Kernel tuple ``(1, params, knots_i, knots_w, i_p series)``.
+
+        Parameters
+        ----------
+        inputs : GreyBoxInputs
+        """
         c = np.ascontiguousarray
         return (
             1,
@@ -306,14 +336,31 @@ class GovernorLoopModel:
 
 
 def no_governor(n: int) -> tuple:
-    """Kernel tuple of the governor slot when no governor runs: ``(0, …)`` with dummy arrays."""
+    """Kernel tuple of the governor slot when no governor runs: ``(0, …)`` with dummy arrays.
+
+    Parameters
+    ----------
+    n : int
+        Samples of the run.
+    """
     return (0, np.zeros(N_GOV_PARAMS), np.zeros(1), np.zeros(1), np.zeros(n))
 
 
 def loop_arrays(loop: "TdLoopModel | None", inputs: GreyBoxInputs, init, start: int) -> tuple:
     """Kernel tuple of one loop model (:func:`~hstid.physics.closed_loop.greybox_kernel`):
     (start, init, theta, vars, lags, sources, u_ext, u_mean, u_scale, y_mean, y_scale); with no
-    model, ``init`` is the series for every sample."""
+    model, ``init`` is the series for every sample.
+
+    Parameters
+    ----------
+    loop : TdLoopModel or None
+        The compiled loop model.
+    inputs : GreyBoxInputs
+    init : ndarray (n,)
+        The torque's history [N·m] (the given series with no model).
+    start : int
+        First sample the model's output is used.
+    """
     c = np.ascontiguousarray
     if loop is None:
         return (

@@ -164,12 +164,24 @@ class MLSpec:
             GreyBoxSpec(tuple(self.physical))
 
     def names(self, runs: Sequence[MLRun]) -> tuple[str, ...]:
-        """Every free parameter in vector order: physical, then each run's means, then noises."""
+        """Every free parameter in vector order: physical, then each run's means, then noises.
+
+        Parameters
+        ----------
+        runs : sequence of MLRun
+            Training runs.
+        """
         means = tuple(f"{m}[{r.name}]" for r in runs for m in self.run_means)
         return tuple(self.physical) + means + tuple(f"noise.{n}" for n in self.noise)
 
     def physical_spec(self, params: HstParams) -> GreyBoxSpec:
-        """The physical part as a GreyBoxSpec, frictions floored above zero (log-scaled)."""
+        """The physical part as a GreyBoxSpec, frictions floored above zero (log-scaled).
+
+        Parameters
+        ----------
+        params : HstParams
+            Nominal parameters.
+        """
         lo = [
             self.lower.get(n, _FRICTION_FLOOR if n in ("mu_m", "mu_p", "K_m", "K_p") else None)
             for n in self.physical
@@ -239,7 +251,17 @@ class MLResult:
     warnings: list[str] = field(default_factory=list)
 
     def model(self, run_name: str, dt: float, substeps: int) -> ObserverModel:
-        """The observer's model of one training run at the estimate."""
+        """The observer's model of one training run at the estimate.
+
+        Parameters
+        ----------
+        run_name : str
+            Training run.
+        dt : float
+            Sample interval [s].
+        substeps : int
+            Integration substeps per sample.
+        """
         m = self.run_means[run_name]
         return ObserverModel(
             self.params,
@@ -255,7 +277,13 @@ class MLResult:
 
 def neg_log_likelihood(model: ObserverModel, run: MLRun) -> tuple[float, int]:
     """−ln L of one run's readings under ``model`` (inf if the filter left the envelope), and
-    the number of readings."""
+    the number of readings.
+
+    Parameters
+    ----------
+    model : ObserverModel
+    run : MLRun
+    """
     with np.errstate(all="ignore"):
         res = run_observer(model, run.inputs, run.readings, smooth=False)
     return float(res.filtered.neg_log_likelihood), int(res.filtered.n_readings)
@@ -265,7 +293,17 @@ def start_means(
     params: HstParams, run: MLRun, *, pump_gain: float = 1.0, pump_offset: float = 0.0
 ) -> dict[str, float]:
     """Start values of a run's torque means [N·m]: eqs 6.5 and 6.3 (§6.4, inertia left out)
-    with ``params``, averaged over the samples where both speeds were read."""
+    with ``params``, averaged over the samples where both speeds were read.
+
+    Parameters
+    ----------
+    params : HstParams
+    run : MLRun
+    pump_gain : float
+        Gain on the displacement command [1].
+    pump_offset : float
+        Displacement offset [m³/rad].
+    """
     y, mask = run.readings.y, run.readings.mask
     at = mask[:, 0] & mask[:, 1] & mask[:, 2]
     if not at.any():
@@ -843,7 +881,12 @@ def _identifiability(names, x, se, corr, curvature_ok, lo, hi) -> dict[str, str 
 
 
 def describe(result: MLResult) -> dict[str, Any]:
-    """JSON-ready record of an estimate (floats, lists, strings)."""
+    """JSON-ready record of an estimate (floats, lists, strings).
+
+    Parameters
+    ----------
+    result : MLResult
+    """
     return {
         "names": list(result.names),
         "estimates": {

@@ -104,7 +104,12 @@ class CompleteModel:
     method: str = "simulation"
 
     def inputs(self, run: Run) -> GreyBoxInputs:
-        """The model's inputs for one torque-stage run, with this model's TL policy."""
+        """The model's inputs for one torque-stage run, with this model's TL policy.
+
+        Parameters
+        ----------
+        run : Run
+        """
         return greybox_inputs(
             run,
             consistent_T_L=self.consistent_T_L,
@@ -113,7 +118,14 @@ class CompleteModel:
         )
 
     def simulate(self, run: Run, **kw) -> GreyBoxTrajectory:
-        """Free-run simulation of one torque-stage run (see :data:`INITIAL_STATE_POLICY`)."""
+        """Free-run simulation of one torque-stage run (see :data:`INITIAL_STATE_POLICY`).
+
+        Parameters
+        ----------
+        run : Run
+        **kw : dict
+            Further options of :func:`~hstid.complete.simulation.simulate_greybox`.
+        """
         return simulate_greybox(
             self.result.params,
             self.inputs(run),
@@ -163,7 +175,19 @@ def complete_model_without_estimate(
     runs: Mapping[str, Run], config: Config, train: Sequence[str], *, method: str = "simulation"
 ) -> CompleteModel:
     """The complete model of the training runs before its parameters are estimated: the Td
-    model fitted (and the TL model, with ``tl_source = "model"``), the TL policy, ``result`` None."""
+    model fitted (and the TL model, with ``tl_source = "model"``), the TL policy, ``result``
+    None.
+
+    Parameters
+    ----------
+    runs : mapping of str -> Run
+        Torque-stage runs by name.
+    config : Config
+    train : sequence of str
+        Names of the training runs.
+    method : str
+        Estimation method the model is for (``"simulation"`` or ``"ml"``).
+    """
     gcfg = config.greybox
     check_train(runs, train)
     if gcfg.td_model == "governor":
@@ -199,7 +223,18 @@ def estimate_complete_model(
     train: Sequence[str] | None = None,
     on_iteration=None,
 ) -> CompleteModel:
-    """Fit the Td model and estimate the free parameters on the training runs."""
+    """Fit the Td model and estimate the free parameters on the training runs.
+
+    Parameters
+    ----------
+    runs : mapping of str -> Run
+        Torque-stage runs by name.
+    config : Config
+    train : sequence of str, optional
+        Names of the training runs (default the config's).
+    on_iteration : callable, optional
+        Called at every iteration (:func:`~hstid.complete.estimation.estimate_greybox`).
+    """
     gcfg = config.greybox
     train = list(train or gcfg.train)
     model = complete_model_without_estimate(runs, config, train)
@@ -237,7 +272,12 @@ ML_NOISE = ("flow_std", "motor_torque_std", "pump_torque_std", "tl_std", "td_std
 
 def check_ml_config(config: Config) -> None:
     """Refuse a config the maximum-likelihood estimate cannot honour: effects in
-    ``[greybox.effects]`` (its observer model runs without them)."""
+    ``[greybox.effects]`` (its observer model runs without them).
+
+    Parameters
+    ----------
+    config : Config
+    """
     if config.greybox.effects:
         raise ConfigError(
             f"{config.source}: [greybox.effects] {', '.join(config.greybox.effects)}: "
@@ -248,7 +288,18 @@ def check_ml_config(config: Config) -> None:
 def ml_runs(
     runs: Mapping[str, Run], ingested: Mapping[str, Run], train: Sequence[str], config: Config
 ) -> list[MLRun]:
-    """The filter's view of each training run (:class:`~hstid.complete.ml.MLRun`)."""
+    """The filter's view of each training run (:class:`~hstid.complete.ml.MLRun`).
+
+    Parameters
+    ----------
+    runs : mapping of str -> Run
+        Torque-stage runs by name.
+    ingested : mapping of str -> Run
+        The same runs at the ingest stage (the held readings before filtering).
+    train : sequence of str
+        Names of the training runs.
+    config : Config
+    """
     rates = {
         "omega_p": config.filter.channels.n_p.hold_rate_hz,
         "omega_m": config.filter.channels.n_m.hold_rate_hz,
@@ -309,6 +360,15 @@ def estimate_complete_model_ml(
 
 
 def check_train(runs: Mapping[str, Run], train: Sequence[str]) -> None:
+    """Refuse training runs that are not among ``runs``.
+
+    Parameters
+    ----------
+    runs : mapping of str -> Run
+        Torque-stage runs by name.
+    train : sequence of str
+        Names of the training runs.
+    """
     missing = [r for r in train if r not in runs]
     if missing:
         raise InputError(
@@ -364,7 +424,14 @@ def _td_fit_percent(model: CompleteModel, run: Run) -> float | None:
 
 
 def validate_runs(model: CompleteModel, runs: Mapping[str, Run]) -> list[RunValidation]:
-    """Free-run simulate every run with the complete model and score p, ωp, ωm."""
+    """Free-run simulate every run with the complete model and score p, ωp, ωm.
+
+    Parameters
+    ----------
+    model : CompleteModel
+    runs : mapping of str -> Run
+        Torque-stage runs by name.
+    """
     out = []
     for name, run in runs.items():
         with np.errstate(all="ignore"):
@@ -435,7 +502,12 @@ def _as_greybox_result(ml) -> GreyBoxResult:
 
 
 def observer_noise_from_config(config: Config) -> ObserverNoise:
-    """The observer's noise model from the config's ``[observer]`` section (bar, rpm converted)."""
+    """The observer's noise model from the config's ``[observer]`` section (bar, rpm converted).
+
+    Parameters
+    ----------
+    config : Config
+    """
     o = config.observer_settings
     return ObserverNoise(
         pressure_std=o.pressure_noise_bar * PA_PER_BAR,
