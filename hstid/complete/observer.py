@@ -200,7 +200,12 @@ class ObserverModel:
         return np.array([self.noise.tl_std, self.noise.td_std])
 
     def transition_args(self, inputs: "ObserverInputs") -> tuple:
-        """The ``args`` of :func:`observer_transition` for one run's inputs."""
+        """The ``args`` of :func:`observer_transition` for one run's inputs.
+
+        Parameters
+        ----------
+        inputs : ObserverInputs
+        """
         a_l, a_d = self.decay()
         d_cmd = (
             self.pump_gain * np.asarray(inputs.D_p_cmd, dtype=float)
@@ -264,7 +269,13 @@ class ObserverReadings:
     mask: np.ndarray
 
     def only(self, sensors: Sequence[str]) -> "ObserverReadings":
-        """The same readings with every sensor not in ``sensors`` removed from the mask."""
+        """The same readings with every sensor not in ``sensors`` removed from the mask.
+
+        Parameters
+        ----------
+        sensors : sequence of str
+            Sensors kept (names of :data:`SENSORS`).
+        """
         keep = np.array([s in sensors for s in SENSORS])
         return ObserverReadings(self.y, self.mask & keep[None, :])
 
@@ -408,9 +419,10 @@ def run_observer(
     measure : sequence of str
         Sensors the filter may use (subset of :data:`SENSORS`); the others are ignored.
     x0 : array_like (5,), optional
-        Prior mean at sample 0; default :func:`initial_state` of the first readings.
+        Prior mean at sample 0 (ωp [rad/s], ωm [rad/s], p [Pa], TL [N·m], Td [N·m]); default :func:`initial_state` of the first readings.
     P0 : array_like (5, 5), optional
-        Prior covariance at sample 0; default :func:`initial_covariance`.
+        Prior covariance at sample 0 [SI] (squares of the states' units); default
+        :func:`initial_covariance`.
     smooth : bool
         Also run the Rauch–Tung–Striebel smoother (else ``x_smooth`` is NaN).
 
@@ -448,7 +460,15 @@ def initial_state(
     model: ObserverModel, inputs: ObserverInputs, readings: ObserverReadings
 ) -> np.ndarray:
     """Prior mean at sample 0: each measured state from its first reading, the pressure (when
-    not measured) from the motor equation at rest with TL at its mean, the torques at their means."""
+    not measured) from the motor equation at rest with TL at its mean, the torques at their
+    means.
+
+    Parameters
+    ----------
+    model : ObserverModel
+    inputs : ObserverInputs
+    readings : ObserverReadings
+    """
     p = model.params
     first = [
         readings.y[np.argmax(readings.mask[:, j]), j] if readings.mask[:, j].any() else np.nan
@@ -468,7 +488,13 @@ def initial_covariance(model: ObserverModel, readings: ObserverReadings) -> np.n
     """Prior covariance at sample 0 (diagonal): a measured state within a few reading
     standard deviations, an unmeasured speed within 50 rad/s, an unmeasured pressure within
     the torques' spread referred to the motor (``tl_std / (ηtm · Dm_max)``), the torques their
-    stationary spread."""
+    stationary spread.
+
+    Parameters
+    ----------
+    model : ObserverModel
+    readings : ObserverReadings
+    """
     r = model.noise.reading_variance()
     measured = readings.mask.any(axis=0)
     p = model.params
@@ -499,6 +525,17 @@ def observability(
     that reading carries about the state at the window's start (``Ψ_k = Φ_{k−1} ⋯ Φ_{k0}``,
     the filter's Jacobians of the transition). The torque states' decay toward their means is
     left out of ``Φ`` (``a`` set to 1): that pull is prior information, not measurement.
+
+    Parameters
+    ----------
+    result : KalmanResult
+        The filter's run (its Jacobians of the transition).
+    readings : ObserverReadings
+    model : ObserverModel
+    measure : sequence of str
+        Sensors counted (subset of :data:`SENSORS`).
+    window : float
+        Window length [s].
 
     Returns
     -------
@@ -542,7 +579,7 @@ def simulate_observer_model(
     model : ObserverModel
     inputs : ObserverInputs
     x0 : array_like (5,)
-        State at sample 0.
+        State at sample 0 (ωp [rad/s], ωm [rad/s], p [Pa], TL [N·m], Td [N·m]).
     rng : numpy Generator
     reading_every : int
         A speed reading every this many samples (10 at 100 Hz for the 10 Hz sensors).
@@ -578,7 +615,7 @@ def reading_rows(held: np.ndarray, hold: int) -> np.ndarray:
     Parameters
     ----------
     held : ndarray (n,)
-        The logged staircase.
+        The logged staircase [SI].
     hold : int
         Rows per reading (fast rate / reading rate).
 
@@ -602,6 +639,15 @@ def observer_transition(x, k, args):
     seconds in ``substeps`` substeps of :func:`~hstid.physics.kernels.hst_substep` with the
     torque states held, then each torque's Gauss–Markov decay toward its mean. A state that
     leaves the physical envelope gives NaN (the filter stops there).
+
+    Parameters
+    ----------
+    x : ndarray (5,)
+        State at sample ``k`` (ωp [rad/s], ωm [rad/s], p [Pa], TL [N·m], Td [N·m]).
+    k : int
+        Sample.
+    args : tuple
+        The run's known inputs and the model's parameters (above).
     """
     theta, eff, vpd, vps, vmd, vms, dp_cmd, dm, p_ret, dt, n_sub, a_l, m_l, a_d, m_d = args
     s = np.empty(4)
@@ -634,7 +680,17 @@ UNSUPPORTED_EFFECTS = {
 def delayed_command(d_cmd: np.ndarray, delay: float, dt: float) -> np.ndarray:
     """The pump command [m³/rad] read ``delay`` seconds late at each sample ``k·dt``, joined
     linearly between samples (:func:`~hstid.physics.effects.delayed_sample`); ``d_cmd`` itself
-    when ``delay`` is 0."""
+    when ``delay`` is 0.
+
+    Parameters
+    ----------
+    d_cmd : ndarray (n,)
+        Pump displacement command [m³/rad].
+    delay : float
+        Transport delay [s].
+    dt : float
+        Sample interval [s].
+    """
     if delay <= 0.0:
         return d_cmd
     return np.array([delayed_sample(d_cmd, k * dt, delay, dt) for k in range(d_cmd.shape[0])])

@@ -75,7 +75,14 @@ PEAK_PERCENTILE = 99.0
 
 
 def horizon_steps(horizons: Sequence[float], dt: float) -> np.ndarray:
-    """Each horizon [s] in samples of ``dt`` [s].
+    """Each horizon in samples of ``dt``.
+
+    Parameters
+    ----------
+    horizons : sequence of float
+        Prediction horizons [s].
+    dt : float
+        Sample interval [s].
 
     Raises
     ------
@@ -102,7 +109,7 @@ def forward_predictions(transition, args: tuple, x_start, steps: Sequence[int]) 
     args : tuple
         Passed to ``transition`` unchanged (the known inputs over the whole run).
     x_start : ndarray (n, nx)
-        State at each sample the predictions start from (the filtered state); a row that is
+        State [SI] at each sample the predictions start from (the filtered state); a row that is
         not finite starts no prediction.
     steps : sequence of int
         Horizons ``k_i`` [samples], each at least 1.
@@ -131,7 +138,17 @@ def observer_predictions(
     """The observer's model run ``k_i`` samples forward from every filtered state (states
     :data:`~hstid.complete.observer.STATES`, SI): :func:`forward_predictions` of
     :func:`~hstid.complete.observer.observer_transition` with ``model``'s arguments for
-    ``inputs``."""
+    ``inputs``.
+
+    Parameters
+    ----------
+    model : ObserverModel
+    inputs : ObserverInputs
+    x_filt : ndarray (n, 5)
+        Filtered states (ωp [rad/s], ωm [rad/s], p [Pa], TL [N·m], Td [N·m]).
+    steps : sequence of int
+        Horizons [samples], each at least 1.
+    """
     with np.errstate(all="ignore"):
         return forward_predictions(
             observer_transition, model.transition_args(inputs), x_filt, steps
@@ -139,7 +156,15 @@ def observer_predictions(
 
 
 def persistence(y: np.ndarray, k: int) -> np.ndarray:
-    """``ŷ(t) = y(t − k)``, NaN for ``t < k``."""
+    """``ŷ(t) = y(t − k)``, NaN for ``t < k``.
+
+    Parameters
+    ----------
+    y : ndarray (n,) or (n, m)
+        Signal [SI].
+    k : int
+        Horizon [samples].
+    """
     y = np.asarray(y, dtype=float)
     out = np.full(y.shape, np.nan)
     out[k:] = y[: y.shape[0] - k]
@@ -153,6 +178,7 @@ def held_readings(y: np.ndarray, mask: np.ndarray) -> np.ndarray:
     Parameters
     ----------
     y : ndarray (n,) or (n, m)
+        Readings [SI] (ignored where ``mask`` is False).
     mask : ndarray of bool, the shape of ``y``
         True where a new reading arrived.
     """
@@ -171,7 +197,17 @@ def blackbox_signals(
     p: np.ndarray, omega: np.ndarray, d_p: np.ndarray, d_m: np.ndarray
 ) -> np.ndarray:
     """The black box's signals, one column each: p [Pa], the held ωp and ωm readings [rad/s]
-    (:func:`held_readings`), Dp and Dm [m³/rad]."""
+    (:func:`held_readings`), Dp and Dm [m³/rad].
+
+    Parameters
+    ----------
+    p : ndarray (n,)
+        Pressure [Pa].
+    omega : ndarray (n, 2)
+        Held ωp and ωm readings [rad/s] (NaN before the first).
+    d_p, d_m : ndarray (n,)
+        Pump and motor displacements [m³/rad].
+    """
     omega = np.asarray(omega, dtype=float)
     return np.column_stack([p, omega[:, 0], omega[:, 1], d_p, d_m]).astype(float)
 
@@ -204,7 +240,13 @@ class BlackBoxPredictor:
 
     def predict(self, signals: np.ndarray) -> np.ndarray:
         """p̂(t) [Pa] from :func:`blackbox_signals` of one run; NaN before :attr:`max_lag` and
-        where a signal it reads is not finite."""
+        where a signal it reads is not finite.
+
+        Parameters
+        ----------
+        signals : ndarray (n, 5)
+            :func:`blackbox_signals` of the run [SI].
+        """
         signals = np.asarray(signals, dtype=float)
         ok = np.all(np.isfinite(signals), axis=1)
         out = self.model.simulate(np.where(ok[:, None], signals, self.model.norm.u_mean))

@@ -37,7 +37,18 @@ def greybox_inputs(
     With ``consistent_T_L`` the model recomputes TL from the measurement with its own
     parameters (``[greybox] tl_source = "consistent"``, see :class:`GreyBoxInputs`); the motor
     acceleration it needs is the Savitzky–Golay derivative of the measured ωm over
-    ``derivative_window`` seconds [s] with a polynomial of order ``derivative_polyorder``.
+    ``derivative_window`` seconds with a polynomial of order ``derivative_polyorder``.
+
+    Parameters
+    ----------
+    run : Run
+        Torque-stage run.
+    consistent_T_L : bool
+        Recompute TL from the measurement with the model's parameters.
+    derivative_window : float
+        Savitzky–Golay window of the motor acceleration [s].
+    derivative_polyorder : int
+        Its polynomial order.
     """
     s = run.signals
     alpha_m = (
@@ -65,14 +76,28 @@ def greybox_inputs(
 def governor_data(run: Run, current_map: Sequence[float]) -> GovernorData:
     """The governor fit's data of one torque-stage run: measured ωp, the pump current (the run's
     ``i_p``, else read back from ``D_p`` through ``current_map`` = ``(i0 [A], di_dD
-    [A/(m³/rad)], D_max [m³/rad])``), the probable Td."""
+    [A/(m³/rad)], D_max [m³/rad])``), the probable Td.
+
+    Parameters
+    ----------
+    run : Run
+        Torque-stage run.
+    current_map : (i0, di_dD, D_max)
+        Affine pump map [A], [A/(m³/rad)], [m³/rad].
+    """
     s = run.signals
     i_p = s["i_p"] if "i_p" in s else current_from_command(s["D_p"], current_map)
     return GovernorData(s["omega_p"], i_p, s["T_d"], 1.0 / run.fs, run.name)
 
 
 def observer_inputs(run: Run) -> ObserverInputs:
-    """The observer's known inputs from a torque-stage run (SI)."""
+    """The observer's known inputs from a torque-stage run (SI).
+
+    Parameters
+    ----------
+    run : Run
+        Torque-stage run.
+    """
     s = run.signals
     return ObserverInputs(
         np.asarray(s["D_p"], float), np.asarray(s["D_m"], float), np.asarray(s["p_return"], float)
