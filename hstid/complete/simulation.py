@@ -127,7 +127,17 @@ class GreyBoxSetup:
 
     def run(self, thetas, effs, pumps) -> tuple[np.ndarray, np.ndarray]:
         """:meth:`run_checked` without the valid-sample counts: states and Td, NaN from a set's
-        first sample outside the physical envelope."""
+        first sample outside the physical envelope.
+
+        Parameters
+        ----------
+        thetas : ndarray (m, n_params)
+            Parameter vectors [SI].
+        effs : ndarray (m, N_EFFECT_PARAMS)
+            Effect vectors [SI].
+        pumps : ndarray (m, 2)
+            ``pump_gain`` [1] and ``pump_offset`` [m³/rad] (absolute) per set.
+        """
         x, td, _ = self.run_checked(thetas, effs, pumps)
         return x, td
 
@@ -137,9 +147,9 @@ class GreyBoxSetup:
         Parameters
         ----------
         thetas : ndarray (m, n_params)
-            Parameter vectors.
+            Parameter vectors [SI].
         effs : ndarray (m, N_EFFECT_PARAMS)
-            Effect vectors.
+            Effect vectors [SI].
         pumps : ndarray (m, 2)
             ``pump_gain`` [1] and ``pump_offset`` [m³/rad] (absolute) per set.
 
@@ -201,6 +211,29 @@ def prepare_greybox(
 
     ``params`` supplies the table axes and, when ``inputs.T_d`` is absent, the friction and
     efficiency of eq 6.3 for the probable Td history.
+
+    Parameters
+    ----------
+    params : HstParams
+        Transmission parameters (SI).
+    inputs : GreyBoxInputs
+        Inputs of the run.
+    td_model : ScaledModel, PolynomialModel, NarxModel or TdLoopModel, optional
+        Black-box Td model run inside the loop (as in :func:`simulate_greybox`).
+    td : array_like (n,), optional
+        Engine torque series [N·m] (open loop).
+    td_inputs : sequence of str, optional
+        Names of the Td model's inputs.
+    tl_model : ScaledModel, PolynomialModel, NarxModel or TdLoopModel, optional
+        Black-box TL model run inside the loop instead of the given TL.
+    tl_inputs : sequence of str, optional
+        Names of the TL model's inputs.
+    x0 : array_like (3,) or (4,), optional
+        Initial (ωp [rad/s], ωm [rad/s], p [Pa][, Dp [m³/rad]]); default the measurement.
+    substeps : int
+        Integration substeps per sample.
+    reinit_interval : float, optional
+        Reset the states to the measurement every this many seconds [s].
     """
     n, dt = inputs.n, inputs.dt
     substeps = int(substeps)
@@ -328,7 +361,7 @@ def simulate_greybox(
     pump_offset : float
         Offset of that correction as a fraction of ``D_p_max`` [1].
     reinit_interval : float, optional
-        Reset the states to the measurement every this many seconds (multiple shooting).
+        Reset the states to the measurement every this many seconds [s] (multiple shooting).
 
     Returns
     -------
@@ -377,12 +410,30 @@ def simulate_greybox_batch(
     ----------
     params : HstParams
         Template (table axes; probable-Td history when ``inputs.T_d`` is absent).
+    inputs : GreyBoxInputs
+        Inputs of the run, shared by every set.
     thetas : array_like (m, n_params)
-        Parameter vectors (:meth:`HstParams.to_vector` layout).
+        Parameter vectors [SI] (:meth:`HstParams.to_vector` layout).
     pumps : array_like (m, 2) or (2,), optional
         ``pump_gain`` [1] and ``pump_offset`` [fraction of D_p_max] per set (default 1, 0).
-    effects : as in :func:`simulate_greybox`, or ndarray (m, N_EFFECT_PARAMS)
-    (the rest as in :func:`simulate_greybox`, shared by every set)
+    td_model : ScaledModel, PolynomialModel, NarxModel or TdLoopModel, optional
+        Black-box Td model run inside the loop (as in :func:`simulate_greybox`).
+    td : array_like (n,), optional
+        Engine torque series [N·m] (open loop).
+    td_inputs : sequence of str, optional
+        Names of the Td model's inputs.
+    tl_model : ScaledModel, PolynomialModel, NarxModel or TdLoopModel, optional
+        Black-box TL model run inside the loop instead of the given TL.
+    tl_inputs : sequence of str, optional
+        Names of the TL model's inputs.
+    effects : iterable of Effect or spec str, or ndarray (m, N_EFFECT_PARAMS)
+        Effects shared by every set, or one effect vector per set.
+    x0 : array_like (3,) or (4,), optional
+        Initial (ωp [rad/s], ωm [rad/s], p [Pa][, Dp [m³/rad]]); default the measurement.
+    substeps : int
+        Integration substeps per sample.
+    reinit_interval : float, optional
+        Reset the states to the measurement every this many seconds [s].
 
     Returns
     -------
