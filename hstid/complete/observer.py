@@ -419,7 +419,8 @@ def run_observer(
     measure : sequence of str
         Sensors the filter may use (subset of :data:`SENSORS`); the others are ignored.
     x0 : array_like (5,), optional
-        Prior mean at sample 0 (ωp [rad/s], ωm [rad/s], p [Pa], TL [N·m], Td [N·m]); default :func:`initial_state` of the first readings.
+        Prior mean at sample 0 (ωp [rad/s], ωm [rad/s], p [Pa], TL [N·m], Td [N·m]); default
+        :func:`initial_state` of the first readings.
     P0 : array_like (5, 5), optional
         Prior covariance at sample 0 [SI] (squares of the states' units); default
         :func:`initial_covariance`.
