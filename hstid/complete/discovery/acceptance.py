@@ -74,7 +74,19 @@ class AcceptanceTest:
 
     @classmethod
     def refused(cls, v0: float, v1: float, n_eff: float, q: int, reason: str) -> AcceptanceTest:
-        """A test that could not be made (``reason``): no statistic, p-value 1, not accepted."""
+        """A test that could not be made (``reason``): no statistic, p-value 1, not accepted.
+
+        Parameters
+        ----------
+        v0, v1 : float
+            Held-out normalised SSE without and with the effect [1].
+        n_eff : float
+            Effective number of held-out samples [samples].
+        q : int
+            Parameters the effect adds.
+        reason : str
+            Why no test was made.
+        """
         nan = float("nan")
         return cls(v0, v1, nan, n_eff, q, nan, 1.0, nan, False, (reason,))
 
@@ -96,7 +108,15 @@ class AcceptanceTest:
 def integrated_time(e: np.ndarray, max_lag: int = 1000) -> float:
     """Integrated autocorrelation time ``τ = 1 + 2 Σ_{k≥1} ρ_k`` [samples] of the series ``e``,
     summed up to the first non-positive ρ_k (initial positive sequence) or ``max_lag``
-    [samples]; at least 1."""
+    [samples]; at least 1.
+
+    Parameters
+    ----------
+    e : ndarray (n,)
+        Residual series [SI].
+    max_lag : int
+        Largest lag summed [samples].
+    """
     e = np.asarray(e, dtype=float)
     e = e - e.mean()
     n = e.size
@@ -113,7 +133,15 @@ def integrated_time(e: np.ndarray, max_lag: int = 1000) -> float:
 
 def effective_samples(series: Sequence[np.ndarray], max_lag: int = 1000) -> float:
     """``N_eff = Σ n_i / τ_i`` over residual ``series`` (see :func:`integrated_time`;
-    ``max_lag`` [samples])."""
+    ``max_lag`` [samples]).
+
+    Parameters
+    ----------
+    series : sequence of ndarray (n_i,)
+        Residual series [SI].
+    max_lag : int
+        Largest lag summed [samples].
+    """
     return float(sum(len(e) / integrated_time(e, max_lag) for e in series))
 
 
@@ -138,11 +166,11 @@ def acceptance_test(
     v0, v1 : float
         Held-out normalised SSE without and with the effect [1].
     n_eff : float
-        Effective number of held-out samples.
+        Effective number of held-out samples [samples].
     q : int
         Parameters the effect adds.
     v0_train, v1_train, n_eff_train : float
-        The same on the training (estimation) data, for the BIC.
+        The same on the training (estimation) data, for the BIC [1], [1], [samples].
     alpha, min_improvement : float
         Test level and least relative improvement [1].
     identifiable : bool
@@ -194,6 +222,17 @@ def significant_rise(w0: float, w1: float, n_eff: float, q: int, alpha: float = 
 
     A rise within the noise of a slowly decorrelating error (a speed error with few effective
     samples) is no evidence against an effect; a non-finite ``w1`` is.
+
+    Parameters
+    ----------
+    w0, w1 : float
+        The signal's held-out normalised SSE without and with the effect [1].
+    n_eff : float
+        The signal's effective samples [samples].
+    q : int
+        Parameters the effect adds.
+    alpha : float
+        Test level [1].
     """
     if not np.isfinite(w1):
         return True
@@ -210,6 +249,15 @@ def held_out_bic(v: Mapping[int, float], n_eff: Mapping[int, float], q: int) -> 
     ``v`` and ``n_eff`` map a state column to its V [1] and effective samples; ``q`` is the
     parameters added. It ranks candidates that pass the acceptance test. Per-signal variances
     make the ranking scale-free: a signal with a larger V would otherwise decide alone.
+
+    Parameters
+    ----------
+    v : mapping of int -> float
+        Each state column's normalised SSE [1].
+    n_eff : mapping of int -> float
+        Each state column's effective samples [samples].
+    q : int
+        Parameters added.
     """
     vals = [n_eff[c] * math.log(v[c]) if v[c] > 0 and np.isfinite(v[c]) else math.inf for c in v]
     return float(sum(vals) + q * math.log(max(sum(n_eff[c] for c in v), 1.0)))
@@ -218,7 +266,15 @@ def held_out_bic(v: Mapping[int, float], n_eff: Mapping[int, float], q: int) -> 
 def signature_score(residual: np.ndarray, signature: np.ndarray) -> float:
     """Squared correlation of ``residual`` (simulated − measured) with ``signature`` (the change
     the effect makes to the simulation), 0 when the least-squares step along the signature
-    would be negative (the effect would have to act backwards)."""
+    would be negative (the effect would have to act backwards).
+
+    Parameters
+    ----------
+    residual : ndarray (n,) or (n, m)
+        Simulated − measured [SI].
+    signature : ndarray, the shape of ``residual``
+        Change of the simulation by the effect [SI].
+    """
     r = np.asarray(residual, dtype=float).ravel()
     s = np.asarray(signature, dtype=float).ravel()
     ss, rr = float(s @ s), float(r @ r)

@@ -137,7 +137,17 @@ REGRESSORS = {c.name: c.regressor for c in CANDIDATES.values()}
 
 def regressor(name: str, s: Mapping[str, np.ndarray], dt: float) -> np.ndarray:
     """Hand-made regressor of effect ``name`` from the measured signals ``s`` (SI), sample
-    interval ``dt`` [s]; what each one is: :data:`REGRESSORS`."""
+    interval ``dt`` [s]; what each one is: :data:`REGRESSORS`.
+
+    Parameters
+    ----------
+    name : str
+        Effect name.
+    s : mapping of str -> ndarray (n,)
+        Measured signals by name [SI].
+    dt : float
+        Sample interval [s].
+    """
     p = s["dp"] + s["p_return"]
     if name in ("swashplate_lag", "delay"):
         return np.gradient(s["D_p"], dt)
@@ -157,7 +167,14 @@ def regressor(name: str, s: Mapping[str, np.ndarray], dt: float) -> np.ndarray:
 def configured_effects(config, estimates: Mapping[str, float]) -> dict[str, dict[str, float]]:
     """The effects of ``[greybox.effects]`` of ``config``: name -> every parameter's value (user
     units), the effect's default where the table gives none, the estimate (``name.param`` in
-    ``estimates``) where ``[greybox] free`` names it."""
+    ``estimates``) where ``[greybox] free`` names it.
+
+    Parameters
+    ----------
+    config : Config
+    estimates : mapping of str -> float
+        Estimated parameters by name [user units of each parameter].
+    """
     table = config.greybox.effects or {}
     from_config = {n: {**effect_defaults(n), **table[n]} for n in CANDIDATES if n in table}
     return at_estimates(from_config, estimates)
@@ -167,7 +184,15 @@ def at_estimates(
     effects: Mapping[str, Mapping[str, float]], estimates: Mapping[str, float]
 ) -> dict[str, dict[str, float]]:
     """``effects`` (name -> parameter -> value, user units) with each parameter estimated
-    (``name.param`` in ``estimates``) set to its estimate, clipped to the parameter's bounds."""
+    (``name.param`` in ``estimates``) set to its estimate, clipped to the parameter's bounds.
+
+    Parameters
+    ----------
+    effects : mapping of str -> mapping of str -> float
+        Effect name -> parameter -> value [user units of each parameter].
+    estimates : mapping of str -> float
+        Estimated parameters by ``name.param`` [user units of each parameter].
+    """
     return {
         n: {
             p: (
@@ -182,7 +207,13 @@ def at_estimates(
 
 
 def effect_defaults(name: str) -> dict[str, float]:
-    """Every parameter of effect ``name`` at its default (user units)."""
+    """Every parameter of effect ``name`` at its default (user units).
+
+    Parameters
+    ----------
+    name : str
+        Effect name.
+    """
     return {p.name: p.default for p in EFFECTS[name].params}
 
 

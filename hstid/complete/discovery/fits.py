@@ -61,6 +61,21 @@ def fit_effect_only(
     This ranks the candidates and gives each refit its start: a threshold or a time constant
     started at a probe far from the truth otherwise walks into the nominal parameters' valley.
     Standard errors from the Jacobian assume white residuals (optimistic, as in the refit).
+
+    Parameters
+    ----------
+    name : str
+        Effect name.
+    probe : mapping of str -> float
+        Start value of each of the effect's parameters [user units of each parameter].
+    state : ModelState
+        The current model.
+    sims : mapping of str -> ndarray (n, 3)
+        Free-run states of each run (ωp, ωm [rad/s], p [Pa]).
+    split : RunSplit
+        Training and held-out runs.
+    sim : Simulator
+    crit : Criterion
     """
     cls = EFFECTS[name]
     free = CANDIDATES[name].free
@@ -158,7 +173,15 @@ class Refitter:
     ) -> tuple[ModelState | None, float]:
         """The model with ``effects`` switched on, the configured free parameters and those of
         every effect not configured free, from ``state``'s estimates; None when the estimate
-        fails. With the wall time [s]."""
+        fails. With the wall time [s].
+
+        Parameters
+        ----------
+        effects : mapping of str -> mapping of str -> float
+            Effect name -> parameter -> start value [user units of each parameter].
+        state : ModelState
+            The model whose estimates start the fit.
+        """
         t0 = time.perf_counter()
         effects = {n: dict(v) for n, v in effects.items()}
         eff_free = [f"{n}.{p}" for n in effects if n not in self.fixed for p in CANDIDATES[n].free]
@@ -198,7 +221,17 @@ class Refitter:
     def refit(
         self, name: str, values: Mapping[str, float], state: ModelState
     ) -> tuple[ModelState | None, float]:
-        """:meth:`estimate` with effect ``name`` added to ``state``'s, from ``values``."""
+        """:meth:`estimate` with effect ``name`` added to ``state``'s, from ``values``.
+
+        Parameters
+        ----------
+        name : str
+            Effect name.
+        values : mapping of str -> float
+            Start value of each of its parameters [user units of each parameter].
+        state : ModelState
+            The current model.
+        """
         return self.estimate({**state.effects, name: dict(values)}, state)
 
 
@@ -220,6 +253,17 @@ def nominal_on_fit_signals(
     worse: where a flow loss is hidden, estimating on ωm as well can buy the motor speed with
     the pressure, and that model is the wrong place to start the search from. The held-out runs
     choose here as they choose in every acceptance test.
+
+    Parameters
+    ----------
+    state : ModelState
+        The grey-box stage's model.
+    refitter : Refitter
+    split : RunSplit
+        Training and held-out runs.
+    sim : Simulator
+    crit : Criterion
+    options : DiscoveryOptions
     """
     new, _ = refitter.estimate(state.effects, state)
     if new is None:

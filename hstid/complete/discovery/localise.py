@@ -78,7 +78,15 @@ def locate_residuals(
 def describe_signature(loc: Mapping[str, Any], runs: Sequence[str] | None = None) -> str:
     """Words for a residual's signature in the localisation ``loc`` of :func:`locate_residuals`
     over ``runs`` (default all): per signal its median RMS, the region where it is largest
-    (relative to the RMS), and the residual-test findings."""
+    (relative to the RMS), and the residual-test findings.
+
+    Parameters
+    ----------
+    loc : mapping
+        The localisation.
+    runs : sequence of str, optional
+        Runs described.
+    """
     runs = list(runs or loc)
     lines = []
     for key, (_, unit, _) in SIGNAL_KEYS.items():

@@ -55,7 +55,13 @@ class ModelState:
         return [e.spec() for e in self.effect_objects()]
 
     def effect_params(self, name: str) -> dict[str, dict[str, float]]:
-        """Free parameter of effect ``name`` -> ``{"value", "std_error", "unit"}``."""
+        """Free parameter of effect ``name`` -> ``{"value", "std_error", "unit"}``.
+
+        Parameters
+        ----------
+        name : str
+            Effect name.
+        """
         out = {}
         for p in CANDIDATES[name].free:
             key = f"{name}.{p}"
@@ -119,7 +125,13 @@ class Simulator:
     substeps: int
 
     def setup(self, name: str) -> GreyBoxSetup:
-        """The kernel's setup of run ``name``."""
+        """The kernel's setup of run ``name``.
+
+        Parameters
+        ----------
+        name : str
+            Run name.
+        """
         r = self.nominal.result
         return prepare_greybox(
             r.params,
@@ -133,7 +145,12 @@ class Simulator:
 
     @staticmethod
     def pump(result) -> np.ndarray:
-        """The pump-map correction (1, 2) of a grey-box ``result``: gain [1], offset [m³/rad]."""
+        """The pump-map correction (1, 2) of a grey-box ``result``: gain [1], offset [m³/rad].
+
+        Parameters
+        ----------
+        result : GreyBoxResult or FixedResult
+        """
         return np.array(
             [
                 [
@@ -144,7 +161,12 @@ class Simulator:
         )
 
     def simulate(self, state: ModelState) -> dict[str, np.ndarray]:
-        """Free-run states (n, 3: ωp, ωm [rad/s], p [Pa]) of every run with ``state``'s model."""
+        """Free-run states (n, 3: ωp, ωm [rad/s], p [Pa]) of every run with ``state``'s model.
+
+        Parameters
+        ----------
+        state : ModelState
+        """
         r = state.result
         eff = effect_vector(state.effect_objects())
         out = {}
@@ -181,19 +203,47 @@ class Criterion:
 
     def normalised_error(self, x: np.ndarray, name: str) -> np.ndarray:
         """(simulated ``x`` − measured)/σ of run ``name`` from sample 1; a diverged sample
-        counts as an error of 1e3."""
+        counts as an error of 1e3.
+
+        Parameters
+        ----------
+        x : ndarray (n, 3)
+            Simulated states (ωp, ωm [rad/s], p [Pa]).
+        name : str
+            Run name.
+        """
         e = (x[1:] - self.measured[name][1:]) * self.inv[None, :]
         return np.nan_to_num(e, nan=1e3, posinf=1e3, neginf=-1e3)
 
     def v(self, sims, names: Sequence[str], cols: Sequence[int] | None = None) -> float:
         """V of the runs ``names`` of the simulations ``sims`` over the state columns ``cols``
-        (default: the acceptance signals)."""
+        (default: the acceptance signals).
+
+        Parameters
+        ----------
+        sims : mapping of str -> ndarray (n, 3)
+            Free-run states of each run (ωp, ωm [rad/s], p [Pa]).
+        names : sequence of str
+            Runs summed over.
+        cols : sequence of int, optional
+            State columns summed over.
+        """
         cols = self.cols if cols is None else list(cols)
         return float(sum(np.sum(self.normalised_error(sims[n], n)[:, cols] ** 2) for n in names))
 
     def n_eff(self, sims, names: Sequence[str], cols: Sequence[int] | None = None) -> float:
         """Effective samples of the errors of the runs ``names`` over ``cols`` (default: the
-        acceptance signals)."""
+        acceptance signals).
+
+        Parameters
+        ----------
+        sims : mapping of str -> ndarray (n, 3)
+            Free-run states of each run (ωp, ωm [rad/s], p [Pa]).
+        names : sequence of str
+            Runs summed over.
+        cols : sequence of int, optional
+            State columns summed over.
+        """
         series = [
             self.normalised_error(sims[n], n)[:, j]
             for n in names
@@ -202,14 +252,26 @@ class Criterion:
         return effective_samples(series, self.max_tau)
 
     def errors(self, sims) -> dict[str, dict[str, np.ndarray]]:
-        """Per run and signal key the simulation error, simulated − measured (SI)."""
+        """Per run and signal key the simulation error, simulated − measured (SI).
+
+        Parameters
+        ----------
+        sims : mapping of str -> ndarray (n, 3)
+            Free-run states of each run (ωp, ωm [rad/s], p [Pa]).
+        """
         return {
             n: {k: sims[n][:, c] - self.measured[n][:, c] for k, (c, _, _) in SIGNAL_KEYS.items()}
             for n in self.measured
         }
 
     def fits(self, sims) -> dict[str, dict[str, float]]:
-        """Per run and signal key the free-run fit % (NaN for a diverged or unbounded one)."""
+        """Per run and signal key the free-run fit % (NaN for a diverged or unbounded one).
+
+        Parameters
+        ----------
+        sims : mapping of str -> ndarray (n, 3)
+            Free-run states of each run (ωp, ωm [rad/s], p [Pa]).
+        """
         out = {}
         for n in self.measured:
             rec = {}

@@ -202,7 +202,13 @@ class DiscoveryReport:
     traces: dict[str, dict[str, np.ndarray]] = field(default_factory=dict, repr=False)
 
     def median_fit(self, which: str = "after") -> dict[str, float | None]:
-        """Median held-out fit % per signal (``which``: "before" or "after")."""
+        """Median held-out fit % per signal.
+
+        Parameters
+        ----------
+        which : {"before", "after"}
+            The model before or after discovery.
+        """
         fits = self.fit_after if which == "after" else self.fit_before
         out = {}
         for k in SIGNAL_KEYS:

@@ -33,7 +33,23 @@ def screen(
 ) -> CandidateRecord:
     """Screen candidate ``name`` against the current model ``state`` (its simulations ``sims``)
     on the training runs of ``split``; the record of round ``round_no`` (from 1) with the best
-    probe's score and the probe of least residual cost."""
+    probe's score and the probe of least residual cost.
+
+    Parameters
+    ----------
+    name : str
+        Effect name.
+    state : ModelState
+        The current model.
+    sims : mapping of str -> ndarray (n, 3)
+        Free-run states of each run (ωp, ωm [rad/s], p [Pa]).
+    split : RunSplit
+        Training and held-out runs.
+    sim : Simulator
+    crit : Criterion
+    round_no : int
+        Discovery round, from 1.
+    """
     cand = CANDIDATES[name]
     probes = cand.probes(split.p_bar)
     resid = np.concatenate(
