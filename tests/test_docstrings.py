@@ -20,7 +20,8 @@ When a unit is required
     A parameter carries a physical quantity when the type part of its line starts with
     ``float``, ``ndarray``, ``array_like`` or ``array``, or is a mapping whose values are
     ``ndarray``/``float`` (``mapping of str -> ndarray``, ``dict[str, ndarray]``), unless the
-    type says the values are not quantities (``of int``, ``of bool``, ``of str``, ``bool``).
+    type says the values are not quantities (``of int``, ``of bool``, ``of str``, ``bool``) or
+    it starts with ``callable``.
     Its entry (type and description) must then state a unit in square brackets: ``[Pa]``,
     ``[rad/s]``, ``[m³/rad]``, ``[N·m]``, ``[s]``, ``[1]`` for a dimensionless number, ``[SI]``
     for a bundle of SI signals or a vector of mixed SI quantities. ``str``, ``bool``, ``int``,
@@ -42,9 +43,9 @@ _SECTION = re.compile(r"^\s*(Other Parameters|Parameters)\s*$")
 _UNDERLINE = re.compile(r"^\s*-{3,}\s*$")
 _ENTRY = re.compile(r"^(?P<names>[*\w][\w*, ]*?)\s+:\s*(?P<type>.*)$")
 _QUANTITY = re.compile(r"^(float|ndarray|array_like|array)\b|(->|,)\s*(ndarray|float)\b", re.I)
-_NOT_QUANTITY = re.compile(r"\bof (int|bool|str)|\bbool\b", re.I)
-# A unit in square brackets, not an index: no word, ``)`` or ``]`` right before the ``[``.
-_UNIT = re.compile(r"(?<![\w)\]])\[[^\[\]]+\]")
+_NOT_QUANTITY = re.compile(r"\bof (int|bool|str)|\bbool\b|^callable", re.I)
+# A unit in square brackets, not an index or code: no word, ``)``, ``]`` or a backtick before it.
+_UNIT = re.compile(r"(?<![\w)\]`])\[[^\[\]]+\]")
 
 
 def _modules() -> list[Path]:

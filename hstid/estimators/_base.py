@@ -46,7 +46,14 @@ class Experiment(NamedTuple):
 
 
 def as_experiments(data: Experiment | tuple | Sequence[Experiment | tuple]) -> list[Experiment]:
-    """Normalise one ``(u, y)`` pair or a sequence of pairs to a list of 2-D/1-D float experiments."""
+    """Normalise one ``(u, y)`` pair or a sequence of pairs to a list of 2-D/1-D float
+    experiments.
+
+    Parameters
+    ----------
+    data : Experiment, (u, y) or sequence of them
+        Experiments, ``u`` (n, n_inputs) and ``y`` (n,) in SI.
+    """
     if isinstance(data, tuple) and len(data) == 2 and isinstance(data[0], np.ndarray):
         data = [data]
     out = []
@@ -84,11 +91,28 @@ class Model(Protocol):
         samples as they are; models with hidden states (OE, F ≠ 1) estimate their initial
         state by least squares over an initial window of it, so pass the whole measured
         record. ``None`` starts from zero (the "zero" policy).
+
+        Parameters
+        ----------
+        u : ndarray (n, n_inputs)
+            Inputs [SI].
+        y_init : ndarray (n,), optional
+            Measured outputs [SI].
         """
 
     def predict(self, u: np.ndarray, y: np.ndarray, horizon: int = 1) -> np.ndarray:
         """``horizon``-step-ahead prediction of ``y`` (n,), using measured outputs up to
-        ``horizon`` samples back; the first ``max_lag`` samples are the measurement."""
+        ``horizon`` samples back; the first ``max_lag`` samples are the measurement.
+
+        Parameters
+        ----------
+        u : ndarray (n, n_inputs)
+            Inputs [SI].
+        y : ndarray (n,)
+            Measured outputs [SI].
+        horizon : int
+            Prediction horizon [samples].
+        """
 
     def to_arrays(self) -> dict[str, np.ndarray]:
         """Every number of the model as named arrays (for an artifact; never a pickle)."""
@@ -164,6 +188,15 @@ def information_criteria(loss: float, n_samples: int, n_params: int) -> dict[str
     """AIC, BIC and FPE from the mean squared residual ``loss`` (MATLAB ``aic``/``fpe`` forms).
 
     AIC = N·ln(loss) + 2·d, BIC = N·ln(loss) + d·ln(N), FPE = loss·(1 + d/N)/(1 − d/N).
+
+    Parameters
+    ----------
+    loss : float
+        Mean squared residual [unit of the output squared].
+    n_samples : int
+        Number N of residuals.
+    n_params : int
+        Number d of estimated parameters.
     """
     n, d = float(n_samples), float(n_params)
     loss = max(float(loss), np.finfo(float).tiny)

@@ -57,6 +57,15 @@ def stack_signals(y: np.ndarray, u: np.ndarray, *extra: np.ndarray) -> np.ndarra
     """Stack output (n,), inputs (n, n_inputs) and extra (n,) signals as (n_signals, n).
 
     Signal 0 is ``y``, signals ``1..n_inputs`` the inputs, then ``extra`` in order.
+
+    Parameters
+    ----------
+    y : ndarray (n,)
+        Output [SI].
+    u : ndarray (n, n_inputs)
+        Inputs [SI].
+    *extra : ndarray (n,)
+        Further signals [SI] (e.g. a noise estimate).
     """
     n = y.shape[0]
     out = np.empty((1 + u.shape[1] + len(extra), n))
@@ -68,7 +77,15 @@ def stack_signals(y: np.ndarray, u: np.ndarray, *extra: np.ndarray) -> np.ndarra
 
 
 def n_rows(lengths: Sequence[int], start: int) -> int:
-    """Total number of regressor rows that experiments of ``lengths`` give from ``start`` on."""
+    """Total number of regressor rows that experiments of ``lengths`` give from ``start`` on.
+
+    Parameters
+    ----------
+    lengths : sequence of int
+        Samples of each experiment.
+    start : int
+        First usable sample.
+    """
     return int(sum(max(0, n - start) for n in lengths))
 
 
@@ -112,6 +129,11 @@ def qr_r(a: np.ndarray) -> np.ndarray:
     """Upper-triangular ``R`` (k, k) of a tall matrix ``a`` (n, k) by two-level TSQR.
 
     ``RᵀR = aᵀa``; the rows of ``R`` may differ in sign from ``numpy.linalg.qr(a)``.
+
+    Parameters
+    ----------
+    a : ndarray (n, k)
+        Tall matrix [SI], one unit per column.
     """
     n, k = a.shape
     nb = n // _BLOCK_ROWS
@@ -141,6 +163,13 @@ def r_factor(aug: np.ndarray, method: str = "qr") -> np.ndarray:
     is enough (Gauss–Newton search directions, start values); it is one large matrix product,
     which stays fast when the BLAS thread pool competes with other processes for the cores,
     where many small blocked QRs do not.
+
+    Parameters
+    ----------
+    aug : ndarray (n, k)
+        Augmented matrix [SI], one unit per column.
+    method : {"qr", "gram"}
+        How the factor is computed.
     """
     if method == "qr":
         return qr_r(aug)
@@ -163,6 +192,13 @@ def lstsq_qr(aug: np.ndarray, method: str = "qr") -> LstsqSolution:
 
     Full-rank problems use a triangular solve on ``R``; a rank-deficient ``R`` (diagonal
     below ``n·eps·max|R_ii|``) falls back to the minimum-norm solution of ``R θ = z``.
+
+    Parameters
+    ----------
+    aug : ndarray (n, d + 1)
+        Regressors and output [SI], one unit per column.
+    method : {"qr", "gram"}
+        How the triangular factor is computed (:func:`r_factor`).
     """
     n, d1 = aug.shape
     d = d1 - 1
@@ -188,6 +224,13 @@ def solve_upper(r: np.ndarray, b: np.ndarray) -> np.ndarray:
 
     Written in numpy on purpose: scipy's LAPACK wrappers run on a second OpenBLAS thread
     pool, whose wake-up after numpy's QR costs more than a small solve itself.
+
+    Parameters
+    ----------
+    r : ndarray (d, d)
+        Upper-triangular matrix [SI].
+    b : ndarray (d,) or (d, k)
+        Right-hand side [SI].
     """
     x = np.array(b, dtype=np.float64, copy=True)
     for i in range(r.shape[0] - 1, -1, -1):
@@ -198,7 +241,13 @@ def solve_upper(r: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 
 def inv_rtr(r: np.ndarray) -> np.ndarray:
-    """``(RᵀR)⁻¹`` for an upper-triangular (d, d) ``R``; pseudo-inverse if singular."""
+    """``(RᵀR)⁻¹`` for an upper-triangular (d, d) ``R``; pseudo-inverse if singular.
+
+    Parameters
+    ----------
+    r : ndarray (d, d)
+        Upper-triangular factor [SI].
+    """
     d = r.shape[0]
     diag = np.abs(np.diag(r))
     if d and diag.min() > d * np.finfo(float).eps * diag.max():
@@ -210,7 +259,19 @@ def inv_rtr(r: np.ndarray) -> np.ndarray:
 def per_input(
     value: int | Sequence[int], n_inputs: int, name: str, *, minimum: int = 0
 ) -> tuple[int, ...]:
-    """An order given as one int (same for every input) or one int per input, validated."""
+    """An order given as one int (same for every input) or one int per input, validated.
+
+    Parameters
+    ----------
+    value : int or sequence of int
+        The order.
+    n_inputs : int
+        Number of inputs.
+    name : str
+        The order's name in error messages.
+    minimum : int
+        Least allowed order.
+    """
     if np.ndim(value) == 0:
         out = (int(value),) * n_inputs
     else:
@@ -223,7 +284,17 @@ def per_input(
 
 
 def scalar_order(value: int, name: str, *, minimum: int = 0) -> int:
-    """A single non-negative integer order, validated."""
+    """A single non-negative integer order, validated.
+
+    Parameters
+    ----------
+    value : int
+        The order.
+    name : str
+        The order's name in error messages.
+    minimum : int
+        Least allowed order.
+    """
     if np.ndim(value) != 0 or int(value) != value or int(value) < minimum:
         raise ValueError(f"{name} must be an integer >= {minimum}, got {value!r}")
     return int(value)
@@ -263,13 +334,13 @@ def gauss_newton(
     jacobian : callable (θ, state) -> ndarray (n, d+1)
         ``[ψ | ε]`` at θ.
     theta0 : ndarray (d,)
-        Start.
+        Start [SI], in the units of the parameters.
     project : callable θ -> θ, optional
         Applied to every candidate (e.g. reflect unstable roots into the unit circle).
     max_iter : int
         Maximum number of accepted steps.
     tol : float
-        Stop when the relative cost decrease of an accepted step is below ``tol``.
+        Stop when the relative cost decrease of an accepted step is below ``tol`` [1].
     method : {"gram", "qr"}
         How the triangular factor of ``[ψ | ε]`` is computed (see :func:`r_factor`).
     """
@@ -334,6 +405,17 @@ def gauss_newton_fit(
 
     ``problem`` has ``residuals``, ``jacobian`` and ``project`` as :func:`gauss_newton` takes
     them and ``n_rows``, the number N of residuals.
+
+    Parameters
+    ----------
+    problem : object
+        The problem (above).
+    theta0 : ndarray (d,)
+        Start [SI], in the units of the parameters.
+    max_iter : int
+        Maximum number of accepted steps.
+    tol : float
+        Relative cost decrease that stops the iterations [1].
     """
     gn = gauss_newton(
         problem.residuals,
@@ -358,6 +440,13 @@ def reflect_into_unit_circle(p: np.ndarray, *, margin: float = 1e-6) -> np.ndarr
 
     Roots on the circle are pulled in to radius ``1 − margin``. As MATLAB's ``fstab``: the
     spectrum ``|p(e^{iω})|²`` keeps its shape (up to a constant gain).
+
+    Parameters
+    ----------
+    p : ndarray (k + 1,)
+        Coefficients ``1, p_1, …, p_k`` [1].
+    margin : float
+        Distance inside the unit circle of a root on it [1].
     """
     p = np.asarray(p, dtype=np.float64)
     if p.shape[0] <= 1:
@@ -373,7 +462,16 @@ def reflect_into_unit_circle(p: np.ndarray, *, margin: float = 1e-6) -> np.ndarr
 
 
 def check_sample_count(exps, max_lag: int, n_params: int) -> int:
-    """Rows usable after ``max_lag`` in every experiment; refuse too few for ``n_params``."""
+    """Rows usable after ``max_lag`` in every experiment; refuse too few for ``n_params``.
+
+    Parameters
+    ----------
+    exps : sequence of Experiment
+    max_lag : int
+        First usable sample of each experiment.
+    n_params : int
+        Parameters to estimate.
+    """
     n = sum(max(0, e.y.shape[0] - max_lag) for e in exps)
     if n <= n_params:
         raise ValueError(
@@ -383,7 +481,15 @@ def check_sample_count(exps, max_lag: int, n_params: int) -> int:
 
 
 def given_start(init, n_params: int) -> np.ndarray:
-    """A user-given start vector, checked against the structure's parameter count."""
+    """A user-given start vector, checked against the structure's parameter count.
+
+    Parameters
+    ----------
+    init : array_like (n_params,)
+        Start values [SI], in the units of the parameters.
+    n_params : int
+        Parameters of the structure.
+    """
     theta0 = np.asarray(init, dtype=np.float64).reshape(-1)
     if theta0.shape[0] != n_params:
         raise ValueError(

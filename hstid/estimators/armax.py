@@ -84,9 +84,9 @@ def armax(
     max_iter : int
         Maximum Gauss–Newton iterations (per stage).
     tol : float
-        Stop when an iteration lowers the criterion by less than this relative amount.
+        Stop when an iteration lowers the criterion by less than this relative amount [1].
     init : ndarray (na + Σnb + nc,), optional
-        Start values ``[a, b_1, ..., c]`` instead of Hannan–Rissanen (C is reflected into the
+        Start values (a, c [1]; b [unit of y / unit of u]) ``[a, b_1, ..., c]`` instead of Hannan–Rissanen (C is reflected into the
         unit circle first).
     n_high : int, optional
         Order of the long ARX of the Hannan–Rissanen start; default ``max(8, 3·(na + nc))``.

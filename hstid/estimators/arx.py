@@ -89,6 +89,15 @@ def arx_terms(na: int, nb: Sequence[int], nk: Sequence[int]) -> tuple[int, list[
 
     Signal 0 is ``y`` (lags 1..na, entered as ``+y``), signal ``1 + j`` input ``j`` (lags
     ``nk_j .. nk_j + nb_j − 1``).
+
+    Parameters
+    ----------
+    na : int
+        Number of output lags.
+    nb : sequence of int
+        Number of B coefficients per input.
+    nk : sequence of int
+        Input delay per input [samples].
     """
     terms = [(0, i) for i in range(1, na + 1)]
     for j, (nbj, nkj) in enumerate(zip(nb, nk)):

@@ -103,7 +103,17 @@ def estimate_family(
 
 
 def experiment_of(run: Run, inputs: list[str], target: str) -> Experiment:
-    """The (u, y) pair of one torque run: the named input signals and the target torque."""
+    """The (u, y) pair of one torque run: the named input signals and the target torque.
+
+    Parameters
+    ----------
+    run : Run
+        Torque-stage run.
+    inputs : list of str
+        Names of the input signals.
+    target : str
+        Name of the target torque (``"T_d"`` or ``"T_L"``).
+    """
     try:
         u = np.column_stack([run.signals[i] for i in inputs])
         y = run.signals[target]
