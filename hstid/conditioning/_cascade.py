@@ -52,11 +52,13 @@ def sosfiltfilt_columns(columns, sos, n_sections, zi, padlen, rows):
     Parameters
     ----------
     columns : tuple of m ndarrays (n,)
+        Signals, each in its own unit.
     sos : ndarray (m, s_max, 6)
-        Column ``c`` uses sections ``sos[c, :n_sections[c]]``.
+        Second-order sections [1]; column ``c`` uses sections ``sos[c, :n_sections[c]]``.
     n_sections : ndarray (m,) of int
+        Sections of each column's cascade.
     zi : ndarray (m, s_max, 2)
-        ``scipy.signal.sosfilt_zi`` of each column's cascade.
+        ``scipy.signal.sosfilt_zi`` of each column's cascade [1] (per unit step).
     padlen : ndarray (m,) of int
         Odd-extension length of each column, at most ``n - 1``.
     rows : ndarray (r,) of int

@@ -55,8 +55,9 @@ def zero_phase(x: np.ndarray, sos: np.ndarray) -> np.ndarray:
     Parameters
     ----------
     x : ndarray (n,) or (n, k)
-        Signal(s), time on axis 0.
+        Signal(s) [any unit, kept], time on axis 0.
     sos : ndarray (n_sections, 6)
+        Second-order sections of the filter [1].
     """
     x = np.asarray(x, dtype=np.float64)
     columns = x.reshape(x.shape[0], -1)
@@ -132,7 +133,13 @@ _PREPARED: dict[tuple, tuple[np.ndarray, np.ndarray, int]] = {}
 
 
 def settling_samples(sos: np.ndarray) -> int:
-    """Five time constants of the slowest pole of ``sos``, in samples."""
+    """Five time constants of the slowest pole of ``sos``, in samples.
+
+    Parameters
+    ----------
+    sos : ndarray (n_sections, 6)
+        Second-order sections of the filter [1].
+    """
     radius = max(float(np.abs(np.roots(section[3:])).max(initial=0.0)) for section in sos)
     if radius <= 0.0:
         return 3 * (2 * len(sos) + 1)

@@ -55,7 +55,7 @@ def condition_signals(
     Parameters
     ----------
     signals : mapping name -> ndarray (n,)
-        Signals over one time axis at ``fs_hz`` (any units; each keeps its own).
+        Signals over one time axis at ``fs_hz`` [any unit, each keeps its own].
     designs : mapping name -> dict
         :func:`channel_design` of each signal.
     keep : ndarray of int

@@ -29,6 +29,13 @@ def update_phase(x: np.ndarray, hold: int) -> int | None:
     The phase is the most common remainder, modulo ``hold``, of the rows where the value
     changes: a reading equal to the previous one (a constant speed) leaves no trace, but the
     others all fall on the same grid.
+
+    Parameters
+    ----------
+    x : ndarray (n,)
+        The logged staircase [any unit].
+    hold : int
+        Rows per reading (logging rate / reading rate).
     """
     x = np.asarray(x)
     changes = np.flatnonzero(x[1:] != x[:-1]) + 1
@@ -43,7 +50,7 @@ def interpolate_held(x: np.ndarray, fs: float, rate_hz: float) -> np.ndarray:
     Parameters
     ----------
     x : ndarray (n,)
-        The logged staircase (any unit).
+        The logged staircase [any unit].
     fs : float
         Logging rate [Hz].
     rate_hz : float

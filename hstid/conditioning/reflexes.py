@@ -47,13 +47,13 @@ def repair_missed_reflexes(
     Parameters
     ----------
     x : ndarray (n,)
-        Speed signal, any unit.
+        Speed signal [any unit, e.g. rad/s].
     drop_fraction : float
-        Relative drop that marks a suspect value, e.g. 0.2 for 20 %.
+        Relative drop that marks a suspect value [1], e.g. 0.2 for 20 %.
     max_samples : int
         Longest dip, in samples, that still counts as a missed reflex.
     min_level : float
-        Last good values at or below this level (same unit as ``x``) are never repaired: the
+        Last good values at or below this level [unit of x] are never repaired: the
         shaft may really be stopping.
     """
     x = np.asarray(x, dtype=np.float64)

@@ -86,8 +86,8 @@ def armax(
     tol : float
         Stop when an iteration lowers the criterion by less than this relative amount [1].
     init : ndarray (na + Σnb + nc,), optional
-        Start values (a, c [1]; b [unit of y / unit of u]) ``[a, b_1, ..., c]`` instead of Hannan–Rissanen (C is reflected into the
-        unit circle first).
+        Start values ``[a, b_1, ..., c]`` (a, c [1]; b [unit of y / unit of u]) instead of
+        Hannan–Rissanen (C is reflected into the unit circle first).
     n_high : int, optional
         Order of the long ARX of the Hannan–Rissanen start; default ``max(8, 3·(na + nc))``.
 

@@ -100,21 +100,21 @@ def kalman_filter(
     args : tuple
         Passed to ``transition`` unchanged.
     x0 : array_like (nx,)
-        Prior mean of the state at sample 0, in the states' units.
+        Prior mean of the state at sample 0 [SI], in the states' units.
     P0 : array_like (nx, nx)
-        Prior covariance at sample 0.
+        Prior covariance at sample 0 [SI] (products of the states' units).
     Q : array_like (nx, nx)
-        Process-noise covariance accumulated over one sample.
+        Process-noise covariance accumulated over one sample [SI].
     H : array_like (ny, nx)
-        Measurement matrix: ``y_k = H x_k + e_k``.
+        Measurement matrix: ``y_k = H x_k + e_k`` [SI] (sensor unit per state unit).
     R : array_like (ny,)
-        Variance of each sensor's noise, in the square of its unit.
+        Variance of each sensor's noise [SI], in the square of its unit.
     y : array_like (n, ny)
-        Readings (any value where ``mask`` is False).
+        Readings [SI] (any value where ``mask`` is False).
     mask : array_like (n, ny) of bool, optional
         True where sensor j delivered a reading at sample k (default: everywhere y is finite).
     fd_step : array_like (nx,), optional
-        Finite-difference step per state for ``Φ_k`` (default ``1e-6 · max(|x0_i|, 1)``).
+        Finite-difference step per state for ``Φ_k`` [SI] (default ``1e-6 · max(|x0_i|, 1)``).
     jacobian : {"central", "forward"}
         Differences for ``Φ_k``: central (``2 nx`` transitions per sample besides the mean's
         one, error O(step²)) or forward (``nx``, error O(step): half the cost).
@@ -169,6 +169,11 @@ def rts_smoother(result: KalmanResult) -> tuple[np.ndarray, np.ndarray]:
     """Rauch–Tung–Striebel smoothing of a filter run: the estimate of every state given all of
     the readings.
 
+    Parameters
+    ----------
+    result : KalmanResult
+        A filter run.
+
     Returns
     -------
     x_smooth : ndarray (n, nx)
@@ -193,7 +198,17 @@ def rts_smoother(result: KalmanResult) -> tuple[np.ndarray, np.ndarray]:
 
 @njit(cache=True)
 def linear_transition(x, k, args):
-    """``A x + B u_k`` with ``args = (A (nx, nx), B (nx, nu), u (n, nu))``."""
+    """``A x + B u_k``: a linear transition for :func:`kalman_filter`.
+
+    Parameters
+    ----------
+    x : ndarray (nx,)
+        State at sample ``k`` [SI].
+    k : int
+        Sample.
+    args : tuple
+        ``(A (nx, nx), B (nx, nu), u (n, nu))``.
+    """
     A, B, u = args
     return A @ x + B @ u[k]
 

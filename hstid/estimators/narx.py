@@ -111,7 +111,7 @@ def narx(
     n_terms : int, optional
         Largest number of terms to select (default: all independent candidates).
     err_tol : float, optional
-        Stop once the error-to-signal ratio ``1 − Σ ERR`` is at most this (e.g. 1e-3).
+        Stop once the error-to-signal ratio ``1 − Σ ERR`` is at most this [1] (e.g. 1e-3).
     criterion : {"bic", "aic"} or None
         Stop when the next term would not lower this criterion (computed from the
         orthogonal residual). Pass ``None`` to select exactly ``n_terms`` terms. BIC is the
@@ -143,6 +143,10 @@ def narx(
         simulation error from the current parameters) while that lowers the criterion
         computed from the simulation-error mean square. The FROLS ranking proposes the
         terms, the simulation error decides which stay. Ignored otherwise.
+    selection : {"frols", "simulation"}, optional
+        How the terms are chosen with ``focus="simulation"`` (module docstring): the one-step
+        FROLS terms, or a forward search on the simulation error (the default there);
+        ``"frols"`` for ``focus="prediction"``.
     max_nfev : int
         Largest number of residual evaluations of each simulation-error optimisation.
 
@@ -525,9 +529,9 @@ class NarxModel:
         Parameters
         ----------
         u : ndarray (n, n_inputs)
-            Inputs (1-D allowed for one input).
+            Inputs [SI] (1-D allowed for one input).
         y_init : ndarray (>= max_lag,), optional
-            Initial outputs (the "measured" policy); only the first ``max_lag`` are used.
+            Initial outputs [SI] (the "measured" policy); only the first ``max_lag`` are used.
             ``None`` starts from zeros (the "zero" policy).
 
         Returns
@@ -551,9 +555,9 @@ class NarxModel:
         Parameters
         ----------
         u : ndarray (n, n_inputs)
-            Inputs.
+            Inputs [SI].
         y : ndarray (n,)
-            Measured output.
+            Measured output [SI].
         horizon : int
             Prediction horizon in samples (>= 1); a horizon that reaches back before
             ``max_lag`` everywhere equals :meth:`simulate` with the measured initial outputs.
@@ -585,7 +589,12 @@ class NarxModel:
     def simulation_error(self, exps: Sequence[Experiment]) -> NarxSimulationError:
         """The free-run simulation error of this term set on ``exps`` (measured initial
         outputs) as a function of the coefficients; experiments of at most ``max_lag``
-        samples are left out."""
+        samples are left out.
+
+        Parameters
+        ----------
+        exps : sequence of Experiment
+        """
         long = [e for e in exps if e.y.shape[0] > self.max_lag]
         return NarxSimulationError(
             [self._input_part(e.u) for e in long],
@@ -623,7 +632,15 @@ class NarxModel:
 
     @classmethod
     def from_arrays(cls, arrays: dict[str, np.ndarray], description: dict[str, Any]) -> NarxModel:
-        """Rebuild a model from :meth:`to_arrays` and :meth:`describe`."""
+        """Rebuild a model from :meth:`to_arrays` and :meth:`describe`.
+
+        Parameters
+        ----------
+        arrays : dict of str -> ndarray
+            The stored arrays [SI] (coefficients in the model's units).
+        description : dict
+            The stored description.
+        """
         if description.get("family", "narx") != "narx":
             raise ValueError(f"not a NARX model description: family {description.get('family')!r}")
         model = cls(

@@ -117,7 +117,7 @@ def neural_narx(
     epochs : int
         Largest number of epochs of the one-step phase.
     lr : float
-        Adam learning rate of the one-step phase (normalised units).
+        Adam learning rate of the one-step phase [1] (normalised units).
     patience : int
         Epochs without a lower validation simulation error before a phase stops.
     seed : int
@@ -132,11 +132,11 @@ def neural_narx(
     sim_epochs : int, optional
         Largest number of epochs of the simulation phase (default ``epochs``).
     sim_lr : float, optional
-        Learning rate of the simulation phase (default ``lr / 3``: it fine-tunes).
+        Learning rate of the simulation phase [1] (default ``lr / 3``: it fine-tunes).
     weight_decay : float
-        Adam weight decay (L2) on all weights.
+        Adam weight decay (L2) on all weights [1].
     grad_clip : float or None
-        Largest gradient norm in the simulation phase (free-run gradients can explode).
+        Largest gradient norm in the simulation phase [1] (free-run gradients can explode).
     input_names, output_name :
         Signal names, kept in the model description.
     threads : int
@@ -380,9 +380,9 @@ class NeuralNarxModel:
         Parameters
         ----------
         u : ndarray (n, n_inputs)
-            Inputs (1-D allowed for one input).
+            Inputs [SI] (1-D allowed for one input).
         y_init : ndarray (>= max_lag,), optional
-            Initial outputs ("measured" policy); ``None`` starts from zero ("zero" policy).
+            Initial outputs [SI] ("measured" policy); ``None`` starts from zero ("zero" policy).
 
         Returns
         -------
@@ -409,7 +409,17 @@ class NeuralNarxModel:
 
     def predict(self, u: np.ndarray, y: np.ndarray, horizon: int = 1) -> np.ndarray:
         """``horizon``-step-ahead prediction ŷ(k | k − horizon); the first ``max_lag``
-        samples are the measurement ``y`` (n,)."""
+        samples are the measurement ``y``.
+
+        Parameters
+        ----------
+        u : ndarray (n, n_inputs)
+            Inputs [SI].
+        y : ndarray (n,)
+            Measured output [SI].
+        horizon : int
+            Prediction horizon [samples].
+        """
         u = self._check_u(u)
         y = np.asarray(y, dtype=np.float64).reshape(-1)
         if y.shape[0] != u.shape[0]:
@@ -458,7 +468,15 @@ class NeuralNarxModel:
     def from_arrays(
         cls, arrays: dict[str, np.ndarray], description: dict[str, Any]
     ) -> NeuralNarxModel:
-        """Rebuild a model from :meth:`to_arrays` and :meth:`describe`."""
+        """Rebuild a model from :meth:`to_arrays` and :meth:`describe`.
+
+        Parameters
+        ----------
+        arrays : dict of str -> ndarray
+            The stored arrays [1] (weights in normalised units).
+        description : dict
+            The stored description.
+        """
         if description.get("family", "nn") != "nn":
             raise ValueError(f"not a neural NARX description: family {description.get('family')!r}")
         n_layers = int(description["n_layers"])

@@ -68,7 +68,8 @@ def oe(
     tol : float
         Relative cost decrease below which the iterations stop [1].
     init : ndarray (Σnb + Σnf,), optional
-        Start values (b [unit of y / unit of u]; f [1]) ``[b_1, ..., f_1, ...]`` instead of ARX + Steiglitz–McBride.
+        Start values ``[b_1, ..., f_1, ...]`` (b [unit of y / unit of u]; f [1]) instead of
+        ARX + Steiglitz–McBride.
     sm_iter : int
         Number of Steiglitz–McBride iterations of the start.
 

@@ -188,7 +188,14 @@ class PolynomialModel:
         return tuple(names)
 
     def with_params(self, theta: np.ndarray) -> PolynomialModel:
-        """Same structure and metadata, parameters from the flat vector ``theta``."""
+        """Same structure and metadata, parameters from the flat vector ``theta``.
+
+        Parameters
+        ----------
+        theta : ndarray (d,)
+            Coefficients (a, c, d, f [1]; b [unit of y / unit of u]) in :attr:`param_names`
+            order.
+        """
         theta = np.asarray(theta, dtype=np.float64)
         o = self.orders
         if theta.shape != (len(self.param_names),):
@@ -220,7 +227,13 @@ class PolynomialModel:
         )
 
     def b_poly(self, j: int) -> np.ndarray:
-        """Full numerator of input ``j`` in ``q⁻¹`` including the delay: ``[0]*nk_j + b_j``."""
+        """Full numerator of input ``j`` in ``q⁻¹`` including the delay: ``[0]*nk_j + b_j``.
+
+        Parameters
+        ----------
+        j : int
+            Input index.
+        """
         return np.r_[np.zeros(self.nk[j]), self.b[j]]
 
     @property
@@ -276,9 +289,9 @@ class PolynomialModel:
         Parameters
         ----------
         u : ndarray (n, n_inputs) or (n,)
-            Inputs, known from sample 0 on.
+            Inputs [SI], known from sample 0 on.
         y_init : ndarray (>= max_lag,), optional
-            Measured outputs from sample 0 on ("measured" policy); the result repeats
+            Measured outputs [SI] from sample 0 on ("measured" policy); the result repeats
             ``y_init[:max_lag]``. With ``F = 1`` (ARX, ARMAX) the recursion continues exactly
             from those ``max_lag`` outputs. With ``F ≠ 1`` the initial state of every branch
             ``B_j/F_j`` and of ``1/A`` is estimated by least squares so that the simulated
@@ -341,9 +354,9 @@ class PolynomialModel:
         Parameters
         ----------
         u : ndarray (n, n_inputs) or (n,)
-            Inputs from sample 0 on.
+            Inputs [SI] from sample 0 on.
         y : ndarray (>= 1,)
-            Measured outputs from sample 0 on.
+            Measured outputs [SI] from sample 0 on.
         window : int, optional
             Samples fitted; default :attr:`initial_window`, capped at ``len(y)`` and ``n``.
         """
@@ -383,9 +396,9 @@ class PolynomialModel:
         Parameters
         ----------
         u : ndarray (n, n_inputs) or (n,)
-            Inputs.
+            Inputs [SI].
         y : ndarray (n,)
-            Measured outputs; ``ŷ(t)`` uses ``y`` up to ``t − horizon`` only — and, for
+            Measured outputs [SI]; ``ŷ(t)`` uses ``y`` up to ``t − horizon`` only — and, for
             ``F ≠ 1``, the initial-state window of :meth:`simulate`.
         horizon : int >= 1 or inf
             Prediction horizon [samples]; ``inf`` (or anything >= n − max_lag) is
@@ -417,7 +430,16 @@ class PolynomialModel:
         return y - lfilter(h, [1.0], eps)
 
     def prediction_errors(self, u: np.ndarray, y: np.ndarray) -> np.ndarray:
-        """One-step prediction errors ``ε = (D/C)·(A y − Σ B_j/F_j u_j)`` (n,); zero before max_lag."""
+        """One-step prediction errors ``ε = (D/C)·(A y − Σ B_j/F_j u_j)`` (n,); zero before
+        max_lag.
+
+        Parameters
+        ----------
+        u : ndarray (n, n_inputs) or (n,)
+            Inputs [SI].
+        y : ndarray (n,)
+            Measured outputs [SI].
+        """
         u = self._check_u(u)
         y = np.asarray(y, dtype=np.float64).reshape(-1)
         m, n = self.max_lag, y.shape[0]
@@ -469,7 +491,15 @@ class PolynomialModel:
     def from_arrays(
         cls, arrays: Mapping[str, np.ndarray], description: Mapping[str, Any]
     ) -> PolynomialModel:
-        """Rebuild a model from :meth:`to_arrays` and :meth:`describe` output."""
+        """Rebuild a model from :meth:`to_arrays` and :meth:`describe` output.
+
+        Parameters
+        ----------
+        arrays : mapping of str -> ndarray
+            The stored coefficients [SI] (a, c, d, f [1]; b [unit of y / unit of u]).
+        description : mapping
+            The stored description (orders, names).
+        """
         n_inputs = int(description["n_inputs"])
         model = cls(
             arrays["a"],

@@ -29,6 +29,13 @@ class Normalisation:
 
     @classmethod
     def of(cls, experiments: list[Experiment]) -> "Normalisation":
+        """Means and standard deviations (1 where a signal is constant) of the experiments.
+
+        Parameters
+        ----------
+        experiments : list of Experiment
+            Experiments in SI.
+        """
         u = np.vstack([e.u for e in experiments])
         y = np.concatenate([e.y for e in experiments])
         u_scale = u.std(axis=0)
@@ -41,15 +48,43 @@ class Normalisation:
         )
 
     def apply(self, experiments: list[Experiment]) -> list[Experiment]:
+        """The experiments in normalised units.
+
+        Parameters
+        ----------
+        experiments : list of Experiment
+            Experiments in SI.
+        """
         return [Experiment(self.u_in(e.u), self.y_in(e.y)) for e in experiments]
 
     def u_in(self, u: np.ndarray) -> np.ndarray:
+        """Inputs in normalised units.
+
+        Parameters
+        ----------
+        u : ndarray (n, n_inputs)
+            Inputs [SI].
+        """
         return (np.asarray(u, dtype=float) - self.u_mean) / self.u_scale
 
     def y_in(self, y: np.ndarray) -> np.ndarray:
+        """Output in normalised units.
+
+        Parameters
+        ----------
+        y : ndarray (n,)
+            Output [SI].
+        """
         return (np.asarray(y, dtype=float) - self.y_mean) / self.y_scale
 
     def y_out(self, y: np.ndarray) -> np.ndarray:
+        """Output back in SI.
+
+        Parameters
+        ----------
+        y : ndarray (n,)
+            Output in normalised units [1].
+        """
         return np.asarray(y) * self.y_scale + self.y_mean
 
     def to_arrays(self) -> dict[str, np.ndarray]:
@@ -77,10 +112,30 @@ class ScaledModel:
         return self.inner.max_lag
 
     def simulate(self, u: np.ndarray, y_init: np.ndarray | None = None) -> np.ndarray:
+        """The inner model's free run (:meth:`Model.simulate`) on normalised signals, in SI.
+
+        Parameters
+        ----------
+        u : ndarray (n, n_inputs)
+            Inputs [SI].
+        y_init : ndarray (n,), optional
+            Measured outputs [SI].
+        """
         y0 = None if y_init is None else self.norm.y_in(y_init)
         return self.norm.y_out(self.inner.simulate(self.norm.u_in(u), y0))
 
     def predict(self, u: np.ndarray, y: np.ndarray, horizon: int = 1) -> np.ndarray:
+        """The inner model's prediction (:meth:`Model.predict`) on normalised signals, in SI.
+
+        Parameters
+        ----------
+        u : ndarray (n, n_inputs)
+            Inputs [SI].
+        y : ndarray (n,)
+            Measured output [SI].
+        horizon : int
+            Prediction horizon [samples].
+        """
         return self.norm.y_out(self.inner.predict(self.norm.u_in(u), self.norm.y_in(y), horizon))
 
     def to_arrays(self) -> dict[str, np.ndarray]:

@@ -78,13 +78,15 @@ def fit_simulation_error(
         dynamics; θ = ``[a, b_1, ..., b_nu]``), or ``nf`` per input with ``shared=False``
         (OE; θ = ``[b_1, ..., b_nu, f_1, ..., f_nu]``).
     theta0 : ndarray (d,)
-        Start.
+        Start (a, f [1]; b [unit of y / unit of u]).
     m : int
         First scored sample of every experiment (>= every lag) [samples].
     shared : bool
         See ``nden``.
-    max_iter, tol
-        As :func:`hstid.estimators._regressors.gauss_newton`.
+    max_iter : int
+        Maximum number of accepted Gauss–Newton steps.
+    tol : float
+        Relative cost decrease that stops the iterations [1].
     """
     problem = _TransferFunctionError(exps, tuple(nb), tuple(nk), tuple(nden), m, shared)
     fit = gauss_newton_fit(problem, theta0, max_iter=max_iter, tol=tol)
@@ -221,7 +223,13 @@ class NarxSimulationError:
         self._key: bytes | None = None
 
     def subset(self, keep: Sequence[int]) -> NarxSimulationError:
-        """The same data on the terms ``keep`` (positions in this term set)."""
+        """The same data on the terms ``keep``.
+
+        Parameters
+        ----------
+        keep : sequence of int
+            Positions of the kept terms in this term set.
+        """
         out = object.__new__(NarxSimulationError)
         keep = np.asarray(keep, dtype=np.int64)
         out.max_lag, out.bounds, out.cols = self.max_lag, self.bounds, self.cols[keep]
@@ -231,15 +239,35 @@ class NarxSimulationError:
         return out
 
     def residuals(self, theta: np.ndarray) -> np.ndarray:
+        """Free-run errors ŷ − y (N,) over all experiments from sample ``max_lag`` on [SI].
+
+        Parameters
+        ----------
+        theta : ndarray (n_terms,)
+            Term coefficients [SI] (each in output units per unit of its factors).
+        """
         self._run(theta)
         return self._res
 
     def jacobian(self, theta: np.ndarray) -> np.ndarray:
+        """Jacobian (N, n_terms) of :meth:`residuals` from the sensitivity recursion.
+
+        Parameters
+        ----------
+        theta : ndarray (n_terms,)
+            Term coefficients [SI] (each in output units per unit of its factors).
+        """
         self._run(theta)
         return self._jac
 
     def loss(self, theta: np.ndarray) -> float:
-        """Mean squared simulation error; inf when a run diverged."""
+        """Mean squared simulation error; inf when a run diverged.
+
+        Parameters
+        ----------
+        theta : ndarray (n_terms,)
+            Term coefficients [SI] (each in output units per unit of its factors).
+        """
         r = self.residuals(theta)
         return float(np.mean(r * r)) if np.all(np.isfinite(r)) else np.inf
 
@@ -248,6 +276,13 @@ class NarxSimulationError:
 
         If the free run from ``theta0`` diverges, the output terms are shrunk first (see
         :meth:`start_and_fit`); ``None`` if even the model without them diverges.
+
+        Parameters
+        ----------
+        theta0 : ndarray (n_terms,)
+            Start coefficients [SI] (each in output units per unit of its factors).
+        max_nfev : int
+            Largest number of residual evaluations.
         """
         theta0 = np.asarray(theta0, dtype=np.float64)
         if not np.isfinite(self.loss(theta0)):
@@ -276,6 +311,15 @@ class NarxSimulationError:
         output terms shrunk towards zero (each by ``rho^(sum of its output lags)``: the poles
         of the linear part scaled by ``rho``), whichever of them runs free best. Returns the
         start's name (``"one_step"`` or ``"shrunk rho=…"``) and the optimiser's result.
+
+        Parameters
+        ----------
+        theta : ndarray (n_terms,)
+            Term coefficients [SI] (each in output units per unit of its factors).
+        theta_loss : float
+            Its mean squared free-run error [unit of the output squared].
+        max_nfev : int
+            Largest number of residual evaluations.
         """
         out_lag_sum = self.out_lags.sum(axis=1)
         starts = [("one_step", theta, theta_loss)]
@@ -287,7 +331,17 @@ class NarxSimulationError:
 
     def summary(self, theta: np.ndarray, iterations: int, converged: bool) -> SimulationFit:
         """The statistics at ``theta``: ``cost`` ``RSS/N`` (NaN or inf when a run diverged),
-        ``σ² = RSS/(N − d)`` (NaN when ``N <= d``), covariance ``σ² (JᵀJ)⁺``."""
+        ``σ² = RSS/(N − d)`` (NaN when ``N <= d``), covariance ``σ² (JᵀJ)⁺``.
+
+        Parameters
+        ----------
+        theta : ndarray (n_terms,)
+            Term coefficients [SI] (each in output units per unit of its factors).
+        iterations : int
+            Optimiser iterations, recorded.
+        converged : bool
+            Whether the optimiser converged, recorded.
+        """
         r = self.residuals(theta)
         J = self.jacobian(theta)
         d = theta.size
@@ -327,18 +381,18 @@ def narx_free_run(
     Parameters
     ----------
     P : ndarray (n, n_terms)
-        Product of each term's input factors per sample.
+        Product of each term's input factors per sample [SI].
     out_lags : int ndarray (n_terms, degree)
         Lag of each output factor [samples], 0 for none.
     theta : ndarray (n_terms,)
-        Term coefficients.
+        Term coefficients [SI] (each in output units per unit of its factors).
     y : ndarray (n,)
-        Output buffer: the initial state in ``y[:start]``, the free run written from ``start``
+        Output buffer [SI]: the initial state in ``y[:start]``, the free run written from ``start``
         on; NaN from the first sample that is not finite or lies outside ``bounds``.
     start : int
         First simulated sample [samples].
     bounds : (float, float)
-        Divergence interval of the output.
+        Divergence interval of the output [SI].
     """
     _narx_kernel(P, out_lags, theta, y, start, *bounds, _NO_JAC, False)
 

@@ -108,8 +108,9 @@ def greybox_kernel(
     dp_cmd, dm, p_ret, tl : ndarray (n,)
         Pump command [m³/rad], motor displacement [m³/rad], return pressure [Pa], TL [N·m].
     tl_terms : ndarray (n, 4)
-        Torque terms [SI]. The TL used is ``tl + ηtm·T0 − μm·T1 − Km·T2 − Jmw·T3`` with this theta's parameters
-        (:meth:`~hstid.complete.inputs.GreyBoxInputs.torque_terms`; zeros for a given TL).
+        Torque terms [SI]: the TL used is ``tl + ηtm·T0 − μm·T1 − Km·T2 − Jmw·T3`` with
+        this theta's parameters (:meth:`~hstid.complete.inputs.GreyBoxInputs.torque_terms`;
+        zeros for a given TL).
     td_loop, tl_loop : tuple
         The Td and the TL loop model (:func:`hstid.complete.loops.loop_arrays`): ``(start, history, theta,
         term_vars, term_lags, sources, u_ext, u_mean, u_scale, y_mean, y_scale)`` — the

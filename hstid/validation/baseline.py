@@ -47,7 +47,15 @@ class ScoreChange:
 
 
 def collect_scores(data: Any, prefix: str = "") -> dict[str, float | None]:
-    """Every score leaf of a JSON document, by path (None for an unstable, null score)."""
+    """Every score leaf of a JSON document, by path (None for an unstable, null score).
+
+    Parameters
+    ----------
+    data : object
+        The parsed JSON document (dicts, lists, numbers).
+    prefix : str
+        Path of ``data`` inside the whole document.
+    """
     out: dict[str, float | None] = {}
     if isinstance(data, dict):
         for key, value in data.items():
@@ -71,7 +79,15 @@ def collect_scores(data: Any, prefix: str = "") -> dict[str, float | None]:
 def compare_scores(baseline: Any, new: Any, *, max_drop: float = 1.0) -> list[ScoreChange]:
     """Every baseline score beside its new value; a drop of more than ``max_drop``
     percentage points, a new null or a missing score is a regression. Scores only in the new
-    file are listed as improvements (never regressions)."""
+    file are listed as improvements (never regressions).
+
+    Parameters
+    ----------
+    baseline, new : object
+        The parsed JSON documents (baseline and new scores).
+    max_drop : float
+        Largest drop that is not a regression [percentage points].
+    """
     if not math.isfinite(max_drop) or max_drop < 0:
         raise ValueError(f"the allowed drop must be a finite number >= 0, got {max_drop}")
     base, fresh = collect_scores(baseline), collect_scores(new)

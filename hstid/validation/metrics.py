@@ -43,9 +43,9 @@ def fit_percent(y: np.ndarray, y_hat: np.ndarray) -> float:
     Parameters
     ----------
     y : ndarray (n,)
-        Measured output.
+        Measured output [SI].
     y_hat : ndarray (n,)
-        Model output (simulated or predicted), same unit as ``y``.
+        Model output (simulated or predicted) [unit of y].
 
     Returns
     -------
@@ -61,7 +61,15 @@ def fit_percent(y: np.ndarray, y_hat: np.ndarray) -> float:
 
 
 def rmse(y: np.ndarray, y_hat: np.ndarray) -> float:
-    """Root-mean-square error ``sqrt(mean((y − ŷ)²))`` [unit of y]."""
+    """Root-mean-square error ``sqrt(mean((y − ŷ)²))`` [unit of y].
+
+    Parameters
+    ----------
+    y : ndarray (n,)
+        Measured output [SI].
+    y_hat : ndarray (n,)
+        Model output [unit of y].
+    """
     y, y_hat = _pair(y, y_hat)
     return float(np.sqrt(np.mean((y - y_hat) ** 2)))
 
@@ -136,9 +144,9 @@ def compare(
     model : hstid.estimators._base.Model
         Fitted model (``simulate``, ``predict``, ``max_lag``).
     u : ndarray (n, n_inputs) or (n,)
-        Inputs.
+        Inputs [SI].
     y : ndarray (n,)
-        Measured output.
+        Measured output [SI].
     mode : "simulation" or int >= 1
         Free-run simulation, or k-step-ahead prediction with horizon ``mode``.
     initial : {"measured", "zero"}
@@ -203,9 +211,9 @@ def is_bounded(y_hat: np.ndarray, y: np.ndarray) -> bool:
     Parameters
     ----------
     y_hat : ndarray (n,)
-        Model output.
+        Model output [SI].
     y : ndarray (n,)
-        Measured output (its range ``max − min`` sets the scale), same unit as ``y_hat``.
+        Measured output [unit of y_hat] (its range ``max − min`` sets the scale).
     """
     y_hat = np.asarray(y_hat, dtype=np.float64).reshape(-1)
     y = np.asarray(y, dtype=np.float64).reshape(-1)

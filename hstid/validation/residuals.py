@@ -176,10 +176,10 @@ def resid(
         A fitted model — its residuals are ``y − model.predict(u, y, horizon=1)`` after its
         first ``max_lag`` samples — or the residuals themselves.
     u : ndarray (n, n_inputs) or (n,), optional
-        Inputs (required with a model; without them the cross-correlation test is skipped).
+        Inputs [SI] (required with a model; without them the cross-correlation test is skipped).
         With a residual array, ``u`` must have the same length as the residuals.
     y : ndarray (n,), optional
-        Measured output (required with a model).
+        Measured output [SI] (required with a model).
     max_lag : int
         M, the largest lag tested [samples].
 
