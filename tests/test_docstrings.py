@@ -36,7 +36,8 @@ from pathlib import Path
 
 import pytest
 
-ROOT = Path(__file__).resolve().parents[1] / "hstid"
+# The package beside the nearest folder above this file that holds it (wherever tests/ nests it).
+ROOT = next(p / "hstid" for p in Path(__file__).resolve().parents if (p / "hstid").is_dir())
 PACKAGES = ("physics", "conditioning", "complete", "estimators", "validation")
 
 _SECTION = re.compile(r"^\s*(Other Parameters|Parameters)\s*$")
