@@ -38,9 +38,8 @@ from hstid.complete.estimation import GreyBoxSpec, estimate_greybox  # noqa: E40
 from hstid.io.artifacts import read_artifact  # noqa: E402
 from hstid.complete.simulation import simulate_greybox  # noqa: E402
 from hstid.configure import hst_params_from_config  # noqa: E402
-from hstid.stages.common import read_run  # noqa: E402
 from hstid.complete.model import estimate_complete_model  # noqa: E402
-from hstid.stages.pipeline import prepare_runs  # noqa: E402
+from hstid.stages.pipeline import chain_runs, prepare_runs  # noqa: E402
 from hstid.validation.metrics import fit_percent  # noqa: E402
 
 RUNS = ("run_09", "run_05", "run_11", "run_12")
@@ -92,7 +91,7 @@ def truth_fit(
     the model without the effect; the best is the strictest target for the gap."""
     cfg = load_config(config)
     chains = prepare_runs(sorted(folder.glob("run_*.csv")), work, cfg, through="torque")
-    runs = {c[2].run: c[2].data if c[2].data is not None else read_run(c[2].path) for c in chains}
+    runs = chain_runs(chains, "torque")
     train = TRAIN.split(",")
     nominal = estimate_complete_model(runs, cfg, train=train)
     fit_signals = DiscoveryOptions().fit_signals

@@ -17,7 +17,7 @@ from typing import Any
 import typer
 
 from ..config import Config, load_config
-from ..errors import HstidError
+from ..errors import HstidError, InputError
 from ._checks import USER_OS_ERRORS, check_file_target, check_writable_folder, os_error_message
 
 __all__ = [
@@ -25,6 +25,7 @@ __all__ = [
     "Gear",
     "Shaft",
     "load_user_config",
+    "split_names",
     "command_line",
     "progress",
     "run_over",
@@ -110,6 +111,20 @@ def _one_line(exc: BaseException) -> str:
 def load_user_config(path: Path | None) -> Config:
     """The config named by ``--config``, or the bundled default."""
     return load_config(path)
+
+
+def split_names(text: str | None, what: str = "a run would count double") -> list[str] | None:
+    """``"run_08,run_09"`` -> ``["run_08", "run_09"]``; None stays None. A name given twice
+    is refused, the message ending in ``what``."""
+    if text is None:
+        return None
+    names = [n.strip() for n in text.split(",") if n.strip()]
+    if not names:
+        raise InputError(f"empty list: {text!r}")
+    twice = sorted({n for n in names if names.count(n) > 1})
+    if twice:
+        raise InputError(f"'{twice[0]}' is named twice in {text!r}: {what}")
+    return names
 
 
 def command_line() -> str:

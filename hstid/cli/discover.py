@@ -19,15 +19,13 @@ import typer
 from rich.table import Table
 
 from ..errors import InputError
-from ..stages.common import read_run
 from ..stages.discover import check_config_rewritable, discovered_config_text, run_discover
-from ..stages.pipeline import prepare_runs
 from ..complete.discovery import ACCEPTANCE_CRITERION, DiscoveryOptions
 from ._common import (
     check_outputs,
     command_line,
     load_user_config,
-    progress,
+    split_names,
     stderr,
     stdout,
     write_json,
@@ -35,8 +33,8 @@ from ._common import (
 )
 from ._checks import check_held_out
 from ._lock import NoWait, writing_into
-from .fit import split_names
-from .greybox import check_greybox_before_work, check_greybox_training
+from ._options import Config, Workdir
+from .greybox import check_greybox_before_work, check_greybox_training, prepare_torque_runs
 
 __all__ = ["discover"]
 
@@ -50,13 +48,8 @@ def discover(
         Optional[str],
         typer.Option("--train", help="Training run(s), comma-separated; default: [greybox] train."),
     ] = None,
-    workdir: Annotated[
-        Path, typer.Option("--workdir", "-w", help="Folder of the artifacts.")
-    ] = Path("work"),
-    config: Annotated[
-        Optional[Path],
-        typer.Option("--config", "-c", help="Machine config; default: the bundled Valmet 840.2."),
-    ] = None,
+    workdir: Workdir = Path("work"),
+    config: Config = None,
     json_file: Annotated[
         Optional[Path], typer.Option("--json", help="Write the report as JSON to this file.")
     ] = None,
@@ -96,18 +89,7 @@ def discover(
     sources = check_greybox_before_work(files, workdir, cfg, train_names)
     check_held_out(train_names or cfg.greybox.train, None if sources is None else list(sources))
     with writing_into(workdir, no_wait):
-        with progress(len(files), "ingest, filter, torques") as advance:
-            chains = prepare_runs(
-                files,
-                workdir,
-                cfg,
-                through="torque",
-                command=command_line(),
-                on_run=lambda _r: advance(),
-            )
-        runs = {
-            c[2].run: c[2].data if c[2].data is not None else read_run(c[2].path) for c in chains
-        }
+        chains, runs = prepare_torque_runs(files, workdir, cfg)
         check_greybox_training(runs, cfg, train_names)
         paths = [c[2].path for c in chains]
         err = stderr()

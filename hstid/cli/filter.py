@@ -12,6 +12,7 @@ from ..stages.filter import filter_run, ingest_paths, list_runs
 from ._checks import check_writable_folder, run_folder
 from ._common import command_line, load_user_config, report_results, run_over
 from ._lock import NoWait, writing_into
+from ._options import ArtifactForce, JsonOut, Workdir
 
 __all__ = ["filter_command"]
 
@@ -25,21 +26,15 @@ def filter_command(
             show_default=False,
         ),
     ] = None,
-    workdir: Annotated[
-        Path, typer.Option("--workdir", "-w", help="Folder of the artifacts.")
-    ] = Path("."),
+    workdir: Workdir = Path("."),
     config: Annotated[
         Optional[Path],
         typer.Option(
             "--config", "-c", help="Machine config; default: the one each run was ingested with."
         ),
     ] = None,
-    force: Annotated[
-        bool, typer.Option("--force", help="Recompute even where the artifact is up to date.")
-    ] = False,
-    json_out: Annotated[
-        bool, typer.Option("--json", help="Print the results as JSON on stdout.")
-    ] = False,
+    force: ArtifactForce = False,
+    json_out: JsonOut = False,
     no_wait: NoWait = False,
 ) -> None:
     """Zero-phase Butterworth per channel, decimate and trim (thesis Appendix C.1, C.3)."""

@@ -17,7 +17,6 @@ from rich.table import Table
 from ..errors import InputError
 from ..plots import measured_vs_simulated
 from ..estimators.families import experiment_of
-from ..stages.common import read_run
 from ..stages.fit import (
     TARGETS,
     check_families,
@@ -25,7 +24,6 @@ from ..stages.fit import (
     fit_run_name,
     fit_torque_models,
 )
-from ..stages.pipeline import prepare_runs
 from ._checks import (
     check_run_folders,
     check_runs_named,
@@ -39,44 +37,27 @@ from ._common import (
     command_line,
     load_user_config,
     progress,
+    split_names,
     stderr,
     stdout,
     write_json,
 )
 from ._lock import NoWait, writing_into
+from .greybox import prepare_torque_runs
+from ._options import Config, Workdir
 
 __all__ = ["fit"]
 
 _LABEL = {"T_d": ("Td", "engine torque Td"), "T_L": ("TL", "ground torque TL")}
 
 
-def split_names(text: str | None, what: str = "a run would count double") -> list[str] | None:
-    """``"run_08,run_09"`` -> ``["run_08", "run_09"]``; None stays None. A name given twice
-    is refused, the message ending in ``what``."""
-    if text is None:
-        return None
-    names = [n.strip() for n in text.split(",") if n.strip()]
-    if not names:
-        raise InputError(f"empty list: {text!r}")
-    twice = sorted({n for n in names if names.count(n) > 1})
-    if twice:
-        raise InputError(f"'{twice[0]}' is named twice in {text!r}: {what}")
-    return names
-
-
-# The options of fit, one alias each, so that the command reads as its option table.
+# The options of fit not shared with other commands (those are in ._options), one alias
+# each, so that the command reads as its option table.
 _Files = Annotated[
     list[Path],
     typer.Argument(
         help="Raw run files, anywhere (.csv, .csv.gz, .xlsx, .mat).", show_default=False
     ),
-]
-
-_Workdir = Annotated[Path, typer.Option("--workdir", "-w", help="Folder of the artifacts.")]
-
-_Config = Annotated[
-    Optional[Path],
-    typer.Option("--config", "-c", help="Machine config; default: the bundled Valmet 840.2."),
 ]
 
 _Train = Annotated[
@@ -136,8 +117,8 @@ _Force = Annotated[
 
 def fit(
     files: _Files,
-    workdir: _Workdir = Path("work"),
-    config: _Config = None,
+    workdir: Workdir = Path("work"),
+    config: Config = None,
     train: _Train = None,
     models: _Models = None,
     json_file: _JsonFile = None,
@@ -164,7 +145,7 @@ def fit(
     train_names = split_names(train) or list(cfg.fit.train)
     _check_before_work(files, workdir, cfg, train_names, plot_run)
     with writing_into(workdir, no_wait):
-        chains, runs = _torque_runs(files, workdir, cfg, force)
+        chains, runs = prepare_torque_runs(files, workdir, cfg, force)
         _check_runs(runs, cfg, train_names, plot_run)
         name = fit_artifact_name(families or cfg.fit.models, cfg)
         out = workdir / fit_run_name(train_names) / name
@@ -183,23 +164,6 @@ def fit(
         err = stderr()
         err.print(f"fit artifact: {out}" + (" (up to date, reused)" if report.skipped else ""))
         err.print(f"plots: {', '.join(str(p) for p in shown)}")
-
-
-def _torque_runs(files: list[Path], workdir: Path, cfg, force: bool):
-    """Ingest, filter and back-calculate the torques of every file (reusing what is up to
-    date); returns the stage chains and the torque runs by name."""
-    with progress(len(files), "ingest, filter, torques") as advance:
-        chains = prepare_runs(
-            files,
-            workdir,
-            cfg,
-            through="torque",
-            force=force,
-            command=command_line(),
-            on_run=lambda _r: advance(),
-        )
-    runs = {c[2].run: c[2].data if c[2].data is not None else read_run(c[2].path) for c in chains}
-    return chains, runs
 
 
 def _check_runs(runs, cfg, train: list[str], plot_run: str | None) -> None:

@@ -19,10 +19,9 @@ from rich.table import Table
 from ..complete.model import METHODS, CompleteModel, check_ml_config
 from ..errors import InputError
 from ..physics.effects import effects_from_vector
-from ..stages.common import read_run
 from ..stages.fit import fit_run_name
 from ..stages.greybox import build_complete_model, params_record
-from ..stages.pipeline import prepare_runs
+from ..stages.pipeline import chain_runs, prepare_runs
 from ._checks import (
     check_run_folders,
     check_runs_named,
@@ -36,24 +35,25 @@ from ._common import (
     command_line,
     load_user_config,
     progress,
+    split_names,
     stderr,
     stdout,
     write_json,
 )
 from ._lock import NoWait, writing_into
-from .fit import split_names
+from ._options import Config, GreyboxForce, GreyboxMethod, RawFiles, Workdir
 
 __all__ = [
     "greybox",
     "check_method",
+    "check_greybox_options",
     "check_greybox_before_work",
     "check_greybox_training",
     "estimate_into",
+    "prepare_torque_runs",
     "prepare_complete_runs",
     "print_estimates",
     "REUSE",
-    "FORCE",
-    "METHOD",
 ]
 
 
@@ -63,12 +63,6 @@ REUSE = (
     "\\[pump], \\[efficiency], \\[inertia], \\[friction], \\[hose], \\[valves], and of \\[fit] the Td/TL "
     "inputs and the orders of the families in the loop) and hstid version are unchanged is reused, not "
     "estimated again (says 'up to date, skipped'); --force estimates."
-)
-FORCE = "Recompute even where the artifacts (ingest, filter, torque, greybox) are up to date."
-METHOD = (
-    "How the physical parameters are estimated: simulation (free-run simulation error on p, ωp, ωm) or ml "
-    "(maximum likelihood through the observer's Kalman filter, TL and Td as states with free means per run); "
-    "greybox.h5 records it and is reused only for the same method."
 )
 
 
@@ -82,9 +76,9 @@ def check_method(method: str, config=None) -> str:
     return method
 
 
-def prepare_complete_runs(files, workdir, cfg, force):
-    """Prepare the runs through the torque stage (artifacts reused when up to date): the torque
-    runs, their torque artifacts and the ingest runs, each by run name."""
+def prepare_torque_runs(files, workdir, cfg, force=False):
+    """Ingest, filter and back-calculate the torques of every file with a progress bar
+    (artifacts reused when up to date); the stage chains and the torque runs by name."""
     with progress(len(files), "ingest, filter, torques") as advance:
         chains = prepare_runs(
             files,
@@ -95,11 +89,26 @@ def prepare_complete_runs(files, workdir, cfg, force):
             command=command_line(),
             on_run=lambda _r: advance(),
         )
-    runs = {c[2].run: c[2].data if c[2].data is not None else read_run(c[2].path) for c in chains}
-    ingested = {
-        c[2].run: c[0].data if c[0].data is not None else read_run(c[0].path) for c in chains
-    }
-    return runs, {c[2].run: c[2].path for c in chains}, ingested
+    return chains, chain_runs(chains, "torque")
+
+
+def prepare_complete_runs(files, workdir, cfg, force):
+    """Prepare the runs through the torque stage (artifacts reused when up to date): the torque
+    runs, their torque artifacts and the ingest runs, each by run name."""
+    chains, runs = prepare_torque_runs(files, workdir, cfg, force)
+    return runs, {c[2].run: c[2].path for c in chains}, chain_runs(chains, "ingest")
+
+
+def check_greybox_options(files, workdir, config, train, method):
+    """Check ``--method`` and ``--train``, read the config and refuse, before anything is
+    written, what :func:`check_greybox_before_work` refuses; the config and the training runs
+    given (None for the config's)."""
+    check_method(method)
+    train_names = split_names(train)
+    cfg = load_user_config(config)
+    check_method(method, cfg)
+    check_greybox_before_work(files, workdir, cfg, train_names)
+    return cfg, train_names
 
 
 #: The measured signals the complete model is estimated on (simulation error on p, ωp, ωm).
@@ -159,16 +168,9 @@ def estimate_into(
 
 
 def greybox(
-    files: Annotated[
-        list[Path], typer.Argument(help="Raw run files, anywhere.", show_default=False)
-    ],
-    workdir: Annotated[
-        Path, typer.Option("--workdir", "-w", help="Folder of the artifacts.")
-    ] = Path("work"),
-    config: Annotated[
-        Optional[Path],
-        typer.Option("--config", "-c", help="Machine config; default: the bundled Valmet 840.2."),
-    ] = None,
+    files: RawFiles,
+    workdir: Workdir = Path("work"),
+    config: Config = None,
     train: Annotated[
         Optional[str],
         typer.Option(
@@ -182,8 +184,8 @@ def greybox(
             help='Write the estimates as JSON to this file ("skipped": true when greybox.h5 was reused).',
         ),
     ] = None,
-    force: Annotated[bool, typer.Option("--force", help=FORCE)] = False,
-    method: Annotated[str, typer.Option("--method", help=METHOD)] = "simulation",
+    force: GreyboxForce = False,
+    method: GreyboxMethod = "simulation",
     no_wait: NoWait = False,
 ) -> None:
     """Estimate the complete model's free parameters (simulation error, or maximum likelihood through the observer).
@@ -191,11 +193,7 @@ def greybox(
     {reuse}
     """
     check_outputs(folders=[workdir], files=[json_file])
-    check_method(method)
-    train_names = split_names(train)
-    cfg = load_user_config(config)
-    check_method(method, cfg)
-    check_greybox_before_work(files, workdir, cfg, train_names)
+    cfg, train_names = check_greybox_options(files, workdir, config, train, method)
     with writing_into(workdir, no_wait):
         runs, torque_paths, ingested = prepare_complete_runs(files, workdir, cfg, force)
         model, folder = estimate_into(

@@ -19,6 +19,7 @@ from ._common import (
     report_results,
 )
 from ._lock import NoWait, writing_into
+from ._options import ArtifactForce, JsonOut
 
 __all__ = ["ingest"]
 
@@ -53,12 +54,8 @@ def ingest(
             help="Shaft the n_m column was measured on; default: [sensors] n_m_shaft.",
         ),
     ] = None,
-    force: Annotated[
-        bool, typer.Option("--force", help="Recompute even where the artifact is up to date.")
-    ] = False,
-    json_out: Annotated[
-        bool, typer.Option("--json", help="Print the results as JSON on stdout.")
-    ] = False,
+    force: ArtifactForce = False,
+    json_out: JsonOut = False,
     no_wait: NoWait = False,
 ) -> None:
     """Check raw logger files and store each run in SI units, with missed reflexes repaired."""

@@ -18,8 +18,7 @@ from ..estimators._base import Experiment
 from ..io.tables import read_columns
 from ..plots import measured_vs_simulated
 from ..stages.iofit import IoOrders, io_fit
-from ._common import check_outputs, stdout, write_json
-from .fit import split_names
+from ._common import check_outputs, split_names, stdout, write_json
 
 __all__ = ["io_fit_command"]
 

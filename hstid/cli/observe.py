@@ -22,25 +22,35 @@ from ._common import (
     command_line,
     load_user_config,
     progress,
+    split_names,
     stderr,
     stdout,
     write_json,
 )
 from ._lock import NoWait, writing_into
-from .fit import split_names
+from ._options import Config, GreyboxForce, Nominal, ObservedFiles, ObserverMethod, Workdir
 from .greybox import check_greybox_before_work, check_method
 
-__all__ = ["observe"]
+__all__ = ["observe", "check_observer_options"]
+
+
+def check_observer_options(files, workdir, config, train, measure, method):
+    """Check ``--method``, ``--measure`` and ``--train``, read the config, refuse effects the
+    observer cannot carry and, before anything is written, what
+    :func:`~hstid.cli.greybox.check_greybox_before_work` refuses; the config, the training runs
+    given (None for the config's) and the sensors measured."""
+    check_method(method)
+    sensors = list(check_measure(split_names(measure, "a sensor would count double") or []))
+    train_names = split_names(train)
+    cfg = load_user_config(config)
+    check_method(method, cfg)
+    check_observer_effects(cfg)
+    check_greybox_before_work(files, workdir, cfg, train_names)
+    return cfg, train_names, sensors
 
 
 def observe(
-    files: Annotated[
-        list[Path],
-        typer.Argument(
-            help="Raw run files; a truth.h5 beside them (hstid simulate) supplies the true TL.",
-            show_default=False,
-        ),
-    ],
+    files: ObservedFiles,
     train: Annotated[
         Optional[str],
         typer.Option(
@@ -49,9 +59,7 @@ def observe(
             "default: \\[greybox] train.",
         ),
     ] = None,
-    workdir: Annotated[
-        Path, typer.Option("--workdir", "-w", help="Folder of the artifacts.")
-    ] = Path("work"),
+    workdir: Workdir = Path("work"),
     measure: Annotated[
         str,
         typer.Option(
@@ -59,17 +67,8 @@ def observe(
             help="Sensors the filter sees: p,n_p,n_m or n_p,n_m (a virtual pressure sensor).",
         ),
     ] = "p,n_p,n_m",
-    config: Annotated[
-        Optional[Path],
-        typer.Option("--config", "-c", help="Machine config; default: the bundled Valmet 840.2."),
-    ] = None,
-    nominal: Annotated[
-        bool,
-        typer.Option(
-            "--nominal",
-            help="Use the config's nominal parameters instead of the grey-box estimate.",
-        ),
-    ] = False,
+    config: Config = None,
+    nominal: Nominal = False,
     json_file: Annotated[
         Optional[Path],
         typer.Option(
@@ -84,31 +83,15 @@ def observe(
             "--plots", help="Folder for the PNG plots (p and TL with their 2σ bands, per run)."
         ),
     ] = None,
-    force: Annotated[
-        bool,
-        typer.Option(
-            "--force",
-            help="Recompute even where the artifacts (ingest, filter, torque, greybox) are up to date.",
-        ),
-    ] = False,
-    method: Annotated[
-        str,
-        typer.Option(
-            "--method",
-            help="Grey-box estimate the observer's parameters come from: simulation or ml (as hstid greybox --method).",
-        ),
-    ] = "simulation",
+    force: GreyboxForce = False,
+    method: ObserverMethod = "simulation",
     no_wait: NoWait = False,
 ) -> None:
     """Estimate the ground torque TL, the engine torque and the pressure online (a Kalman filter on the HST model)."""
     check_outputs(folders=[workdir, plots], files=[json_file])
-    check_method(method)
-    sensors = list(check_measure(split_names(measure, "a sensor would count double") or []))
-    train_names = split_names(train)
-    cfg = load_user_config(config)
-    check_method(method, cfg)
-    check_observer_effects(cfg)
-    check_greybox_before_work(files, workdir, cfg, train_names)
+    cfg, train_names, sensors = check_observer_options(
+        files, workdir, config, train, measure, method
+    )
     # One bar (rich shows one live display at a time): the runs prepared, the grey-box iterations, the runs observed.
     with (
         writing_into(workdir, no_wait),

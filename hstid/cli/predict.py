@@ -16,32 +16,24 @@ import typer
 from rich.table import Table
 
 from ..plots import measured_vs_simulated
-from ..stages.observe import check_measure, check_observer_effects
 from ..stages.predict import check_horizons, predict_files
 from ._common import (
     check_outputs,
     command_line,
-    load_user_config,
     progress,
     stderr,
     stdout,
     write_json,
 )
 from ._lock import NoWait, writing_into
-from .fit import split_names
-from .greybox import check_greybox_before_work, check_method
+from ._options import Config, GreyboxForce, Nominal, ObservedFiles, ObserverMethod, Workdir
+from .observe import check_observer_options
 
 __all__ = ["predict"]
 
 
 def predict(
-    files: Annotated[
-        list[Path],
-        typer.Argument(
-            help="Raw run files; a truth.h5 beside them (hstid simulate) supplies the true TL.",
-            show_default=False,
-        ),
-    ],
+    files: ObservedFiles,
     horizon: Annotated[
         str,
         typer.Option(
@@ -58,9 +50,7 @@ def predict(
             "default: \\[greybox] train.",
         ),
     ] = None,
-    workdir: Annotated[
-        Path, typer.Option("--workdir", "-w", help="Folder of the artifacts.")
-    ] = Path("work"),
+    workdir: Workdir = Path("work"),
     measure: Annotated[
         str,
         typer.Option(
@@ -68,17 +58,8 @@ def predict(
             help="Sensors the observer sees: p,n_p,n_m or n_p,n_m (the baselines always read p).",
         ),
     ] = "p,n_p,n_m",
-    config: Annotated[
-        Optional[Path],
-        typer.Option("--config", "-c", help="Machine config; default: the bundled Valmet 840.2."),
-    ] = None,
-    nominal: Annotated[
-        bool,
-        typer.Option(
-            "--nominal",
-            help="Use the config's nominal parameters instead of the grey-box estimate.",
-        ),
-    ] = False,
+    config: Config = None,
+    nominal: Nominal = False,
     json_file: Annotated[
         Optional[Path],
         typer.Option(
@@ -93,32 +74,16 @@ def predict(
             help="Folder for the PNG plots (measured and predicted p at the longest horizon, per run).",
         ),
     ] = None,
-    force: Annotated[
-        bool,
-        typer.Option(
-            "--force",
-            help="Recompute even where the artifacts (ingest, filter, torque, greybox) are up to date.",
-        ),
-    ] = False,
-    method: Annotated[
-        str,
-        typer.Option(
-            "--method",
-            help="Grey-box estimate the observer's parameters come from: simulation or ml (as hstid greybox --method).",
-        ),
-    ] = "simulation",
+    force: GreyboxForce = False,
+    method: ObserverMethod = "simulation",
     no_wait: NoWait = False,
 ) -> None:
     """Predict the pressure over each horizon from the observer's state, beside persistence and an ARX predictor."""
     check_outputs(folders=[workdir, plots], files=[json_file])
     horizons = check_horizons(horizon)
-    check_method(method)
-    sensors = list(check_measure(split_names(measure, "a sensor would count double") or []))
-    train_names = split_names(train)
-    cfg = load_user_config(config)
-    check_method(method, cfg)
-    check_observer_effects(cfg)
-    check_greybox_before_work(files, workdir, cfg, train_names)
+    cfg, train_names, sensors = check_observer_options(
+        files, workdir, config, train, measure, method
+    )
     # One bar: the runs prepared, the grey-box iterations, the runs observed, the runs predicted.
     with (
         writing_into(workdir, no_wait),

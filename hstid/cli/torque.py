@@ -14,6 +14,7 @@ from ..stages.torque import torque_run
 from ._checks import check_writable_folder, run_folder
 from ._common import command_line, load_user_config, report_results, run_over
 from ._lock import NoWait, writing_into
+from ._options import ArtifactForce, JsonOut, Workdir
 
 __all__ = ["torque"]
 
@@ -27,21 +28,15 @@ def torque(
             show_default=False,
         ),
     ] = None,
-    workdir: Annotated[
-        Path, typer.Option("--workdir", "-w", help="Folder of the artifacts.")
-    ] = Path("."),
+    workdir: Workdir = Path("."),
     config: Annotated[
         Optional[Path],
         typer.Option(
             "--config", "-c", help="Machine config; default: the one each run was filtered with."
         ),
     ] = None,
-    force: Annotated[
-        bool, typer.Option("--force", help="Recompute even where the artifact is up to date.")
-    ] = False,
-    json_out: Annotated[
-        bool, typer.Option("--json", help="Print the results as JSON on stdout.")
-    ] = False,
+    force: ArtifactForce = False,
+    json_out: JsonOut = False,
     no_wait: NoWait = False,
 ) -> None:
     """Back-calculate the probable torques Td and TL (thesis eqs 6.3, 6.5)."""

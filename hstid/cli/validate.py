@@ -21,20 +21,16 @@ from ..stages.validate import validate_complete_model
 from ._common import (
     check_outputs,
     command_line,
-    load_user_config,
     progress,
     stderr,
     stdout,
     write_json,
 )
 from ._lock import NoWait, writing_into
-from .fit import split_names
+from ._options import Config, GreyboxForce, GreyboxMethod, RawFiles, Workdir
 from .greybox import (
-    FORCE,
-    METHOD,
     REUSE,
-    check_greybox_before_work,
-    check_method,
+    check_greybox_options,
     estimate_into,
     prepare_complete_runs,
     print_estimates,
@@ -44,22 +40,15 @@ __all__ = ["validate"]
 
 
 def validate(
-    files: Annotated[
-        list[Path], typer.Argument(help="Raw run files, anywhere.", show_default=False)
-    ],
+    files: RawFiles,
     train: Annotated[
         Optional[str],
         typer.Option(
             "--train", help="Training run(s), comma-separated; default: \\[greybox] train (run_09)."
         ),
     ] = None,
-    workdir: Annotated[
-        Path, typer.Option("--workdir", "-w", help="Folder of the artifacts.")
-    ] = Path("work"),
-    config: Annotated[
-        Optional[Path],
-        typer.Option("--config", "-c", help="Machine config; default: the bundled Valmet 840.2."),
-    ] = None,
+    workdir: Workdir = Path("work"),
+    config: Config = None,
     json_file: Annotated[
         Optional[Path],
         typer.Option(
@@ -83,8 +72,8 @@ def validate(
             "again on every call and not stored.",
         ),
     ] = False,
-    force: Annotated[bool, typer.Option("--force", help=FORCE)] = False,
-    method: Annotated[str, typer.Option("--method", help=METHOD)] = "simulation",
+    force: GreyboxForce = False,
+    method: GreyboxMethod = "simulation",
     no_wait: NoWait = False,
 ) -> None:
     """Estimate the complete model on the training run(s) and free-run simulate every run.
@@ -92,11 +81,7 @@ def validate(
     {reuse} The runs are simulated and scored on every call.
     """
     check_outputs(folders=[workdir, plots], files=[json_file])
-    check_method(method)
-    train_names = split_names(train)
-    cfg = load_user_config(config)
-    check_method(method, cfg)
-    check_greybox_before_work(files, workdir, cfg, train_names)
+    cfg, train_names = check_greybox_options(files, workdir, config, train, method)
     with writing_into(workdir, no_wait):
         runs, torque_paths, ingested = prepare_complete_runs(files, workdir, cfg, force)
         model, folder = estimate_into(

@@ -51,7 +51,7 @@ from ..validation.metrics import fit_percent
 from .common import read_run, run_artifact_path
 from .fit import fit_run_name
 from .greybox import build_complete_model
-from .pipeline import prepare_runs
+from .pipeline import chain_runs, prepare_runs
 
 __all__ = [
     "ObserveRun",
@@ -378,7 +378,7 @@ def observe_files(
     chains = prepare_runs(
         files, workdir, config, through="torque", force=force, command=command, on_run=on_prepared
     )
-    runs = {c[2].run: c[2].data if c[2].data is not None else read_run(c[2].path) for c in chains}
+    runs = chain_runs(chains, "torque")
     train = list(train or config.greybox.train)
     missing = [r for r in train if r not in runs]
     if missing:
@@ -388,11 +388,7 @@ def observe_files(
     complete, gb_path = None, None
     if not nominal:
         gb_path = workdir / fit_run_name(train) / "greybox.h5"
-        ingested = (
-            {c[2].run: c[0].data if c[0].data is not None else read_run(c[0].path) for c in chains}
-            if method == "ml"
-            else None
-        )
+        ingested = chain_runs(chains, "ingest") if method == "ml" else None
         complete = build_complete_model(
             runs,
             config,

@@ -8,11 +8,15 @@ from pathlib import Path
 from typing import Literal
 
 from ..config import Config, load_config
-from .common import StageResult, run_artifact_path
+from ..data import Run
+from .common import StageResult, read_run, run_artifact_path
 from .filter import filter_run, filter_written
 from .ingest import PendingIngest, plan_ingest
 
-__all__ = ["prepare_runs"]
+__all__ = ["prepare_runs", "chain_runs"]
+
+#: The stages of a chain of :func:`prepare_runs`, in its order.
+_STAGES = ("ingest", "filter", "torque")
 
 
 def prepare_runs(
@@ -68,6 +72,15 @@ def prepare_runs(
         if on_run:
             on_run(chain[0].run)
     return out
+
+
+def chain_runs(
+    chains: Sequence[Sequence[StageResult]], stage: Literal["ingest", "filter", "torque"]
+) -> dict[str, Run]:
+    """The run each of :func:`prepare_runs`' chains holds after ``stage``, by the run's name:
+    the one handed on in memory where the stage made it now, else read from its artifact."""
+    k = _STAGES.index(stage)
+    return {c[-1].run: c[k].data if c[k].data is not None else read_run(c[k].path) for c in chains}
 
 
 def _ingest_and_filter(
