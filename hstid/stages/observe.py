@@ -46,6 +46,7 @@ from ..data import Run
 from ..errors import InputError
 from ..io.artifacts import ParentRecord, read_artifact, read_header, write_artifact
 from ..physics.effects import EFFECT_PARAM_NAMES, effect_vector
+from ..physics.params import SCALAR_NAMES, HstParams
 from ..units import PA_PER_BAR
 from ..validation.metrics import fit_percent
 from .common import read_run, run_artifact_path
@@ -63,6 +64,9 @@ __all__ = [
     "score_run",
     "truth_tl",
     "write_observe_artifact",
+    "write_run_artifact",
+    "model_record",
+    "model_of_record",
     "check_observer_effects",
     "P_MODES",
 ]
@@ -282,44 +286,100 @@ def write_observe_artifact(
         "state units (attribute state_units)",
     )
     datasets["observability/singular_values"] = (ob.observability.singular_values, "1")
-    n = model.noise
     attrs = {
-        "run": ob.run,
-        "train": list(train),
-        "measure": list(r.measure),
-        "states": list(STATES),
         "state_units": dict(STATE_UNITS),
         "scores": ob.scores,
         "observability": ob.observability.summary(),
         "neg_log_likelihood": float(f.neg_log_likelihood)
         if np.isfinite(f.neg_log_likelihood)
         else None,
-        "model": {
-            "params": model.params.to_dict(),
-            "pump_gain": model.pump_gain,
-            "pump_offset": model.pump_offset,
-            "T_L_mean": model.tl_mean,
-            "T_d_mean": model.td_mean,
-            "dt": model.dt,
-            "substeps": model.substeps,
-            "effect_vector": {
-                "names": list(EFFECT_PARAM_NAMES),
-                "values_si": model.effects_si().tolist(),
-            },
-            "noise": {k: getattr(n, k) for k in n.__dataclass_fields__},
-        },
+        "model": model_record(model),
     }
+    return write_run_artifact(
+        out,
+        "observe",
+        datasets,
+        attrs,
+        run=ob.run,
+        train=train,
+        measure=r.measure,
+        config=config,
+        parents=parents,
+        command=command,
+    )
+
+
+def write_run_artifact(
+    out: Path,
+    stage: str,
+    datasets: dict[str, tuple[np.ndarray, str]],
+    attrs: dict[str, Any],
+    *,
+    run: str,
+    train: Sequence[str],
+    measure: Sequence[str],
+    config: Config,
+    parents: Sequence[ParentRecord | Path],
+    command: str | None,
+) -> Path:
+    """Write one run's artifact of the observer's stages (``observe.h5``, ``predict.h5``),
+    compressed: ``attrs`` after what each of them records first (the run, the training runs,
+    the sensors the filter saw, the state names); ``out``."""
+    head = {"run": run, "train": list(train), "measure": list(measure), "states": list(STATES)}
     write_artifact(
         out,
-        stage="observe",
+        stage=stage,
         datasets=datasets,
-        attrs=attrs,
+        attrs={**head, **attrs},
         config=config,
         parents=list(parents),
         command=command,
         compress=True,
     )
     return out
+
+
+def model_record(model: ObserverModel) -> dict[str, Any]:
+    """The ``model`` record of an ``observe.h5``: everything :func:`model_of_record` needs to
+    rebuild the model the filter ran with (parameters, pump-map correction, torque means,
+    sample interval, substeps, effect vector, noise)."""
+    n = model.noise
+    return {
+        "params": model.params.to_dict(),
+        "pump_gain": model.pump_gain,
+        "pump_offset": model.pump_offset,
+        "T_L_mean": model.tl_mean,
+        "T_d_mean": model.td_mean,
+        "dt": model.dt,
+        "substeps": model.substeps,
+        "effect_vector": {
+            "names": list(EFFECT_PARAM_NAMES),
+            "values_si": model.effects_si().tolist(),
+        },
+        "noise": {k: getattr(n, k) for k in n.__dataclass_fields__},
+    }
+
+
+def model_of_record(record: dict) -> ObserverModel:
+    """The observer's model rebuilt from the ``model`` record of an ``observe.h5``
+    (:func:`model_record`): the one the filter ran with."""
+    p = record["params"]
+    tables = ("vp_disp", "vp_speed", "eta_vp", "vm_disp", "vm_speed", "eta_vm")
+    params = HstParams(
+        **{n: float(p[n]["value"]) for n in SCALAR_NAMES},
+        **{n: np.asarray(p[n]["value"], dtype=float) for n in tables},
+    )
+    return ObserverModel(
+        params,
+        ObserverNoise(**record["noise"]),
+        float(record["T_L_mean"]),
+        float(record["T_d_mean"]),
+        float(record["dt"]),
+        int(record["substeps"]),
+        float(record["pump_gain"]),
+        float(record["pump_offset"]),
+        np.asarray(record["effect_vector"]["values_si"], dtype=float),
+    )
 
 
 def observe_files(

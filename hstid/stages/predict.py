@@ -28,7 +28,6 @@ from ..complete.observer import (
     STATE_UNITS,
     STATES,
     ObserverModel,
-    ObserverNoise,
     ObserverReadings,
 )
 from ..complete.predict import (
@@ -45,15 +44,13 @@ from ..complete.runs import observer_inputs, observer_readings
 from ..config import Config
 from ..data import Run
 from ..errors import InputError
-from ..io.artifacts import ParentRecord, read_header, write_artifact
-from ..physics.params import SCALAR_NAMES, HstParams
+from ..io.artifacts import ParentRecord, read_header
 from .common import read_run, run_artifact_path
-from .observe import observe_files
+from .observe import model_of_record, observe_files, write_run_artifact
 
 __all__ = [
     "PredictRun",
     "check_horizons",
-    "model_of_record",
     "run_readings",
     "run_blackbox_signals",
     "fit_blackboxes",
@@ -104,28 +101,6 @@ def check_horizons(text: str) -> list[tuple[str, float]]:
             raise InputError(f"--horizon: '{s}' is the horizon '{same[0]}' again")
         out.append((s, h))
     return out
-
-
-def model_of_record(record: dict) -> ObserverModel:
-    """The observer's model rebuilt from the ``model`` record of an ``observe.h5``
-    (:func:`~hstid.stages.observe.write_observe_artifact`): the one the filter ran with."""
-    p = record["params"]
-    tables = ("vp_disp", "vp_speed", "eta_vp", "vm_disp", "vm_speed", "eta_vm")
-    params = HstParams(
-        **{n: float(p[n]["value"]) for n in SCALAR_NAMES},
-        **{n: np.asarray(p[n]["value"], dtype=float) for n in tables},
-    )
-    return ObserverModel(
-        params,
-        ObserverNoise(**record["noise"]),
-        float(record["T_L_mean"]),
-        float(record["T_d_mean"]),
-        float(record["dt"]),
-        int(record["substeps"]),
-        float(record["pump_gain"]),
-        float(record["pump_offset"]),
-        np.asarray(record["effect_vector"]["values_si"], dtype=float),
-    )
 
 
 def run_readings(run: Run, ingested: Run, config: Config) -> ObserverReadings:
@@ -218,10 +193,6 @@ def write_predict_artifact(
     datasets["measured/omega_p"] = (pr.omega_measured[:, 0], "rad/s")
     datasets["measured/omega_m"] = (pr.omega_measured[:, 1], "rad/s")
     attrs = {
-        "run": pr.run,
-        "train": list(train),
-        "measure": list(measure),
-        "states": list(STATES),
         "horizons_s": pr.horizons_s,
         "horizon_labels": pr.labels,
         "horizon_samples": pr.steps,
@@ -230,17 +201,18 @@ def write_predict_artifact(
         "persistence": "p(t) = p(t - k)",
         "model": "the observer's model of the parent observe.h5, from its filtered state",
     }
-    write_artifact(
+    return write_run_artifact(
         out,
-        stage="predict",
-        datasets=datasets,
-        attrs=attrs,
+        "predict",
+        datasets,
+        attrs,
+        run=pr.run,
+        train=train,
+        measure=measure,
         config=config,
-        parents=list(parents),
+        parents=parents,
         command=command,
-        compress=True,
     )
-    return out
 
 
 def predict_files(
