@@ -19,6 +19,7 @@ import typer
 from ..config import Config, load_config
 from ..errors import HstidError, InputError
 from ._checks import USER_OS_ERRORS, check_file_target, check_writable_folder, os_error_message
+from ._lock import writing_into
 
 __all__ = [
     "guarded",
@@ -143,12 +144,27 @@ def progress(total: int, description: str) -> Iterator[Callable[..., None]]:
         yield lambda *_: bar.advance(task)
 
 
-def run_over(paths: list[Path], stage: Callable[[Path], Any], label: str) -> list:
-    """Run a per-run stage over ``paths`` with a progress bar; the results in order."""
+def run_over(
+    paths: list[Path],
+    stage: Callable[..., Any],
+    name: str,
+    config: Config | None,
+    *,
+    workdir: Path,
+    force: bool,
+    no_wait: bool,
+) -> list:
+    """Run a one-stage command's ``stage`` on each run's input artifact in ``paths``, writing
+    ``<its run folder>/<name>.h5``: every run folder checked writable first, then under the
+    workdir's lock with a progress bar; the results in order."""
+    for p in paths:
+        check_writable_folder(p.parent)
     results = []
-    with progress(len(paths), label) as advance:
+    with writing_into(workdir, no_wait), progress(len(paths), name) as advance:
         for p in paths:
-            results.append(stage(p))
+            results.append(
+                stage(p, p.parent / f"{name}.h5", config, force=force, command=command_line())
+            )
             advance()
     return results
 

@@ -9,9 +9,9 @@ import typer
 
 from ..errors import InputError
 from ..stages.filter import filter_run, ingest_paths, list_runs
-from ._checks import check_writable_folder, run_folder
-from ._common import command_line, load_user_config, report_results, run_over
-from ._lock import NoWait, writing_into
+from ._checks import run_folder
+from ._common import load_user_config, report_results, run_over
+from ._lock import NoWait
 from ._options import ArtifactForce, JsonOut, Workdir
 
 __all__ = ["filter_command"]
@@ -45,16 +45,9 @@ def filter_command(
             f"{workdir}: no ingested runs (run `hstid ingest FILE... --workdir {workdir}` first)"
         )
     paths = ingest_paths([run_folder(workdir, n).name for n in names], workdir)
-    for p in paths:
-        check_writable_folder(p.parent)
-    with writing_into(workdir, no_wait):
-        results = run_over(
-            paths,
-            lambda p: filter_run(
-                p, p.parent / "filter.h5", cfg, force=force, command=command_line()
-            ),
-            "filter",
-        )
+    results = run_over(
+        paths, filter_run, "filter", cfg, workdir=workdir, force=force, no_wait=no_wait
+    )
     report_results(
         results,
         json_out,

@@ -11,9 +11,9 @@ from ..errors import InputError
 from ..stages.common import run_artifact_path
 from ..stages.filter import list_runs
 from ..stages.torque import torque_run
-from ._checks import check_writable_folder, run_folder
-from ._common import command_line, load_user_config, report_results, run_over
-from ._lock import NoWait, writing_into
+from ._checks import run_folder
+from ._common import load_user_config, report_results, run_over
+from ._lock import NoWait
 from ._options import ArtifactForce, JsonOut, Workdir
 
 __all__ = ["torque"]
@@ -58,16 +58,9 @@ def torque(
                 f"{p}: no filter artifact for run '{name}'; run `hstid filter {name} --workdir {workdir}` first"
             )
         paths.append(p)
-    for p in paths:
-        check_writable_folder(p.parent)
-    with writing_into(workdir, no_wait):
-        results = run_over(
-            paths,
-            lambda p: torque_run(
-                p, p.parent / "torque.h5", cfg, force=force, command=command_line()
-            ),
-            "torque",
-        )
+    results = run_over(
+        paths, torque_run, "torque", cfg, workdir=workdir, force=force, no_wait=no_wait
+    )
     report_results(
         results,
         json_out,
