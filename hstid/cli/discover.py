@@ -34,7 +34,8 @@ from ._common import (
 from ._checks import check_held_out
 from ._lock import NoWait, writing_into
 from ._options import Config, Workdir
-from .greybox import check_greybox_before_work, check_greybox_training, prepare_torque_runs
+from ._runs import prepare_torque_runs
+from .greybox import check_greybox_before_work, check_greybox_training
 
 __all__ = ["discover"]
 

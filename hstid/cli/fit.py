@@ -43,7 +43,7 @@ from ._common import (
     write_json,
 )
 from ._lock import NoWait, writing_into
-from .greybox import prepare_torque_runs
+from ._runs import prepare_torque_runs
 from ._options import Config, Workdir
 
 __all__ = ["fit"]

@@ -4,7 +4,7 @@
 prepares the runs (ingest, filter, torque), estimates the complete model's free parameters
 and prints them with their standard errors. It reuses an up-to-date ``W/<train>/greybox.h5``
 instead of estimating again (``--force`` estimates). The checks and steps here are shared by
-``hstid validate``, ``hstid observe`` and ``hstid discover``.
+``hstid validate``, ``hstid observe``, ``hstid predict`` and ``hstid discover``.
 """
 
 from __future__ import annotations
@@ -21,7 +21,7 @@ from ..errors import InputError
 from ..physics.effects import effects_from_vector
 from ..stages.fit import fit_run_name
 from ..stages.greybox import build_complete_model, params_record
-from ..stages.pipeline import chain_runs, prepare_runs
+from ..stages.pipeline import chain_runs
 from ._checks import (
     check_run_folders,
     check_runs_named,
@@ -41,6 +41,7 @@ from ._common import (
     write_json,
 )
 from ._lock import NoWait, writing_into
+from ._runs import prepare_torque_runs
 from ._options import Config, GreyboxForce, GreyboxMethod, RawFiles, Workdir
 
 __all__ = [
@@ -50,7 +51,6 @@ __all__ = [
     "check_greybox_before_work",
     "check_greybox_training",
     "estimate_into",
-    "prepare_torque_runs",
     "prepare_complete_runs",
     "print_estimates",
     "REUSE",
@@ -74,22 +74,6 @@ def check_method(method: str, config=None) -> str:
     if method == "ml" and config is not None:
         check_ml_config(config)
     return method
-
-
-def prepare_torque_runs(files, workdir, cfg, force=False):
-    """Ingest, filter and back-calculate the torques of every file with a progress bar
-    (artifacts reused when up to date); the stage chains and the torque runs by name."""
-    with progress(len(files), "ingest, filter, torques") as advance:
-        chains = prepare_runs(
-            files,
-            workdir,
-            cfg,
-            through="torque",
-            force=force,
-            command=command_line(),
-            on_run=lambda _r: advance(),
-        )
-    return chains, chain_runs(chains, "torque")
 
 
 def prepare_complete_runs(files, workdir, cfg, force):

@@ -1,0 +1,25 @@
+"""The front of the pipeline commands (fit, greybox, validate, discover): the runs prepared
+through the torque stage, with a progress bar."""
+
+from __future__ import annotations
+
+from ..stages.pipeline import chain_runs, prepare_runs
+from ._common import command_line, progress
+
+__all__ = ["prepare_torque_runs"]
+
+
+def prepare_torque_runs(files, workdir, cfg, force=False):
+    """Ingest, filter and back-calculate the torques of every file with a progress bar
+    (artifacts reused when up to date); the stage chains and the torque runs by name."""
+    with progress(len(files), "ingest, filter, torques") as advance:
+        chains = prepare_runs(
+            files,
+            workdir,
+            cfg,
+            through="torque",
+            force=force,
+            command=command_line(),
+            on_run=lambda _r: advance(),
+        )
+    return chains, chain_runs(chains, "torque")
