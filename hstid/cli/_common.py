@@ -17,14 +17,16 @@ from typing import Any
 import typer
 
 from ..config import Config, load_config
-from ..errors import HstidError
+from ..errors import HstidError, InputError
 from ._checks import USER_OS_ERRORS, check_file_target, check_writable_folder, os_error_message
+from ._lock import writing_into
 
 __all__ = [
     "guarded",
     "Gear",
     "Shaft",
     "load_user_config",
+    "split_names",
     "command_line",
     "progress",
     "run_over",
@@ -112,6 +114,20 @@ def load_user_config(path: Path | None) -> Config:
     return load_config(path)
 
 
+def split_names(text: str | None, what: str = "a run would count double") -> list[str] | None:
+    """``"run_08,run_09"`` -> ``["run_08", "run_09"]``; None stays None. A name given twice
+    is refused, the message ending in ``what``."""
+    if text is None:
+        return None
+    names = [n.strip() for n in text.split(",") if n.strip()]
+    if not names:
+        raise InputError(f"empty list: {text!r}")
+    twice = sorted({n for n in names if names.count(n) > 1})
+    if twice:
+        raise InputError(f"'{twice[0]}' is named twice in {text!r}: {what}")
+    return names
+
+
 def command_line() -> str:
     """This process's command line, as recorded in artifacts."""
     return " ".join(shlex.quote(a) for a in ["hstid", *sys.argv[1:]])
@@ -128,12 +144,27 @@ def progress(total: int, description: str) -> Iterator[Callable[..., None]]:
         yield lambda *_: bar.advance(task)
 
 
-def run_over(paths: list[Path], stage: Callable[[Path], Any], label: str) -> list:
-    """Run a per-run stage over ``paths`` with a progress bar; the results in order."""
+def run_over(
+    paths: list[Path],
+    stage: Callable[..., Any],
+    name: str,
+    config: Config | None,
+    *,
+    workdir: Path,
+    force: bool,
+    no_wait: bool,
+) -> list:
+    """Run a one-stage command's ``stage`` on each run's input artifact in ``paths``, writing
+    ``<its run folder>/<name>.h5``: every run folder checked writable first, then under the
+    workdir's lock with a progress bar; the results in order."""
+    for p in paths:
+        check_writable_folder(p.parent)
     results = []
-    with progress(len(paths), label) as advance:
+    with writing_into(workdir, no_wait), progress(len(paths), name) as advance:
         for p in paths:
-            results.append(stage(p))
+            results.append(
+                stage(p, p.parent / f"{name}.h5", config, force=force, command=command_line())
+            )
             advance()
     return results
 

@@ -9,9 +9,10 @@ import typer
 
 from ..errors import InputError
 from ..stages.filter import filter_run, ingest_paths, list_runs
-from ._checks import check_writable_folder, run_folder
-from ._common import command_line, load_user_config, report_results, run_over
-from ._lock import NoWait, writing_into
+from ._checks import run_folder
+from ._common import load_user_config, report_results, run_over
+from ._lock import NoWait
+from ._options import ArtifactForce, JsonOut, Workdir
 
 __all__ = ["filter_command"]
 
@@ -25,21 +26,15 @@ def filter_command(
             show_default=False,
         ),
     ] = None,
-    workdir: Annotated[
-        Path, typer.Option("--workdir", "-w", help="Folder of the artifacts.")
-    ] = Path("."),
+    workdir: Workdir = Path("."),
     config: Annotated[
         Optional[Path],
         typer.Option(
             "--config", "-c", help="Machine config; default: the one each run was ingested with."
         ),
     ] = None,
-    force: Annotated[
-        bool, typer.Option("--force", help="Recompute even where the artifact is up to date.")
-    ] = False,
-    json_out: Annotated[
-        bool, typer.Option("--json", help="Print the results as JSON on stdout.")
-    ] = False,
+    force: ArtifactForce = False,
+    json_out: JsonOut = False,
     no_wait: NoWait = False,
 ) -> None:
     """Zero-phase Butterworth per channel, decimate and trim (thesis Appendix C.1, C.3)."""
@@ -50,16 +45,9 @@ def filter_command(
             f"{workdir}: no ingested runs (run `hstid ingest FILE... --workdir {workdir}` first)"
         )
     paths = ingest_paths([run_folder(workdir, n).name for n in names], workdir)
-    for p in paths:
-        check_writable_folder(p.parent)
-    with writing_into(workdir, no_wait):
-        results = run_over(
-            paths,
-            lambda p: filter_run(
-                p, p.parent / "filter.h5", cfg, force=force, command=command_line()
-            ),
-            "filter",
-        )
+    results = run_over(
+        paths, filter_run, "filter", cfg, workdir=workdir, force=force, no_wait=no_wait
+    )
     report_results(
         results,
         json_out,
