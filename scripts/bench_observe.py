@@ -29,8 +29,12 @@ sys.path.insert(0, str(ROOT))
 
 from hstid.complete.ml import MLRun, MLSpec, estimate_ml  # noqa: E402
 from hstid.complete.model import ML_NOISE, ML_PHYSICAL, observer_noise_from_config  # noqa: E402
-from hstid.complete.observer import ObserverInputs, ObserverReadings  # noqa: E402
-from hstid.complete.observer import observability, run_observer  # noqa: E402
+from hstid.complete.observer import (  # noqa: E402
+    ObserverInputs,
+    ObserverReadings,
+    observability,
+    run_observer,
+)
 from hstid.configure import hst_params_from_config  # noqa: E402
 from hstid.config import default_config  # noqa: E402
 from hstid.complete.simulation import simulate_greybox  # noqa: E402

@@ -97,9 +97,9 @@ def greybox_kernel(
 ):
     """One closed-loop run (timing and initial state: :mod:`hstid.complete.simulation`).
 
-    One long loop on purpose: numba compiles it to a single machine loop whose per-sample state
-    (the HST, the Td/TL/governor loop states, the delay buffers) stays in registers; split into
-    helper kernels it would pass that state through arrays every substep.
+    One long loop on purpose: the per-sample state (the HST, the Td/TL/governor loop states,
+    the delay buffers) lives in local variables of one compiled function instead of being
+    passed between kernels every substep.
 
     Parameters
     ----------
