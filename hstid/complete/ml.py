@@ -41,8 +41,17 @@ standard error in ``z`` (within :data:`SENSITIVITY_STEP`), give the gradient and
 
 the expected Hessian of ``−ln L``. The step is not infinitesimal on purpose: the model's
 efficiency tables are bilinear (Tables 6.1, 6.2), so ``−ln L`` has kinks at the scale of a
-newton-metre of TL mean that a tiny difference step would read as curvature. Standard errors
-are ``sqrt(diag F⁻¹)`` at the optimum. A parameter whose standard error exceeds its value,
+newton-metre of TL mean that a tiny difference step would read as curvature.
+
+Standard errors are robust: the sandwich ``F⁻¹ B F⁻¹`` of quasi-maximum likelihood (White,
+"Maximum likelihood estimation of misspecified models", Econometrica 50(1), 1982), ``B`` the
+long-run covariance of the per-sample scores with a Bartlett window as long as the torque
+states' correlation time (:func:`robust_window`). ``F⁻¹`` alone holds only if the
+stochastic model is the plant's; on a machine it is an approximation (a governor for a
+Gauss–Markov engine torque, a ground for a Gauss–Markov TL, filtered readings for white
+ones), the innovations stay correlated and ``F⁻¹`` understates the uncertainty, while the
+sandwich carries that correlation. ``F⁻¹``'s standard errors are kept beside
+(``std_errors_model``). A parameter whose standard error exceeds its value,
 whose correlation with another exceeds :data:`CORRELATION_LIMIT`, that lies in a direction
 the data do not inform, or that sits at its bound, is reported as not identifiable with the
 reason.
@@ -53,6 +62,7 @@ Pure numerics: arrays in, arrays out; no files.
 from __future__ import annotations
 
 import dataclasses
+import math
 import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
@@ -85,6 +95,7 @@ __all__ = [
     "MLResult",
     "estimate_ml",
     "neg_log_likelihood",
+    "robust_window",
     "start_means",
 ]
 
@@ -206,10 +217,15 @@ class MLResult:
         Per run ``{"T_L_mean": …, "T_d_mean": …}`` [N·m] (estimated or the start values).
     names, units : tuple of str
         Free parameters in the order of the matrices, and their units.
-    estimates, std_errors, initial : dict of str -> float
+    estimates, initial : dict of str -> float
+    std_errors : dict of str -> float
+        Robust standard errors (the sandwich covariance, module docstring).
+    std_errors_model : dict of str -> float
+        Standard errors from the Fisher information alone (valid if the stochastic model is
+        the plant's).
     bounds : dict of str -> (float, float)
     covariance, correlation : ndarray (d, d)
-        Inverse of the Fisher information at the estimate, in the parameters' units; correlations.
+        Sandwich covariance at the estimate in the parameters' units; correlations.
     identifiable : dict of str -> str or None
         None for an identified parameter, else why it is not (σ above the value, a
         correlation above :data:`CORRELATION_LIMIT`, no information, at a bound).
@@ -235,6 +251,7 @@ class MLResult:
     units: tuple[str, ...]
     estimates: dict[str, float]
     std_errors: dict[str, float]
+    std_errors_model: dict[str, float]
     initial: dict[str, float]
     bounds: dict[str, tuple[float, float]]
     covariance: np.ndarray
@@ -409,9 +426,16 @@ def estimate_ml(
     )
     if sum(t.nll for t in cur_qn) < sum(t.nll for t in gn.cur) - tolerance:
         gn = _gauss_newton(terms, z_qn, cur_qn, tr, max_iterations, tolerance, progress)
-    z, cur, fisher, message, success = gn.z, gn.cur, gn.fisher, gn.message, gn.success
+    z, cur, message, success = gn.z, gn.cur, gn.message, gn.success
+    _, fisher, contributions = _scores(
+        terms, z, cur, tr, _sensitivity_steps(gn.fisher), per_sample=True
+    )
     x_hat = tr.x(z)
-    cov, corr, se, informed = _covariance(fisher, tr.dxdz(z))
+    _, _, se_model, _ = _covariance(fisher, tr.dxdz(z))
+    window = robust_window(noise0, dt)
+    cov, corr, se, informed = _covariance(
+        fisher, tr.dxdz(z), _robust_score_covariance(contributions, window)
+    )
     reasons = _identifiability(names, x_hat, se, corr, informed, lo, hi)
     warnings = [f"not identifiable: {n}: {why}" for n, why in reasons.items() if why]
     if not success:
@@ -426,6 +450,7 @@ def estimate_ml(
         units=units,
         estimates=dict(zip(names, map(float, x_hat))),
         std_errors=dict(zip(names, map(float, se))),
+        std_errors_model=dict(zip(names, map(float, se_model))),
         initial=dict(zip(names, map(float, x0))),
         bounds={n: (float(a), float(b)) for n, a, b in zip(names, lo, hi)},
         covariance=cov,
@@ -560,11 +585,14 @@ class _Unpacker:
 @dataclass(frozen=True)
 class _Innovations:
     """One run's joint innovations, grouped by which sensors read at a sample: per group the
-    innovations ``e`` (m, q), their covariances ``S`` (m, q, q), and ``−ln L`` of the run."""
+    innovations ``e`` (m, q), their covariances ``S`` (m, q, q), the samples they belong to
+    ``rows`` (m,), and ``−ln L`` of the run over its ``n_samples`` samples."""
 
     groups: tuple[tuple[np.ndarray, np.ndarray], ...]
     nll: float
     n_readings: int
+    rows: tuple[np.ndarray, ...] = ()
+    n_samples: int = 0
 
 
 def _innovations(model: ObserverModel, run: MLRun) -> _Innovations | None:
@@ -576,7 +604,7 @@ def _innovations(model: ObserverModel, run: MLRun) -> _Innovations | None:
     mask = run.readings.mask
     r = model.noise.reading_variance()
     state = np.array([SENSOR_STATE[s] for s in SENSORS])
-    groups, nll = [], 0.0
+    groups, group_rows, nll = [], [], 0.0
     for pattern in np.unique(mask, axis=0):
         if not pattern.any():
             continue
@@ -588,18 +616,29 @@ def _innovations(model: ObserverModel, run: MLRun) -> _Innovations | None:
         quad = np.einsum("mi,mi->m", e, np.linalg.solve(S, e[:, :, None])[:, :, 0])
         nll += 0.5 * float(np.sum(cols.size * _LOG_2PI + logdet + quad))
         groups.append((e, S))
-    return _Innovations(tuple(groups), nll, int(mask.sum()))
+        group_rows.append(rows)
+    return _Innovations(tuple(groups), nll, int(mask.sum()), tuple(group_rows), int(mask.shape[0]))
 
 
 def _scores(
-    terms, z: np.ndarray, cur: list[_Innovations], tr: ParameterScaling, steps: np.ndarray
-) -> tuple[np.ndarray, np.ndarray]:
-    """Gradient of −ln L and Fisher information in ``z`` from forward-difference
-    sensitivities (steps ``steps`` in ``z``) of the innovations and their covariances
-    (module docstring)."""
+    terms,
+    z: np.ndarray,
+    cur: list[_Innovations],
+    tr: ParameterScaling,
+    steps: np.ndarray,
+    *,
+    information: bool = True,
+    per_sample: bool = False,
+):
+    """Gradient of −ln L and Fisher information in ``z`` (None without ``information``) from
+    forward-difference sensitivities (steps ``steps`` in ``z``) of the innovations and their
+    covariances (module docstring); with ``per_sample`` also each run's score contributions
+    per sample, a list of (n_samples, d) arrays (:func:`_robust_score_covariance`)."""
     d = z.size
     grad = np.zeros(d)
-    fisher = np.zeros((d, d))
+    fisher = np.zeros((d, d)) if information else None
+    contributions = [np.zeros((t.n_samples, d)) for t in cur] if per_sample else None
+    owners = [(k, rows) for k, t in enumerate(cur) for rows in t.rows]
     de: list[list[np.ndarray]] = []
     dS: list[list[np.ndarray]] = []
     for i in range(d):
@@ -622,13 +661,17 @@ def _scores(
         a = np.einsum("mij,mj->mi", Sinv, e)  # S⁻¹ e
         SdS = [np.einsum("mij,mjk->mik", Sinv, dS[i][g]) for i in range(d)]  # S⁻¹ ∂S
         for i in range(d):
-            grad[i] += float(
-                np.sum(
-                    np.einsum("mi,mi->m", de[i][g], a)
-                    + 0.5 * np.trace(SdS[i], axis1=1, axis2=2)
-                    - 0.5 * np.einsum("mi,mij,mj->m", a, dS[i][g], a)
-                )
+            per_row = (
+                np.einsum("mi,mi->m", de[i][g], a)
+                + 0.5 * np.trace(SdS[i], axis1=1, axis2=2)
+                - 0.5 * np.einsum("mi,mij,mj->m", a, dS[i][g], a)
             )
+            grad[i] += float(np.sum(per_row))
+            if contributions is not None:
+                run, rows = owners[g]
+                contributions[run][rows, i] += per_row
+            if fisher is None:
+                continue
             wi = np.einsum("mij,mj->mi", Sinv, de[i][g])
             for j in range(i, d):
                 v = float(
@@ -638,7 +681,24 @@ def _scores(
                     )
                 )
                 fisher[i, j] = fisher[j, i] = v
+    if per_sample:
+        return grad, fisher, contributions
     return grad, fisher
+
+
+def robust_window(noise: ObserverNoise, dt: float) -> int:
+    """Largest lag of the robust score covariance [samples]: the longest correlation time of
+    the model's torque states, over which a misfit of the stochastic model keeps the
+    innovations correlated.
+
+    Parameters
+    ----------
+    noise : ObserverNoise
+    dt : float
+        Sample interval [s].
+    """
+    tau = max(noise.tl_time_constant, noise.td_time_constant)
+    return max(1, int(math.ceil(tau / dt))) if math.isfinite(tau) else 2**31
 
 
 def _physical_first(runs, params0, noise0, spec, dt, substeps, pump0, means0, iterations, tol):
@@ -753,7 +813,7 @@ def _quasi_newton(terms, z0, tr: ParameterScaling, nll0: float, max_iterations: 
             return wall, np.zeros(z.size)
         nll = sum(t.nll for t in cur)
         try:
-            grad, _ = _scores(terms, z, cur, tr, steps)
+            grad, _ = _scores(terms, z, cur, tr, steps, information=False)
         except ValueError:
             return wall, np.zeros(z.size)
         if nll < best["nll"]:
@@ -837,12 +897,40 @@ def _damped_step(
     return step, predicted
 
 
-def _covariance(fisher: np.ndarray, dxdz: np.ndarray):
+def _robust_score_covariance(contributions: list[np.ndarray], window: int) -> np.ndarray:
+    """Long-run covariance of the score, ``Σ_runs [Γ_0 + Σ_{l=1..L} (1 − l/(L+1)) (Γ_l + Γ_lᵀ)]``
+    with ``Γ_l = Σ_k g_k g_{k−l}ᵀ`` over each run's per-sample score contributions ``g_k``
+    (Bartlett weights, Newey and West 1987), ``L`` = ``window`` samples or a quarter of the run,
+    whichever is shorter.
+
+    Parameters
+    ----------
+    contributions : list of ndarray (n_samples, d)
+        Per run, the score contribution of every sample (zero where nothing was read).
+    window : int
+        Largest lag ``L`` [samples].
+    """
+    d = contributions[0].shape[1]
+    out = np.zeros((d, d))
+    for g in contributions:
+        out += g.T @ g
+        width = min(window, g.shape[0] // 4)
+        for lag in range(1, width + 1):
+            gamma = g[lag:].T @ g[:-lag]
+            out += (1.0 - lag / (width + 1.0)) * (gamma + gamma.T)
+    return out
+
+
+def _covariance(fisher: np.ndarray, dxdz: np.ndarray, score_covariance: np.ndarray | None = None):
     """Covariance (parameter units), correlation, standard errors and, per parameter, whether
-    the data inform it (no weight in a null direction of the Fisher information), from ``F`` in ``z``."""
+    the data inform it (no weight in a null direction of the Fisher information), from ``F`` in
+    ``z``: ``F⁻¹``, or with ``score_covariance`` ``B`` the sandwich ``F⁻¹ B F⁻¹``, both on the
+    informed subspace of ``F``."""
     w, v = np.linalg.eigh(0.5 * (fisher + fisher.T))
     good = w > 1e-10 * max(float(np.max(np.abs(w))), 1e-300)
     cov_z = (v[:, good] / w[good]) @ v[:, good].T
+    if score_covariance is not None:
+        cov_z = cov_z @ score_covariance @ cov_z
     informed = np.sum(v[:, ~good] ** 2, axis=1) < 1e-6
     cov = cov_z * np.outer(dxdz, dxdz)
     se = np.sqrt(np.clip(np.diag(cov), 0.0, None))
@@ -893,6 +981,7 @@ def describe(result: MLResult) -> dict[str, Any]:
             n: {
                 "value": result.estimates[n],
                 "std_error": _finite(result.std_errors[n]),
+                "std_error_model": _finite(result.std_errors_model[n]),
                 "unit": u,
                 "initial": result.initial[n],
                 "bounds": list(result.bounds[n]),

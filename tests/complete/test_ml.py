@@ -10,7 +10,14 @@ import dataclasses
 import numpy as np
 import pytest
 
-from hstid.complete.ml import MLRun, MLSpec, _innovations, estimate_ml, neg_log_likelihood
+from hstid.complete.ml import (
+    MLRun,
+    MLSpec,
+    _innovations,
+    _robust_score_covariance,
+    estimate_ml,
+    neg_log_likelihood,
+)
 from hstid.complete.observer import (
     ObserverInputs,
     ObserverModel,
@@ -134,6 +141,34 @@ def test_physical_parameters_move_from_a_wrong_start_toward_the_truth(estimates)
             ), n
         for n in ("V_over_beta", "J_mw"):
             assert res.estimates[n] == pytest.approx(truth[n], rel=0.05), n
+
+
+def test_robust_standard_errors_stay_near_the_fisher_ones_where_the_model_is_the_plant(
+    estimates,
+):
+    # The extended Kalman filter's innovations are only nearly Gaussian with the covariance it
+    # computes, so even here the sandwich is somewhat wider than F⁻¹ (1.1-2.2 times on these seeds).
+    for _, _, _, res in estimates:
+        for n in PHYSICAL:
+            ratio = res.std_errors[n] / res.std_errors_model[n]
+            assert 0.5 < ratio < 3.0, (n, ratio)
+
+
+def test_robust_score_covariance_counts_correlated_scores_as_fewer():
+    rng = np.random.default_rng(3)
+    n, phi = 40_000, 0.8
+    white = rng.standard_normal((n, 2))
+    ar = np.empty_like(white)
+    ar[0] = white[0]
+    for k in range(1, n):
+        ar[k] = phi * ar[k - 1] + np.sqrt(1.0 - phi**2) * white[k]
+    # White scores of unit variance: one per sample, whatever the window.
+    np.testing.assert_allclose(np.diag(_robust_score_covariance([white], 50)) / n, 1.0, rtol=0.15)
+    # AR(1) scores of unit variance: long-run variance (1 + φ)/(1 − φ) = 9 per sample, which
+    # the Bartlett window of 200 lags reaches within its bias and noise.
+    long_run = np.diag(_robust_score_covariance([ar], 200)) / n
+    np.testing.assert_allclose(long_run, 9.0, rtol=0.15)
+    assert np.all(np.diag(ar.T @ ar) / n < 1.2)
 
 
 def test_standard_errors_shrink_with_more_data():

@@ -109,18 +109,44 @@ def test_the_observer_predicts_the_held_out_pressure_with_a_calibrated_band(repo
         assert statistics.median(s["p_coverage_2sigma"] for s in runs) >= 0.95, runs
 
 
+def _capacitance(p: dict) -> tuple[float, float | None]:
+    """V/β [m³/Pa] and its standard error from the greybox JSON's V (β fixed)."""
+    beta = p["beta"]["value"]
+    se = p["V"]["std_error"]
+    return p["V"]["value"] / beta, None if se is None else se / beta
+
+
+def test_every_physical_estimate_covers_the_truth_or_says_it_is_not_identifiable(reports):
+    # The robust (sandwich) standard errors: on these plants the stochastic model is an
+    # approximation, and the Fisher information alone puts V/beta 10 sigma from the truth.
+    for g, _, true in reports.values():
+        p = g["params"]
+        checked = {"V_over_beta": (*_capacitance(p), true["V"]["value"] / true["beta"]["value"])}
+        checked |= {
+            n: (p[n]["value"], p[n]["std_error"], true[n]["value"])
+            for n in ("J_mw", "mu_m", "mu_p")
+        }
+        for name, (value, se, truth) in checked.items():
+            key = "V" if name == "V_over_beta" else name
+            if not p[key].get("identifiable", True):
+                continue
+            assert se is not None and abs(value - truth) <= 2.0 * se, (name, value, se, truth)
+
+
 def _ratios(g: dict, true: dict) -> dict[str, float]:
     p = g["params"]
-    return {n: p[n]["value"] / true[n]["value"] for n in ("V", "J_mw", "mu_m")}
+    ratio = {n: p[n]["value"] / true[n]["value"] for n in ("J_mw", "mu_m")}
+    ratio["V"] = _capacitance(p)[0] / (true["V"]["value"] / true["beta"]["value"])
+    return ratio
 
 
 @pytest.mark.xfail(
     strict=True,
     reason=(
-        "measured (estimate / truth, seeds 41 / 42 / 43): V/beta 0.74 / 1.11 / 0.77, "
-        "J_mw 1.53 / 7.55 / 13.1, mu_m 4.67 / 21.7 / 5.52: the observer's likelihood of the "
-        "virtual forwarder's filtered readings does not put V/beta and J_mw within 20 %, mu_m "
-        "within 30 % (docs/observer.md, 'Parameters by maximum likelihood')"
+        "measured (estimate / truth, seeds 41 / 42 / 43): V/beta 1.19 / 1.17 / 1.24, "
+        "J_mw 1.53 / 7.55 / 13.1, mu_m 4.67 / 21.7 / 5.52: with TL and Td unknown inputs, J_mw "
+        "and mu_m trade with them (reported not identifiable but on seed 41's J_mw) "
+        "(docs/observer.md, 'Parameters by maximum likelihood')"
     ),
 )
 def test_physical_parameters_within_the_targets(reports):
