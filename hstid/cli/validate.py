@@ -1,9 +1,11 @@
 """``hstid validate``: the complete model of §6.5, estimated and scored on every run.
 
-``hstid validate FILE... --train run_09 [--workdir W] [--json FILE] [--plots DIR] [--matrix]``
-estimates on the training run(s) (as ``hstid greybox``, reusing an up-to-date
-``W/<train>/greybox.h5``; ``--force`` estimates), free-run simulates every run and prints a
-runs × signals table of fit % (p, ωp, ωm) with RMSE in bar and rpm beside each.
+``hstid validate FILE... --train run_09 [--workdir W] [--horizon S[,S...]] [--json FILE]
+[--plots DIR] [--matrix]`` estimates on the training run(s) (as ``hstid greybox``, reusing an
+up-to-date ``W/<train>/greybox.h5``; ``--force`` estimates), free-run simulates every run and
+prints a runs × signals table of fit % (p, ωp, ωm) with RMSE in bar and rpm beside each; then
+the k-step prediction scores of the observer with the model's parameters (as ``hstid predict``
+with every sensor), p fit % of the model beside persistence at each horizon.
 """
 
 from __future__ import annotations
@@ -17,6 +19,9 @@ from rich.table import Table
 
 from ..complete.model import INITIAL_STATE_POLICY, estimate_complete_model, validate_runs
 from ..plots import complete_model_figure
+from ..stages.common import run_artifact_path
+from ..stages.observe import observer_effects_problem
+from ..stages.predict import DEFAULT_HORIZONS, check_horizons, horizon_samples
 from ..stages.validate import validate_complete_model
 from ._common import (
     check_outputs,
@@ -49,12 +54,21 @@ def validate(
     ] = None,
     workdir: Workdir = Path("work"),
     config: Config = None,
+    horizon: Annotated[
+        str,
+        typer.Option(
+            "--horizon",
+            help="Prediction horizons in seconds, comma-separated: the observer with the model's parameters "
+            "and every sensor predicts p over each, scored as hstid predict does (not with --matrix).",
+        ),
+    ] = DEFAULT_HORIZONS,
     json_file: Annotated[
         Optional[Path],
         typer.Option(
             "--json",
-            help="Write {run: {p, n_p, n_m, rmse, ..., greybox_skipped}} to this file (greybox_skipped: "
-            "true when the model was read from an up-to-date greybox.h5).",
+            help="Write {horizons_s, RUN: {p, n_p, n_m, rmse, ..., prediction: {<h>: {p, persistence, "
+            "blackbox, peak_rmse_bar, ...}}, greybox_skipped}} to this file (greybox_skipped: true when "
+            "the model was read from an up-to-date greybox.h5).",
         ),
     ] = None,
     plots: Annotated[
@@ -68,41 +82,51 @@ def validate(
         bool,
         typer.Option(
             "--matrix",
-            help="Also train on every run and score on every run (p fit %); these models are estimated "
-            "again on every call and not stored.",
+            help="Also train on every run and score on every run (free-run p fit %, no prediction); "
+            "these models are estimated again on every call and not stored.",
         ),
     ] = False,
     force: GreyboxForce = False,
     method: GreyboxMethod = "simulation",
     no_wait: NoWait = False,
 ) -> None:
-    """Estimate the complete model on the training run(s) and free-run simulate every run.
+    """Estimate the complete model on the training run(s), free-run simulate and k-step predict every run.
 
-    {reuse} The runs are simulated and scored on every call.
+    {reuse} The runs are simulated, observed and predicted on every call.
     """
     check_outputs(folders=[workdir, plots], files=[json_file])
+    horizons = check_horizons(horizon)
     cfg, train_names = check_greybox_options(files, workdir, config, train, method)
     with writing_into(workdir, no_wait):
         runs, torque_paths, ingested = prepare_complete_runs(files, workdir, cfg, force)
+        trained = train_names or list(cfg.greybox.train)
+        horizon_samples(horizons, 1.0 / runs[trained[0]].fs)  # refused before the estimation
         model, folder = estimate_into(
             runs, cfg, train_names, torque_paths, workdir, force, method, ingested
         )
-        results = validate_complete_model(
-            model,
-            runs,
-            cfg,
-            folder / "validate.h5",
-            parents=[folder / "greybox.h5", *torque_paths.values()],
-            command=command_line(),
-        )
+        skipped = observer_effects_problem(cfg)
+        ingest_paths = [] if skipped else [run_artifact_path(workdir, r, "ingest") for r in runs]
+        with progress(len(runs), "observer and k-step predictions") as advance:
+            results, predictions = validate_complete_model(
+                model,
+                runs,
+                cfg,
+                folder / "validate.h5",
+                parents=[folder / "greybox.h5", *torque_paths.values(), *ingest_paths],
+                command=command_line(),
+                ingested=ingested,
+                horizons=horizons,
+                on_prediction=lambda _r: advance(),
+            )
         _print_scores(model, results)
+        if predictions is not None:
+            _print_predictions(model, predictions)
+        else:
+            stderr().print(f"prediction: skipped: {skipped}")
         plot_dir = plots or folder / "plots"
         shown = [_figure(plot_dir, v, model) for v in results]
         if json_file is not None:
-            write_json(
-                json_file,
-                {v.run: {**v.to_dict(), "greybox_skipped": model.skipped} for v in results},
-            )
+            write_json(json_file, _report(model, results, predictions, horizons))
         if matrix:
             _matrix(runs, cfg, plot_dir)
         reused = " (up to date, reused)" if model.skipped else ""
@@ -149,6 +173,47 @@ def _print_scores(model, results) -> None:
     out = stdout()
     out.print(table)
     out.print(f"initial state: {INITIAL_STATE_POLICY}")
+
+
+def _report(model, results, predictions, horizons) -> dict:
+    """The JSON: ``horizons_s``, and per run the free-run scores, the prediction scores by
+    horizon (None where the observer cannot run) and ``greybox_skipped``."""
+    scores = predictions.scores() if predictions is not None else {}
+    report: dict = {"horizons_s": [h for _, h in horizons]}
+    for v in results:
+        report[v.run] = {
+            **v.to_dict(),
+            "prediction": scores.get(v.run),
+            "greybox_skipped": model.skipped,
+        }
+    return report
+
+
+def _print_predictions(model, predictions) -> None:
+    labels = [label for label, _ in predictions.horizons]
+    table = Table(
+        title="k-step prediction from the observer, every sensor: p fit % (model / persistence)"
+    )
+    table.add_column("run", justify="right")
+    for label in labels:
+        table.add_column(f"{label} s", justify="right")
+
+    def num(v):
+        return "—" if v is None else f"{v:.1f}"
+
+    for pr in predictions.runs:
+        cells = [f"{num(pr.scores[h]['p'])} / {num(pr.scores[h]['persistence'])}" for h in labels]
+        table.add_row(pr.run + (" *" if pr.run in model.train else ""), *cells)
+    held = [pr for pr in predictions.runs if pr.run not in model.train]
+    if held:
+
+        def median(h, key):
+            vals = [pr.scores[h][key] for pr in held if pr.scores[h][key] is not None]
+            return float(np.median(vals)) if vals else None
+
+        cells = [f"{num(median(h, 'p'))} / {num(median(h, 'persistence'))}" for h in labels]
+        table.add_row("median (held out)", *cells)
+    stdout().print(table)
 
 
 def _figure(folder: Path, v, model) -> Path:

@@ -68,6 +68,7 @@ __all__ = [
     "model_record",
     "model_of_record",
     "check_observer_effects",
+    "observer_effects_problem",
     "P_MODES",
 ]
 
@@ -142,13 +143,22 @@ def observer_model(
 
 def check_observer_effects(config: Config) -> None:
     """Refuse an effect of ``[greybox.effects]`` the observer's transition cannot act with
-    (:data:`~hstid.complete.observer.UNSUPPORTED_EFFECTS`)."""
+    (:func:`observer_effects_problem`)."""
+    problem = observer_effects_problem(config)
+    if problem is not None:
+        raise InputError(problem)
+
+
+def observer_effects_problem(config: Config) -> str | None:
+    """Why the observer's transition cannot act with an effect of ``[greybox.effects]``
+    (:data:`~hstid.complete.observer.UNSUPPORTED_EFFECTS`), in one line; None if it can."""
     for name in config.greybox.effects or {}:
         if name in UNSUPPORTED_EFFECTS:
-            raise InputError(
+            return (
                 f"{config.source}: [greybox.effects] {name}: hstid observe cannot act with it: "
                 f"{UNSUPPORTED_EFFECTS[name]}"
             )
+    return None
 
 
 def observe_run(

@@ -16,13 +16,14 @@ The artifact holds, per horizon, the predicted states and the two baselines' p a
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from ..complete.model import CompleteModel
 from ..complete.observer import (
     SENSORS,
     STATE_UNITS,
@@ -46,15 +47,23 @@ from ..data import Run
 from ..errors import InputError
 from ..io.artifacts import ParentRecord, read_header
 from .common import read_run, run_artifact_path
-from .observe import model_of_record, observe_files, write_run_artifact
+from .observe import model_of_record, observe_files, observe_run, observer_model, write_run_artifact
+
+#: The horizons ``hstid validate`` predicts over unless told (``--horizon``) [s].
+DEFAULT_HORIZONS = "0.1,0.5,1.0"
 
 __all__ = [
+    "DEFAULT_HORIZONS",
     "PredictRun",
     "check_horizons",
+    "horizon_samples",
     "run_readings",
     "run_blackbox_signals",
     "fit_blackboxes",
+    "horizon_blackboxes",
     "predict_run",
+    "ModelPredictions",
+    "predict_complete_model",
     "write_predict_artifact",
     "predict_files",
 ]
@@ -103,6 +112,15 @@ def check_horizons(text: str) -> list[tuple[str, float]]:
     return out
 
 
+def horizon_samples(horizons: Sequence[tuple[str, float]], dt: float) -> np.ndarray:
+    """Each horizon of :func:`check_horizons` in samples of ``dt`` [s]; refused: one that is
+    not a whole number of samples."""
+    try:
+        return horizon_steps([h for _, h in horizons], dt)
+    except ValueError as exc:
+        raise InputError(f"--horizon: {exc} (the runs' sample interval)") from None
+
+
 def run_readings(run: Run, ingested: Run, config: Config) -> ObserverReadings:
     """The observer's readings of one run (:func:`~hstid.stages.observe.observer_readings`
     with the speed channels' reading rates of ``[filter.channels]``)."""
@@ -129,6 +147,18 @@ def fit_blackboxes(train_signals: Sequence[np.ndarray], steps: Sequence[int]) ->
         raise InputError(f"--train: {exc}") from None
 
 
+def horizon_blackboxes(
+    runs: Mapping[str, Run],
+    readings: Mapping[str, ObserverReadings],
+    train: Sequence[str],
+    horizons: Sequence[tuple[str, float]],
+) -> list[BlackBoxPredictor]:
+    """:func:`fit_blackboxes` on the training runs, each horizon in samples of the first
+    training run's sample interval."""
+    steps = horizon_samples(horizons, 1.0 / runs[train[0]].fs)
+    return fit_blackboxes([run_blackbox_signals(runs[r], readings[r]) for r in train], steps)
+
+
 def predict_run(
     model: ObserverModel,
     x_filt: np.ndarray,
@@ -139,10 +169,7 @@ def predict_run(
 ) -> PredictRun:
     """The model's predictions from the filtered states ``x_filt`` (n, 5) of one run over each
     horizon, the two baselines on the same run, and the scores."""
-    try:
-        steps = horizon_steps([h for _, h in horizons], model.dt)
-    except ValueError as exc:
-        raise InputError(f"--horizon: {exc} (the runs' sample interval)") from None
+    steps = horizon_samples(horizons, model.dt)
     pred = observer_predictions(model, observer_inputs(run), x_filt, steps)
     p = readings.y[:, 0]
     signals = run_blackbox_signals(run, readings)
@@ -278,14 +305,7 @@ def predict_files(
     }
     data = {r: (read_run(paths["torque"]), read_run(paths["ingest"])) for r, paths in art.items()}
     readings = {r: run_readings(run, ing, config) for r, (run, ing) in data.items()}
-    dt = 1.0 / data[train[0]][0].fs
-    try:
-        steps = horizon_steps([h for _, h in horizons], dt)
-    except ValueError as exc:
-        raise InputError(f"--horizon: {exc} (the runs' sample interval)") from None
-    blackboxes = fit_blackboxes(
-        [run_blackbox_signals(data[r][0], readings[r]) for r in train], steps
-    )
+    blackboxes = horizon_blackboxes({r: d[0] for r, d in data.items()}, readings, train, horizons)
     train_parents = [art[r][s] for r in train for s in ("torque", "ingest")]
     results, paths = [], []
     for ob, obs_path in zip(observed, observe_paths):
@@ -310,3 +330,66 @@ def predict_files(
         if on_run:
             on_run(ob.run)
     return results, paths, gb, blackboxes
+
+
+@dataclass
+class ModelPredictions:
+    """The k-step predictions of one complete model's observer on every run: the horizons
+    (as written, in seconds), each run's :class:`PredictRun`, and the black boxes (one per
+    horizon) scored beside them."""
+
+    horizons: list[tuple[str, float]]
+    runs: list[PredictRun]
+    blackboxes: list[BlackBoxPredictor] = field(repr=False)
+
+    @property
+    def horizons_s(self) -> list[float]:
+        """The horizons [s]."""
+        return [h for _, h in self.horizons]
+
+    def scores(self) -> dict[str, dict[str, dict[str, Any]]]:
+        """``{run: {<h>: scores}}``, as ``hstid predict``'s JSON holds them under ``runs``."""
+        return {pr.run: pr.scores for pr in self.runs}
+
+
+def predict_complete_model(
+    complete: CompleteModel,
+    runs: Mapping[str, Run],
+    ingested: Mapping[str, Run],
+    config: Config,
+    horizons: Sequence[tuple[str, float]],
+    *,
+    train: Sequence[str],
+    on_run=None,
+) -> ModelPredictions:
+    """What :func:`predict_files` computes with every sensor, in memory and with ``complete``'s
+    parameters: the observer (:func:`~hstid.stages.observe.observer_model` of ``complete``) on
+    every run, its model run forward from the filtered state over each horizon, beside the black
+    boxes estimated on ``train``. No artifact is written.
+
+    Parameters
+    ----------
+    complete : CompleteModel
+        The grey-box estimate the observer's parameters come from.
+    runs, ingested : mapping of str -> Run
+        Torque-stage and ingest-stage runs by name; ``train`` among them.
+    config : Config
+    horizons : sequence of (str, float)
+        Each horizon as written and in seconds (:func:`check_horizons`).
+    train : sequence of str
+        The training runs: the torques' means and the black boxes.
+    on_run : callable, optional
+        Called with each run's name after its predictions.
+    """
+    readings = {r: run_readings(run, ingested[r], config) for r, run in runs.items()}
+    blackboxes = horizon_blackboxes(runs, readings, train, horizons)
+    train_runs = [runs[r] for r in train]
+    out = []
+    for name, run in runs.items():
+        model = observer_model(config, 1.0 / run.fs, train_runs, complete)
+        ob = observe_run(model, run, ingested[name], config)
+        x_filt = ob.result.filtered.x_filt
+        out.append(predict_run(model, x_filt, run, readings[name], horizons, blackboxes))
+        if on_run:
+            on_run(name)
+    return ModelPredictions(list(horizons), out, blackboxes)

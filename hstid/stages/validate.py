@@ -1,10 +1,12 @@
 """Validate stage: the complete model free-run simulated on every run ->
 ``W/<train>/validate.h5`` (schema ``hstid.validate/1``), the scores of Figure 6.19 beside the
-simulated signals.
+simulated signals, and the k-step prediction scores of its observer.
 
 The model comes from the grey-box stage (:func:`hstid.stages.greybox.build_complete_model`);
 :func:`validate_complete_model` scores every run with it
-(:func:`hstid.complete.model.validate_runs`) and writes the artifact.
+(:func:`hstid.complete.model.validate_runs`), predicts every run over the horizons asked for
+from the observer with the model's parameters, as ``hstid predict`` does with every sensor
+(:func:`hstid.stages.predict.predict_complete_model`), and writes the artifact.
 """
 
 from __future__ import annotations
@@ -15,9 +17,12 @@ from pathlib import Path
 import numpy as np
 
 from ..complete.model import INITIAL_STATE_POLICY, CompleteModel, RunValidation, validate_runs
+from ..complete.observer import STATE_UNITS, STATES
 from ..config import Config
 from ..data import Run
 from ..io.artifacts import ParentRecord, write_artifact
+from .observe import observer_effects_problem
+from .predict import ModelPredictions, predict_complete_model
 
 __all__ = ["validate_complete_model", "write_validate_artifact"]
 
@@ -30,8 +35,12 @@ def validate_complete_model(
     *,
     parents: Sequence[ParentRecord | Path],
     command: str | None,
-) -> list[RunValidation]:
-    """Free-run simulate and score every run with ``model`` and write ``out`` (``validate.h5``).
+    ingested: Mapping[str, Run] | None = None,
+    horizons: Sequence[tuple[str, float]] | None = None,
+    on_prediction=None,
+) -> tuple[list[RunValidation], ModelPredictions | None]:
+    """Free-run simulate and score every run with ``model``, predict every run over
+    ``horizons`` from the observer with its parameters, and write ``out`` (``validate.h5``).
 
     Parameters
     ----------
@@ -40,19 +49,47 @@ def validate_complete_model(
     runs : mapping of str -> Run
         Torque-stage runs to score.
     config : Config
-        Recorded in the artifact.
+        Recorded in the artifact; its ``[observer]`` noises are the observer's.
     out : Path
         The ``validate.h5`` to write.
     parents : sequence of path or ParentRecord
-        The ``greybox.h5`` and the runs' torque artifacts.
+        The ``greybox.h5``, the runs' torque artifacts (and their ingest artifacts, with
+        ``horizons``).
     command : str, optional
         Recorded in the artifact.
+    ingested : mapping of str -> Run, optional
+        The ingest-stage runs (the held speed readings), needed with ``horizons``.
+    horizons : sequence of (str, float), optional
+        Prediction horizons (:func:`~hstid.stages.predict.check_horizons`); None predicts
+        nothing.
+    on_prediction : callable, optional
+        Called with each run's name after its predictions.
+
+    Returns
+    -------
+    results : list of RunValidation
+    predictions : ModelPredictions or None
+        None without ``horizons``, or where the observer cannot act with an effect of
+        ``[greybox.effects]`` (:func:`~hstid.stages.observe.observer_effects_problem`).
     """
     results = validate_runs(model, runs)
+    predictions = None
+    if horizons is not None and observer_effects_problem(config) is None:
+        if ingested is None:
+            raise ValueError("predictions need the ingest-stage runs (ingested)")
+        predictions = predict_complete_model(
+            model, runs, ingested, config, horizons, train=model.train, on_run=on_prediction
+        )
     write_validate_artifact(
-        results, config, out, parents=parents, command=command, greybox_skipped=model.skipped
+        results,
+        config,
+        out,
+        parents=parents,
+        command=command,
+        greybox_skipped=model.skipped,
+        predictions=predictions,
     )
-    return results
+    return results, predictions
 
 
 def write_validate_artifact(
@@ -63,9 +100,12 @@ def write_validate_artifact(
     parents: Sequence[ParentRecord | Path],
     command: str | None,
     greybox_skipped: bool = False,
+    predictions: ModelPredictions | None = None,
 ) -> Path:
     """``validate.h5``: per run the simulated p, ωp, ωm beside the scores; ``greybox_skipped``
-    records that the model was read from an up-to-date ``greybox.h5``."""
+    records that the model was read from an up-to-date ``greybox.h5``. With ``predictions``,
+    per run and horizon ``<run>/prediction/horizon_<h>/{p,omega_p,omega_m}`` (the model's),
+    ``persistence`` and ``blackbox`` (p [Pa]), and their scores, horizons and black boxes."""
     datasets: dict[str, tuple[np.ndarray, str]] = {}
     for v in results:
         datasets[f"{v.run}/t"] = (v.t, "s")
@@ -77,6 +117,9 @@ def write_validate_artifact(
         "initial_state": INITIAL_STATE_POLICY,
         "greybox_skipped": bool(greybox_skipped),
     }
+    if predictions is not None:
+        datasets.update(_prediction_datasets(predictions))
+        attrs.update(_prediction_attrs(predictions))
     write_artifact(
         out,
         stage="validate",
@@ -88,3 +131,31 @@ def write_validate_artifact(
         compress=True,
     )
     return out
+
+
+def _prediction_datasets(predictions: ModelPredictions) -> dict[str, tuple[np.ndarray, str]]:
+    out: dict[str, tuple[np.ndarray, str]] = {}
+    for pr in predictions.runs:
+        for i, label in enumerate(pr.labels):
+            g = f"{pr.run}/prediction/horizon_{label}"
+            for s in ("p", "omega_p", "omega_m"):
+                out[f"{g}/{s}"] = (pr.predictions[i, :, STATES.index(s)], STATE_UNITS[s])
+            out[f"{g}/persistence"] = (pr.persistence[i], "Pa")
+            out[f"{g}/blackbox"] = (pr.blackbox[i], "Pa")
+    return out
+
+
+def _prediction_attrs(predictions: ModelPredictions) -> dict:
+    labels = [label for label, _ in predictions.horizons]
+    steps = predictions.runs[0].steps if predictions.runs else []
+    return {
+        "horizons_s": predictions.horizons_s,
+        "horizon_labels": labels,
+        "horizon_samples": steps,
+        "prediction": predictions.scores(),
+        "prediction_blackbox": {
+            label: b.describe() for label, b in zip(labels, predictions.blackboxes)
+        },
+        "prediction_model": "the observer with the complete model's parameters and every sensor, "
+        "run forward from its filtered state (as hstid predict)",
+    }
