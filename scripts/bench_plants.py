@@ -98,7 +98,11 @@ def one(seed: int, variation: float, train: str, scale: float, root: Path) -> di
 def _held_out_medians(rep: dict, train: list[str]) -> dict[str, float | None]:
     out = {}
     for sig in ("p", "n_p", "n_m"):
-        vals = [r[sig] for name, r in rep.items() if name not in train and r.get(sig) is not None]
+        vals = [
+            r[sig]
+            for name, r in rep.items()
+            if name not in (*train, "horizons_s") and r.get(sig) is not None
+        ]
         out[sig] = statistics.median(vals) if vals else None
     return out
 

@@ -59,10 +59,13 @@ def main() -> int:
             )
             + "\n"
         )
-        # Scores only: whether the grey-box artifact was reused says nothing about the model.
+        # Scores only, by run: whether the grey-box artifact was reused says nothing about the
+        # model, and the horizons are those of each run's prediction scores.
+        report = json.loads(val_json.read_text())
         val = {
             run: {k: v for k, v in s.items() if k != "greybox_skipped"}
-            for run, s in json.loads(val_json.read_text()).items()
+            for run, s in report.items()
+            if run != "horizons_s"
         }
         (OUT / "validate.json").write_text(json.dumps(val, indent=1, sort_keys=True) + "\n")
     print(f"wrote {OUT / 'fit.json'} and {OUT / 'validate.json'}")

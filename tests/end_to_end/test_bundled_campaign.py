@@ -89,6 +89,7 @@ def test_campaign_fit_and_validate_reach_the_reported_numbers(tmp_path):
     )
     assert result.exit_code == 0, result.output
     val = json.loads(val_json.read_text())
+    assert val.pop("horizons_s") == [0.1, 0.5, 1.0]
     held = [v for r, v in val.items() if r != "run_09"]
     assert all(v["stable"] for v in val.values())
     median_p = float(np.median([v["p"] for v in held]))

@@ -25,6 +25,7 @@ def test_validate_scores_every_run_and_writes_artifacts(tmp_path):
     )
     assert result.exit_code == 0, result.output
     scores = json.loads(out.read_text())
+    assert scores.pop("horizons_s") == [0.1, 0.5, 1.0]
     assert sorted(scores) == ["run_05", "run_09"]
     for run, s in scores.items():
         assert s["stable"] is True
@@ -56,6 +57,7 @@ def test_validate_scores_every_run_and_writes_artifacts(tmp_path):
         read_header(tmp_path / "w" / "run_09" / "greybox.h5").header == greybox.header
     )  # not rewritten
     rescored = json.loads(again.read_text())
+    assert rescored.pop("horizons_s") == [0.1, 0.5, 1.0]
     assert all(s.pop("greybox_skipped") is True for s in rescored.values())
     assert rescored == {
         run: {k: v for k, v in s.items() if k != "greybox_skipped"} for run, s in scores.items()
@@ -123,7 +125,8 @@ def test_greybox_reuses_its_artifact_until_the_config_changes_or_force(tmp_path)
         ],
     )
     assert validated.exit_code == 0, validated.output
-    assert not any(s["greybox_skipped"] for s in json.loads(out.read_text()).values())
+    runs = {k: v for k, v in json.loads(out.read_text()).items() if k != "horizons_s"}
+    assert not any(s["greybox_skipped"] for s in runs.values())
     assert "skipped" not in validated.stderr
 
 
