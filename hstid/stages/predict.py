@@ -9,6 +9,9 @@ torque means, noise) are what the complete model is run forward from
 :mod:`hstid.complete.predict` are scored beside it: persistence, and a direct k-step ARX
 predictor of p estimated on the training runs' torque and ingest artifacts.
 
+:func:`predict_complete_model` computes the same in memory for ``hstid validate``, with the
+observer of the complete model it validates and every sensor, and writes no artifact.
+
 The artifact holds, per horizon, the predicted states and the two baselines' p at every sample
 (NaN where no prediction reaches), the measured p, ωp and ωm, and the scores
 (:func:`hstid.complete.predict.score_horizon`).
