@@ -63,7 +63,7 @@ COMMANDS: dict[str, tuple[str, str, str]] = {
     "validate": (
         "validate",
         "validate",
-        "Estimate the complete model on the training run(s) and free-run simulate every run.",
+        "Estimate the complete model on the training run(s), free-run simulate and k-step predict every run.",
     ),
     "compare": (
         "compare",
