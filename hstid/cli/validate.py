@@ -121,8 +121,10 @@ def validate(
         _print_scores(model, results)
         if predictions is not None:
             _print_predictions(model, predictions)
+            for what, why in predictions.skipped.items():
+                stderr().print(f"prediction: {what} skipped: {why}", markup=False)
         else:
-            stderr().print(f"prediction: skipped: {skipped}")
+            stderr().print(f"prediction: skipped: {skipped}", markup=False)
         plot_dir = plots or folder / "plots"
         shown = [_figure(plot_dir, v, model) for v in results]
         if json_file is not None:

@@ -156,7 +156,8 @@ def observer_predictions(
 
 
 def persistence(y: np.ndarray, k: int) -> np.ndarray:
-    """``ŷ(t) = y(t − k)``, NaN for ``t < k``.
+    """``ŷ(t) = y(t − k)``, NaN for ``t < k`` (everywhere when the signal is not longer than
+    ``k``).
 
     Parameters
     ----------
@@ -167,7 +168,8 @@ def persistence(y: np.ndarray, k: int) -> np.ndarray:
     """
     y = np.asarray(y, dtype=float)
     out = np.full(y.shape, np.nan)
-    out[k:] = y[: y.shape[0] - k]
+    if k < y.shape[0]:
+        out[k:] = y[: y.shape[0] - k]
     return out
 
 
@@ -309,7 +311,10 @@ def fit_blackbox(
         if best is None or bic < best.bic:
             best = BlackBoxPredictor(int(k), int(lag), ScaledModel(res.model, norm), bic)
     if best is None:
-        raise ValueError(f"the training runs are too short for a {k}-step black-box predictor")
+        n = sum(e.y.size for e in exps)
+        raise ValueError(
+            f"the training runs are too short ({n} samples) for a {k}-step black-box predictor"
+        )
     return best
 
 
@@ -317,7 +322,7 @@ def score_horizon(
     p: np.ndarray,
     p_model: np.ndarray,
     p_persistence: np.ndarray,
-    p_blackbox: np.ndarray,
+    p_blackbox: np.ndarray | None,
     omega: np.ndarray,
     omega_model: np.ndarray,
 ) -> dict:
@@ -327,7 +332,8 @@ def score_horizon(
     Parameters
     ----------
     p, p_model, p_persistence, p_blackbox : ndarray (n,)
-        Measured and predicted pressure [Pa].
+        Measured and predicted pressure [Pa]; ``p_blackbox`` None where there is no black box
+        at this horizon (its scores None, the others' samples those of the other two).
     omega, omega_model : ndarray (n, 2)
         Measured and predicted ωp, ωm [rad/s] (scored where both are finite).
 
@@ -342,7 +348,9 @@ def score_horizon(
         the baselines predict where the model's p is finite). None where nothing is scored.
     """
     p = np.asarray(p, dtype=float)
-    base = np.isfinite(p) & np.isfinite(p_persistence) & np.isfinite(p_blackbox)
+    base = np.isfinite(p) & np.isfinite(p_persistence)
+    if p_blackbox is not None:
+        base &= np.isfinite(p_blackbox)
     ok = base & np.isfinite(p_model)
     out: dict = {
         "n_samples": int(ok.sum()),
@@ -354,9 +362,17 @@ def score_horizon(
     threshold = np.percentile(p[np.isfinite(p)], PEAK_PERCENTILE) if ok.any() else np.nan
     peaks = ok & (p > threshold)
     for name, y_hat in named.items():
-        out[name] = _round(fit_percent(p[ok], y_hat[ok]), 3) if ok.any() else None
-        out[rmse_key.get(name, f"{name}_rmse_bar")] = _rmse(p, y_hat, ok, PA_PER_BAR)
-        out[peak_key.get(name, f"peak_rmse_bar_{name}")] = _rmse(p, y_hat, peaks, PA_PER_BAR)
+        keys = (
+            name,
+            rmse_key.get(name, f"{name}_rmse_bar"),
+            peak_key.get(name, f"peak_rmse_bar_{name}"),
+        )
+        if y_hat is None:
+            out.update(dict.fromkeys(keys))
+            continue
+        out[keys[0]] = _round(fit_percent(p[ok], y_hat[ok]), 3) if ok.any() else None
+        out[keys[1]] = _rmse(p, y_hat, ok, PA_PER_BAR)
+        out[keys[2]] = _rmse(p, y_hat, peaks, PA_PER_BAR)
     out["peak_threshold_bar"] = _round(threshold / PA_PER_BAR, 4) if ok.any() else None
     out["n_peaks"] = int(peaks.sum())
     omega, omega_model = np.asarray(omega, dtype=float), np.asarray(omega_model, dtype=float)

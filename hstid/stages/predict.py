@@ -64,6 +64,7 @@ __all__ = [
     "run_blackbox_signals",
     "fit_blackboxes",
     "horizon_blackboxes",
+    "available_blackboxes",
     "predict_run",
     "ModelPredictions",
     "predict_complete_model",
@@ -162,26 +163,53 @@ def horizon_blackboxes(
     return fit_blackboxes([run_blackbox_signals(runs[r], readings[r]) for r in train], steps)
 
 
+def available_blackboxes(
+    runs: Mapping[str, Run],
+    readings: Mapping[str, ObserverReadings],
+    train: Sequence[str],
+    horizons: Sequence[tuple[str, float]],
+) -> tuple[list[BlackBoxPredictor | None], dict[str, str]]:
+    """:func:`horizon_blackboxes` where a horizon's black box cannot be estimated (training runs
+    too short for it) is None instead of refused: the black boxes, and by what was skipped
+    (``"blackbox at <h> s"``) why, in one line."""
+    steps = horizon_samples(horizons, 1.0 / runs[train[0]].fs)
+    signals = [run_blackbox_signals(runs[r], readings[r]) for r in train]
+    out: list[BlackBoxPredictor | None] = []
+    skipped: dict[str, str] = {}
+    for (label, _), k in zip(horizons, steps):
+        try:
+            out.append(fit_blackbox(signals, int(k)))
+        except ValueError as exc:
+            out.append(None)
+            skipped[f"blackbox at {label} s"] = str(exc)
+    return out, skipped
+
+
 def predict_run(
     model: ObserverModel,
     x_filt: np.ndarray,
     run: Run,
     readings: ObserverReadings,
     horizons: Sequence[tuple[str, float]],
-    blackboxes: Sequence[BlackBoxPredictor],
+    blackboxes: Sequence[BlackBoxPredictor | None],
 ) -> PredictRun:
     """The model's predictions from the filtered states ``x_filt`` (n, 5) of one run over each
-    horizon, the two baselines on the same run, and the scores."""
+    horizon, the two baselines on the same run, and the scores; a horizon whose black box is
+    None is scored without it (its p NaN, its scores None)."""
     steps = horizon_samples(horizons, model.dt)
     pred = observer_predictions(model, observer_inputs(run), x_filt, steps)
     p = readings.y[:, 0]
     signals = run_blackbox_signals(run, readings)
     omega = np.column_stack([run.signals["omega_p"], run.signals["omega_m"]]).astype(float)
     pers = np.array([persistence(p, int(k)) for k in steps])
-    bb = np.array([b.predict(signals) for b in blackboxes])
+    bb = np.array(
+        [np.full(p.shape, np.nan) if b is None else b.predict(signals) for b in blackboxes]
+    )
     scores = {
-        label: score_horizon(p, pred[i, :, 2], pers[i], bb[i], omega, pred[i, :, :2])
-        for i, (label, _) in enumerate(horizons)
+        label: score_horizon(
+            p, pred[i, :, 2], pers[i], None if b is None else bb[i], omega, pred[i, :, :2]
+        )
+        for i, ((label, _), b) in enumerate(zip(horizons, blackboxes))
     }
     return PredictRun(
         run.name,
@@ -338,12 +366,14 @@ def predict_files(
 @dataclass
 class ModelPredictions:
     """The k-step predictions of one complete model's observer on every run: the horizons
-    (as written, in seconds), each run's :class:`PredictRun`, and the black boxes (one per
-    horizon) scored beside them."""
+    (as written, in seconds), each predicted run's :class:`PredictRun`, the black boxes (one
+    per horizon, None where skipped) scored beside them, and by what was skipped (a horizon's
+    black box, a run) why, in one line."""
 
     horizons: list[tuple[str, float]]
     runs: list[PredictRun]
-    blackboxes: list[BlackBoxPredictor] = field(repr=False)
+    blackboxes: list[BlackBoxPredictor | None] = field(repr=False)
+    skipped: dict[str, str] = field(default_factory=dict)
 
     @property
     def horizons_s(self) -> list[float]:
@@ -368,7 +398,10 @@ def predict_complete_model(
     """What :func:`predict_files` computes with every sensor, in memory and with ``complete``'s
     parameters: the observer (:func:`~hstid.stages.observe.observer_model` of ``complete``) on
     every run, its model run forward from the filtered state over each horizon, beside the black
-    boxes estimated on ``train``. No artifact is written.
+    boxes estimated on ``train``. No artifact is written, and nothing is refused: a horizon's
+    black box the training runs are too short for (:func:`available_blackboxes`), or a run that
+    cannot be predicted (a sample interval its horizons are not whole numbers of), is left out
+    with its reason in :attr:`ModelPredictions.skipped`.
 
     Parameters
     ----------
@@ -385,14 +418,35 @@ def predict_complete_model(
         Called with each run's name after its predictions.
     """
     readings = {r: run_readings(run, ingested[r], config) for r, run in runs.items()}
-    blackboxes = horizon_blackboxes(runs, readings, train, horizons)
+    blackboxes, skipped = available_blackboxes(runs, readings, train, horizons)
     train_runs = [runs[r] for r in train]
     out = []
     for name, run in runs.items():
         model = observer_model(config, 1.0 / run.fs, train_runs, complete)
-        ob = observe_run(model, run, ingested[name], config)
-        x_filt = ob.result.filtered.x_filt
-        out.append(predict_run(model, x_filt, run, readings[name], horizons, blackboxes))
+        problems = _unpredictable(run, horizons)
+        skipped.update(problems)
+        if name not in problems:
+            ob = observe_run(model, run, ingested[name], config)
+            x_filt = ob.result.filtered.x_filt
+            out.append(predict_run(model, x_filt, run, readings[name], horizons, blackboxes))
         if on_run:
             on_run(name)
-    return ModelPredictions(list(horizons), out, blackboxes)
+    return ModelPredictions(list(horizons), out, blackboxes, skipped)
+
+
+def _unpredictable(run: Run, horizons: Sequence[tuple[str, float]]) -> dict[str, str]:
+    """By what of ``run`` cannot be predicted (``"<run>"``, or ``"<run> at <h> s"`` for a horizon
+    not shorter than the run) why; the run itself where no horizon can be."""
+    try:
+        steps = horizon_samples(horizons, 1.0 / run.fs)
+    except InputError as exc:
+        return {run.name: str(exc)}
+    n = run.n_samples
+    out = {
+        f"{run.name} at {label} s": f"the run ({n} samples) is not longer than the horizon ({k} samples)"
+        for (label, _), k in zip(horizons, steps)
+        if k >= n
+    }
+    if len(out) == len(horizons):
+        return {run.name: f"the run ({n} samples) is not longer than any horizon"}
+    return out

@@ -70,11 +70,13 @@ def validate_complete_model(
     results : list of RunValidation
     predictions : ModelPredictions or None
         None without ``horizons``, or where the observer cannot act with an effect of
-        ``[greybox.effects]`` (:func:`~hstid.stages.observe.observer_effects_problem`).
+        ``[greybox.effects]`` (:func:`~hstid.stages.observe.observer_effects_problem`). What
+        cannot be predicted is skipped, never refused (:attr:`ModelPredictions.skipped
+        <hstid.stages.predict.ModelPredictions.skipped>`): the free run is always written.
     """
     results = validate_runs(model, runs)
-    predictions = None
-    if horizons is not None and observer_effects_problem(config) is None:
+    predictions, problem = None, observer_effects_problem(config)
+    if horizons is not None and problem is None:
         if ingested is None:
             raise ValueError("predictions need the ingest-stage runs (ingested)")
         predictions = predict_complete_model(
@@ -88,6 +90,7 @@ def validate_complete_model(
         command=command,
         greybox_skipped=model.skipped,
         predictions=predictions,
+        prediction_skipped={"every run": problem} if horizons is not None and problem else None,
     )
     return results, predictions
 
@@ -101,11 +104,14 @@ def write_validate_artifact(
     command: str | None,
     greybox_skipped: bool = False,
     predictions: ModelPredictions | None = None,
+    prediction_skipped: Mapping[str, str] | None = None,
 ) -> Path:
     """``validate.h5``: per run the simulated p, ωp, ωm beside the scores; ``greybox_skipped``
     records that the model was read from an up-to-date ``greybox.h5``. With ``predictions``,
     per run and horizon ``<run>/prediction/horizon_<h>/{p,omega_p,omega_m}`` (the model's),
-    ``persistence`` and ``blackbox`` (p [Pa]), and their scores, horizons and black boxes."""
+    ``persistence`` and ``blackbox`` (p [Pa], NaN where its black box was skipped), and their
+    scores, horizons and black boxes. ``prediction_skipped`` records by what was not predicted
+    why (``predictions.skipped``, or ``prediction_skipped`` given without ``predictions``)."""
     datasets: dict[str, tuple[np.ndarray, str]] = {}
     for v in results:
         datasets[f"{v.run}/t"] = (v.t, "s")
@@ -120,6 +126,8 @@ def write_validate_artifact(
     if predictions is not None:
         datasets.update(_prediction_datasets(predictions))
         attrs.update(_prediction_attrs(predictions))
+    elif prediction_skipped:
+        attrs["prediction_skipped"] = dict(prediction_skipped)
     write_artifact(
         out,
         stage="validate",
@@ -154,8 +162,10 @@ def _prediction_attrs(predictions: ModelPredictions) -> dict:
         "horizon_samples": steps,
         "prediction": predictions.scores(),
         "prediction_blackbox": {
-            label: b.describe() for label, b in zip(labels, predictions.blackboxes)
+            label: None if b is None else b.describe()
+            for label, b in zip(labels, predictions.blackboxes)
         },
+        "prediction_skipped": dict(predictions.skipped),
         "prediction_model": "the observer with the complete model's parameters and every sensor, "
         "run forward from its filtered state (as hstid predict)",
     }

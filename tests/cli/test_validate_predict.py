@@ -137,3 +137,35 @@ def test_an_effect_the_observer_cannot_carry_skips_the_predictions_with_a_reason
     assert report["run_01"]["prediction"] is None and report["run_01"]["p"] is not None
     art = read_artifact(tmp_path / "w" / "run_01" / "validate.h5", "validate")
     assert "prediction" not in art.attrs
+    assert "swashplate_lag" in art.attrs["prediction_skipped"]["every run"]
+    assert "[greybox.effects] swashplate_lag" in result.stderr
+
+
+def test_a_horizon_too_long_for_the_black_box_skips_it_and_keeps_the_free_run(
+    tmp_path, short_files
+):
+    """18.4 s of the 18.5 s training run leave too few samples for the black box's fit; the
+    model and persistence are still scored on the samples the horizon leaves."""
+    work, out = tmp_path / "w", tmp_path / "v.json"
+    common = [*short_files, "--train", "run_09", "-w", str(work), "-c", _short_config(tmp_path)]
+    result = runner.invoke(app, ["validate", *common, "--horizon", "0.1,18.4", "--json", str(out)])
+    assert result.exit_code == 0, result.output
+    note = "prediction: blackbox at 18.4 s skipped: the training runs are too short ("
+    (line,) = [x for x in result.stderr.splitlines() if x.startswith("prediction:")]
+    assert line.startswith(note) and "for a 1840-step black-box predictor" in line
+    report = json.loads(out.read_text())
+    for run in RUNS:
+        assert report[run]["p"] is not None and report[run]["stable"] is True
+        long, short = report[run]["prediction"]["18.4"], report[run]["prediction"]["0.1"]
+        assert long["blackbox"] is None and long["blackbox_rmse_bar"] is None
+        assert long["p"] is not None and long["persistence"] is not None
+        assert short["blackbox"] is not None
+    art = read_artifact(work / "run_09" / "validate.h5", "validate")
+    reason = art.attrs["prediction_skipped"]["blackbox at 18.4 s"]
+    assert (
+        line == f"prediction: blackbox at 18.4 s skipped: {reason}"
+        and art.attrs["prediction_blackbox"]["18.4"] is None
+    )
+    assert art.attrs["scores"]["run_05"]["p"] == report["run_05"]["p"]
+    refused = runner.invoke(app, ["predict", *common, "--horizon", "0.1,18.4"])
+    assert refused.exit_code == 2 and "--train: the training runs are too short" in refused.stderr

@@ -72,6 +72,7 @@ def test_a_start_that_is_not_finite_predicts_nothing():
 def test_persistence_and_held_readings():
     y = np.arange(6.0)
     assert np.array_equal(persistence(y, 2), [np.nan, np.nan, 0, 1, 2, 3], equal_nan=True)
+    assert np.all(np.isnan(persistence(y, 6))) and np.all(np.isnan(persistence(y, 9)))
     mask = np.array([False, True, False, False, True, False])
     held = held_readings(10 * y, mask)
     assert np.array_equal(held, [np.nan, 10, 10, 10, 40, 40], equal_nan=True)
@@ -117,6 +118,15 @@ def test_scores_by_hand_on_the_same_samples():
     expect = np.sqrt(np.mean((p[peaks] - pers[peaks]) ** 2)) / 1e5
     assert s["peak_rmse_bar_persistence"] == pytest.approx(expect, abs=1e-4)
     assert s["omega_p_rmse_rpm"] == pytest.approx(60 / (2 * np.pi), abs=1e-4)
+    without = score_horizon(p, model, pers, None, omega, omega + 1.0)  # no black box
+    assert without["n_samples"] == n - 5 and without["p_rmse_bar"] == pytest.approx(2.0)
+    assert (
+        without["blackbox"]
+        is without["blackbox_rmse_bar"]
+        is without["peak_rmse_bar_blackbox"]
+        is None
+    )
+    assert sorted(without) == sorted(s)
     model[:500] = np.nan
     assert score_horizon(p, model, pers, bb, omega, omega)["model_valid_fraction"] < 0.51
 
