@@ -9,6 +9,9 @@ torque means, noise) are what the complete model is run forward from
 :mod:`hstid.complete.predict` are scored beside it: persistence, and a direct k-step ARX
 predictor of p estimated on the training runs' torque and ingest artifacts.
 
+:func:`predict_complete_model` computes the same in memory for ``hstid validate``, with the
+observer of the complete model it validates and every sensor, and writes no artifact.
+
 The artifact holds, per horizon, the predicted states and the two baselines' p at every sample
 (NaN where no prediction reaches), the measured p, ωp and ωm, and the scores
 (:func:`hstid.complete.predict.score_horizon`).
@@ -16,13 +19,14 @@ The artifact holds, per horizon, the predicted states and the two baselines' p a
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from ..complete.model import CompleteModel
 from ..complete.observer import (
     SENSORS,
     STATE_UNITS,
@@ -46,15 +50,24 @@ from ..data import Run
 from ..errors import InputError
 from ..io.artifacts import ParentRecord, read_header
 from .common import read_run, run_artifact_path
-from .observe import model_of_record, observe_files, write_run_artifact
+from .observe import model_of_record, observe_files, observe_run, observer_model, write_run_artifact
+
+#: The horizons ``hstid validate`` predicts over unless told (``--horizon``) [s].
+DEFAULT_HORIZONS = "0.1,0.5,1.0"
 
 __all__ = [
+    "DEFAULT_HORIZONS",
     "PredictRun",
     "check_horizons",
+    "horizon_samples",
     "run_readings",
     "run_blackbox_signals",
     "fit_blackboxes",
+    "horizon_blackboxes",
+    "available_blackboxes",
     "predict_run",
+    "ModelPredictions",
+    "predict_complete_model",
     "write_predict_artifact",
     "predict_files",
 ]
@@ -103,6 +116,15 @@ def check_horizons(text: str) -> list[tuple[str, float]]:
     return out
 
 
+def horizon_samples(horizons: Sequence[tuple[str, float]], dt: float) -> np.ndarray:
+    """Each horizon of :func:`check_horizons` in samples of ``dt`` [s]; refused: one that is
+    not a whole number of samples."""
+    try:
+        return horizon_steps([h for _, h in horizons], dt)
+    except ValueError as exc:
+        raise InputError(f"--horizon: {exc} (the runs' sample interval)") from None
+
+
 def run_readings(run: Run, ingested: Run, config: Config) -> ObserverReadings:
     """The observer's readings of one run (:func:`~hstid.stages.observe.observer_readings`
     with the speed channels' reading rates of ``[filter.channels]``)."""
@@ -129,29 +151,65 @@ def fit_blackboxes(train_signals: Sequence[np.ndarray], steps: Sequence[int]) ->
         raise InputError(f"--train: {exc}") from None
 
 
+def horizon_blackboxes(
+    runs: Mapping[str, Run],
+    readings: Mapping[str, ObserverReadings],
+    train: Sequence[str],
+    horizons: Sequence[tuple[str, float]],
+) -> list[BlackBoxPredictor]:
+    """:func:`fit_blackboxes` on the training runs, each horizon in samples of the first
+    training run's sample interval."""
+    steps = horizon_samples(horizons, 1.0 / runs[train[0]].fs)
+    return fit_blackboxes([run_blackbox_signals(runs[r], readings[r]) for r in train], steps)
+
+
+def available_blackboxes(
+    runs: Mapping[str, Run],
+    readings: Mapping[str, ObserverReadings],
+    train: Sequence[str],
+    horizons: Sequence[tuple[str, float]],
+) -> tuple[list[BlackBoxPredictor | None], dict[str, str]]:
+    """:func:`horizon_blackboxes` where a horizon's black box cannot be estimated (training runs
+    too short for it) is None instead of refused: the black boxes, and by what was skipped
+    (``"blackbox at <h> s"``) why, in one line."""
+    steps = horizon_samples(horizons, 1.0 / runs[train[0]].fs)
+    signals = [run_blackbox_signals(runs[r], readings[r]) for r in train]
+    out: list[BlackBoxPredictor | None] = []
+    skipped: dict[str, str] = {}
+    for (label, _), k in zip(horizons, steps):
+        try:
+            out.append(fit_blackbox(signals, int(k)))
+        except ValueError as exc:
+            out.append(None)
+            skipped[f"blackbox at {label} s"] = str(exc)
+    return out, skipped
+
+
 def predict_run(
     model: ObserverModel,
     x_filt: np.ndarray,
     run: Run,
     readings: ObserverReadings,
     horizons: Sequence[tuple[str, float]],
-    blackboxes: Sequence[BlackBoxPredictor],
+    blackboxes: Sequence[BlackBoxPredictor | None],
 ) -> PredictRun:
     """The model's predictions from the filtered states ``x_filt`` (n, 5) of one run over each
-    horizon, the two baselines on the same run, and the scores."""
-    try:
-        steps = horizon_steps([h for _, h in horizons], model.dt)
-    except ValueError as exc:
-        raise InputError(f"--horizon: {exc} (the runs' sample interval)") from None
+    horizon, the two baselines on the same run, and the scores; a horizon whose black box is
+    None is scored without it (its p NaN, its scores None)."""
+    steps = horizon_samples(horizons, model.dt)
     pred = observer_predictions(model, observer_inputs(run), x_filt, steps)
     p = readings.y[:, 0]
     signals = run_blackbox_signals(run, readings)
     omega = np.column_stack([run.signals["omega_p"], run.signals["omega_m"]]).astype(float)
     pers = np.array([persistence(p, int(k)) for k in steps])
-    bb = np.array([b.predict(signals) for b in blackboxes])
+    bb = np.array(
+        [np.full(p.shape, np.nan) if b is None else b.predict(signals) for b in blackboxes]
+    )
     scores = {
-        label: score_horizon(p, pred[i, :, 2], pers[i], bb[i], omega, pred[i, :, :2])
-        for i, (label, _) in enumerate(horizons)
+        label: score_horizon(
+            p, pred[i, :, 2], pers[i], None if b is None else bb[i], omega, pred[i, :, :2]
+        )
+        for i, ((label, _), b) in enumerate(zip(horizons, blackboxes))
     }
     return PredictRun(
         run.name,
@@ -278,14 +336,7 @@ def predict_files(
     }
     data = {r: (read_run(paths["torque"]), read_run(paths["ingest"])) for r, paths in art.items()}
     readings = {r: run_readings(run, ing, config) for r, (run, ing) in data.items()}
-    dt = 1.0 / data[train[0]][0].fs
-    try:
-        steps = horizon_steps([h for _, h in horizons], dt)
-    except ValueError as exc:
-        raise InputError(f"--horizon: {exc} (the runs' sample interval)") from None
-    blackboxes = fit_blackboxes(
-        [run_blackbox_signals(data[r][0], readings[r]) for r in train], steps
-    )
+    blackboxes = horizon_blackboxes({r: d[0] for r, d in data.items()}, readings, train, horizons)
     train_parents = [art[r][s] for r in train for s in ("torque", "ingest")]
     results, paths = [], []
     for ob, obs_path in zip(observed, observe_paths):
@@ -310,3 +361,92 @@ def predict_files(
         if on_run:
             on_run(ob.run)
     return results, paths, gb, blackboxes
+
+
+@dataclass
+class ModelPredictions:
+    """The k-step predictions of one complete model's observer on every run: the horizons
+    (as written, in seconds), each predicted run's :class:`PredictRun`, the black boxes (one
+    per horizon, None where skipped) scored beside them, and by what was skipped (a horizon's
+    black box, a run) why, in one line."""
+
+    horizons: list[tuple[str, float]]
+    runs: list[PredictRun]
+    blackboxes: list[BlackBoxPredictor | None] = field(repr=False)
+    skipped: dict[str, str] = field(default_factory=dict)
+
+    @property
+    def horizons_s(self) -> list[float]:
+        """The horizons [s]."""
+        return [h for _, h in self.horizons]
+
+    def scores(self) -> dict[str, dict[str, dict[str, Any]]]:
+        """``{run: {<h>: scores}}``, as ``hstid predict``'s JSON holds them under ``runs``."""
+        return {pr.run: pr.scores for pr in self.runs}
+
+
+def predict_complete_model(
+    complete: CompleteModel,
+    runs: Mapping[str, Run],
+    ingested: Mapping[str, Run],
+    config: Config,
+    horizons: Sequence[tuple[str, float]],
+    *,
+    train: Sequence[str],
+    on_run=None,
+) -> ModelPredictions:
+    """What :func:`predict_files` computes with every sensor, in memory and with ``complete``'s
+    parameters: the observer (:func:`~hstid.stages.observe.observer_model` of ``complete``) on
+    every run, its model run forward from the filtered state over each horizon, beside the black
+    boxes estimated on ``train``. No artifact is written, and nothing is refused: a horizon's
+    black box the training runs are too short for (:func:`available_blackboxes`), or a run that
+    cannot be predicted (a sample interval its horizons are not whole numbers of), is left out
+    with its reason in :attr:`ModelPredictions.skipped`.
+
+    Parameters
+    ----------
+    complete : CompleteModel
+        The grey-box estimate the observer's parameters come from.
+    runs, ingested : mapping of str -> Run
+        Torque-stage and ingest-stage runs by name; ``train`` among them.
+    config : Config
+    horizons : sequence of (str, float)
+        Each horizon as written and in seconds (:func:`check_horizons`).
+    train : sequence of str
+        The training runs: the torques' means and the black boxes.
+    on_run : callable, optional
+        Called with each run's name after its predictions.
+    """
+    readings = {r: run_readings(run, ingested[r], config) for r, run in runs.items()}
+    blackboxes, skipped = available_blackboxes(runs, readings, train, horizons)
+    train_runs = [runs[r] for r in train]
+    out = []
+    for name, run in runs.items():
+        model = observer_model(config, 1.0 / run.fs, train_runs, complete)
+        problems = _unpredictable(run, horizons)
+        skipped.update(problems)
+        if name not in problems:
+            ob = observe_run(model, run, ingested[name], config)
+            x_filt = ob.result.filtered.x_filt
+            out.append(predict_run(model, x_filt, run, readings[name], horizons, blackboxes))
+        if on_run:
+            on_run(name)
+    return ModelPredictions(list(horizons), out, blackboxes, skipped)
+
+
+def _unpredictable(run: Run, horizons: Sequence[tuple[str, float]]) -> dict[str, str]:
+    """By what of ``run`` cannot be predicted (``"<run>"``, or ``"<run> at <h> s"`` for a horizon
+    not shorter than the run) why; the run itself where no horizon can be."""
+    try:
+        steps = horizon_samples(horizons, 1.0 / run.fs)
+    except InputError as exc:
+        return {run.name: str(exc)}
+    n = run.n_samples
+    out = {
+        f"{run.name} at {label} s": f"the run ({n} samples) is not longer than the horizon ({k} samples)"
+        for (label, _), k in zip(horizons, steps)
+        if k >= n
+    }
+    if len(out) == len(horizons):
+        return {run.name: f"the run ({n} samples) is not longer than any horizon"}
+    return out
