@@ -276,7 +276,11 @@ def _plots(report, runs, folder: Path, plot_run: str | None) -> list[Path]:
                 f"{', '.join(report.train)} (cf. thesis {figure})",
                 ylabel=_LABEL[target][0],
                 si_unit="N*m",
-                measured_label="probable (eq 6.3)" if target == "T_d" else "probable (eq 6.5)",
+                measured_label=(
+                    "probable (eq 6.3, incl. the pump friction)"
+                    if target == "T_d"
+                    else "probable (eq 6.5, net of the motor friction: not the ground torque)"
+                ),
             )
         )
     return paths

@@ -12,7 +12,7 @@ from ..stages.common import run_artifact_path
 from ..stages.filter import list_runs
 from ..stages.torque import torque_run
 from ._checks import run_folder
-from ._common import load_user_config, report_results, run_over
+from ._common import load_user_config, report_results, run_over, stderr
 from ._lock import NoWait
 from ._options import ArtifactForce, JsonOut, Workdir
 
@@ -61,11 +61,22 @@ def torque(
     results = run_over(
         paths, torque_run, "torque", cfg, workdir=workdir, force=force, no_wait=no_wait
     )
-    report_results(
-        results,
-        json_out,
-        lambda r: (
-            f"mean Td {r.summary['T_d_mean']:.0f} N·m, mean TL {r.summary['T_L_mean']:.0f} N·m"
-        ),
-        "torques for",
+    report_results(results, json_out, _summary, "torques for")
+    if not json_out and any(not r.skipped for r in results):
+        stderr().print(PROBABLE_TORQUE_CAVEAT, markup=False)
+
+
+#: What the probable torques contain, printed where their means are.
+PROBABLE_TORQUE_CAVEAT = (
+    "probable torques (eqs 6.3, 6.5): Td includes the config's pump friction and TL is net of its "
+    "motor friction,\nso with frictions unlike the machine's (the thesis's mu_p = 10, mu_m = 5 "
+    "N*m*s/rad) TL is not the ground torque and can be negative."
+)
+
+
+def _summary(r) -> str:
+    s = r.summary
+    return (
+        f"mean Td {s['T_d_mean']:.0f} N·m (pump friction {s['pump_friction_mean']:.0f}), "
+        f"mean TL {s['T_L_mean']:.0f} N·m (net of motor friction {s['motor_friction_mean']:.0f})"
     )

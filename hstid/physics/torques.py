@@ -24,7 +24,14 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.signal import savgol_filter
 
-__all__ = ["TorqueParams", "ProbableTorques", "probable_torques", "smoothed_derivative"]
+__all__ = [
+    "TorqueParams",
+    "ProbableTorques",
+    "probable_torques",
+    "pump_friction",
+    "motor_friction",
+    "smoothed_derivative",
+]
 
 
 @dataclass(frozen=True)
@@ -101,8 +108,8 @@ def probable_torques(
     derivative_polyorder : int
         Polynomial order of that filter.
     """
-    T_d = params.mu_p * omega_p + params.K_p + D_p * dp / params.eta_tp
-    T_L = D_m * dp * params.eta_tm - params.mu_m * omega_m - params.K_m * np.sign(omega_m)
+    T_d = pump_friction(omega_p, params) + D_p * dp / params.eta_tp
+    T_L = D_m * dp * params.eta_tm - motor_friction(omega_m, params)
     terms = _inertia_terms(inertia)
     zeros = np.zeros_like(omega_p)
     if not terms:
@@ -118,6 +125,32 @@ def probable_torques(
     return ProbableTorques(
         T_d + params.J_pd * alpha_p, T_L - params.J_mw * alpha_m, alpha_p, alpha_m
     )
+
+
+def pump_friction(omega_p: np.ndarray, params: TorqueParams) -> np.ndarray:
+    """The pump shaft's friction in eq 6.3, ``μp ωp + Kp`` [N·m]: part of the probable Td.
+
+    Parameters
+    ----------
+    omega_p : ndarray
+        Pump speed [rad/s].
+    params : TorqueParams
+    """
+    return params.mu_p * np.asarray(omega_p) + params.K_p
+
+
+def motor_friction(omega_m: np.ndarray, params: TorqueParams) -> np.ndarray:
+    """The motor shaft's friction in eq 6.5, ``μm ωm + Km sign(ωm)`` [N·m]: what the probable
+    TL is net of.
+
+    Parameters
+    ----------
+    omega_m : ndarray
+        Motor speed [rad/s].
+    params : TorqueParams
+    """
+    omega_m = np.asarray(omega_m)
+    return params.mu_m * omega_m + params.K_m * np.sign(omega_m)
 
 
 def _inertia_terms(inertia: bool | str) -> tuple[str, ...]:

@@ -16,7 +16,7 @@ from ..data import TORQUE_UNITS, Run
 from ..io.artifacts import file_sha256, parent_record, write_artifact
 from ..physics.back_calculation import back_calculate_torques
 from ..configure import motor_map_from_config, pump_map_from_config, torque_params_from_config
-from ..physics.torques import TorqueParams
+from ..physics.torques import TorqueParams, motor_friction, pump_friction
 from .common import (
     StageResult,
     notice,
@@ -129,6 +129,8 @@ def torque_run(
         "samples": run.n_samples,
         "T_d_mean": float(np.mean(signals["T_d"])),
         "T_L_mean": float(np.mean(signals["T_L"])),
+        "pump_friction_mean": float(np.mean(pump_friction(signals["omega_p"], params))),
+        "motor_friction_mean": float(np.mean(motor_friction(signals["omega_m"], params))),
     }
     return StageResult(
         run.name, "torque", out_path, False, summary, data=Run(run.name, run.t, signals, attrs)

@@ -129,3 +129,20 @@ def test_torque_of_an_unfiltered_run_is_a_clear_error(tmp_path):
     result = CliRunner().invoke(app, ["torque", "run_01", "-w", str(tmp_path)])
     assert result.exit_code == 2
     assert "no filter artifact for run 'run_01'" in result.stderr
+
+
+def test_torque_command_prints_the_friction_the_probable_torques_carry(tmp_path):
+    path = write_csv(synthetic_run(6000), tmp_path / "run_05.csv")
+    w = tmp_path / "w"
+    assert CliRunner().invoke(app, ["ingest", str(path), "-w", str(w)]).exit_code == 0
+    assert CliRunner().invoke(app, ["filter", "run_05", "-w", str(w)]).exit_code == 0
+    result = CliRunner().invoke(app, ["torque", "run_05", "-w", str(w)])
+    assert result.exit_code == 0, result.output
+    s = read_run(w / "run_05" / "filter.h5").signals
+    params = torque_params_from_config(default_config())
+    # eq 6.3: Td includes mu_p omega_p + Kp; eq 6.5: TL is net of mu_m omega_m + Km sign(omega_m).
+    pump = params.mu_p * np.mean(s["omega_p"]) + params.K_p
+    motor = params.mu_m * np.mean(s["omega_m"]) + params.K_m * np.mean(np.sign(s["omega_m"]))
+    assert f"(pump friction {pump:.0f})" in result.stdout
+    assert f"(net of motor friction {motor:.0f})" in result.stdout
+    assert "TL is not the ground torque" in result.stderr
