@@ -7,6 +7,8 @@ User mistakes raise :class:`~hstid.errors.HstidError` subclasses; the CLI maps t
 from __future__ import annotations
 
 import enum
+import os
+import time
 from pathlib import Path
 from typing import Annotated
 
@@ -16,7 +18,7 @@ from ..config import load_config
 from ..errors import InputError
 from ..physics.effects import parse_effects
 from ..virtual import OutputFormat, load_settings, make_campaign
-from ._common import check_outputs
+from ._common import check_outputs, progress
 
 __all__ = ["simulate", "Campaign", "NmShaft"]
 
@@ -77,6 +79,22 @@ def simulate(
             "documented ranges).",
         ),
     ] = 0.0,
+    compress: Annotated[
+        bool,
+        typer.Option(
+            "--compress",
+            help="zlib-compress the .mat file (smaller, several times slower to write).",
+        ),
+    ] = False,
+    jobs: Annotated[
+        int,
+        typer.Option(
+            "--jobs",
+            min=0,
+            help="Runs simulated and files written at once (threads); 0: one per CPU. The files do "
+            "not depend on it.",
+        ),
+    ] = 0,
 ) -> None:
     """Simulate the virtual forwarder's test campaign and write it in an ingest format plus truth.h5."""
     check_outputs(folders=[out])
@@ -84,21 +102,29 @@ def simulate(
     if duration_scale <= 0:
         raise InputError(f"--duration-scale must be positive, got {duration_scale}")
     plant = load_settings(settings)
-    _check_run_names(run or [], [r.name for r in plant.campaign.runs], campaign.value)
-    result = make_campaign(
-        load_config(config),
-        plant,
-        out,
-        campaign=campaign.value,
-        effects=effects,
-        seed=seed,
-        fmt=fmt,
-        n_m_shaft=n_m_shaft.value,
-        duration_scale=duration_scale,
-        runs=run or None,
-        plant_variation=plant_variation,
-    )
-    _print_summary(result, effects, out)
+    names = [r.name for r in plant.campaign.runs]
+    _check_run_names(run or [], names, campaign.value)
+    n_runs = len(set(run)) if run else len(names)
+    n_files = 1 if fmt is OutputFormat.mat else n_runs
+    start = time.perf_counter()
+    with progress(2 * n_runs + n_files, f"simulate and write ({fmt.value})") as advance:
+        result = make_campaign(
+            load_config(config),
+            plant,
+            out,
+            campaign=campaign.value,
+            effects=effects,
+            seed=seed,
+            fmt=fmt,
+            n_m_shaft=n_m_shaft.value,
+            duration_scale=duration_scale,
+            runs=run or None,
+            plant_variation=plant_variation,
+            compress_mat=compress,
+            jobs=jobs or os.cpu_count() or 1,
+            on_progress=lambda what: advance(n_runs if what == "truth" else 1),
+        )
+    _print_summary(result, effects, out, time.perf_counter() - start)
 
 
 def _check_run_names(names: list[str], known: list[str], campaign: str) -> None:
@@ -110,7 +136,7 @@ def _check_run_names(names: list[str], known: list[str], campaign: str) -> None:
         )
 
 
-def _print_summary(result, effects, out: Path) -> None:
+def _print_summary(result, effects, out: Path, seconds: float) -> None:
     # rich's console and table: ~0.15 s to import (-X importtime), paid only for the summary.
     from rich.console import Console
     from rich.table import Table
@@ -129,8 +155,12 @@ def _print_summary(result, effects, out: Path) -> None:
         )
     console = Console()
     console.print(table)
+    logged = sum(r.attrs["duration"] for r in result.results)
     console.print(
         f"effects: {', '.join(e.spec() for e in effects) or 'none'}; files: {len(result.files)}; truth: {result.truth}"
+    )
+    console.print(
+        f"{logged:.0f} s of logged data in {seconds:.1f} s ({logged / max(seconds, 1e-9):.0f}x real time)"
     )
 
 

@@ -7,7 +7,8 @@ simulate the thesis's 12 runs, write them in an ingest format, and write ``truth
 
 from __future__ import annotations
 
-from collections.abc import Iterable, Sequence
+from collections.abc import Callable, Iterable, Sequence
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -25,7 +26,7 @@ from .campaign import (
 )
 from .settings import VirtualSettings, default_settings, load_settings, settings_hash, true_params
 from .variation import PLANT_RANGES, PlantDraw, draw_plant
-from .writers import OutputFormat, write_runs, write_truth
+from .writers import OutputFormat, file_names, write_runs, write_truth
 
 __all__ = [
     "CAMPAIGNS",
@@ -73,6 +74,9 @@ def make_campaign(
     truth: bool = True,
     truth_float32: bool = False,
     plant_variation: float = 0.0,
+    compress_mat: bool = False,
+    jobs: int = 1,
+    on_progress: Callable[[str], None] | None = None,
 ) -> CampaignOutput:
     """Simulate a campaign and write its runs and its truth file to ``out``.
 
@@ -102,6 +106,13 @@ def make_campaign(
         Draw the plant around ``settings`` at this scale [1] with ``seed``
         (:func:`~hstid.virtual.variation.draw_plant`; 0 keeps the nominal plant); ``truth.h5``
         of a drawn plant records the draw under ``plant_variation``.
+    compress_mat : bool
+        zlib-compress the ``.mat`` file.
+    jobs : int
+        Runs simulated and files written at once, in threads; the files do not depend on it.
+    on_progress : callable, optional
+        Called with ``"run"`` for each run simulated, ``"file"`` for each file written and
+        ``"truth"`` when ``truth.h5`` is written.
 
     Raises
     ------
@@ -128,13 +139,15 @@ def make_campaign(
         n_m_shaft=n_m_shaft,
         duration_scale=duration_scale,
         runs=runs,
+        jobs=jobs,
+        on_run=None if on_progress is None else lambda _r: on_progress("run"),
     )
     if runs is not None and not results:
         raise InputError(f"no run of campaign '{campaign}' is named {', '.join(runs)}")
-    files = write_runs(results, out, fmt, quantum_rpm=settings.sensors.speed_quantum_rpm)
-    truth_path = None
-    if truth:
-        truth_path = write_truth(
+    names = file_names(results, fmt)
+
+    def write_truth_file() -> Path:
+        path = write_truth(
             Path(out) / "truth.h5",
             results,
             params_by_gear={
@@ -150,9 +163,27 @@ def make_campaign(
                 "campaign": campaign,
                 "format": str(OutputFormat(fmt).value),
                 "duration_scale": duration_scale,
-                "files": [f.name for f in files],
+                "files": names,
                 **({"plant_variation": draw.to_dict()} if draw.scale > 0 else {}),
             },
             float32=truth_float32,
         )
+        if on_progress is not None:
+            on_progress("truth")
+        return path
+
+    # truth.h5 is written beside the run files: its compression runs while they are formatted.
+    Path(out).mkdir(parents=True, exist_ok=True)
+    with ThreadPoolExecutor(max_workers=1) as background:
+        pending = background.submit(write_truth_file) if truth else None
+        files = write_runs(
+            results,
+            out,
+            fmt,
+            quantum_rpm=settings.sensors.speed_quantum_rpm,
+            compress_mat=compress_mat,
+            jobs=max(1, jobs - 1) if truth else jobs,
+            on_file=None if on_progress is None else lambda _f: on_progress("file"),
+        )
+        truth_path = pending.result() if pending is not None else None
     return CampaignOutput(files=files, truth=truth_path, results=results)

@@ -14,7 +14,8 @@ same files.
 from __future__ import annotations
 
 import math
-from collections.abc import Iterable, Sequence
+from collections.abc import Callable, Iterable, Sequence
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -111,25 +112,53 @@ def simulate_campaign(
     n_m_shaft: str = "motor",
     duration_scale: float = 1.0,
     runs: Sequence[str] | None = None,
+    jobs: int = 1,
+    on_run: Callable[[RunResult], None] | None = None,
 ) -> list[RunResult]:
-    """Simulate the campaign's runs (all, or those named in ``runs``)."""
+    """Simulate the campaign's runs (all, or those named in ``runs``), in campaign order.
+
+    Parameters
+    ----------
+    config : Config
+    settings : VirtualSettings
+    effects : hidden effects in the plant.
+    seed : int
+    n_m_shaft : {"motor", "drive_shaft"}
+    duration_scale : float
+        Multiply every run's duration by this [1].
+    runs : names of the runs to simulate (default all).
+    jobs : int
+        Runs simulated at once, in threads (the compiled plant releases the GIL); each run
+        draws from its own random streams, so the results do not depend on it.
+    on_run : callable, optional
+        Called with each run as it is done (in any order).
+    """
     effects = parse_effects(effects)
-    out = []
-    for index, run in enumerate(settings.campaign.runs):
-        if runs is None or run.name in runs:
-            out.append(
-                simulate_run(
-                    config,
-                    settings,
-                    run,
-                    index,
-                    effects=effects,
-                    seed=seed,
-                    n_m_shaft=n_m_shaft,
-                    duration_scale=duration_scale,
-                )
-            )
-    return out
+    chosen = [
+        (index, run)
+        for index, run in enumerate(settings.campaign.runs)
+        if runs is None or run.name in runs
+    ]
+
+    def one(item):
+        result = simulate_run(
+            config,
+            settings,
+            item[1],
+            item[0],
+            effects=effects,
+            seed=seed,
+            n_m_shaft=n_m_shaft,
+            duration_scale=duration_scale,
+        )
+        if on_run is not None:
+            on_run(result)
+        return result
+
+    if jobs <= 1 or len(chosen) <= 1:
+        return [one(item) for item in chosen]
+    with ThreadPoolExecutor(max_workers=min(jobs, len(chosen))) as pool:
+        return list(pool.map(one, chosen))
 
 
 def simulate_run(

@@ -50,7 +50,7 @@ V_STUMP = 0.05
 #        time_constant [s], nominal force [N])
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def forwarder_kernel(
     theta,
     eff,

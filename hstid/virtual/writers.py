@@ -22,7 +22,8 @@ import io
 import json
 import re
 import zipfile
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -30,6 +31,7 @@ from typing import Any
 import numpy as np
 
 from ..config import CHANNELS, Config
+from ..io.fixed_csv import fixed_decimal_csv
 from .campaign import RunResult, column_decimals
 
 __all__ = [
@@ -38,6 +40,7 @@ __all__ = [
     "write_csv",
     "write_mat",
     "write_xlsx",
+    "file_names",
     "write_truth",
     "ConfigSections",
     "HEADER",
@@ -93,23 +96,71 @@ class OutputFormat(str, enum.Enum):
     xlsx = "xlsx"
 
 
+def file_names(results: Sequence[RunResult], fmt: OutputFormat | str) -> list[str]:
+    """Names of the files :func:`write_runs` writes for ``results`` in ``fmt``, in order.
+
+    Parameters
+    ----------
+    results : sequence of RunResult
+    fmt : OutputFormat
+    """
+    fmt = OutputFormat(fmt)
+    if fmt is OutputFormat.mat:
+        return [MAT_FILE_NAME]
+    return [f"{r.name}.{fmt.value}" for r in results]
+
+
 def write_runs(
-    results: Sequence[RunResult], out: str | Path, fmt: OutputFormat | str, *, quantum_rpm: float
+    results: Sequence[RunResult],
+    out: str | Path,
+    fmt: OutputFormat | str,
+    *,
+    quantum_rpm: float,
+    compress_mat: bool = False,
+    jobs: int = 1,
+    on_file: Callable[[Path], None] | None = None,
 ) -> list[Path]:
-    """Write every run's logged table to ``out`` in ``fmt``; returns the files written."""
+    """Write every run's logged table to ``out`` in ``fmt``; returns the files written.
+
+    Parameters
+    ----------
+    results : sequence of RunResult
+    out : path
+        Output folder (created).
+    fmt : OutputFormat
+    quantum_rpm : float
+        Speed resolution [rpm]: sets the speed columns' decimals.
+    compress_mat : bool
+        zlib-compress the ``.mat`` file's variables (smaller, several times slower to write).
+    jobs : int
+        Files written at once, in threads (CSV formatting and gzip release the GIL).
+    on_file : callable, optional
+        Called with each file as it is written.
+    """
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     fmt = OutputFormat(fmt)
     if fmt is OutputFormat.mat:
-        return [write_mat(out / MAT_FILE_NAME, {r.name: r.table for r in results})]
-    paths = []
-    for r in results:
-        if fmt is OutputFormat.xlsx:
-            paths.append(write_xlsx(out / f"{r.name}.xlsx", r.table, quantum_rpm=quantum_rpm))
-        else:
-            suffix = ".csv.gz" if fmt is OutputFormat.csv_gz else ".csv"
-            paths.append(write_csv(out / f"{r.name}{suffix}", r.table, quantum_rpm=quantum_rpm))
-    return paths
+        path = write_mat(
+            out / MAT_FILE_NAME, {r.name: r.table for r in results}, compress=compress_mat
+        )
+        if on_file is not None:
+            on_file(path)
+        return [path]
+
+    write = write_xlsx if fmt is OutputFormat.xlsx else write_csv
+
+    def one(item: tuple[RunResult, str]) -> Path:
+        path = write(out / item[1], item[0].table, quantum_rpm=quantum_rpm)
+        if on_file is not None:
+            on_file(path)
+        return path
+
+    items = list(zip(results, file_names(results, fmt)))
+    if jobs <= 1 or len(items) <= 1:
+        return [one(item) for item in items]
+    with ThreadPoolExecutor(max_workers=min(jobs, len(items))) as pool:
+        return list(pool.map(one, items))
 
 
 def write_csv(path: str | Path, table: np.ndarray, *, quantum_rpm: float = 1.0) -> Path:
@@ -135,24 +186,30 @@ def write_csv(path: str | Path, table: np.ndarray, *, quantum_rpm: float = 1.0) 
 
 
 def csv_bytes(table: np.ndarray, *, quantum_rpm: float = 1.0) -> bytes:
-    """The canonical CSV text of a table, as bytes (header line + one line per row)."""
+    """The canonical CSV text of a table, as bytes (header line + one line per row), each
+    column with its :func:`~hstid.virtual.campaign.column_decimals` (compiled formatting,
+    :func:`hstid.io.fixed_csv.fixed_decimal_csv`)."""
     table = np.asarray(table, dtype=float)
     if table.ndim != 2 or table.shape[1] != len(CHANNELS):
         raise ValueError(f"table must be (n, {len(CHANNELS)}), got {table.shape}")
     decimals = column_decimals(quantum_rpm)
-    row = ",".join(f"%.{d}f" for d in decimals) + "\n"
-    # Negative zero would print as "-0.00": add 0.0 to turn it into +0.
-    clean = np.round(table, max(decimals)) + 0.0
-    parts = [HEADER + "\n"]
-    chunk = 20000
-    for start in range(0, clean.shape[0], chunk):
-        block = clean[start : start + chunk]
-        parts.append((row * block.shape[0]) % tuple(block.ravel()))
-    return "".join(parts).encode("ascii")
+    # Each column rounded to its decimals (as the simulator's tables already are), and
+    # negative zero, which would print as "-0.00", turned into +0.
+    clean = np.column_stack([np.round(table[:, j], d) for j, d in enumerate(decimals)]) + 0.0
+    return fixed_decimal_csv(clean, decimals, HEADER)
 
 
-def write_mat(path: str | Path, runs: dict[str, np.ndarray]) -> Path:
-    """Write runs as N×7 variables of one MATLAB v5 file (compressed), reproducibly."""
+def write_mat(path: str | Path, runs: dict[str, np.ndarray], *, compress: bool = False) -> Path:
+    """Write runs as N×7 variables of one MATLAB v5 file, reproducibly.
+
+    Parameters
+    ----------
+    path : path
+    runs : dict of str -> ndarray (n, 7)
+        Each run's table in file units (s, bar, bar, A, A, rpm, rpm).
+    compress : bool
+        zlib-compress the variables.
+    """
     from scipy.io import savemat  # here: scipy.io loads in ~0.5 s, for the .mat format only
 
     path = Path(path)
@@ -160,7 +217,7 @@ def write_mat(path: str | Path, runs: dict[str, np.ndarray]) -> Path:
         path,
         {name: np.asarray(t, dtype=float) for name, t in runs.items()},
         format="5",
-        do_compression=True,
+        do_compression=compress,
         oned_as="column",
     )
     # The first 116 bytes are free text holding the creation time: make them fixed.

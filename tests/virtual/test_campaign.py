@@ -146,6 +146,33 @@ def test_same_seed_same_bytes_other_seed_other_bytes(tmp_path, cfg, settings):
     assert c.files
 
 
+def test_threads_change_no_byte_of_the_files_or_the_truth(tmp_path, cfg, settings):
+    kw = dict(duration_scale=0.02, runs=["run_01", "run_09", "run_11"], seed=5)
+    seen = []
+    one = make_campaign(cfg, settings, tmp_path / "one", jobs=1, **kw)
+    two = make_campaign(cfg, settings, tmp_path / "two", jobs=3, on_progress=seen.append, **kw)
+    assert (
+        [f.name for f in one.files]
+        == [f.name for f in two.files]
+        == [
+            "run_01.csv",
+            "run_09.csv",
+            "run_11.csv",
+        ]
+    )
+    for a, b in zip(one.files + [one.truth], two.files + [two.truth]):
+        assert a.read_bytes() == b.read_bytes(), a.name
+    assert sorted(seen) == ["file"] * 3 + ["run"] * 3 + ["truth"]
+
+
+def test_mat_is_written_without_zlib_unless_asked(tmp_path, cfg, settings):
+    kw = dict(duration_scale=0.02, runs=["run_01"], seed=1, fmt="mat", truth=False)
+    plain = make_campaign(cfg, settings, tmp_path / "plain", **kw).files[0]
+    packed = make_campaign(cfg, settings, tmp_path / "packed", compress_mat=True, **kw).files[0]
+    assert packed.stat().st_size < 0.8 * plain.stat().st_size
+    np.testing.assert_array_equal(loadmat(plain)["run_01"], loadmat(packed)["run_01"])
+
+
 def test_mat_holds_n_by_7_runs_and_xlsx_has_a_header(tmp_path, cfg, settings):
     make_campaign(cfg, settings, tmp_path, seed=1, fmt="mat", duration_scale=0.02, truth=False)
     mat = loadmat(tmp_path / "campaign.mat")
