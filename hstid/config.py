@@ -29,6 +29,7 @@ import functools
 import hashlib
 import json
 import math
+import os
 import re
 import tomllib
 import types
@@ -55,6 +56,12 @@ __all__ = [
     "IngestConfig",
     "bounded",
     "load_config",
+    "load_config_chain",
+    "bundled_configs",
+    "bundled_names",
+    "BASE_KEY",
+    "toml_text",
+    "config_template",
     "default_config",
     "default_config_path",
     "config_from_dict",
@@ -72,6 +79,9 @@ __all__ = [
 CHANNELS = ("t", "p_return", "p", "i_p", "i_m", "n_p", "n_m")
 
 CONFIG_SCHEMA = "hstid.config/1"
+
+#: The top-level key of a config file naming the config it takes every other key from.
+BASE_KEY = "base"
 
 
 def bounded(
@@ -611,6 +621,12 @@ class Config:
     def _hash(self) -> str:
         return hashlib.sha256(self._canonical_json.encode()).hexdigest()
 
+    def to_toml(self) -> str:
+        """The config as TOML in the schema's order (without ``source``): loads back as it."""
+        d = dataclasses.asdict(self)
+        d.pop("source")
+        return toml_text(_drop_none(d))
+
     def section_hash(self, *sections: str) -> str:
         """Hash of only the named sections: a stage's skip key, so an unrelated edit reruns nothing."""
         d = self.to_dict()
@@ -637,7 +653,8 @@ def default_config() -> Config:
 
 
 def load_config(path: str | Path | None = None) -> Config:
-    """Read and validate a machine config; ``None`` gives the bundled default.
+    """Read and validate a machine config; ``None`` gives the bundled default. The file may
+    hold only what differs from a base (``base = "valmet-840"`` or a path, see :func:`load_toml`).
 
     Raises
     ------
@@ -649,30 +666,199 @@ def load_config(path: str | Path | None = None) -> Config:
     return load_toml(path, Config)
 
 
+def load_config_chain(path: str | Path | None = None) -> tuple[Config, list[str]]:
+    """:func:`load_config`, and the chain of files it was merged from: ``path`` first, then
+    each base (a bundled config by its name, a file by its path)."""
+    return _load_with_bases(default_config_path() if path is None else path, Config)
+
+
 def load_toml(path: str | Path, schema: type):
-    """Read TOML at ``path`` and validate it against the dataclass ``schema``."""
-    path = Path(path)
-    try:
-        text = path.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise ConfigError(f"{path}: config file not found") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise ConfigError(f"{path}: cannot read config ({exc})") from None
-    return _from_toml_text(text, schema, path)
+    """Read TOML at ``path``, merge it over its chain of bases and validate the result against
+    the dataclass ``schema``.
+
+    A top-level ``base`` names the file's base: a bundled config (:func:`bundled_configs`, by
+    name) or a path, relative to the folder of the file that names it. The file is merged over
+    its base key by key in tables, a list or value replacing the base's; a base may have a
+    base of its own, and a chain that comes back to a file is refused. A file without ``base``
+    is validated as it is.
+    """
+    return _load_with_bases(path, schema)[0]
 
 
 def config_from_toml(text: str, *, source: str = "<text>") -> Config:
     """Validate TOML text as a machine config (same checks as :func:`load_config`); ``source``
-    names it in messages."""
-    return _from_toml_text(text, Config, source)
+    names it in messages, and a relative ``base`` is read from ``source``'s folder."""
+    data = _parse_toml(text, source)
+    return _build_merged(Config, data, source, Path(source).parent, None)[0]
 
 
-def _from_toml_text(text: str, schema: type, source: str | Path):
+def bundled_configs() -> dict[str, Path]:
+    """The configs shipped with hstid (``hstid/resources/*.toml``): name -> path."""
+    folder = resources.files("hstid") / "resources"
+    names = sorted(p.name for p in folder.iterdir() if p.name.endswith(".toml"))
+    return {n.removesuffix(".toml"): Path(str(folder / n)) for n in names}
+
+
+def _load_with_bases(path: str | Path, schema: type) -> tuple[Any, list[str]]:
+    path = Path(path)
+    return _build_merged(schema, _read_toml(path, path), path, path.parent, path)
+
+
+def _read_toml(path: Path, shown: str | Path) -> dict[str, Any]:
     try:
-        data = tomllib.loads(text)
+        text = path.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise ConfigError(f"{shown}: config file not found") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ConfigError(f"{shown}: cannot read config ({exc})") from None
+    return _parse_toml(text, shown)
+
+
+def _parse_toml(text: str, source: str | Path) -> dict[str, Any]:
+    try:
+        return tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"{source}: not valid TOML ({exc})") from None
-    return _build(schema, data, source, "", source=str(source))
+
+
+def _build_merged(
+    schema: type, data: dict, source: str | Path, folder: Path, path: Path | None
+) -> tuple[Any, list[str]]:
+    """``data`` (read from ``source``, at ``path`` if a file) merged over its bases, checked
+    complete and validated; with the chain of names it was merged from."""
+    merged, chain = _merge_bases(schema, data, str(source), folder, path)
+    _check_complete(schema, merged, source, chain)
+    return _build(schema, merged, source, "", source=str(source)), chain
+
+
+def _merge_bases(
+    schema: type, data: dict, source: str, folder: Path, path: Path | None
+) -> tuple[dict, list[str]]:
+    """The layers of ``data``'s base chain merged, the deepest base first; the chain's names."""
+    layers, chain = [data], [source]
+    seen = [path.resolve()] if path is not None else []
+    while BASE_KEY in layers[-1]:
+        ref = layers[-1].pop(BASE_KEY)
+        base, name = _base_path(schema, ref, chain[-1], folder)
+        if base.resolve() in seen:
+            raise ConfigError(
+                f"{source}: the base chain {' -> '.join([*chain, name])} comes back to a file it "
+                "has read; remove one of these base keys"
+            )
+        seen.append(base.resolve())
+        layer = _read_toml(base, name)
+        _check_base_schema(schema, layer, chain[-1], ref)
+        layers.append(layer)
+        chain.append(name)
+        folder = base.parent
+    merged = layers[-1]
+    for layer in reversed(layers[:-1]):
+        _deep_update(merged, layer)  # tables key by key, a list or value replaced
+    return merged, chain
+
+
+def _base_path(schema: type, ref: Any, where: str, folder: Path) -> tuple[Path, str]:
+    """The file a ``base`` value names, and how the chain shows it (a bundled name or a path)."""
+    bundled = bundled_names(schema)
+    if not isinstance(ref, str) or not ref.strip():
+        raise ConfigError(
+            f"{where}: key '{BASE_KEY}' must be a string naming a bundled config "
+            f"({', '.join(bundled) or 'none'}) or a file, got {_toml_type(ref)}"
+        )
+    if ref in bundled_configs():  # one of another schema is refused by its schema value
+        return bundled_configs()[ref], ref
+    path = Path(os.path.normpath(folder / Path(ref).expanduser()))
+    if path.is_file():
+        return path, str(path)
+    if Path(ref).suffix or "/" in ref or "\\" in ref:
+        raise ConfigError(f"{where}: base file {json.dumps(ref)} not found ({path})")
+    raise ConfigError(
+        f"{where}: base = {json.dumps(ref)} is neither a bundled config ({', '.join(bundled) or 'none'}) "
+        f"nor a file ({path} does not exist)"
+    )
+
+
+def _check_base_schema(schema: type, layer: dict, where: str, ref: str) -> None:
+    """Refuse a base of another kind of file (a ``schema`` value ``schema`` does not take)."""
+    wanted = _schema_names(schema)
+    found = layer.get("schema")
+    if wanted and found is not None and found not in wanted:
+        bundled = ", ".join(bundled_names(schema)) or "none"
+        raise ConfigError(
+            f"{where}: base = {json.dumps(ref)} is a {found!r} file, not a {wanted[0]!r} one "
+            f"(bundled {wanted[0]!r} configs: {bundled})"
+        )
+
+
+def _schema_names(schema: type) -> tuple[str, ...]:
+    """The values ``schema``'s ``schema`` field takes (empty if it has none)."""
+    tp = typing.get_type_hints(schema).get("schema")
+    return typing.get_args(tp) if typing.get_origin(tp) is Literal else ()
+
+
+@functools.cache
+def bundled_names(schema: type = Config) -> tuple[str, ...]:
+    """Names of the bundled configs ``schema`` reads (by their ``schema`` value)."""
+    wanted = _schema_names(schema)
+    return tuple(
+        name
+        for name, path in bundled_configs().items()
+        if not wanted or tomllib.loads(path.read_text(encoding="utf-8")).get("schema") in wanted
+    )
+
+
+def _check_complete(schema: type, data: dict, source: str | Path, chain: list[str]) -> None:
+    """Refuse, in one line naming them all, a config that lacks required keys; say how to take
+    them from a bundled config. A config with unknown keys is left to :func:`_build`, whose
+    message names the first unknown one (a typo also shows as a missing key)."""
+    unknown, missing = _absent_keys(schema, data, "")
+    if unknown or not missing:
+        return
+    if len(missing) == 1:
+        what = f"missing key '{missing[0]}'"
+    else:
+        shown = ", ".join(missing[:6]) + (", …" if len(missing) > 6 else "")
+        what = f"missing {shown} ({len(missing)} keys)"
+    bundled = bundled_names(schema)
+    if not bundled:
+        raise ConfigError(f"{source}: {what}")
+    if len(chain) > 1:
+        hint = (
+            f"the base chain {' -> '.join(chain)} ends in an incomplete file; "
+            f'end it with base = "{bundled[0]}"'
+        )
+    else:
+        hint = f'start it with base = "{bundled[0]}" to take the rest from the bundled config'
+        if schema is Config:
+            hint += ", or run hstid config init"
+    raise ConfigError(f"{source}: {what}; {hint}")
+
+
+def _absent_keys(cls: type, data: dict, prefix: str) -> tuple[list[str], list[str]]:
+    """The dotted keys of ``data`` that ``cls`` does not know, and those it requires that
+    ``data`` lacks (a missing table counts once; only the tables given are looked into)."""
+    hints = typing.get_type_hints(cls)
+    fields = [f.name for f in dataclasses.fields(cls) if f.name != "source"]
+    unknown = [f"{prefix}{k}" for k in data if k not in fields]
+    missing: list[str] = []
+    for name in fields:
+        tp = hints[name]
+        if name not in data:
+            if not _is_optional(tp):
+                missing.append(f"{prefix}{name}")
+            continue
+        inner = _strip_optional(tp)
+        if dataclasses.is_dataclass(inner) and isinstance(data[name], dict):
+            u, m = _absent_keys(inner, data[name], f"{prefix}{name}.")
+            unknown += u
+            missing += m
+    return unknown, missing
+
+
+def _strip_optional(tp: Any) -> Any:
+    if typing.get_origin(tp) in (typing.Union, types.UnionType):
+        return next(a for a in typing.get_args(tp) if a is not type(None))
+    return tp
 
 
 def from_dict(schema: type, data: dict[str, Any], *, source: str = "<dict>"):
@@ -703,6 +889,107 @@ def canonical_hash(data: Any) -> str:
 _TABLE_HEADER = re.compile(r"^\s*\[(?!\[)\s*([A-Za-z0-9_\-. ]+?)\s*\]\s*(#.*)?$")
 
 
+_BARE_KEY = re.compile(r"^[A-Za-z0-9_-]+$")
+
+
+def toml_text(data: dict[str, Any], prefix: str = "") -> str:
+    """``data`` as TOML: the values of a table first, then its tables (``[a.b]``), each
+    number written so that it reads back exactly. Takes the shapes of a config: tables,
+    strings, numbers, booleans and lists of them (no lists of tables)."""
+    values = [(k, v) for k, v in data.items() if not isinstance(v, dict)]
+    tables = [(k, v) for k, v in data.items() if isinstance(v, dict)]
+    out = f"[{prefix}]\n" if prefix and (values or not tables) else ""
+    out += "".join(f"{_toml_key(k)} = {_toml_value(v)}\n" for k, v in values)
+    for k, v in tables:
+        out += ("\n" if out else "") + toml_text(v, f"{prefix}.{_toml_key(k)}" if prefix else k)
+    return out
+
+
+def _toml_key(key: str) -> str:
+    return key if _BARE_KEY.match(key) else json.dumps(key, ensure_ascii=False)
+
+
+def _toml_value(value: Any) -> str:
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, str):
+        return json.dumps(value, ensure_ascii=False)  # a JSON string is a TOML basic string
+    if isinstance(value, (int, float)):
+        return repr(value)  # inf, -inf and nan are TOML's spellings too
+    if isinstance(value, list) and not any(isinstance(v, dict) for v in value):
+        return "[" + ", ".join(_toml_value(v) for v in value) + "]"
+    raise TypeError(f"cannot write {type(value).__name__} {value!r} as a config value")
+
+
+#: The keys ``hstid config init`` offers, by table: (table, keys, what they are, with units).
+#: The template shows each with its base's value, commented out.
+_TEMPLATE: tuple[tuple[str, tuple[str, ...], str], ...] = (
+    ("machine", ("name",), "the machine's name, shown in reports"),
+    ("ingest", ("expected_sample_rate_hz",), "the logger's rate [Hz]; 0 accepts any rate"),
+    ("ingest.columns", CHANNELS, "header of each channel in the file (canonical name = header)"),
+    (
+        "ingest.column_units",
+        CHANNELS,
+        "unit of each column: t in s; pressures in bar; currents in A or mA; speeds in rpm",
+    ),
+    ("sensors", ("n_m_shaft",), 'the shaft n_m was measured on: "motor" or "drive_shaft"'),
+    ("gearbox", ("gear", "ratio_low", "ratio_high"), "motor speed = drive-shaft speed × ratio"),
+    ("campaign", ("high_gear_runs", "low_gear_runs"), "runs whose gear differs from [gearbox]"),
+    (
+        "filter",
+        ("decimation", "trim_start_samples", "trim_end_samples"),
+        "keep every decimation-th sample; samples dropped at the start and the end",
+    ),
+    *(
+        (
+            f"filter.channels.{c}",
+            ("order", "cutoff_hz"),
+            f"Butterworth low-pass of {c}: cut-off [Hz]",
+        )
+        for c in CHANNELS[1:]
+    ),
+    ("fit", ("train", "models"), "black-box models: training run(s), families"),
+    (
+        "greybox",
+        ("train", "td_model", "tl_source", "free", "max_evaluations"),
+        "the complete model: training run(s), Td model, TL source, free parameters",
+    ),
+)
+
+
+def config_template(base: str, config: Config) -> str:
+    """A config file holding only ``base = "<base>"``, with the keys people change most shown
+    commented out at ``config``'s values (``config``: the base, loaded): it loads as the base,
+    and a line uncommented and edited overrides that key alone."""
+    values = config.to_dict()
+    lines = [
+        "# hstid machine config: only what differs from its base; every key left out is the base's.",
+        "# To override a key, uncomment it and its table's header and change its value: a table",
+        "# merges key by key over the base's, a list replaces the base's. `hstid config show",
+        "# --config THIS.toml` prints the merged config. Keys are SI unless the name carries",
+        "# the unit (_bar, _rpm, _a, _hz).",
+        f"{BASE_KEY} = {_toml_value(base)}",
+    ]
+    for table, keys, what in _TEMPLATE:
+        section = _dotted(values, table)
+        shown = [k for k in keys if isinstance(section, dict) and k in section]
+        if shown:
+            lines += ["", f"# [{table}]  # {what}"]
+            lines += [f"# {k} = {_toml_value(section[k])}" for k in shown]
+    effects = (values.get("greybox") or {}).get("effects") or {
+        "relief_valve": {"p_crack_bar": 260.0, "gain": 1.4e-9}
+    }
+    lines += ["", "# [greybox.effects]  # effects of the complete model (hstid simulate --effect)"]
+    lines += ["# " + row for row in effects_table_toml(effects).splitlines()[1:]]
+    return "\n".join(lines) + "\n"
+
+
+def _dotted(data: dict[str, Any], key: str) -> Any:
+    for part in key.split("."):
+        data = data.get(part) if isinstance(data, dict) else None
+    return data
+
+
 def effects_table_toml(effects: dict[str, dict[str, float]], comment: str = "") -> str:
     """``[greybox.effects]`` as TOML: one line ``name = { param = value, ... }`` per effect,
     values in the parameters' units, written so that they read back exactly."""
@@ -715,11 +1002,12 @@ def effects_table_toml(effects: dict[str, dict[str, float]], comment: str = "") 
 
 
 def config_text_with_effects(
-    text: str, effects: dict[str, dict[str, float]], comment: str = ""
+    text: str, effects: dict[str, dict[str, float]], comment: str = "", *, source: str = "<text>"
 ) -> str:
     """A machine config's TOML ``text`` with ``[greybox.effects]`` set to ``effects``: the table
     (and any ``[greybox.effects.NAME]`` table) replaced where it stands, or appended when the text
-    has none; every other line, comments included, as it was.
+    has none; every other line, comments included, as it was. ``source``: the file ``text`` was
+    read from, whose folder a relative ``base`` is read from.
 
     Raises
     ------
@@ -741,7 +1029,7 @@ def config_text_with_effects(
     out = "".join(kept)
     if not placed:
         out += ("" if out.endswith("\n") else "\n") + "\n" + table
-    _check_effects_written(text, out, effects)
+    _check_effects_written(text, out, effects, source)
     return out
 
 
@@ -768,12 +1056,16 @@ def _trailing_comments(lines: list[str]) -> list[str]:
     return tail
 
 
-def _check_effects_written(before: str, after: str, effects: dict[str, dict[str, float]]) -> None:
+def _check_effects_written(
+    before: str, after: str, effects: dict[str, dict[str, float]], source: str
+) -> None:
     """``after`` must read back as the config of ``before`` with ``[greybox.effects]`` = ``effects``."""
     try:
-        wanted = config_from_toml(before).to_dict()
+        wanted = config_from_toml(before, source=source).to_dict()
         wanted["greybox"]["effects"] = effects
-        same = config_from_toml(after).to_dict() == config_from_dict(wanted).to_dict()
+        same = (
+            config_from_toml(after, source=source).to_dict() == config_from_dict(wanted).to_dict()
+        )
     except ConfigError as exc:
         raise ValueError(f"the config with the effects does not read back: {exc}") from None
     if not same:

@@ -90,6 +90,11 @@ COMMANDS: dict[str, tuple[str, str, str]] = {
         "simulate",
         "Simulate the virtual forwarder's test campaign and write it in an ingest format plus truth.h5.",
     ),
+    "config": (
+        "config_cmd",
+        "config",
+        "Write a config that takes the rest from a base, or show a config merged over its bases.",
+    ),
 }
 
 
@@ -165,7 +170,10 @@ def _load(name: str) -> Any:
     from ._common import guarded
 
     module, function, _ = COMMANDS[name]
-    fn = getattr(importlib.import_module(f"{__name__}.{module}"), function)
+    mod = importlib.import_module(f"{__name__}.{module}")
+    if isinstance(getattr(mod, "app", None), typer.Typer):  # a command with subcommands
+        return typer.main.get_command(mod.app)
+    fn = getattr(mod, function)
     one = typer.Typer(add_completion=False)
     one.command(name)(guarded(fn))
     return typer.main.get_command(one)

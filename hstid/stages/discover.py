@@ -110,6 +110,6 @@ def _with_effects(config: Config, effects: dict[str, dict[str, float]], comment:
             f"--write-config: cannot read the config {config.source} to write it back ({exc})"
         ) from None
     try:
-        return config_text_with_effects(text, effects, comment)
+        return config_text_with_effects(text, effects, comment, source=config.source)
     except ValueError as exc:
         raise InputError(f"--write-config: {config.source}: {exc}") from None
