@@ -6,7 +6,7 @@ field without a default is required. :func:`load_toml` walks the tree and refuse
 line naming the file and the dotted key,
 
 - a key the schema does not know (a typo must never be silently ignored),
-- a required key that is missing,
+- required keys that are missing (all of them named at once),
 - a value of the wrong type (a string where a number belongs, a table where a list belongs),
 - a value out of range, or tables whose shapes do not fit together.
 
@@ -18,8 +18,12 @@ Keys are SI unless their name carries the unit (``cutoff_hz``, ``relief_bar``,
 parameters (``relief_valve = { p_crack_bar = 260.0, gain = 1.4e-9 }``), checked against
 :data:`hstid.physics.effects.EFFECTS` (imported only when the table is given).
 
+A file may hold only what differs from a base: a top-level ``base`` naming a bundled config
+(``base = "valmet-840"``) or another file, merged under it before validation (:func:`load_toml`).
+
 The hash (:meth:`Config.hash`) is the SHA-256 of a canonical JSON form, so it does not
-change with key order, comments or whitespace; artifacts record it.
+change with key order, comments or whitespace; artifacts record it. It is the hash of the
+merged config: a file that changes nothing of its base has the base's hash.
 """
 
 from __future__ import annotations
@@ -728,7 +732,9 @@ def _build_merged(
     complete and validated; with the chain of names it was merged from."""
     merged, chain = _merge_bases(schema, data, str(source), folder, path)
     _check_complete(schema, merged, source, chain)
-    return _build(schema, merged, source, "", source=str(source)), chain
+    # A mistake may sit in a base: the message names the chain beside the key.
+    shown = source if len(chain) == 1 else f"{source} (over {' -> '.join(chain[1:])})"
+    return _build(schema, merged, shown, "", source=str(source)), chain
 
 
 def _merge_bases(
@@ -746,7 +752,7 @@ def _merge_bases(
                 "has read; remove one of these base keys"
             )
         seen.append(base.resolve())
-        layer = _read_toml(base, name)
+        layer = _read_toml(base, f"{name} (base of {chain[-1]})")
         _check_base_schema(schema, layer, chain[-1], ref)
         layers.append(layer)
         chain.append(name)

@@ -9,7 +9,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from hstid.config import config_from_dict, default_config, default_config_path, load_config
+from hstid.config import (
+    config_from_dict,
+    default_config,
+    default_config_path,
+    load_config,
+    toml_text,
+)
 from hstid.configure import efficiency_table_si, hst_params_from_config, motor_map_from_config
 from hstid.errors import ConfigError
 
@@ -134,7 +140,7 @@ def test_json_round_trip():
 def test_bad_config_gives_one_line_naming_key_and_file(tmp_path, change, message):
     data = _data()
     change(data)
-    path = _write(tmp_path, _dump_toml(data))
+    path = _write(tmp_path, toml_text(data))
     with pytest.raises(ConfigError) as err:
         load_config(path)
     text = str(err.value)
@@ -144,7 +150,7 @@ def test_bad_config_gives_one_line_naming_key_and_file(tmp_path, change, message
 
 
 def test_writer_round_trips_the_real_config(tmp_path):
-    assert load_config(_write(tmp_path, _dump_toml(_data()))).hash() == default_config().hash()
+    assert load_config(_write(tmp_path, toml_text(_data()))).hash() == default_config().hash()
 
 
 def test_unreadable_config_files(tmp_path):
@@ -152,30 +158,3 @@ def test_unreadable_config_files(tmp_path):
         load_config(tmp_path / "nope.toml")
     with pytest.raises(ConfigError, match="not valid TOML"):
         load_config(_write(tmp_path, "[hose\nlength = 1"))
-
-
-def _dump_toml(d: dict, prefix: str = "") -> str:
-    """Minimal TOML writer for the config's shapes (tables, scalars, lists)."""
-    scalars, tables = [], []
-    for k, v in d.items():
-        if isinstance(v, dict):
-            tables.append((k, v))
-        else:
-            scalars.append(f"{k} = {_toml_value(v)}")
-    out = ""
-    if prefix and scalars:
-        out += f"[{prefix}]\n"
-    out += "".join(s + "\n" for s in scalars)
-    for k, v in tables:
-        out += _dump_toml(v, f"{prefix}.{k}" if prefix else k)
-    return out
-
-
-def _toml_value(v) -> str:
-    if isinstance(v, bool):
-        return "true" if v else "false"
-    if isinstance(v, str):
-        return '"' + v + '"'
-    if isinstance(v, list):
-        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
-    return repr(v)
