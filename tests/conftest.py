@@ -16,6 +16,28 @@ import pytest
 
 COLUMNS = ["t", "p_return", "p", "i_p", "i_m", "n_p", "n_m"]
 
+#: A config of the two tables a user with differently named logger columns writes first
+#: (incomplete without a base).
+TWO_SECTIONS = """\
+[ingest.columns]
+t = "time"
+p_return = "P_return"
+p = "P_high"
+i_p = "I_pump"
+i_m = "I_motor"
+n_p = "n_pump"
+n_m = "n_motor"
+
+[ingest.column_units]
+t = "s"
+p_return = "bar"
+p = "bar"
+i_p = "mA"
+i_m = "mA"
+n_p = "rpm"
+n_m = "rpm"
+"""
+
 
 def synthetic_run(n: int = 5000, fs: float = 1000.0, seed: int = 0) -> pd.DataFrame:
     """A canonical run in file units (s, bar, A, A, rpm, rpm)."""

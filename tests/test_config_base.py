@@ -8,6 +8,7 @@ from pathlib import Path
 
 import pytest
 
+from conftest import TWO_SECTIONS
 from hstid.config import (
     config_from_toml,
     config_template,
@@ -19,27 +20,6 @@ from hstid.config import (
     toml_text,
 )
 from hstid.errors import ConfigError
-
-#: The two tables a user with differently named logger columns writes first.
-TWO_SECTIONS = """\
-[ingest.columns]
-t = "time"
-p_return = "P_return"
-p = "P_high"
-i_p = "I_pump"
-i_m = "I_motor"
-n_p = "n_pump"
-n_m = "n_motor"
-
-[ingest.column_units]
-t = "s"
-p_return = "bar"
-p = "bar"
-i_p = "mA"
-i_m = "mA"
-n_p = "rpm"
-n_m = "rpm"
-"""
 
 STAGE_SECTIONS = (
     ("ingest", "gearbox", "campaign", "sensors"),

@@ -9,31 +9,11 @@ from pathlib import Path
 import pytest
 from typer.testing import CliRunner
 
-from conftest import synthetic_run, write_csv
+from conftest import TWO_SECTIONS, synthetic_run, write_csv
 from hstid.cli import app
 from hstid.config import config_from_toml, default_config, load_config
 
 runner = CliRunner()
-
-TWO_SECTIONS = """\
-[ingest.columns]
-t = "time"
-p_return = "P_return"
-p = "P_high"
-i_p = "I_pump"
-i_m = "I_motor"
-n_p = "n_pump"
-n_m = "n_motor"
-
-[ingest.column_units]
-t = "s"
-p_return = "bar"
-p = "bar"
-i_p = "mA"
-i_m = "mA"
-n_p = "rpm"
-n_m = "rpm"
-"""
 
 
 def _write(path: Path, text: str) -> Path:
