@@ -98,7 +98,7 @@ def _base_of(base: str, out: Path) -> tuple[str, Config]:
     path = Path(base).expanduser()
     if not path.is_file():
         raise InputError(
-            f"--from {base}: neither a bundled config ({', '.join(bundled_names())}) nor a file"
+            f"--from {base}: neither a bundled machine config ({', '.join(bundled_names())}) nor a file"
         )
     loaded = load_config(path)
     try:

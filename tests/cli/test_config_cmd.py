@@ -60,8 +60,8 @@ def test_init_from_a_path_writes_it_relative_to_the_new_file(tmp_path, monkeypat
 @pytest.mark.parametrize(
     ("base", "message"),
     [
-        ("valmet840", "--from valmet840: neither a bundled config (valmet-840) nor a file"),
-        ("missing.toml", "--from missing.toml: neither a bundled config"),
+        ("valmet840", "--from valmet840: neither a bundled machine config (valmet-840) nor a file"),
+        ("missing.toml", "--from missing.toml: neither a bundled machine config"),
     ],
 )
 def test_init_from_an_unknown_base_writes_nothing(tmp_path, base, message):
