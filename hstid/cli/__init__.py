@@ -55,6 +55,11 @@ COMMANDS: dict[str, tuple[str, str, str]] = {
         "inspect",
         "Show an artifact's schema, provenance, lineage (parents' hashes checked) and datasets.",
     ),
+    "apply": (
+        "apply",
+        "apply",
+        "Score a saved fit or grey-box model on new runs without retraining.",
+    ),
     "greybox": (
         "greybox",
         "greybox",

@@ -97,6 +97,7 @@ SCHEMA_VERSIONS: dict[str, int] = {
     "discover": 1,
     "observe": 1,
     "predict": 1,
+    "apply": 1,
 }
 
 #: Stages whose artifacts hold the header after the datasets (every other: before them).

@@ -39,7 +39,7 @@ from ..io.artifacts import (
     refuse_newer_schema,
     write_artifact,
 )
-from ..validation.metrics import compare
+from ..validation.metrics import CompareResult, compare
 from ..validation.residuals import resid
 from ..validation.sanity import check_signs
 from .common import rebuilt_or_none, reusable, skip_key
@@ -55,6 +55,8 @@ __all__ = [
     "check_families",
     "split_for_early_stopping",
     "model_array_units",
+    "read_fit_report",
+    "score_model",
 ]
 
 #: The two torque targets, their config key of inputs, and the sign a step in each input must
@@ -92,6 +94,11 @@ class ModelScore:
         if not self.stable:
             d["fit_percent"] = d["rmse"] = None
         return d
+
+    def record(self) -> dict[str, Any]:
+        """The score as the JSON's ``scores[run][target][family]`` holds it (no names)."""
+        d = self.to_dict()
+        return {k: d[k] for k in ("fit_percent", "rmse", "mode", "initial", "samples", "stable")}
 
     @classmethod
     def of(cls, run: str, target: str, family: str, result) -> "ModelScore":
@@ -174,10 +181,7 @@ class FitReport:
         """The JSON a CI job compares: ``scores[run][target][family] = {fit_percent, rmse, ...}``."""
         scores: dict[str, Any] = {}
         for s in self.scores:
-            d = s.to_dict()
-            scores.setdefault(s.run, {}).setdefault(s.target, {})[s.family] = {
-                k: d[k] for k in ("fit_percent", "rmse", "mode", "initial", "samples", "stable")
-            }
+            scores.setdefault(s.run, {}).setdefault(s.target, {})[s.family] = s.record()
         return {
             "train": self.train,
             "score_policy": SCORE_POLICY,
@@ -322,7 +326,9 @@ def _reused_fit(out_path: Path, records, key: str, train: list[str], force: bool
     torque artifacts match (and it is intact); else None."""
     current = {Path(r.abspath or r.resolve(out_path)): r.sha256 for r in records}
     stored = reusable(out_path, "fit", key, train=train, parents=current, force=force)
-    return rebuilt_or_none(stored, _reuse, "a complete fit") if stored is not None else None
+    return (
+        rebuilt_or_none(stored, read_fit_report, "a complete fit") if stored is not None else None
+    )
 
 
 def _fit_and_score(report, runs, est, norm, family, orders, target, inputs) -> None:
@@ -340,17 +346,27 @@ def _fit_and_score(report, runs, est, norm, family, orders, target, inputs) -> N
     report.summaries.setdefault(target, {})[family] = _model_summary(result)
     report.fitted.setdefault(target, {})[family] = model
     for name, run in runs.items():
-        e = experiment_of(run, inputs, target)
-        # An unstable model's free run overflows: it is reported, not warned about.
-        with np.errstate(all="ignore"):
-            c = compare(model, e.u, e.y, mode="simulation", initial="measured")
-        report.scores.append(ModelScore.of(name, target, family, c))
+        report.scores.append(score_model(model, run, inputs, name, target, family)[0])
     report.sanity.setdefault(target, {})[family] = _sanity(model, norm, inputs, target)
     train_exp = est[0]
     report.residuals.setdefault(target, {})[family] = {
         "run": report.train[0],
         **resid(model, train_exp.u, train_exp.y).to_dict(),
     }
+
+
+def score_model(
+    model: ScaledModel, run: Run, inputs: Sequence[str], name: str, target: str, family: str
+) -> tuple[ModelScore, CompareResult]:
+    """A fitted model's score on one run as the fit stage gives it (:data:`SCORE_POLICY`:
+    free-run simulation from the run's ``inputs``, initial state from the measurement), and
+    the :class:`~hstid.validation.metrics.CompareResult` (its ``y_hat`` the simulated
+    ``target``, N·m)."""
+    e = experiment_of(run, inputs, target)
+    # An unstable model's free run overflows: it is reported, not warned about.
+    with np.errstate(all="ignore"):
+        c = compare(model, e.u, e.y, mode="simulation", initial="measured")
+    return ModelScore.of(name, target, family, c), c
 
 
 # --------------------------------------------------------------------------- helpers
@@ -442,9 +458,9 @@ def _write(
     return out
 
 
-def _reuse(source: Path | Artifact) -> FitReport:
-    """The report of an up-to-date fit artifact (a path, or the artifact read), its models
-    rebuilt from the stored arrays."""
+def read_fit_report(source: Path | Artifact) -> FitReport:
+    """The report of a fit artifact (a path, or the artifact read) as it was written, its
+    models rebuilt from the stored arrays (``skipped`` True)."""
     art = source if isinstance(source, Artifact) else read_artifact(source, "fit")
     path = art.path
     a = art.attrs

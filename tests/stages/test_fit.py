@@ -13,7 +13,7 @@ from hstid.cli import app
 from hstid.io.artifacts import file_sha256, read_artifact
 from hstid.stages import read_run
 from hstid.estimators.families import experiment_of
-from hstid.stages.fit import _reuse
+from hstid.stages.fit import read_fit_report
 from hstid.validation.metrics import compare
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -95,7 +95,7 @@ def test_fit_is_reused_when_up_to_date_and_a_family_subset_never_replaces_the_de
     }
     assert all(Path(p).exists() for p in again["plots"])
     # The models rebuilt from the stored arrays simulate as the fitted ones did.
-    reused = _reuse(default)
+    reused = read_fit_report(default)
     e = experiment_of(read_run(work / "run_05" / "torque.h5"), reused.inputs["T_d"], "T_d")
     c = compare(reused.fitted["T_d"]["oe"], e.u, e.y, mode="simulation", initial="measured")
     assert c.fit_percent == pytest.approx(

@@ -1,0 +1,225 @@
+"""``hstid apply MODEL.h5 FILE... [--workdir W] [--json F] [--plots DIR]``.
+
+A saved model scored on new runs without retraining: the files go through ingest, filter and
+the probable torques (artifacts reused when up to date), then a fit (``fit.h5`` of ``hstid
+fit``) gets the scores ``fit`` gives, a complete model (``greybox.h5``) the free-run scores
+``validate`` gives, each run's written to ``W/<run>/apply-<model id>.h5``.
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+from typing import Annotated, Optional
+
+import typer
+from rich.markup import escape
+from rich.table import Table
+
+from ..errors import InputError
+from ..estimators.families import experiment_of
+from ..plots import complete_model_figure, measured_vs_simulated
+from ..stages.apply import (
+    AppliedRun,
+    SavedModel,
+    apply_artifact_name,
+    apply_model,
+    model_config_notes,
+    read_model,
+)
+from ._checks import check_run_folders, run_sources
+from ._common import (
+    check_outputs,
+    command_line,
+    load_user_config,
+    print_json,
+    progress,
+    stderr,
+    stdout,
+    write_json,
+)
+from ._lock import NoWait, writing_into
+from ._options import Config, Workdir
+from ._runs import prepare_torque_runs
+
+__all__ = ["apply"]
+
+_Model = Annotated[
+    Path,
+    typer.Argument(
+        help="The saved model: fit.h5 or fit-<families>.h5 (hstid fit), greybox.h5 (hstid greybox).",
+        show_default=False,
+    ),
+]
+
+_Files = Annotated[
+    Optional[list[Path]],
+    typer.Argument(help="Raw run files to score the model on, anywhere.", show_default=False),
+]
+
+_JsonFile = Annotated[
+    Optional[Path],
+    typer.Option(
+        "--json",
+        help='Write {"model": {...}, "runs": {run: scores}} to this file ("-": stdout).',
+    ),
+]
+
+_Plots = Annotated[
+    Optional[Path],
+    typer.Option(
+        "--plots",
+        help="Folder for one PNG per run of measured against simulated (a fit: one per torque).",
+    ),
+]
+
+_Force = Annotated[
+    bool,
+    typer.Option(
+        "--force", help="Recompute the ingest, filter and torque artifacts even where up to date."
+    ),
+]
+
+_LABEL = {"T_d": "Td", "T_L": "TL"}
+
+
+def apply(
+    model: _Model,
+    files: _Files = None,
+    workdir: Workdir = Path("work"),
+    config: Config = None,
+    json_file: _JsonFile = None,
+    plots: _Plots = None,
+    force: _Force = False,
+    no_wait: NoWait = False,
+) -> None:
+    """Score a saved fit or grey-box model on new runs without retraining.
+
+    A fit (fit.h5) gets on each run the scores hstid fit gives its runs, a complete model
+    (greybox.h5) the free-run scores of hstid validate. Each run's scores and simulated signals
+    go to W/<run>/apply-<id>.h5, <id> the first 12 hex digits of the model file's SHA-256: never
+    over the model's own artifacts nor another model's results. The config must give the
+    signals the model was made with: one whose \\[ingest] or \\[filter] settings differ is
+    refused; differing torque sections are warned about.
+    """
+    start = time.perf_counter()
+    if not files:
+        raise InputError(
+            f"no FILE given: hstid apply {model} FILE... scores the model on run files"
+        )
+    to_stdout = json_file is not None and str(json_file) == "-"
+    check_outputs(folders=[workdir, plots], files=[None if to_stdout else json_file])
+    cfg = load_user_config(config)
+    saved = read_model(model)
+    for note in model_config_notes(saved, cfg):
+        stderr().print(f"[yellow]warning: {escape(note)}[/yellow]")
+    sources = run_sources(files)
+    check_run_folders(workdir, None if sources is None else list(sources))
+    with writing_into(workdir, no_wait):
+        chains, runs = prepare_torque_runs(files, workdir, cfg, force)
+        torque_paths = {c[2].run: c[2].path for c in chains}
+        with progress(len(runs), f"apply {saved.id}") as advance:
+            applied = apply_model(
+                saved,
+                runs,
+                cfg,
+                workdir,
+                parents=torque_paths,
+                command=command_line(),
+                on_run=lambda _r: advance(),
+            )
+    if not to_stdout:
+        _print_scores(saved, applied)
+    shown = [p for a in applied for p in _plots(saved, a, runs[a.run], plots)] if plots else []
+    if json_file is not None:
+        data = {
+            "model": saved.record(),
+            "runs": {a.run: a.scores for a in applied},
+            "artifacts": {a.run: str(a.path) for a in applied},
+            "plots": [str(p) for p in shown],
+        }
+        print_json(data) if to_stdout else write_json(json_file, data)
+    err = stderr()
+    err.print(f"artifacts: {workdir}/<run>/{apply_artifact_name(saved)} ({len(applied)} run(s))")
+    if shown:
+        err.print(f"plots: {plots} ({len(shown)} PNG)")
+    err.print(f"total time: {time.perf_counter() - start:.1f} s")
+
+
+def _print_scores(model: SavedModel, applied: list[AppliedRun]) -> None:
+    """The scores per run, tables that fit 80 columns."""
+    out = stdout()
+    out.print(f"{model.path.name} ({model.id}), trained on {', '.join(model.trained_on)} (*)")
+    if model.fit is not None:
+        for target, fams in model.fit.fitted.items():
+            table = Table(title=f"{_LABEL[target]}: free-run fit % (RMSE N·m)")
+            table.add_column("run")
+            for family in fams:
+                table.add_column(family, justify="right")
+            for a in applied:
+                cells = [_fit_cell(a.compared[target][f][0]) for f in fams]
+                table.add_row(_run_label(a.run, model), *cells)
+            out.print(table)
+        out.print("initial state from the measurement (as hstid fit)")
+        return
+    table = Table(title="complete model: free-run fit % (RMSE)")
+    for col in ("run", "p (bar)", "n_p (rpm)", "n_m (rpm)", f"Td {model.complete.td_family}"):
+        table.add_column(col, justify="right")
+    for a in applied:
+        v = a.validation
+        cells = [
+            f"{v.fit_percent[k]:.1f} ({v.rmse[k]:.1f})" if v.stable else "unstable"
+            for k in ("p", "n_p", "n_m")
+        ]
+        td = "—" if v.td_fit_percent is None else f"{v.td_fit_percent:.1f}"
+        table.add_row(_run_label(a.run, model), *cells, td)
+    out.print(table)
+    out.print("initial state from the measurement at the first sample (as hstid validate)")
+
+
+def _fit_cell(score) -> str:
+    return f"{score.fit_percent:.1f} ({score.rmse:.0f})" if score.stable else "unstable"
+
+
+def _run_label(run: str, model: SavedModel) -> str:
+    """The run's name, ``*`` if the model was trained on it."""
+    return run + (" *" if run in model.trained_on else "")
+
+
+def _plots(model: SavedModel, a: AppliedRun, run, folder: Path) -> list[Path]:
+    """Measured against simulated on one run: per torque for a fit (as hstid fit's plots),
+    p, ωp, ωm for a complete model (as hstid validate's)."""
+    stem = f"apply-{model.id}"
+    trained = ", ".join(model.trained_on)
+    if model.complete is not None:
+        v = a.validation
+        scores = {
+            k: (f"{v.fit_percent[k]:.1f} %" if v.stable else "unstable")
+            for k in ("p", "n_p", "n_m")
+        }
+        path = folder / f"{stem}_{a.run}.png"
+        title = f"complete model {model.id} on {a.run}, estimated on {trained}"
+        return [
+            complete_model_figure(path, v.t, v.measured, v.simulated, scores=scores, title=title)
+        ]
+    paths = []
+    for target, fams in a.compared.items():
+        e = experiment_of(run, model.fit.inputs[target], target)
+        sims = {
+            f"{family} ({score.fit_percent:.1f} %)": c.y_hat
+            for family, (score, c) in fams.items()
+            if score.stable  # an unstable free run has nothing to show
+        }
+        paths.append(
+            measured_vs_simulated(
+                folder / f"{stem}_{target}_{a.run}.png",
+                a.t,
+                e.y,
+                sims,
+                title=f"{_LABEL[target]} on {a.run}, models {model.id} trained on {trained}",
+                ylabel=_LABEL[target],
+                si_unit="N*m",
+                measured_label="probable (eq 6.3)" if target == "T_d" else "probable (eq 6.5)",
+            )
+        )
+    return paths
