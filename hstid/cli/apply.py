@@ -49,12 +49,15 @@ _Model = Annotated[
     typer.Argument(
         help="The saved model: fit.h5 or fit-<families>.h5 (hstid fit), greybox.h5 (hstid greybox).",
         show_default=False,
+        metavar="MODEL.h5",
     ),
 ]
 
 _Files = Annotated[
     Optional[list[Path]],
-    typer.Argument(help="Raw run files to score the model on, anywhere.", show_default=False),
+    typer.Argument(
+        help="Raw run files to score the model on, anywhere.", show_default=False, metavar="FILE"
+    ),
 ]
 
 _JsonFile = Annotated[
