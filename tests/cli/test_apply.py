@@ -93,7 +93,10 @@ def test_a_complete_model_applied_to_a_run_scores_it_as_validate_did(trained, tm
     assert result.exit_code == 0, result.output
     data = json.loads(out.read_text())
     expected = dict(trained["validate"]["run_05"])
+    # validate's k-step prediction scores need the training runs (the black-box baseline);
+    # apply gives the free-run scores.
     expected.pop("greybox_skipped")
+    expected.pop("prediction")
     assert data["model"]["kind"] == "greybox" and data["runs"] == {"run_05": expected}
     ident = data["model"]["id"]
     assert [p.name for p in plots.iterdir()] == [f"apply-{ident}_run_05.png"]
