@@ -75,6 +75,7 @@ def main(argv: list[str] | None = None) -> int:
     t_one = _best(lambda: run_plant(plant), args.repeat)
     t_batch = _best(lambda: run_plant_batch(plant, thetas), args.repeat)
     _report("virtual forwarder (closed loop)", args.duration, t_one, t_batch, args.sets)
+    _limit_loop(10, plant.dt, plant.substeps)  # compile
     t_limit = _best(lambda: _limit_loop(n, plant.dt, plant.substeps), args.repeat)
     print(
         f"  limit loop   {t_limit * 1e3:8.1f} ms   {args.duration / t_limit:8.0f}x real time "
