@@ -64,21 +64,55 @@ _Models = Annotated[
     str, typer.Option("--models", help="Families, comma-separated: arx, armax, oe, narx, nn.")
 ]
 
-_Na = Annotated[int, typer.Option(help="Output lags (ARX/ARMAX na; NARX/network ny).")]
+_CHOSEN = " Default: chosen on the estimation data."
 
-_Nb = Annotated[int, typer.Option(help="Input coefficients per input (nb; NARX/network nu).")]
+_Na = Annotated[
+    Optional[int],
+    typer.Option(help="Output lags (ARX/ARMAX na; NARX/network ny)." + _CHOSEN, show_default=False),
+]
 
-_Nk = Annotated[int, typer.Option(help="Input delay in samples.")]
+_Nb = Annotated[
+    Optional[int],
+    typer.Option(
+        help="Input coefficients per input (nb; NARX/network nu)." + _CHOSEN, show_default=False
+    ),
+]
 
-_Nc = Annotated[int, typer.Option(help="ARMAX noise order.")]
+_Nk = Annotated[
+    Optional[int],
+    typer.Option(help="Input delay in samples." + _CHOSEN, show_default=False),
+]
 
-_Nf = Annotated[int, typer.Option(help="OE denominator order.")]
+_Nc = Annotated[
+    Optional[int], typer.Option(help="ARMAX noise order." + _CHOSEN, show_default=False)
+]
 
-_Degree = Annotated[int, typer.Option(help="NARX polynomial degree.")]
+_Nf = Annotated[
+    Optional[int], typer.Option(help="OE denominator order." + _CHOSEN, show_default=False)
+]
 
-_MaxTerms = Annotated[int, typer.Option("--max-terms", help="NARX largest number of terms.")]
+_Degree = Annotated[
+    Optional[int], typer.Option(help="NARX polynomial degree." + _CHOSEN, show_default=False)
+]
 
-_Hidden = Annotated[str, typer.Option(help="Network hidden layer sizes, comma-separated.")]
+_OutputDegree = Annotated[
+    Optional[int],
+    typer.Option(
+        "--output-degree",
+        help="NARX output factors per term at most (1: output terms linear)." + _CHOSEN,
+        show_default=False,
+    ),
+]
+
+_MaxTerms = Annotated[
+    Optional[int],
+    typer.Option("--max-terms", help="NARX largest number of terms." + _CHOSEN, show_default=False),
+]
+
+_Hidden = Annotated[
+    Optional[str],
+    typer.Option(help="Network hidden layer sizes, comma-separated." + _CHOSEN, show_default=False),
+]
 
 _Epochs = Annotated[int, typer.Option(help="Network training epochs (at most; early stopping).")]
 
@@ -112,21 +146,29 @@ def io_fit_command(
     test_input: _TestInput = None,
     test_output: _TestOutput = None,
     models: _Models = "arx,armax,oe,narx,nn",
-    na: _Na = 2,
-    nb: _Nb = 2,
-    nk: _Nk = 1,
-    nc: _Nc = 2,
-    nf: _Nf = 2,
-    degree: _Degree = 2,
-    max_terms: _MaxTerms = 10,
-    hidden: _Hidden = "16",
+    na: _Na = None,
+    nb: _Nb = None,
+    nk: _Nk = None,
+    nc: _Nc = None,
+    nf: _Nf = None,
+    degree: _Degree = None,
+    output_degree: _OutputDegree = None,
+    max_terms: _MaxTerms = None,
+    hidden: _Hidden = None,
     epochs: _Epochs = 300,
     seed: _Seed = 0,
     initial: _Initial = "measured",
     json_file: _JsonFile = None,
     plot: _Plot = None,
 ) -> None:
-    """Fit the estimators on generic input-output data and score free-run simulation on a test part."""
+    """Fit the estimators on generic input-output data and score free-run simulation on a test part.
+
+    Orders, delay, NARX degree, output nonlinearity and terms, and the network's lags and
+    width not given are chosen on the estimation part only: each candidate is fitted on its
+    first 70 % and free-run simulated on the last 30 %; the smallest candidate within 1 % of
+    the best held-out RMS is refitted on the whole estimation part. ARMAX, OE and the network
+    take the ARX search's delay.
+    """
     check_outputs(files=[json_file, plot])
     inputs, out_name = split_names(input), output.strip()
     families = split_names(models)
@@ -139,8 +181,9 @@ def io_fit_command(
         nc=nc,
         nf=nf,
         degree=degree,
+        output_degree=output_degree,
         max_terms=max_terms,
-        hidden=_hidden_sizes(hidden),
+        hidden=_hidden_sizes(hidden) if hidden is not None else None,
         epochs=epochs,
         seed=seed,
     )
@@ -265,3 +308,47 @@ def _print(report, data, n_est, n_test) -> None:
         else:
             table.add_row(fam, "unstable", "—", s["initial"], f"{s['seconds']:.2f}")
     stdout().print(table)
+    for fam, choice in report.selections.items():
+        stdout().print(_selection_table(fam, choice, fam in report.delay_from_arx))
+
+
+# Candidates shown per family (every one is in --json).
+_SHOWN = 5
+
+_SHORT = {"degree": "deg", "output_degree": "ydeg", "max_terms": "terms"}
+
+
+def _structure_text(s: dict) -> str:
+    """``na=3 nb=3 nk=1 deg=3 ydeg=3 terms=15``."""
+    parts = []
+    for k, v in s.items():
+        if k in ("n_params", "holdout_rms"):
+            continue
+        v = ",".join(map(str, v)) if isinstance(v, (tuple, list)) else v
+        parts.append(f"{_SHORT.get(k, k)}={v}")
+    return " ".join(parts)
+
+
+def _selection_table(family: str, choice, delay_from_arx: bool) -> Table:
+    """The best candidates of one family's structure search, the chosen one marked."""
+    nk = " (nk from the ARX search)" if delay_from_arx else ""
+    table = Table(
+        title=f"{family}: {_structure_text(choice.chosen)}{nk}",
+        caption=f"{len(choice.rows)} candidates by {choice.rule} "
+        f"({choice.holdout_samples} samples); all in --json",
+    )
+    for col in ("structure", "params", "held-out RMS", ""):
+        table.add_column(col, justify="right")
+    shown = choice.rows[:_SHOWN]
+    chosen = next(r for r in choice.rows if _is(r, choice.chosen))
+    if chosen not in shown:
+        shown.append(chosen)
+    for r in shown:
+        rms = f"{r['holdout_rms']:.4g}" if np.isfinite(r["holdout_rms"]) else "diverged"
+        mark = "chosen" if r is chosen else ""
+        table.add_row(_structure_text(r), str(r["n_params"]), rms, mark)
+    return table
+
+
+def _is(row: dict, structure: dict) -> bool:
+    return all(row.get(k) == v for k, v in structure.items())

@@ -40,7 +40,7 @@ def _oe(data, o, inputs, target, validation):
     return oe(data, nb=[o.nb] * len(inputs), nf=[o.nf] * len(inputs), nk=[o.nk] * len(inputs))
 
 
-def _narx(data, o, inputs, target, validation):
+def _narx(data, o, inputs, target, validation, output_degree=1):
     return narx(
         data,
         input_names=inputs,
@@ -49,6 +49,7 @@ def _narx(data, o, inputs, target, validation):
         nu=o.nu,
         nk=o.nk,
         degree=o.degree,
+        output_degree=output_degree,
         n_terms=o.max_terms,
         criterion="bic",
         focus=o.focus,
@@ -86,6 +87,7 @@ def estimate_family(
     target: str,
     *,
     validation: Experiment | None = None,
+    output_degree: int = 1,
 ) -> EstimationResult:
     """Estimate one model family.
 
@@ -98,7 +100,12 @@ def estimate_family(
     inputs, target : names of the input signals and of the output (term names for NARX)
     validation : Experiment, optional
         Held-out data for the network's early stopping.
+    output_degree : int
+        NARX only: highest number of output factors in a term (1 keeps the output terms
+        linear; the config's orders hold no such key, io-fit chooses it).
     """
+    if family == "narx":
+        return _narx(data, orders, inputs, target, validation, output_degree)
     return FAMILIES[family](data, orders, inputs, target, validation)
 
 

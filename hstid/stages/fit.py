@@ -31,6 +31,7 @@ from ..estimators import MODEL_CLASSES
 from ..estimators._base import EstimationResult, Experiment
 from ..estimators.families import FAMILIES, estimate_family, experiment_of
 from ..estimators.scaling import Normalisation, ScaledModel
+from ..estimators.structure import split_tail
 from ..io.artifacts import (
     Artifact,
     ParentRecord,
@@ -377,9 +378,7 @@ def split_for_early_stopping(
 ) -> tuple[list[Experiment], Experiment]:
     """The network stops early on the last ``fraction`` of the last *training* record and trains
     on the rest: never on a run that is then scored as held out, whose score would be biased."""
-    *head, last = experiments
-    cut = int(round(len(last.y) * (1 - fraction)))
-    return [*head, Experiment(last.u[:cut], last.y[:cut])], Experiment(last.u[cut:], last.y[cut:])
+    return split_tail(experiments, fraction)
 
 
 def _sanity(

@@ -2,8 +2,11 @@
 
 Not a transmission stage: a valve bench test, a benchmark data set. Estimate on one record,
 free-run simulate the other from its inputs, and report the simulation RMS error and fit %.
-The neural network stops early on the last 20 % of the estimation record; the test record
-is used for scoring only.
+Every structure key the user leaves open (orders, delay, NARX degree, output nonlinearity and
+term count, the network's lags and width) is chosen on the estimation record alone by
+held-out free-run simulation error (:mod:`hstid.estimators.structure`); ARMAX, OE and the
+network take the ARX search's delay. The neural network stops early on the last 20 % of the estimation record;
+the test record is used for scoring only.
 The first ``max_lag`` outputs of the test record initialise the simulation (the "measured"
 initial-state policy) unless ``initial="zero"``; the scores cover the samples after them.
 """
@@ -12,33 +15,49 @@ from __future__ import annotations
 
 import time
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
+from functools import partial
 from typing import Any
 
 import numpy as np
 
 from ..config import ArmaxOrders, ArxOrders, NarxOrders, NeuralOrders, OeOrders
-from ..estimators._base import Experiment
-from ..estimators.scaling import Normalisation, ScaledModel
-from ..validation.metrics import compare
+from ..estimators._base import EstimationResult, Experiment
 from ..estimators.families import FAMILIES, estimate_family
+from ..estimators.scaling import Normalisation, ScaledModel
+from ..estimators.structure import GRIDS, StructureChoice, candidate_grid, select_structure
+from ..validation.metrics import compare
 from .fit import split_for_early_stopping
 
 __all__ = ["IoOrders", "IoFitReport", "io_fit"]
 
+# The structure keys each family has (io-fit's names; the network's and NARX's na/nb are ny/nu).
+_STRUCTURE_KEYS = {
+    "arx": ("na", "nb", "nk"),
+    "armax": ("na", "nb", "nc", "nk"),
+    "oe": ("nb", "nf", "nk"),
+    "narx": ("na", "nb", "nk", "degree", "output_degree", "max_terms"),
+    "nn": ("na", "nb", "nk", "hidden"),
+}
+
 
 @dataclass(frozen=True)
 class IoOrders:
-    """Orders of every family for io-fit (MATLAB names; the network's ny/nu are na/nb)."""
+    """Orders of every family for io-fit (MATLAB names; the network's ny/nu are na/nb).
 
-    na: int = 2
-    nb: int = 2
-    nk: int = 1
-    nc: int = 2
-    nf: int = 2
-    degree: int = 2
-    max_terms: int = 10
-    hidden: tuple[int, ...] = (16,)
+    A structure key left ``None`` is chosen on the estimation data (module docstring);
+    ``output_degree`` is the NARX's highest number of output factors in a term.
+    """
+
+    na: int | None = None
+    nb: int | None = None
+    nk: int | None = None
+    nc: int | None = None
+    nf: int | None = None
+    degree: int | None = None
+    output_degree: int | None = None
+    max_terms: int | None = None
+    hidden: tuple[int, ...] | None = None
     epochs: int = 300
     seed: int = 0
     focus: str = "prediction"
@@ -65,6 +84,12 @@ class IoOrders:
             ),
         }[family]()
 
+    def fixed(self, family: str) -> dict[str, Any]:
+        """The structure keys of ``family`` the user gave."""
+        return {
+            k: getattr(self, k) for k in _STRUCTURE_KEYS[family] if getattr(self, k) is not None
+        }
+
 
 @dataclass
 class IoFitReport:
@@ -73,9 +98,19 @@ class IoFitReport:
     scores: dict[str, dict[str, Any]] = field(default_factory=dict)
     models: dict[str, ScaledModel] = field(default_factory=dict, repr=False)
     simulations: dict[str, np.ndarray] = field(default_factory=dict, repr=False)
+    selections: dict[str, StructureChoice] = field(default_factory=dict, repr=False)
+    delay_search: StructureChoice | None = field(default=None, repr=False)
+    delay_from_arx: list[str] = field(default_factory=list)
 
     def to_dict(self) -> dict[str, Any]:
-        return {k: dict(v) for k, v in self.scores.items()}
+        """Scores per family, with ``selection`` (rule, chosen structure, every candidate's
+        held-out score) where the structure was chosen."""
+        out = {k: dict(v) for k, v in self.scores.items()}
+        for k, choice in self.selections.items():
+            out[k]["selection"] = choice.to_dict()
+        for k in self.delay_from_arx:
+            out[k].setdefault("selection", {})["nk_from"] = "arx search"
+        return out
 
     def to_pandas(self):
         """Scores as a DataFrame, one row per family."""
@@ -111,17 +146,19 @@ def io_fit(
         raise ValueError(f"unknown model family '{unknown[0]}' (known: {', '.join(FAMILIES)})")
     names = list(input_names) or [f"u{k + 1}" for k in range(estimate.u.shape[1])]
     norm = Normalisation.of([estimate])
+    data = norm.apply([estimate])
     report = IoFitReport()
     for family in families:
         t0 = time.perf_counter()
-        data, held_out = (
-            split_for_early_stopping(norm.apply([estimate]))
-            if family == "nn"
-            else (norm.apply([estimate]), None)
-        )
-        result = estimate_family(
-            family, data, orders.of(family), names, output_name, validation=held_out
-        )
+        fixed = orders.fixed(family)
+        delay_from_arx = "nk" not in GRIDS[family] and "nk" not in fixed
+        if delay_from_arx:
+            fixed["nk"] = _delay(data, orders, names, output_name, report, norm.y_scale)
+        result, choice = _structured(family, data, fixed, orders, names, output_name, norm.y_scale)
+        if choice is not None:
+            report.selections[family] = choice
+        if delay_from_arx:
+            report.delay_from_arx.append(family)
         model = ScaledModel(result.model, norm)
         c = compare(model, test.u, test.y, mode="simulation", initial=initial)
         report.models[family] = model
@@ -137,3 +174,43 @@ def io_fit(
             "seconds": round(time.perf_counter() - t0, 3),
         }
     return report
+
+
+def _delay(data, orders, names, output_name, report, y_scale) -> int:
+    """The input delay the ARX search chose (searched once, unless the ARX family was)."""
+    if report.delay_search is None:
+        choice = report.selections.get("arx")
+        if choice is None:
+            fixed = {k: v for k, v in orders.fixed("arx").items() if k != "nk"}
+            estimate = partial(_estimate, "arx", orders, names, output_name)
+            grid = candidate_grid("arx", fixed)
+            choice = select_structure("arx", data, grid, estimate, y_scale=y_scale)
+        report.delay_search = choice
+    return int(report.delay_search.chosen["nk"])
+
+
+def _structured(
+    family, data, fixed, orders, names, output_name, y_scale
+) -> tuple[EstimationResult, StructureChoice | None]:
+    """The family estimated with its ``fixed`` keys and the rest chosen (None: nothing to choose)."""
+    grid = candidate_grid(family, fixed)
+    estimate = partial(_estimate, family, orders, names, output_name)
+    if len(grid) == 1:
+        return estimate(data, grid[0]), None
+    choice = select_structure(family, data, grid, estimate, y_scale=y_scale)
+    return choice.result, choice
+
+
+def _estimate(family, orders, names, output_name, data, structure) -> EstimationResult:
+    """One structure of ``family`` estimated on ``data`` (the network stops early on its tail)."""
+    o = replace(orders, **structure)
+    fit_data, held_out = split_for_early_stopping(data) if family == "nn" else (data, None)
+    return estimate_family(
+        family,
+        fit_data,
+        o.of(family),
+        names,
+        output_name,
+        validation=held_out,
+        output_degree=o.output_degree or 1,
+    )

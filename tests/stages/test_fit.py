@@ -176,7 +176,7 @@ def test_io_fit_on_the_cascaded_tanks_benchmark(tmp_path):
         "yVal",
     ]
     result = runner.invoke(
-        app, [*args, "--models", "arx", "--na", "3", "--nb", "3", "--json", str(out)]
+        app, [*args, "--models", "arx", "--na", "3", "--nb", "3", "--nk", "1", "--json", str(out)]
     )
     assert result.exit_code == 0, result.output
     scores = json.loads(out.read_text())
