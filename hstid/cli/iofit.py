@@ -127,7 +127,9 @@ _Initial = Annotated[
 
 _JsonFile = Annotated[
     Optional[Path],
-    typer.Option("--json", help="Write {model: {sim_rms, fit_percent, ...}} to this file."),
+    typer.Option(
+        "--json", help="Write {model: {sim_rms, fit_percent, selection, ...}} to this file."
+    ),
 ]
 
 _Plot = Annotated[
@@ -163,11 +165,11 @@ def io_fit_command(
 ) -> None:
     """Fit the estimators on generic input-output data and score free-run simulation on a test part.
 
-    Orders, delay, NARX degree, output nonlinearity and terms, and the network's lags and
-    width not given are chosen on the estimation part only: each candidate is fitted on its
-    first 70 % and free-run simulated on the last 30 %; the smallest candidate within 1 % of
-    the best held-out RMS is refitted on the whole estimation part. ARMAX, OE and the network
-    take the ARX search's delay.
+    Structure keys not given are chosen on the estimation part only:
+    each candidate is fitted on its first 70 % and free-run simulated on
+    the last 30 %; the smallest within 1 % of the best held-out RMS is
+    refitted on the whole estimation part (ARMAX, OE and the network
+    take the ARX search's delay).
     """
     check_outputs(files=[json_file, plot])
     inputs, out_name = split_names(input), output.strip()

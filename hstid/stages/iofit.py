@@ -5,8 +5,8 @@ free-run simulate the other from its inputs, and report the simulation RMS error
 Every structure key the user leaves open (orders, delay, NARX degree, output nonlinearity and
 term count, the network's lags and width) is chosen on the estimation record alone by
 held-out free-run simulation error (:mod:`hstid.estimators.structure`); ARMAX, OE and the
-network take the ARX search's delay. The neural network stops early on the last 20 % of the estimation record;
-the test record is used for scoring only.
+network take the ARX search's delay. The neural network stops early on the last 20 % of the
+data it is fitted on; the test record is used for scoring only.
 The first ``max_lag`` outputs of the test record initialise the simulation (the "measured"
 initial-state policy) unless ``initial="zero"``; the scores cover the samples after them.
 """

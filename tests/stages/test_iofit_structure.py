@@ -2,8 +2,10 @@
 estimation part, and yields to explicit orders."""
 
 import json
+from pathlib import Path
 
 import numpy as np
+import pytest
 from typer.testing import CliRunner
 
 from hstid.cli import app
@@ -89,3 +91,18 @@ def test_explicit_orders_override_the_selection(tmp_path):
     assert {c["na"] for c in selection["candidates"]} == {2}
     assert selection["chosen"] == {"na": 2, "nb": 2, "nk": 3}
     assert "held-out free-run RMS" in result.output and "chosen" in result.output
+
+
+@pytest.mark.slow  # 10-30 s: 405 NARX candidates
+def test_the_narx_chosen_on_the_cascaded_tanks_estimation_record_meets_the_benchmark(tmp_path):
+    tanks = (
+        Path(__file__).resolve().parents[2] / "datasets" / "cascaded_tanks" / "dataBenchmark.mat"
+    )
+    out = tmp_path / "tanks.json"
+    args = ["io-fit", str(tanks), "--input", "uEst", "--output", "yEst"]
+    args += ["--test-input", "uVal", "--test-output", "yVal", "--models", "narx"]
+    result = runner.invoke(app, [*args, "--json", str(out)])
+    assert result.exit_code == 0, result.output
+    narx = json.loads(out.read_text())["narx"]
+    assert narx["sim_rms"] <= 0.45
+    assert narx["selection"]["chosen"]["degree"] == 3
