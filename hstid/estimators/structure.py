@@ -173,7 +173,7 @@ def select_structure(
     estimate : callable ``(experiments, structure) -> EstimationResult``
         The family's estimator.
     y_scale : float
-        Factor from the output's units in ``data`` to those of ``holdout_rms`` (the output's
+        Factor [1] from the output's units in ``data`` to those of ``holdout_rms`` (the output's
         normalisation scale, so that the scores read in the measured output's units).
     """
     head, tail = split_tail(list(data), HOLDOUT_FRACTION)
