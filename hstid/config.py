@@ -274,7 +274,7 @@ class ColumnMap:
 
 @dataclass(frozen=True)
 class ColumnUnits:
-    t: Literal["s"]
+    t: Literal["s", "ms"]
     p_return: Literal["bar"]
     p: Literal["bar"]
     i_p: Literal["A", "mA"]
@@ -324,6 +324,22 @@ class IngestConfig:
     column_units: ColumnUnits = field(default=None)  # type: ignore[assignment]
     ranges: RangeConfig = field(default=None)  # type: ignore[assignment]
     reflex: ReflexConfig = field(default=None)  # type: ignore[assignment]
+    #: How a CSV or a workbook is laid out; each absent key (None) is detected from the file.
+    #: The cell separator of a CSV ("\t": a tab).
+    separator: Literal["auto", ",", ";", "\t"] | None = None
+    #: The decimal mark of a CSV's numbers ("," needs a separator other than ",").
+    decimal: Literal["auto", ".", ","] | None = None
+    #: The 0-based line (CSV) or row (workbook) of the header; lines above it are skipped.
+    header_row: int | None = bounded(0, 10000, default=None)
+    #: Lines right under the header holding units ("s,bar,bar,A,A,rpm,rpm"), skipped.
+    unit_rows: int | None = bounded(0, 100, default=None)
+
+    def check(self, key: str) -> None:
+        if self.decimal == "," and self.separator == ",":
+            raise ValueError(
+                f"{key}.decimal = ',' needs {key}.separator = ';', '\\t' or 'auto', not ',': "
+                "a comma cannot both separate cells and mark decimals"
+            )
 
 
 @dataclass(frozen=True)
@@ -936,7 +952,7 @@ _TEMPLATE: tuple[tuple[str, tuple[str, ...], str], ...] = (
     (
         "ingest.column_units",
         CHANNELS,
-        "unit of each column: t in s; pressures in bar; currents in A or mA; speeds in rpm",
+        "unit of each column: t in s or ms; pressures in bar; currents in A or mA; speeds in rpm",
     ),
     ("sensors", ("n_m_shaft",), 'the shaft n_m was measured on: "motor" or "drive_shaft"'),
     ("gearbox", ("gear", "ratio_low", "ratio_high"), "motor speed = drive-shaft speed × ratio"),

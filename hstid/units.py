@@ -102,7 +102,11 @@ _TO_SI = {"s": 1.0, "bar": PA_PER_BAR, "A": 1.0, "mA": 1e-3, "rpm": RAD_S_PER_RP
 
 
 def to_si(values, unit: str):
-    """Convert ``values`` given in ``unit`` (one of s, bar, A, mA, rpm) to SI."""
+    """Convert ``values`` given in ``unit`` (one of s, ms, bar, A, mA, rpm) to SI."""
+    if unit == "ms":
+        # Divided, not multiplied by 1e-3: n ms / 1000 is the double nearest n/1000 s, the
+        # one a file giving the same time in s reads, so both files ingest to the same bits.
+        return np.divide(values, 1e3)
     return np.multiply(values, _TO_SI[unit])
 
 

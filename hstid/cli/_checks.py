@@ -275,6 +275,7 @@ def check_training_columns_vary(
     # Imported here: every command loads this module; these take 0.25 s (numpy with them).
     import numpy as np
 
+    from ..io.layout import FileLayout
     from ..io.readers import read_runs
     from ..units import FILE_UNITS
 
@@ -282,7 +283,8 @@ def check_training_columns_vary(
         return
     tables: dict[str, Any] = {}
     for f in dict.fromkeys(sources[r] for r in train if r in sources):
-        tables.update((t.name, t) for t in read_runs(f, config.ingest.columns))
+        layout = FileLayout.of(config.ingest)
+        tables.update((t.name, t) for t in read_runs(f, config.ingest.columns, layout=layout))
     for group in _training_groups(train, tables, together):
         source = tables[group[0]].source
         for purpose, signals in needs.items():

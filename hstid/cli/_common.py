@@ -109,9 +109,21 @@ def _one_line(exc: BaseException) -> str:
     return " ".join(str(exc).split())
 
 
-def load_user_config(path: Path | None) -> Config:
-    """The config named by ``--config``, or the bundled default."""
-    return load_config(path)
+def load_user_config(
+    path: Path | None,
+    *,
+    separator: str | None = None,
+    decimal: str | None = None,
+    header_row: int | None = None,
+    unit_rows: int | None = None,
+) -> Config:
+    """The config named by ``--config``, or the bundled default, with the raw-file layout
+    options given on the command line (``--separator`` …) set in its ``[ingest]``."""
+    config = load_config(path)
+    layout = {"separator": separator, "decimal": decimal, "header_row": header_row}
+    layout["unit_rows"] = unit_rows
+    changes = {k: v for k, v in layout.items() if v is not None}
+    return config.replace(ingest=changes) if changes else config
 
 
 def split_names(text: str | None, what: str = "a run would count double") -> list[str] | None:

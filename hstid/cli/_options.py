@@ -22,6 +22,10 @@ __all__ = [
     "Nominal",
     "ArtifactForce",
     "JsonOut",
+    "Separator",
+    "Decimal",
+    "HeaderRow",
+    "UnitRows",
 ]
 
 #: ``--workdir``: the folder of the artifacts (``W/<run>/...``, ``W/<train>/...``).
@@ -94,3 +98,80 @@ ArtifactForce = Annotated[
 
 #: ``--json`` of the one-stage commands: their results on stdout.
 JsonOut = Annotated[bool, typer.Option("--json", help="Print the results as JSON on stdout.")]
+
+
+#: The separators ``--separator`` takes, as typed -> as ``[ingest] separator`` holds them.
+_SEPARATORS = {",": ",", ";": ";", "\t": "\t", "tab": "\t", "\\t": "\t", "auto": "auto"}
+
+
+def _separator(value: Optional[str]) -> Optional[str]:
+    if value is None or value in _SEPARATORS:
+        return None if value is None else _SEPARATORS[value]
+    raise typer.BadParameter(f"{value!r} is not one of ',', ';', 'tab', 'auto'")
+
+
+def _decimal(value: Optional[str]) -> Optional[str]:
+    if value is None or value in (".", ",", "auto"):
+        return value
+    raise typer.BadParameter(f"{value!r} is not one of '.', ',', 'auto'")
+
+
+#: The options of the commands that read raw files: how their CSVs and workbooks are laid
+#: out (each overrides its key of the config's ingest table; hstid.io.layout).
+_LAYOUT_PANEL = "Raw file layout"
+
+#: ``--separator``: ``[ingest] separator``.
+Separator = Annotated[
+    Optional[str],
+    typer.Option(
+        "--separator",
+        metavar="SEP",
+        help="Cell separator of the CSV files: ',', ';', 'tab' or 'auto'; default: the config's "
+        "ingest.separator, else found in the file.",
+        callback=_separator,
+        rich_help_panel=_LAYOUT_PANEL,
+        show_default=False,
+    ),
+]
+
+#: ``--decimal``: ``[ingest] decimal``.
+Decimal = Annotated[
+    Optional[str],
+    typer.Option(
+        "--decimal",
+        metavar="MARK",
+        help="Decimal mark of the CSV files' numbers: '.', ',' or 'auto'; default: the config's "
+        "ingest.decimal, else found in the file.",
+        callback=_decimal,
+        rich_help_panel=_LAYOUT_PANEL,
+        show_default=False,
+    ),
+]
+
+#: ``--header-row``: ``[ingest] header_row``.
+HeaderRow = Annotated[
+    Optional[int],
+    typer.Option(
+        "--header-row",
+        metavar="LINE",
+        min=0,
+        help="0-based line (CSV) or row (.xlsx) of the header; the lines above it are skipped; "
+        "default: the config's ingest.header_row, else the first line holding the column names.",
+        rich_help_panel=_LAYOUT_PANEL,
+        show_default=False,
+    ),
+]
+
+#: ``--unit-rows``: ``[ingest] unit_rows``.
+UnitRows = Annotated[
+    Optional[int],
+    typer.Option(
+        "--unit-rows",
+        metavar="N",
+        min=0,
+        help="Lines right under the header that hold units, skipped; default: the config's "
+        "ingest.unit_rows, else one if the line under the header is units.",
+        rich_help_panel=_LAYOUT_PANEL,
+        show_default=False,
+    ),
+]

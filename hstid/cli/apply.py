@@ -39,7 +39,7 @@ from ._common import (
     write_json,
 )
 from ._lock import NoWait, writing_into
-from ._options import Config, Workdir
+from ._options import Config, Decimal, HeaderRow, Separator, UnitRows, Workdir
 from ._runs import prepare_torque_runs
 
 __all__ = ["apply"]
@@ -95,6 +95,10 @@ def apply(
     plots: _Plots = None,
     force: _Force = False,
     no_wait: NoWait = False,
+    separator: Separator = None,
+    decimal: Decimal = None,
+    header_row: HeaderRow = None,
+    unit_rows: UnitRows = None,
 ) -> None:
     """Score a saved fit or grey-box model on new runs without retraining.
 
@@ -112,7 +116,10 @@ def apply(
         )
     to_stdout = json_file is not None and str(json_file) == "-"
     check_outputs(folders=[workdir, plots], files=[None if to_stdout else json_file])
-    cfg = load_user_config(config)
+    cfg = load_user_config(
+        config,
+        **dict(separator=separator, decimal=decimal, header_row=header_row, unit_rows=unit_rows),
+    )
     saved = read_model(model)
     for note in model_config_notes(saved, cfg):
         stderr().print(f"[yellow]warning: {escape(note)}[/yellow]")

@@ -33,7 +33,7 @@ from ._common import (
 )
 from ._checks import check_held_out
 from ._lock import NoWait, writing_into
-from ._options import Config, Workdir
+from ._options import Config, Decimal, HeaderRow, Separator, UnitRows, Workdir
 from ._runs import prepare_torque_runs
 from .greybox import check_greybox_before_work, check_greybox_training
 
@@ -76,6 +76,10 @@ def discover(
         ),
     ] = None,
     no_wait: NoWait = False,
+    separator: Separator = None,
+    decimal: Decimal = None,
+    header_row: HeaderRow = None,
+    unit_rows: UnitRows = None,
 ) -> None:
     """Find the missing physical effect(s), add them, re-estimate, and show how much of the gap closed."""
     if not 0 < alpha < 1:
@@ -84,7 +88,10 @@ def discover(
         raise InputError(f"--min-improvement must lie in [0, 1), got {min_improvement}")
     check_outputs(folders=[workdir, plots], files=[json_file, write_config])
     train_names = split_names(train)
-    cfg = load_user_config(config)
+    cfg = load_user_config(
+        config,
+        **dict(separator=separator, decimal=decimal, header_row=header_row, unit_rows=unit_rows),
+    )
     if write_config is not None:
         check_config_rewritable(cfg)
     sources = check_greybox_before_work(files, workdir, cfg, train_names)

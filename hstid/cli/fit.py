@@ -44,7 +44,7 @@ from ._common import (
 )
 from ._lock import NoWait, writing_into
 from ._runs import prepare_torque_runs
-from ._options import Config, Workdir
+from ._options import Config, Decimal, HeaderRow, Separator, UnitRows, Workdir
 
 __all__ = ["fit"]
 
@@ -126,6 +126,10 @@ def fit(
     plot_run: _PlotRun = None,
     force: _Force = False,
     no_wait: NoWait = False,
+    separator: Separator = None,
+    decimal: Decimal = None,
+    header_row: HeaderRow = None,
+    unit_rows: UnitRows = None,
 ) -> None:
     """Estimate black-box models of the probable torques Td and TL and score them on every run.
 
@@ -139,7 +143,10 @@ def fit(
     "skipped" say so); --force recomputes.
     """
     check_outputs(folders=[workdir, plots], files=[json_file])
-    cfg = load_user_config(config)
+    cfg = load_user_config(
+        config,
+        **dict(separator=separator, decimal=decimal, header_row=header_row, unit_rows=unit_rows),
+    )
     families = split_names(models, "list each family once")
     check_families(families or [])  # before any work: nothing written for a bad option
     train_names = split_names(train) or list(cfg.fit.train)

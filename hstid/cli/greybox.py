@@ -42,7 +42,17 @@ from ._common import (
 )
 from ._lock import NoWait, writing_into
 from ._runs import prepare_torque_runs
-from ._options import Config, GreyboxForce, GreyboxMethod, RawFiles, Workdir
+from ._options import (
+    Config,
+    Decimal,
+    GreyboxForce,
+    GreyboxMethod,
+    HeaderRow,
+    RawFiles,
+    Separator,
+    UnitRows,
+    Workdir,
+)
 
 __all__ = [
     "greybox",
@@ -83,13 +93,13 @@ def prepare_complete_runs(files, workdir, cfg, force):
     return runs, {c[2].run: c[2].path for c in chains}, chain_runs(chains, "ingest")
 
 
-def check_greybox_options(files, workdir, config, train, method):
+def check_greybox_options(files, workdir, config, train, method, layout=None):
     """Check ``--method`` and ``--train``, read the config and refuse, before anything is
     written, what :func:`check_greybox_before_work` refuses; the config and the training runs
-    given (None for the config's)."""
+    given (None for the config's). ``layout``: the raw-file layout options (``--separator`` …)."""
     check_method(method)
     train_names = split_names(train)
-    cfg = load_user_config(config)
+    cfg = load_user_config(config, **(layout or {}))
     check_method(method, cfg)
     check_greybox_before_work(files, workdir, cfg, train_names)
     return cfg, train_names
@@ -171,13 +181,18 @@ def greybox(
     force: GreyboxForce = False,
     method: GreyboxMethod = "simulation",
     no_wait: NoWait = False,
+    separator: Separator = None,
+    decimal: Decimal = None,
+    header_row: HeaderRow = None,
+    unit_rows: UnitRows = None,
 ) -> None:
     """Estimate the complete model's free parameters (simulation error, or maximum likelihood through the observer).
 
     {reuse}
     """
     check_outputs(folders=[workdir], files=[json_file])
-    cfg, train_names = check_greybox_options(files, workdir, config, train, method)
+    layout = dict(separator=separator, decimal=decimal, header_row=header_row, unit_rows=unit_rows)
+    cfg, train_names = check_greybox_options(files, workdir, config, train, method, layout)
     with writing_into(workdir, no_wait):
         runs, torque_paths, ingested = prepare_complete_runs(files, workdir, cfg, force)
         model, folder = estimate_into(

@@ -19,7 +19,7 @@ from ._common import (
     report_results,
 )
 from ._lock import NoWait, writing_into
-from ._options import ArtifactForce, JsonOut
+from ._options import ArtifactForce, Decimal, HeaderRow, JsonOut, Separator, UnitRows
 
 __all__ = ["ingest"]
 
@@ -28,7 +28,8 @@ def ingest(
     files: Annotated[
         list[Path],
         typer.Argument(
-            help="Run files, anywhere: .csv, .csv.gz, .xlsx (one run each) or .mat (one run per N×7 variable).",
+            help="Run files, anywhere: .csv, .csv.gz, .xlsx (one run each) or .mat (one run per N×7 or 7×N "
+            "matrix or per struct of channels, or one run of a vector per channel).",
             show_default=False,
         ),
     ],
@@ -57,11 +58,17 @@ def ingest(
     force: ArtifactForce = False,
     json_out: JsonOut = False,
     no_wait: NoWait = False,
+    separator: Separator = None,
+    decimal: Decimal = None,
+    header_row: HeaderRow = None,
+    unit_rows: UnitRows = None,
 ) -> None:
     """Check raw logger files and store each run in SI units, with missed reflexes repaired."""
     check_outputs(folders=[workdir])
     check_run_folders(workdir, run_sources(files))
-    cfg = load_user_config(config)
+    cfg = load_user_config(
+        config, separator=separator, decimal=decimal, header_row=header_row, unit_rows=unit_rows
+    )
     with writing_into(workdir, no_wait), progress(len(files), "ingest") as advance:
         results = ingest_files(
             files,

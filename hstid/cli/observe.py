@@ -28,13 +28,24 @@ from ._common import (
     write_json,
 )
 from ._lock import NoWait, writing_into
-from ._options import Config, GreyboxForce, Nominal, ObservedFiles, ObserverMethod, Workdir
+from ._options import (
+    Config,
+    Decimal,
+    GreyboxForce,
+    HeaderRow,
+    Nominal,
+    ObservedFiles,
+    ObserverMethod,
+    Separator,
+    UnitRows,
+    Workdir,
+)
 from .greybox import check_greybox_before_work, check_method
 
 __all__ = ["observe", "check_observer_options"]
 
 
-def check_observer_options(files, workdir, config, train, measure, method):
+def check_observer_options(files, workdir, config, train, measure, method, layout=None):
     """Check ``--method``, ``--measure`` and ``--train``, read the config, refuse effects the
     observer cannot carry and, before anything is written, what
     :func:`~hstid.cli.greybox.check_greybox_before_work` refuses; the config, the training runs
@@ -42,7 +53,7 @@ def check_observer_options(files, workdir, config, train, measure, method):
     check_method(method)
     sensors = list(check_measure(split_names(measure, "a sensor would count double") or []))
     train_names = split_names(train)
-    cfg = load_user_config(config)
+    cfg = load_user_config(config, **(layout or {}))
     check_method(method, cfg)
     check_observer_effects(cfg)
     check_greybox_before_work(files, workdir, cfg, train_names)
@@ -86,11 +97,16 @@ def observe(
     force: GreyboxForce = False,
     method: ObserverMethod = "simulation",
     no_wait: NoWait = False,
+    separator: Separator = None,
+    decimal: Decimal = None,
+    header_row: HeaderRow = None,
+    unit_rows: UnitRows = None,
 ) -> None:
     """Estimate the ground torque TL, the engine torque and the pressure online (a Kalman filter on the HST model)."""
     check_outputs(folders=[workdir, plots], files=[json_file])
+    layout = dict(separator=separator, decimal=decimal, header_row=header_row, unit_rows=unit_rows)
     cfg, train_names, sensors = check_observer_options(
-        files, workdir, config, train, measure, method
+        files, workdir, config, train, measure, method, layout
     )
     # One bar (rich shows one live display at a time): the runs prepared, the grey-box iterations, the runs observed.
     with (

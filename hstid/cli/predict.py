@@ -26,7 +26,18 @@ from ._common import (
     write_json,
 )
 from ._lock import NoWait, writing_into
-from ._options import Config, GreyboxForce, Nominal, ObservedFiles, ObserverMethod, Workdir
+from ._options import (
+    Config,
+    Decimal,
+    GreyboxForce,
+    HeaderRow,
+    Nominal,
+    ObservedFiles,
+    ObserverMethod,
+    Separator,
+    UnitRows,
+    Workdir,
+)
 from .observe import check_observer_options
 
 __all__ = ["predict"]
@@ -77,12 +88,17 @@ def predict(
     force: GreyboxForce = False,
     method: ObserverMethod = "simulation",
     no_wait: NoWait = False,
+    separator: Separator = None,
+    decimal: Decimal = None,
+    header_row: HeaderRow = None,
+    unit_rows: UnitRows = None,
 ) -> None:
     """Predict the pressure over each horizon from the observer's state, beside persistence and an ARX predictor."""
     check_outputs(folders=[workdir, plots], files=[json_file])
     horizons = check_horizons(horizon)
+    layout = dict(separator=separator, decimal=decimal, header_row=header_row, unit_rows=unit_rows)
     cfg, train_names, sensors = check_observer_options(
-        files, workdir, config, train, measure, method
+        files, workdir, config, train, measure, method, layout
     )
     # One bar: the runs prepared, the grey-box iterations, the runs observed, the runs predicted.
     with (

@@ -32,7 +32,17 @@ from ._common import (
     write_json,
 )
 from ._lock import NoWait, writing_into
-from ._options import Config, GreyboxForce, GreyboxMethod, RawFiles, Workdir
+from ._options import (
+    Config,
+    Decimal,
+    GreyboxForce,
+    GreyboxMethod,
+    HeaderRow,
+    RawFiles,
+    Separator,
+    UnitRows,
+    Workdir,
+)
 from .greybox import (
     REUSE,
     check_greybox_options,
@@ -89,6 +99,10 @@ def validate(
     force: GreyboxForce = False,
     method: GreyboxMethod = "simulation",
     no_wait: NoWait = False,
+    separator: Separator = None,
+    decimal: Decimal = None,
+    header_row: HeaderRow = None,
+    unit_rows: UnitRows = None,
 ) -> None:
     """Estimate the complete model on the training run(s), free-run simulate and k-step predict every run.
 
@@ -96,7 +110,8 @@ def validate(
     """
     check_outputs(folders=[workdir, plots], files=[json_file])
     horizons = check_horizons(horizon)
-    cfg, train_names = check_greybox_options(files, workdir, config, train, method)
+    layout = dict(separator=separator, decimal=decimal, header_row=header_row, unit_rows=unit_rows)
+    cfg, train_names = check_greybox_options(files, workdir, config, train, method, layout)
     with writing_into(workdir, no_wait):
         runs, torque_paths, ingested = prepare_complete_runs(files, workdir, cfg, force)
         trained = train_names or list(cfg.greybox.train)

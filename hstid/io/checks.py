@@ -47,13 +47,19 @@ def check_and_convert(
         )
     units = {c: getattr(icfg.column_units, c) for c in CHANNELS}
     cols = {c: raw.columns[c] for c in CHANNELS}
+    if units["t"] != "s":  # time in ms: in s from here on, so every check and message is in s
+        cols["t"] = to_si(cols["t"], units["t"])
     header = _headers(raw, config)
     for c in CHANNELS:
         _check_finite(raw, label, header[c], cols[c])
     fs = _check_time(raw, label, header["t"], cols["t"], icfg.max_interval_jitter)
     expected = icfg.expected_sample_rate_hz
     if expected > 0 and abs(fs - expected) > 0.01 * expected:
-        hint = " (is time in ms?)" if abs(fs * 1000 - expected) < 0.01 * expected else ""
+        hint = ""
+        if units["t"] == "s" and abs(fs * 1000 - expected) < 0.01 * expected:
+            hint = ' (is time in ms? set [ingest.column_units] t = "ms")'
+        elif units["t"] == "ms" and abs(fs / 1000 - expected) < 0.01 * expected:
+            hint = ' (is time in s? set [ingest.column_units] t = "s")'
         raise InputError(
             f"{where(label, column=header['t'])}: sample rate {fs:g} Hz, expected {expected:g} Hz{hint} "
             "([ingest] expected_sample_rate_hz of the config; [filter] decimation assumes it)"
@@ -100,6 +106,8 @@ def _label(raw: RawTable) -> str:
 
 
 def _headers(raw: RawTable, config: Config) -> dict[str, str]:
+    if raw.headers:
+        return raw.headers
     if raw.file_format.startswith("mat"):
         return {c: c for c in CHANNELS}
     return {c: getattr(config.ingest.columns, c) for c in CHANNELS}

@@ -2,11 +2,16 @@
 
 - CSV (``.csv``, ``.csv.gz``) with the canonical header ``t,p_return,p,i_p,i_m,n_p,n_m``
   (s, bar, A, A, rpm, rpm), or other headers through ``[ingest.columns]`` of the config;
+  separated by ``,``, ``;`` or a tab, with decimal points or commas, metadata lines above
+  the header and unit rows under it (:mod:`hstid.io.layout`, ``[ingest]`` separator,
+  decimal, header_row, unit_rows);
 - MATLAB ``.mat``, v4/v5 through :func:`scipy.io.loadmat` and v7.3 (HDF5) through h5py,
-  holding N×7 matrices in the canonical column order, one run per variable (the thesis's
-  ``umu_all_fix.mat`` with ``umu_01`` … ``umu_12``);
+  holding N×7 (or 7×N) matrices in the canonical column order, one run per variable (the
+  thesis's ``umu_all_fix.mat`` with ``umu_01`` … ``umu_12``); or, in a file with no such
+  matrix, structs with one field per channel (one run per struct), or one vector per
+  channel (one run, named by the file), fields and vectors named by ``[ingest.columns]``;
 - Excel ``.xlsx`` as exported from the Hydrotechnik MS5050 logger (§5.1): first sheet,
-  header row.
+  header row (metadata rows above it and unit rows under it as for a CSV).
 
 A reader returns :class:`RawTable` objects (columns in the *file's* units, canonical
 names) and raises :class:`~hstid.errors.InputError` with one line naming the file, and
@@ -14,8 +19,8 @@ where it applies the column and row, for anything it cannot read. Checking value
 (NaN, time, ranges) is :mod:`hstid.io.checks`'s job.
 
 Row numbers in messages are those a person sees when opening the file: for CSV and
-XLSX the header is row 1 and the first data row is row 2; for ``.mat`` the matrix row
-(1-based).
+XLSX the file's line or row (the header is row 1 and the first data row is row 2 when
+nothing is above or under the header); for ``.mat`` the matrix row (1-based).
 
 Every input is checked by :func:`check_input_file` before it is opened: a regular file
 (a symbolic link is followed to one) of at most :data:`MAX_FILE_BYTES`. A ``.gz`` is
@@ -47,6 +52,15 @@ import numpy as np
 
 from ..config import CHANNELS, ColumnMap
 from ..errors import InputError, where
+from .layout import (
+    HEADER_SEARCH_LINES,
+    SAMPLE_LINES,
+    CsvLayout,
+    FileLayout,
+    resolve_csv_layout,
+    resolve_rows,
+    split_lines,
+)
 
 __all__ = [
     "RawTable",
@@ -101,6 +115,14 @@ class RawTable:
         ``.mat`` variable name ("" otherwise).
     file_format : str
         "csv", "mat-v5", "mat-v7.3" or "xlsx".
+    headers : dict of str -> str
+        Canonical column name -> its name in the file, where messages name it otherwise than
+        ``[ingest.columns]`` does (``.mat``: the canonical names, or the fields and vectors).
+    first_data_line : int or None
+        0-based line of a CSV from which its data lines are counted, when lines above the
+        header or unit rows under it are skipped (None: the header is the first line).
+    notes : tuple of str
+        What reading found in the file and acted on (lines skipped), one line each.
     """
 
     name: str
@@ -109,6 +131,9 @@ class RawTable:
     row_offset: int
     variable: str = ""
     file_format: str = "csv"
+    headers: dict[str, str] = field(default_factory=dict)
+    first_data_line: int | None = None
+    notes: tuple[str, ...] = ()
     _lines: np.ndarray | None = field(default=None, init=False, repr=False, compare=False)
 
     @property
@@ -122,7 +147,8 @@ class RawTable:
         the columns are still being filled."""
         if self.file_format == "csv":
             if self._lines is None:
-                lines = _csv_data_lines(self.source, self.n_rows if n_rows is None else n_rows)
+                n = self.n_rows if n_rows is None else n_rows
+                lines = _csv_data_lines(self.source, n, self.first_data_line)
                 self._lines = np.empty(0, dtype=np.int64) if lines is None else lines
             if 0 <= index < self._lines.size:
                 return int(self._lines[index])
@@ -154,12 +180,14 @@ _MAT_NUMERIC = {
 
 
 def mat_run_names(path: Path) -> list[str] | None:
-    """Run names of a ``.mat`` file (v4/v5 or v7.3) read from its headers alone: its N×7
-    numeric variables, each checked by :func:`check_run_name`; None if the file cannot be
-    listed (reading it then says why)."""
+    """Run names of a ``.mat`` file (v4/v5 or v7.3) read from its headers alone: its N×7 and
+    7×N numeric variables, each checked by :func:`check_run_name`; None if the file cannot be
+    listed, or holds no such matrix (its structs or vectors are runs only as ``[ingest.columns]``
+    names them: reading it says which)."""
 
     def n_by_7(shape) -> bool:
-        return len(shape) == 2 and shape[1] == len(CHANNELS) and shape[0] > len(CHANNELS)
+        n = len(CHANNELS)
+        return len(shape) == 2 and n in shape and max(shape) > n and min(shape) == n
 
     import h5py  # 0.2 s to import: paid only where a .mat is read
 
@@ -186,7 +214,7 @@ def mat_run_names(path: Path) -> list[str] | None:
             ]
     except Exception:  # an unreadable file: reading it says why
         return None
-    return [check_run_name(n, path) for n in names]
+    return [check_run_name(n, path) for n in names] if names else None
 
 
 def check_run_name(name: str, source: object) -> str:
@@ -343,27 +371,31 @@ def read_runs(
     path: str | Path,
     columns: ColumnMap | None = None,
     *,
+    layout: FileLayout | None = None,
     data: bytes | None = None,
     compiled: bool = False,
 ) -> list[RawTable]:
-    """Read every run in ``path`` (one for CSV/XLSX, one per N×7 variable for ``.mat``).
+    """Read every run in ``path`` (one for CSV/XLSX, one per matrix or struct for ``.mat``).
 
-    ``data``: the file's bytes if the caller has already read them (to hash them), so a CSV
-    is not read again. ``compiled``: try the compiled parser of :mod:`hstid.io._fast_csv`
-    on a CSV first (5 ms for a 120 s, 1 kHz logger file where pandas takes 16-20 ms on two
-    threads; 18 ms for a bundled ``.csv.gz`` run where pandas takes 35 ms; but the first use
-    in a process imports and starts numba, some 0.4-0.7 s); a file it does not accept is
-    read by pandas as without it, so the values and every message are the same either way.
+    ``layout``: the ``[ingest]`` layout keys (:class:`~hstid.io.layout.FileLayout.of` the
+    config's ``[ingest]``); default: every key found in the file. ``data``: the file's bytes
+    if the caller has already read them (to hash them), so a CSV is not read again.
+    ``compiled``: try the compiled parser of :mod:`hstid.io._fast_csv` on a CSV first (5 ms
+    for a 120 s, 1 kHz logger file where pandas takes 16-20 ms on two threads; 18 ms for a
+    bundled ``.csv.gz`` run where pandas takes 35 ms; but the first use in a process imports
+    and starts numba, some 0.4-0.7 s); a file it does not accept is read by pandas as without
+    it, so the values and every message are the same either way.
     """
     path = Path(path)
     check_input_file(path)
+    layout = layout or FileLayout()
     lower = path.name.lower()
     if lower.endswith((".csv", ".csv.gz")):
-        return [_read_any_csv(path, columns, data, compiled)]
+        return [_read_any_csv(path, columns, layout, data, compiled)]
     if lower.endswith(".xlsx"):
-        return [_read_xlsx(path, columns)]
+        return [_read_xlsx(path, columns, layout)]
     if lower.endswith(".mat"):
-        return _read_mat(path)
+        return _read_mat(path, columns)
     raise InputError(f"{path}: unsupported file type (hstid reads {', '.join(SUPPORTED_SUFFIXES)})")
 
 
@@ -371,43 +403,93 @@ def read_runs(
 
 
 def _read_any_csv(
-    path: Path, columns: ColumnMap | None, data: bytes | None, compiled: bool
+    path: Path, columns: ColumnMap | None, layout: FileLayout, data: bytes | None, compiled: bool
 ) -> RawTable:
-    """The run of a CSV or CSV.gz: by the compiled parser if ``compiled`` and it accepts the
-    file, else by pandas. A ``.gz`` is inflated here, within the caps, for either."""
+    """The run of a CSV or CSV.gz: by the compiled parser if ``compiled``, every layout key is
+    left to the file and the parser accepts it (the canonical form), else by pandas in the
+    layout ``layout`` and the file give. A ``.gz`` is inflated here, within the caps."""
     text = None
-    if compiled or path.name.lower().endswith(".gz"):
+    gz = path.name.lower().endswith(".gz")
+    if compiled or gz:
         try:
             text = read_input_bytes(path, data)
         except (EOFError, zlib.error, OSError) as exc:
             raise _csv_error(path, exc) from None
-    table = _read_plain_csv(path, columns, text) if compiled else None
-    return table or _read_csv(path, columns, text if path.name.lower().endswith(".gz") else None)
+    table = _read_plain_csv(path, columns, text) if compiled and layout.detected else None
+    if table is not None:
+        return table
+    resolved = _csv_layout(path, text if text is not None else _head(path), columns, layout)
+    return _read_csv(path, columns, text if gz else None, resolved)
 
 
-def _read_csv(path: Path, columns: ColumnMap | None, text: bytes | None = None) -> RawTable:
-    """The run of a CSV parsed by pandas from ``text`` (the inflated bytes of a ``.gz``) or,
-    if None, from the file."""
+#: Bytes of a CSV's start read to find its layout (the header, unit rows, decimal mark).
+_HEAD_BYTES = 1 << 20
+
+
+def _head(path: Path) -> bytes:
+    """The first :data:`_HEAD_BYTES` of ``path`` (b"" if it cannot be read: pandas says why)."""
+    try:
+        with _open_regular(path) as f:
+            return f.read(_HEAD_BYTES)
+    except (InputError, OSError):
+        return b""
+
+
+def _csv_layout(
+    path: Path, text: bytes, columns: ColumnMap | None, layout: FileLayout
+) -> CsvLayout:
+    """The layout of the CSV whose bytes (or first bytes) are ``text``. A start that is not
+    UTF-8 text is left to pandas as the canonical form (its message names the byte) unless a
+    layout key is set."""
+    head = text[:_HEAD_BYTES]
+    try:
+        head[: head.rfind(b"\n") + 1 or len(head)].decode("utf-8")
+    except UnicodeDecodeError:
+        if layout.detected:
+            return CsvLayout()
+    lines = split_lines(head, HEADER_SEARCH_LINES + SAMPLE_LINES + 2)
+    return resolve_csv_layout(path, lines, list(_header_map(columns)), layout)
+
+
+def _read_csv(
+    path: Path, columns: ColumnMap | None, text: bytes | None, layout: CsvLayout
+) -> RawTable:
+    """The run of a CSV in ``layout`` parsed by pandas from ``text`` (the inflated bytes of a
+    ``.gz``) or, if None, from the file."""
     import pandas as pd  # 0.6 s to import: the compiled parser's plain CSVs never pay it
 
     def source():
         return path if text is None else io.BytesIO(text)
 
+    # The canonical form is parsed with pandas' defaults, as it always was.
+    form = {}
+    if not layout.canonical:
+        form = {"sep": layout.separator, "decimal": layout.decimal}
+        form["skiprows"] = list(layout.skipped)
     header_to_name = _header_map(columns)
     try:
         # Fast path: every cell numeric. A non-numeric cell makes the C parser raise
         # ValueError without saying where; we then reread as text to locate it.
-        frame = _pandas_csv(source(), dtype=np.float64)
+        frame = _pandas_csv(source(), dtype=np.float64, **form)
     except ValueError as exc:
         if isinstance(exc, (pd.errors.ParserError, pd.errors.EmptyDataError, UnicodeDecodeError)):
             raise _csv_error(path, exc) from None
         try:
-            frame = _pandas_csv(source(), dtype=str, keep_default_na=False)
+            frame = _pandas_csv(source(), dtype=str, keep_default_na=False, **form)
         except _CSV_FAILURES as exc2:
             raise _csv_error(path, exc2) from None
     except _CSV_FAILURES as exc:
         raise _csv_error(path, exc) from None
-    return _table_from_frame(path, frame, header_to_name, row_offset=2, file_format="csv")
+    first = layout.first_data_line if layout.skipped else None
+    return _table_from_frame(
+        path,
+        frame,
+        header_to_name,
+        row_offset=2 if first is None else first + 1,
+        file_format="csv",
+        first_data_line=first,
+        notes=layout.notes,
+    )
 
 
 def _read_plain_csv(path: Path, columns: ColumnMap | None, data: bytes) -> RawTable | None:
@@ -463,13 +545,15 @@ def _csv_error(path: Path, exc: BaseException) -> InputError:
     return InputError(f"{path}: cannot parse as CSV ({msg[:160]})")
 
 
-def _csv_data_lines(path: Path, n_rows: int) -> np.ndarray | None:
+def _csv_data_lines(path: Path, n_rows: int, first: int | None = None) -> np.ndarray | None:
     """Line number in the file (1-based) of each of the ``n_rows`` data rows pandas parsed.
 
     pandas skips blank lines (empty, or only spaces and tabs) before and after the header,
-    so its row index undercounts the lines after each one. None if the file cannot be
-    re-read or does not split into exactly a header and ``n_rows`` rows (quoted cells
-    spanning lines); the caller then counts as if there were no blank lines.
+    so its row index undercounts the lines after each one. ``first``: the 0-based line the
+    data rows start from, when lines above the header or under it were skipped (None: the
+    header is the first line that is not blank). None if the file cannot be re-read or does
+    not split into exactly a header and ``n_rows`` rows (quoted cells spanning lines); the
+    caller then counts as if there were no blank lines.
     """
     try:
         text = read_input_bytes(path)
@@ -479,6 +563,8 @@ def _csv_data_lines(path: Path, n_rows: int) -> np.ndarray | None:
     if lines and lines[-1] == b"":
         lines.pop()
     numbers = [k + 1 for k, line in enumerate(lines) if line.strip(b" \t")]
+    if first is not None:
+        numbers = [0] + [n for n in numbers if n > first]  # a stand-in for the header
     if len(numbers) != n_rows + 1:
         return None
     return np.asarray(numbers[1:], dtype=np.int64)
@@ -487,17 +573,46 @@ def _csv_data_lines(path: Path, n_rows: int) -> np.ndarray | None:
 # --------------------------------------------------------------------------- XLSX
 
 
-def _read_xlsx(path: Path, columns: ColumnMap | None) -> RawTable:
+def _read_xlsx(path: Path, columns: ColumnMap | None, layout: FileLayout) -> RawTable:
+    """The run of a workbook's first sheet: read once with the header in its first row; read
+    again without the rows above the header and the unit rows under it if it has any."""
+    _check_xlsx_size(path)
+    header_to_name = _header_map(columns)
+    frame = _excel(path)
+    if layout.header_row == 0 and layout.unit_rows == 0:
+        row, skipped, notes = 0, (), ()
+    else:
+        rows = [[str(h).strip() for h in frame.columns]]
+        head = frame.head(HEADER_SEARCH_LINES + 2)
+        rows += [["" if _blank(v) else str(v).strip() for v in r] for r in head.itertuples(False)]
+        row, skipped, notes = resolve_rows(path, rows, list(header_to_name), layout)
+    if skipped:
+        frame = _excel(path, skiprows=list(skipped))
+    return _table_from_frame(
+        path,
+        frame,
+        header_to_name,
+        row_offset=max([row, *skipped]) + 2,
+        file_format="xlsx",
+        notes=notes,
+    )
+
+
+def _excel(path: Path, **kwargs):
+    """The first sheet of the workbook ``path`` as a frame (``pandas.read_excel``)."""
     import pandas as pd  # 0.6 s to import: paid only where a workbook is read
 
-    _check_xlsx_size(path)
     try:
-        frame = pd.read_excel(path, sheet_name=0, engine="openpyxl")
+        return pd.read_excel(path, sheet_name=0, engine="openpyxl", **kwargs)
     except Exception as exc:  # openpyxl raises many kinds for a damaged workbook
         raise InputError(
             f"{path}: cannot read as an Excel workbook ({type(exc).__name__}: {str(exc)[:120]})"
         ) from None
-    return _table_from_frame(path, frame, _header_map(columns), row_offset=2, file_format="xlsx")
+
+
+def _blank(value) -> bool:
+    """An empty cell of a frame read from a workbook (NaN, None)."""
+    return value is None or (isinstance(value, float) and value != value)
 
 
 def _check_xlsx_size(path: Path) -> None:
@@ -526,16 +641,29 @@ def _header_map(columns: ColumnMap | None) -> dict[str, str]:
 
 
 def _table_from_frame(
-    path: Path, frame, header_to_name: dict[str, str], *, row_offset: int, file_format: str
+    path: Path,
+    frame,
+    header_to_name: dict[str, str],
+    *,
+    row_offset: int,
+    file_format: str,
+    first_data_line: int | None = None,
+    notes: tuple[str, ...] = (),
 ) -> RawTable:
+    """The run of a frame parsed from ``path``: the expected columns, each numeric (the other
+    arguments are the :class:`RawTable`'s)."""
     headers = [str(h).strip() for h in frame.columns]
     frame.columns = headers
     expected = list(header_to_name)
     missing = [h for h in expected if h not in headers]
-    if missing and len(headers) == 1 and any(sep in headers[0] for sep in ";\t"):
-        sep = "';'" if ";" in headers[0] else "a tab"
+    other = [s for s in ";\t," if len(headers) == 1 and s in headers[0]]
+    if missing and other:
+        sep = {";": ("';'", '";"', "';'"), "\t": ("a tab", '"\\t"', "$'\\t'")}.get(
+            other[0], ("','", '","', "','")
+        )
         raise InputError(
-            f"{path}: the header looks separated by {sep}; hstid reads comma-separated files (export with ',')"
+            f"{path}: the header looks separated by {sep[0]}; set [ingest] separator = {sep[1]} "
+            f"or pass --separator {sep[2]}"
         )
     if missing:
         raise InputError(
@@ -549,7 +677,15 @@ def _table_from_frame(
         )
     if len(frame) == 0:
         raise InputError(f"{path}: no data rows after the header")
-    table = RawTable(run_name_for(path), path, {}, row_offset, file_format=file_format)
+    table = RawTable(
+        run_name_for(path),
+        path,
+        {},
+        row_offset,
+        file_format=file_format,
+        first_data_line=first_data_line,
+        notes=notes,
+    )
     n_rows = len(frame)
     for header, name in header_to_name.items():
         table.columns[name] = _numeric_column(
@@ -588,44 +724,145 @@ def _numeric_column(path: Path, series, header: str, row_of: Callable[[int], int
 # --------------------------------------------------------------------------- MAT
 
 
-def _read_mat(path: Path) -> list[RawTable]:
+def _read_mat(path: Path, columns: ColumnMap | None) -> list[RawTable]:
+    """The runs of a ``.mat`` file (:func:`_mat_runs`)."""
     import h5py  # 0.2 s to import: paid only where a .mat is read
 
     if h5py.is_hdf5(path):
-        matrices, fmt = _mat73_matrices(path), "mat-v7.3"
+        variables, fmt = _mat73_variables(path), "mat-v7.3"
     else:
-        matrices, fmt = _mat5_matrices(path), "mat-v5"
-    runs, seen = [], []
-    for name, value in matrices:
-        arr = np.asarray(value)
-        seen.append(f"{name} [{'×'.join(str(s) for s in arr.shape)}]")
-        if (
-            arr.ndim == 2
-            and arr.shape[1] == len(CHANNELS)
-            and arr.shape[0] > len(CHANNELS)
-            and arr.dtype.kind in "fiu"
-        ):
-            arr = arr.astype(np.float64)
-            cols = {c: arr[:, k].copy() for k, c in enumerate(CHANNELS)}
-            runs.append(
-                RawTable(
-                    check_run_name(name, path),
-                    path,
-                    cols,
-                    row_offset=1,
-                    variable=name,
-                    file_format=fmt,
-                )
-            )
-    if not runs:
-        listed = ", ".join(seen[:8]) or "none"
+        variables, fmt = _mat5_variables(path), "mat-v5"
+    return _mat_runs(path, variables, _header_map(columns), fmt)
+
+
+#: A ``.mat`` variable as read: a numeric array, or a struct (field name -> array).
+_MatValue = np.ndarray | dict
+
+
+def _mat_runs(
+    path: Path, variables: list[tuple[str, _MatValue]], header_to_name: dict[str, str], fmt: str
+) -> list[RawTable]:
+    """The runs of a ``.mat`` file's ``variables``, in the first layout the file holds:
+
+    1. N×7 or 7×N numeric matrices in the canonical column order: one run per matrix;
+    2. structs with a field per channel (named by ``[ingest.columns]``): one run per struct;
+    3. one vector per channel (named by ``[ingest.columns]``): one run, named by the file.
+
+    A struct, or a set of vectors, holding some channels but not all is refused, naming what
+    it lacks; a file with none of the three is refused, listing its variables and shapes."""
+    matrices = [(n, m) for n, v in variables if (m := _as_matrix(v)) is not None]
+    if matrices:
+        return [
+            _mat_table(path, name, name, {c: m[:, k] for k, c in enumerate(CHANNELS)}, fmt)
+            for name, m in matrices
+        ]
+    structs = [(n, v) for n, v in variables if isinstance(v, dict)]
+    runs = [
+        _mat_table(path, name, name, cols, fmt, header_to_name)
+        for name, fields in structs
+        if (cols := _channels(path, f"struct {name!r}", fields, header_to_name, "fields"))
+    ]
+    if runs:
+        return runs
+    vectors = {n: v for n, v in variables if isinstance(v, np.ndarray) and _is_vector(v)}
+    cols = _channels(path, "the file", vectors, header_to_name, "vectors")
+    if cols:
+        return [_mat_table(path, run_name_for(path), "", cols, fmt, header_to_name)]
+    listed = ", ".join(_describe(n, v) for n, v in variables[:8]) or "none"
+    names = ",".join(header_to_name)
+    raise InputError(
+        f"{path}: no N×7 numeric matrix (t,p_return,p,i_p,i_m,n_p,n_m; or 7×N) in the file, no "
+        f"struct with a field per channel and no vector per channel, named by [ingest.columns] "
+        f"({names}); variables: {listed}"
+    )
+
+
+def _as_matrix(value: _MatValue) -> np.ndarray | None:
+    """An N×7 float matrix of a numeric N×7 or 7×N (N > 7) variable, else None."""
+    if not isinstance(value, np.ndarray) or value.ndim != 2 or value.dtype.kind not in "fiu":
+        return None
+    n = len(CHANNELS)
+    if value.shape[1] == n and value.shape[0] > n:
+        return value.astype(np.float64)
+    if value.shape[0] == n and value.shape[1] > n:
+        return value.T.astype(np.float64)
+    return None
+
+
+def _is_vector(value: np.ndarray) -> bool:
+    """A numeric array with more than one value along one axis, one along the others."""
+    return value.dtype.kind in "fiu" and value.size > 1 and max(value.shape) == value.size
+
+
+def _channels(
+    path: Path, what: str, arrays: dict, header_to_name: dict[str, str], kind: str
+) -> dict[str, np.ndarray] | None:
+    """Canonical name -> values of the arrays named by ``header_to_name``; None if ``arrays``
+    holds none of them. Refused: some but not all, or vectors of unequal lengths."""
+    present = [h for h in header_to_name if h in arrays]
+    if not present:
+        return None
+    missing = [h for h in header_to_name if h not in arrays]
+    if missing:
         raise InputError(
-            f"{path}: no N×7 numeric matrix (t,p_return,p,i_p,i_m,n_p,n_m) in the file; variables: {listed}"
+            f"{path}: {what} has the {kind} {', '.join(present)} but not {', '.join(missing)} "
+            f"(its {kind}: {', '.join(list(arrays)[:12])}); name them in [ingest.columns] "
+            "(canonical name = name in the file)"
         )
-    return runs
+    cols = {}
+    for h, name in header_to_name.items():
+        v = np.asarray(arrays[h])
+        if v.dtype.kind not in "fiu" or not _is_vector(v):
+            raise InputError(
+                f"{path}: {what}: {h!r} is {_describe(h, v)}, not a numeric vector (one value per sample)"
+            )
+        cols[name] = v.reshape(-1).astype(np.float64)
+    t = next(h for h, name in header_to_name.items() if name == "t")
+    for h, name in header_to_name.items():
+        if cols[name].size != cols["t"].size:
+            raise InputError(
+                f"{path}: {what}: {h!r} has {cols[name].size} values where {t!r} has {cols['t'].size}"
+            )
+    return cols
 
 
-def _mat5_matrices(path: Path):
+def _mat_table(
+    path: Path,
+    name: str,
+    variable: str,
+    cols: dict[str, np.ndarray],
+    fmt: str,
+    header_to_name: dict[str, str] | None = None,
+) -> RawTable:
+    """A run of a ``.mat`` file; messages name its columns by ``header_to_name`` (a struct's
+    fields, vectors), else by the canonical names (a matrix's columns)."""
+    headers = {c: c for c in CHANNELS}
+    if header_to_name is not None:
+        headers = {name_: h for h, name_ in header_to_name.items()}
+    return RawTable(
+        check_run_name(name, path),
+        path,
+        {c: np.ascontiguousarray(cols[c]) for c in CHANNELS},
+        row_offset=1,
+        variable=variable,
+        file_format=fmt,
+        headers=headers,
+    )
+
+
+def _describe(name: str, value: _MatValue) -> str:
+    """A ``.mat`` variable as a message lists it: ``umu_01 [12000×7]``, ``s (struct: t, p)``."""
+    if isinstance(value, dict):
+        fields = ", ".join(list(value)[:8]) + (", …" if len(value) > 8 else "")
+        return f"{name} (struct: {fields})"
+    shape = "×".join(str(s) for s in np.shape(value))
+    if getattr(value, "dtype", None) is not None and value.dtype.names:
+        return f"{name} [{shape} struct array]"
+    return f"{name} [{shape}]"
+
+
+def _mat5_variables(path: Path) -> list[tuple[str, _MatValue]]:
+    """The variables of a v4/v5 ``.mat`` file by name: arrays, and 1×1 structs as dicts."""
     import scipy.io  # 0.45 s to import: paid only where a v4/v5 .mat is read
 
     try:
@@ -636,17 +873,23 @@ def _mat5_matrices(path: Path):
         raise InputError(
             f"{path}: cannot read as a MATLAB file ({type(exc).__name__}: {str(exc)[:120]})"
         ) from None
-    return [
-        (k, v)
-        for k, v in sorted(data.items())
-        if not k.startswith("__") and isinstance(v, np.ndarray)
-    ]
+    out: list[tuple[str, _MatValue]] = []
+    for k, v in sorted(data.items()):
+        if k.startswith("__") or not isinstance(v, np.ndarray):
+            continue
+        if v.dtype.names and v.size == 1:
+            out.append((k, {f: np.asarray(v[f].flat[0]) for f in v.dtype.names}))
+        else:
+            out.append((k, v))
+    return out
 
 
-def _mat73_matrices(path: Path):
+def _mat73_variables(path: Path) -> list[tuple[str, _MatValue]]:
+    """The numeric variables of a v7.3 ``.mat`` file by name, and its structs as dicts of
+    their numeric fields, each in MATLAB's shape; every one checked to live in the file."""
     import h5py  # 0.2 s to import: paid only where a .mat is read
 
-    out = []
+    out: list[tuple[str, _MatValue]] = []
     try:
         with h5py.File(path, "r") as f:
             for name in sorted(f.keys()):
@@ -654,14 +897,38 @@ def _mat73_matrices(path: Path):
                     continue
                 _check_link_inside(path, f, name)
                 obj = f[name]
-                if not isinstance(obj, h5py.Dataset) or obj.dtype.kind not in "fiu":
-                    continue
-                _check_dataset_inside(path, name, obj)
-                # MATLAB writes column-major: an N×7 matrix appears to h5py as 7×N.
-                out.append((name, np.asarray(obj[()]).T))
+                if isinstance(obj, h5py.Group) and _matlab_class(obj) == "struct":
+                    out.append((name, _mat73_struct(path, f, name)))
+                elif isinstance(obj, h5py.Dataset) and obj.dtype.kind in "fiu":
+                    out.append((name, _mat73_array(path, name, obj)))
     except OSError as exc:
         raise InputError(f"{path}: cannot read as a MATLAB v7.3 file ({exc})") from None
     return out
+
+
+def _mat73_struct(path: Path, f, name: str) -> dict[str, np.ndarray]:
+    """The numeric fields of the v7.3 struct ``name`` (field -> array in MATLAB's shape)."""
+    import h5py  # 0.2 s to import: paid only where a .mat is read
+
+    fields = {}
+    for field_name in sorted(f[name].keys()):
+        _check_link_inside(path, f, f"{name}/{field_name}")
+        obj = f[name][field_name]
+        if isinstance(obj, h5py.Dataset) and obj.dtype.kind in "fiu":
+            fields[field_name] = _mat73_array(path, f"{name}.{field_name}", obj)
+    return fields
+
+
+def _mat73_array(path: Path, name: str, obj) -> np.ndarray:
+    """A v7.3 dataset's values in MATLAB's shape (MATLAB writes column-major: an N×7 matrix
+    appears to h5py as 7×N)."""
+    _check_dataset_inside(path, name, obj)
+    return np.asarray(obj[()]).T
+
+
+def _matlab_class(obj) -> str:
+    value = obj.attrs.get("MATLAB_class", b"")
+    return value.decode(errors="replace") if isinstance(value, bytes) else str(value)
 
 
 #: Soft links followed in a row before a v7.3 ``.mat`` variable counts as a link loop.

@@ -19,8 +19,9 @@ from ..data import SIGNAL_UNITS, Run
 from ..errors import InputError
 from ..io.artifacts import ParentRecord, file_sha256, parent_record, write_hashed_artifact
 from ..io.checks import check_and_convert
+from ..io.layout import FileLayout
 from ..io.readers import check_input_file, read_runs, run_name_for
-from .common import StageResult, reusable, run_artifact_path, skip_key
+from .common import StageResult, notice, reusable, run_artifact_path, skip_key
 
 __all__ = ["ingest_files", "plan_ingest", "PendingIngest", "write_ingest_artifact"]
 
@@ -42,7 +43,10 @@ def ingest_files(
     Parameters
     ----------
     files : sequence of paths
-        CSV, CSV.gz, XLSX (one run each) or ``.mat`` (one run per N×7 variable).
+        CSV, CSV.gz, XLSX (one run each) or ``.mat`` (one run per N×7 or 7×N matrix or per
+        struct of channels, or one run of a vector per channel); laid out as ``[ingest]``
+        separator, decimal, header_row and unit_rows say or the file shows
+        (:mod:`hstid.io.layout`).
     workdir : path
     config : Config, optional
         Default: the bundled Valmet 840.2 config.
@@ -132,6 +136,7 @@ def plan_ingest(
     if compiled_csv is None:
         compiled_csv = "numba" in sys.modules
     section = config.section_hash("ingest", "gearbox", "campaign", "sensors")
+    layout = FileLayout.of(config.ingest)
     planned: list[StageResult | PendingIngest] = []
     names: dict[str, Path] = {}
     for f in map(Path, files):
@@ -160,10 +165,14 @@ def plan_ingest(
                     if on_file:
                         on_file(f)
                     continue
-        tables = read_runs(f, config.ingest.columns, data=data, compiled=compiled_csv)
+        tables = read_runs(
+            f, config.ingest.columns, layout=layout, data=data, compiled=compiled_csv
+        )
         del data
         for raw in tables:
-            if raw.variable:
+            for message in raw.notes:
+                notice(message)
+            if f.name.lower().endswith(".mat"):
                 _claim(names, raw.name, f)
             out = run_artifact_path(workdir, raw.name, "ingest")
             run_key = {

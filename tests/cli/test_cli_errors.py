@@ -129,14 +129,14 @@ def _bad_inputs():
         ("unsupported", lambda d: _text(d, "x", "run_01.txt"), "unsupported file type"),
         ("not-found", lambda d: d / "nope.csv", "file not found"),
         (
-            "semicolons",
-            lambda d: _text(d, _frame().to_csv(index=False, sep=";")),
-            "looks separated by ';'",
+            "separator-in-doubt",
+            lambda d: _text(d, "time;p,bar\n" + "0;1,5\n" * 200),
+            "cannot tell the separator: the header (line 1) holds ',' once and ';' once",
         ),
         (
             "time-in-ms",
             lambda d: _csv(d, _frame().assign(t=_frame().t * 1000)),
-            "sample rate 1 Hz, expected 1000 Hz (is time in ms?)",
+            'sample rate 1 Hz, expected 1000 Hz (is time in ms? set [ingest.column_units] t = "ms")',
         ),
     ]
 
