@@ -18,6 +18,7 @@ import re
 from collections.abc import Sequence
 from dataclasses import dataclass
 
+from ..config import CHANNELS
 from ..errors import InputError
 
 __all__ = ["FileLayout", "CsvLayout", "resolve_csv_layout", "resolve_rows", "split_lines"]
@@ -53,27 +54,34 @@ class FileLayout:
         0-based line (CSV) or row (workbook) of the header.
     unit_rows : int or None
         Lines right under the header that hold units.
+    units : tuple of (str, str, str)
+        (header, canonical name, unit) of each column as ``[ingest.columns]`` and
+        ``[ingest.column_units]`` give them: a unit row saying otherwise (ms for s, mA for A)
+        is refused. Empty: not checked.
     """
 
     separator: str | None = None
     decimal: str | None = None
     header_row: int | None = None
     unit_rows: int | None = None
+    units: tuple[tuple[str, str, str], ...] = ()
 
     @classmethod
     def of(cls, ingest) -> FileLayout:
         """The layout keys of an :class:`~hstid.config.IngestConfig` ("auto" read as None)."""
+        columns, units = ingest.columns, ingest.column_units
         return cls(
-            separator=_auto(getattr(ingest, "separator", None)),
-            decimal=_auto(getattr(ingest, "decimal", None)),
-            header_row=getattr(ingest, "header_row", None),
-            unit_rows=getattr(ingest, "unit_rows", None),
+            separator=_auto(ingest.separator),
+            decimal=_auto(ingest.decimal),
+            header_row=ingest.header_row,
+            unit_rows=ingest.unit_rows,
+            units=tuple((getattr(columns, c), c, getattr(units, c)) for c in CHANNELS),
         )
 
     @property
     def detected(self) -> bool:
         """Every key left to the file (the compiled parser may try the canonical form)."""
-        return self == FileLayout()
+        return (self.separator, self.decimal, self.header_row, self.unit_rows) == (None,) * 4
 
 
 def _auto(value: str | None) -> str | None:
@@ -147,8 +155,6 @@ def resolve_csv_layout(
             raise _contradiction(source, lines, elsewhere, layout)
     if found is None:
         row = layout.header_row or 0
-        if row >= len(lines):
-            row = 0
         sep = layout.separator or _guess_separator(source, lines, row)
     else:
         row, sep = found
@@ -158,10 +164,49 @@ def resolve_csv_layout(
             f"{source}: the header is on line {row + 1}; the {_lines(row)} above it skipped "
             f"([ingest] header_row = {row})"
         )
+    if layout.header_row is not None and row >= len(lines):
+        raise InputError(
+            f"{source}: [ingest] header_row = {row} is past the end of the file's first {len(lines)} lines"
+        )
     units = _unit_lines(source, lines, row, sep, layout.unit_rows, notes)
+    if units:
+        cells = [_cells(line, sep) for line in lines]
+        _check_units(source, cells, row, units[0], layout, "line")
     first = max([row, *units]) + 1
     decimal = _decimal(source, lines[first : first + SAMPLE_LINES], sep, layout, row)
     return CsvLayout(sep, decimal, row, (*range(row), *units), tuple(notes))
+
+
+#: Spellings of the units ``[ingest.column_units]`` takes as a unit row writes them (lower
+#: case, without brackets), and the families a column's unit is chosen in.
+_UNIT_SPELLINGS = {"s": "s", "sec": "s", "ms": "ms", "a": "A", "ma": "mA"}
+_UNIT_FAMILIES = ({"s", "ms"}, {"A", "mA"})
+
+
+def _check_units(
+    source: object,
+    rows: Sequence[Sequence[str]],
+    row: int,
+    line: int,
+    layout: FileLayout,
+    word: str,
+) -> None:
+    """Refuse a unit row that gives a column another unit of its family than
+    ``[ingest.column_units]`` does (ms where it says s, mA where it says A). ``rows``: the
+    file's first lines as cells; ``row``: the header's; ``line``: the unit row's."""
+    if max(row, line) >= len(rows):
+        return
+    configured = {h: (c, u) for h, c, u in layout.units}
+    for h, cell in zip(rows[row], rows[line]):
+        if h not in configured:
+            continue
+        canonical, unit = configured[h]
+        said = _UNIT_SPELLINGS.get(cell.strip("[]() ").lower())
+        if said and said != unit and any({said, unit} <= f for f in _UNIT_FAMILIES):
+            raise InputError(
+                f"{source}: the unit row ({word} {line + 1}) gives column {h!r} in {cell!r}, "
+                f'[ingest.column_units] in {unit!r}; set [ingest.column_units] {canonical} = "{said}"'
+            )
 
 
 def _lines(n: int) -> str:
@@ -329,4 +374,6 @@ def resolve_rows(
             f"above it skipped ([ingest] header_row = {row})"
         )
     units = _unit_lines(source, lines, row, "\t", layout.unit_rows, notes, "row")
+    if units:
+        _check_units(source, rows, row, units[0], layout, "row")
     return row, (*range(row), *units), tuple(notes)

@@ -447,7 +447,8 @@ def _csv_layout(
     except UnicodeDecodeError:
         if layout.detected:
             return CsvLayout()
-    lines = split_lines(head, HEADER_SEARCH_LINES + SAMPLE_LINES + 2)
+    above = max(HEADER_SEARCH_LINES, (layout.header_row or 0) + (layout.unit_rows or 0) + 1)
+    lines = split_lines(head, above + SAMPLE_LINES + 2)
     return resolve_csv_layout(path, lines, list(_header_map(columns)), layout)
 
 
@@ -583,7 +584,8 @@ def _read_xlsx(path: Path, columns: ColumnMap | None, layout: FileLayout) -> Raw
         row, skipped, notes = 0, (), ()
     else:
         rows = [[str(h).strip() for h in frame.columns]]
-        head = frame.head(HEADER_SEARCH_LINES + 2)
+        above = max(HEADER_SEARCH_LINES, (layout.header_row or 0) + (layout.unit_rows or 0) + 1)
+        head = frame.head(above + 2)
         rows += [["" if _blank(v) else str(v).strip() for v in r] for r in head.itertuples(False)]
         row, skipped, notes = resolve_rows(path, rows, list(header_to_name), layout)
     if skipped:

@@ -247,3 +247,27 @@ def test_an_unknown_mat_layout_lists_the_variables_and_the_options(tmp_path):
     assert msg.startswith(f"{path}: no N×7 numeric matrix (t,p_return,p,i_p,i_m,n_p,n_m; or 7×N)")
     assert "named by [ingest.columns] (t,p_return,p,i_p,i_m,n_p,n_m)" in msg
     assert msg.endswith("variables: note (struct: operator), x [3×3]")
+
+
+def test_a_unit_row_that_contradicts_the_config_is_refused(tmp_path, frame, canonical):
+    body = frame.assign(t=np.arange(len(frame), dtype=float)).to_csv(index=False).split("\n", 1)[1]
+    path = tmp_path / "run_01.csv"
+    path.write_text(",".join(COLUMNS) + "\nms,bar,bar,A,A,rpm,rpm\n" + body)
+    with pytest.raises(InputError) as err:
+        _si(path)
+    assert str(err.value) == (
+        f"{path}: the unit row (line 2) gives column 't' in 'ms', [ingest.column_units] in 's'; "
+        'set [ingest.column_units] t = "ms"'
+    )
+    cfg = default_config().replace(ingest={"column_units": {"t": "ms"}})
+    _assert_same(_si(path, cfg)[0][0], canonical)
+
+
+@pytest.mark.parametrize(
+    "command", ["ingest", "fit", "apply", "greybox", "validate", "discover", "observe", "predict"]
+)
+def test_every_command_reading_raw_files_takes_the_layout_options(command):
+    result = runner.invoke(app, [command, "--help"], terminal_width=200)
+    assert result.exit_code == 0
+    for flag in ("--separator", "--decimal", "--header-row", "--unit-rows"):
+        assert flag in result.output, (command, flag)
