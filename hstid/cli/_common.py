@@ -120,9 +120,8 @@ def load_user_config(
     """The config named by ``--config``, or the bundled default, with the raw-file layout
     options given on the command line (``--separator`` …) set in its ``[ingest]``."""
     config = load_config(path)
-    layout = {"separator": separator, "decimal": decimal, "header_row": header_row}
-    layout["unit_rows"] = unit_rows
-    changes = {k: v for k, v in layout.items() if v is not None}
+    given = dict(separator=separator, decimal=decimal, header_row=header_row, unit_rows=unit_rows)
+    changes = {k: v for k, v in given.items() if v is not None}
     return config.replace(ingest=changes) if changes else config
 
 

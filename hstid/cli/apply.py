@@ -117,8 +117,7 @@ def apply(
     to_stdout = json_file is not None and str(json_file) == "-"
     check_outputs(folders=[workdir, plots], files=[None if to_stdout else json_file])
     cfg = load_user_config(
-        config,
-        **dict(separator=separator, decimal=decimal, header_row=header_row, unit_rows=unit_rows),
+        config, separator=separator, decimal=decimal, header_row=header_row, unit_rows=unit_rows
     )
     saved = read_model(model)
     for note in model_config_notes(saved, cfg):

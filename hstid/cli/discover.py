@@ -89,8 +89,7 @@ def discover(
     check_outputs(folders=[workdir, plots], files=[json_file, write_config])
     train_names = split_names(train)
     cfg = load_user_config(
-        config,
-        **dict(separator=separator, decimal=decimal, header_row=header_row, unit_rows=unit_rows),
+        config, separator=separator, decimal=decimal, header_row=header_row, unit_rows=unit_rows
     )
     if write_config is not None:
         check_config_rewritable(cfg)

@@ -144,8 +144,7 @@ def fit(
     """
     check_outputs(folders=[workdir, plots], files=[json_file])
     cfg = load_user_config(
-        config,
-        **dict(separator=separator, decimal=decimal, header_row=header_row, unit_rows=unit_rows),
+        config, separator=separator, decimal=decimal, header_row=header_row, unit_rows=unit_rows
     )
     families = split_names(models, "list each family once")
     check_families(families or [])  # before any work: nothing written for a bad option

@@ -443,6 +443,7 @@ def _csv_layout(
     layout key is set."""
     head = text[:_HEAD_BYTES]
     try:
+        # Up to the last whole line: the cut may fall inside a character.
         head[: head.rfind(b"\n") + 1 or len(head)].decode("utf-8")
     except UnicodeDecodeError:
         if layout.detected:
@@ -660,7 +661,7 @@ def _table_from_frame(
     missing = [h for h in expected if h not in headers]
     other = [s for s in ";\t," if len(headers) == 1 and s in headers[0]]
     if missing and other:
-        sep = {";": ("';'", '";"', "';'"), "\t": ("a tab", '"\\t"', "$'\\t'")}.get(
+        sep = {";": ("';'", '";"', "';'"), "\t": ("a tab", '"\\t"', "tab")}.get(
             other[0], ("','", '","', "','")
         )
         raise InputError(
@@ -901,7 +902,7 @@ def _mat73_variables(path: Path) -> list[tuple[str, _MatValue]]:
                 obj = f[name]
                 if isinstance(obj, h5py.Group) and _matlab_class(obj) == "struct":
                     out.append((name, _mat73_struct(path, f, name)))
-                elif isinstance(obj, h5py.Dataset) and obj.dtype.kind in "fiu":
+                elif _mat73_numeric(obj):
                     out.append((name, _mat73_array(path, name, obj)))
     except OSError as exc:
         raise InputError(f"{path}: cannot read as a MATLAB v7.3 file ({exc})") from None
@@ -910,13 +911,11 @@ def _mat73_variables(path: Path) -> list[tuple[str, _MatValue]]:
 
 def _mat73_struct(path: Path, f, name: str) -> dict[str, np.ndarray]:
     """The numeric fields of the v7.3 struct ``name`` (field -> array in MATLAB's shape)."""
-    import h5py  # 0.2 s to import: paid only where a .mat is read
-
     fields = {}
     for field_name in sorted(f[name].keys()):
         _check_link_inside(path, f, f"{name}/{field_name}")
         obj = f[name][field_name]
-        if isinstance(obj, h5py.Dataset) and obj.dtype.kind in "fiu":
+        if _mat73_numeric(obj):
             fields[field_name] = _mat73_array(path, f"{name}.{field_name}", obj)
     return fields
 
@@ -926,6 +925,15 @@ def _mat73_array(path: Path, name: str, obj) -> np.ndarray:
     appears to h5py as 7×N)."""
     _check_dataset_inside(path, name, obj)
     return np.asarray(obj[()]).T
+
+
+def _mat73_numeric(obj) -> bool:
+    """A v7.3 dataset of numbers (MATLAB stores text as uint16 of class "char")."""
+    import h5py  # 0.2 s to import: paid only where a .mat is read
+
+    return (
+        isinstance(obj, h5py.Dataset) and obj.dtype.kind in "fiu" and _matlab_class(obj) != "char"
+    )
 
 
 def _matlab_class(obj) -> str:
