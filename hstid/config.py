@@ -947,7 +947,11 @@ def _toml_value(value: Any) -> str:
 #: The template shows each with its base's value, commented out.
 _TEMPLATE: tuple[tuple[str, tuple[str, ...], str], ...] = (
     ("machine", ("name",), "the machine's name, shown in reports"),
-    ("ingest", ("expected_sample_rate_hz",), "the logger's rate [Hz]; 0 accepts any rate"),
+    (
+        "ingest",
+        ("expected_sample_rate_hz", "separator", "decimal", "header_row", "unit_rows"),
+        "the logger's rate [Hz] (0 accepts any); the files' layout, found in the file when left out",
+    ),
     ("ingest.columns", CHANNELS, "header of each channel in the file (canonical name = header)"),
     (
         "ingest.column_units",
@@ -979,6 +983,12 @@ _TEMPLATE: tuple[tuple[str, tuple[str, ...], str], ...] = (
 )
 
 
+#: Values the template shows for keys a base may leave out (then found in the file).
+_TEMPLATE_EXAMPLES = {
+    "ingest": {"separator": "auto", "decimal": "auto", "header_row": 0, "unit_rows": 0}
+}
+
+
 def config_template(base: str, config: Config) -> str:
     """A config file holding only ``base = "<base>"``, with the keys people change most shown
     commented out at ``config``'s values (``config``: the base, loaded): it loads as the base,
@@ -994,6 +1004,8 @@ def config_template(base: str, config: Config) -> str:
     ]
     for table, keys, what in _TEMPLATE:
         section = _dotted(values, table)
+        if isinstance(section, dict):
+            section = {**_TEMPLATE_EXAMPLES.get(table, {}), **section}
         shown = [k for k in keys if isinstance(section, dict) and k in section]
         if shown:
             lines += ["", f"# [{table}]  # {what}"]
