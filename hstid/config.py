@@ -274,7 +274,7 @@ class ColumnMap:
 
 @dataclass(frozen=True)
 class ColumnUnits:
-    t: Literal["s"]
+    t: Literal["s", "ms"]
     p_return: Literal["bar"]
     p: Literal["bar"]
     i_p: Literal["A", "mA"]
@@ -324,6 +324,22 @@ class IngestConfig:
     column_units: ColumnUnits = field(default=None)  # type: ignore[assignment]
     ranges: RangeConfig = field(default=None)  # type: ignore[assignment]
     reflex: ReflexConfig = field(default=None)  # type: ignore[assignment]
+    #: How a CSV or a workbook is laid out; each absent key (None) is detected from the file.
+    #: The cell separator of a CSV ("\t": a tab).
+    separator: Literal["auto", ",", ";", "\t"] | None = None
+    #: The decimal mark of a CSV's numbers ("," needs a separator other than ",").
+    decimal: Literal["auto", ".", ","] | None = None
+    #: The 0-based line (CSV) or row (workbook) of the header; lines above it are skipped.
+    header_row: int | None = bounded(0, 10000, default=None)
+    #: Lines right under the header holding units ("s,bar,bar,A,A,rpm,rpm"), skipped.
+    unit_rows: int | None = bounded(0, 100, default=None)
+
+    def check(self, key: str) -> None:
+        if self.decimal == "," and self.separator == ",":
+            raise ValueError(
+                f"{key}.decimal = ',' needs {key}.separator = ';', '\\t' or 'auto', not ',': "
+                "a comma cannot both separate cells and mark decimals"
+            )
 
 
 @dataclass(frozen=True)
@@ -931,12 +947,16 @@ def _toml_value(value: Any) -> str:
 #: The template shows each with its base's value, commented out.
 _TEMPLATE: tuple[tuple[str, tuple[str, ...], str], ...] = (
     ("machine", ("name",), "the machine's name, shown in reports"),
-    ("ingest", ("expected_sample_rate_hz",), "the logger's rate [Hz]; 0 accepts any rate"),
+    (
+        "ingest",
+        ("expected_sample_rate_hz", "separator", "decimal", "header_row", "unit_rows"),
+        "the logger's rate [Hz] (0 accepts any); the files' layout, found in the file when left out",
+    ),
     ("ingest.columns", CHANNELS, "header of each channel in the file (canonical name = header)"),
     (
         "ingest.column_units",
         CHANNELS,
-        "unit of each column: t in s; pressures in bar; currents in A or mA; speeds in rpm",
+        "unit of each column: t in s or ms; pressures in bar; currents in A or mA; speeds in rpm",
     ),
     ("sensors", ("n_m_shaft",), 'the shaft n_m was measured on: "motor" or "drive_shaft"'),
     ("gearbox", ("gear", "ratio_low", "ratio_high"), "motor speed = drive-shaft speed × ratio"),
@@ -963,6 +983,12 @@ _TEMPLATE: tuple[tuple[str, tuple[str, ...], str], ...] = (
 )
 
 
+#: Values the template shows for keys a base may leave out (then found in the file).
+_TEMPLATE_EXAMPLES = {
+    "ingest": {"separator": "auto", "decimal": "auto", "header_row": 0, "unit_rows": 0}
+}
+
+
 def config_template(base: str, config: Config) -> str:
     """A config file holding only ``base = "<base>"``, with the keys people change most shown
     commented out at ``config``'s values (``config``: the base, loaded): it loads as the base,
@@ -978,6 +1004,8 @@ def config_template(base: str, config: Config) -> str:
     ]
     for table, keys, what in _TEMPLATE:
         section = _dotted(values, table)
+        if isinstance(section, dict):
+            section = {**_TEMPLATE_EXAMPLES.get(table, {}), **section}
         shown = [k for k in keys if isinstance(section, dict) and k in section]
         if shown:
             lines += ["", f"# [{table}]  # {what}"]
