@@ -59,6 +59,7 @@ def generate(out: Path) -> None:
         out,
         seed=SEED,
         fmt="csv.gz",
+        gzip_level=9,  # the committed runs: smallest files
         truth_float32=True,
     )
 

@@ -26,7 +26,7 @@ from .campaign import (
 )
 from .settings import VirtualSettings, default_settings, load_settings, settings_hash, true_params
 from .variation import PLANT_RANGES, PlantDraw, draw_plant
-from .writers import OutputFormat, file_names, write_runs, write_truth
+from .writers import GZIP_LEVEL, OutputFormat, file_names, write_runs, write_truth
 
 __all__ = [
     "CAMPAIGNS",
@@ -75,6 +75,7 @@ def make_campaign(
     truth_float32: bool = False,
     plant_variation: float = 0.0,
     compress_mat: bool = False,
+    gzip_level: int = GZIP_LEVEL,
     jobs: int = 1,
     on_progress: Callable[[str], None] | None = None,
 ) -> CampaignOutput:
@@ -108,6 +109,8 @@ def make_campaign(
         of a drawn plant records the draw under ``plant_variation``.
     compress_mat : bool
         zlib-compress the ``.mat`` file.
+    gzip_level : int
+        gzip level (1–9) of ``.csv.gz`` runs.
     jobs : int
         Runs simulated and files written at once, in threads; the files do not depend on it.
     on_progress : callable, optional
@@ -182,6 +185,7 @@ def make_campaign(
             fmt,
             quantum_rpm=settings.sensors.speed_quantum_rpm,
             compress_mat=compress_mat,
+            gzip_level=gzip_level,
             jobs=max(1, jobs - 1) if truth else jobs,
             on_file=None if on_progress is None else lambda _f: on_progress("file"),
         )

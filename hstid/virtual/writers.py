@@ -45,12 +45,17 @@ __all__ = [
     "ConfigSections",
     "HEADER",
     "MAT_FILE_NAME",
+    "GZIP_LEVEL",
     "TRUTH_FILE_NAME",
     "SIMULATED_SECTIONS",
 ]
 
 HEADER = ",".join(CHANNELS)
 MAT_FILE_NAME = "campaign.mat"
+#: gzip level of the ``.csv.gz`` runs: on a run's CSV text level 3 compresses 16 times faster
+#: than level 9 into files 20 % larger (level 6: 5 times faster, 2 % larger; level 1: 27 times
+#: faster, 34 % larger); the committed campaign uses 9.
+GZIP_LEVEL = 3
 TRUTH_FILE_NAME = "truth.h5"
 _MAT_HEADER_TEXT = b"MATLAB 5.0 MAT-file, written by hstid virtual forwarder"
 _FIXED_ZIP_TIME = (1980, 1, 1, 0, 0, 0)
@@ -117,6 +122,7 @@ def write_runs(
     *,
     quantum_rpm: float,
     compress_mat: bool = False,
+    gzip_level: int = GZIP_LEVEL,
     jobs: int = 1,
     on_file: Callable[[Path], None] | None = None,
 ) -> list[Path]:
@@ -132,6 +138,8 @@ def write_runs(
         Speed resolution [rpm]: sets the speed columns' decimals.
     compress_mat : bool
         zlib-compress the ``.mat`` file's variables (smaller, several times slower to write).
+    gzip_level : int
+        gzip level of ``.csv.gz`` files (1–9).
     jobs : int
         Files written at once, in threads (CSV formatting and gzip release the GIL).
     on_file : callable, optional
@@ -148,10 +156,13 @@ def write_runs(
             on_file(path)
         return [path]
 
-    write = write_xlsx if fmt is OutputFormat.xlsx else write_csv
-
     def one(item: tuple[RunResult, str]) -> Path:
-        path = write(out / item[1], item[0].table, quantum_rpm=quantum_rpm)
+        if fmt is OutputFormat.xlsx:
+            path = write_xlsx(out / item[1], item[0].table, quantum_rpm=quantum_rpm)
+        else:
+            path = write_csv(
+                out / item[1], item[0].table, quantum_rpm=quantum_rpm, gzip_level=gzip_level
+            )
         if on_file is not None:
             on_file(path)
         return path
@@ -163,7 +174,9 @@ def write_runs(
         return list(pool.map(one, items))
 
 
-def write_csv(path: str | Path, table: np.ndarray, *, quantum_rpm: float = 1.0) -> Path:
+def write_csv(
+    path: str | Path, table: np.ndarray, *, quantum_rpm: float = 1.0, gzip_level: int = GZIP_LEVEL
+) -> Path:
     """Write one run as canonical CSV (gzip-compressed, reproducibly, if the name ends in ``.gz``).
 
     Parameters
@@ -173,12 +186,16 @@ def write_csv(path: str | Path, table: np.ndarray, *, quantum_rpm: float = 1.0) 
         Columns in file units (s, bar, bar, A, A, rpm, rpm).
     quantum_rpm : float
         Speed resolution [rpm]: sets the speed columns' decimals.
+    gzip_level : int
+        gzip level (1–9) of a ``.gz`` file.
     """
     path = Path(path)
     data = csv_bytes(table, quantum_rpm=quantum_rpm)
     if path.name.endswith(".gz"):
         buf = io.BytesIO()
-        with gzip.GzipFile(filename="", mode="wb", fileobj=buf, compresslevel=9, mtime=0) as gz:
+        with gzip.GzipFile(
+            filename="", mode="wb", fileobj=buf, compresslevel=gzip_level, mtime=0
+        ) as gz:
             gz.write(data)
         data = buf.getvalue()
     path.write_bytes(data)
