@@ -7,8 +7,11 @@
 - ``mat``: one MATLAB v5 file ``campaign.mat`` holding ``run_01``…``run_12`` as N×7 matrices
   in the canonical column order (the thesis's ``umu_all_fix.mat`` layout); the header's
   creation-time text is replaced by a fixed one so the bytes are reproducible.
-- ``xlsx``: one workbook per run (``run_01.xlsx``), first sheet, header row, as the MS5050
-  export (§5.1); fixed document times and zip entry times.
+- ``xlsx``: one workbook per run (``run_01.xlsx``), one sheet, header row, as the MS5050
+  export (§5.1): written part by part (the sheet's rows streamed through the compiled
+  formatter of :func:`hstid.io.fixed_csv.fixed_decimal_sheet_rows` and deflated in chunks),
+  each number the same text as in the CSV, the header as inline strings (no shared-strings
+  part), fixed zip entry times.
 - ``truth.h5``: the truth artifact (stage ``"truth"``) that no identification stage reads. It
   records only the machine-config sections the simulator reads (:data:`SIMULATED_SECTIONS`),
   so an edit of ``[filter]``, ``[fit]``, ``[greybox]``, ``[torque]``, … leaves its bytes alone.
@@ -20,7 +23,6 @@ import enum
 import gzip
 import io
 import json
-import re
 import zipfile
 from collections.abc import Callable, Sequence
 from concurrent.futures import ThreadPoolExecutor
@@ -31,7 +33,8 @@ from typing import Any
 import numpy as np
 
 from ..config import CHANNELS, Config
-from ..io.fixed_csv import fixed_decimal_csv
+from ..errors import InputError
+from ..io.fixed_csv import MAX_SHEET_ROW, fixed_decimal_csv, fixed_decimal_sheet_rows
 from .campaign import RunResult, column_decimals
 
 __all__ = [
@@ -46,6 +49,7 @@ __all__ = [
     "HEADER",
     "MAT_FILE_NAME",
     "GZIP_LEVEL",
+    "XLSX_DEFLATE_LEVEL",
     "TRUTH_FILE_NAME",
     "SIMULATED_SECTIONS",
 ]
@@ -56,10 +60,59 @@ MAT_FILE_NAME = "campaign.mat"
 #: than level 9 into files 20 % larger (level 6: 5 times faster, 2 % larger; level 1: 27 times
 #: faster, 34 % larger); the committed campaign uses 9.
 GZIP_LEVEL = 3
+#: Deflate level of an ``.xlsx`` workbook's parts: on a run's sheet XML level 1 deflates 1.45
+#: times faster than level 3 into files 14 % larger (level 2: 6 % slower, 3 % smaller; level 6:
+#: 3.3 times slower, 24 % smaller); the deflate is about half the workbook's writing time.
+XLSX_DEFLATE_LEVEL = 1
 TRUTH_FILE_NAME = "truth.h5"
 _MAT_HEADER_TEXT = b"MATLAB 5.0 MAT-file, written by hstid virtual forwarder"
-_FIXED_ZIP_TIME = (1980, 1, 1, 0, 0, 0)
-_FIXED_DOC_TIME = "2006-01-01T00:00:00Z"
+#: Rows of a sheet formatted and deflated at a time: a few MB of XML, not the whole sheet.
+_XLSX_CHUNK_ROWS = 16_384
+_SHEET_PART = "xl/worksheets/sheet1.xml"
+_XML_DECLARATION = '<?xml version="1.0" encoding="UTF-8" standalone="yes"?>\n'
+_MAIN_NS = "http://schemas.openxmlformats.org/spreadsheetml/2006/main"
+_REL_NS = "http://schemas.openxmlformats.org/package/2006/relationships"
+_DOC_REL = "http://schemas.openxmlformats.org/officeDocument/2006/relationships"
+_SHEETML = "application/vnd.openxmlformats-officedocument.spreadsheetml"
+#: The workbook's parts other than the sheet (ECMA-376 Part 1 §18.2, §18.8; Part 2 for the
+#: package): one sheet named ``data``, and the smallest style sheet Excel takes.
+_XLSX_PARTS = {
+    "[Content_Types].xml": (
+        '<Types xmlns="http://schemas.openxmlformats.org/package/2006/content-types">'
+        '<Default Extension="rels" ContentType="application/vnd.openxmlformats-package.relationships+xml"/>'
+        '<Default Extension="xml" ContentType="application/xml"/>'
+        f'<Override PartName="/xl/workbook.xml" ContentType="{_SHEETML}.sheet.main+xml"/>'
+        f'<Override PartName="/{_SHEET_PART}" ContentType="{_SHEETML}.worksheet+xml"/>'
+        f'<Override PartName="/xl/styles.xml" ContentType="{_SHEETML}.styles+xml"/>'
+        "</Types>"
+    ),
+    "_rels/.rels": (
+        f'<Relationships xmlns="{_REL_NS}">'
+        f'<Relationship Id="rId1" Type="{_DOC_REL}/officeDocument" Target="xl/workbook.xml"/>'
+        "</Relationships>"
+    ),
+    "xl/workbook.xml": (
+        f'<workbook xmlns="{_MAIN_NS}" xmlns:r="{_DOC_REL}">'
+        '<sheets><sheet name="data" sheetId="1" r:id="rId1"/></sheets></workbook>'
+    ),
+    "xl/_rels/workbook.xml.rels": (
+        f'<Relationships xmlns="{_REL_NS}">'
+        f'<Relationship Id="rId1" Type="{_DOC_REL}/worksheet" Target="worksheets/sheet1.xml"/>'
+        f'<Relationship Id="rId2" Type="{_DOC_REL}/styles" Target="styles.xml"/>'
+        "</Relationships>"
+    ),
+    "xl/styles.xml": (
+        f'<styleSheet xmlns="{_MAIN_NS}">'
+        '<fonts count="1"><font><sz val="11"/><name val="Calibri"/></font></fonts>'
+        '<fills count="2"><fill><patternFill patternType="none"/></fill>'
+        '<fill><patternFill patternType="gray125"/></fill></fills>'
+        '<borders count="1"><border><left/><right/><top/><bottom/><diagonal/></border></borders>'
+        '<cellStyleXfs count="1"><xf numFmtId="0" fontId="0" fillId="0" borderId="0"/></cellStyleXfs>'
+        '<cellXfs count="1"><xf numFmtId="0" fontId="0" fillId="0" borderId="0" xfId="0"/></cellXfs>'
+        '<cellStyles count="1"><cellStyle name="Normal" xfId="0" builtinId="0"/></cellStyles>'
+        "</styleSheet>"
+    ),
+}
 
 #: The machine-config sections the simulator reads (everything else of the plant is in the
 #: virtual settings): ``[gearbox]`` for the gear ratios (:func:`~hstid.virtual.settings.overall_ratio`,
@@ -206,14 +259,24 @@ def csv_bytes(table: np.ndarray, *, quantum_rpm: float = 1.0) -> bytes:
     """The canonical CSV text of a table, as bytes (header line + one line per row), each
     column with its :func:`~hstid.virtual.campaign.column_decimals` (compiled formatting,
     :func:`hstid.io.fixed_csv.fixed_decimal_csv`)."""
+    decimals = column_decimals(quantum_rpm)
+    return fixed_decimal_csv(_rounded(table, decimals), decimals, HEADER)
+
+
+def _run_table(table: np.ndarray) -> np.ndarray:
+    """A run's table as floats, checked for its columns (one per channel)."""
     table = np.asarray(table, dtype=float)
     if table.ndim != 2 or table.shape[1] != len(CHANNELS):
         raise ValueError(f"table must be (n, {len(CHANNELS)}), got {table.shape}")
-    decimals = column_decimals(quantum_rpm)
-    # Each column rounded to its decimals (as the simulator's tables already are), and
-    # negative zero, which would print as "-0.00", turned into +0.
-    clean = np.column_stack([np.round(table[:, j], d) for j, d in enumerate(decimals)]) + 0.0
-    return fixed_decimal_csv(clean, decimals, HEADER)
+    return table
+
+
+def _rounded(table: np.ndarray, decimals: Sequence[int]) -> np.ndarray:
+    """A run's table (checked) with each column rounded to its decimals (as the simulator's
+    tables already are), and negative zero, which would print as "-0.00", turned into +0:
+    what the compiled formatters take."""
+    table = _run_table(table)
+    return np.column_stack([np.round(table[:, j], d) for j, d in enumerate(decimals)]) + 0.0
 
 
 def write_mat(path: str | Path, runs: dict[str, np.ndarray], *, compress: bool = False) -> Path:
@@ -244,21 +307,69 @@ def write_mat(path: str | Path, runs: dict[str, np.ndarray], *, compress: bool =
     return path
 
 
-def write_xlsx(path: str | Path, table: np.ndarray, *, quantum_rpm: float = 1.0) -> Path:
-    """Write one run as an Excel workbook: first sheet, header row, values in file units."""
-    from openpyxl import Workbook  # here: openpyxl loads in ~0.2 s, for the .xlsx format only
+def write_xlsx(
+    path: str | Path,
+    table: np.ndarray,
+    *,
+    quantum_rpm: float = 1.0,
+    level: int = XLSX_DEFLATE_LEVEL,
+) -> Path:
+    """Write one run as an Excel workbook, reproducibly: one sheet, the header row, then the
+    values in file units with the CSV's decimals (the same text as :func:`write_csv`'s).
 
+    The sheet is rounded, formatted and deflated :data:`_XLSX_CHUNK_ROWS` rows at a time
+    straight into the file: a few MB of memory beside the table, whatever its length.
+
+    Parameters
+    ----------
+    path : path
+    table : ndarray (n, 7)
+        Columns in file units (s, bar, bar, A, A, rpm, rpm).
+    quantum_rpm : float
+        Speed resolution [rpm]: sets the speed columns' decimals.
+    level : int
+        Deflate level (1–9) of the workbook's parts.
+
+    Raises
+    ------
+    InputError
+        More rows than a sheet holds (:data:`~hstid.io.fixed_csv.MAX_SHEET_ROW`, the header's
+        included).
+    """
     path = Path(path)
-    wb = Workbook(write_only=True)
-    ws = wb.create_sheet("data")
-    ws.append(list(CHANNELS))
+    table = _run_table(table)
+    n = table.shape[0]
+    if n + 1 > MAX_SHEET_ROW:
+        raise InputError(
+            f"{path.name}: {n} rows do not fit an Excel sheet ({MAX_SHEET_ROW} rows with the "
+            "header); write the run as csv or csv.gz"
+        )
     decimals = column_decimals(quantum_rpm)
-    for row in np.asarray(table, dtype=float):
-        ws.append([round(float(v), d) + 0.0 for v, d in zip(row, decimals)])
-    buf = io.BytesIO()
-    wb.save(buf)
-    path.write_bytes(_reproducible_zip(buf.getvalue()))
+    # A part opened by name gets the archive's deflate level and ZipInfo's default entry time,
+    # the DOS epoch 1980-01-01 00:00: no clock in the file.
+    with zipfile.ZipFile(path, "w", zipfile.ZIP_DEFLATED, compresslevel=level) as book:
+        for name, xml in _XLSX_PARTS.items():
+            with book.open(name, "w") as part:
+                part.write((_XML_DECLARATION + xml).encode("ascii"))
+        with book.open(_SHEET_PART, "w") as sheet:
+            sheet.write(_sheet_head(n).encode("ascii"))
+            for start in range(0, n, _XLSX_CHUNK_ROWS):
+                rows = _rounded(table[start : start + _XLSX_CHUNK_ROWS], decimals)
+                sheet.write(fixed_decimal_sheet_rows(rows, decimals, first_row=start + 2))
+            sheet.write(b"</sheetData></worksheet>")
     return path
+
+
+def _sheet_head(n_rows: int) -> str:
+    """The sheet XML up to its first data row: the used range and the header row of
+    :data:`~hstid.config.CHANNELS` as inline strings."""
+    last_column = chr(ord("A") + len(CHANNELS) - 1)
+    header = "".join(f'<c t="inlineStr"><is><t>{name}</t></is></c>' for name in CHANNELS)
+    return (
+        f'{_XML_DECLARATION}<worksheet xmlns="{_MAIN_NS}">'
+        f'<dimension ref="A1:{last_column}{n_rows + 1}"/>'
+        f'<sheetData><row r="1">{header}</row>'
+    )
 
 
 def write_truth(
@@ -343,23 +454,3 @@ def _float32_16bit(a: np.ndarray) -> np.ndarray:
     # Leave non-finite values (exponent all ones) untouched.
     finite = (bits & np.uint32(0x7F800000)) != np.uint32(0x7F800000)
     return np.where(finite, rounded, bits).view(np.float32)
-
-
-def _reproducible_zip(data: bytes) -> bytes:
-    """Rewrite a zip (xlsx) with fixed entry times and fixed document times."""
-    src = zipfile.ZipFile(io.BytesIO(data))
-    buf = io.BytesIO()
-    with zipfile.ZipFile(buf, "w", zipfile.ZIP_DEFLATED) as dst:
-        for info in src.infolist():
-            content = src.read(info.filename)
-            if info.filename == "docProps/core.xml":
-                content = re.sub(
-                    rb"(<dcterms:(created|modified)[^>]*>)[^<]*",
-                    rb"\g<1>" + _FIXED_DOC_TIME.encode(),
-                    content,
-                )
-            zi = zipfile.ZipInfo(info.filename, date_time=_FIXED_ZIP_TIME)
-            zi.compress_type = zipfile.ZIP_DEFLATED
-            zi.external_attr = info.external_attr
-            dst.writestr(zi, content)
-    return buf.getvalue()

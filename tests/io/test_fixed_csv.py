@@ -1,12 +1,12 @@
 """The compiled fixed-decimal CSV writer gives the bytes of ``%``-formatting (negative zero
-written without its sign, as ``%`` writes ``-0.0 + 0.0``)."""
+written without its sign, as ``%`` writes ``-0.0 + 0.0``); its sheet rows hold the same text."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from hstid.io.fixed_csv import fixed_decimal_csv
+from hstid.io.fixed_csv import MAX_SHEET_ROW, fixed_decimal_csv, fixed_decimal_sheet_rows
 
 DECIMALS = (3, 2, 2, 4, 4, 0, 1)
 
@@ -41,6 +41,25 @@ def test_signs_as_percent_formatting_writes_them():
 
 def test_an_empty_table_is_the_header_alone():
     assert fixed_decimal_csv(np.empty((0, 2)), (1, 2), "a,b") == b"a,b\n"
+
+
+def test_sheet_rows_hold_the_csv_s_fields_numbered_from_the_first_row():
+    rng = np.random.default_rng(5)
+    table = _rounded(rng, 3_000)
+    lines = fixed_decimal_csv(table, DECIMALS).decode().splitlines()
+    expected = "".join(
+        f'<row r="{k}">' + "".join(f"<c><v>{f}</v></c>" for f in line.split(",")) + "</row>"
+        for k, line in enumerate(lines, start=MAX_SHEET_ROW - len(lines) + 1)
+    )
+    first = MAX_SHEET_ROW - len(lines) + 1
+    assert fixed_decimal_sheet_rows(table, DECIMALS, first_row=first).decode() == expected
+    assert fixed_decimal_sheet_rows(table[:0], DECIMALS) == b""
+
+
+@pytest.mark.parametrize(("first_row", "n"), [(0, 1), (MAX_SHEET_ROW, 2)])
+def test_sheet_rows_outside_a_sheet_are_refused(first_row, n):
+    with pytest.raises(ValueError, match="do not fit a sheet's rows"):
+        fixed_decimal_sheet_rows(np.zeros((n, 2)), (1, 1), first_row=first_row)
 
 
 @pytest.mark.parametrize(
