@@ -122,8 +122,9 @@ def _format_rows(table, dec, first_row, out):
     """Write every row of ``table`` into ``out`` — CSV lines if ``first_row`` is 0, else sheet
     ``<row>`` elements numbered from ``first_row`` — and return the number of bytes written.
 
-    One loop for both, the markup behind a branch on ``first_row``: the per-value digits
-    written by a helper function would take twice as long (numba does not make it as tight).
+    One loop for both, the markup behind a branch on ``first_row``, copied byte by byte: the
+    per-value digits written by a helper function would take twice as long, and the markup
+    copied by slices a third longer (numba makes neither as tight).
     """
     pow10 = np.empty(dec.max() + 1, dtype=np.float64)
     ipow10 = np.empty(dec.max() + 1, dtype=np.int64)
@@ -141,7 +142,8 @@ def _format_rows(table, dec, first_row, out):
     n, m = table.shape
     for i in range(n):
         if sheet:
-            out[pos : pos + row_open.size] = row_open
+            for s in range(row_open.size):
+                out[pos + s] = row_open[s]
             pos += row_open.size
             r, k = first_row + i, 0
             while True:
@@ -153,11 +155,12 @@ def _format_rows(table, dec, first_row, out):
             for s in range(k - 1, -1, -1):
                 out[pos] = digits[s]
                 pos += 1
-            out[pos : pos + 2] = cell_open[:2]
+            out[pos], out[pos + 1] = cell_open[0], cell_open[1]
             pos += 2
         for j in range(m):
             if sheet:
-                out[pos : pos + 6] = cell_open[2:]
+                for s in range(2, 8):
+                    out[pos + s - 2] = cell_open[s]
                 pos += 6
             d = dec[j]
             v = table[i, j]
@@ -185,12 +188,14 @@ def _format_rows(table, dec, first_row, out):
                     frac //= 10
                 pos += d
             if sheet:
-                out[pos : pos + cell_close.size] = cell_close
-                pos += cell_close.size
+                for s in range(8):
+                    out[pos + s] = cell_close[s]
+                pos += 8
             else:
                 out[pos] = 44 if j < m - 1 else 10  # "," or "\n"
                 pos += 1
         if sheet:
-            out[pos : pos + row_close.size] = row_close
+            for s in range(row_close.size):
+                out[pos + s] = row_close[s]
             pos += row_close.size
     return pos
