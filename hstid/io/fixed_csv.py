@@ -122,9 +122,9 @@ def _format_rows(table, dec, first_row, out):
     """Write every row of ``table`` into ``out`` — CSV lines if ``first_row`` is 0, else sheet
     ``<row>`` elements numbered from ``first_row`` — and return the number of bytes written.
 
-    One loop for both, the markup behind a branch on ``first_row``, copied byte by byte: the
-    per-value digits written by a helper function would take twice as long, and the markup
-    copied by slices a third longer (numba makes neither as tight).
+    One loop for both, the markup behind a branch on ``first_row`` and copied byte by byte
+    (by slices it takes a third longer); only the digits of an integer are a helper, inlined:
+    the whole value's text written by one would take twice as long (numba makes it less tight).
     """
     pow10 = np.empty(dec.max() + 1, dtype=np.float64)
     ipow10 = np.empty(dec.max() + 1, dtype=np.int64)
@@ -145,16 +145,7 @@ def _format_rows(table, dec, first_row, out):
             for s in range(row_open.size):
                 out[pos + s] = row_open[s]
             pos += row_open.size
-            r, k = first_row + i, 0
-            while True:
-                digits[k] = 48 + r % 10
-                r //= 10
-                k += 1
-                if r == 0:
-                    break
-            for s in range(k - 1, -1, -1):
-                out[pos] = digits[s]
-                pos += 1
+            pos = _put_digits(out, pos, first_row + i, digits)
             out[pos], out[pos + 1] = cell_open[0], cell_open[1]
             pos += 2
         for j in range(m):
@@ -170,16 +161,7 @@ def _format_rows(table, dec, first_row, out):
                 v = -v
             q = np.int64(np.rint(v * pow10[d]))
             whole, frac = q // ipow10[d], q % ipow10[d]
-            k = 0
-            while True:
-                digits[k] = 48 + whole % 10
-                whole //= 10
-                k += 1
-                if whole == 0:
-                    break
-            for s in range(k - 1, -1, -1):
-                out[pos] = digits[s]
-                pos += 1
+            pos = _put_digits(out, pos, whole, digits)
             if d > 0:
                 out[pos] = 46  # "."
                 pos += 1
@@ -198,4 +180,21 @@ def _format_rows(table, dec, first_row, out):
             for s in range(row_close.size):
                 out[pos + s] = row_close[s]
             pos += row_close.size
+    return pos
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _put_digits(out, pos, whole, digits):
+    """Write the non-negative integer ``whole`` in decimal at ``out[pos]``; the position after
+    it (``digits``: 20 bytes of scratch)."""
+    k = 0
+    while True:
+        digits[k] = 48 + whole % 10
+        whole //= 10
+        k += 1
+        if whole == 0:
+            break
+    for s in range(k - 1, -1, -1):
+        out[pos] = digits[s]
+        pos += 1
     return pos

@@ -322,11 +322,8 @@ def write_xlsx(
 
     Parameters
     ----------
-    path : path
-    table : ndarray (n, 7)
-        Columns in file units (s, bar, bar, A, A, rpm, rpm).
-    quantum_rpm : float
-        Speed resolution [rpm]: sets the speed columns' decimals.
+    path, table, quantum_rpm
+        As for :func:`write_csv`.
     level : int
         Deflate level (1–9) of the workbook's parts.
 
