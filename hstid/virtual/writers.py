@@ -62,7 +62,7 @@ MAT_FILE_NAME = "campaign.mat"
 GZIP_LEVEL = 3
 #: Deflate level of an ``.xlsx`` workbook's parts: on a run's sheet XML level 1 deflates 1.45
 #: times faster than level 3 into files 14 % larger (level 2: 6 % slower, 3 % smaller; level 6:
-#: 3.3 times slower, 24 % smaller); the deflate is about half the workbook's writing time.
+#: 3.3 times slower, 24 % smaller); the deflate is over half the workbook's writing time.
 XLSX_DEFLATE_LEVEL = 1
 TRUTH_FILE_NAME = "truth.h5"
 _MAT_HEADER_TEXT = b"MATLAB 5.0 MAT-file, written by hstid virtual forwarder"
@@ -75,7 +75,8 @@ _REL_NS = "http://schemas.openxmlformats.org/package/2006/relationships"
 _DOC_REL = "http://schemas.openxmlformats.org/officeDocument/2006/relationships"
 _SHEETML = "application/vnd.openxmlformats-officedocument.spreadsheetml"
 #: The workbook's parts other than the sheet (ECMA-376 Part 1 §18.2, §18.8; Part 2 for the
-#: package): one sheet named ``data``, and the smallest style sheet Excel takes.
+#: package): one sheet named ``data``, and a minimal style sheet (one font, the two fills
+#: every style sheet starts with, one border, one cell format).
 _XLSX_PARTS = {
     "[Content_Types].xml": (
         '<Types xmlns="http://schemas.openxmlformats.org/package/2006/content-types">'
