@@ -17,6 +17,7 @@ import typer
 from typer.core import TyperCommand, TyperGroup
 
 from .._version import __version__
+from ._help import HelpCommand, ReadableHelp
 
 __all__ = ["app", "main", "COMMANDS", "usage_error_line"]
 
@@ -103,7 +104,7 @@ COMMANDS: dict[str, tuple[str, str, str]] = {
 }
 
 
-class _LazyGroup(TyperGroup):
+class _LazyGroup(ReadableHelp, TyperGroup):
     """The command group, loading a command's module on first use. Listing the commands
     (``hstid --help``, typo suggestions) uses :data:`COMMANDS` alone."""
 
@@ -111,7 +112,7 @@ class _LazyGroup(TyperGroup):
         super().__init__(**kwargs)
         self._listing = False
         for name, (_, _, summary) in COMMANDS.items():
-            self.commands.setdefault(name, TyperCommand(name, help=summary))
+            self.commands.setdefault(name, HelpCommand(name, help=summary))
         self._loaded: set[str] = set()
 
     def get_command(self, ctx: typer.Context, cmd_name: str) -> Any:
@@ -172,7 +173,7 @@ def usage_error_line(message: str, command_path: str = "hstid") -> str:
 def _load(name: str) -> Any:
     """The click command of ``name``, built by typer from its function in its module."""
     # Here, not at the top: it loads the config (~30 ms), which --help need not.
-    from ._common import guarded
+    from ._common import cli_command
 
     module, function, _ = COMMANDS[name]
     mod = importlib.import_module(f"{__name__}.{module}")
@@ -180,7 +181,7 @@ def _load(name: str) -> Any:
         return typer.main.get_command(mod.app)
     fn = getattr(mod, function)
     one = typer.Typer(add_completion=False)
-    one.command(name)(guarded(fn))
+    one.command(name, cls=HelpCommand)(cli_command(fn))
     return typer.main.get_command(one)
 
 

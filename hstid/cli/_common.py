@@ -1,18 +1,26 @@
-"""What every command shares: error mapping, consoles, progress, option types."""
+"""What every command shares: error mapping, consoles, progress, option types.
+
+Every command prints through :func:`stdout`, :func:`stderr` and :func:`detail`, which honour
+the ``--quiet`` and ``--verbose`` options that :func:`with_output_options` gives it: quiet
+leaves the errors alone (and JSON on stdout for ``--json -``), verbose adds the detail lines.
+"""
 
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import enum
 import functools
+import inspect
 import json
 import os
 import shlex
 import sys
 import tempfile
+import time
 from collections.abc import Callable, Iterable, Iterator
 from pathlib import Path
-from typing import Any
+from typing import Annotated, Any
 
 import typer
 
@@ -23,6 +31,9 @@ from ._lock import writing_into
 
 __all__ = [
     "guarded",
+    "cli_command",
+    "with_output_options",
+    "output_mode",
     "Gear",
     "Shaft",
     "load_user_config",
@@ -35,8 +46,13 @@ __all__ = [
     "write_json",
     "write_text",
     "print_json",
+    "print_text",
+    "is_stdout",
+    "print_table",
     "stdout",
     "stderr",
+    "detail",
+    "steps",
 ]
 
 
@@ -50,16 +66,95 @@ class Shaft(str, enum.Enum):
     drive_shaft = "drive_shaft"
 
 
+@dataclasses.dataclass
+class OutputMode:
+    """How much a command prints: ``quiet`` only its errors (and JSON on stdout), ``verbose``
+    also the detail lines; ``json_stdout`` when ``--json -`` has stdout, which then holds the
+    JSON alone."""
+
+    quiet: bool = False
+    verbose: bool = False
+    json_stdout: bool = False
+
+
+#: The running command's output mode (set by :func:`with_output_options` for its call).
+output_mode = OutputMode()
+
+
 def stdout():
+    """The console of a command's results: silent with ``--quiet`` or when ``--json -`` has
+    stdout."""
     from rich.console import Console  # 40 ms to import: paid only by a command that prints
 
-    return Console(soft_wrap=True, highlight=False)
+    return Console(
+        soft_wrap=True, highlight=False, quiet=output_mode.quiet or output_mode.json_stdout
+    )
 
 
 def stderr():
+    """The console of a command's status lines (artifacts written, warnings): silent with
+    ``--quiet``."""
     from rich.console import Console  # 40 ms to import: paid only by a command that prints
 
-    return Console(stderr=True, soft_wrap=True, highlight=False)
+    return Console(stderr=True, soft_wrap=True, highlight=False, quiet=output_mode.quiet)
+
+
+def detail(message: str) -> None:
+    """A line on stderr with ``--verbose`` alone (timings, the path of every artifact)."""
+    if output_mode.verbose and not output_mode.quiet:
+        stderr().print(message, markup=False)
+
+
+#: ``--quiet`` and ``--verbose``, added to every command by :func:`with_output_options`.
+_Quiet = Annotated[
+    bool,
+    typer.Option("--quiet", "-q", help="Print only errors (and the JSON of --json -)."),
+]
+_Verbose = Annotated[
+    bool,
+    typer.Option(
+        "--verbose", "-v", help="Also print details: every artifact's path, timings, steps."
+    ),
+]
+
+
+def with_output_options(fn: Callable) -> Callable:
+    """``fn`` with the options ``--quiet`` and ``--verbose`` appended to its signature (for
+    typer), setting :data:`output_mode` for the call (a ``--json -``, the parameter
+    ``json_file``, gives stdout to the JSON alone); with ``--verbose`` it ends with the
+    command's total time."""
+    signature = inspect.signature(fn, eval_str=True)
+    added = [
+        inspect.Parameter(name, inspect.Parameter.KEYWORD_ONLY, default=False, annotation=kind)
+        for name, kind in (("quiet", _Quiet), ("verbose", _Verbose))
+    ]
+
+    @functools.wraps(fn)
+    def wrapper(*args: Any, quiet: bool = False, verbose: bool = False, **kwargs: Any) -> Any:
+        if quiet and verbose:
+            raise InputError("give --quiet or --verbose, not both")
+        before = dataclasses.replace(output_mode)
+        output_mode.quiet, output_mode.verbose = quiet, verbose
+        output_mode.json_stdout = is_stdout(kwargs.get("json_file"))
+        start = time.perf_counter()
+        try:
+            result = fn(*args, **kwargs)
+            detail(f"total time: {time.perf_counter() - start:.1f} s")
+            return result
+        finally:
+            for field in dataclasses.fields(OutputMode):
+                setattr(output_mode, field.name, getattr(before, field.name))
+
+    wrapper.__signature__ = signature.replace(  # type: ignore[attr-defined]
+        parameters=[*signature.parameters.values(), *added]
+    )
+    return wrapper
+
+
+def cli_command(fn: Callable) -> Callable:
+    """A command function as typer runs it: :func:`guarded`, with the ``--quiet`` and
+    ``--verbose`` options (:func:`with_output_options`)."""
+    return guarded(with_output_options(fn))
 
 
 def guarded(fn: Callable) -> Callable:
@@ -146,13 +241,43 @@ def command_line() -> str:
 
 @contextlib.contextmanager
 def progress(total: int, description: str) -> Iterator[Callable[..., None]]:
-    """A progress bar on stderr when it is a terminal (silent otherwise); yields ``advance()``."""
+    """A progress bar on stderr when it is a terminal (silent otherwise, and with ``--quiet``);
+    yields ``advance()``."""
     from rich.progress import Progress  # 60 ms to import: paid only with a progress bar
 
     console = stderr()
-    with Progress(console=console, disable=not console.is_terminal, transient=True) as bar:
+    with Progress(console=console, disable=_no_bar(console), transient=True) as bar:
         task = bar.add_task(description, total=total)
         yield lambda *_: bar.advance(task)
+
+
+@contextlib.contextmanager
+def steps(description: str) -> Iterator[Callable[[str], None]]:
+    """A progress display on stderr for work of an unknown number of steps (silent where
+    :func:`progress` is); yields ``step(message)``, which counts a step and shows its message
+    beside ``description`` (and prints it as a :func:`detail` line)."""
+    from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn  # as progress()
+
+    console = stderr()
+    columns = (
+        TextColumn("{task.description}"),
+        BarColumn(),
+        TextColumn("step {task.completed}"),
+        TimeElapsedColumn(),
+    )
+    with Progress(*columns, console=console, disable=_no_bar(console), transient=True) as bar:
+        task = bar.add_task(description, total=None)
+
+        def step(message: str) -> None:
+            bar.update(task, advance=1, description=f"{description}: {message}")
+            detail(f"{description}: {message}")
+
+        yield step
+
+
+def _no_bar(console) -> bool:
+    """No progress bar: stderr not a terminal, or ``--quiet``."""
+    return output_mode.quiet or not console.is_terminal
 
 
 def run_over(
@@ -181,22 +306,55 @@ def run_over(
 
 
 def report_results(
-    results: list, json_out: bool, describe: Callable[[Any], str], verb: str
+    results: list, json_file: Path | None, describe: Callable[[Any], str], verb: str
 ) -> None:
-    """Print per-run stage results (or JSON), saying which were up to date and skipped."""
-    if json_out:
-        print_json([r.to_dict() for r in results])
-        return
+    """Print per-run stage results, saying which were up to date and skipped, and write them
+    as JSON to ``json_file`` (``-``: stdout, which then holds the JSON alone)."""
     out = stdout()
     for r in results:
         out.print(
             f"{r.run}: up to date, skipped ({r.path})"
             if r.skipped
-            else f"{r.run}: {describe(r)} -> {r.path}"
+            else f"{r.run}: {describe(r)} -> {r.path}",
+            markup=False,
         )
+    if json_file is not None:
+        write_json(json_file, [r.to_dict() for r in results])
     stderr().print(
         f"{verb} {sum(not r.skipped for r in results)} run(s), {sum(r.skipped for r in results)} up to date"
     )
+
+
+def print_table(table, console=None) -> None:
+    """Print a rich table whole: no cell cut (``candi…``) nor split over lines (``97.0 (0.3`` /
+    ``bar)``). A table wider than the console, its cells kept on one line each, is printed as
+    stacked rows instead: each row's first cell, then ``header: cell`` per other column."""
+    from rich.padding import Padding  # as stdout(): paid only by a command that prints
+    from rich.text import Text
+
+    console = console or stdout()
+    for column in table.columns:
+        column.no_wrap, column.overflow = True, "ignore"
+    if console.measure(table).maximum <= console.width:
+        console.print(table)
+        return
+    if table.title:
+        console.print(table.title, style="italic")
+    headers = [Text.from_markup(str(c.header)).plain for c in table.columns]
+    for row in zip(*(list(c.cells) for c in table.columns)):
+        console.print(row[0])
+        for header, cell in zip(headers[1:], row[1:]):
+            if header or str(cell):
+                console.print(Padding(Text.assemble(f"{header}: ", _text(cell)), (0, 0, 0, 2)))
+    if table.caption:
+        console.print(table.caption, style="dim")
+
+
+def _text(cell):
+    """A table cell as rich text: a string parsed as markup, as the table would."""
+    from rich.text import Text  # as print_table()
+
+    return Text.from_markup(cell) if isinstance(cell, str) else cell
 
 
 def check_outputs(
@@ -209,13 +367,23 @@ def check_outputs(
         if d is not None:
             check_writable_folder(d)
     for f in files:
-        if f is not None:
+        if f is not None and not is_stdout(f):
             check_file_target(f)
 
 
+def is_stdout(path: Path | str | None) -> bool:
+    """True for the ``-`` of ``--json -``: the JSON goes to stdout."""
+    return path is not None and str(path) == "-"
+
+
 def write_json(path: Path, data: Any) -> None:
-    """Write JSON atomically (temporary file, fsync, rename): a CI job never reads half a file."""
+    """Write JSON atomically (temporary file, fsync, rename): a CI job never reads half a file.
+    ``-`` (:func:`is_stdout`) prints it on stdout instead."""
+    if is_stdout(path):
+        print_json(data)
+        return
     write_text(path, json.dumps(data, indent=2, sort_keys=True, default=str))
+    detail(f"JSON: {path}")
 
 
 def write_text(path: Path, text: str) -> None:
@@ -240,6 +408,12 @@ def _umask() -> int:
     return mask
 
 
+def print_text(text: str) -> None:
+    """``text`` on stdout as it is (no markup, no wrapping), unless :func:`stdout` is silent."""
+    if not (output_mode.quiet or output_mode.json_stdout):
+        typer.echo(text, nl=False)
+
+
 def print_json(data: Any) -> None:
-    """Machine-readable output on stdout."""
+    """Machine-readable output on stdout (also with ``--quiet``)."""
     typer.echo(json.dumps(data, indent=2, sort_keys=True, default=str))

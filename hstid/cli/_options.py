@@ -13,7 +13,10 @@ import typer
 
 __all__ = [
     "Workdir",
+    "WORKDIR",
     "Config",
+    "ArtifactConfig",
+    "Train",
     "RawFiles",
     "ObservedFiles",
     "GreyboxForce",
@@ -28,18 +31,49 @@ __all__ = [
     "UnitRows",
 ]
 
-#: ``--workdir``: the folder of the artifacts (``W/<run>/...``, ``W/<train>/...``).
-Workdir = Annotated[Path, typer.Option("--workdir", "-w", help="Folder of the artifacts.")]
+#: ``--workdir``: the folder of the artifacts (``W/<run>/...``, ``W/<train>/...``); every
+#: command that takes one defaults to :data:`WORKDIR`.
+Workdir = Annotated[
+    Path,
+    typer.Option("--workdir", "-w", metavar="DIR", help="Folder of the artifacts (W/<run>/...)."),
+]
+
+#: The default of every ``--workdir``.
+WORKDIR = Path("work")
 
 #: ``--config``: the machine config TOML, or the bundled one.
 Config = Annotated[
     Optional[Path],
-    typer.Option("--config", "-c", help="Machine config; default: the bundled Valmet 840.2."),
+    typer.Option(
+        "--config", "-c", metavar="FILE", help="Machine config; default: the bundled Valmet 840.2."
+    ),
+]
+
+#: ``--config`` of the commands that read artifacts (filter, torque): their own config by default.
+ArtifactConfig = Annotated[
+    Optional[Path],
+    typer.Option(
+        "--config",
+        "-c",
+        metavar="FILE",
+        help="Machine config; default: the one each run's input artifact was made with.",
+    ),
+]
+
+#: ``--train`` of the grey-box commands (greybox, validate, discover, observe, predict).
+Train = Annotated[
+    Optional[str],
+    typer.Option(
+        "--train",
+        metavar="NAME[,NAME...]",
+        help="Training run(s), comma-separated; default: [greybox] train (run_09).",
+    ),
 ]
 
 #: The raw run files of the complete-model commands (greybox, validate).
 RawFiles = Annotated[
-    list[Path], typer.Argument(help="Raw run files, anywhere.", show_default=False)
+    list[Path],
+    typer.Argument(help="Raw run files, anywhere.", show_default=False, metavar="FILE"),
 ]
 
 #: The raw run files of the observer commands (observe, predict).
@@ -48,6 +82,7 @@ ObservedFiles = Annotated[
     typer.Argument(
         help="Raw run files; a truth.h5 beside them (hstid simulate) supplies the true TL.",
         show_default=False,
+        metavar="FILE",
     ),
 ]
 
@@ -65,6 +100,7 @@ GreyboxMethod = Annotated[
     str,
     typer.Option(
         "--method",
+        metavar="simulation|ml",
         help="How the physical parameters are estimated: simulation (free-run simulation error on p, "
         "ωp, ωm) or ml (maximum likelihood through the observer's Kalman filter, TL and Td as "
         "states with free means per run); greybox.h5 records it and is reused only for the "
@@ -77,6 +113,7 @@ ObserverMethod = Annotated[
     str,
     typer.Option(
         "--method",
+        metavar="simulation|ml",
         help="Grey-box estimate the observer's parameters come from: simulation or ml "
         "(as hstid greybox --method).",
     ),
@@ -96,8 +133,12 @@ ArtifactForce = Annotated[
     bool, typer.Option("--force", help="Recompute even where the artifact is up to date.")
 ]
 
-#: ``--json`` of the one-stage commands: their results on stdout.
-JsonOut = Annotated[bool, typer.Option("--json", help="Print the results as JSON on stdout.")]
+#: ``--json`` of the commands whose JSON is their results as printed (ingest, filter, torque,
+#: inspect, compare); the others declare their own, as ``--json FILE`` with ``-`` for stdout.
+JsonOut = Annotated[
+    Optional[Path],
+    typer.Option("--json", metavar="FILE", help="Write the results as JSON to FILE ('-': stdout)."),
+]
 
 
 #: The separators ``--separator`` takes, as typed -> as ``[ingest] separator`` holds them.

@@ -32,14 +32,14 @@ from ._common import (
     check_outputs,
     command_line,
     load_user_config,
-    print_json,
+    print_table,
     progress,
     stderr,
     stdout,
     write_json,
 )
 from ._lock import NoWait, writing_into
-from ._options import Config, Decimal, HeaderRow, Separator, UnitRows, Workdir
+from ._options import WORKDIR, Config, Decimal, HeaderRow, Separator, UnitRows, Workdir
 from ._runs import prepare_torque_runs
 
 __all__ = ["apply"]
@@ -56,7 +56,9 @@ _Model = Annotated[
 _Files = Annotated[
     Optional[list[Path]],
     typer.Argument(
-        help="Raw run files to score the model on, anywhere.", show_default=False, metavar="FILE"
+        help="Raw run files to score the model on, anywhere.",
+        show_default=False,
+        metavar="FILE",
     ),
 ]
 
@@ -64,7 +66,8 @@ _JsonFile = Annotated[
     Optional[Path],
     typer.Option(
         "--json",
-        help='Write {"model": {...}, "runs": {run: scores}} to this file ("-": stdout).',
+        metavar="FILE",
+        help='Write {"model": {...}, "runs": {run: scores}} to FILE ("-": stdout).',
     ),
 ]
 
@@ -72,6 +75,7 @@ _Plots = Annotated[
     Optional[Path],
     typer.Option(
         "--plots",
+        metavar="DIR",
         help="Folder for one PNG per run of measured against simulated (a fit: one per torque).",
     ),
 ]
@@ -89,7 +93,7 @@ _LABEL = {"T_d": "Td", "T_L": "TL"}
 def apply(
     model: _Model,
     files: _Files = None,
-    workdir: Workdir = Path("work"),
+    workdir: Workdir = WORKDIR,
     config: Config = None,
     json_file: _JsonFile = None,
     plots: _Plots = None,
@@ -106,7 +110,7 @@ def apply(
     (greybox.h5) the free-run scores of hstid validate. Each run's scores and simulated signals
     go to W/<run>/apply-<id>.h5, <id> the first 12 hex digits of the model file's SHA-256: never
     over the model's own artifacts nor another model's results. The config must give the
-    signals the model was made with: one whose \\[ingest] or \\[filter] settings differ is
+    signals the model was made with: one whose [ingest] or [filter] settings differ is
     refused; differing torque sections are warned about.
     """
     start = time.perf_counter()
@@ -114,8 +118,7 @@ def apply(
         raise InputError(
             f"no FILE given: hstid apply {model} FILE... scores the model on run files"
         )
-    to_stdout = json_file is not None and str(json_file) == "-"
-    check_outputs(folders=[workdir, plots], files=[None if to_stdout else json_file])
+    check_outputs(folders=[workdir, plots], files=[json_file])
     cfg = load_user_config(
         config, separator=separator, decimal=decimal, header_row=header_row, unit_rows=unit_rows
     )
@@ -137,8 +140,7 @@ def apply(
                 command=command_line(),
                 on_run=lambda _r: advance(),
             )
-    if not to_stdout:
-        _print_scores(saved, applied)
+    _print_scores(saved, applied)
     shown = [p for a in applied for p in _plots(saved, a, runs[a.run], plots)] if plots else []
     if json_file is not None:
         data = {
@@ -147,7 +149,7 @@ def apply(
             "artifacts": {a.run: str(a.path) for a in applied},
             "plots": [str(p) for p in shown],
         }
-        print_json(data) if to_stdout else write_json(json_file, data)
+        write_json(json_file, data)
     err = stderr()
     err.print(f"artifacts: {workdir}/<run>/{apply_artifact_name(saved)} ({len(applied)} run(s))")
     if shown:
@@ -168,7 +170,7 @@ def _print_scores(model: SavedModel, applied: list[AppliedRun]) -> None:
             for a in applied:
                 cells = [_fit_cell(a.compared[target][f][0]) for f in fams]
                 table.add_row(_run_label(a.run, model), *cells)
-            out.print(table)
+            print_table(table, out)
         out.print("initial state from the measurement (as hstid fit)")
         return
     table = Table(title="complete model: free-run fit % (RMSE)")
@@ -182,7 +184,7 @@ def _print_scores(model: SavedModel, applied: list[AppliedRun]) -> None:
         ]
         td = "—" if v.td_fit_percent is None else f"{v.td_fit_percent:.1f}"
         table.add_row(_run_label(a.run, model), *cells, td)
-    out.print(table)
+    print_table(table, out)
     out.print("initial state from the measurement at the first sample (as hstid validate)")
 
 

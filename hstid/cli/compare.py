@@ -1,4 +1,4 @@
-"""``hstid compare BASELINE.json NEW.json [--max-drop PERCENT]``: scores side by side; exit 3
+"""``hstid compare BASELINE.json NEW.json [--max-drop PERCENT] [--json FILE]``: scores side by side; exit 3
 when any score drops by more than allowed (the CI job that guards the models). Exit 3, not 1,
 so that a regression is never mistaken for an internal fault (1) or a bad option (2)."""
 
@@ -12,7 +12,8 @@ import typer
 
 from ..errors import InputError
 from ..validation.baseline import compare_scores
-from ._common import print_json, stdout
+from ._common import check_outputs, is_stdout, print_table, stdout, write_json
+from ._options import JsonOut
 
 __all__ = ["compare", "REGRESSION_EXIT_CODE"]
 
@@ -26,20 +27,32 @@ def compare(
         typer.Argument(
             help="Baseline score file (JSON written by hstid fit/validate/discover).",
             show_default=False,
+            metavar="BASELINE.json",
         ),
     ],
-    new: Annotated[Path, typer.Argument(help="New score file.", show_default=False)],
+    new: Annotated[
+        Path, typer.Argument(help="New score file.", show_default=False, metavar="NEW.json")
+    ],
     max_drop: Annotated[
         float,
-        typer.Option("--max-drop", help="Largest allowed drop of a fit %, in percentage points."),
+        typer.Option(
+            "--max-drop",
+            metavar="PERCENT",
+            help="Largest allowed drop of a fit %, in percentage points.",
+        ),
     ] = 1.0,
-    json_out: Annotated[bool, typer.Option("--json", help="Print the comparison as JSON.")] = False,
+    json_file: JsonOut = None,
     only: Annotated[
         Optional[str],
-        typer.Option("--only", help="Compare only scores whose path contains this text (e.g. /p)."),
+        typer.Option(
+            "--only",
+            metavar="TEXT",
+            help="Compare only scores whose path contains this text (e.g. /p).",
+        ),
     ] = None,
 ) -> None:
     """Print every score of BASELINE beside NEW; exit with 3 if any dropped by more than --max-drop."""
+    check_outputs(files=[json_file])
     try:
         changes = compare_scores(_load(baseline), _load(new), max_drop=max_drop)
     except ValueError as exc:
@@ -49,16 +62,17 @@ def compare(
     if not changes:
         raise InputError(f"{baseline}: no scores to compare (fit_percent, p, n_p or n_m leaves)")
     regressions = [c for c in changes if c.regression]
-    if json_out:
-        print_json(
+    if not is_stdout(json_file):
+        _print(changes, max_drop)
+    if json_file is not None:
+        write_json(
+            json_file,
             {
                 "max_drop": max_drop,
                 "regressions": len(regressions),
                 "changes": [c.to_dict() for c in changes],
-            }
+            },
         )
-    else:
-        _print(changes, max_drop)
     if regressions:
         raise typer.Exit(REGRESSION_EXIT_CODE)
 
@@ -73,7 +87,7 @@ def _load(path: Path):
 
 
 def _print(changes, max_drop: float) -> None:
-    from rich.table import Table  # ~0.1 s to import (-X importtime): --json never pays it
+    from rich.table import Table  # ~0.1 s to import (-X importtime): --json - never pays it
 
     def show(x):
         return "—" if x is None else f"{x:.2f}"
@@ -85,7 +99,7 @@ def _print(changes, max_drop: float) -> None:
         verdict = "[red]REGRESSION[/red]" if c.regression else ("new" if c.baseline is None else "")
         table.add_row(c.path, show(c.baseline), show(c.new), show(c.change), verdict)
     out = stdout()
-    out.print(table)
+    print_table(table, out)
     n = sum(c.regression for c in changes)
     out.print(
         f"{n} regression(s) among {len(changes)} scores"

@@ -6,7 +6,7 @@ from __future__ import annotations
 import json
 import os
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Optional
 
 import typer
 
@@ -22,12 +22,13 @@ from ..config import (
 )
 from ..errors import InputError
 from ._checks import check_file_target, shown
-from ._common import guarded, print_json, stderr, write_text
+from ._common import cli_command, is_stdout, print_text, stderr, write_json, write_text
+from ._help import HelpCommand, HelpGroup
 from ._options import Config as ConfigOption
 
 __all__ = ["app", "config", "init", "show"]
 
-app = typer.Typer(name="config", add_completion=False, no_args_is_help=True)
+app = typer.Typer(name="config", cls=HelpGroup, add_completion=False, no_args_is_help=True)
 
 
 @app.callback()
@@ -38,14 +39,18 @@ def config() -> None:
     """
 
 
-@app.command("init")
-@guarded
+@app.command("init", cls=HelpCommand)
+@cli_command
 def init(
-    out: Annotated[Path, typer.Argument(help="The config file to write.", show_default=False)],
+    out: Annotated[
+        Path,
+        typer.Argument(help="The config file to write.", show_default=False, metavar="OUT.toml"),
+    ],
     base: Annotated[
         str,
         typer.Option(
             "--from",
+            metavar="NAME|FILE",
             help="Base of the new config: a bundled config's name or a config file.",
         ),
     ] = "valmet-840",
@@ -67,27 +72,33 @@ def init(
     )
 
 
-@app.command("show")
-@guarded
+@app.command("show", cls=HelpCommand)
+@cli_command
 def show(
     config: ConfigOption = None,
-    json_out: Annotated[
-        bool,
-        typer.Option("--json", help="Print the merged config, its chain and hash as JSON."),
-    ] = False,
+    json_file: Annotated[
+        Optional[Path],
+        typer.Option(
+            "--json",
+            metavar="FILE",
+            help="Write the merged config, its chain and hash as JSON to FILE ('-': stdout, "
+            "instead of the TOML).",
+        ),
+    ] = None,
 ) -> None:
     """Print a config merged over its chain of bases, as TOML (or JSON), the chain named at the top."""
     cfg, chain = load_config_chain(config)
-    if json_out:
-        print_json({"chain": chain, "hash": cfg.hash(), "config": cfg.to_dict()})
-        return
+    if json_file is not None:
+        write_json(json_file, {"chain": chain, "hash": cfg.hash(), "config": cfg.to_dict()})
+        if is_stdout(json_file):
+            return
     if config is None:
         head = f"# the bundled config {default_config_path().stem}, no base"
     elif len(chain) == 1:
         head = f"# {chain[0]}, no base"
     else:
         head = f"# {chain[0]} merged over its bases: {' -> '.join(chain)}"
-    typer.echo(f"{head}\n# config hash {cfg.hash()}\n{cfg.to_toml()}", nl=False)
+    print_text(f"{head}\n# config hash {cfg.hash()}\n{cfg.to_toml()}")
 
 
 def _base_of(base: str, out: Path) -> tuple[str, Config]:

@@ -25,15 +25,17 @@ from ._common import (
     check_outputs,
     command_line,
     load_user_config,
+    print_table,
     split_names,
     stderr,
+    steps,
     stdout,
     write_json,
     write_text,
 )
 from ._checks import check_held_out
 from ._lock import NoWait, writing_into
-from ._options import Config, Decimal, HeaderRow, Separator, UnitRows, Workdir
+from ._options import WORKDIR, Config, Decimal, HeaderRow, Separator, Train, UnitRows, Workdir
 from ._runs import prepare_torque_runs
 from .greybox import check_greybox_before_work, check_greybox_training
 
@@ -43,36 +45,46 @@ __all__ = ["discover"]
 def discover(
     files: Annotated[
         list[Path],
-        typer.Argument(help="Raw run files, anywhere (training and held-out).", show_default=False),
+        typer.Argument(
+            help="Raw run files, anywhere (training and held-out).",
+            show_default=False,
+            metavar="FILE",
+        ),
     ],
-    train: Annotated[
-        Optional[str],
-        typer.Option("--train", help="Training run(s), comma-separated; default: [greybox] train."),
-    ] = None,
-    workdir: Workdir = Path("work"),
+    train: Train = None,
+    workdir: Workdir = WORKDIR,
     config: Config = None,
     json_file: Annotated[
-        Optional[Path], typer.Option("--json", help="Write the report as JSON to this file.")
+        Optional[Path],
+        typer.Option(
+            "--json", metavar="FILE", help="Write the report as JSON to FILE ('-': stdout)."
+        ),
     ] = None,
     plots: Annotated[
         Optional[Path],
-        typer.Option("--plots", help="Folder for before/after PNGs of the worst segments."),
+        typer.Option(
+            "--plots", metavar="DIR", help="Folder for before/after PNGs of the worst segments."
+        ),
     ] = None,
     min_improvement: Annotated[
         float,
         typer.Option(
-            "--min-improvement", help="Least relative held-out improvement to accept [1]."
+            "--min-improvement",
+            metavar="FRACTION",
+            help="Least relative held-out improvement to accept [1].",
         ),
     ] = 0.05,
     alpha: Annotated[
-        float, typer.Option("--alpha", help="Level of the held-out F-test [1].")
+        float,
+        typer.Option("--alpha", metavar="LEVEL", help="Level of the held-out F-test [1]."),
     ] = 0.01,
     write_config: Annotated[
         Optional[Path],
         typer.Option(
             "--write-config",
+            metavar="OUT.toml",
             help="Write the config used, with the final model's effects (accepted ones at their "
-            "estimates) in \\[greybox.effects], to this TOML file for validate --config.",
+            "estimates) in [greybox.effects], to this TOML file for validate --config.",
         ),
     ] = None,
     no_wait: NoWait = False,
@@ -99,17 +111,17 @@ def discover(
         chains, runs = prepare_torque_runs(files, workdir, cfg)
         check_greybox_training(runs, cfg, train_names)
         paths = [c[2].path for c in chains]
-        err = stderr()
-        report, artifact = run_discover(
-            runs,
-            cfg,
-            workdir,
-            train=train_names,
-            options=DiscoveryOptions(alpha=alpha, min_improvement=min_improvement),
-            parents=paths,
-            command=command_line(),
-            on_progress=lambda m: err.print(f"[dim]{m}[/dim]") if err.is_terminal else None,
-        )
+        with steps("discover") as step:
+            report, artifact = run_discover(
+                runs,
+                cfg,
+                workdir,
+                train=train_names,
+                options=DiscoveryOptions(alpha=alpha, min_improvement=min_improvement),
+                parents=paths,
+                command=command_line(),
+                on_progress=step,
+            )
         _print(report)
         shown = []
         if plots is not None:
@@ -133,7 +145,7 @@ def discover(
             out_config = f"; config: {write_config} (hstid validate --config {write_config})"
         else:
             out_config = ""
-        err.print(
+        stderr().print(
             f"artifact: {artifact}"
             + (f"; plots: {plots} ({len(shown)} PNG)" if plots is not None else "")
             + out_config
@@ -176,7 +188,7 @@ def _print(report) -> None:
             params or "—",
             status,
         )
-    out.print(table)
+    print_table(table, out)
     fits = Table(title="free-run fit % before → after (held-out runs marked)")
     for col in ("run", "p", "n_p", "n_m"):
         fits.add_column(col, justify="right")
@@ -186,7 +198,7 @@ def _print(report) -> None:
             run + ("" if run in report.train else " (held out)"),
             *(f"{b[k]:.1f} → {a[k]:.1f}" for k in ("p", "n_p", "n_m")),
         )
-    out.print(fits)
+    print_table(fits, out)
     found = [spec for spec in report.effects if spec.partition(":")[0] in report.accepted]
     out.print(
         f"accepted: {', '.join(report.accepted) or 'none'}"

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-from pathlib import Path
 from typing import Annotated, Optional
 
 import typer
@@ -10,9 +9,9 @@ import typer
 from ..errors import InputError
 from ..stages.filter import filter_run, ingest_paths, list_runs
 from ._checks import run_folder
-from ._common import load_user_config, report_results, run_over
+from ._common import check_outputs, load_user_config, report_results, run_over
 from ._lock import NoWait
-from ._options import ArtifactForce, JsonOut, Workdir
+from ._options import WORKDIR, ArtifactConfig, ArtifactForce, JsonOut, Workdir
 
 __all__ = ["filter_command"]
 
@@ -24,20 +23,17 @@ def filter_command(
             help="Run names (run_01 …): folders directly in the workdir (a path leaving it is "
             "refused); default: every ingested run in the workdir.",
             show_default=False,
+            metavar="RUN",
         ),
     ] = None,
-    workdir: Workdir = Path("."),
-    config: Annotated[
-        Optional[Path],
-        typer.Option(
-            "--config", "-c", help="Machine config; default: the one each run was ingested with."
-        ),
-    ] = None,
+    workdir: Workdir = WORKDIR,
+    config: ArtifactConfig = None,
     force: ArtifactForce = False,
-    json_out: JsonOut = False,
+    json_file: JsonOut = None,
     no_wait: NoWait = False,
 ) -> None:
     """Zero-phase Butterworth per channel, decimate and trim (thesis Appendix C.1, C.3)."""
+    check_outputs(files=[json_file])
     cfg = load_user_config(config) if config else None
     names = list(runs) if runs else list_runs(workdir)
     if not names:
@@ -50,7 +46,7 @@ def filter_command(
     )
     report_results(
         results,
-        json_out,
+        json_file,
         lambda r: f"{r.summary['samples']} samples at {r.summary['fs_hz']:g} Hz",
         "filtered",
     )

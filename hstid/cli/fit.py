@@ -36,6 +36,7 @@ from ._common import (
     check_outputs,
     command_line,
     load_user_config,
+    print_table,
     progress,
     split_names,
     stderr,
@@ -44,7 +45,7 @@ from ._common import (
 )
 from ._lock import NoWait, writing_into
 from ._runs import prepare_torque_runs
-from ._options import Config, Decimal, HeaderRow, Separator, UnitRows, Workdir
+from ._options import WORKDIR, Config, Decimal, HeaderRow, Separator, UnitRows, Workdir
 
 __all__ = ["fit"]
 
@@ -56,7 +57,9 @@ _LABEL = {"T_d": ("Td", "engine torque Td"), "T_L": ("TL", "ground torque TL")}
 _Files = Annotated[
     list[Path],
     typer.Argument(
-        help="Raw run files, anywhere (.csv, .csv.gz, .xlsx, .mat).", show_default=False
+        help="Raw run files, anywhere (.csv, .csv.gz, .xlsx, .mat).",
+        show_default=False,
+        metavar="FILE",
     ),
 ]
 
@@ -64,7 +67,8 @@ _Train = Annotated[
     Optional[str],
     typer.Option(
         "--train",
-        help="Training run name(s), comma-separated; default: \\[fit] train (run_09).",
+        metavar="NAME[,NAME...]",
+        help="Training run name(s), comma-separated; default: [fit] train (run_09).",
     ),
 ]
 
@@ -72,8 +76,9 @@ _Models = Annotated[
     Optional[str],
     typer.Option(
         "--models",
+        metavar="FAMILY[,FAMILY...]",
         help=(
-            "Model families, comma-separated: arx, armax, oe, narx, nn; default: \\[fit] models. "
+            "Model families, comma-separated: arx, armax, oe, narx, nn; default: [fit] models. "
             "Another set is stored beside that fit, as W/<train>/fit-<families>.h5 (e.g. fit-arx.h5)."
         ),
     ),
@@ -81,13 +86,16 @@ _Models = Annotated[
 
 _JsonFile = Annotated[
     Optional[Path],
-    typer.Option("--json", help="Write the scores and models as JSON to this file."),
+    typer.Option(
+        "--json", metavar="FILE", help="Write the scores and models as JSON to FILE ('-': stdout)."
+    ),
 ]
 
 _Plots = Annotated[
     Optional[Path],
     typer.Option(
         "--plots",
+        metavar="DIR",
         help=(
             "Folder for the PNG plots; default: W/<train>/plots, "
             "or plots-<families> beside fit-<families>.h5."
@@ -99,6 +107,7 @@ _PlotRun = Annotated[
     Optional[str],
     typer.Option(
         "--plot-run",
+        metavar="RUN",
         help=(
             "Run to plot (the thesis validated on run_05); "
             "default: run_05 if given, else the first run not trained on."
@@ -117,7 +126,7 @@ _Force = Annotated[
 
 def fit(
     files: _Files,
-    workdir: Workdir = Path("work"),
+    workdir: Workdir = WORKDIR,
     config: Config = None,
     train: _Train = None,
     models: _Models = None,
@@ -133,12 +142,12 @@ def fit(
 ) -> None:
     """Estimate black-box models of the probable torques Td and TL and score them on every run.
 
-    The fit is stored as W/<train>/fit.h5 for the families of \\[fit] models, and as
+    The fit is stored as W/<train>/fit.h5 for the families of [fit] models, and as
     W/<train>/fit-<families>.h5 for another --models set (families in the order arx, armax, oe,
     narx, nn: --models narx,arx writes fit-arx-narx.h5), so a fit of some families never
     replaces a fit of others.
 
-    A fit whose torque artifacts, \\[fit] settings of its families, families, training runs
+    A fit whose torque artifacts, [fit] settings of its families, families, training runs
     and hstid version are unchanged is reused, not recomputed (the output and the JSON's
     "skipped" say so); --force recomputes.
     """
@@ -245,7 +254,7 @@ def _print_table(report) -> None:
                 s = report.score(run, target, fam)
                 cells.append(f"{s.fit_percent:.1f} ({s.rmse:.0f})" if s.stable else "unstable")
             table.add_row(run + (" *" if run in report.train else ""), *cells)
-        out.print(table)
+        print_table(table, out)
         for fam, checks in report.sanity[target].items():
             bad = [c for c in checks if not c["passed"]]
             if bad:

@@ -34,6 +34,7 @@ from ._common import (
     check_outputs,
     command_line,
     load_user_config,
+    print_table,
     progress,
     split_names,
     stderr,
@@ -43,6 +44,7 @@ from ._common import (
 from ._lock import NoWait, writing_into
 from ._runs import prepare_torque_runs
 from ._options import (
+    WORKDIR,
     Config,
     Decimal,
     GreyboxForce,
@@ -50,6 +52,7 @@ from ._options import (
     HeaderRow,
     RawFiles,
     Separator,
+    Train,
     UnitRows,
     Workdir,
 )
@@ -69,8 +72,8 @@ __all__ = [
 
 #: What an up-to-date greybox.h5 depends on (the --help texts).
 REUSE = (
-    "A W/<train>/greybox.h5 whose training runs' torque artifacts, config sections (\\[greybox], \\[torque], "
-    "\\[pump], \\[efficiency], \\[inertia], \\[friction], \\[hose], \\[valves], and of \\[fit] the Td/TL "
+    "A W/<train>/greybox.h5 whose training runs' torque artifacts, config sections ([greybox], [torque], "
+    "[pump], [efficiency], [inertia], [friction], [hose], [valves], and of [fit] the Td/TL "
     "inputs and the orders of the families in the loop) and hstid version are unchanged is reused, not "
     "estimated again (says 'up to date, skipped'); --force estimates."
 )
@@ -163,19 +166,16 @@ def estimate_into(
 
 def greybox(
     files: RawFiles,
-    workdir: Workdir = Path("work"),
+    workdir: Workdir = WORKDIR,
     config: Config = None,
-    train: Annotated[
-        Optional[str],
-        typer.Option(
-            "--train", help="Training run(s), comma-separated; default: \\[greybox] train."
-        ),
-    ] = None,
+    train: Train = None,
     json_file: Annotated[
         Optional[Path],
         typer.Option(
             "--json",
-            help='Write the estimates as JSON to this file ("skipped": true when greybox.h5 was reused).',
+            metavar="FILE",
+            help='Write the estimates as JSON to FILE ("-": stdout; "skipped": true when greybox.h5 '
+            "was reused).",
         ),
     ] = None,
     force: GreyboxForce = False,
@@ -232,7 +232,7 @@ def print_estimates(model: CompleteModel) -> None:
         se = "not identifiable" if reasons.get(name) else f"{r.std_errors[name]:.2g}"
         table.add_row(escape(name), f"{r.estimates[name]:.5g}", se, unit, f"{r.initial[name]:.5g}")
     out = stdout()
-    out.print(table)
+    print_table(table, out)
     if model.effects:
         on = effects_from_vector(r.effect_vector, model.effects)
         out.print(f"effects switched on ([greybox.effects]): {'; '.join(e.spec() for e in on)}")

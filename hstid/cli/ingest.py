@@ -1,4 +1,4 @@
-"""``hstid ingest FILE... --workdir W``: raw logger files -> ``W/<run>/ingest.h5``."""
+"""``hstid ingest FILE... [--workdir W]``: raw logger files -> ``W/<run>/ingest.h5``."""
 
 from __future__ import annotations
 
@@ -19,7 +19,17 @@ from ._common import (
     report_results,
 )
 from ._lock import NoWait, writing_into
-from ._options import ArtifactForce, Decimal, HeaderRow, JsonOut, Separator, UnitRows
+from ._options import (
+    WORKDIR,
+    ArtifactForce,
+    Config,
+    Decimal,
+    HeaderRow,
+    JsonOut,
+    Separator,
+    UnitRows,
+    Workdir,
+)
 
 __all__ = ["ingest"]
 
@@ -31,17 +41,11 @@ def ingest(
             help="Run files, anywhere: .csv, .csv.gz, .xlsx (one run each) or .mat (one run per N×7 or 7×N "
             "matrix or per struct of channels, or one run of a vector per channel).",
             show_default=False,
+            metavar="FILE",
         ),
     ],
-    workdir: Annotated[
-        Path, typer.Option("--workdir", "-w", help="Folder of the artifacts: W/<run>/ingest.h5.")
-    ],
-    config: Annotated[
-        Optional[Path],
-        typer.Option(
-            "--config", "-c", help="Machine config (TOML); default: the bundled Valmet 840.2."
-        ),
-    ] = None,
+    workdir: Workdir = WORKDIR,
+    config: Config = None,
     gear: Annotated[
         Optional[Gear],
         typer.Option(
@@ -56,7 +60,7 @@ def ingest(
         ),
     ] = None,
     force: ArtifactForce = False,
-    json_out: JsonOut = False,
+    json_file: JsonOut = None,
     no_wait: NoWait = False,
     separator: Separator = None,
     decimal: Decimal = None,
@@ -64,7 +68,7 @@ def ingest(
     unit_rows: UnitRows = None,
 ) -> None:
     """Check raw logger files and store each run in SI units, with missed reflexes repaired."""
-    check_outputs(folders=[workdir])
+    check_outputs(folders=[workdir], files=[json_file])
     check_run_folders(workdir, run_sources(files))
     cfg = load_user_config(
         config, separator=separator, decimal=decimal, header_row=header_row, unit_rows=unit_rows
@@ -85,4 +89,4 @@ def ingest(
         fixes = ", ".join(f"{c} {n}" for c, n in r.summary["reflexes_repaired"].items())
         return f"{r.summary['samples']} samples at {r.summary['fs_hz']:g} Hz, missed reflexes repaired: {fixes}"
 
-    report_results(results, json_out, describe, "ingested")
+    report_results(results, json_file, describe, "ingested")

@@ -1,4 +1,4 @@
-"""``hstid inspect ARTIFACT.h5 [--json]``: what made an artifact, verified, and what it holds."""
+"""``hstid inspect ARTIFACT.h5 [--json FILE]``: what made an artifact, verified, and what it holds."""
 
 from __future__ import annotations
 
@@ -8,7 +8,8 @@ from typing import Annotated
 import typer
 
 from ..io.artifacts import describe
-from ._common import print_json, stdout
+from ._common import check_outputs, is_stdout, print_table, stdout, write_json
+from ._options import JsonOut
 
 __all__ = ["inspect"]
 
@@ -17,12 +18,12 @@ def inspect(
     artifact: Annotated[
         Path,
         typer.Argument(
-            help="An hstid artifact (.h5), anywhere: inspect only reads it.", show_default=False
+            help="An hstid artifact (.h5), anywhere: inspect only reads it.",
+            show_default=False,
+            metavar="ARTIFACT.h5",
         ),
     ],
-    json_out: Annotated[
-        bool, typer.Option("--json", help="Print everything as JSON on stdout.")
-    ] = False,
+    json_file: JsonOut = None,
     strict: Annotated[
         bool,
         typer.Option(
@@ -37,17 +38,18 @@ def inspect(
     when it was written (EDITED if it differs). Takes no workdir lock: artifacts are replaced
     atomically.
     """
+    check_outputs(files=[json_file])
     info = describe(artifact)
-    if json_out:
-        print_json(info)
-    else:
+    if not is_stdout(json_file):
         _print(info)
+    if json_file is not None:
+        write_json(json_file, info)
     if strict and any(n["status"] not in ("ok", "root") for n in info["lineage"]):
         raise typer.Exit(2)
 
 
 def _print(info: dict) -> None:
-    from rich.table import Table  # 30 ms to import: --json never pays it
+    from rich.table import Table  # 30 ms to import: --json - never pays it
 
     out = stdout()
     out.print(f"[bold]{info['path']}[/bold]  {info['schema']}")
@@ -70,7 +72,7 @@ def _print(info: dict) -> None:
     table = Table("dataset", "shape", "dtype", "units", title=None, box=None)
     for d in info["datasets"]:
         table.add_row(d["name"], "×".join(map(str, d["shape"])) or "scalar", d["dtype"], d["units"])
-    out.print(table)
+    print_table(table, out)
     if info["attrs"]:
         out.print("attributes:")
         for k, v in info["attrs"].items():

@@ -18,7 +18,7 @@ from ..estimators._base import Experiment
 from ..io.tables import read_columns
 from ..plots import measured_vs_simulated
 from ..stages.iofit import IoOrders, io_fit
-from ._common import check_outputs, split_names, stdout, write_json
+from ._common import check_outputs, print_table, split_names, write_json
 
 __all__ = ["io_fit_command"]
 
@@ -27,48 +27,68 @@ __all__ = ["io_fit_command"]
 _Data = Annotated[
     Path,
     typer.Argument(
-        help="Data file: .csv, .csv.gz or .mat (variables are columns).", show_default=False
+        help="Data file: .csv, .csv.gz or .mat (variables are columns).",
+        show_default=False,
+        metavar="DATA",
     ),
 ]
 
-_Input = Annotated[str, typer.Option("--input", help="Input column(s), comma-separated.")]
+_Input = Annotated[
+    str,
+    typer.Option("--input", metavar="COL[,COL...]", help="Input column(s), comma-separated."),
+]
 
-_Output = Annotated[str, typer.Option("--output", help="Output column.")]
+_Output = Annotated[str, typer.Option("--output", metavar="COL", help="Output column.")]
 
 _Split = Annotated[
     Optional[int],
-    typer.Option("--split", help="Estimate on the first N samples, test on the rest."),
+    typer.Option("--split", metavar="N", help="Estimate on the first N samples, test on the rest."),
 ]
 
 _Estimate = Annotated[
     Optional[str],
-    typer.Option("--estimate", help="Estimation samples A:B (0-based, end excluded)."),
+    typer.Option(
+        "--estimate", metavar="A:B", help="Estimation samples A:B (0-based, end excluded)."
+    ),
 ]
 
 _Test = Annotated[
-    Optional[str], typer.Option("--test", help="Test samples C:D (0-based, end excluded).")
+    Optional[str],
+    typer.Option("--test", metavar="C:D", help="Test samples C:D (0-based, end excluded)."),
 ]
 
 _TestInput = Annotated[
     Optional[str],
     typer.Option(
-        "--test-input", help="Test record's input column(s), where it sits in other columns."
+        "--test-input",
+        metavar="COL[,COL...]",
+        help="Test record's input column(s), where it sits in other columns.",
     ),
 ]
 
 _TestOutput = Annotated[
-    Optional[str], typer.Option("--test-output", help="Test record's output column.")
+    Optional[str],
+    typer.Option("--test-output", metavar="COL", help="Test record's output column."),
 ]
 
 _Models = Annotated[
-    str, typer.Option("--models", help="Families, comma-separated: arx, armax, oe, narx, nn.")
+    str,
+    typer.Option(
+        "--models",
+        metavar="FAMILY[,FAMILY...]",
+        help="Families, comma-separated: arx, armax, oe, narx, nn.",
+    ),
 ]
 
 _CHOSEN = " Default: chosen on the estimation data."
 
 _Na = Annotated[
     Optional[int],
-    typer.Option(help="Output lags (ARX/ARMAX na; NARX/network ny)." + _CHOSEN, show_default=False),
+    typer.Option(
+        metavar="N",
+        help="Output lags (ARX/ARMAX na; NARX/network ny)." + _CHOSEN,
+        show_default=False,
+    ),
 ]
 
 _Nb = Annotated[
@@ -80,25 +100,29 @@ _Nb = Annotated[
 
 _Nk = Annotated[
     Optional[int],
-    typer.Option(help="Input delay in samples." + _CHOSEN, show_default=False),
+    typer.Option(metavar="N", help="Input delay in samples." + _CHOSEN, show_default=False),
 ]
 
 _Nc = Annotated[
-    Optional[int], typer.Option(help="ARMAX noise order." + _CHOSEN, show_default=False)
+    Optional[int],
+    typer.Option(metavar="N", help="ARMAX noise order." + _CHOSEN, show_default=False),
 ]
 
 _Nf = Annotated[
-    Optional[int], typer.Option(help="OE denominator order." + _CHOSEN, show_default=False)
+    Optional[int],
+    typer.Option(metavar="N", help="OE denominator order." + _CHOSEN, show_default=False),
 ]
 
 _Degree = Annotated[
-    Optional[int], typer.Option(help="NARX polynomial degree." + _CHOSEN, show_default=False)
+    Optional[int],
+    typer.Option(metavar="N", help="NARX polynomial degree." + _CHOSEN, show_default=False),
 ]
 
 _OutputDegree = Annotated[
     Optional[int],
     typer.Option(
         "--output-degree",
+        metavar="N",
         help="NARX output factors per term at most (1: output terms linear)." + _CHOSEN,
         show_default=False,
     ),
@@ -106,35 +130,53 @@ _OutputDegree = Annotated[
 
 _MaxTerms = Annotated[
     Optional[int],
-    typer.Option("--max-terms", help="NARX largest number of terms." + _CHOSEN, show_default=False),
+    typer.Option(
+        "--max-terms",
+        metavar="N",
+        help="NARX largest number of terms." + _CHOSEN,
+        show_default=False,
+    ),
 ]
 
 _Hidden = Annotated[
     Optional[str],
-    typer.Option(help="Network hidden layer sizes, comma-separated." + _CHOSEN, show_default=False),
+    typer.Option(
+        metavar="N[,N...]",
+        help="Network hidden layer sizes, comma-separated." + _CHOSEN,
+        show_default=False,
+    ),
 ]
 
-_Epochs = Annotated[int, typer.Option(help="Network training epochs (at most; early stopping).")]
+_Epochs = Annotated[
+    int, typer.Option(metavar="N", help="Network training epochs (at most; early stopping).")
+]
 
-_Seed = Annotated[int, typer.Option(help="Random seed of the network.")]
+_Seed = Annotated[int, typer.Option(metavar="N", help="Random seed of the network.")]
 
 _Initial = Annotated[
     str,
     typer.Option(
-        help="Initial state of the test simulation: measured (first samples from the data) or zero."
+        metavar="measured|zero",
+        help="Initial state of the test simulation: measured (first samples from the data) or zero.",
     ),
 ]
 
 _JsonFile = Annotated[
     Optional[Path],
     typer.Option(
-        "--json", help="Write {model: {sim_rms, fit_percent, selection, ...}} to this file."
+        "--json",
+        metavar="FILE",
+        help="Write {model: {sim_rms, fit_percent, selection, ...}} to FILE ('-': stdout).",
     ),
 ]
 
 _Plot = Annotated[
     Optional[Path],
-    typer.Option("--plot", help="PNG of the test record, measured vs each model's simulation."),
+    typer.Option(
+        "--plot",
+        metavar="FILE.png",
+        help="PNG of the test record, measured vs each model's simulation.",
+    ),
 ]
 
 
@@ -309,9 +351,9 @@ def _print(report, data, n_est, n_test) -> None:
             )
         else:
             table.add_row(fam, "unstable", "—", s["initial"], f"{s['seconds']:.2f}")
-    stdout().print(table)
+    print_table(table)
     for fam, choice in report.selections.items():
-        stdout().print(_selection_table(fam, choice, fam in report.delay_from_arx))
+        print_table(_selection_table(fam, choice, fam in report.delay_from_arx))
 
 
 # Candidates shown per family (every one is in --json).

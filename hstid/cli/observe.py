@@ -21,6 +21,7 @@ from ._common import (
     check_outputs,
     command_line,
     load_user_config,
+    print_table,
     progress,
     split_names,
     stderr,
@@ -29,6 +30,7 @@ from ._common import (
 )
 from ._lock import NoWait, writing_into
 from ._options import (
+    WORKDIR,
     Config,
     Decimal,
     GreyboxForce,
@@ -66,15 +68,17 @@ def observe(
         Optional[str],
         typer.Option(
             "--train",
+            metavar="NAME[,NAME...]",
             help="Training run(s), comma-separated: the grey-box estimate and the torques' means; "
-            "default: \\[greybox] train.",
+            "default: [greybox] train.",
         ),
     ] = None,
-    workdir: Workdir = Path("work"),
+    workdir: Workdir = WORKDIR,
     measure: Annotated[
         str,
         typer.Option(
             "--measure",
+            metavar="SIGNAL[,SIGNAL...]",
             help="Sensors the filter sees: p,n_p,n_m or n_p,n_m (a virtual pressure sensor).",
         ),
     ] = "p,n_p,n_m",
@@ -84,14 +88,17 @@ def observe(
         Optional[Path],
         typer.Option(
             "--json",
+            metavar="FILE",
             help="Write {measure, runs: {RUN: {p, p_rmse_bar, p_coverage_2sigma, T_L, p_mode, "
-            "T_L_reference, ...}}} to this file.",
+            "T_L_reference, ...}}} to FILE ('-': stdout).",
         ),
     ] = None,
     plots: Annotated[
         Optional[Path],
         typer.Option(
-            "--plots", help="Folder for the PNG plots (p and TL with their 2σ bands, per run)."
+            "--plots",
+            metavar="DIR",
+            help="Folder for the PNG plots (p and TL with their 2σ bands, per run).",
         ),
     ] = None,
     force: GreyboxForce = False,
@@ -183,7 +190,7 @@ def _print_scores(results, measured) -> None:
             s["T_L_reference"],
         )
     out = stdout()
-    out.print(table)
+    print_table(table, out)
     if results:
         out.print(results[0].observability.text())
 

@@ -20,13 +20,14 @@ from ..stages.predict import check_horizons, predict_files
 from ._common import (
     check_outputs,
     command_line,
+    print_table,
     progress,
     stderr,
-    stdout,
     write_json,
 )
 from ._lock import NoWait, writing_into
 from ._options import (
+    WORKDIR,
     Config,
     Decimal,
     GreyboxForce,
@@ -49,6 +50,7 @@ def predict(
         str,
         typer.Option(
             "--horizon",
+            metavar="S[,S...]",
             help="Prediction horizons in seconds, comma-separated (e.g. 0.1,0.5,1.0).",
             show_default=False,
         ),
@@ -57,15 +59,17 @@ def predict(
         Optional[str],
         typer.Option(
             "--train",
+            metavar="NAME[,NAME...]",
             help="Training run(s), comma-separated: the grey-box estimate, the torques' means and the ARX baseline; "
-            "default: \\[greybox] train.",
+            "default: [greybox] train.",
         ),
     ] = None,
-    workdir: Workdir = Path("work"),
+    workdir: Workdir = WORKDIR,
     measure: Annotated[
         str,
         typer.Option(
             "--measure",
+            metavar="SIGNAL[,SIGNAL...]",
             help="Sensors the observer sees: p,n_p,n_m or n_p,n_m (the baselines always read p).",
         ),
     ] = "p,n_p,n_m",
@@ -75,13 +79,16 @@ def predict(
         Optional[Path],
         typer.Option(
             "--json",
-            help="Write {horizons_s, runs: {RUN: {<h>: {p, persistence, blackbox, peak_rmse_bar, ...}}}} to this file.",
+            metavar="FILE",
+            help="Write {horizons_s, runs: {RUN: {<h>: {p, persistence, blackbox, peak_rmse_bar, "
+            "...}}}} to FILE ('-': stdout).",
         ),
     ] = None,
     plots: Annotated[
         Optional[Path],
         typer.Option(
             "--plots",
+            metavar="DIR",
             help="Folder for the PNG plots (measured and predicted p at the longest horizon, per run).",
         ),
     ] = None,
@@ -180,7 +187,7 @@ def _print_scores(results, measured) -> None:
                 num(s["omega_p"]),
                 num(s["omega_m"]),
             )
-    stdout().print(table)
+    print_table(table)
 
 
 def _figure(folder: Path, pr) -> Path:

@@ -18,7 +18,7 @@ from ..config import load_config
 from ..errors import InputError
 from ..physics.effects import parse_effects
 from ..virtual import OutputFormat, load_settings, make_campaign
-from ._common import check_outputs, progress
+from ._common import check_outputs, progress, stdout
 
 __all__ = ["simulate", "Campaign", "NmShaft"]
 
@@ -38,43 +38,62 @@ class NmShaft(str, enum.Enum):
 
 def simulate(
     out: Annotated[
-        Path, typer.Option("--out", help="Output folder for the runs and truth.h5, anywhere.")
+        Path,
+        typer.Option(
+            "--out", metavar="DIR", help="Output folder for the runs and truth.h5, anywhere."
+        ),
     ],
     campaign: Annotated[
         Campaign, typer.Option("--campaign", help="Test plan to simulate (thesis §5.2.2).")
     ] = Campaign.thesis,
     effect: Annotated[
         list[str] | None,
-        typer.Option("--effect", help="Hidden effect NAME[:param=value,...]; repeatable."),
+        typer.Option(
+            "--effect",
+            metavar="NAME[:PARAM=VALUE,...]",
+            help="Hidden effect NAME[:param=value,...]; repeatable.",
+        ),
     ] = None,
     seed: Annotated[
-        int, typer.Option("--seed", min=0, help="Random seed (>= 0): same seed, same files.")
+        int,
+        typer.Option(
+            "--seed", min=0, metavar="N", help="Random seed (>= 0): same seed, same files."
+        ),
     ] = 0,
     fmt: Annotated[
         OutputFormat, typer.Option("--format", help="File format of the runs.")
     ] = OutputFormat.csv,
     config: Annotated[
         Path | None,
-        typer.Option("--config", help="Machine config TOML (default: bundled Valmet 840.2)."),
+        typer.Option(
+            "--config", metavar="FILE", help="Machine config TOML (default: bundled Valmet 840.2)."
+        ),
     ] = None,
     settings: Annotated[
         Path | None,
-        typer.Option("--settings", help="Virtual forwarder settings TOML (default: bundled)."),
+        typer.Option(
+            "--settings", metavar="FILE", help="Virtual forwarder settings TOML (default: bundled)."
+        ),
     ] = None,
     n_m_shaft: Annotated[
         NmShaft, typer.Option("--n-m-shaft", help="n_m column: motor or drive-shaft speed.")
     ] = NmShaft.motor,
     duration_scale: Annotated[
-        float, typer.Option("--duration-scale", help="Scale every run's duration (quick runs).")
+        float,
+        typer.Option(
+            "--duration-scale", metavar="FACTOR", help="Scale every run's duration (quick runs)."
+        ),
     ] = 1.0,
     run: Annotated[
-        list[str] | None, typer.Option("--run", help="Simulate only this run (repeatable).")
+        list[str] | None,
+        typer.Option("--run", metavar="RUN", help="Simulate only this run (repeatable)."),
     ] = None,
     plant_variation: Annotated[
         float,
         typer.Option(
             "--plant-variation",
             min=0.0,
+            metavar="SCALE",
             help="Draw the plant around the nominal one at this scale with --seed (0: nominal; 1: the "
             "documented ranges).",
         ),
@@ -91,6 +110,7 @@ def simulate(
         typer.Option(
             "--jobs",
             min=0,
+            metavar="N",
             help="Runs simulated and files written at once (threads); 0: one per CPU. The files do "
             "not depend on it.",
         ),
@@ -137,8 +157,7 @@ def _check_run_names(names: list[str], known: list[str], campaign: str) -> None:
 
 
 def _print_summary(result, effects, out: Path, seconds: float) -> None:
-    # rich's console and table: ~0.15 s to import (-X importtime), paid only for the summary.
-    from rich.console import Console
+    # rich's table: ~0.15 s to import (-X importtime), paid only for the summary.
     from rich.table import Table
 
     table = Table(title=f"virtual forwarder → {out}")
@@ -153,7 +172,7 @@ def _print_summary(result, effects, out: Path, seconds: float) -> None:
             f"{_pct(p, 1):.0f}–{p.max():.0f}",
             f"{_pct(nm, 50):.0f}",
         )
-    console = Console()
+    console = stdout()
     console.print(table)
     logged = sum(r.attrs["duration"] for r in result.results)
     console.print(

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-from pathlib import Path
 from typing import Annotated, Optional
 
 import typer
@@ -12,9 +11,9 @@ from ..stages.common import run_artifact_path
 from ..stages.filter import list_runs
 from ..stages.torque import torque_run
 from ._checks import run_folder
-from ._common import load_user_config, report_results, run_over, stderr
+from ._common import check_outputs, load_user_config, report_results, run_over, stderr
 from ._lock import NoWait
-from ._options import ArtifactForce, JsonOut, Workdir
+from ._options import WORKDIR, ArtifactConfig, ArtifactForce, JsonOut, Workdir
 
 __all__ = ["torque"]
 
@@ -26,20 +25,17 @@ def torque(
             help="Run names: folders directly in the workdir (a path leaving it is refused); "
             "default: every filtered run in the workdir.",
             show_default=False,
+            metavar="RUN",
         ),
     ] = None,
-    workdir: Workdir = Path("."),
-    config: Annotated[
-        Optional[Path],
-        typer.Option(
-            "--config", "-c", help="Machine config; default: the one each run was filtered with."
-        ),
-    ] = None,
+    workdir: Workdir = WORKDIR,
+    config: ArtifactConfig = None,
     force: ArtifactForce = False,
-    json_out: JsonOut = False,
+    json_file: JsonOut = None,
     no_wait: NoWait = False,
 ) -> None:
     """Back-calculate the probable torques Td and TL (thesis eqs 6.3, 6.5)."""
+    check_outputs(files=[json_file])
     cfg = load_user_config(config) if config else None
     names = (
         list(runs)
@@ -61,8 +57,8 @@ def torque(
     results = run_over(
         paths, torque_run, "torque", cfg, workdir=workdir, force=force, no_wait=no_wait
     )
-    report_results(results, json_out, _summary, "torques for")
-    if not json_out and any(not r.skipped for r in results):
+    report_results(results, json_file, _summary, "torques for")
+    if any(not r.skipped for r in results):
         stderr().print(PROBABLE_TORQUE_CAVEAT, markup=False)
 
 

@@ -26,6 +26,7 @@ from ..stages.validate import validate_complete_model
 from ._common import (
     check_outputs,
     command_line,
+    print_table,
     progress,
     stderr,
     stdout,
@@ -33,6 +34,7 @@ from ._common import (
 )
 from ._lock import NoWait, writing_into
 from ._options import (
+    WORKDIR,
     Config,
     Decimal,
     GreyboxForce,
@@ -40,6 +42,7 @@ from ._options import (
     HeaderRow,
     RawFiles,
     Separator,
+    Train,
     UnitRows,
     Workdir,
 )
@@ -56,18 +59,14 @@ __all__ = ["validate"]
 
 def validate(
     files: RawFiles,
-    train: Annotated[
-        Optional[str],
-        typer.Option(
-            "--train", help="Training run(s), comma-separated; default: \\[greybox] train (run_09)."
-        ),
-    ] = None,
-    workdir: Workdir = Path("work"),
+    train: Train = None,
+    workdir: Workdir = WORKDIR,
     config: Config = None,
     horizon: Annotated[
         str,
         typer.Option(
             "--horizon",
+            metavar="S[,S...]",
             help="Prediction horizons in seconds, comma-separated: the observer with the model's parameters "
             "and every sensor predicts p over each, scored as hstid predict does (not with --matrix).",
         ),
@@ -76,15 +75,17 @@ def validate(
         Optional[Path],
         typer.Option(
             "--json",
+            metavar="FILE",
             help="Write {horizons_s, RUN: {p, n_p, n_m, rmse, ..., prediction: {<h>: {p, persistence, "
-            "blackbox, peak_rmse_bar, ...}}, greybox_skipped}} to this file (greybox_skipped: true when "
-            "the model was read from an up-to-date greybox.h5).",
+            "blackbox, peak_rmse_bar, ...}}, greybox_skipped}} to FILE (greybox_skipped: true when "
+            "the model was read from an up-to-date greybox.h5); '-': stdout.",
         ),
     ] = None,
     plots: Annotated[
         Optional[Path],
         typer.Option(
             "--plots",
+            metavar="DIR",
             help="Folder for the PNG plots (Figure 6.19 per run); default: W/<train>/plots.",
         ),
     ] = None,
@@ -188,7 +189,7 @@ def _print_scores(model, results) -> None:
             "",
         )
     out = stdout()
-    out.print(table)
+    print_table(table, out)
     out.print(f"initial state: {INITIAL_STATE_POLICY}")
 
 
@@ -230,7 +231,7 @@ def _print_predictions(model, predictions) -> None:
 
         cells = [f"{num(median(h, 'p'))} / {num(median(h, 'persistence'))}" for h in labels]
         table.add_row("median (held out)", *cells)
-    stdout().print(table)
+    print_table(table)
 
 
 def _figure(folder: Path, v, model) -> Path:
@@ -261,6 +262,6 @@ def _matrix(runs, cfg, folder: Path) -> None:
             matrix[i] = row
             table.add_row(i, *("—" if row[j] is None else f"{row[j]:.0f}" for j in names))
             advance()
-    stdout().print(table)
+    print_table(table)
     folder.mkdir(parents=True, exist_ok=True)
     write_json(folder / "matrix.json", matrix)

@@ -40,7 +40,7 @@ def workdir(tmp_path):
 
 def test_ingest_filter_inspect(workdir):
     work, files = workdir
-    result = runner.invoke(app, ["filter", "run_09", "run_10", "--workdir", str(work), "--json"])
+    result = runner.invoke(app, ["filter", "run_09", "run_10", "--workdir", str(work), "--json", "-"])
     assert result.exit_code == 0, result.output
     rows = json.loads(result.stdout)
     assert [(r["run"], r["skipped"], r["samples"]) for r in rows] == [
@@ -58,7 +58,7 @@ def test_ingest_filter_inspect(workdir):
     }
     assert art["design/i_p/sos"].shape == (1, 6)  # order 2: one second-order section
 
-    result = runner.invoke(app, ["inspect", str(work / "run_10" / "filter.h5"), "--json"])
+    result = runner.invoke(app, ["inspect", str(work / "run_10" / "filter.h5"), "--json", "-"])
     assert result.exit_code == 0
     info = json.loads(result.stdout)
     assert info["schema"] == "hstid.filter/1"
@@ -85,14 +85,14 @@ def test_skips_say_so_and_config_changes_rerun_only_what_they_touch(workdir, tmp
     )
     before = read_run(work / "run_09" / "filter.h5").signals["p"]
     result = runner.invoke(
-        app, ["filter", "run_09", "-w", str(work), "--config", str(cfg), "--json"]
+        app, ["filter", "run_09", "-w", str(work), "--config", str(cfg), "--json", "-"]
     )
     assert json.loads(result.stdout)[0]["skipped"] is False
     after = read_run(work / "run_09" / "filter.h5").signals["p"]
     assert np.std(np.diff(after)) < np.std(np.diff(before))
     # The ingest sections did not change: re-ingesting with the new config skips.
     result = runner.invoke(
-        app, ["ingest", str(files[0]), "-w", str(work), "--config", str(cfg), "--json"]
+        app, ["ingest", str(files[0]), "-w", str(work), "--config", str(cfg), "--json", "-"]
     )
     assert json.loads(result.stdout)[0]["skipped"] is True
 

@@ -89,7 +89,7 @@ def test_show_prints_the_merged_config_with_its_chain(tmp_path):
     assert shown["ingest"]["columns"]["p"] == "P_high"
     assert shown["hose"] == default_config().to_dict()["hose"]
     assert config_from_toml(result.stdout).hash() == load_config(path).hash()
-    data = json.loads(runner.invoke(app, ["config", "show", "-c", str(path), "--json"]).stdout)
+    data = json.loads(runner.invoke(app, ["config", "show", "-c", str(path), "--json", "-"]).stdout)
     assert data["chain"][-1] == "valmet-840" and data["hash"] == load_config(path).hash()
     assert data["config"]["ingest"]["column_units"]["i_p"] == "mA"
 

@@ -55,7 +55,7 @@ def _one_error_line(result, fragment: str = "") -> str:
     ("args", "message", "command"),
     [
         (["ingest", "run_01.csv", "-w", "W", "--bogus"], "No such option: --bogus", "hstid ingest"),
-        (["ingest"], "Missing argument 'files'", "hstid ingest"),
+        (["ingest"], "Missing argument 'FILE'", "hstid ingest"),
         (
             ["ingest", "run_01.csv", "-w", "W", "--gear", "reverse"],
             "Invalid value for '--gear'",

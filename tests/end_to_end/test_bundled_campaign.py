@@ -32,7 +32,7 @@ def _events(rows: list[int], hold: int = 100) -> int:
 def test_bundled_campaign_through_ingest_filter_torque(tmp_path):
     work = tmp_path / "work"
     files = [str(DATA / f"{r}.csv.gz") for r in RUNS]
-    result = runner.invoke(app, ["ingest", *files, "--workdir", str(work), "--json"])
+    result = runner.invoke(app, ["ingest", *files, "--workdir", str(work), "--json", "-"])
     assert result.exit_code == 0, result.output
     ingested = {r["run"]: r for r in json.loads(result.stdout)}
     assert sorted(ingested) == RUNS
@@ -56,7 +56,7 @@ def test_bundled_campaign_through_ingest_filter_torque(tmp_path):
         torque = read_run(work / run / "torque.h5")
         assert np.all(np.isfinite(torque.signals["T_d"]))
     info = json.loads(
-        runner.invoke(app, ["inspect", str(work / "run_09" / "torque.h5"), "--json"]).stdout
+        runner.invoke(app, ["inspect", str(work / "run_09" / "torque.h5"), "--json", "-"]).stdout
     )
     assert [n["status"] for n in info["lineage"]] == ["root", "ok", "ok", "ok"]
 

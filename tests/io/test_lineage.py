@@ -144,7 +144,7 @@ def test_a_changed_parent_is_announced_and_recomputed(workdir):
     """ingest.h5 made again (a legitimate new ingest): filter.h5 is recomputed, and says why."""
     work, files = workdir
     assert runner.invoke(app, ["ingest", str(files[1]), "-w", str(work), "--force"]).exit_code == 0
-    result = runner.invoke(app, ["filter", "run_09", "-w", str(work), "--json"])
+    result = runner.invoke(app, ["filter", "run_09", "-w", str(work), "--json", "-"])
     assert result.exit_code == 0, result.output
     assert json.loads(result.stdout)[0]["skipped"] is False
     assert _notices(result) == [

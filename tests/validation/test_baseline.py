@@ -62,7 +62,7 @@ def test_cli_exit_codes(tmp_path):
     bad = runner.invoke(app, ["compare", str(base), str(worse), "--max-drop", "2"])
     assert bad.exit_code == 3 and "REGRESSION" in bad.stdout and "run_05/n_p" in bad.stdout
     assert runner.invoke(app, ["compare", str(base), str(worse), "--max-drop", "20"]).exit_code == 0
-    result = runner.invoke(app, ["compare", str(base), str(worse), "--json"])
+    result = runner.invoke(app, ["compare", str(base), str(worse), "--json", "-"])
     assert json.loads(result.stdout)["regressions"] == 1
     (tmp_path / "bad.json").write_text("{not json")
     err = runner.invoke(app, ["compare", str(base), str(tmp_path / "bad.json")])
