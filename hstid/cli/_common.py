@@ -213,11 +213,14 @@ def load_user_config(
     unit_rows: int | None = None,
 ) -> Config:
     """The config named by ``--config``, or the bundled default, with the raw-file layout
-    options given on the command line (``--separator`` …) set in its ``[ingest]``."""
+    options given on the command line (``--separator`` …) set in its ``[ingest]`` (named with
+    its hash by ``--verbose``)."""
     config = load_config(path)
     given = dict(separator=separator, decimal=decimal, header_row=header_row, unit_rows=unit_rows)
     changes = {k: v for k, v in given.items() if v is not None}
-    return config.replace(ingest=changes) if changes else config
+    config = config.replace(ingest=changes) if changes else config
+    detail(f"config: {path or 'the bundled one'} (hash {config.hash()[:12]})")
+    return config
 
 
 def split_names(text: str | None, what: str = "a run would count double") -> list[str] | None:
@@ -329,13 +332,13 @@ def print_table(table, console=None) -> None:
     """Print a rich table whole: no cell cut (``candi…``) nor split over lines (``97.0 (0.3`` /
     ``bar)``). A table wider than the console, its cells kept on one line each, is printed as
     stacked rows instead: each row's first cell, then ``header: cell`` per other column."""
-    from rich.padding import Padding  # as stdout(): paid only by a command that prints
-    from rich.text import Text
+    from rich.text import Text  # as stdout(): paid only by a command that prints
 
     console = console or stdout()
     for column in table.columns:
         column.no_wrap, column.overflow = True, "ignore"
-    if console.measure(table).maximum <= console.width:
+    unbounded = console.options.update(width=1_000_000)  # the table's natural width, unclamped
+    if console.measure(table, options=unbounded).maximum <= console.width:
         console.print(table)
         return
     if table.title:
@@ -344,8 +347,8 @@ def print_table(table, console=None) -> None:
     for row in zip(*(list(c.cells) for c in table.columns)):
         console.print(row[0])
         for header, cell in zip(headers[1:], row[1:]):
-            if header or str(cell):
-                console.print(Padding(Text.assemble(f"{header}: ", _text(cell)), (0, 0, 0, 2)))
+            if str(cell):
+                console.print(Text.assemble(f"  {header}: ", _text(cell)))
     if table.caption:
         console.print(table.caption, style="dim")
 

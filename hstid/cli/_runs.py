@@ -4,14 +4,15 @@ through the torque stage, with a progress bar."""
 from __future__ import annotations
 
 from ..stages.pipeline import chain_runs, prepare_runs
-from ._common import command_line, progress
+from ._common import command_line, detail, progress
 
 __all__ = ["prepare_torque_runs"]
 
 
 def prepare_torque_runs(files, workdir, cfg, force=False):
     """Ingest, filter and back-calculate the torques of every file with a progress bar
-    (artifacts reused when up to date); the stage chains and the torque runs by name."""
+    (artifacts reused when up to date, each said with ``--verbose``); the stage chains and the
+    torque runs by name."""
     with progress(len(files), "ingest, filter, torques") as advance:
         chains = prepare_runs(
             files,
@@ -22,4 +23,7 @@ def prepare_torque_runs(files, workdir, cfg, force=False):
             command=command_line(),
             on_run=lambda _r: advance(),
         )
+    for chain in chains:
+        for result in chain:
+            detail(f"{result.run}: {'reused' if result.skipped else 'wrote'} {result.path}")
     return chains, chain_runs(chains, "torque")

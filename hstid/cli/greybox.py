@@ -33,6 +33,7 @@ from ._checks import (
 from ._common import (
     check_outputs,
     command_line,
+    detail,
     load_user_config,
     print_table,
     progress,
@@ -161,6 +162,8 @@ def estimate_into(
         )
     if model.skipped:
         stderr().print(f"greybox: up to date, skipped ({out}; --force re-estimates)")
+    else:
+        detail(f"greybox: wrote {out} ({model.result.time:.1f} s)")
     return model, out.parent
 
 
