@@ -14,6 +14,8 @@ import numpy as np
 import pandas as pd
 import pytest
 
+from hstid.config import default_config_path
+
 COLUMNS = ["t", "p_return", "p", "i_p", "i_m", "n_p", "n_m"]
 
 #: A config of the two tables a user with differently named logger columns writes first
@@ -67,6 +69,30 @@ def write_csv(frame: pd.DataFrame, path: Path) -> Path:
     else:
         frame.to_csv(path, index=False)
     return path
+
+
+#: The bundled campaign, and how much of its runs :func:`short_bundled_runs` keeps [s].
+BUNDLED = Path(__file__).resolve().parents[1] / "datasets" / "virtual-840"
+SHORT_SECONDS = 20.0
+
+
+def short_bundled_runs(folder: Path, runs: tuple[str, ...] = ("run_05", "run_09")) -> list[str]:
+    """The first :data:`SHORT_SECONDS` of bundled runs, as raw files in ``folder`` (created)."""
+    folder.mkdir()
+    out = []
+    for r in runs:
+        frame = pd.read_csv(BUNDLED / f"{r}.csv.gz")
+        out.append(str(write_csv(frame[frame["t"] < SHORT_SECONDS], folder / f"{r}.csv.gz")))
+    return out
+
+
+def short_greybox_config(folder: Path) -> str:
+    """The bundled config with a grey-box estimate of 4 evaluations, written in ``folder``."""
+    text = default_config_path().read_text()
+    assert "max_evaluations = 60" in text
+    path = folder / "short.toml"
+    path.write_text(text.replace("max_evaluations = 60", "max_evaluations = 4"))
+    return str(path)
 
 
 @pytest.fixture

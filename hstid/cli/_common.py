@@ -339,7 +339,7 @@ def print_table(table, console=None) -> None:
         column.no_wrap, column.overflow = True, "ignore"
     unbounded = console.options.update(width=1_000_000)  # the table's natural width, unclamped
     if console.measure(table, options=unbounded).maximum <= console.width:
-        console.print(table)
+        console.print(table, soft_wrap=False)  # the title wrapped to the table's width
         return
     if table.title:
         console.print(table.title, style="italic")

@@ -40,7 +40,9 @@ def workdir(tmp_path):
 
 def test_ingest_filter_inspect(workdir):
     work, files = workdir
-    result = runner.invoke(app, ["filter", "run_09", "run_10", "--workdir", str(work), "--json", "-"])
+    result = runner.invoke(
+        app, ["filter", "run_09", "run_10", "--workdir", str(work), "--json", "-"]
+    )
     assert result.exit_code == 0, result.output
     rows = json.loads(result.stdout)
     assert [(r["run"], r["skipped"], r["samples"]) for r in rows] == [

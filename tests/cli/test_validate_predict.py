@@ -4,11 +4,9 @@ short grey-box estimate)."""
 
 from __future__ import annotations
 
-import gzip
 import json
 from pathlib import Path
 
-import pandas as pd
 import pytest
 from typer.testing import CliRunner
 
@@ -16,46 +14,22 @@ from hstid.cli import app
 from hstid.config import default_config_path
 from hstid.io.artifacts import read_artifact
 
-from conftest import synthetic_run, write_csv
+from conftest import short_bundled_runs, short_greybox_config, synthetic_run, write_csv
 
-ROOT = Path(__file__).resolve().parents[2]
-DATA = ROOT / "datasets" / "virtual-840"
 RUNS = ("run_05", "run_09")
-SECONDS = 20.0
 runner = CliRunner()
-
-
-def _short_runs(folder: Path) -> list[str]:
-    """The first ``SECONDS`` of the bundled runs 5 and 9, as raw files."""
-    folder.mkdir()
-    out = []
-    for r in RUNS:
-        frame = pd.read_csv(DATA / f"{r}.csv.gz")
-        path = folder / f"{r}.csv.gz"
-        with gzip.open(path, "wt", newline="") as f:
-            frame[frame["t"] < SECONDS].to_csv(f, index=False)
-        out.append(str(path))
-    return out
-
-
-def _short_config(folder: Path) -> str:
-    text = default_config_path().read_text()
-    assert "max_evaluations = 60" in text
-    path = folder / "short.toml"
-    path.write_text(text.replace("max_evaluations = 60", "max_evaluations = 4"))
-    return str(path)
 
 
 @pytest.fixture(scope="module")
 def short_files(tmp_path_factory) -> list[str]:
-    return _short_runs(tmp_path_factory.mktemp("raw") / "runs")
+    return short_bundled_runs(tmp_path_factory.mktemp("raw") / "runs")
 
 
 @pytest.fixture(scope="module")
 def reports(tmp_path_factory, short_files):
     """validate's and predict's JSON on the same files and workdir, validate's stdout, the workdir."""
     base = tmp_path_factory.mktemp("validate_predict")
-    files, cfg, work = short_files, _short_config(base), base / "w"
+    files, cfg, work = short_files, short_greybox_config(base), base / "w"
     common = [*files, "--train", "run_09", "-w", str(work), "-c", cfg]
     val = runner.invoke(
         app, ["validate", *common, "--horizon", "0.1,0.5", "--json", str(base / "v.json")]
@@ -147,7 +121,15 @@ def test_a_horizon_too_long_for_the_black_box_skips_it_and_keeps_the_free_run(
     """18.4 s of the 18.5 s training run leave too few samples for the black box's fit; the
     model and persistence are still scored on the samples the horizon leaves."""
     work, out = tmp_path / "w", tmp_path / "v.json"
-    common = [*short_files, "--train", "run_09", "-w", str(work), "-c", _short_config(tmp_path)]
+    common = [
+        *short_files,
+        "--train",
+        "run_09",
+        "-w",
+        str(work),
+        "-c",
+        short_greybox_config(tmp_path),
+    ]
     result = runner.invoke(app, ["validate", *common, "--horizon", "0.1,18.4", "--json", str(out)])
     assert result.exit_code == 0, result.output
     note = "prediction: blackbox at 18.4 s skipped: the training runs are too short ("
