@@ -52,6 +52,7 @@ __all__ = [
     "stdout",
     "stderr",
     "detail",
+    "print_total_time",
     "steps",
 ]
 
@@ -75,6 +76,9 @@ class OutputMode:
     quiet: bool = False
     verbose: bool = False
     json_stdout: bool = False
+    #: When the command started (:func:`time.perf_counter`), and whether it said its total time.
+    start: float = 0.0
+    timed: bool = False
 
 
 #: The running command's output mode (set by :func:`with_output_options` for its call).
@@ -97,6 +101,13 @@ def stderr():
     from rich.console import Console  # 40 ms to import: paid only by a command that prints
 
     return Console(stderr=True, soft_wrap=True, highlight=False, quiet=output_mode.quiet)
+
+
+def print_total_time() -> None:
+    """``total time: 12.3 s`` on stderr: the time since the command started (a long command's
+    last line; every command's with ``--verbose``)."""
+    stderr().print(f"total time: {time.perf_counter() - output_mode.start:.1f} s")
+    output_mode.timed = True
 
 
 def detail(message: str) -> None:
@@ -136,10 +147,11 @@ def with_output_options(fn: Callable) -> Callable:
         before = dataclasses.replace(output_mode)
         output_mode.quiet, output_mode.verbose = quiet, verbose
         output_mode.json_stdout = is_stdout(kwargs.get("json_file"))
-        start = time.perf_counter()
+        output_mode.start, output_mode.timed = time.perf_counter(), False
         try:
             result = fn(*args, **kwargs)
-            detail(f"total time: {time.perf_counter() - start:.1f} s")
+            if output_mode.verbose and not output_mode.timed:
+                print_total_time()
             return result
         finally:
             for field in dataclasses.fields(OutputMode):

@@ -8,7 +8,6 @@ fit``) gets the scores ``fit`` gives, a complete model (``greybox.h5``) the free
 
 from __future__ import annotations
 
-import time
 from pathlib import Path
 from typing import Annotated, Optional
 
@@ -33,6 +32,7 @@ from ._common import (
     command_line,
     load_user_config,
     print_table,
+    print_total_time,
     progress,
     stderr,
     stdout,
@@ -113,7 +113,6 @@ def apply(
     signals the model was made with: one whose [ingest] or [filter] settings differ is
     refused; differing torque sections are warned about.
     """
-    start = time.perf_counter()
     if not files:
         raise InputError(
             f"no FILE given: hstid apply {model} FILE... scores the model on run files"
@@ -154,7 +153,7 @@ def apply(
     err.print(f"artifacts: {workdir}/<run>/{apply_artifact_name(saved)} ({len(applied)} run(s))")
     if shown:
         err.print(f"plots: {plots} ({len(shown)} PNG)")
-    err.print(f"total time: {time.perf_counter() - start:.1f} s")
+    print_total_time()
 
 
 def _print_scores(model: SavedModel, applied: list[AppliedRun]) -> None:
