@@ -61,6 +61,11 @@ COMMANDS: dict[str, tuple[str, str, str]] = {
         "apply",
         "Score a saved fit or grey-box model on new runs without retraining.",
     ),
+    "export": (
+        "export",
+        "export",
+        "Write a saved fit or grey-box model in plain SI terms (JSON, MATLAB .mat, CSV).",
+    ),
     "greybox": (
         "greybox",
         "greybox",
@@ -95,6 +100,11 @@ COMMANDS: dict[str, tuple[str, str, str]] = {
         "simulate",
         "simulate",
         "Simulate the virtual forwarder's test campaign and write it in an ingest format plus truth.h5.",
+    ),
+    "report": (
+        "report",
+        "report",
+        "Summarise a workdir in one Markdown and HTML report: runs, scores, models, effects, provenance.",
     ),
     "config": (
         "config_cmd",
