@@ -90,6 +90,21 @@ def polynomial_in_si(
     """An ARX, ARMAX or OE model as ``A(q) y(t) = Σ_j B_j(q)/F_j(q) u_j(t) + k + C(q)/D(q) e(t)``
     in SI (module docstring).
 
+    Parameters
+    ----------
+    model : ScaledModel
+        The fitted model (a PolynomialModel) and the normalisation it was estimated on.
+    units : mapping of str -> str
+        SI unit of each signal name.
+    inputs : sequence of str
+        Names of the input signals, in the model's order.
+    output : str
+        Name of the output signal.
+    std_errors : sequence of float or None, optional
+        Standard errors of the normalised parameters, in the estimator's order [1].
+    noise_variance : float, optional
+        Variance of the estimation residual in normalised units [1].
+
     Returns
     -------
     dict
@@ -159,6 +174,21 @@ def narx_in_si(
 ) -> dict[str, Any]:
     """A polynomial NARX model as ``y(k) = Σ_m c_m · Π_(s,l) s(k − l)`` in SI signals: the
     normalised terms expanded and equal monomials summed.
+
+    Parameters
+    ----------
+    model : ScaledModel
+        The fitted model (a NarxModel) and the normalisation it was estimated on.
+    units : mapping of str -> str
+        SI unit of each signal name.
+    inputs : sequence of str
+        Names of the input signals, in the model's order.
+    output : str
+        Name of the output signal.
+    std_errors : sequence of float or None, optional
+        Standard errors of the normalised parameters, in the estimator's order [1].
+    noise_variance : float, optional
+        Variance of the estimation residual in normalised units [1].
 
     Returns
     -------
@@ -231,6 +261,17 @@ def network_in_si(
     regressor to the network's input, ``x = (r − offset)/scale``, and its output to SI,
     ``y = output_offset + output_scale · z``.
 
+    Parameters
+    ----------
+    model : ScaledModel
+        The fitted model (a NeuralNarxModel) and the normalisation it was estimated on.
+    units : mapping of str -> str
+        SI unit of each signal name.
+    inputs : sequence of str
+        Names of the input signals, in the model's order.
+    output : str
+        Name of the output signal.
+
     Returns
     -------
     dict
@@ -288,7 +329,15 @@ def network_in_si(
 def monomial_name(factors: Sequence[tuple[int, int]], names: Sequence[str]) -> str:
     """``"T_d(k-1)*dp(k)^2"`` for the factors ``(signal, lag)`` (signal 0 the output, j the
     j-th input, named by ``names``); ``"const"`` for none. Factors in the order given; a
-    repeated factor is written once with its power."""
+    repeated factor is written once with its power.
+
+    Parameters
+    ----------
+    factors : sequence of (int, int)
+        Each factor's signal index and lag [samples].
+    names : sequence of str
+        The output's name, then the inputs'.
+    """
     if not factors:
         return "const"
     parts = []
