@@ -16,6 +16,7 @@ __all__ = [
     "WORKDIR",
     "Config",
     "ArtifactConfig",
+    "ModelFile",
     "Train",
     "RawFiles",
     "ObservedFiles",
@@ -46,6 +47,16 @@ Config = Annotated[
     Optional[Path],
     typer.Option(
         "--config", "-c", metavar="FILE", help="Machine config; default: the bundled Valmet 840.2."
+    ),
+]
+
+#: The saved model of the commands that use one (apply, export).
+ModelFile = Annotated[
+    Path,
+    typer.Argument(
+        help="The saved model: fit.h5 or fit-<families>.h5 (hstid fit), greybox.h5 (hstid greybox).",
+        show_default=False,
+        metavar="MODEL.h5",
     ),
 ]
 

@@ -39,19 +39,19 @@ from ._common import (
     write_json,
 )
 from ._lock import NoWait, writing_into
-from ._options import WORKDIR, Config, Decimal, HeaderRow, Separator, UnitRows, Workdir
+from ._options import (
+    WORKDIR,
+    Config,
+    Decimal,
+    HeaderRow,
+    ModelFile,
+    Separator,
+    UnitRows,
+    Workdir,
+)
 from ._runs import prepare_torque_runs
 
 __all__ = ["apply"]
-
-_Model = Annotated[
-    Path,
-    typer.Argument(
-        help="The saved model: fit.h5 or fit-<families>.h5 (hstid fit), greybox.h5 (hstid greybox).",
-        show_default=False,
-        metavar="MODEL.h5",
-    ),
-]
 
 _Files = Annotated[
     Optional[list[Path]],
@@ -91,7 +91,7 @@ _LABEL = {"T_d": "Td", "T_L": "TL"}
 
 
 def apply(
-    model: _Model,
+    model: ModelFile,
     files: _Files = None,
     workdir: Workdir = WORKDIR,
     config: Config = None,

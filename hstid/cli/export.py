@@ -21,17 +21,9 @@ from ..stages.export import (
     read_model_to_export,
 )
 from ._common import check_outputs, detail, is_stdout, stderr, write_text
+from ._options import ModelFile
 
 __all__ = ["export"]
-
-_Model = Annotated[
-    Path,
-    typer.Argument(
-        help="The saved model: fit.h5 or fit-<families>.h5 (hstid fit), greybox.h5 (hstid greybox).",
-        show_default=False,
-        metavar="MODEL.h5",
-    ),
-]
 
 _Format = Annotated[
     Optional[str],
@@ -56,7 +48,7 @@ _Out = Annotated[
 ]
 
 
-def export(model: _Model, fmt: _Format = None, out: _Out = None) -> None:
+def export(model: ModelFile, fmt: _Format = None, out: _Out = None) -> None:
     """Write a saved fit or grey-box model in plain SI terms (JSON, MATLAB .mat, CSV).
 
     A fit: each black-box model with its coefficients in terms of the raw SI signals, the
