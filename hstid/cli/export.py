@@ -20,7 +20,7 @@ from ..stages.export import (
     model_sample_time,
     read_model_to_export,
 )
-from ._common import check_outputs, detail, is_stdout, stderr, write_text
+from ._common import check_outputs, detail, is_stdout, stderr, write_bytes
 from ._options import ModelFile
 
 __all__ = ["export"]
@@ -68,11 +68,7 @@ def export(model: ModelFile, fmt: _Format = None, out: _Out = None) -> None:
     if is_stdout(target):
         typer.echo(data.decode(), nl=False)
         return
-    if fmt == "mat":
-        target.parent.mkdir(parents=True, exist_ok=True)
-        target.write_bytes(data)
-    else:
-        write_text(target, data.decode())
+    write_bytes(target, data)
     detail(f"model {saved.id}: {saved.kind}, trained on {', '.join(saved.trained_on)}")
     stderr().print(f"export: {target} ({fmt}, {saved.kind} {saved.id})")
 

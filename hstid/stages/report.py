@@ -44,6 +44,9 @@ REPORT_SCHEMA = "hstid.report/1"
 #: Relative standard error above which an estimate is noted as weakly determined.
 WEAK = 0.5
 
+#: Correlation of two estimates above which the report notes their split as weakly determined.
+CORRELATED = 0.9
+
 #: The standard errors' caveat (:mod:`hstid.complete.estimation`).
 SIGMA_NOTE = (
     "standard errors are σ²(JᵀJ)⁻¹ at the optimum with white residuals assumed; simulation "
@@ -205,8 +208,24 @@ def _greybox(w: Path, path: Path, head) -> dict[str, Any]:
         "iterations": est.get("n_iterations"),
         "fit_on_training": {k: v.get("fit_percent") for k, v in est.get("fit", {}).items()},
         "warnings": list(est.get("warnings", [])),
+        "correlated": _correlated(est["names"], est.get("correlation")),
         "sigma_note": SIGMA_NOTE,
     }
+
+
+def _correlated(names: Sequence[str], correlation) -> list[dict[str, Any]]:
+    """The pairs of estimates whose correlation exceeds :data:`CORRELATED` in magnitude."""
+    if correlation is None:
+        return []
+    r = np.asarray(correlation, dtype=float)
+    if r.shape != (len(names), len(names)):
+        return []
+    return [
+        {"pair": [names[i], names[j]], "r": float(r[i, j])}
+        for i in range(len(names))
+        for j in range(i + 1, len(names))
+        if np.isfinite(r[i, j]) and abs(r[i, j]) > CORRELATED
+    ]
 
 
 def _note(reason: str | None, rel: float | None) -> str:
@@ -427,8 +446,15 @@ def _greybox_blocks(g: dict) -> list[Block]:
         effects = [f"{n}: {_values(v)}" for n, v in g["effect_values"].items()]
         out.append(Block("text", "Effects switched on ([greybox.effects]):"))
         out.append(Block("list", items=tuple(effects)))
-    if g["warnings"]:
-        out.append(Block("list", items=tuple(f"warning: {w}" for w in g["warnings"])))
+    notes = [
+        f"{a} and {b} correlated (r = {c['r']:.3f}): their split is weakly determined"
+        for c in g["correlated"]
+        for a, b in [c["pair"]]
+    ]
+    notes += [f"warning: {w}" for w in g["warnings"]]
+    if notes:
+        out.append(Block("text", "Identifiability:"))
+        out.append(Block("list", items=tuple(notes)))
     out.append(Block("text", f"Parameters, tables and status in SI: `hstid export {g['path']}`."))
     return out
 

@@ -54,6 +54,7 @@ def test_the_summary_holds_runs_scores_models_and_provenance(work):
     (g,) = summary["greybox"]
     assert g["estimates"]["J_mw"]["std_error"] > 0 and "note" in g["estimates"]["J_mw"]
     assert "lower bound" in g["sigma_note"]
+    assert all(abs(c["r"]) > 0.9 and len(c["pair"]) == 2 for c in g["correlated"])
     (v,) = summary["validate"]
     assert v["scores"]["run_05"]["p"] == work["validate"]["run_05"]["p"]
     (a,) = summary["apply"]
