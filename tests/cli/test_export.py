@@ -11,6 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import scipy.io
+from scipy.signal import lfilter
 from typer.testing import CliRunner
 
 from hstid.cli import app
@@ -219,3 +220,18 @@ def test_a_narx_with_products_expands_into_the_same_function():
     assert {t["term"] for t in d["terms"]} >= {"const", "T_d(k-1)", "dp(k-1)^2", "T_d(k-1)*dp(k)"}
     ours = model.simulate(u, y)
     np.testing.assert_allclose(_narx_free_run(d, u, y), ours, rtol=0, atol=1e-9 * np.ptp(ours))
+
+
+@pytest.mark.parametrize("target", ["T_d", "T_L"])
+def test_an_output_error_export_in_deviation_form_simulates_as_hstid_does(work, target):
+    d = _export(work / "run_09" / FIT)["models"][target]["oe"]
+    assert d["deviation_equation"].startswith("A(q) (y(t) - y0)")
+    saved = read_model(work / "run_09" / FIT)
+    e = experiment_of(read_run(work / "run_05" / "torque.h5"), saved.fit.inputs[target], target)
+    # From rest at the operating point (u0, y0): hstid's "zero" initial state.
+    theirs = d["y0"] + sum(
+        lfilter(bj, np.convolve(d["A"], fj), e.u[:, j] - d["u0"][j])
+        for j, (bj, fj) in enumerate(zip(d["B"], d["F"]))
+    )
+    ours = saved.fit.fitted[target]["oe"].simulate(e.u)
+    np.testing.assert_allclose(theirs, ours, rtol=0, atol=1e-9 * np.ptp(ours))
