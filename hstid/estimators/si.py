@@ -46,7 +46,7 @@ def in_si(
     *,
     inputs: Sequence[str],
     output: str,
-    std_errors: Sequence[float | None] | None = None,
+    std_errors: Mapping[str, float | None] | None = None,
     noise_variance: float | None = None,
 ) -> dict[str, Any]:
     """The model in SI terms, by its family (:func:`polynomial_in_si`, :func:`narx_in_si`,
@@ -62,8 +62,8 @@ def in_si(
         Names of the input signals, in the model's order.
     output : str
         Name of the output signal.
-    std_errors : sequence of float or None, optional
-        Standard errors of the normalised parameters, in the estimator's order.
+    std_errors : mapping of str -> float, optional
+        Standard errors of the normalised parameters by name [1].
     noise_variance : float, optional
         Variance of the estimation residual in normalised units [1].
     """
@@ -84,7 +84,7 @@ def polynomial_in_si(
     inputs: Sequence[str],
     output: str,
     *,
-    std_errors: Sequence[float | None] | None = None,
+    std_errors: Mapping[str, float | None] | None = None,
     noise_variance: float | None = None,
 ) -> dict[str, Any]:
     """An ARX, ARMAX or OE model as ``A(q) y(t) = Σ_j B_j(q)/F_j(q) u_j(t) + k + C(q)/D(q) e(t)``
@@ -100,8 +100,9 @@ def polynomial_in_si(
         Names of the input signals, in the model's order.
     output : str
         Name of the output signal.
-    std_errors : sequence of float or None, optional
-        Standard errors of the normalised parameters, in the estimator's order [1].
+    std_errors : mapping of str -> float, optional
+        Standard errors of the normalised parameters by name (``a1``, ``b2_1``; a NARX
+        term's name) [1].
     noise_variance : float, optional
         Variance of the estimation residual in normalised units [1].
 
@@ -131,7 +132,7 @@ def polynomial_in_si(
             "std_error": None if se is None or not np.isfinite(se) else float(se * s),
         }
         for name, v, (s, unit), se in zip(
-            p.param_names, p.params, scale, _or_none(std_errors, len(p.params))
+            p.param_names, p.params, scale, _by_name(std_errors, p.param_names)
         )
     ]
     return {
@@ -169,7 +170,7 @@ def narx_in_si(
     inputs: Sequence[str],
     output: str,
     *,
-    std_errors: Sequence[float | None] | None = None,
+    std_errors: Mapping[str, float | None] | None = None,
     noise_variance: float | None = None,
 ) -> dict[str, Any]:
     """A polynomial NARX model as ``y(k) = Σ_m c_m · Π_(s,l) s(k − l)`` in SI signals: the
@@ -185,8 +186,9 @@ def narx_in_si(
         Names of the input signals, in the model's order.
     output : str
         Name of the output signal.
-    std_errors : sequence of float or None, optional
-        Standard errors of the normalised parameters, in the estimator's order [1].
+    std_errors : mapping of str -> float, optional
+        Standard errors of the normalised parameters by name (``a1``, ``b2_1``; a NARX
+        term's name) [1].
     noise_variance : float, optional
         Variance of the estimation residual in normalised units [1].
 
@@ -226,7 +228,7 @@ def narx_in_si(
         }
         for key in keys
     ]
-    se = _or_none(std_errors, len(m.theta))
+    se = _by_name(std_errors, m.term_names)
     return {
         "family": "narx",
         "equation": "y(k) = sum_m c_m * prod over the factors (s, l) of term m of s(k - l)",
@@ -374,11 +376,10 @@ def _parameter_scales(p: PolynomialModel, gain: np.ndarray, u_units) -> list[tup
     return out + [(1.0, "")] * (o["nc"] + o["nd"] + sum(o["nf"]))
 
 
-def _or_none(std_errors, n: int) -> list[float | None]:
-    """The ``n`` standard errors given, or None for each."""
-    if std_errors is None or len(std_errors) != n:
-        return [None] * n
-    return [None if s is None else float(s) for s in std_errors]
+def _by_name(std_errors: Mapping[str, float | None] | None, names) -> list[float | None]:
+    """The standard error of each parameter named, None where not given."""
+    given = std_errors or {}
+    return [None if given.get(n) is None else float(given[n]) for n in names]
 
 
 def _normalisation_record(model: ScaledModel, inputs: Sequence[str]) -> dict[str, Any]:

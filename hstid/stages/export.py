@@ -127,7 +127,9 @@ def _fit_export(model: SavedModel) -> dict[str, Any]:
                 UNITS,
                 inputs=inputs,
                 output=target,
-                std_errors=summary.get("std_errors"),
+                std_errors=dict(
+                    zip(summary.get("param_names", []), summary.get("std_errors") or [])
+                ),
                 noise_variance=summary.get("noise_variance"),
             )
     scores: dict[str, Any] = {}
