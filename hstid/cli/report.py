@@ -29,7 +29,7 @@ __all__ = ["report"]
 _Workdir = Annotated[
     Path,
     typer.Argument(
-        help="The workdir to summarise (the --workdir of the other commands).",
+        help="The workdir to summarise (the --workdir of the other commands); default: work.",
         show_default=False,
         metavar="W",
     ),
