@@ -28,6 +28,7 @@ from ..config import Config, load_config
 from ..errors import HstidError, InputError
 from ._checks import USER_OS_ERRORS, check_file_target, check_writable_folder, os_error_message
 from ._lock import writing_into
+from ._output import OutputMode, output_mode
 
 __all__ = [
     "guarded",
@@ -66,24 +67,6 @@ class Gear(str, enum.Enum):
 class Shaft(str, enum.Enum):
     motor = "motor"
     drive_shaft = "drive_shaft"
-
-
-@dataclasses.dataclass
-class OutputMode:
-    """How much a command prints: ``quiet`` only its errors (and JSON on stdout), ``verbose``
-    also the detail lines; ``json_stdout`` when ``--json -`` has stdout, which then holds the
-    JSON alone."""
-
-    quiet: bool = False
-    verbose: bool = False
-    json_stdout: bool = False
-    #: When the command started (:func:`time.perf_counter`), and whether it said its total time.
-    start: float = 0.0
-    timed: bool = False
-
-
-#: The running command's output mode (set by :func:`with_output_options` for its call).
-output_mode = OutputMode()
 
 
 def stdout():

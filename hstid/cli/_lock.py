@@ -9,6 +9,8 @@ from typing import Annotated
 
 import typer
 
+from ._output import output_mode
+
 __all__ = ["NoWait", "writing_into"]
 
 #: The ``--no-wait`` option of every command that writes into a workdir.
@@ -29,13 +31,17 @@ def writing_into(folder: Path, no_wait: bool) -> Iterator[None]:
     from ..io.artifacts import remove_stale_temporaries
     from ..io.lock import workdir_lock
 
-    with workdir_lock(
-        folder, wait=not no_wait, on_wait=lambda message: typer.echo(f"hstid: {message}", err=True)
-    ):
+    with workdir_lock(folder, wait=not no_wait, on_wait=_say_waiting):
         remove_stale_temporaries(folder)
         for sub in _subfolders(folder):
             remove_stale_temporaries(sub)
         yield
+
+
+def _say_waiting(message: str) -> None:
+    """The one line saying whom the command waits for (on stderr; not with ``--quiet``)."""
+    if not output_mode.quiet:
+        typer.echo(f"hstid: {message}", err=True)
 
 
 def _subfolders(folder: Path) -> list[Path]:

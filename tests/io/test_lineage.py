@@ -390,6 +390,18 @@ def test_a_second_writer_exits_with_no_wait_or_waits_and_says_for_whom(workdir):
     assert filtered.read_bytes() != before
 
 
+def test_a_quiet_writer_waits_without_a_word(workdir):
+    work, _ = workdir
+    holder = _hold_lock(work, 1.5)
+    try:
+        result = runner.invoke(app, ["filter", "--force", "-w", str(work), "--quiet"])
+        assert result.exit_code == 0, result.output
+        assert result.stderr == "" and result.stdout == ""
+        assert holder.wait(timeout=30) == 0
+    finally:
+        holder.kill()
+
+
 def test_temporaries_of_dead_writers_are_removed_and_a_live_writers_kept(workdir):
     work, _ = workdir
     folder = work / "run_09"
