@@ -10,7 +10,8 @@ holds a constant (``const``), the lagged outputs ``y(k-1) … y(k-ny)``, the lag
 Terms are picked one at a time by forward regression with orthogonal least squares
 (modified Gram–Schmidt): at each step the candidate whose orthogonalised column explains
 the largest share of ``yᵀy`` — its error-reduction ratio (ERR) — enters (Billings 2013,
-*Nonlinear System Identification*, §3.2–3.4). Selection stops at ``n_terms``, when the
+*Nonlinear System Identification*, §3.2–3.4), in the compiled steps of
+:mod:`hstid.estimators._frols`. Selection stops at ``n_terms``, when the
 error-to-signal ratio ``1 − Σ ERR`` falls to ``err_tol``, or when the next term would not
 lower the information criterion; the parameters are then re-estimated by ordinary least
 squares on the chosen terms over all experiments (``focus="prediction"``).
@@ -46,16 +47,13 @@ from typing import Any, Literal, NamedTuple
 import numpy as np
 
 from ._base import EstimationResult, Experiment, as_experiments, information_criteria
+from ._frols import DEPENDENCE_TOL, candidate_matrix, frols
 from .simulation_error import NarxSimulationError, narx_free_run
 
 __all__ = ["narx", "NarxModel", "CONSTANT"]
 
 #: Name of the constant term.
 CONSTANT = "const"
-
-# Relative squared norm below which an orthogonalised candidate counts as linearly
-# dependent on the terms already chosen (e.g. u² of a ±1 binary signal is the constant).
-_DEPENDENCE_TOL = 1e-10
 
 # A free run more than this many output ranges outside the estimation output's range has
 # diverged (NarxModel.simulate returns NaN from there on).
@@ -192,10 +190,13 @@ def narx(
     X, y = _estimation_rows(exps, structure)
     structure = structure._replace(output_range=_output_range(exps))
     n_max = _largest_term_count(n_terms, len(structure.terms), y.shape[0])
-    chosen, errs, stopped_by, ic_path = _frols(X, y, n_max, err_tol, criterion)
+    chosen, errs, stopped_by, ic_path = frols(X, y, n_max, err_tol, criterion)
+    del X  # orthogonalised in place; the chosen columns are built anew
     if stopped_by == "n_terms" and n_terms is None:
         stopped_by = "candidates_exhausted"
-    theta, *_ = np.linalg.lstsq(X[:, chosen], y, rcond=None)
+    picked = [structure.terms[i] for i in chosen]
+    Xs, _ = candidate_matrix(exps, structure.regs, picked, structure.max_lag)
+    theta, *_ = np.linalg.lstsq(Xs, y, rcond=None)
     info: dict[str, Any] = {
         "selection": selection,
         "focus": focus,
@@ -209,7 +210,7 @@ def narx(
         "n_experiments": len(exps),
     }
     if focus == "prediction":
-        fit = _one_step_fit(structure, exps, X, y, chosen, theta, info)
+        fit = _one_step_fit(structure, exps, Xs, y, chosen, theta, info)
     else:
         search = _SearchRule(n_max, err_tol, criterion, prune, max_nfev)
         fit = _simulation_fit(structure, exps, chosen, errs, theta, selection, search, info)
@@ -339,7 +340,7 @@ def _output_range(exps) -> tuple[float, float]:
 def _estimation_rows(exps, structure: _Structure) -> tuple[np.ndarray, np.ndarray]:
     """Candidate matrix and target over all experiments; refuse too few or all-zero rows."""
     max_lag = structure.max_lag
-    X, y = _stack(exps, structure.regs, structure.terms, max_lag)
+    X, y = candidate_matrix(exps, structure.regs, structure.terms, max_lag)
     n = y.shape[0]
     if n < 2:
         raise ValueError(
@@ -357,12 +358,12 @@ def _largest_term_count(n_terms: int | None, n_candidates: int, n_rows: int) -> 
     return min(n_terms, n_candidates, n_rows - 1)
 
 
-def _one_step_fit(structure, exps, X, y, chosen, theta, info) -> _NarxFit:
-    """``focus="prediction"``: the least-squares estimate on the FROLS terms, its covariance
-    ``σ²(XᵀX)⁺`` and one-step loss; the free run's loss on the estimation data into ``info``."""
+def _one_step_fit(structure, exps, Xs, y, chosen, theta, info) -> _NarxFit:
+    """``focus="prediction"``: the least-squares estimate on the FROLS terms (their columns
+    ``Xs``), its covariance ``σ²(XᵀX)⁺`` and one-step loss; the free run's loss on the
+    estimation data into ``info``."""
     model = structure.model(chosen, theta)
     sim_loss = model.simulation_error(exps).loss(theta)
-    Xs = X[:, chosen]
     n = y.shape[0]
     resid = y - Xs @ theta
     rss = float(resid @ resid)
@@ -376,9 +377,7 @@ def _one_step_fit(structure, exps, X, y, chosen, theta, info) -> _NarxFit:
 def _simulation_fit(structure, exps, chosen, errs, theta, selection, search, info) -> _NarxFit:
     """``focus="simulation"``: terms chosen by FROLS or by the simulation-error search, then
     optionally pruned; parameters and covariance from the simulation error."""
-    n_candidates = len(structure.terms)
-    full = structure.model(range(n_candidates), np.zeros(n_candidates)).simulation_error(exps)
-    sim = full.subset(chosen)
+    sim = structure.model(chosen, theta).simulation_error(exps, chosen)
     one_step_loss = sim.loss(theta)
     info.update(
         one_step_bounded=bool(np.isfinite(one_step_loss)),
@@ -389,8 +388,14 @@ def _simulation_fit(structure, exps, chosen, errs, theta, selection, search, inf
         x, nfev, step_err = sol.x, int(sol.nfev), dict(zip(chosen, errs))
         info.update(start=start, converged=bool(sol.status > 0), optimizer_message=str(sol.message))
     else:
+        n_candidates = len(structure.terms)
+        every = structure.model(range(n_candidates), np.zeros(n_candidates))
         sim, x, nfev, fwd = _forward_simulation(
-            full, search.n_max, search.err_tol, search.criterion, search.max_nfev
+            every.simulation_error(exps),
+            search.n_max,
+            search.err_tol,
+            search.criterion,
+            search.max_nfev,
         )
         step_err = dict(zip(sim.cols.tolist(), fwd["err"]))
         info.update(
@@ -586,7 +591,9 @@ class NarxModel:
             y, self.max_lag, self.ny, horizon, one_step, lambda: self.simulate(u, y)
         )
 
-    def simulation_error(self, exps: Sequence[Experiment]) -> NarxSimulationError:
+    def simulation_error(
+        self, exps: Sequence[Experiment], cols: Sequence[int] | None = None
+    ) -> NarxSimulationError:
         """The free-run simulation error of this term set on ``exps`` (measured initial
         outputs) as a function of the coefficients; experiments of at most ``max_lag``
         samples are left out.
@@ -594,6 +601,8 @@ class NarxModel:
         Parameters
         ----------
         exps : sequence of Experiment
+        cols : sequence of int, optional
+            Labels of the terms (:class:`NarxSimulationError`).
         """
         long = [e for e in exps if e.y.shape[0] > self.max_lag]
         return NarxSimulationError(
@@ -602,6 +611,7 @@ class NarxModel:
             self._out_lags,
             self._bounds,
             self.max_lag,
+            cols,
         )
 
     def to_arrays(self) -> dict[str, np.ndarray]:
@@ -854,77 +864,6 @@ def _lagged(u: np.ndarray, y: np.ndarray, regs, max_lag: int) -> np.ndarray:
     return np.column_stack(cols) if cols else np.empty((n - max_lag, 0))
 
 
-def _stack(exps, regs, terms, max_lag) -> tuple[np.ndarray, np.ndarray]:
-    """Candidate matrix and target over all experiments (no straddling rows)."""
-    Xs, ys = [], []
-    for e in exps:
-        if e.y.shape[0] <= max_lag:
-            continue  # too short to give a single row
-        R = _lagged(e.u, e.y, regs, max_lag)
-        X = np.empty((R.shape[0], len(terms)))
-        for i, t in enumerate(terms):
-            X[:, i] = np.prod(R[:, list(t)], axis=1) if t else 1.0
-        Xs.append(X)
-        ys.append(e.y[max_lag:])
-    if not Xs:
-        raise ValueError(f"every experiment is shorter than max_lag + 1 = {max_lag + 1} samples")
-    return np.vstack(Xs), np.concatenate(ys)
-
-
-def _frols(
-    X: np.ndarray, y: np.ndarray, n_max: int, err_tol: float | None, criterion: str | None
-) -> tuple[list[int], list[float], str, list[float]]:
-    """Forward orthogonal least squares (Billings 2013, Algorithm 3.1, MGS form).
-
-    Returns the chosen column indices, their ERR (selection order), the rule that
-    stopped the selection and the criterion after 0, 1, … terms.
-    """
-    n = y.shape[0]
-    sigma = float(y @ y)
-    Q = X.astype(np.float64, copy=True)
-    norms0 = np.einsum("ij,ij->j", X, X)
-    remaining = norms0 > 0
-    chosen: list[int] = []
-    errs: list[float] = []
-
-    def ic(esr: float, d: int) -> float:
-        return (
-            information_criteria(max(esr, 0.0) * sigma / n, n, d)[criterion]
-            if criterion
-            else np.nan
-        )
-
-    ic_path = [ic(1.0, 0)] if criterion else []
-    stopped_by = "n_terms"
-    while len(chosen) < n_max:
-        qq = np.einsum("ij,ij->j", Q, Q)
-        valid = remaining & (qq > _DEPENDENCE_TOL * norms0)
-        if not valid.any():
-            stopped_by = "candidates_exhausted"
-            break
-        qy = Q.T @ y
-        err = np.where(valid, qy**2 / np.where(valid, qq, 1.0) / sigma, -1.0)
-        best = int(np.argmax(err))
-        if criterion:
-            new_ic = ic(1.0 - sum(errs) - err[best], len(chosen) + 1)
-            if new_ic >= ic_path[-1]:
-                stopped_by = criterion
-                break
-            ic_path.append(new_ic)
-        chosen.append(best)
-        errs.append(float(err[best]))
-        remaining[best] = False
-        # Modified Gram–Schmidt: remove the new direction from every remaining candidate.
-        w = Q[:, best].copy()
-        rest = np.flatnonzero(remaining)
-        if rest.size:
-            Q[:, rest] -= np.outer(w, (w @ Q[:, rest]) / (w @ w))
-        if err_tol is not None and 1.0 - sum(errs) <= err_tol:
-            stopped_by = "err_tol"
-            break
-    return chosen, errs, stopped_by, ic_path
-
-
 def _term_arrays(terms, regs, degree) -> tuple[np.ndarray, np.ndarray]:
     tv = -np.ones((len(terms), degree), dtype=np.int64)
     tl = -np.ones((len(terms), degree), dtype=np.int64)
@@ -1036,7 +975,7 @@ def _forward_simulation(full: NarxSimulationError, n_max, err_tol, criterion, ma
             R = S
         norms0 = np.einsum("ij,ij->j", S, S)
         qq = np.einsum("ij,ij->j", R, R)
-        valid = (qq > _DEPENDENCE_TOL * norms0) & (norms0 > 0)
+        valid = (qq > DEPENDENCE_TOL * norms0) & (norms0 > 0)
         valid[keep] = False
         if not valid.any():
             stopped_by = "candidates_exhausted"

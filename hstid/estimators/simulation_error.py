@@ -203,6 +203,9 @@ class NarxSimulationError:
         Interval outside which a simulated output counts as diverged.
     max_lag : int
         First simulated sample of every experiment [samples].
+    cols : sequence of int, optional
+        Label of each term (its position in a larger candidate set), kept in ``cols`` through
+        :meth:`subset`; default ``0 … n_terms − 1``.
     """
 
     def __init__(
@@ -212,15 +215,17 @@ class NarxSimulationError:
         out_lags: np.ndarray,
         bounds: tuple[float, float],
         max_lag: int,
+        cols: Sequence[int] | None = None,
     ) -> None:
         self.max_lag = max_lag
         self.bounds = bounds
-        self.cols = np.arange(out_lags.shape[0])
+        self.cols = np.arange(out_lags.shape[0]) if cols is None else np.asarray(cols, np.int64)
         self.out_lags = np.ascontiguousarray(out_lags)
         self.exps = [
             (np.ascontiguousarray(P), y) for P, y in zip(inputs, outputs) if y.shape[0] > max_lag
         ]
-        self._key: bytes | None = None
+        self._key: bytes | None = None  # theta of the cached residuals
+        self._jac_key: bytes | None = None  # theta of the cached Jacobian
 
     def subset(self, keep: Sequence[int]) -> NarxSimulationError:
         """The same data on the terms ``keep``.
@@ -235,7 +240,7 @@ class NarxSimulationError:
         out.max_lag, out.bounds, out.cols = self.max_lag, self.bounds, self.cols[keep]
         out.out_lags = np.ascontiguousarray(self.out_lags[keep])
         out.exps = [(np.ascontiguousarray(P[:, keep]), y) for P, y in self.exps]
-        out._key = None
+        out._key = out._jac_key = None
         return out
 
     def residuals(self, theta: np.ndarray) -> np.ndarray:
@@ -246,7 +251,7 @@ class NarxSimulationError:
         theta : ndarray (n_terms,)
             Term coefficients [SI] (each in output units per unit of its factors).
         """
-        self._run(theta)
+        self._run(theta, False)
         return self._res
 
     def jacobian(self, theta: np.ndarray) -> np.ndarray:
@@ -257,7 +262,7 @@ class NarxSimulationError:
         theta : ndarray (n_terms,)
             Term coefficients [SI] (each in output units per unit of its factors).
         """
-        self._run(theta)
+        self._run(theta, True)
         return self._jac
 
     def loss(self, theta: np.ndarray) -> float:
@@ -351,21 +356,26 @@ class NarxSimulationError:
         covariance = sigma2 * np.linalg.pinv(J.T @ J)
         return SimulationFit(theta, rss / n, sigma2, covariance, iterations, converged)
 
-    def _run(self, theta: np.ndarray) -> None:
+    def _run(self, theta: np.ndarray, with_jacobian: bool) -> None:
+        """The free run at ``theta`` (and its sensitivities if asked), unless already cached:
+        the residuals alone cost a fraction of the sensitivity recursion, and most trial
+        points of an optimiser (and every start value) need only them."""
         theta = np.ascontiguousarray(theta, dtype=np.float64)
         key = theta.tobytes()
-        if key == self._key:
+        if key == (self._jac_key if with_jacobian else self._key):
             return
         m, L = theta.size, self.max_lag
         res, jac = [], []
         for P, y in self.exps:
             ys = np.zeros(y.shape[0])
             ys[:L] = y[:L]
-            S = np.zeros((y.shape[0], m))
-            _narx_kernel(P, self.out_lags, theta, ys, L, *self.bounds, S, True)
+            S = np.zeros((y.shape[0], m) if with_jacobian else (1, 1))
+            _narx_kernel(P, self.out_lags, theta, ys, L, *self.bounds, S, with_jacobian)
             res.append(ys[L:] - y[L:])
             jac.append(S[L:])
-        self._res, self._jac, self._key = np.concatenate(res), np.vstack(jac), key
+        self._res, self._key = (res[0] if len(res) == 1 else np.concatenate(res)), key
+        if with_jacobian:
+            self._jac, self._jac_key = (jac[0] if len(jac) == 1 else np.vstack(jac)), key
 
 
 def narx_free_run(
