@@ -387,11 +387,17 @@ FitFamily = Literal["arx", "armax", "oe", "narx", "nn"]
 TorqueSignal = Literal["D_p", "D_m", "dp", "omega_p", "omega_m", "p_return"]
 
 
+# A family's ``select`` lists the structure keys chosen on the training data by held-out
+# free-run error (hstid.estimators.structure) instead of taken from the table; absent (the
+# bundled default): every order is the table's.
+
+
 @dataclass(frozen=True)
 class ArxOrders:
     na: int = bounded(0, 50)
     nb: int = bounded(1, 50)
     nk: int = bounded(0, 50)
+    select: list[Literal["na", "nb", "nk"]] | None = None
 
 
 @dataclass(frozen=True)
@@ -401,6 +407,7 @@ class ArmaxOrders:
     nc: int = bounded(0, 50)
     nk: int = bounded(0, 50)
     focus: Literal["prediction", "simulation"] = "prediction"
+    select: list[Literal["na", "nb", "nc", "nk"]] | None = None
 
 
 @dataclass(frozen=True)
@@ -408,6 +415,7 @@ class OeOrders:
     nb: int = bounded(1, 50)
     nf: int = bounded(0, 50)
     nk: int = bounded(0, 50)
+    select: list[Literal["nb", "nf", "nk"]] | None = None
 
 
 @dataclass(frozen=True)
@@ -419,6 +427,13 @@ class NarxOrders:
     max_terms: int = bounded(1, 200)
     focus: Literal["prediction", "simulation"] = "simulation"
     selection: Literal["frols", "simulation"] = "frols"
+    select: list[Literal["ny", "nu", "nk", "degree", "output_degree", "max_terms"]] | None = None
+    # Highest number of output factors in a term (absent: 1, the output terms linear).
+    output_degree: int | None = bounded(0, 4, default=None)
+
+    def check(self, key: str) -> None:
+        if self.output_degree is not None and self.output_degree > self.degree:
+            raise ValueError(f"{key}.output_degree must not exceed {key}.degree")
 
 
 @dataclass(frozen=True)
@@ -429,6 +444,7 @@ class NeuralOrders:
     hidden: list[int] = bounded(1, 1024)
     epochs: int = bounded(1, 100000)
     seed: int = bounded(0, None)
+    select: list[Literal["ny", "nu", "nk", "hidden"]] | None = None
 
 
 @dataclass(frozen=True)

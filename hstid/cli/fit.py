@@ -150,6 +150,10 @@ def fit(
     A fit whose torque artifacts, [fit] settings of its families, families, training runs
     and hstid version are unchanged is reused, not recomputed (the output and the JSON's
     "skipped" say so); --force recomputes.
+
+    The structure keys a [fit.<family>] table lists in select (e.g. select = ["na", "nb"])
+    are chosen on the training runs alone, as io-fit chooses them: held-out free-run RMS
+    on the last 30 % of the last training run. The choice is printed and stored.
     """
     check_outputs(folders=[workdir, plots], files=[json_file])
     cfg = load_user_config(
@@ -170,6 +174,7 @@ def fit(
         if report.skipped:
             stdout().print(f"fit: up to date, skipped ({out}; --force recomputes)")
         _print_table(report)
+        _print_selections(report)
         plot_dir = plots or out.parent / ("plots" + name[len("fit") : -len(".h5")])
         shown = _plots(report, runs, plot_dir, plot_run)
         if json_file is not None:
@@ -262,6 +267,47 @@ def _print_table(report) -> None:
                 out.print(
                     f"[yellow]sanity: {label} {fam}: a step in {moved} moves it the wrong way[/yellow]"
                 )
+
+
+# Candidates shown per selected structure (every one is in --json and fit.h5).
+_SHOWN = 5
+
+
+def _print_selections(report) -> None:
+    """Per model whose structure was chosen: the chosen structure and the best candidates."""
+    for target, fams in report.summaries.items():
+        for fam, summary in fams.items():
+            sel = summary.get("selection")
+            if sel is not None:
+                print_table(_selection_table(f"{_LABEL[target][0]} {fam}", sel), stdout())
+
+
+def _selection_table(name: str, sel: dict) -> Table:
+    """The best candidates of one structure search (the stored record), the chosen marked."""
+    nk = " (nk from the ARX search)" if sel.get("nk_from") else ""
+    table = Table(
+        title=f"{name}: {_structure_text(sel['chosen'])}{nk}",
+        caption=f"{len(sel['candidates'])} candidates by {sel['rule']} "
+        f"({sel['holdout_samples']} samples); all in --json",
+    )
+    for col in ("structure", "params", "held-out RMS", ""):
+        table.add_column(col, justify="right")
+    rows = sel["candidates"]
+    chosen = next(r for r in rows if all(r.get(k) == v for k, v in sel["chosen"].items()))
+    shown = rows[:_SHOWN] + ([chosen] if chosen not in rows[:_SHOWN] else [])
+    for r in shown:
+        rms = "diverged" if r["holdout_rms"] is None else f"{r['holdout_rms']:.4g}"
+        table.add_row(_structure_text(r), str(r["n_params"]), rms, "chosen" if r is chosen else "")
+    return table
+
+
+def _structure_text(s: dict) -> str:
+    """``na=3 nb=3 nk=0`` (lists as ``16,16``), without the scores."""
+    return " ".join(
+        f"{k}={','.join(map(str, v)) if isinstance(v, list) else v}"
+        for k, v in s.items()
+        if k not in ("n_params", "holdout_rms")
+    )
 
 
 def _plots(report, runs, folder: Path, plot_run: str | None) -> list[Path]:

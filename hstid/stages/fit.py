@@ -12,26 +12,41 @@ config's ``[fit] models``, ``fit-<families>.h5`` for another set, so a fit of so
 never replaces a fit of others. It records a skip key (:func:`fit_skip_key`: the torque
 artifacts' SHA-256, the ``[fit]`` settings the families use, families, targets, training runs,
 hstid version); an artifact whose key matches is reused, its models rebuilt from its arrays.
+
+A family whose ``[fit.<family>]`` table lists structure keys in ``select`` has them chosen on
+the training runs alone, by io-fit's rule (:mod:`hstid.estimators.structure`: held-out
+free-run RMS on the last 30 % of the last training run, the smallest structure within 1 % of
+the best), the table's other keys fixed; ARMAX, OE and the network take their delay, when it
+is selected, from the ARX search over its whole grid. The scored runs never enter the choice.
+The chosen structure and every candidate's score are in the model's summary (``selection``,
+in the config's key names), hence in ``fit.h5`` and the JSON.
 """
 
 from __future__ import annotations
 
 import time
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
+from functools import partial
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from ..config import Config
+from ..config import ArxOrders, Config
 from ..data import UNITS, Run
 from ..errors import InputError
 from ..estimators import MODEL_CLASSES
 from ..estimators._base import EstimationResult, Experiment
 from ..estimators.families import FAMILIES, estimate_family, experiment_of
 from ..estimators.scaling import Normalisation, ScaledModel
-from ..estimators.structure import split_tail
+from ..estimators.structure import (
+    GRIDS,
+    StructureChoice,
+    candidate_grid,
+    select_structure,
+    split_tail,
+)
 from ..io.artifacts import (
     Artifact,
     ParentRecord,
@@ -65,6 +80,19 @@ __all__ = [
 #: likewise gives more torque, so the probable TL rises).
 TARGETS = {"T_d": "td_inputs", "T_L": "tl_inputs"}
 EXPECTED_SIGN = {"T_d": {"D_p": +1, "dp": +1}, "T_L": {"D_m": +1, "dp": +1}}
+
+#: The structure keys of each family in the config's names (what ``select`` may list).
+STRUCTURE_KEYS = {
+    "arx": ("na", "nb", "nk"),
+    "armax": ("na", "nb", "nc", "nk"),
+    "oe": ("nb", "nf", "nk"),
+    "narx": ("ny", "nu", "nk", "degree", "output_degree", "max_terms"),
+    "nn": ("ny", "nu", "nk", "hidden"),
+}
+
+# The config's lag names where the structure grids use io-fit's (NARX and network ny/nu).
+_GRID_NAMES = {"ny": "na", "nu": "nb"}
+_CONFIG_NAMES = {v: k for k, v in _GRID_NAMES.items()}
 
 
 #: How every score of the fit stage is computed (recorded in the artifact and the JSON).
@@ -238,7 +266,7 @@ def fit_skip_key(
         train=list(train),
         families=list(families),
         targets={t: fit[k] for t, k in TARGETS.items()},
-        orders={f: fit[f] for f in families},
+        orders={f: {k: v for k, v in fit[f].items() if v is not None} for f in families},
         score_policy=SCORE_POLICY,
     )
 
@@ -313,8 +341,10 @@ def fit_torque_models(
         report.inputs[target] = inputs
         est = [experiment_of(runs[r], inputs, target) for r in train]
         norm = Normalisation.of(est)
+        delays: dict[str, StructureChoice] = {}  # the ARX delay search, once per target
         for family in families:
-            _fit_and_score(report, runs, est, norm, family, getattr(fcfg, family), target, inputs)
+            orders = getattr(fcfg, family)
+            _fit_and_score(report, runs, est, norm, family, orders, target, inputs, delays)
             if on_model:
                 on_model(target, family)
     if out_path is not None:
@@ -332,19 +362,23 @@ def _reused_fit(out_path: Path, records, key: str, train: list[str], force: bool
     )
 
 
-def _fit_and_score(report, runs, est, norm, family, orders, target, inputs) -> None:
-    """Estimate one family on the normalised training data ``est``, score its free run on
-    every run, step-test it and analyse its residuals on the first training run, all into
-    ``report``."""
+def _fit_and_score(report, runs, est, norm, family, orders, target, inputs, delays) -> None:
+    """Estimate one family on the normalised training data ``est`` (its ``select`` keys
+    chosen on them), score its free run on every run, step-test it and analyse its residuals
+    on the first training run, all into ``report``."""
     t0 = time.perf_counter()
-    data, validation = (
-        split_for_early_stopping(norm.apply(est)) if family == "nn" else (norm.apply(est), None)
-    )
-    result = estimate_family(family, data, orders, inputs, target, validation=validation)
+    data = norm.apply(est)
+    if getattr(orders, "select", None):
+        result, selection = _selected(family, data, orders, inputs, target, norm.y_scale, delays)
+    else:
+        result, selection = _estimate(family, orders, inputs, target, data, {}), None
     report.timing[f"{target}/{family}"] = time.perf_counter() - t0
     model = ScaledModel(result.model, norm)
     report.models.setdefault(target, {})[family] = result
-    report.summaries.setdefault(target, {})[family] = _model_summary(result)
+    summary = _model_summary(result)
+    if selection is not None:
+        summary["selection"] = selection
+    report.summaries.setdefault(target, {})[family] = summary
     report.fitted.setdefault(target, {})[family] = model
     for name, run in runs.items():
         report.scores.append(score_model(model, run, inputs, name, target, family)[0])
@@ -353,6 +387,79 @@ def _fit_and_score(report, runs, est, norm, family, orders, target, inputs) -> N
     report.residuals.setdefault(target, {})[family] = {
         "run": report.train[0],
         **resid(model, train_exp.u, train_exp.y).to_dict(),
+    }
+
+
+def _estimate(family, orders, inputs, target, data, structure) -> EstimationResult:
+    """``family`` estimated on ``data`` with the table's ``orders``, the keys of ``structure``
+    (the grids' names) replacing theirs; the network stops early on the data's last 20 %."""
+    values = {
+        _CONFIG_NAMES.get(k, k) if family in ("narx", "nn") else k: v for k, v in structure.items()
+    }
+    if "hidden" in values:
+        values["hidden"] = list(values["hidden"])
+    o = replace(orders, **values)
+    fit_data, validation = split_for_early_stopping(data) if family == "nn" else (data, None)
+    output_degree = getattr(o, "output_degree", None)
+    return estimate_family(
+        family,
+        fit_data,
+        o,
+        inputs,
+        target,
+        validation=validation,
+        output_degree=1 if output_degree is None else output_degree,
+    )
+
+
+def _selected(family, data, orders, inputs, target, y_scale, delays):
+    """The family with its ``select`` keys chosen on ``data`` (the training runs alone), and
+    the choice as the summary stores it (the config's key names)."""
+    fixed = {}
+    for key in STRUCTURE_KEYS[family]:
+        if key in orders.select:
+            continue
+        value = getattr(orders, key)
+        if key == "output_degree" and value is None:
+            value = 1
+        fixed[_GRID_NAMES.get(key, key) if family in ("narx", "nn") else key] = (
+            tuple(value) if key == "hidden" else value
+        )
+    delay_from_arx = "nk" in orders.select and "nk" not in GRIDS[family]
+    if delay_from_arx:
+        fixed["nk"] = int(_delay_search(data, inputs, target, y_scale, delays).chosen["nk"])
+    estimate = partial(_estimate, family, orders, inputs, target)
+    grid = candidate_grid(family, fixed)
+    choice = select_structure(family, data, grid, estimate, y_scale=y_scale)
+    if family == "arx" and not fixed:
+        delays["arx"] = choice
+    record = _config_named(family, choice.to_dict())
+    if delay_from_arx:
+        record["nk_from"] = "arx search"
+    return choice.result, record
+
+
+def _delay_search(data, inputs, target, y_scale, delays) -> StructureChoice:
+    """The ARX search over its whole grid (the delay ARMAX, OE and the network take)."""
+    if "arx" not in delays:
+        estimate = partial(_estimate, "arx", ArxOrders(1, 1, 0), inputs, target)
+        grid = candidate_grid("arx", {})
+        delays["arx"] = select_structure("arx", data, grid, estimate, y_scale=y_scale)
+    return delays["arx"]
+
+
+def _config_named(family: str, record: dict[str, Any]) -> dict[str, Any]:
+    """A structure choice's record with the grids' lag names as the config's."""
+    if family not in ("narx", "nn"):
+        return record
+
+    def rename(d):
+        return {_CONFIG_NAMES.get(k, k): v for k, v in d.items()}
+
+    return {
+        **record,
+        "chosen": rename(record["chosen"]),
+        "candidates": [rename(c) for c in record["candidates"]],
     }
 
 
