@@ -17,6 +17,7 @@ from rich.table import Table
 from ..errors import InputError
 from ..plots import measured_vs_simulated
 from ..estimators.families import experiment_of
+from ..estimators.structure import StructureChoice
 from ..stages.fit import (
     TARGETS,
     check_families,
@@ -44,6 +45,7 @@ from ._common import (
     write_json,
 )
 from ._lock import NoWait, writing_into
+from .iofit import selection_table
 from ._runs import prepare_torque_runs
 from ._options import WORKDIR, Config, Decimal, HeaderRow, Separator, UnitRows, Workdir
 
@@ -269,45 +271,15 @@ def _print_table(report) -> None:
                 )
 
 
-# Candidates shown per selected structure (every one is in --json and fit.h5).
-_SHOWN = 5
-
-
 def _print_selections(report) -> None:
     """Per model whose structure was chosen: the chosen structure and the best candidates."""
     for target, fams in report.summaries.items():
         for fam, summary in fams.items():
-            sel = summary.get("selection")
-            if sel is not None:
-                print_table(_selection_table(f"{_LABEL[target][0]} {fam}", sel), stdout())
-
-
-def _selection_table(name: str, sel: dict) -> Table:
-    """The best candidates of one structure search (the stored record), the chosen marked."""
-    nk = " (nk from the ARX search)" if sel.get("nk_from") else ""
-    table = Table(
-        title=f"{name}: {_structure_text(sel['chosen'])}{nk}",
-        caption=f"{len(sel['candidates'])} candidates by {sel['rule']} "
-        f"({sel['holdout_samples']} samples); all in --json",
-    )
-    for col in ("structure", "params", "held-out RMS", ""):
-        table.add_column(col, justify="right")
-    rows = sel["candidates"]
-    chosen = next(r for r in rows if all(r.get(k) == v for k, v in sel["chosen"].items()))
-    shown = rows[:_SHOWN] + ([chosen] if chosen not in rows[:_SHOWN] else [])
-    for r in shown:
-        rms = "diverged" if r["holdout_rms"] is None else f"{r['holdout_rms']:.4g}"
-        table.add_row(_structure_text(r), str(r["n_params"]), rms, "chosen" if r is chosen else "")
-    return table
-
-
-def _structure_text(s: dict) -> str:
-    """``na=3 nb=3 nk=0`` (lists as ``16,16``), without the scores."""
-    return " ".join(
-        f"{k}={','.join(map(str, v)) if isinstance(v, list) else v}"
-        for k, v in s.items()
-        if k not in ("n_params", "holdout_rms")
-    )
+            record = summary.get("selection")
+            if record is not None:
+                choice = StructureChoice.from_dict(fam, record)
+                name = f"{_LABEL[target][0]} {fam}"
+                print_table(selection_table(name, choice, "nk_from" in record), stdout())
 
 
 def _plots(report, runs, folder: Path, plot_run: str | None) -> list[Path]:

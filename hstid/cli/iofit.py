@@ -353,7 +353,7 @@ def _print(report, data, n_est, n_test) -> None:
             table.add_row(fam, "unstable", "—", s["initial"], f"{s['seconds']:.2f}")
     print_table(table)
     for fam, choice in report.selections.items():
-        print_table(_selection_table(fam, choice, fam in report.delay_from_arx))
+        print_table(selection_table(fam, choice, fam in report.delay_from_arx))
 
 
 # Candidates shown per family (every one is in --json).
@@ -373,7 +373,7 @@ def _structure_text(s: dict) -> str:
     return " ".join(parts)
 
 
-def _selection_table(family: str, choice, delay_from_arx: bool) -> Table:
+def selection_table(family: str, choice, delay_from_arx: bool) -> Table:
     """The best candidates of one family's structure search, the chosen one marked."""
     nk = " (nk from the ARX search)" if delay_from_arx else ""
     table = Table(

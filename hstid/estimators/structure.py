@@ -39,6 +39,7 @@ __all__ = [
     "HOLDOUT_FRACTION",
     "PARSIMONY",
     "GRIDS",
+    "STRUCTURE_KEYS",
     "StructureChoice",
     "candidate_grid",
     "select_structure",
@@ -68,6 +69,16 @@ GRIDS: dict[str, dict[str, tuple]] = {
     "nn": {"na": (1, 2, 3), "hidden": ((8,), (16,), (32,))},
 }
 
+#: Every structure key of each family (the grids' names): its grid's, and the delay ``nk``
+#: that ARMAX, OE and the network take from the ARX search.
+STRUCTURE_KEYS: dict[str, tuple[str, ...]] = {
+    "arx": ("na", "nb", "nk"),
+    "armax": ("na", "nb", "nc", "nk"),
+    "oe": ("nb", "nf", "nk"),
+    "narx": ("na", "nb", "nk", "degree", "output_degree", "max_terms"),
+    "nn": ("na", "nb", "nk", "hidden"),
+}
+
 
 @dataclass(frozen=True)
 class StructureChoice:
@@ -81,8 +92,9 @@ class StructureChoice:
     rows : list of dict
         One per candidate, best score first: its structure, ``n_params`` and ``holdout_rms``
         (RMS free-run error on the held-out tail, output units; inf when it diverged).
-    result : EstimationResult
-        The chosen structure estimated on the whole estimation data.
+    result : EstimationResult or None
+        The chosen structure estimated on the whole estimation data (None when rebuilt from
+        a stored record, :meth:`from_dict`).
     holdout_samples : int
         Length of the held-out tail [samples].
     """
@@ -90,7 +102,7 @@ class StructureChoice:
     family: str
     chosen: dict[str, Any]
     rows: list[dict[str, Any]]
-    result: EstimationResult
+    result: EstimationResult | None
     holdout_samples: int
     rule: str = field(
         default=f"held-out free-run RMS, last {HOLDOUT_FRACTION:.0%} of the estimation data"
@@ -106,6 +118,29 @@ class StructureChoice:
             "chosen": _jsonable(self.chosen),
             "candidates": [_jsonable(r) for r in self.rows],
         }
+
+    @classmethod
+    def from_dict(cls, family: str, record: Mapping[str, Any]) -> StructureChoice:
+        """The choice of a :meth:`to_dict` record (no estimate; a diverged score as inf).
+
+        Parameters
+        ----------
+        family : str
+        record : mapping
+            What :meth:`to_dict` gave.
+        """
+        rows = [
+            {**r, "holdout_rms": np.inf if r["holdout_rms"] is None else r["holdout_rms"]}
+            for r in record["candidates"]
+        ]
+        return cls(
+            family,
+            dict(record["chosen"]),
+            rows,
+            None,
+            int(record["holdout_samples"]),
+            str(record["rule"]),
+        )
 
 
 def candidate_grid(family: str, fixed: Mapping[str, Any]) -> list[dict[str, Any]]:

@@ -42,6 +42,7 @@ from ..estimators.families import FAMILIES, estimate_family, experiment_of
 from ..estimators.scaling import Normalisation, ScaledModel
 from ..estimators.structure import (
     GRIDS,
+    STRUCTURE_KEYS,
     StructureChoice,
     candidate_grid,
     select_structure,
@@ -81,18 +82,8 @@ __all__ = [
 TARGETS = {"T_d": "td_inputs", "T_L": "tl_inputs"}
 EXPECTED_SIGN = {"T_d": {"D_p": +1, "dp": +1}, "T_L": {"D_m": +1, "dp": +1}}
 
-#: The structure keys of each family in the config's names (what ``select`` may list).
-STRUCTURE_KEYS = {
-    "arx": ("na", "nb", "nk"),
-    "armax": ("na", "nb", "nc", "nk"),
-    "oe": ("nb", "nf", "nk"),
-    "narx": ("ny", "nu", "nk", "degree", "output_degree", "max_terms"),
-    "nn": ("ny", "nu", "nk", "hidden"),
-}
-
 # The config's lag names where the structure grids use io-fit's (NARX and network ny/nu).
-_GRID_NAMES = {"ny": "na", "nu": "nb"}
-_CONFIG_NAMES = {v: k for k, v in _GRID_NAMES.items()}
+_CONFIG_NAMES = {"na": "ny", "nb": "nu"}
 
 
 #: How every score of the fit stage is computed (recorded in the artifact and the JSON).
@@ -393,9 +384,7 @@ def _fit_and_score(report, runs, est, norm, family, orders, target, inputs, dela
 def _estimate(family, orders, inputs, target, data, structure) -> EstimationResult:
     """``family`` estimated on ``data`` with the table's ``orders``, the keys of ``structure``
     (the grids' names) replacing theirs; the network stops early on the data's last 20 %."""
-    values = {
-        _CONFIG_NAMES.get(k, k) if family in ("narx", "nn") else k: v for k, v in structure.items()
-    }
+    values = {_config_name(family, k): v for k, v in structure.items()}
     if "hidden" in values:
         values["hidden"] = list(values["hidden"])
     o = replace(orders, **values)
@@ -417,14 +406,13 @@ def _selected(family, data, orders, inputs, target, y_scale, delays):
     the choice as the summary stores it (the config's key names)."""
     fixed = {}
     for key in STRUCTURE_KEYS[family]:
-        if key in orders.select:
+        name = _config_name(family, key)
+        if name in orders.select:
             continue
-        value = getattr(orders, key)
+        value = getattr(orders, name)
         if key == "output_degree" and value is None:
             value = 1
-        fixed[_GRID_NAMES.get(key, key) if family in ("narx", "nn") else key] = (
-            tuple(value) if key == "hidden" else value
-        )
+        fixed[key] = tuple(value) if key == "hidden" else value
     delay_from_arx = "nk" in orders.select and "nk" not in GRIDS[family]
     if delay_from_arx:
         fixed["nk"] = int(_delay_search(data, inputs, target, y_scale, delays).chosen["nk"])
@@ -448,13 +436,17 @@ def _delay_search(data, inputs, target, y_scale, delays) -> StructureChoice:
     return delays["arx"]
 
 
+def _config_name(family: str, key: str) -> str:
+    """The config's name of a structure key (the grids' na/nb are the NARX's and network's
+    ny/nu)."""
+    return _CONFIG_NAMES.get(key, key) if family in ("narx", "nn") else key
+
+
 def _config_named(family: str, record: dict[str, Any]) -> dict[str, Any]:
     """A structure choice's record with the grids' lag names as the config's."""
-    if family not in ("narx", "nn"):
-        return record
 
     def rename(d):
-        return {_CONFIG_NAMES.get(k, k): v for k, v in d.items()}
+        return {_config_name(family, k): v for k, v in d.items()}
 
     return {
         **record,

@@ -25,20 +25,17 @@ from ..config import ArmaxOrders, ArxOrders, NarxOrders, NeuralOrders, OeOrders
 from ..estimators._base import EstimationResult, Experiment
 from ..estimators.families import FAMILIES, estimate_family
 from ..estimators.scaling import Normalisation, ScaledModel
-from ..estimators.structure import GRIDS, StructureChoice, candidate_grid, select_structure
+from ..estimators.structure import (
+    GRIDS,
+    STRUCTURE_KEYS,
+    StructureChoice,
+    candidate_grid,
+    select_structure,
+)
 from ..validation.metrics import compare
 from .fit import split_for_early_stopping
 
 __all__ = ["IoOrders", "IoFitReport", "io_fit"]
-
-# The structure keys each family has (io-fit's names; the network's and NARX's na/nb are ny/nu).
-_STRUCTURE_KEYS = {
-    "arx": ("na", "nb", "nk"),
-    "armax": ("na", "nb", "nc", "nk"),
-    "oe": ("nb", "nf", "nk"),
-    "narx": ("na", "nb", "nk", "degree", "output_degree", "max_terms"),
-    "nn": ("na", "nb", "nk", "hidden"),
-}
 
 
 @dataclass(frozen=True)
@@ -86,9 +83,7 @@ class IoOrders:
 
     def fixed(self, family: str) -> dict[str, Any]:
         """The structure keys of ``family`` the user gave."""
-        return {
-            k: getattr(self, k) for k in _STRUCTURE_KEYS[family] if getattr(self, k) is not None
-        }
+        return {k: getattr(self, k) for k in STRUCTURE_KEYS[family] if getattr(self, k) is not None}
 
 
 @dataclass
