@@ -433,6 +433,8 @@ def _narx_kernel(P, out_lags, theta, y, start, lo, hi, S, jac):  # pragma: no co
             acc += base * prod
             if jac:
                 S[k, i] += P[k, i] * prod
+                if base == 0.0:
+                    continue  # a term at θ_i = 0 (a candidate) passes no sensitivity on
                 for j in range(d):
                     lag = out_lags[i, j]
                     if lag > 0 and k - lag >= start:
