@@ -17,6 +17,7 @@ from rich.table import Table
 from ..errors import InputError
 from ..plots import measured_vs_simulated
 from ..estimators.families import experiment_of
+from ..estimators.structure import StructureChoice
 from ..stages.fit import (
     TARGETS,
     check_families,
@@ -44,6 +45,7 @@ from ._common import (
     write_json,
 )
 from ._lock import NoWait, writing_into
+from .iofit import selection_table
 from ._runs import prepare_torque_runs
 from ._options import WORKDIR, Config, Decimal, HeaderRow, Separator, UnitRows, Workdir
 
@@ -150,6 +152,10 @@ def fit(
     A fit whose torque artifacts, [fit] settings of its families, families, training runs
     and hstid version are unchanged is reused, not recomputed (the output and the JSON's
     "skipped" say so); --force recomputes.
+
+    The structure keys a [fit.<family>] table lists in select (e.g. select = ["na", "nb"])
+    are chosen on the training runs alone, as io-fit chooses them: held-out free-run RMS
+    on the last 30 % of the last training run. The choice is printed and stored.
     """
     check_outputs(folders=[workdir, plots], files=[json_file])
     cfg = load_user_config(
@@ -170,6 +176,7 @@ def fit(
         if report.skipped:
             stdout().print(f"fit: up to date, skipped ({out}; --force recomputes)")
         _print_table(report)
+        _print_selections(report)
         plot_dir = plots or out.parent / ("plots" + name[len("fit") : -len(".h5")])
         shown = _plots(report, runs, plot_dir, plot_run)
         if json_file is not None:
@@ -262,6 +269,17 @@ def _print_table(report) -> None:
                 out.print(
                     f"[yellow]sanity: {label} {fam}: a step in {moved} moves it the wrong way[/yellow]"
                 )
+
+
+def _print_selections(report) -> None:
+    """Per model whose structure was chosen: the chosen structure and the best candidates."""
+    for target, fams in report.summaries.items():
+        for fam, summary in fams.items():
+            record = summary.get("selection")
+            if record is not None:
+                choice = StructureChoice.from_dict(fam, record)
+                name = f"{_LABEL[target][0]} {fam}"
+                print_table(selection_table(name, choice, "nk_from" in record), stdout())
 
 
 def _plots(report, runs, folder: Path, plot_run: str | None) -> list[Path]:
