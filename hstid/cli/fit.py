@@ -173,11 +173,12 @@ def fit(
         report = _fit_models(
             runs, [c[2].path for c in chains], cfg, train_names, families, out, force
         )
+        out = Path(report.path or out)
         if report.skipped:
             stdout().print(f"fit: up to date, skipped ({out}; --force recomputes)")
         _print_table(report)
         _print_selections(report)
-        plot_dir = plots or out.parent / ("plots" + name[len("fit") : -len(".h5")])
+        plot_dir = plots or out.parent / ("plots" + out.name[len("fit") : -len(".h5")])
         shown = _plots(report, runs, plot_dir, plot_run)
         if json_file is not None:
             data = report.to_dict()

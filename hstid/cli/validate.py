@@ -123,7 +123,7 @@ def validate(
         skipped = observer_effects_problem(cfg)
         ingest_paths = [] if skipped else [run_artifact_path(workdir, r, "ingest") for r in runs]
         with progress(len(runs), "observer and k-step predictions") as advance:
-            results, predictions = validate_complete_model(
+            results, predictions, validated = validate_complete_model(
                 model,
                 runs,
                 cfg,
@@ -149,7 +149,7 @@ def validate(
             _matrix(runs, cfg, plot_dir)
         reused = " (up to date, reused)" if model.skipped else ""
         stderr().print(
-            f"artifacts: {folder / 'greybox.h5'}{reused}, {folder / 'validate.h5'}; "
+            f"artifacts: {folder / 'greybox.h5'}{reused}, {validated}; "
             f"plots: {plot_dir} ({len(shown)} PNG)"
         )
 

@@ -20,6 +20,7 @@ __all__ = [
     "StageResult",
     "run_artifact_path",
     "skip_key",
+    "keyed_path",
     "is_up_to_date",
     "reusable",
     "notice",
@@ -93,6 +94,28 @@ def is_up_to_date(path: Path, stage: str, key: str) -> bool:
     """True if ``path`` is an intact ``stage`` artifact recorded with skip key ``key`` (see
     :func:`reusable`, which also checks its run and parents)."""
     return reusable(path, stage, key) is not None
+
+
+#: Hex digits of a skip key in the name of an artifact written beside another producer's.
+PRODUCER_KEY_LENGTH = 12
+
+
+def keyed_path(path: Path, stage: str, key: str) -> Path:
+    """Where a ``stage`` artifact with skip key ``key`` is written: ``path``, unless ``path``
+    holds an intact ``stage`` artifact made by another producer (another skip key: other
+    scored runs, config, options, inputs); then ``<stem>-<key head><suffix>`` beside it, so
+    that no call replaces the results of another. An artifact that cannot be read as a
+    ``stage`` artifact is replaced as before (the stage recomputes it)."""
+    path = Path(path)
+    if not os.path.lexists(path):
+        return path
+    try:
+        recorded = read_header(path, stage).attrs.get("skip_key")
+    except HstidError:
+        return path
+    if recorded is None or recorded == key:
+        return path
+    return path.with_name(f"{path.stem}-{key[:PRODUCER_KEY_LENGTH]}{path.suffix}")
 
 
 def rebuilt_or_none(art: Artifact, rebuild: Callable[[Artifact], Any], what: str) -> Any:

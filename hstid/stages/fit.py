@@ -12,6 +12,9 @@ config's ``[fit] models``, ``fit-<families>.h5`` for another set, so a fit of so
 never replaces a fit of others. It records a skip key (:func:`fit_skip_key`: the torque
 artifacts' SHA-256, the ``[fit]`` settings the families use, families, targets, training runs,
 hstid version); an artifact whose key matches is reused, its models rebuilt from its arrays.
+A fit made by another call (another key: other scored runs, settings or torque artifacts) is
+never replaced: the new one is written beside it as ``<name>-<key head>.h5``
+(:func:`~hstid.stages.common.keyed_path`), and :attr:`FitReport.path` says where.
 
 A family whose ``[fit.<family>]`` table lists structure keys in ``select`` has them chosen on
 the training runs alone, by io-fit's rule (:mod:`hstid.estimators.structure`: held-out
@@ -59,7 +62,7 @@ from ..io.artifacts import (
 from ..validation.metrics import CompareResult, compare
 from ..validation.residuals import resid
 from ..validation.sanity import check_signs
-from .common import rebuilt_or_none, reusable, skip_key
+from .common import keyed_path, rebuilt_or_none, reusable, skip_key
 
 __all__ = [
     "TARGETS",
@@ -289,7 +292,8 @@ def fit_torque_models(
         Subset of "arx", "armax", "oe", "narx", "nn"; default ``[fit] models``.
     out_path : path, optional
         Where to write the fit artifact (nothing is written if None); usually
-        ``WORKDIR/<train>/`` + :func:`fit_artifact_name`.
+        ``WORKDIR/<train>/`` + :func:`fit_artifact_name`. If it holds a fit of another skip
+        key, the artifact goes beside it (:func:`~hstid.stages.common.keyed_path`).
     parents : sequence of path or ParentRecord
         The torque artifacts ``runs`` were read from. With ``out_path``, their SHA-256 enter
         the skip key (:func:`fit_skip_key`): if ``out_path`` holds a fit with the same key,
@@ -323,6 +327,7 @@ def fit_torque_models(
         ]
         if records:
             key = fit_skip_key(records, list(runs), config, train=train, families=families)
+            out_path = keyed_path(out_path, "fit", key)
             reused = _reused_fit(out_path, records, key, train, force)
             if reused is not None:
                 return reused

@@ -18,13 +18,14 @@ import numpy as np
 
 from ..complete.model import INITIAL_STATE_POLICY, CompleteModel, RunValidation, validate_runs
 from ..complete.observer import STATE_UNITS, STATES
-from ..config import Config
+from ..config import Config, canonical_hash
 from ..data import Run
-from ..io.artifacts import ParentRecord, write_artifact
+from ..io.artifacts import ParentRecord, parent_record, write_artifact
+from .common import keyed_path, skip_key
 from .observe import observer_effects_problem
 from .predict import ModelPredictions, predict_complete_model
 
-__all__ = ["validate_complete_model", "write_validate_artifact"]
+__all__ = ["validate_complete_model", "validate_key", "write_validate_artifact"]
 
 
 def validate_complete_model(
@@ -38,9 +39,10 @@ def validate_complete_model(
     ingested: Mapping[str, Run] | None = None,
     horizons: Sequence[tuple[str, float]] | None = None,
     on_prediction=None,
-) -> tuple[list[RunValidation], ModelPredictions | None]:
+) -> tuple[list[RunValidation], ModelPredictions | None, Path]:
     """Free-run simulate and score every run with ``model``, predict every run over
-    ``horizons`` from the observer with its parameters, and write ``out`` (``validate.h5``).
+    ``horizons`` from the observer with its parameters, and write ``out`` (``validate.h5``),
+    or beside it if it holds the validation of another call (:func:`validate_key`).
 
     Parameters
     ----------
@@ -51,7 +53,9 @@ def validate_complete_model(
     config : Config
         Recorded in the artifact; its ``[observer]`` noises are the observer's.
     out : Path
-        The ``validate.h5`` to write.
+        The ``validate.h5`` to write; if it holds a validation with another key (other
+        runs, model, horizons or config), the artifact goes to ``validate-<key head>.h5``
+        beside it (:func:`~hstid.stages.common.keyed_path`).
     parents : sequence of path or ParentRecord
         The ``greybox.h5``, the runs' torque artifacts (and their ingest artifacts, with
         ``horizons``).
@@ -73,7 +77,12 @@ def validate_complete_model(
         ``[greybox.effects]`` (:func:`~hstid.stages.observe.observer_effects_problem`). What
         cannot be predicted is skipped, never refused (:attr:`ModelPredictions.skipped
         <hstid.stages.predict.ModelPredictions.skipped>`): the free run is always written.
+    path : Path
+        Where the artifact was written.
     """
+    records = [p if isinstance(p, ParentRecord) else parent_record(p, out) for p in parents]
+    key = validate_key(records, runs, config, horizons)
+    out = keyed_path(out, "validate", key)
     results = validate_runs(model, runs)
     predictions, problem = None, observer_effects_problem(config)
     if horizons is not None and problem is None:
@@ -86,13 +95,33 @@ def validate_complete_model(
         results,
         config,
         out,
-        parents=parents,
+        parents=records,
         command=command,
         greybox_skipped=model.skipped,
         predictions=predictions,
         prediction_skipped={"every run": problem} if horizons is not None and problem else None,
+        key=key,
     )
-    return results, predictions
+    return results, predictions, out
+
+
+def validate_key(
+    parents: Sequence[ParentRecord],
+    runs: Mapping[str, Run],
+    config: Config,
+    horizons: Sequence[tuple[str, float]] | None,
+) -> str:
+    """What a validation is made of, hashed (:func:`~hstid.stages.common.skip_key`): its
+    parents' SHA-256 (the model, the runs' torque and ingest artifacts), the scored runs,
+    the horizons as written and the whole config. Two calls with equal keys give the same
+    artifact; a call with another key never replaces it."""
+    return skip_key(
+        stage="validate",
+        parents_sha256=[p.sha256 for p in parents],
+        runs=list(runs),
+        horizons=None if horizons is None else [label for label, _ in horizons],
+        config=canonical_hash(config.to_dict()),
+    )
 
 
 def write_validate_artifact(
@@ -105,13 +134,15 @@ def write_validate_artifact(
     greybox_skipped: bool = False,
     predictions: ModelPredictions | None = None,
     prediction_skipped: Mapping[str, str] | None = None,
+    key: str | None = None,
 ) -> Path:
     """``validate.h5``: per run the simulated p, ωp, ωm beside the scores; ``greybox_skipped``
     records that the model was read from an up-to-date ``greybox.h5``. With ``predictions``,
     per run and horizon ``<run>/prediction/horizon_<h>/{p,omega_p,omega_m}`` (the model's),
     ``persistence`` and ``blackbox`` (p [Pa], NaN where its black box was skipped), and their
     scores, horizons and black boxes. ``prediction_skipped`` records by what was not predicted
-    why (``predictions.skipped``, or ``prediction_skipped`` given without ``predictions``)."""
+    why (``predictions.skipped``, or ``prediction_skipped`` given without ``predictions``);
+    ``key`` (:func:`validate_key`) is recorded as ``skip_key``."""
     datasets: dict[str, tuple[np.ndarray, str]] = {}
     for v in results:
         datasets[f"{v.run}/t"] = (v.t, "s")
@@ -123,6 +154,8 @@ def write_validate_artifact(
         "initial_state": INITIAL_STATE_POLICY,
         "greybox_skipped": bool(greybox_skipped),
     }
+    if key is not None:
+        attrs["skip_key"] = key
     if predictions is not None:
         datasets.update(_prediction_datasets(predictions))
         attrs.update(_prediction_attrs(predictions))

@@ -151,3 +151,33 @@ def test_a_horizon_too_long_for_the_black_box_skips_it_and_keeps_the_free_run(
     assert art.attrs["scores"]["run_05"]["p"] == report["run_05"]["p"]
     refused = runner.invoke(app, ["predict", *common, "--horizon", "0.1,18.4"])
     assert refused.exit_code == 2 and "--train: the training runs are too short" in refused.stderr
+
+
+def test_a_validation_of_other_horizons_goes_beside_the_earlier_one_never_over_it(
+    reports, short_files, tmp_path
+):
+    work = reports[3]
+    earlier = work / "run_09" / "validate.h5"
+    before = earlier.read_bytes()
+    cfg = short_greybox_config(tmp_path)
+    again = runner.invoke(
+        app,
+        [
+            "validate",
+            *short_files,
+            "--train",
+            "run_09",
+            "-w",
+            str(work),
+            "-c",
+            cfg,
+            "--horizon",
+            "0.1",
+        ],
+    )
+    assert again.exit_code == 0, again.output
+    beside = [p for p in (work / "run_09").glob("validate-*.h5")]
+    assert len(beside) == 1 and str(beside[0]) in again.stderr
+    assert earlier.read_bytes() == before
+    assert read_artifact(beside[0], "validate").attrs["horizon_labels"] == ["0.1"]
+    assert read_artifact(earlier, "validate").attrs["horizon_labels"] == ["0.1", "0.5"]

@@ -128,6 +128,33 @@ def test_fit_is_reused_when_up_to_date_and_a_family_subset_never_replaces_the_de
     assert _fit(files, work, config, "--models", "arx")[0]["skipped"] is True
 
 
+def test_a_fit_scoring_other_runs_goes_beside_the_earlier_fit_never_over_it(tmp_path):
+    work = tmp_path / "w"
+    config = tmp_path / "machine.toml"
+    config.write_text((ROOT / "configs" / "valmet-840.toml").read_text())
+    first_files = [str(DATA / f"run_{k:02d}.csv.gz") for k in (5, 9)]
+    first, _ = _fit(first_files, work, config, "--models", "arx")
+    earlier = work / "run_09" / "fit-arx.h5"
+    assert first["artifact"] == str(earlier)
+    sha = file_sha256(earlier)
+
+    other, res = _fit(
+        [str(DATA / f"run_{k:02d}.csv.gz") for k in (7, 9)], work, config, "--models", "arx"
+    )
+    beside = Path(other["artifact"])
+    assert other["skipped"] is False and beside.parent == earlier.parent
+    assert beside.name.startswith("fit-arx-") and beside.name != earlier.name
+    assert file_sha256(earlier) == sha and str(beside) in res.stderr
+    assert sorted(other["scores"]) == ["run_07", "run_09"]
+    assert sorted({s.run for s in read_fit_report(earlier).scores}) == ["run_05", "run_09"]
+    # The same call as before finds its own artifact again, and so does the other.
+    assert _fit(first_files, work, config, "--models", "arx")[0]["artifact"] == str(earlier)
+    again, _ = _fit(
+        [str(DATA / f"run_{k:02d}.csv.gz") for k in (7, 9)], work, config, "--models", "arx"
+    )
+    assert again["skipped"] is True and again["artifact"] == str(beside)
+
+
 def test_fit_help_says_where_a_family_subset_goes_and_when_a_fit_is_reused():
     result = runner.invoke(app, ["fit", "--help"], env={"COLUMNS": "200"})
     assert result.exit_code == 0
