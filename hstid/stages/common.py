@@ -96,26 +96,30 @@ def is_up_to_date(path: Path, stage: str, key: str) -> bool:
     return reusable(path, stage, key) is not None
 
 
-#: Hex digits of a skip key in the name of an artifact written beside another producer's.
+#: Hex digits of a producer key in the name of an artifact written beside another producer's.
 PRODUCER_KEY_LENGTH = 12
 
 
-def keyed_path(path: Path, stage: str, key: str) -> Path:
-    """Where a ``stage`` artifact with skip key ``key`` is written: ``path``, unless ``path``
-    holds an intact ``stage`` artifact made by another producer (another skip key: other
-    scored runs, config, options, inputs); then ``<stem>-<key head><suffix>`` beside it, so
-    that no call replaces the results of another. An artifact that cannot be read as a
-    ``stage`` artifact is replaced as before (the stage recomputes it)."""
+def keyed_path(path: Path, stage: str, producer: str) -> Path:
+    """Where a ``stage`` artifact of the call identified by ``producer`` is written.
+
+    ``producer`` hashes what the call is, not what its inputs hold: the scored runs, the
+    training runs, the settings and options (a re-ingested run with new content is the same
+    producer, and its artifact is remade in place). ``path`` is returned unless it holds an
+    intact ``stage`` artifact recorded with another ``producer_key``; then
+    ``<stem>-<producer head><suffix>`` beside it, so that no call replaces the results of
+    another. An artifact without a producer key, or that cannot be read as a ``stage``
+    artifact, is replaced as before (the stage recomputes it)."""
     path = Path(path)
     if not os.path.lexists(path):
         return path
     try:
-        recorded = read_header(path, stage).attrs.get("skip_key")
+        recorded = read_header(path, stage).attrs.get("producer_key")
     except HstidError:
         return path
-    if recorded is None or recorded == key:
+    if recorded is None or recorded == producer:
         return path
-    return path.with_name(f"{path.stem}-{key[:PRODUCER_KEY_LENGTH]}{path.suffix}")
+    return path.with_name(f"{path.stem}-{producer[:PRODUCER_KEY_LENGTH]}{path.suffix}")
 
 
 def rebuilt_or_none(art: Artifact, rebuild: Callable[[Artifact], Any], what: str) -> Any:

@@ -14,7 +14,9 @@ artifacts' SHA-256, the ``[fit]`` settings the families use, families, targets, 
 hstid version); an artifact whose key matches is reused, its models rebuilt from its arrays.
 A fit made by another call (another key: other scored runs, settings or torque artifacts) is
 never replaced: the new one is written beside it as ``<name>-<key head>.h5``
-(:func:`~hstid.stages.common.keyed_path`), and :attr:`FitReport.path` says where.
+(:func:`~hstid.stages.common.keyed_path`, the key of the call without its inputs' hashes: a
+run re-ingested with new content remakes its fit in place), and :attr:`FitReport.path` says
+where.
 
 A family whose ``[fit.<family>]`` table lists structure keys in ``select`` has them chosen on
 the training runs alone, by io-fit's rule (:mod:`hstid.estimators.structure`: held-out
@@ -318,7 +320,7 @@ def fit_torque_models(
             f"({', '.join(sorted(runs)) or 'none'})"
         )
     check_families(families)
-    key, records = None, []
+    key, producer, records = None, None, []
     if out_path is not None:
         out_path = Path(out_path)
         refuse_newer_schema(out_path)
@@ -327,7 +329,8 @@ def fit_torque_models(
         ]
         if records:
             key = fit_skip_key(records, list(runs), config, train=train, families=families)
-            out_path = keyed_path(out_path, "fit", key)
+            producer = fit_skip_key([], list(runs), config, train=train, families=families)
+            out_path = keyed_path(out_path, "fit", producer)
             reused = _reused_fit(out_path, records, key, train, force)
             if reused is not None:
                 return reused
@@ -344,7 +347,9 @@ def fit_torque_models(
             if on_model:
                 on_model(target, family)
     if out_path is not None:
-        report.path = _write(report, config, out_path, records, command, key, families, list(runs))
+        report.path = _write(
+            report, config, out_path, records, command, (key, producer), families, list(runs)
+        )
     return report
 
 
@@ -525,10 +530,11 @@ def _write(
     out: Path,
     parents,
     command,
-    key: str | None,
+    keys: tuple[str | None, str | None],
     families: list[str],
     runs: list[str],
 ) -> Path:
+    """Write the fit artifact; ``keys`` are its skip key and producer key (None: not recorded)."""
     datasets: dict[str, tuple[np.ndarray, str]] = {}
     descriptions: dict[str, Any] = {}
     for target, fams in report.fitted.items():
@@ -547,8 +553,11 @@ def _write(
     attrs["score_policy"] = SCORE_POLICY
     attrs["families"] = families  # the order of the tables, which the JSON objects do not keep
     attrs["runs"] = runs
-    if key is not None:
-        attrs["skip_key"] = key
+    skip, producer = keys
+    if skip is not None:
+        attrs["skip_key"] = skip
+    if producer is not None:
+        attrs["producer_key"] = producer
     write_artifact(
         out,
         stage="fit",

@@ -53,8 +53,8 @@ def validate_complete_model(
     config : Config
         Recorded in the artifact; its ``[observer]`` noises are the observer's.
     out : Path
-        The ``validate.h5`` to write; if it holds a validation with another key (other
-        runs, model, horizons or config), the artifact goes to ``validate-<key head>.h5``
+        The ``validate.h5`` to write; if it holds a validation of another call (other runs,
+        model, horizons or config), the artifact goes to ``validate-<key head>.h5``
         beside it (:func:`~hstid.stages.common.keyed_path`).
     parents : sequence of path or ParentRecord
         The ``greybox.h5``, the runs' torque artifacts (and their ingest artifacts, with
@@ -81,7 +81,7 @@ def validate_complete_model(
         Where the artifact was written.
     """
     records = [p if isinstance(p, ParentRecord) else parent_record(p, out) for p in parents]
-    key = validate_key(records, runs, config, horizons)
+    key = validate_key(model, runs, config, horizons)
     out = keyed_path(out, "validate", key)
     results = validate_runs(model, runs)
     predictions, problem = None, observer_effects_problem(config)
@@ -106,18 +106,20 @@ def validate_complete_model(
 
 
 def validate_key(
-    parents: Sequence[ParentRecord],
+    model: CompleteModel,
     runs: Mapping[str, Run],
     config: Config,
     horizons: Sequence[tuple[str, float]] | None,
 ) -> str:
-    """What a validation is made of, hashed (:func:`~hstid.stages.common.skip_key`): its
-    parents' SHA-256 (the model, the runs' torque and ingest artifacts), the scored runs,
-    the horizons as written and the whole config. Two calls with equal keys give the same
-    artifact; a call with another key never replaces it."""
+    """The producer key of a validation (:func:`~hstid.stages.common.keyed_path`): the model's
+    training runs and estimation method, the scored runs, the horizons as written and the whole
+    config, hashed (:func:`~hstid.stages.common.skip_key`). Not the inputs' content: a run
+    re-ingested with new data is validated in place; a call with other runs, horizons, method or
+    config writes beside."""
     return skip_key(
         stage="validate",
-        parents_sha256=[p.sha256 for p in parents],
+        train=list(model.train),
+        method=model.method,
         runs=list(runs),
         horizons=None if horizons is None else [label for label, _ in horizons],
         config=canonical_hash(config.to_dict()),
@@ -142,7 +144,7 @@ def write_validate_artifact(
     ``persistence`` and ``blackbox`` (p [Pa], NaN where its black box was skipped), and their
     scores, horizons and black boxes. ``prediction_skipped`` records by what was not predicted
     why (``predictions.skipped``, or ``prediction_skipped`` given without ``predictions``);
-    ``key`` (:func:`validate_key`) is recorded as ``skip_key``."""
+    ``key`` (:func:`validate_key`) is recorded as ``producer_key``."""
     datasets: dict[str, tuple[np.ndarray, str]] = {}
     for v in results:
         datasets[f"{v.run}/t"] = (v.t, "s")
@@ -155,7 +157,7 @@ def write_validate_artifact(
         "greybox_skipped": bool(greybox_skipped),
     }
     if key is not None:
-        attrs["skip_key"] = key
+        attrs["producer_key"] = key
     if predictions is not None:
         datasets.update(_prediction_datasets(predictions))
         attrs.update(_prediction_attrs(predictions))
