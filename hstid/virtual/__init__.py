@@ -2,13 +2,14 @@
 
 The transmission physics itself lives in :mod:`hstid.physics` and is shared with the
 grey-box model. :func:`make_campaign` is the one call the CLI and the dataset script make:
-simulate the thesis's 12 runs, write them in an ingest format, and write ``truth.h5``.
+simulate the thesis's 12 runs, write them in an ingest format, and write ``truth.h5``;
+:func:`make_fleet` does the same for a fleet of drawn, dated, wearing machines
+(:mod:`hstid.virtual.fleet`).
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable, Iterable, Sequence
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -24,13 +25,18 @@ from .campaign import (
     simulate_campaign,
     simulate_run,
 )
+from .fleet import FLEET_FILE_NAME, WEAR_MODES, FleetOutput, MachineOutput, make_fleet
 from .settings import VirtualSettings, default_settings, load_settings, settings_hash, true_params
 from .variation import PLANT_RANGES, PlantDraw, draw_plant
-from .writers import GZIP_LEVEL, OutputFormat, file_names, write_runs, write_truth
+from .writers import GZIP_LEVEL, OutputFormat, file_names, write_runs_and_truth, write_truth
 
 __all__ = [
     "CAMPAIGNS",
     "CampaignOutput",
+    "FLEET_FILE_NAME",
+    "FleetOutput",
+    "MachineOutput",
+    "WEAR_MODES",
     "OutputFormat",
     "PLANT_RANGES",
     "PlantDraw",
@@ -40,6 +46,7 @@ __all__ = [
     "default_settings",
     "load_settings",
     "make_campaign",
+    "make_fleet",
     "prepare_run",
     "run_plant",
     "run_plant_batch",
@@ -90,7 +97,7 @@ def make_campaign(
     out : path
         Output folder (created).
     campaign : str
-        Campaign name; only ``"thesis"`` (§5.2.2).
+        Campaign name; only ``"thesis"`` (§5.2.2) (a fleet: :func:`make_fleet`).
     effects : hidden effects switched on in the plant.
     seed : int
         Same seed → same files.
@@ -175,19 +182,15 @@ def make_campaign(
             on_progress("truth")
         return path
 
-    # truth.h5 is written beside the run files: its compression runs while they are formatted.
-    Path(out).mkdir(parents=True, exist_ok=True)
-    with ThreadPoolExecutor(max_workers=1) as background:
-        pending = background.submit(write_truth_file) if truth else None
-        files = write_runs(
-            results,
-            out,
-            fmt,
-            quantum_rpm=settings.sensors.speed_quantum_rpm,
-            compress_mat=compress_mat,
-            gzip_level=gzip_level,
-            jobs=max(1, jobs - 1) if truth else jobs,
-            on_file=None if on_progress is None else lambda _f: on_progress("file"),
-        )
-        truth_path = pending.result() if pending is not None else None
+    files, truth_path = write_runs_and_truth(
+        results,
+        out,
+        fmt,
+        truth=write_truth_file if truth else None,
+        quantum_rpm=settings.sensors.speed_quantum_rpm,
+        compress_mat=compress_mat,
+        gzip_level=gzip_level,
+        jobs=jobs,
+        on_file=None if on_progress is None else lambda _f: on_progress("file"),
+    )
     return CampaignOutput(files=files, truth=truth_path, results=results)

@@ -171,6 +171,7 @@ def simulate_run(
     seed: int = 0,
     n_m_shaft: str = "motor",
     duration_scale: float = 1.0,
+    streams: Sequence[np.random.SeedSequence] | None = None,
 ) -> RunResult:
     """Simulate and log one run.
 
@@ -188,9 +189,13 @@ def simulate_run(
         What the ``n_m`` column measures.
     duration_scale : float
         Multiply the run's duration (and step times) by this, for quick runs.
+    streams : four SeedSequences, optional
+        Random streams of track, driver, return-line drift and sensors (default: spawned from
+        ``(seed, index)``).
     """
     effects = parse_effects(effects)
-    streams = np.random.SeedSequence([int(seed), int(index)]).spawn(4)
+    if streams is None:
+        streams = np.random.SeedSequence([int(seed), int(index)]).spawn(4)
     rng_sensor = np.random.default_rng(streams[3])
     plant = prepare_run(
         config,

@@ -15,6 +15,7 @@ from __future__ import annotations
 import dataclasses
 import math
 from dataclasses import dataclass, field
+from datetime import date
 from importlib import resources
 from pathlib import Path
 from typing import Literal
@@ -37,6 +38,7 @@ __all__ = [
     "DriverSettings",
     "SensorSettings",
     "CampaignSettings",
+    "FleetSettings",
     "RunSpec",
     "load_settings",
     "default_settings",
@@ -261,8 +263,46 @@ class CampaignSettings:
 
 
 @dataclass(frozen=True)
+class FleetSettings:
+    """The fleet campaign (``[fleet]``): how machines are drawn, dated and worn.
+
+    Rates are changes per week of service, drawn uniformly in ``[*_min, *_max]``:
+    ``leakage_rate`` [m³/(s·Pa) per week] of the ``leakage`` effect's ``coeff``,
+    ``eta_vp_scale_rate`` [1 per week] of the factor on the pump's volumetric-efficiency
+    table (negative: it falls), ``swashplate_tau_rate`` [s per week] of the
+    ``swashplate_lag`` effect's ``tau``.
+    """
+
+    start_date: str
+    plant_variation: float = bounded(0.0, 3.0)
+    wearing_fraction: float = bounded(0.0, 1.0)
+    leakage_rate_min: float = bounded(0.0, 1e-10)
+    leakage_rate_max: float = bounded(0.0, 1e-10)
+    eta_vp_scale_rate_min: float = bounded(-0.05, 0.0)
+    eta_vp_scale_rate_max: float = bounded(-0.05, 0.0)
+    swashplate_tau_rate_min: float = bounded(0.0, 0.1)
+    swashplate_tau_rate_max: float = bounded(0.0, 0.1)
+
+    def check(self, key: str) -> None:
+        try:
+            day = date.fromisoformat(self.start_date)
+        except ValueError:
+            raise ValueError(f"{key}.start_date must be a date YYYY-MM-DD") from None
+        if day.weekday() != 0:
+            raise ValueError(f"{key}.start_date must be a Monday, got {self.start_date}")
+        for name in ("leakage_rate", "eta_vp_scale_rate", "swashplate_tau_rate"):
+            if getattr(self, f"{name}_max") < getattr(self, f"{name}_min"):
+                raise ValueError(f"{key}.{name}_max must not be below {key}.{name}_min")
+
+
+@dataclass(frozen=True)
 class VirtualSettings:
-    """The whole virtual forwarder. Build with :func:`load_settings`."""
+    """The whole virtual forwarder. Build with :func:`load_settings`.
+
+    ``fleet`` is what the fleet campaign reads beside the plant; :meth:`to_dict` and the hash
+    leave it out, so a thesis campaign's truth does not depend on it (the fleet campaign
+    records it in its own truth files).
+    """
 
     schema: Literal["hstid.virtual/1"]
     plant: PlantSettings
@@ -274,10 +314,13 @@ class VirtualSettings:
     driver: DriverSettings
     sensors: SensorSettings
     campaign: CampaignSettings
+    fleet: FleetSettings | None = None
 
     def to_dict(self) -> dict:
-        """Plain data (what the truth file records and the hash hashes)."""
-        return dataclasses.asdict(self)
+        """Plain data (what the truth file records and the hash hashes), without ``fleet``."""
+        data = dataclasses.asdict(self)
+        del data["fleet"]
+        return data
 
     def hash(self) -> str:
         """SHA-256 of the canonical JSON form."""

@@ -40,6 +40,7 @@ from .campaign import RunResult, column_decimals
 __all__ = [
     "OutputFormat",
     "write_runs",
+    "write_runs_and_truth",
     "write_csv",
     "write_mat",
     "write_xlsx",
@@ -226,6 +227,40 @@ def write_runs(
         return [one(item) for item in items]
     with ThreadPoolExecutor(max_workers=min(jobs, len(items))) as pool:
         return list(pool.map(one, items))
+
+
+def write_runs_and_truth(
+    results: Sequence[RunResult],
+    out: str | Path,
+    fmt: OutputFormat | str,
+    *,
+    truth: Callable[[], Path] | None,
+    quantum_rpm: float,
+    compress_mat: bool = False,
+    gzip_level: int = GZIP_LEVEL,
+    jobs: int = 1,
+    on_file: Callable[[Path], None] | None = None,
+) -> tuple[list[Path], Path | None]:
+    """:func:`write_runs`, with ``truth()`` (which writes the truth file) run beside it in a
+    thread of its own: its compression runs while the run files are formatted.
+
+    Returns the files written and what ``truth()`` returned (None without it).
+    """
+    Path(out).mkdir(parents=True, exist_ok=True)
+    with ThreadPoolExecutor(max_workers=1) as background:
+        pending = background.submit(truth) if truth is not None else None
+        files = write_runs(
+            results,
+            out,
+            fmt,
+            quantum_rpm=quantum_rpm,
+            compress_mat=compress_mat,
+            gzip_level=gzip_level,
+            jobs=max(1, jobs - 1) if truth is not None else jobs,
+            on_file=on_file,
+        )
+        truth_path = pending.result() if pending is not None else None
+    return files, truth_path
 
 
 def write_csv(
