@@ -1,6 +1,7 @@
-"""``hstid simulate``: write the thesis's test campaign from the virtual forwarder.
+"""``hstid simulate``: write the thesis's test campaign, or a fleet, from the virtual forwarder.
 
-Thin by design: parse options, call :func:`hstid.virtual.make_campaign`, print a summary.
+Thin by design: parse options, call :func:`hstid.virtual.make_campaign` (``--campaign thesis``)
+or :func:`hstid.virtual.make_fleet` (``--campaign fleet``), print a summary.
 User mistakes raise :class:`~hstid.errors.HstidError` subclasses; the CLI maps them to exit codes.
 """
 
@@ -17,7 +18,7 @@ import typer
 from ..config import load_config
 from ..errors import InputError
 from ..physics.effects import parse_effects
-from ..virtual import OutputFormat, load_settings, make_campaign
+from ..virtual import OutputFormat, load_settings, make_campaign, make_fleet
 from ._common import check_outputs, progress, stdout
 
 __all__ = ["simulate", "Campaign", "NmShaft"]
@@ -27,6 +28,7 @@ class Campaign(str, enum.Enum):
     """Campaigns the simulator knows."""
 
     thesis = "thesis"
+    fleet = "fleet"
 
 
 class NmShaft(str, enum.Enum):
@@ -44,8 +46,29 @@ def simulate(
         ),
     ],
     campaign: Annotated[
-        Campaign, typer.Option("--campaign", help="Test plan to simulate (thesis §5.2.2).")
+        Campaign,
+        typer.Option(
+            "--campaign",
+            help="thesis: the test plan of §5.2.2; fleet: many drawn machines, dated runs, wear.",
+        ),
     ] = Campaign.thesis,
+    machines: Annotated[
+        int | None,
+        typer.Option("--machines", min=1, metavar="N", help="Machines of the fleet (fleet only)."),
+    ] = None,
+    weeks: Annotated[
+        int | None,
+        typer.Option("--weeks", min=1, metavar="W", help="Weeks the fleet logs (fleet only)."),
+    ] = None,
+    runs_per_week: Annotated[
+        int | None,
+        typer.Option(
+            "--runs-per-week",
+            min=1,
+            metavar="K",
+            help="Runs a machine logs a week, one a weekday (fleet only; default 2).",
+        ),
+    ] = None,
     effect: Annotated[
         list[str] | None,
         typer.Option(
@@ -89,15 +112,15 @@ def simulate(
         typer.Option("--run", metavar="RUN", help="Simulate only this run (repeatable)."),
     ] = None,
     plant_variation: Annotated[
-        float,
+        float | None,
         typer.Option(
             "--plant-variation",
             min=0.0,
             metavar="SCALE",
             help="Draw the plant around the nominal one at this scale with --seed (0: nominal; 1: the "
-            "documented ranges).",
+            "documented ranges; default 0, a fleet's [fleet] plant_variation).",
         ),
-    ] = 0.0,
+    ] = None,
     compress: Annotated[
         bool,
         typer.Option(
@@ -116,12 +139,41 @@ def simulate(
         ),
     ] = 0,
 ) -> None:
-    """Simulate the virtual forwarder's test campaign and write it in an ingest format plus truth.h5."""
+    """Simulate the virtual forwarder's test campaign (or a fleet) and write it in an ingest
+    format plus truth.h5."""
     check_outputs(folders=[out])
     effects = parse_effects(effect or [])
     if duration_scale <= 0:
         raise InputError(f"--duration-scale must be positive, got {duration_scale}")
     plant = load_settings(settings)
+    jobs = jobs or os.cpu_count() or 1
+    fleet_options = {"--machines": machines, "--weeks": weeks, "--runs-per-week": runs_per_week}
+    if campaign is not Campaign.fleet:
+        given = [name for name, value in fleet_options.items() if value is not None]
+        if given:
+            raise InputError(f"{given[0]} is an option of --campaign fleet only")
+    else:
+        missing = [name for name in ("--machines", "--weeks") if fleet_options[name] is None]
+        if missing:
+            raise InputError(f"--campaign fleet needs {missing[0]}")
+        if run:
+            raise InputError("--run is for --campaign thesis; a fleet draws its runs from the plan")
+        _simulate_fleet(
+            load_config(config),
+            plant,
+            out,
+            machines=machines,
+            weeks=weeks,
+            runs_per_week=2 if runs_per_week is None else runs_per_week,
+            seed=seed,
+            effects=effects,
+            fmt=fmt,
+            n_m_shaft=n_m_shaft.value,
+            duration_scale=duration_scale,
+            plant_variation=plant_variation,
+            jobs=jobs,
+        )
+        return
     names = [r.name for r in plant.campaign.runs]
     _check_run_names(run or [], names, campaign.value)
     n_runs = len(set(run)) if run else len(names)
@@ -139,12 +191,30 @@ def simulate(
             n_m_shaft=n_m_shaft.value,
             duration_scale=duration_scale,
             runs=run or None,
-            plant_variation=plant_variation,
+            plant_variation=plant_variation or 0.0,
             compress_mat=compress,
-            jobs=jobs or os.cpu_count() or 1,
+            jobs=jobs,
             on_progress=lambda what: advance(n_runs if what == "truth" else 1),
         )
     _print_summary(result, effects, out, time.perf_counter() - start)
+
+
+def _simulate_fleet(config, plant, out: Path, *, machines: int, weeks: int, **options) -> None:
+    """Simulate and write a fleet with a progress bar, then print its summary."""
+    n_runs = weeks * options["runs_per_week"]
+    start = time.perf_counter()
+    # A machine's truth file counts as much as its runs: it holds all their true series.
+    with progress(machines * 3 * n_runs, f"simulate and write a fleet ({out})") as advance:
+        result = make_fleet(
+            config,
+            plant,
+            out,
+            machines=machines,
+            weeks=weeks,
+            on_progress=lambda what: advance(n_runs if what == "truth" else 1),
+            **options,
+        )
+    _print_fleet_summary(result, options["effects"], out, time.perf_counter() - start)
 
 
 def _check_run_names(names: list[str], known: list[str], campaign: str) -> None:
@@ -177,6 +247,29 @@ def _print_summary(result, effects, out: Path, seconds: float) -> None:
     logged = sum(r.attrs["duration"] for r in result.results)
     console.print(
         f"effects: {', '.join(e.spec() for e in effects) or 'none'}; files: {len(result.files)}; truth: {result.truth}"
+    )
+    console.print(
+        f"{logged:.0f} s of logged data in {seconds:.1f} s ({logged / max(seconds, 1e-9):.0f}x real time)"
+    )
+
+
+def _print_fleet_summary(result, effects, out: Path, seconds: float) -> None:
+    # rich's table: as in _print_summary.
+    from rich.table import Table
+
+    table = Table(title=f"virtual fleet → {out}")
+    for col in ("machine", "runs", "first–last day", "wear per week"):
+        table.add_column(col)
+    for m in result.machines:
+        wear = ", ".join(f"{k} {v:+.3g}" for k, v in m.wear.items()) or "none"
+        table.add_row(m.machine_id, str(len(m.files)), f"{m.days[0]} – {m.days[-1]}", wear)
+    console = stdout()
+    console.print(table)
+    logged = sum(m.logged_seconds for m in result.machines)
+    files = sum(len(m.files) for m in result.machines)
+    console.print(
+        f"effects: {', '.join(e.spec() for e in effects) or 'none'}; files: {files}; "
+        f"wear: {result.fleet_json}"
     )
     console.print(
         f"{logged:.0f} s of logged data in {seconds:.1f} s ({logged / max(seconds, 1e-9):.0f}x real time)"
