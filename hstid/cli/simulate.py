@@ -147,17 +147,8 @@ def simulate(
         raise InputError(f"--duration-scale must be positive, got {duration_scale}")
     plant = load_settings(settings)
     jobs = jobs or os.cpu_count() or 1
-    fleet_options = {"--machines": machines, "--weeks": weeks, "--runs-per-week": runs_per_week}
-    if campaign is not Campaign.fleet:
-        given = [name for name, value in fleet_options.items() if value is not None]
-        if given:
-            raise InputError(f"{given[0]} is an option of --campaign fleet only")
-    else:
-        missing = [name for name in ("--machines", "--weeks") if fleet_options[name] is None]
-        if missing:
-            raise InputError(f"--campaign fleet needs {missing[0]}")
-        if run:
-            raise InputError("--run is for --campaign thesis; a fleet draws its runs from the plan")
+    _check_fleet_options(campaign, machines=machines, weeks=weeks, per_week=runs_per_week, run=run)
+    if campaign is Campaign.fleet:
         _simulate_fleet(
             load_config(config),
             plant,
@@ -197,6 +188,22 @@ def simulate(
             on_progress=lambda what: advance(n_runs if what == "truth" else 1),
         )
     _print_summary(result, effects, out, time.perf_counter() - start)
+
+
+def _check_fleet_options(campaign: Campaign, *, machines, weeks, per_week, run) -> None:
+    """Refuse fleet options without ``--campaign fleet``, and a fleet without its size or with
+    ``--run``."""
+    options = {"--machines": machines, "--weeks": weeks, "--runs-per-week": per_week}
+    if campaign is not Campaign.fleet:
+        given = [name for name, value in options.items() if value is not None]
+        if given:
+            raise InputError(f"{given[0]} is an option of --campaign fleet only")
+        return
+    missing = [name for name in ("--machines", "--weeks") if options[name] is None]
+    if missing:
+        raise InputError(f"--campaign fleet needs {missing[0]}")
+    if run:
+        raise InputError("--run is for --campaign thesis; a fleet draws its runs from the plan")
 
 
 def _simulate_fleet(config, plant, out: Path, *, machines: int, weeks: int, **options) -> None:
