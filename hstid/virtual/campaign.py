@@ -43,6 +43,7 @@ __all__ = [
     "run_plant",
     "run_plant_batch",
     "column_decimals",
+    "map_in_threads",
     "CAMPAIGNS",
 ]
 
@@ -155,10 +156,15 @@ def simulate_campaign(
             on_run(result)
         return result
 
-    if jobs <= 1 or len(chosen) <= 1:
-        return [one(item) for item in chosen]
-    with ThreadPoolExecutor(max_workers=min(jobs, len(chosen))) as pool:
-        return list(pool.map(one, chosen))
+    return map_in_threads(one, chosen, jobs)
+
+
+def map_in_threads(func: Callable, items: Sequence, jobs: int) -> list:
+    """``[func(x) for x in items]``, with up to ``jobs`` calls at once in threads (in order)."""
+    if jobs <= 1 or len(items) <= 1:
+        return [func(item) for item in items]
+    with ThreadPoolExecutor(max_workers=min(jobs, len(items))) as pool:
+        return list(pool.map(func, items))
 
 
 def simulate_run(

@@ -24,7 +24,6 @@ from __future__ import annotations
 import dataclasses
 import json
 from collections.abc import Callable, Iterable
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from datetime import date, timedelta
 from pathlib import Path
@@ -34,7 +33,7 @@ import numpy as np
 from ..config import Config
 from ..errors import InputError
 from ..physics.effects import EFFECTS, Effect, parse_effects
-from .campaign import RunResult, simulate_run
+from .campaign import RunResult, map_in_threads, simulate_run
 from .settings import FleetSettings, RunSpec, VirtualSettings, settings_hash, true_params
 from .variation import PlantDraw, draw_plant
 from .writers import OutputFormat, file_names, write_runs_and_truth, write_truth
@@ -257,11 +256,7 @@ def simulate_machine(
             on_run(result)
         return result
 
-    items = list(enumerate(plan.runs))
-    if jobs <= 1 or len(items) <= 1:
-        return [one(item) for item in items]
-    with ThreadPoolExecutor(max_workers=min(jobs, len(items))) as pool:
-        return list(pool.map(one, items))
+    return map_in_threads(one, list(enumerate(plan.runs)), jobs)
 
 
 def make_fleet(

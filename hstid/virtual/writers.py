@@ -35,7 +35,7 @@ import numpy as np
 from ..config import CHANNELS, Config
 from ..errors import InputError
 from ..io.fixed_csv import MAX_SHEET_ROW, fixed_decimal_csv, fixed_decimal_sheet_rows
-from .campaign import RunResult, column_decimals
+from .campaign import RunResult, column_decimals, map_in_threads
 
 __all__ = [
     "OutputFormat",
@@ -222,11 +222,7 @@ def write_runs(
             on_file(path)
         return path
 
-    items = list(zip(results, file_names(results, fmt)))
-    if jobs <= 1 or len(items) <= 1:
-        return [one(item) for item in items]
-    with ThreadPoolExecutor(max_workers=min(jobs, len(items))) as pool:
-        return list(pool.map(one, items))
+    return map_in_threads(one, list(zip(results, file_names(results, fmt))), jobs)
 
 
 def write_runs_and_truth(
