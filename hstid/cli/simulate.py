@@ -139,8 +139,10 @@ def simulate(
         ),
     ] = 0,
 ) -> None:
-    """Simulate the virtual forwarder's test campaign (or a fleet) and write it in an ingest
-    format plus truth.h5."""
+    """Simulate the virtual forwarder's test campaign and write it in an ingest format plus truth.h5.
+
+    With --campaign fleet: drawn machines, their dated runs, slow wear on some, fleet.json.
+    """
     check_outputs(folders=[out])
     effects = parse_effects(effect or [])
     if duration_scale <= 0:
