@@ -43,6 +43,7 @@ __all__ = [
     "run_plant",
     "run_plant_batch",
     "column_decimals",
+    "map_in_threads",
     "CAMPAIGNS",
 ]
 
@@ -155,10 +156,15 @@ def simulate_campaign(
             on_run(result)
         return result
 
-    if jobs <= 1 or len(chosen) <= 1:
-        return [one(item) for item in chosen]
-    with ThreadPoolExecutor(max_workers=min(jobs, len(chosen))) as pool:
-        return list(pool.map(one, chosen))
+    return map_in_threads(one, chosen, jobs)
+
+
+def map_in_threads(func: Callable, items: Sequence, jobs: int) -> list:
+    """``[func(x) for x in items]``, with up to ``jobs`` calls at once in threads (in order)."""
+    if jobs <= 1 or len(items) <= 1:
+        return [func(item) for item in items]
+    with ThreadPoolExecutor(max_workers=min(jobs, len(items))) as pool:
+        return list(pool.map(func, items))
 
 
 def simulate_run(
@@ -171,6 +177,7 @@ def simulate_run(
     seed: int = 0,
     n_m_shaft: str = "motor",
     duration_scale: float = 1.0,
+    streams: Sequence[np.random.SeedSequence] | None = None,
 ) -> RunResult:
     """Simulate and log one run.
 
@@ -188,9 +195,13 @@ def simulate_run(
         What the ``n_m`` column measures.
     duration_scale : float
         Multiply the run's duration (and step times) by this, for quick runs.
+    streams : four SeedSequences, optional
+        Random streams of track, driver, return-line drift and sensors (default: spawned from
+        ``(seed, index)``).
     """
     effects = parse_effects(effects)
-    streams = np.random.SeedSequence([int(seed), int(index)]).spawn(4)
+    if streams is None:
+        streams = np.random.SeedSequence([int(seed), int(index)]).spawn(4)
     rng_sensor = np.random.default_rng(streams[3])
     plant = prepare_run(
         config,
