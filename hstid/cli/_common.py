@@ -87,6 +87,10 @@ def stderr():
     return Console(stderr=True, soft_wrap=True, highlight=False, quiet=output_mode.quiet)
 
 
+#: A command that ran this long [s] ends with its total time (every command does with --verbose).
+LONG_COMMAND_SECONDS = 5.0
+
+
 def print_total_time() -> None:
     """``total time: 12.3 s`` on stderr: the time since the command started (a long command's
     last line; every command's with ``--verbose``)."""
@@ -117,7 +121,7 @@ def with_output_options(fn: Callable) -> Callable:
     """``fn`` with the options ``--quiet`` and ``--verbose`` appended to its signature (for
     typer), setting :data:`output_mode` for the call (a ``--json -``, the parameter
     ``json_file``, gives stdout to the JSON alone); with ``--verbose`` it ends with the
-    command's total time."""
+    command's total time, as does a command that ran :data:`LONG_COMMAND_SECONDS` or longer."""
     signature = inspect.signature(fn, eval_str=True)
     added = [
         inspect.Parameter(name, inspect.Parameter.KEYWORD_ONLY, default=False, annotation=kind)
@@ -134,7 +138,8 @@ def with_output_options(fn: Callable) -> Callable:
         output_mode.start, output_mode.timed = time.perf_counter(), False
         try:
             result = fn(*args, **kwargs)
-            if output_mode.verbose and not output_mode.timed:
+            long = time.perf_counter() - output_mode.start >= LONG_COMMAND_SECONDS
+            if (long or output_mode.verbose) and not output_mode.timed:
                 print_total_time()
             return result
         finally:

@@ -18,7 +18,7 @@ from ..estimators._base import Experiment
 from ..io.tables import read_columns
 from ..plots import measured_vs_simulated
 from ..stages.iofit import IoOrders, io_fit
-from ._common import check_outputs, print_table, split_names, write_json
+from ._common import check_outputs, print_table, progress, split_names, write_json
 
 __all__ = ["io_fit_command"]
 
@@ -238,15 +238,17 @@ def io_fit_command(
         data, cols, inputs, out_name, split, estimate, test, t_in, test_output
     )
     try:
-        report = io_fit(
-            est_exp,
-            test_exp,
-            families,
-            orders,
-            input_names=inputs,
-            output_name=out_name,
-            initial=initial,
-        )
+        with progress(len(families), "io-fit: families estimated and scored") as advance:
+            report = io_fit(
+                est_exp,
+                test_exp,
+                families,
+                orders,
+                input_names=inputs,
+                output_name=out_name,
+                initial=initial,
+                on_family=advance,
+            )
     except ValueError as exc:
         raise InputError(f"{data}: {exc}") from None
     _print(report, data, len(est_exp.y), len(test_exp.y))

@@ -14,7 +14,7 @@ initial-state policy) unless ``initial="zero"``; the scores cover the samples af
 from __future__ import annotations
 
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, replace
 from functools import partial
 from typing import Any
@@ -123,6 +123,7 @@ def io_fit(
     input_names: Sequence[str] = (),
     output_name: str = "y",
     initial: str = "measured",
+    on_family: Callable[[str], None] | None = None,
 ) -> IoFitReport:
     """Fit each family on ``estimate`` and score its free-run simulation on ``test``.
 
@@ -135,6 +136,8 @@ def io_fit(
     input_names, output_name : names used for NARX terms.
     initial : {"measured", "zero"}
         Initial-state policy of the test simulation.
+    on_family : callable, optional
+        Called with each family's name once it is estimated and scored (a progress bar).
     """
     unknown = [f for f in families if f not in FAMILIES]
     if unknown:
@@ -168,6 +171,8 @@ def io_fit(
             "orders": result.orders,
             "seconds": round(time.perf_counter() - t0, 3),
         }
+        if on_family:
+            on_family(family)
     return report
 
 

@@ -12,6 +12,7 @@ import typer
 from typer.testing import CliRunner
 
 from hstid.cli import COMMANDS, _load, app
+from hstid.cli import _common
 from hstid.cli._common import output_mode, steps
 
 from conftest import synthetic_run, write_csv
@@ -166,3 +167,18 @@ def test_steps_show_progress_on_a_terminal_and_each_step_with_verbose(capsys, mo
         step("round 2: refitting relief_valve")
     shown = capsys.readouterr().err
     assert "discover: round 2: refitting relief_valve" in shown and "step 1" in shown
+
+
+def test_a_long_command_ends_with_its_total_time_and_a_short_one_only_when_verbose(
+    raw, monkeypatch
+):
+    short = runner.invoke(app, ["ingest", str(raw)])
+    assert short.exit_code == 0, short.output
+    assert "total time:" not in short.stderr
+    verbose = runner.invoke(app, ["filter", "--verbose"])
+    assert verbose.exit_code == 0 and verbose.stderr.count("total time:") == 1
+    monkeypatch.setattr(_common, "LONG_COMMAND_SECONDS", 0.0)
+    long = runner.invoke(app, ["torque"])
+    assert long.exit_code == 0, long.output
+    assert long.stderr.strip().splitlines()[-1].startswith("total time:")
+    assert "total time:" not in runner.invoke(app, ["filter", "--force", "-q"]).stderr

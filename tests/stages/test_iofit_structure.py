@@ -106,3 +106,15 @@ def test_the_narx_chosen_on_the_cascaded_tanks_estimation_record_meets_the_bench
     narx = json.loads(out.read_text())["narx"]
     assert narx["sim_rms"] <= 0.45
     assert narx["selection"]["chosen"]["degree"] == 3
+
+
+def test_io_fit_reports_each_family_as_it_is_done():
+    done = []
+    io_fit(
+        _arx_223(600, 3),
+        _arx_223(300, 4),
+        ["arx", "oe"],
+        IoOrders(na=2, nb=2, nk=3, nf=2),
+        on_family=done.append,
+    )
+    assert done == ["arx", "oe"]
