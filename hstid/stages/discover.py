@@ -9,20 +9,23 @@ a ``validate --config`` runs with.
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 import numpy as np
 
-from ..config import Config, config_text_with_effects
+from ..config import Config, canonical_hash, config_text_with_effects
 from ..errors import InputError
 from ..data import Run
 from ..io.artifacts import ParentRecord, refuse_newer_schema, write_artifact
 from ..complete.discovery import DiscoveryOptions, DiscoveryReport, discover
+from .common import keyed_path, skip_key
 from .fit import fit_run_name
 
 __all__ = [
     "run_discover",
+    "discover_key",
     "write_discover_artifact",
     "discovered_config_text",
     "check_config_rewritable",
@@ -45,15 +48,35 @@ def run_discover(
     """Run discovery on ``runs`` and write ``out_dir/<train>/discover.h5``; return the report and the path.
 
     A ``discover.h5`` of a newer schema than this hstid reads is refused before discovery runs
-    (:class:`~hstid.errors.SchemaError`): it is never overwritten.
+    (:class:`~hstid.errors.SchemaError`): it is never overwritten. One of another call (other
+    runs, options or config: :func:`discover_key`) is not either: the artifact then goes to
+    ``discover-<key head>.h5`` beside it (:func:`~hstid.stages.common.keyed_path`).
     """
     refuse_newer_schema(
         Path(out_dir) / fit_run_name(list(train or config.greybox.train)) / "discover.h5"
     )
     report = discover(runs, config, train=train, options=options, on_progress=on_progress)
-    path = Path(out_dir) / fit_run_name(report.train) / "discover.h5"
-    write_discover_artifact(report, config, path, parents=parents, command=command)
+    key = discover_key(runs, config, report.train, options)
+    path = keyed_path(Path(out_dir) / fit_run_name(report.train) / "discover.h5", "discover", key)
+    write_discover_artifact(report, config, path, parents=parents, command=command, key=key)
     return report, path
+
+
+def discover_key(
+    runs: Mapping[str, Run],
+    config: Config,
+    train: Sequence[str],
+    options: DiscoveryOptions | None,
+) -> str:
+    """The producer key of a discovery (:func:`~hstid.stages.common.keyed_path`): its runs,
+    training runs, thresholds and the whole config, hashed; not the runs' content."""
+    return skip_key(
+        stage="discover",
+        runs=list(runs),
+        train=list(train),
+        options=dataclasses.asdict(options or DiscoveryOptions()),
+        config=canonical_hash(config.to_dict()),
+    )
 
 
 def write_discover_artifact(
@@ -63,8 +86,10 @@ def write_discover_artifact(
     *,
     parents: Sequence[ParentRecord | Path],
     command: str | None,
+    key: str | None = None,
 ) -> Path:
-    """``discover.h5``: traces before/after per run, the report as attributes."""
+    """``discover.h5``: traces before/after per run, the report as attributes, ``key``
+    (:func:`discover_key`) as ``producer_key``."""
     datasets: dict[str, tuple[np.ndarray, str]] = {}
     for run, tr in report.traces.items():
         datasets[f"{run}/t"] = (np.asarray(tr["t"]), "s")
@@ -75,7 +100,7 @@ def write_discover_artifact(
         out,
         stage="discover",
         datasets=datasets,
-        attrs=report.to_dict(),
+        attrs={**report.to_dict(), **({} if key is None else {"producer_key": key})},
         config=config,
         parents=list(parents),
         command=command,
