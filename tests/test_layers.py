@@ -27,6 +27,7 @@ RANK = {
     "conditioning": 1,
     "config": 2,
     "estimators": 2,
+    "fleet": 2,
     "configure": 3,
     "io": 3,
     "complete": 4,

@@ -96,6 +96,11 @@ COMMANDS: dict[str, tuple[str, str, str]] = {
         "predict",
         "Predict the pressure over each horizon from the observer's state, beside persistence and an ARX predictor.",
     ),
+    "track": (
+        "track",
+        "track",
+        "Track each machine's pump efficiency and leakage run by run and alarm on a drift.",
+    ),
     "simulate": (
         "simulate",
         "simulate",

@@ -98,6 +98,7 @@ SCHEMA_VERSIONS: dict[str, int] = {
     "observe": 1,
     "predict": 1,
     "apply": 1,
+    "track": 1,
 }
 
 #: Stages whose artifacts hold the header after the datasets (every other: before them).
