@@ -49,7 +49,7 @@ def track(
             "--json",
             metavar="FILE",
             help="Write {machines: {ID: {alarms: [{parameter, since, trend_per_week}], params: "
-            "{NAME: [[date, value, std_error], ...]}}}, rule, units} to FILE; '-': stdout.",
+            "{NAME: [[date, value, std_error], ...]}}}, trends, rule, units} to FILE; '-': stdout.",
         ),
     ] = None,
     plots: Annotated[
@@ -112,8 +112,22 @@ def _report(machines: list[MachineTrack], rule: AlarmRule) -> dict:
             }
             for m in machines
         },
+        "trends": {
+            m.machine: {p: None if t is None else _trend(t) for p, t in m.trends.items()}
+            for m in machines
+        },
         "rule": rule.describe(),
         "units": TRACKED,
+    }
+
+
+def _trend(t) -> dict:
+    return {
+        "slope_per_week": t.slope,
+        "slope_se": t.slope_se,
+        "change": t.change,
+        "scatter": t.scatter,
+        "runs": t.n,
     }
 
 

@@ -173,9 +173,9 @@ def estimate_flow_balance(
     Returns
     -------
     RunEstimate
-        Standard errors from the residual variance, inflated by ``(1+ρ)/(1−ρ)`` for the
-        residuals' lag-one autocorrelation ρ (neighbouring samples of a filtered run are not
-        independent).
+        Standard errors heteroscedasticity-consistent (HC1: a flow's noise grows with the flow),
+        inflated by ``(1+ρ)/(1−ρ)`` for the residuals' lag-one autocorrelation ρ (neighbouring
+        samples of a filtered run are not independent).
     """
     D_p, D_m, omega_p, omega_m, dp = (
         np.asarray(a, float) for a in (D_p, D_m, omega_p, omega_m, dp)
@@ -253,13 +253,16 @@ def weighted_trend(weeks, values, std_errors) -> Trend:
 class AlarmRule:
     """When a parameter's trend raises an alarm.
 
-    A trend alarms when ``|slope| > k_sigma · slope_se`` **and** ``|change over the span| >
-    min_change[parameter]``. The first condition asks that the drift is not what the scatter
-    of the runs explains (the scatter of the machine's own runs, τ of :func:`weighted_trend`,
-    sets that baseline, so an unworn machine with noisy runs does not alarm); the second, that
-    it matters in practice: a slope resolved to many σ on many runs can still be too small to
-    act on. A straight line is the model of the wear (slow, steady); a control chart on first
-    weeks would need weeks of baseline the fleet's machines do not all have.
+    A trend alarms when it goes the way wear goes (``direction``: a pump's efficiency only
+    falls, its leakage only grows), ``|slope| > k_sigma · slope_se`` **and** ``|change over the
+    span| > min_change[parameter]``. The first conditions ask that the drift is not what the
+    scatter of the runs explains (the scatter of the machine's own runs, τ of
+    :func:`weighted_trend`, sets that baseline, so an unworn machine with noisy runs does not
+    alarm); one-sided, the rule alarms on half the scatter a two-sided one would, at no cost in
+    detection. The last asks that it matters in practice: a slope resolved to many σ on many
+    runs can still be too small to act on. A straight line is the model of the wear (slow,
+    steady); a control chart on first weeks would need weeks of baseline that a machine
+    joining the fleet worn does not have.
 
     ``since`` of an alarm is the earliest date whose runs up to it, with at least
     ``min_points``, already raise it.
@@ -271,6 +274,8 @@ class AlarmRule:
         Practical threshold per parameter (in its unit, over the series' span):
         ``eta_vp_scale`` 0.01 (1 % of the pump's flow), ``leakage_coeff`` 3e-12 m³/(s·Pa)
         (1.8 L/min at 100 bar).
+    direction : dict of str -> int
+        The sign of a worn parameter's trend: -1 for ``eta_vp_scale``, +1 for ``leakage_coeff``.
     min_points : int
     """
 
@@ -278,23 +283,28 @@ class AlarmRule:
     min_change: dict[str, float] = field(
         default_factory=lambda: {"eta_vp_scale": 0.01, "leakage_coeff": 3.0e-12}
     )
+    direction: dict[str, int] = field(
+        default_factory=lambda: {"eta_vp_scale": -1, "leakage_coeff": 1}
+    )
     min_points: int = 4
 
     def fires(self, parameter: str, trend: Trend) -> bool:
         """Whether ``trend`` of ``parameter`` raises an alarm."""
+        sign = self.direction[parameter]
         return (
-            abs(trend.slope) > self.k_sigma * trend.slope_se
-            and abs(trend.change) > (self.min_change[parameter])
+            sign * trend.slope > self.k_sigma * trend.slope_se
+            and sign * trend.change > self.min_change[parameter]
         )
 
     def describe(self) -> str:
         """The rule in one sentence, for reports."""
         changes = ", ".join(f"{k} {v:g}" for k, v in self.min_change.items())
+        ways = ", ".join(f"{k} {'falls' if v < 0 else 'grows'}" for k, v in self.direction.items())
         return (
             f"weighted linear trend per week (weights 1/(sigma^2 + tau^2), tau the run-to-run "
-            f"scatter): alarm when |slope| > {self.k_sigma:g} standard errors and |change over "
-            f"the span| > {changes}; since = first date the runs up to it "
-            f"(at least {self.min_points}) raise it"
+            f"scatter): alarm when the trend goes the way wear goes ({ways}), |slope| > "
+            f"{self.k_sigma:g} standard errors and |change over the span| > {changes}; since = "
+            f"first date the runs up to it (at least {self.min_points}) raise it"
         )
 
 
@@ -327,17 +337,19 @@ def _smoothed(x: np.ndarray, width: int) -> np.ndarray:
 
 
 def _least_squares(X: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Ordinary least squares on column-scaled regressors; θ and its covariance, inflated for
-    the residuals' lag-one autocorrelation."""
+    """Ordinary least squares on column-scaled regressors; θ and its HC1 covariance, inflated
+    for the residuals' lag-one autocorrelation."""
     scale = np.sqrt(np.mean(X**2, axis=0))
     scale[scale == 0] = 1.0
     Xs = X / scale
     theta_s, *_ = np.linalg.lstsq(Xs, y, rcond=None)
     r = y - Xs @ theta_s
-    dof = max(len(y) - X.shape[1], 1)
-    sigma2 = float(r @ r) / dof
-    rho = float(np.clip(np.corrcoef(r[:-1], r[1:])[0, 1], 0.0, 0.99)) if len(r) > 2 else 0.0
-    cov_s = np.linalg.pinv(Xs.T @ Xs) * sigma2 * (1.0 + rho) / (1.0 - rho)
+    n, k = Xs.shape
+    rho = float(np.clip(np.corrcoef(r[:-1], r[1:])[0, 1], 0.0, 0.99)) if n > 2 else 0.0
+    # Heteroscedasticity-consistent (HC1) covariance: the noise of a flow grows with the flow.
+    bread = np.linalg.pinv(Xs.T @ Xs)
+    meat = (Xs * r[:, None] ** 2).T @ Xs * n / max(n - k, 1)
+    cov_s = bread @ meat @ bread * (1.0 + rho) / (1.0 - rho)
     return theta_s / scale, cov_s / np.outer(scale, scale)
 
 
