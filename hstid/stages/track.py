@@ -28,9 +28,9 @@ from ..fleet.track import (
     estimate_flow_balance,
     track_alarm,
 )
-from ..io.artifacts import file_sha256, parent_record, write_artifact
+from ..io.artifacts import file_sha256, parent_record, read_artifact, write_artifact
 from ..io.readers import run_name_for
-from .common import StageResult, read_run, reusable, run_artifact_path, skip_key
+from .common import StageResult, reusable, run_artifact_path, run_of, skip_key
 from .pipeline import prepare_runs
 
 __all__ = ["FleetFile", "MachineTrack", "fleet_file", "track_files", "track_run", "flow_tables"]
@@ -86,13 +86,20 @@ def flow_tables(config: Config) -> FlowTables:
 
 
 def track_run(
-    torque_path: Path, out_path: Path, config: Config, *, force: bool = False, command=None
+    torque_path: Path,
+    out_path: Path,
+    config: Config,
+    run: str,
+    *,
+    force: bool = False,
+    command: str | None = None,
 ) -> tuple[StageResult, RunEstimate]:
-    """The flow-balance estimate of one torque artifact, reused from ``out_path`` when it is
-    intact and made from that artifact as it is now."""
+    """The flow-balance estimate of ``run``'s torque artifact, reused from ``out_path`` when it
+    is intact, of that run and made from that artifact as it is now. The artifact holds one
+    dataset per parameter: ``[value, std_error]`` in its unit."""
     sha = file_sha256(torque_path)
     key = skip_key(torque_sha256=sha, config=config.section_hash("efficiency"))
-    art = reusable(out_path, "track", key, parents={torque_path: sha}, force=force)
+    art = reusable(out_path, "track", key, run=run, parents={torque_path: sha}, force=force)
     if art is not None:
         a = art.attrs
         est = RunEstimate(
@@ -103,7 +110,8 @@ def track_run(
             a["steady_fraction"],
         )
         return StageResult(a["run"], "track", out_path, True, {}), est
-    run = read_run(torque_path)
+    torque = read_artifact(torque_path, "torque")
+    run = run_of(torque)
     s = run.signals
     est = estimate_flow_balance(
         s["D_p"], s["D_m"], s["omega_p"], s["omega_m"], s["dp"], run.fs, flow_tables(config)
@@ -118,11 +126,13 @@ def track_run(
         "n_steady": est.n_steady,
         "steady_fraction": est.steady_fraction,
     }
-    parent = parent_record(torque_path, out_path, sha256=sha, schema="hstid.torque/1")
+    parent = parent_record(torque_path, out_path, sha256=sha, schema=torque.schema)
     write_artifact(
         out_path,
         stage="track",
-        datasets={"theta": (np.array(list(est.values.values())), "SI")},
+        datasets={
+            k: (np.array([est.values[k], est.std_errors[k]]), unit) for k, unit in TRACKED.items()
+        },
         attrs=attrs,
         config=config,
         parents=[parent],
@@ -169,6 +179,7 @@ def track_files(
                 run_artifact_path(sub, f.run, "torque"),
                 run_artifact_path(sub, f.run, "track"),
                 config,
+                f.run,
                 force=force,
                 command=command,
             )
