@@ -30,6 +30,7 @@ __all__ = [
     "Decimal",
     "HeaderRow",
     "UnitRows",
+    "SchedulerOption",
 ]
 
 #: ``--workdir``: the folder of the artifacts (``W/<run>/...``, ``W/<train>/...``); every
@@ -225,5 +226,18 @@ UnitRows = Annotated[
         "ingest.unit_rows, else one if the line under the header is units.",
         rich_help_panel=_LAYOUT_PANEL,
         show_default=False,
+    ),
+]
+
+#: ``--scheduler`` of the commands whose per-run stages are tasks (track, fit, validate,
+#: discover); parsed by :func:`hstid.stages.scheduler.parse_scheduler`.
+SchedulerOption = Annotated[
+    str,
+    typer.Option(
+        "--scheduler",
+        metavar="serial|processes[:N]|tcp://HOST:PORT",
+        help="Where the per-run stages run: serial (this process), processes[:N] (a local Dask "
+        "cluster of N worker processes; default N: the cores) or a Dask scheduler's address "
+        "(its workers must see the workdir and the files at the same paths).",
     ),
 ]

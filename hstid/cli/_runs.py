@@ -3,18 +3,20 @@ through the torque stage, with a progress bar."""
 
 from __future__ import annotations
 
-from ..stages.pipeline import chain_runs, prepare_runs
+from ..stages.pipeline import chain_runs, prepare_runs_on
+from ..stages.scheduler import SERIAL
 from ._common import command_line, detail, progress
 
 __all__ = ["prepare_torque_runs"]
 
 
-def prepare_torque_runs(files, workdir, cfg, force=False):
-    """Ingest, filter and back-calculate the torques of every file with a progress bar
-    (artifacts reused when up to date, each said with ``--verbose``); the stage chains and the
-    torque runs by name."""
+def prepare_torque_runs(files, workdir, cfg, force=False, scheduler=SERIAL):
+    """Ingest, filter and back-calculate the torques of every file with a progress bar, on
+    ``scheduler`` (artifacts reused when up to date, each said with ``--verbose``); the stage
+    chains and the torque runs by name."""
     with progress(len(files), "ingest, filter, torques") as advance:
-        chains = prepare_runs(
+        chains = prepare_runs_on(
+            scheduler,
             files,
             workdir,
             cfg,

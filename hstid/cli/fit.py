@@ -1,4 +1,4 @@
-"""``hstid fit FILE... --workdir W [--train NAME] [--models ...] [--json FILE] [--plots DIR] [--force]``.
+"""``hstid fit FILE... --workdir W [--train NAME] [--models ...] [--scheduler S] [--json FILE] [--plots DIR]``.
 
 Raw run files -> ingest -> filter -> probable torques -> black-box models of Td and TL,
 estimated on the training run(s) and scored on every run (thesis §6.3-6.4). The fit goes
@@ -25,6 +25,7 @@ from ..stages.fit import (
     fit_run_name,
     fit_torque_models,
 )
+from ..stages.scheduler import parse_scheduler
 from ._checks import (
     check_run_folders,
     check_runs_named,
@@ -47,7 +48,16 @@ from ._common import (
 from ._lock import NoWait, writing_into
 from .iofit import selection_table
 from ._runs import prepare_torque_runs
-from ._options import WORKDIR, Config, Decimal, HeaderRow, Separator, UnitRows, Workdir
+from ._options import (
+    WORKDIR,
+    Config,
+    Decimal,
+    HeaderRow,
+    SchedulerOption,
+    Separator,
+    UnitRows,
+    Workdir,
+)
 
 __all__ = ["fit"]
 
@@ -141,6 +151,7 @@ def fit(
     decimal: Decimal = None,
     header_row: HeaderRow = None,
     unit_rows: UnitRows = None,
+    scheduler: SchedulerOption = "serial",
 ) -> None:
     """Estimate black-box models of the probable torques Td and TL and score them on every run.
 
@@ -156,8 +167,12 @@ def fit(
     The structure keys a [fit.<family>] table lists in select (e.g. select = ["na", "nb"])
     are chosen on the training runs alone, as io-fit chooses them: held-out free-run RMS
     on the last 30 % of the last training run. The choice is printed and stored.
+
+    With --scheduler processes[:N] or a Dask scheduler's address, each file's ingest, filter
+    and torques are a task of their own; the models are fitted here, on the torque artifacts.
     """
     check_outputs(folders=[workdir, plots], files=[json_file])
+    where = parse_scheduler(scheduler)
     cfg = load_user_config(
         config, separator=separator, decimal=decimal, header_row=header_row, unit_rows=unit_rows
     )
@@ -166,7 +181,7 @@ def fit(
     train_names = split_names(train) or list(cfg.fit.train)
     _check_before_work(files, workdir, cfg, train_names, plot_run)
     with writing_into(workdir, no_wait):
-        chains, runs = prepare_torque_runs(files, workdir, cfg, force)
+        chains, runs = prepare_torque_runs(files, workdir, cfg, force, where)
         _check_runs(runs, cfg, train_names, plot_run)
         name = fit_artifact_name(families or cfg.fit.models, cfg)
         out = workdir / fit_run_name(train_names) / name

@@ -1,4 +1,4 @@
-"""``hstid track FILE... --workdir W [--json FILE] [--plots DIR] [--parameters NAME[,NAME...]]``:
+"""``hstid track FILE... --workdir W [--scheduler S] [--json FILE] [--plots DIR] [--parameters N,...]``:
 each fleet run's wear-sensitive parameters (the flow balance of thesis eqs 3.8, 3.15), each
 machine's trend per week and the alarms of the rule printed with them; a PNG per machine."""
 
@@ -13,6 +13,7 @@ import typer
 from rich.table import Table
 
 from ..fleet.track import TRACKED, AlarmRule
+from ..stages.scheduler import parse_scheduler
 from ..stages.track import MachineTrack, track_files
 from ._common import (
     check_outputs,
@@ -26,7 +27,7 @@ from ._common import (
     write_json,
 )
 from ._lock import NoWait, writing_into
-from ._options import WORKDIR, Config, Workdir
+from ._options import WORKDIR, Config, SchedulerOption, Workdir
 
 __all__ = ["track"]
 
@@ -76,9 +77,11 @@ def track(
         ),
     ] = False,
     no_wait: NoWait = False,
+    scheduler: SchedulerOption = "serial",
 ) -> None:
     """Track each machine's pump efficiency and leakage run by run and alarm on a drift."""
     check_outputs(folders=[workdir, plots], files=[json_file])
+    where = parse_scheduler(scheduler)
     cfg = load_user_config(config) if config else None
     names = split_names(parameters, "a parameter would count double") or list(TRACKED)
     rule = AlarmRule()
@@ -93,6 +96,7 @@ def track(
                 force=force,
                 command=command_line(),
                 on_run=lambda _r: advance(),
+                scheduler=where,
             )
         _print(machines, rule)
         plot_dir = plots or Path(workdir) / "track"

@@ -5,6 +5,9 @@ A fleet file is ``<machine>/<YYYY-MM-DD>_<run>.<ext>``: its folder names the mac
 name starts with the date. Each machine's runs are prepared (ingest, filter, torque) in a
 workdir of its own, ``W/<machine>``, so that two machines' runs of the same name and date do
 not collide; other commands keep their ``W/<run>`` layout.
+
+On a scheduler other than serial, each file is a task (:func:`track_file`: ingest, filter,
+torque and the flow balance of one run); the trends and alarms are the caller's.
 """
 
 from __future__ import annotations
@@ -31,9 +34,18 @@ from ..fleet.track import (
 from ..io.artifacts import file_sha256, parent_record, read_artifact, write_artifact
 from ..io.readers import run_name_for
 from .common import StageResult, reusable, run_artifact_path, run_of, skip_key
-from .pipeline import prepare_runs
+from .pipeline import check_task_files, prepare_runs
+from .scheduler import SERIAL, Scheduler, map_tasks
 
-__all__ = ["FleetFile", "MachineTrack", "fleet_file", "track_files", "track_run", "flow_tables"]
+__all__ = [
+    "FleetFile",
+    "MachineTrack",
+    "fleet_file",
+    "track_files",
+    "track_file",
+    "track_run",
+    "flow_tables",
+]
 
 
 @dataclass(frozen=True)
@@ -151,9 +163,12 @@ def track_files(
     force: bool = False,
     command: str | None = None,
     on_run: Callable[[str], None] | None = None,
+    scheduler: Scheduler = SERIAL,
 ) -> list[MachineTrack]:
     """Estimate every fleet file's parameters and each machine's trends and alarms, in machine
-    order."""
+    order; the per-run work on ``scheduler`` (serial: machine by machine, each machine's files
+    read and checked before its artifacts are written). ``on_run`` is called as each run is
+    prepared."""
     config = config or load_config()
     unknown = [p for p in parameters if p not in TRACKED]
     if unknown:
@@ -161,6 +176,10 @@ def track_files(
     by_machine: dict[str, list[FleetFile]] = {}
     for f in map(fleet_file, files):
         by_machine.setdefault(f.machine, []).append(f)
+    if scheduler != SERIAL:
+        return _tracked_on(
+            scheduler, by_machine, workdir, config, parameters, rule, force, command, on_run
+        )
     out = []
     for machine in sorted(by_machine):
         items = sorted(by_machine[machine], key=lambda f: (f.day, f.run))
@@ -186,6 +205,56 @@ def track_files(
             for f in items
         ]
         out.append(_machine_track(machine, items, done, parameters, rule))
+    return out
+
+
+def track_file(
+    item: FleetFile,
+    *,
+    workdir: str | Path,
+    config: Config,
+    force: bool = False,
+    command: str | None = None,
+) -> tuple[StageResult, RunEstimate]:
+    """One fleet file's task: ingest, filter and torque into ``W/<machine>``, then the flow
+    balance (:func:`track_run`)."""
+    sub = Path(workdir) / item.machine
+    prepare_runs([item.path], sub, config, through="torque", force=force, command=command)
+    return track_run(
+        run_artifact_path(sub, item.run, "torque"),
+        run_artifact_path(sub, item.run, "track"),
+        config,
+        item.run,
+        force=force,
+        command=command,
+    )
+
+
+def _tracked_on(
+    scheduler, by_machine, workdir, config, parameters, rule, force, command, on_run
+) -> list[MachineTrack]:
+    """:func:`track_files` with a task per file (:func:`track_file`) on ``scheduler``."""
+    machines = sorted(by_machine)
+    items = [f for m in machines for f in sorted(by_machine[m], key=lambda f: (f.day, f.run))]
+    for m in machines:
+        check_task_files([f.path for f in by_machine[m]])
+    done = map_tasks(
+        scheduler,
+        track_file,
+        items,
+        on_done=None if on_run is None else lambda k: on_run(items[k].run),
+        workdir=workdir,
+        config=config,
+        force=force,
+        command=command,
+    )
+    out, start = [], 0
+    for m in machines:
+        n = len(by_machine[m])
+        out.append(
+            _machine_track(m, items[start : start + n], done[start : start + n], parameters, rule)
+        )
+        start += n
     return out
 
 
