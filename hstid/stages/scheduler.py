@@ -21,7 +21,7 @@ from typing import Any, Literal, TypeVar
 
 from ..errors import InputError
 
-__all__ = ["Scheduler", "SERIAL", "parse_scheduler", "map_tasks", "open_client"]
+__all__ = ["Scheduler", "SERIAL", "parse_scheduler", "map_tasks", "map_on_client", "open_client"]
 
 T = TypeVar("T")
 
@@ -90,7 +90,7 @@ def map_tasks(
                 on_done(k)
         return out
     with open_client(scheduler) as client:
-        return _gathered(client, task, items, on_done, kwargs)
+        return map_on_client(client, task, items, on_done=on_done, **kwargs)
 
 
 @contextlib.contextmanager
@@ -121,9 +121,17 @@ def open_client(scheduler: Scheduler) -> Iterator[Any]:
         yield client
 
 
-def _gathered(client, task, items, on_done, kwargs) -> list:
-    """The tasks' results in input order once every task has ended (:func:`map_tasks`)."""
-    from distributed import as_completed  # imported with Client in open_client
+def map_on_client(
+    client: Any,
+    task: Callable[..., T],
+    items: Sequence[Any],
+    *,
+    on_done: Callable[[int], None] | None = None,
+    **kwargs: Any,
+) -> list[T]:
+    """:func:`map_tasks` on the workers of an open ``distributed.Client`` (one that serves
+    several calls: a benchmark, a long session)."""
+    from distributed import as_completed  # as in open_client: paid only off the serial path
 
     futures = client.map(task, list(items), pure=False, **kwargs)
     index = {f.key: k for k, f in enumerate(futures)}
