@@ -10,6 +10,7 @@ import sys
 from pathlib import Path
 
 import cloudpickle
+from distributed import LocalCluster
 import numpy as np
 import pytest
 from typer.testing import CliRunner
@@ -20,6 +21,7 @@ from hstid.errors import InputError
 from hstid.io import artifacts
 from hstid.io.artifacts import read_artifact
 from hstid.stages.pipeline import chain_runs, prepare_runs_on
+from hstid.stages import scheduler
 from hstid.stages.scheduler import SERIAL, Scheduler, map_tasks, parse_scheduler
 from hstid.stages.track import fleet_file, track_file
 
@@ -86,6 +88,21 @@ def test_a_cluster_raises_the_first_failed_task_after_every_task_ended(tmp_path)
         map_tasks(TWO, _refuse_odd, [0, 1, 2, 3], on_done=done.append, folder=str(tmp_path))
     assert sorted(done) == [0, 1, 2, 3]
     assert sorted(p.name for p in tmp_path.iterdir()) == ["0", "2"]
+
+
+def test_an_address_reaches_a_running_scheduler():
+    with LocalCluster(
+        n_workers=1, processes=False, protocol="tcp", dashboard_address=None
+    ) as cluster:
+        at = parse_scheduler(cluster.scheduler_address)
+        assert at.kind == "address"
+        assert map_tasks(at, _scaled, [1, 2], factor=3) == [3, 6]
+
+
+def test_an_address_no_scheduler_answers_is_refused_in_one_line(monkeypatch):
+    monkeypatch.setattr(scheduler, "CONNECT_TIMEOUT_S", 1)
+    with pytest.raises(InputError, match="no Dask scheduler answers there"):
+        map_tasks(parse_scheduler("tcp://127.0.0.1:1"), _scaled, [1], factor=1)
 
 
 def test_a_killed_worker_leaves_the_artifacts_of_a_serial_run(fleet_runs, tmp_path):
