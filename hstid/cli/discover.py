@@ -1,6 +1,7 @@
 """``hstid discover``: which physical effect the complete model is missing.
 
-``hstid discover FILE... --train NAME[,NAME] [--workdir W] [--json FILE] [--plots DIR] [--write-config OUT.toml]`` runs
+``hstid discover FILE... --train NAME[,NAME] [--workdir W] [--scheduler S] [--json FILE] [--plots DIR]
+[--write-config OUT.toml]`` runs
 ingest → filter → torque → nominal complete model → residual localisation → screen →
 effect-only fits → refit of the leaders beside a paired reference → held-out acceptance,
 repeated until nothing more is accepted, and prints the ranked candidate table (with each
@@ -20,6 +21,7 @@ from rich.table import Table
 
 from ..errors import InputError
 from ..stages.discover import check_config_rewritable, discovered_config_text, run_discover
+from ..stages.scheduler import parse_scheduler
 from ..complete.discovery import ACCEPTANCE_CRITERION, DiscoveryOptions
 from ._common import (
     check_outputs,
@@ -35,7 +37,17 @@ from ._common import (
 )
 from ._checks import check_held_out
 from ._lock import NoWait, writing_into
-from ._options import WORKDIR, Config, Decimal, HeaderRow, Separator, Train, UnitRows, Workdir
+from ._options import (
+    WORKDIR,
+    Config,
+    Decimal,
+    HeaderRow,
+    SchedulerOption,
+    Separator,
+    Train,
+    UnitRows,
+    Workdir,
+)
 from ._runs import prepare_torque_runs
 from .greybox import check_greybox_before_work, check_greybox_training
 
@@ -92,13 +104,19 @@ def discover(
     decimal: Decimal = None,
     header_row: HeaderRow = None,
     unit_rows: UnitRows = None,
+    scheduler: SchedulerOption = "serial",
 ) -> None:
-    """Find the missing physical effect(s), add them, re-estimate, and show how much of the gap closed."""
+    """Find the missing physical effect(s), add them, re-estimate, and show how much of the gap closed.
+
+    With --scheduler processes[:N] or a Dask scheduler's address, each file's ingest, filter
+    and torques are a task of their own; the search runs here, on the torque artifacts.
+    """
     if not 0 < alpha < 1:
         raise InputError(f"--alpha must lie in (0, 1), got {alpha}")
     if not 0 <= min_improvement < 1:
         raise InputError(f"--min-improvement must lie in [0, 1), got {min_improvement}")
     check_outputs(folders=[workdir, plots], files=[json_file, write_config])
+    where = parse_scheduler(scheduler)
     train_names = split_names(train)
     cfg = load_user_config(
         config, separator=separator, decimal=decimal, header_row=header_row, unit_rows=unit_rows
@@ -108,7 +126,7 @@ def discover(
     sources = check_greybox_before_work(files, workdir, cfg, train_names)
     check_held_out(train_names or cfg.greybox.train, None if sources is None else list(sources))
     with writing_into(workdir, no_wait):
-        chains, runs = prepare_torque_runs(files, workdir, cfg)
+        chains, runs = prepare_torque_runs(files, workdir, cfg, scheduler=where)
         check_greybox_training(runs, cfg, train_names)
         paths = [c[2].path for c in chains]
         with steps("discover") as step:

@@ -1,7 +1,7 @@
 """``hstid validate``: the complete model of §6.5, estimated and scored on every run.
 
-``hstid validate FILE... --train run_09 [--workdir W] [--horizon S[,S...]] [--json FILE]
-[--plots DIR] [--matrix]`` estimates on the training run(s) (as ``hstid greybox``, reusing an
+``hstid validate FILE... --train run_09 [--workdir W] [--scheduler S] [--horizon S[,S...]]
+[--json FILE] [--plots DIR] [--matrix]`` estimates on the training run(s) (as ``hstid greybox``, reusing an
 up-to-date ``W/<train>/greybox.h5``; ``--force`` estimates), free-run simulates every run and
 prints a runs × signals table of fit % (p, ωp, ωm) with RMSE in bar and rpm beside each; then
 the k-step prediction scores of the observer with the model's parameters (as ``hstid predict``
@@ -21,7 +21,9 @@ from ..complete.model import INITIAL_STATE_POLICY, estimate_complete_model, vali
 from ..plots import complete_model_figure
 from ..stages.common import run_artifact_path
 from ..stages.observe import observer_effects_problem
+from ..stages.pipeline import chain_runs
 from ..stages.predict import DEFAULT_HORIZONS, check_horizons, horizon_samples
+from ..stages.scheduler import parse_scheduler
 from ..stages.validate import validate_complete_model
 from ._common import (
     check_outputs,
@@ -41,16 +43,17 @@ from ._options import (
     GreyboxMethod,
     HeaderRow,
     RawFiles,
+    SchedulerOption,
     Separator,
     Train,
     UnitRows,
     Workdir,
 )
+from ._runs import prepare_torque_runs
 from .greybox import (
     REUSE,
     check_greybox_options,
     estimate_into,
-    prepare_complete_runs,
     print_estimates,
 )
 
@@ -104,17 +107,24 @@ def validate(
     decimal: Decimal = None,
     header_row: HeaderRow = None,
     unit_rows: UnitRows = None,
+    scheduler: SchedulerOption = "serial",
 ) -> None:
     """Estimate the complete model on the training run(s), free-run simulate and k-step predict every run.
 
     {reuse} The runs are simulated, observed and predicted on every call.
+
+    With --scheduler processes[:N] or a Dask scheduler's address, each file's ingest, filter
+    and torques are a task of their own; the model is estimated and scored here.
     """
     check_outputs(folders=[workdir, plots], files=[json_file])
+    where = parse_scheduler(scheduler)
     horizons = check_horizons(horizon)
     layout = dict(separator=separator, decimal=decimal, header_row=header_row, unit_rows=unit_rows)
     cfg, train_names = check_greybox_options(files, workdir, config, train, method, layout)
     with writing_into(workdir, no_wait):
-        runs, torque_paths, ingested = prepare_complete_runs(files, workdir, cfg, force)
+        chains, runs = prepare_torque_runs(files, workdir, cfg, force, where)
+        torque_paths = {c[2].run: c[2].path for c in chains}
+        ingested = chain_runs(chains, "ingest")
         trained = train_names or list(cfg.greybox.train)
         horizon_samples(horizons, 1.0 / runs[trained[0]].fs)  # refused before the estimation
         model, folder = estimate_into(

@@ -66,7 +66,7 @@ def test_parse_scheduler_refuses_a_bad_value_in_one_line(text, says):
     assert says in message and "\n" not in message and repr(text) in message
 
 
-@pytest.mark.parametrize("command", ["track", "fit"])
+@pytest.mark.parametrize("command", ["track", "fit", "validate", "discover"])
 def test_a_bad_scheduler_is_refused_before_any_work(command, tmp_path):
     r = CliRunner().invoke(
         app, [command, "nothing.csv", "-w", str(tmp_path / "w"), "--scheduler", "threads:2"]
