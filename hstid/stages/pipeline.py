@@ -8,7 +8,7 @@ from __future__ import annotations
 from collections.abc import Callable, Sequence
 from dataclasses import replace
 from pathlib import Path
-from typing import Literal
+from typing import Any, Literal
 
 from ..config import Config, load_config
 from ..data import Run
@@ -86,14 +86,11 @@ def prepare_runs_on(
     workdir: str | Path,
     config: Config | None = None,
     *,
-    through: Literal["filter", "torque"] = "filter",
-    gear: str | None = None,
-    n_m_shaft: str | None = None,
-    force: bool = False,
-    command: str | None = None,
     on_run: Callable[[str], None] | None = None,
+    **options: Any,
 ) -> list[list[StageResult]]:
-    """:func:`prepare_runs` on ``scheduler``: serial is :func:`prepare_runs` itself; elsewhere
+    """:func:`prepare_runs` on ``scheduler`` (``options``: its ``through``, ``gear``,
+    ``n_m_shaft``, ``force``, ``command``): serial is :func:`prepare_runs` itself; elsewhere
     each file is a task (:func:`prepare_file`), its results without the runs in memory.
 
     Off the serial path a file is read by its own task: a bad file fails the call after the
@@ -102,17 +99,7 @@ def prepare_runs_on(
     folder. ``on_run`` receives each file's path as its task completes.
     """
     if scheduler == SERIAL:
-        return prepare_runs(
-            files,
-            workdir,
-            config,
-            through=through,
-            gear=gear,
-            n_m_shaft=n_m_shaft,
-            force=force,
-            command=command,
-            on_run=on_run,
-        )
+        return prepare_runs(files, workdir, config, on_run=on_run, **options)
     config = config or load_config()
     paths = [Path(f) for f in files]
     check_task_files(paths)
@@ -123,38 +110,18 @@ def prepare_runs_on(
         on_done=None if on_run is None else lambda k: on_run(str(paths[k])),
         workdir=workdir,
         config=config,
-        through=through,
-        gear=gear,
-        n_m_shaft=n_m_shaft,
-        force=force,
-        command=command,
+        **options,
     )
     return [chain for chains in per_file for chain in chains]
 
 
 def prepare_file(
-    file: Path,
-    *,
-    workdir: str | Path,
-    config: Config,
-    through: Literal["filter", "torque"] = "filter",
-    gear: str | None = None,
-    n_m_shaft: str | None = None,
-    force: bool = False,
-    command: str | None = None,
+    file: Path, *, workdir: str | Path, config: Config, **options: Any
 ) -> list[list[StageResult]]:
-    """One file's task: :func:`prepare_runs` of ``file`` alone, per run its stage results
-    without the run in memory (a task hands back paths and summaries, not arrays)."""
-    chains = prepare_runs(
-        [file],
-        workdir,
-        config,
-        through=through,
-        gear=gear,
-        n_m_shaft=n_m_shaft,
-        force=force,
-        command=command,
-    )
+    """One file's task: :func:`prepare_runs` of ``file`` alone (``options``: its keywords),
+    per run its stage results without the run in memory (a task hands back paths and
+    summaries, not arrays)."""
+    chains = prepare_runs([file], workdir, config, **options)
     return [[replace(r, data=None) for r in chain] for chain in chains]
 
 

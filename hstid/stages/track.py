@@ -193,17 +193,7 @@ def track_files(
             command=command,
             on_run=on_run,
         )
-        done = [
-            track_run(
-                run_artifact_path(sub, f.run, "torque"),
-                run_artifact_path(sub, f.run, "track"),
-                config,
-                f.run,
-                force=force,
-                command=command,
-            )
-            for f in items
-        ]
+        done = [_track_prepared(sub, f.run, config, force, command) for f in items]
         out.append(_machine_track(machine, items, done, parameters, rule))
     return out
 
@@ -220,11 +210,16 @@ def track_file(
     balance (:func:`track_run`)."""
     sub = Path(workdir) / item.machine
     prepare_runs([item.path], sub, config, through="torque", force=force, command=command)
+    return _track_prepared(sub, item.run, config, force, command)
+
+
+def _track_prepared(sub: Path, run: str, config, force, command) -> tuple[StageResult, RunEstimate]:
+    """:func:`track_run` of a run whose torque artifact is in the machine's workdir ``sub``."""
     return track_run(
-        run_artifact_path(sub, item.run, "torque"),
-        run_artifact_path(sub, item.run, "track"),
+        run_artifact_path(sub, run, "torque"),
+        run_artifact_path(sub, run, "track"),
         config,
-        item.run,
+        run,
         force=force,
         command=command,
     )

@@ -29,18 +29,9 @@ def test_track_on_two_processes_gives_the_serial_json(tmp_path: Path):
     assert r.exit_code == 0, r.output
     files = [str(p) for p in sorted(out.glob("m*/*.csv"))]
     assert len(files) == 16
-    reports = {}
-    for scheduler in ("serial", "processes:2"):
-        report = tmp_path / f"{scheduler}.json"
-        work = tmp_path / scheduler.replace(":", "-")
-        r = CliRunner().invoke(
-            app,
-            ["track", *files, "-w", str(work), "--json", str(report), "--scheduler", scheduler],
-        )
-        assert r.exit_code == 0, r.output
-        reports[scheduler] = report.read_bytes()
-        assert len(list(work.glob("m*/*/track.h5"))) == 16
+    reports = {s: report.read_bytes() for s, (report, _) in _both(tmp_path, "track", files).items()}
     assert reports["serial"] == reports["processes:2"]
+    assert len(list((tmp_path / "processes-2").glob("m*/*/track.h5"))) == 16
     machines = json.loads(reports["serial"])["machines"]
     assert len(machines) == 4
     assert any(rows for m in machines.values() for rows in m["params"].values())
@@ -48,19 +39,28 @@ def test_track_on_two_processes_gives_the_serial_json(tmp_path: Path):
 
 def test_fit_on_two_processes_gives_the_serial_scores(tmp_path: Path):
     files = [str(BUNDLED / f"run_{k:02d}.csv.gz") for k in (5, 8, 9)]
-    reports = {}
+    reports = {
+        s: _without_timings(json.loads(report.read_text()), str(work))
+        for s, (report, work) in _both(tmp_path, "fit", [*files, "--models", "arx"]).items()
+    }
+    assert reports["serial"] == reports["processes:2"]
+    assert set(reports["serial"]["scores"]) == {"run_05", "run_08", "run_09"}
+
+
+def _both(tmp_path: Path, command: str, args: list[str]) -> dict[str, tuple[Path, Path]]:
+    """``hstid COMMAND ARGS --json`` with ``--scheduler`` serial, then processes:2, each into a
+    workdir of its own: per scheduler, the JSON file and the workdir."""
+    out = {}
     for scheduler in ("serial", "processes:2"):
         report = tmp_path / f"{scheduler}.json"
         work = tmp_path / scheduler.replace(":", "-")
         r = CliRunner().invoke(
             app,
-            ["fit", *files, "-w", str(work), "--models", "arx", "--json", str(report)]
-            + ["--scheduler", scheduler],
+            [command, *args, "-w", str(work), "--json", str(report), "--scheduler", scheduler],
         )
         assert r.exit_code == 0, r.output
-        reports[scheduler] = _without_timings(json.loads(report.read_text()), str(work))
-    assert reports["serial"] == reports["processes:2"]
-    assert set(reports["serial"]["scores"]) == {"run_05", "run_08", "run_09"}
+        out[scheduler] = report, work
+    return out
 
 
 def _without_timings(data, work: str):
