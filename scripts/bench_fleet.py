@@ -20,6 +20,7 @@ the throughput per worker [runs/s], each worker's peak memory (its process's max
 from __future__ import annotations
 
 import argparse
+import contextlib
 import os
 import resource
 import shutil
@@ -31,6 +32,9 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from typer.testing import CliRunner  # noqa: E402
+
+from hstid.cli import app  # noqa: E402
 from hstid.config import load_config  # noqa: E402
 from hstid.stages.fit import fit_torque_models, score_model  # noqa: E402
 from hstid.stages.pipeline import chain_runs, prepare_runs  # noqa: E402
@@ -67,11 +71,6 @@ def score_task(path: Path, *, workdir: Path, config, model, inputs) -> dict:
 
 def make_runs(folder: Path, n: int, seconds: float) -> list[Path]:
     """The template run simulated once (about ``seconds`` long) and copied ``n`` times."""
-    # Imported here: the simulator is needed only to make the data.
-    from typer.testing import CliRunner
-
-    from hstid.cli import app
-
     sim = folder / "sim"
     scale = seconds / TEMPLATE_SECONDS
     args = ["simulate", "--out", str(sim), "--run", TEMPLATE_RUN, "--duration-scale", f"{scale}"]
@@ -124,24 +123,16 @@ def _client(mode: str, n: int):
     return _separate_cluster(n)
 
 
-class _separate_cluster:
+@contextlib.contextmanager
+def _separate_cluster(n: int):
     """A LocalCluster started here and a client of its ``tcp://`` address."""
+    from distributed import LocalCluster  # as open_client: paid only by the modes that use it
 
-    def __init__(self, n: int):
-        self.n = n
-
-    def __enter__(self):
-        from distributed import LocalCluster  # as open_client
-
-        self.cluster = LocalCluster(
-            n_workers=self.n, threads_per_worker=1, processes=True, dashboard_address=None
-        )
-        self.inner = open_client(Scheduler("address", address=self.cluster.scheduler_address))
-        return self.inner.__enter__()
-
-    def __exit__(self, *exc):
-        self.inner.__exit__(*exc)
-        self.cluster.close()
+    with LocalCluster(
+        n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None
+    ) as cluster:
+        with open_client(Scheduler("address", address=cluster.scheduler_address)) as client:
+            yield client
 
 
 def _warm(path: Path, work: Path, config) -> None:

@@ -13,6 +13,7 @@ Workers of a ``tcp://`` scheduler must see the workdir and the input files at th
 from __future__ import annotations
 
 import contextlib
+import functools
 import logging
 import os
 from collections.abc import Callable, Iterator, Sequence
@@ -133,7 +134,8 @@ def map_on_client(
     several calls: a benchmark, a long session)."""
     from distributed import as_completed  # as in open_client: paid only off the serial path
 
-    futures = client.map(task, list(items), pure=False, **kwargs)
+    # The keywords bound first: none of them can be taken for one of Client.map's own.
+    futures = client.map(functools.partial(task, **kwargs), list(items), pure=False)
     index = {f.key: k for k, f in enumerate(futures)}
     for future in as_completed(futures):
         if on_done:
