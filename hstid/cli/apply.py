@@ -1,9 +1,9 @@
-"""``hstid apply MODEL.h5 FILE... [--workdir W] [--json F] [--plots DIR]``.
+"""``hstid apply MODEL.h5 FILE... [--workdir W] [--horizon S[,S...]] [--json F] [--plots DIR]``.
 
 A saved model scored on new runs without retraining: the files go through ingest, filter and
 the probable torques (artifacts reused when up to date), then a fit (``fit.h5`` of ``hstid
-fit``) gets the scores ``fit`` gives, a complete model (``greybox.h5``) the free-run scores
-``validate`` gives, each run's written to ``W/<run>/apply-<model id>.h5``.
+fit``) gets the scores ``fit`` gives, a complete model (``greybox.h5``) the free-run and k-step
+prediction scores ``validate`` gives, each run's written to ``W/<run>/apply-<model id>.h5``.
 """
 
 from __future__ import annotations
@@ -19,20 +19,23 @@ from ..errors import InputError
 from ..estimators.families import experiment_of
 from ..plots import complete_model_figure, measured_vs_simulated
 from ..stages.apply import (
+    EVERY_RUN,
     AppliedRun,
     SavedModel,
     apply_artifact_name,
     apply_model,
+    check_model_horizons,
     model_config_notes,
     read_model,
 )
+from ..stages.pipeline import chain_runs
+from ..stages.predict import DEFAULT_HORIZONS, check_horizons
 from ._checks import check_run_folders, run_sources
 from ._common import (
     check_outputs,
     command_line,
     load_user_config,
     print_table,
-    print_total_time,
     progress,
     stderr,
     stdout,
@@ -80,6 +83,16 @@ _Plots = Annotated[
     ),
 ]
 
+_Horizon = Annotated[
+    str,
+    typer.Option(
+        "--horizon",
+        metavar="S[,S...]",
+        help="Prediction horizons in seconds, comma-separated, of a complete model: the observer "
+        "with its parameters and every sensor predicts p over each, scored as hstid validate does.",
+    ),
+]
+
 _Force = Annotated[
     bool,
     typer.Option(
@@ -95,6 +108,7 @@ def apply(
     files: _Files = None,
     workdir: Workdir = WORKDIR,
     config: Config = None,
+    horizon: _Horizon = DEFAULT_HORIZONS,
     json_file: _JsonFile = None,
     plots: _Plots = None,
     force: _Force = False,
@@ -107,7 +121,9 @@ def apply(
     """Score a saved fit or grey-box model on new runs without retraining.
 
     A fit (fit.h5) gets on each run the scores hstid fit gives its runs, a complete model
-    (greybox.h5) the free-run scores of hstid validate. Each run's scores and simulated signals
+    (greybox.h5) the free-run and k-step prediction scores of hstid validate (a greybox.h5
+    written without its training runs' prediction basis: free-run only). Each run's scores and
+    simulated signals
     go to W/<run>/apply-<id>.h5, <id> the first 12 hex digits of the model file's SHA-256: never
     over the model's own artifacts nor another model's results. The config must give the
     signals the model was made with: one whose [ingest] or [filter] settings differ is
@@ -118,10 +134,12 @@ def apply(
             f"no FILE given: hstid apply {model} FILE... scores the model on run files"
         )
     check_outputs(folders=[workdir, plots], files=[json_file])
+    horizons = check_horizons(horizon)
     cfg = load_user_config(
         config, separator=separator, decimal=decimal, header_row=header_row, unit_rows=unit_rows
     )
     saved = read_model(model)
+    check_model_horizons(saved, horizons)
     for note in model_config_notes(saved, cfg):
         stderr().print(f"[yellow]warning: {escape(note)}[/yellow]")
     sources = run_sources(files)
@@ -129,6 +147,11 @@ def apply(
     with writing_into(workdir, no_wait):
         chains, runs = prepare_torque_runs(files, workdir, cfg, force)
         torque_paths = {c[2].run: c[2].path for c in chains}
+        complete = saved.complete is not None
+        ingested = None
+        if complete:  # the observer's speed readings, and the artifacts they come from
+            held = chain_runs(chains, "ingest")
+            ingested = {c[-1].run: (held[c[-1].run], c[0].path) for c in chains}
         with progress(len(runs), f"apply {saved.id}") as advance:
             applied = apply_model(
                 saved,
@@ -138,12 +161,16 @@ def apply(
                 parents=torque_paths,
                 command=command_line(),
                 on_run=lambda _r: advance(),
+                horizons=horizons if complete else None,
+                ingested=ingested,
             )
     _print_scores(saved, applied)
+    _print_skips(applied)
     shown = [p for a in applied for p in _plots(saved, a, runs[a.run], plots)] if plots else []
     if json_file is not None:
         data = {
             "model": saved.record(),
+            **({"horizons_s": [h for _, h in horizons]} if complete else {}),
             "runs": {a.run: a.scores for a in applied},
             "artifacts": {a.run: str(a.path) for a in applied},
             "plots": [str(p) for p in shown],
@@ -153,7 +180,6 @@ def apply(
     err.print(f"artifacts: {workdir}/<run>/{apply_artifact_name(saved)} ({len(applied)} run(s))")
     if shown:
         err.print(f"plots: {plots} ({len(shown)} PNG)")
-    print_total_time()
 
 
 def _print_scores(model: SavedModel, applied: list[AppliedRun]) -> None:
@@ -185,6 +211,43 @@ def _print_scores(model: SavedModel, applied: list[AppliedRun]) -> None:
         table.add_row(_run_label(a.run, model), *cells, td)
     print_table(table, out)
     out.print("initial state from the measurement at the first sample (as hstid validate)")
+    _print_predictions(model, applied)
+
+
+def _print_predictions(model: SavedModel, applied: list[AppliedRun]) -> None:
+    """The k-step prediction scores per run and horizon (model / persistence / black box),
+    where any run was predicted."""
+    predicted = [a for a in applied if a.scores.get("prediction")]
+    if not predicted:
+        return
+    labels = [label for label, _ in predicted[0].predictions.horizons]
+    table = Table(title="k-step prediction, every sensor: p fit % (model / persistence / ARX)")
+    table.add_column("run")
+    for label in labels:
+        table.add_column(f"{label} s", justify="right")
+
+    def num(v) -> str:
+        return "—" if v is None else f"{v:.1f}"
+
+    for a in predicted:
+        scores = a.scores["prediction"]
+        cells = [
+            " / ".join(num(scores[h][k]) for k in ("p", "persistence", "blackbox")) for h in labels
+        ]
+        table.add_row(_run_label(a.run, model), *cells)
+    print_table(table, stdout())
+
+
+def _print_skips(applied: list[AppliedRun]) -> None:
+    """One line on stderr for each prediction skipped (once for what concerns every run)."""
+    skipped: dict[str, str] = {}
+    for a in applied:
+        if a.predictions is not None:
+            skipped.update(a.predictions.skipped)
+    err = stderr()
+    for what, why in skipped.items():
+        where = "" if what == EVERY_RUN else f" {what}"
+        err.print(f"prediction:{where} skipped: {why}", markup=False)
 
 
 def _fit_cell(score) -> str:

@@ -47,12 +47,13 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
+from ..data import Run
 from ..estimators._base import Experiment
 from ..estimators.arx import arx
 from ..estimators.scaling import Normalisation, ScaledModel
 from ..units import PA_PER_BAR, RAD_S_PER_RPM
 from ..validation.metrics import fit_percent
-from .observer import ObserverInputs, ObserverModel, observer_transition
+from .observer import ObserverInputs, ObserverModel, ObserverReadings, observer_transition
 
 __all__ = [
     "BLACKBOX_LAGS",
@@ -65,6 +66,7 @@ __all__ = [
     "horizon_steps",
     "observer_predictions",
     "persistence",
+    "run_blackbox_signals",
     "score_horizon",
 ]
 
@@ -212,6 +214,23 @@ def blackbox_signals(
     """
     omega = np.asarray(omega, dtype=float)
     return np.column_stack([p, omega[:, 0], omega[:, 1], d_p, d_m]).astype(float)
+
+
+def run_blackbox_signals(run: Run, readings: ObserverReadings) -> np.ndarray:
+    """The black box's signals of one torque-stage run (:func:`blackbox_signals`): the
+    pressure reading, the speed readings held from their arrival (:func:`held_readings`), Dp
+    and Dm.
+
+    Parameters
+    ----------
+    run : Run
+        Torque-stage run (SI).
+    readings : ObserverReadings
+        The observer's readings of the run (:func:`~hstid.complete.runs.observer_readings`).
+    """
+    held = held_readings(readings.y[:, 1:], readings.mask[:, 1:])
+    s = run.signals
+    return blackbox_signals(readings.y[:, 0], held, s["D_p"], s["D_m"])
 
 
 @dataclass(frozen=True)

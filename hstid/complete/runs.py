@@ -18,7 +18,13 @@ from .inputs import GreyBoxInputs
 from .loops import current_from_command
 from .observer import ObserverInputs, ObserverReadings, reading_rows
 
-__all__ = ["greybox_inputs", "governor_data", "observer_inputs", "observer_readings"]
+__all__ = [
+    "greybox_inputs",
+    "governor_data",
+    "observer_inputs",
+    "observer_readings",
+    "torque_means",
+]
 
 
 def greybox_inputs(
@@ -136,3 +142,21 @@ def observer_readings(run: Run, ingested: Run, rate_hz: Mapping[str, float]) -> 
         y[k, j] = held[rows]
         mask[k, j] = True
     return ObserverReadings(y, mask)
+
+
+def torque_means(
+    params, runs: Sequence[Run], *, pump_gain: float = 1.0, pump_offset: float = 0.0
+) -> tuple[float, float]:
+    """Mean TL and Td [N·m] over ``runs``: eqs 6.5 and 6.3 (§6.4) with ``params``, inertia left out.
+
+    ``TL = ηtm Dm Δp − μm ωm − Km sign ωm``, ``Td = μp ωp + Kp sign ωp + Dp Δp / ηtp`` with the
+    pump displacement corrected as the model uses it (``pump_gain · Dp + pump_offset · Dp_max``).
+    """
+    tl, td = [], []
+    for r in runs:
+        s = r.signals
+        dp, wp, wm = s["dp"], s["omega_p"], s["omega_m"]
+        d_p = np.clip(pump_gain * s["D_p"] + pump_offset * params.D_p_max, 0.0, params.D_p_max)
+        tl.append(params.eta_tm * s["D_m"] * dp - params.mu_m * wm - params.K_m * np.sign(wm))
+        td.append(params.mu_p * wp + params.K_p * np.sign(wp) + d_p * dp / params.eta_tp)
+    return float(np.mean(np.concatenate(tl))), float(np.mean(np.concatenate(td)))

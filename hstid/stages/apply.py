@@ -7,15 +7,21 @@ and TL models, thesis §6.3–6.4) or a complete model (``greybox.h5`` of ``hsti
 stored arrays; :func:`apply_to_run` scores it on a torque-stage run exactly as the command
 that made it scores its own runs (a fit: :func:`~hstid.stages.fit.score_model`, the scores of
 ``hstid fit``; a complete model: :func:`~hstid.complete.model.validate_runs`, the free-run
-scores of ``hstid validate``). :func:`apply_model` writes one artifact per run, named by the
+scores of ``hstid validate``, and with horizons its k-step prediction scores,
+:func:`predict_saved_model`). :func:`apply_model` writes one artifact per run, named by the
 model's id (:func:`apply_artifact_name`), so that the results of different models sit side by
 side and never replace a model's own artifacts.
+
+The k-step predictions need what ``hstid validate`` takes from the training runs: the torque
+means the observer reverts to and the black-box baseline's training signals. ``greybox.h5``
+stores them (:class:`~hstid.stages.greybox.PredictionBasis`); a model file without them is
+applied without predictions, the reason said (:func:`prediction_problem`).
 """
 
 from __future__ import annotations
 
 import json
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -23,13 +29,17 @@ from typing import Any
 import numpy as np
 
 from ..complete.model import INITIAL_STATE_POLICY, CompleteModel, validate_runs
+from ..complete.observer import UNSUPPORTED_EFFECTS
 from ..config import Config
 from ..data import Run
 from ..errors import HstidError, InputError
 from ..io.artifacts import file_sha256, parent_record, read_artifact, read_header, write_artifact
 from ..validation.metrics import CompareResult
 from .fit import SCORE_POLICY, FitReport, ModelScore, read_fit_report, score_model
-from .greybox import read_complete_model
+from .greybox import PredictionBasis, read_complete_model, read_prediction_basis
+from .observe import observer_effects_problem
+from .predict import ModelPredictions, horizon_samples, predict_observed_runs, signal_blackboxes
+from .validate import prediction_attrs, prediction_datasets
 
 __all__ = [
     "MODEL_STAGES",
@@ -39,6 +49,9 @@ __all__ = [
     "AppliedRun",
     "read_model",
     "model_config_notes",
+    "prediction_problem",
+    "check_model_horizons",
+    "predict_saved_model",
     "apply_artifact_name",
     "apply_to_run",
     "apply_model",
@@ -60,6 +73,10 @@ SIGNAL_SECTIONS = ("ingest", "gearbox", "campaign", "sensors", "filter")
 #: Config sections the torque stage reads: the probable torques Td, TL (eqs 6.3, 6.5), targets
 #: of the fit models and the TL input of the complete model.
 TORQUE_SECTIONS = ("pump", "motor", "torque", "efficiency", "inertia", "friction")
+
+#: Config sections the observer of a complete model's k-step predictions reads (its noises
+#: and substeps): the predictions are made with the config in use's.
+OBSERVER_SECTIONS = ("observer",)
 
 #: Length of a model's id: the first hex digits of its artifact's SHA-256.
 ID_LENGTH = 12
@@ -84,6 +101,9 @@ class SavedModel:
         For a fit: its models (``fitted[target][family]``, in SI) and inputs.
     complete : CompleteModel or None
         For a complete model.
+    basis : PredictionBasis or None
+        For a complete model whose file stores it: what its k-step predictions need of the
+        training runs.
     """
 
     path: Path
@@ -94,6 +114,7 @@ class SavedModel:
     config: dict[str, Any] = field(default_factory=dict, repr=False)
     fit: FitReport | None = field(default=None, repr=False)
     complete: CompleteModel | None = field(default=None, repr=False)
+    basis: PredictionBasis | None = field(default=None, repr=False)
 
     @property
     def id(self) -> str:
@@ -128,8 +149,11 @@ class AppliedRun:
     ``scores`` are the JSON's: for a fit ``{target: {family: {fit_percent, rmse, mode,
     initial, samples, stable}}}`` as ``hstid fit``'s ``scores[run]``; for a complete model
     ``{p, n_p, n_m, rmse, T_d_model_fit_percent, stable, initial_state}`` as ``hstid
-    validate``'s per run. ``compared[target][family]`` (a fit) holds each model's
-    score and free run; ``validation`` (a complete model) the simulated and measured signals.
+    validate``'s per run, with horizons also its ``prediction`` (``{<h>: scores}``, None
+    where the run was not predicted). ``compared[target][family]`` (a fit) holds each model's
+    score and free run; ``validation`` (a complete model) the simulated and measured signals;
+    ``predictions`` (a complete model, with horizons) the run's k-step predictions and by what
+    was skipped why.
     """
 
     run: str
@@ -139,12 +163,14 @@ class AppliedRun:
         default_factory=dict, repr=False
     )
     validation: Any = field(default=None, repr=False)
+    predictions: ModelPredictions | None = field(default=None, repr=False)
     path: Path | None = None
 
     def datasets(self) -> dict[str, tuple[np.ndarray, str]]:
         """The arrays of the apply artifact: ``t`` [s] and the simulated signals (a fit:
         ``<target>/<family>`` [N·m]; a complete model: ``p`` [Pa], ``omega_p``, ``omega_m``
-        [rad/s])."""
+        [rad/s], and the k-step predictions under ``prediction/``, as ``validate.h5`` holds
+        them per run)."""
         out: dict[str, tuple[np.ndarray, str]] = {"t": (np.asarray(self.t), "s")}
         for target, fams in self.compared.items():
             for family, (_, c) in fams.items():
@@ -154,6 +180,20 @@ class AppliedRun:
             out["p"] = (sim["p"], "Pa")
             out["omega_p"] = (sim["n_p"], "rad/s")
             out["omega_m"] = (sim["n_m"], "rad/s")
+        for pr in self.predictions.runs if self.predictions is not None else []:
+            out.update(prediction_datasets(pr, "prediction"))
+        return out
+
+    def attrs(self, model: SavedModel) -> dict[str, Any]:
+        """The attributes of the apply artifact: the run, the model, the scores and, with
+        predictions, their horizons, black boxes and skips (as ``validate.h5``'s)."""
+        out: dict[str, Any] = {"run": self.run, "model": model.record(), "scores": self.scores}
+        if self.predictions is None:
+            return out
+        if self.predictions.runs or not _every_run(self.predictions):
+            out.update(prediction_attrs(self.predictions))
+        else:
+            out["prediction_skipped"] = dict(self.predictions.skipped)
         return out
 
 
@@ -189,6 +229,7 @@ def read_model(path: str | Path) -> SavedModel:
         model.fit = read_fit_report(art)
     else:
         model.complete = read_complete_model(art)
+        model.basis = read_prediction_basis(art)
     return model
 
 
@@ -215,17 +256,90 @@ def model_config_notes(model: SavedModel, config: Config) -> list[str]:
             f"{model.path}: the model was made with other {_sections(signals)} than the config in "
             f"use ({config.source}), so it would see other signals; give its config with --config"
         )
+    notes = []
     torque = [s for s in differ if s in TORQUE_SECTIONS]
-    if not torque:
-        return []
-    return [
-        f"the config in use differs from the model's in {_sections(torque)}: the probable "
-        "torques Td, TL are back-calculated with the config in use, not as in training"
-    ]
+    if torque:
+        notes.append(
+            f"the config in use differs from the model's in {_sections(torque)}: the probable "
+            "torques Td, TL are back-calculated with the config in use, not as in training"
+        )
+    observer = [s for s in differ if s in OBSERVER_SECTIONS]
+    if observer and model.complete is not None:
+        notes.append(
+            f"the config in use differs from the model's in {_sections(observer)}: the k-step "
+            "predictions' observer runs with the config in use's settings"
+        )
+    return notes
 
 
 def _sections(names: list[str]) -> str:
     return ", ".join(f"[{s}]" for s in names)
+
+
+#: Key of a skip that concerns every run (as ``validate.h5`` records it).
+EVERY_RUN = "every run"
+
+
+def prediction_problem(model: SavedModel, config: Config) -> str | None:
+    """Why a complete model's k-step predictions cannot be made on any run, in one line: its
+    file stores no :class:`~hstid.stages.greybox.PredictionBasis`, or the observer cannot act
+    with one of its effects or of ``config``'s ``[greybox.effects]``
+    (:data:`~hstid.complete.observer.UNSUPPORTED_EFFECTS`); None if they can."""
+    if model.basis is None:
+        return (
+            f"{model.path} stores no prediction basis (the training runs' torque means and "
+            "black-box signals): written by an older hstid or without the runs' ingest "
+            "artifacts; `hstid greybox --force` on the training runs stores it"
+        )
+    for name in model.complete.effects:
+        if name in UNSUPPORTED_EFFECTS:
+            return f"{model.path}: effect {name}: the observer cannot act with it: {UNSUPPORTED_EFFECTS[name]}"
+    return observer_effects_problem(config)
+
+
+def check_model_horizons(model: SavedModel, horizons: Sequence[tuple[str, float]]) -> None:
+    """Refuse horizons that are not whole numbers of the training runs' sample interval (as
+    ``hstid validate`` does before its estimate); nothing to check for a model without
+    predictions."""
+    if model.basis is not None:
+        horizon_samples(horizons, model.basis.dt)
+
+
+def predict_saved_model(
+    model: SavedModel,
+    runs: Mapping[str, Run],
+    ingested: Mapping[str, Run],
+    config: Config,
+    horizons: Sequence[tuple[str, float]],
+    blackboxes: tuple[list, dict[str, str]] | None = None,
+) -> ModelPredictions:
+    """The k-step predictions of a complete model on ``runs`` (torque-stage) with ``ingested``
+    (their ingest-stage runs) over ``horizons``, as ``hstid validate`` makes them
+    (:func:`~hstid.stages.predict.predict_complete_model`), from the model's stored
+    :class:`~hstid.stages.greybox.PredictionBasis`: the observer's torque means, the black
+    boxes estimated on the training runs' signals (``blackboxes``: those of
+    :func:`~hstid.stages.predict.signal_blackboxes` if already estimated). Where
+    :func:`prediction_problem` says why nothing can be predicted, no run is, the reason under
+    :data:`EVERY_RUN`."""
+    problem = prediction_problem(model, config)
+    if problem is not None:
+        return ModelPredictions(list(horizons), [], [], {EVERY_RUN: problem})
+    basis = model.basis
+    boxes, skipped = blackboxes or signal_blackboxes(basis.blackbox_signals, horizons, basis.dt)
+    return predict_observed_runs(
+        model.complete,
+        runs,
+        ingested,
+        config,
+        horizons,
+        boxes,
+        skipped=skipped,
+        means=(basis.tl_mean, basis.td_mean),
+    )
+
+
+def _every_run(predictions: ModelPredictions) -> bool:
+    return EVERY_RUN in predictions.skipped
 
 
 def apply_artifact_name(model: SavedModel) -> str:
@@ -233,9 +347,13 @@ def apply_artifact_name(model: SavedModel) -> str:
     return f"apply-{model.id}.h5"
 
 
-def apply_to_run(model: SavedModel, name: str, run: Run) -> AppliedRun:
+def apply_to_run(
+    model: SavedModel, name: str, run: Run, predictions: ModelPredictions | None = None
+) -> AppliedRun:
     """Score ``model`` on the torque-stage run ``run`` (named ``name``) as the command that
-    made the model scores its own runs."""
+    made the model scores its own runs; a complete model's ``predictions`` of the run
+    (:func:`predict_saved_model`) give its ``prediction`` scores (None where it was not
+    predicted)."""
     if model.fit is not None:
         applied = AppliedRun(name, run.t, {})
         for target, fams in model.fit.fitted.items():
@@ -246,7 +364,10 @@ def apply_to_run(model: SavedModel, name: str, run: Run) -> AppliedRun:
                 applied.scores.setdefault(target, {})[family] = score.record()
         return applied
     (v,) = validate_runs(model.complete, {name: run})
-    return AppliedRun(name, run.t, v.to_dict(), validation=v)
+    applied = AppliedRun(name, run.t, v.to_dict(), validation=v, predictions=predictions)
+    if predictions is not None:
+        applied.scores["prediction"] = predictions.scores().get(name)
+    return applied
 
 
 def apply_model(
@@ -258,8 +379,11 @@ def apply_model(
     parents: Mapping[str, Path],
     command: str | None = None,
     on_run: Callable[[str], None] | None = None,
+    horizons: Sequence[tuple[str, float]] | None = None,
+    ingested: Mapping[str, tuple[Run, Path]] | None = None,
 ) -> list[AppliedRun]:
-    """Score ``model`` on every run and write ``W/<run>/`` + :func:`apply_artifact_name` for each.
+    """Score ``model`` on every run and write ``W/<run>/`` + :func:`apply_artifact_name` for each;
+    a complete model with ``horizons`` also k-step predicts each run (:func:`predict_saved_model`).
 
     Parameters
     ----------
@@ -275,19 +399,42 @@ def apply_model(
         Recorded in the artifacts.
     on_run : callable (run name), optional
         Called after each run is written (a progress bar).
+    horizons : sequence of (str, float), optional
+        Prediction horizons (:func:`~hstid.stages.predict.check_horizons`) of a complete model;
+        None predicts nothing (ignored for a fit).
+    ingested : mapping of str -> (Run, Path), optional
+        Each run's ingest-stage run and artifact (the observer's speed readings), needed with
+        ``horizons``; the artifact is recorded as a parent of a predicted run.
     """
+    predicts = horizons is not None and model.complete is not None
+    if predicts and ingested is None:
+        raise ValueError("predictions need the ingest-stage runs (ingested)")
+    problem = prediction_problem(model, config) if predicts else None
+    boxes = (
+        signal_blackboxes(model.basis.blackbox_signals, horizons, model.basis.dt)
+        if predicts and problem is None
+        else None
+    )
     out = []
     for name, run in runs.items():
-        applied = apply_to_run(model, name, run)
+        predictions = (
+            predict_saved_model(
+                model, {name: run}, {name: ingested[name][0]}, config, horizons, boxes
+            )
+            if predicts
+            else None
+        )
+        applied = apply_to_run(model, name, run, predictions)
         path = Path(workdir) / name / apply_artifact_name(model)
         model_parent = parent_record(model.path, path, sha256=model.sha256, schema=model.schema)
+        own = [ingested[name][1]] if predictions is not None and predictions.runs else []
         write_artifact(
             path,
             stage="apply",
             datasets=applied.datasets(),
-            attrs={"run": name, "model": model.record(), "scores": applied.scores},
+            attrs=applied.attrs(model),
             config=config,
-            parents=[model_parent, parents[name]],
+            parents=[model_parent, parents[name], *own],
             command=command,
             compress=True,
         )

@@ -29,6 +29,7 @@ __all__ = [
     "read_run",
     "run_of",
     "results_to_pandas",
+    "speed_reading_rates",
 ]
 
 
@@ -82,6 +83,15 @@ def results_to_pandas(results: list[StageResult]):
 def run_artifact_path(workdir: str | Path, run: str, stage: str) -> Path:
     """``WORKDIR/<run>/<stage>.h5``."""
     return Path(workdir) / run / f"{stage}.h5"
+
+
+def speed_reading_rates(config: Config) -> dict[str, float]:
+    """The rates [Hz] at which new ωp and ωm readings arrive (``[filter.channels]``'s
+    ``hold_rate_hz``), by state name: what the observer reads the held speeds at (§5.2.3)."""
+    return {
+        "omega_p": config.filter.channels.n_p.hold_rate_hz,
+        "omega_m": config.filter.channels.n_m.hold_rate_hz,
+    }
 
 
 def skip_key(**inputs: Any) -> str:

@@ -12,6 +12,7 @@ bit for bit like the model that was estimated.
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -26,6 +27,8 @@ from ..complete.model import (
     estimate_complete_model,
     estimate_complete_model_ml,
 )
+from ..complete.predict import run_blackbox_signals
+from ..complete.runs import observer_readings, torque_means
 from ..config import Config
 from ..data import Run
 from ..errors import InputError
@@ -41,16 +44,19 @@ from ..io.artifacts import (
 )
 from ..physics.effects import EFFECT_PARAM_NAMES, effect_vector, effects_from_vector
 from ..physics.params import HstParams
-from .common import rebuilt_or_none, reusable, skip_key
+from .common import rebuilt_or_none, reusable, skip_key, speed_reading_rates
 from .fit import model_array_units
 
 __all__ = [
     "GREYBOX_SECTIONS",
     "ML_SECTIONS",
+    "PredictionBasis",
     "build_complete_model",
     "greybox_skip_key",
     "params_record",
+    "prediction_basis",
     "read_complete_model",
+    "read_prediction_basis",
     "write_greybox_artifact",
 ]
 
@@ -149,6 +155,9 @@ def build_complete_model(
         Simulation error (:func:`~hstid.complete.model.estimate_complete_model`) or maximum likelihood through the
         observer (:func:`~hstid.complete.model.estimate_complete_model_ml`, which needs
         ``ingested``, the ingest runs of the training runs).
+    ingested : mapping of str -> Run, optional
+        Ingest-stage runs by name. With the training runs among them, ``out_path`` also holds
+        the model's :class:`PredictionBasis` (what ``hstid apply`` predicts with).
 
     Returns
     -------
@@ -182,8 +191,13 @@ def build_complete_model(
     else:
         model = estimate_complete_model(runs, config, train=train, on_iteration=on_iteration)
     if out_path is not None:
+        basis = (
+            prediction_basis(model, runs, ingested, config)
+            if ingested is not None and all(r in ingested for r in train)
+            else None
+        )
         model.path = write_greybox_artifact(
-            model, config, out_path, parents=parents, command=command, key=key
+            model, config, out_path, parents=parents, command=command, key=key, basis=basis
         )
     return model
 
@@ -326,10 +340,13 @@ def write_greybox_artifact(
     parents: Sequence[ParentRecord | Path],
     command: str | None,
     key: str | None = None,
+    basis: PredictionBasis | None = None,
 ) -> Path:
     """``greybox.h5``: estimates with uncertainty, correlations, cost history, the Td model (and
-    the TL model), the TL policy, the effects switched on and the effect vector, and the skip
-    key ``key`` (:func:`greybox_skip_key`) if given."""
+    the TL model), the TL policy, the effects switched on and the effect vector, the skip key
+    ``key`` (:func:`greybox_skip_key`) and the prediction basis ``basis`` if given
+    (:func:`prediction_basis_record`); gzip-compressed (the basis holds the training runs'
+    black-box signals)."""
     r = model.result
     datasets = {
         # Entry (i, j) has the unit of parameter i times that of parameter j (attribute parameter_units).
@@ -383,6 +400,10 @@ def write_greybox_artifact(
     }
     if key is not None:
         attrs["skip_key"] = key
+    if basis is not None:
+        record, arrays = prediction_basis_record(basis)
+        attrs["prediction_basis"] = record
+        datasets.update(arrays)
     write_artifact(
         out,
         stage="greybox",
@@ -391,6 +412,7 @@ def write_greybox_artifact(
         config=config,
         parents=list(parents),
         command=command,
+        compress=True,
     )
     return out
 
@@ -424,6 +446,97 @@ def _tl_description(model: CompleteModel) -> str:
     if model.consistent_T_L:
         return "eq 6.5 recomputed with the model's own parameters, inertia term included"
     return "the torque stage's probable TL (eq 6.5 with the config's parameters)"
+
+
+#: Units of the columns of a training run's black-box signals (``prediction_basis/blackbox/<run>``).
+BLACKBOX_SIGNAL_UNITS = "Pa,rad/s,rad/s,m^3/rad,m^3/rad"
+
+
+@dataclass
+class PredictionBasis:
+    """What the observer's k-step predictions with a complete model need of its training runs
+    (``hstid validate`` computes it from the runs; ``greybox.h5`` stores it for ``hstid
+    apply``).
+
+    Attributes
+    ----------
+    tl_mean, td_mean : float
+        Means of the probable TL and Td over the training runs (eqs 6.5, 6.3 with the model's
+        parameters, :func:`~hstid.complete.runs.torque_means`) [N·m]: what the observer's
+        Gauss–Markov torques revert to.
+    dt : float
+        Sample interval of the first training run [s]: the black boxes' horizons are counted
+        in it.
+    train : list of str
+        The training runs, in the order of ``blackbox_signals``.
+    blackbox_signals : list of ndarray (n, 5)
+        Each training run's black-box signals (:func:`~hstid.complete.predict.run_blackbox_signals`:
+        p [Pa], held ωp and ωm readings [rad/s], Dp and Dm [m³/rad]): the persistence-beating
+        ARX baseline is estimated on them for every horizon asked for.
+    """
+
+    tl_mean: float
+    td_mean: float
+    dt: float
+    train: list[str]
+    blackbox_signals: list[np.ndarray] = field(repr=False)
+
+
+def prediction_basis(
+    model: CompleteModel, runs: Mapping[str, Run], ingested: Mapping[str, Run], config: Config
+) -> PredictionBasis:
+    """The :class:`PredictionBasis` of ``model`` from its training runs (torque-stage ``runs``
+    and ``ingested`` runs by name, the speed readings at ``[filter.channels]``' rates), as
+    ``hstid validate`` computes it."""
+    train = [runs[r] for r in model.train]
+    r = model.result
+    tl_mean, td_mean = torque_means(
+        r.params,
+        train,
+        pump_gain=float(r.pump.get("pump_gain", 1.0)),
+        pump_offset=float(r.pump.get("pump_offset", 0.0)),
+    )
+    rates = speed_reading_rates(config)
+    signals = [
+        run_blackbox_signals(run, observer_readings(run, ingested[run.name], rates))
+        for run in train
+    ]
+    return PredictionBasis(tl_mean, td_mean, 1.0 / train[0].fs, list(model.train), signals)
+
+
+def prediction_basis_record(
+    basis: PredictionBasis,
+) -> tuple[dict[str, Any], dict[str, tuple[np.ndarray, str]]]:
+    """The ``prediction_basis`` attribute and the ``prediction_basis/blackbox/<run>`` datasets of
+    a ``greybox.h5`` (:func:`read_prediction_basis` reads them back)."""
+    record = {
+        "T_L_mean": basis.tl_mean,
+        "T_d_mean": basis.td_mean,
+        "dt": basis.dt,
+        "train": list(basis.train),
+        "blackbox_signals": ["p", "omega_p (held reading)", "omega_m (held reading)", "D_p", "D_m"],
+    }
+    arrays = {
+        f"prediction_basis/blackbox/{run}": (np.asarray(s, dtype=float), BLACKBOX_SIGNAL_UNITS)
+        for run, s in zip(basis.train, basis.blackbox_signals)
+    }
+    return record, arrays
+
+
+def read_prediction_basis(art: Artifact) -> PredictionBasis | None:
+    """The :class:`PredictionBasis` a ``greybox.h5`` (read with its datasets) stores; None for
+    one written without it (by an older hstid, or without the training runs' ingest runs)."""
+    record = art.attrs.get("prediction_basis")
+    if record is None:
+        return None
+    train = list(record["train"])
+    return PredictionBasis(
+        float(record["T_L_mean"]),
+        float(record["T_d_mean"]),
+        float(record["dt"]),
+        train,
+        [np.asarray(art.datasets[f"prediction_basis/blackbox/{r}"], dtype=float) for r in train],
+    )
 
 
 def params_record(result) -> dict[str, dict[str, Any]]:

@@ -38,7 +38,7 @@ from ..complete.observer import (
     observability,
     run_observer,
 )
-from ..complete.runs import observer_inputs, observer_readings
+from ..complete.runs import observer_inputs, observer_readings, torque_means
 from ..config import Config
 from ..complete.model import observer_noise_from_config
 from ..configure import hst_params_from_config
@@ -49,7 +49,7 @@ from ..physics.effects import EFFECT_PARAM_NAMES, effect_vector
 from ..physics.params import SCALAR_NAMES, HstParams
 from ..units import PA_PER_BAR
 from ..validation.metrics import fit_percent
-from .common import read_run, run_artifact_path
+from .common import read_run, run_artifact_path, speed_reading_rates
 from .fit import fit_run_name
 from .greybox import build_complete_model
 from .pipeline import chain_runs, prepare_runs
@@ -58,7 +58,6 @@ __all__ = [
     "ObserveRun",
     "observe_files",
     "truth_beside",
-    "torque_means",
     "observer_model",
     "observe_run",
     "score_run",
@@ -90,31 +89,19 @@ class ObserveRun:
     scores: dict[str, Any]
 
 
-def torque_means(
-    params, runs: Sequence[Run], *, pump_gain: float = 1.0, pump_offset: float = 0.0
-) -> tuple[float, float]:
-    """Mean TL and Td [N·m] over ``runs``: eqs 6.5 and 6.3 (§6.4) with ``params``, inertia left out.
-
-    ``TL = ηtm Dm Δp − μm ωm − Km sign ωm``, ``Td = μp ωp + Kp sign ωp + Dp Δp / ηtp`` with the
-    pump displacement corrected as the model uses it (``pump_gain · Dp + pump_offset · Dp_max``).
-    """
-    tl, td = [], []
-    for r in runs:
-        s = r.signals
-        dp, wp, wm = s["dp"], s["omega_p"], s["omega_m"]
-        d_p = np.clip(pump_gain * s["D_p"] + pump_offset * params.D_p_max, 0.0, params.D_p_max)
-        tl.append(params.eta_tm * s["D_m"] * dp - params.mu_m * wm - params.K_m * np.sign(wm))
-        td.append(params.mu_p * wp + params.K_p * np.sign(wp) + d_p * dp / params.eta_tp)
-    return float(np.mean(np.concatenate(tl))), float(np.mean(np.concatenate(td)))
-
-
 def observer_model(
-    config: Config, dt: float, train_runs: Sequence[Run], complete_model=None
+    config: Config,
+    dt: float,
+    train_runs: Sequence[Run],
+    complete_model=None,
+    *,
+    means: tuple[float, float] | None = None,
 ) -> ObserverModel:
     """The observer's model: the grey-box estimate's parameters, pump-map correction and effect
     vector (or the config's nominal parameters and ``[greybox.effects]`` when ``complete_model``
     is None), ``[observer]``'s noises (a maximum-likelihood estimate's own noise intensities
-    instead), the torque means of :func:`torque_means` over ``train_runs``."""
+    instead), the torque means of :func:`~hstid.complete.runs.torque_means` over ``train_runs``
+    (``means``, TL and Td [N·m], instead when given: those a saved model recorded)."""
     check_observer_effects(config)
     if complete_model is not None:
         params = complete_model.result.params
@@ -124,7 +111,11 @@ def observer_model(
     else:
         params, gain, offset = hst_params_from_config(config), 1.0, 0.0
         effects = effect_vector(config.greybox.effect_objects())
-    tl_mean, td_mean = torque_means(params, train_runs, pump_gain=gain, pump_offset=offset)
+    tl_mean, td_mean = (
+        means
+        if means is not None
+        else torque_means(params, train_runs, pump_gain=gain, pump_offset=offset)
+    )
     noise = observer_noise_from_config(config)
     if complete_model is not None and complete_model.method == "ml":
         noise = ObserverNoise(**complete_model.result.info["noise"])
@@ -171,11 +162,7 @@ def observe_run(
     tl_truth: np.ndarray | None = None,
 ) -> ObserveRun:
     """Filter and smooth one run, measure its observability and score it (:func:`score_run`)."""
-    rates = {
-        "omega_p": config.filter.channels.n_p.hold_rate_hz,
-        "omega_m": config.filter.channels.n_m.hold_rate_hz,
-    }
-    readings = observer_readings(run, ingested, rates)
+    readings = observer_readings(run, ingested, speed_reading_rates(config))
     with np.errstate(all="ignore"):
         res = run_observer(model, observer_inputs(run), readings, measure=measure)
     obs = observability(
@@ -458,7 +445,7 @@ def observe_files(
     complete, gb_path = None, None
     if not nominal:
         gb_path = workdir / fit_run_name(train) / "greybox.h5"
-        ingested = chain_runs(chains, "ingest") if method == "ml" else None
+        ingested = chain_runs(chains, "ingest")  # the ML estimate and the prediction basis
         complete = build_complete_model(
             runs,
             config,

@@ -36,12 +36,11 @@ from ..complete.observer import (
 )
 from ..complete.predict import (
     BlackBoxPredictor,
-    blackbox_signals,
     fit_blackbox,
-    held_readings,
     horizon_steps,
     observer_predictions,
     persistence,
+    run_blackbox_signals,
     score_horizon,
 )
 from ..complete.runs import observer_inputs, observer_readings
@@ -49,7 +48,7 @@ from ..config import Config
 from ..data import Run
 from ..errors import InputError
 from ..io.artifacts import ParentRecord, read_header
-from .common import read_run, run_artifact_path
+from .common import read_run, run_artifact_path, speed_reading_rates
 from .observe import model_of_record, observe_files, observe_run, observer_model, write_run_artifact
 
 #: The horizons ``hstid validate`` predicts over unless told (``--horizon``) [s].
@@ -61,13 +60,14 @@ __all__ = [
     "check_horizons",
     "horizon_samples",
     "run_readings",
-    "run_blackbox_signals",
     "fit_blackboxes",
     "horizon_blackboxes",
     "available_blackboxes",
+    "signal_blackboxes",
     "predict_run",
     "ModelPredictions",
     "predict_complete_model",
+    "predict_observed_runs",
     "write_predict_artifact",
     "predict_files",
 ]
@@ -126,21 +126,9 @@ def horizon_samples(horizons: Sequence[tuple[str, float]], dt: float) -> np.ndar
 
 
 def run_readings(run: Run, ingested: Run, config: Config) -> ObserverReadings:
-    """The observer's readings of one run (:func:`~hstid.stages.observe.observer_readings`
+    """The observer's readings of one run (:func:`~hstid.complete.runs.observer_readings`
     with the speed channels' reading rates of ``[filter.channels]``)."""
-    rates = {
-        "omega_p": config.filter.channels.n_p.hold_rate_hz,
-        "omega_m": config.filter.channels.n_m.hold_rate_hz,
-    }
-    return observer_readings(run, ingested, rates)
-
-
-def run_blackbox_signals(run: Run, readings: ObserverReadings) -> np.ndarray:
-    """The black box's signals of one run (:func:`~hstid.complete.predict.blackbox_signals`):
-    the pressure reading, the speed readings held from their arrival, Dp and Dm."""
-    held = held_readings(readings.y[:, 1:], readings.mask[:, 1:])
-    s = run.signals
-    return blackbox_signals(readings.y[:, 0], held, s["D_p"], s["D_m"])
+    return observer_readings(run, ingested, speed_reading_rates(config))
 
 
 def fit_blackboxes(train_signals: Sequence[np.ndarray], steps: Sequence[int]) -> list:
@@ -172,8 +160,17 @@ def available_blackboxes(
     """:func:`horizon_blackboxes` where a horizon's black box cannot be estimated (training runs
     too short for it) is None instead of refused: the black boxes, and by what was skipped
     (``"blackbox at <h> s"``) why, in one line."""
-    steps = horizon_samples(horizons, 1.0 / runs[train[0]].fs)
     signals = [run_blackbox_signals(runs[r], readings[r]) for r in train]
+    return signal_blackboxes(signals, horizons, 1.0 / runs[train[0]].fs)
+
+
+def signal_blackboxes(
+    signals: Sequence[np.ndarray], horizons: Sequence[tuple[str, float]], dt: float
+) -> tuple[list[BlackBoxPredictor | None], dict[str, str]]:
+    """What :func:`available_blackboxes` gives, from the training runs' black-box signals
+    (:func:`~hstid.complete.predict.run_blackbox_signals`) and their sample interval ``dt``
+    [s] (each horizon in its samples): a saved model's record of them."""
+    steps = horizon_samples(horizons, dt)
     out: list[BlackBoxPredictor | None] = []
     skipped: dict[str, str] = {}
     for (label, _), k in zip(horizons, steps):
@@ -419,19 +416,52 @@ def predict_complete_model(
     """
     readings = {r: run_readings(run, ingested[r], config) for r, run in runs.items()}
     blackboxes, skipped = available_blackboxes(runs, readings, train, horizons)
-    train_runs = [runs[r] for r in train]
+    return predict_observed_runs(
+        complete,
+        runs,
+        ingested,
+        config,
+        horizons,
+        blackboxes,
+        skipped=skipped,
+        readings=readings,
+        train_runs=[runs[r] for r in train],
+        on_run=on_run,
+    )
+
+
+def predict_observed_runs(
+    complete: CompleteModel,
+    runs: Mapping[str, Run],
+    ingested: Mapping[str, Run],
+    config: Config,
+    horizons: Sequence[tuple[str, float]],
+    blackboxes: Sequence[BlackBoxPredictor | None],
+    *,
+    skipped: Mapping[str, str] | None = None,
+    readings: Mapping[str, ObserverReadings] | None = None,
+    train_runs: Sequence[Run] = (),
+    means: tuple[float, float] | None = None,
+    on_run=None,
+) -> ModelPredictions:
+    """:func:`predict_complete_model` with the black boxes given (one per horizon, None where
+    skipped, as ``skipped`` says why): each run observed and predicted, its observer's torque
+    means those of ``train_runs`` or ``means`` (TL, Td [N·m], a saved model's record; see
+    :func:`~hstid.stages.observe.observer_model`). ``readings`` by run, if already read."""
+    skipped = dict(skipped or {})
     out = []
     for name, run in runs.items():
-        model = observer_model(config, 1.0 / run.fs, train_runs, complete)
+        model = observer_model(config, 1.0 / run.fs, train_runs, complete, means=means)
         problems = _unpredictable(run, horizons)
         skipped.update(problems)
         if name not in problems:
             ob = observe_run(model, run, ingested[name], config)
             x_filt = ob.result.filtered.x_filt
-            out.append(predict_run(model, x_filt, run, readings[name], horizons, blackboxes))
+            own = readings[name] if readings else run_readings(run, ingested[name], config)
+            out.append(predict_run(model, x_filt, run, own, horizons, blackboxes))
         if on_run:
             on_run(name)
-    return ModelPredictions(list(horizons), out, blackboxes, skipped)
+    return ModelPredictions(list(horizons), out, list(blackboxes), skipped)
 
 
 def _unpredictable(run: Run, horizons: Sequence[tuple[str, float]]) -> dict[str, str]:

@@ -23,9 +23,15 @@ from ..data import Run
 from ..io.artifacts import ParentRecord, parent_record, write_artifact
 from .common import keyed_path, skip_key
 from .observe import observer_effects_problem
-from .predict import ModelPredictions, predict_complete_model
+from .predict import ModelPredictions, PredictRun, predict_complete_model
 
-__all__ = ["validate_complete_model", "validate_key", "write_validate_artifact"]
+__all__ = [
+    "validate_complete_model",
+    "validate_key",
+    "write_validate_artifact",
+    "prediction_datasets",
+    "prediction_attrs",
+]
 
 
 def validate_complete_model(
@@ -160,7 +166,7 @@ def write_validate_artifact(
         attrs["producer_key"] = key
     if predictions is not None:
         datasets.update(_prediction_datasets(predictions))
-        attrs.update(_prediction_attrs(predictions))
+        attrs.update(prediction_attrs(predictions))
     elif prediction_skipped:
         attrs["prediction_skipped"] = dict(prediction_skipped)
     write_artifact(
@@ -179,16 +185,28 @@ def write_validate_artifact(
 def _prediction_datasets(predictions: ModelPredictions) -> dict[str, tuple[np.ndarray, str]]:
     out: dict[str, tuple[np.ndarray, str]] = {}
     for pr in predictions.runs:
-        for i, label in enumerate(pr.labels):
-            g = f"{pr.run}/prediction/horizon_{label}"
-            for s in ("p", "omega_p", "omega_m"):
-                out[f"{g}/{s}"] = (pr.predictions[i, :, STATES.index(s)], STATE_UNITS[s])
-            out[f"{g}/persistence"] = (pr.persistence[i], "Pa")
-            out[f"{g}/blackbox"] = (pr.blackbox[i], "Pa")
+        out.update(prediction_datasets(pr, f"{pr.run}/prediction"))
     return out
 
 
-def _prediction_attrs(predictions: ModelPredictions) -> dict:
+def prediction_datasets(pr: PredictRun, group: str) -> dict[str, tuple[np.ndarray, str]]:
+    """One run's predictions as datasets under ``group``: per horizon
+    ``horizon_<h>/{p,omega_p,omega_m}`` (the model's), ``persistence`` and ``blackbox`` (p [Pa],
+    NaN where its black box was skipped)."""
+    out: dict[str, tuple[np.ndarray, str]] = {}
+    for i, label in enumerate(pr.labels):
+        g = f"{group}/horizon_{label}"
+        for s in ("p", "omega_p", "omega_m"):
+            out[f"{g}/{s}"] = (pr.predictions[i, :, STATES.index(s)], STATE_UNITS[s])
+        out[f"{g}/persistence"] = (pr.persistence[i], "Pa")
+        out[f"{g}/blackbox"] = (pr.blackbox[i], "Pa")
+    return out
+
+
+def prediction_attrs(predictions: ModelPredictions) -> dict:
+    """The attributes of ``predictions`` in an artifact: the horizons (s, as written, in
+    samples), the scores by run and horizon, the black boxes, what was skipped and why, and
+    what predicted."""
     labels = [label for label, _ in predictions.horizons]
     steps = predictions.runs[0].steps if predictions.runs else []
     return {

@@ -13,6 +13,8 @@ from typer.testing import CliRunner
 from hstid.cli import app
 from hstid.config import default_config_path
 from hstid.io.artifacts import file_sha256, read_artifact
+from hstid.stages.common import recorded_config
+from hstid.stages.greybox import read_complete_model, write_greybox_artifact
 
 ROOT = Path(__file__).resolve().parents[2]
 DATA = ROOT / "datasets" / "virtual-840"
@@ -80,7 +82,6 @@ def test_a_fit_applied_to_a_run_scores_it_as_fit_did(trained, tmp_path):
     assert [Path(p.path).name for p in art.parents] == ["fit-armax.h5", "torque.h5"]
     assert art.parents[0].sha256 == file_sha256(model)
     assert all(len(line) <= 80 for line in result.stdout.splitlines())
-    assert "total time:" in result.stderr
 
 
 def test_a_complete_model_applied_to_a_run_scores_it_as_validate_did(trained, tmp_path):
@@ -92,17 +93,54 @@ def test_a_complete_model_applied_to_a_run_scores_it_as_validate_did(trained, tm
     )
     assert result.exit_code == 0, result.output
     data = json.loads(out.read_text())
+    # The free-run and the k-step prediction scores (model, persistence and the black box
+    # estimated on the training run, from what greybox.h5 stores of it) as validate gave them.
     expected = dict(trained["validate"]["run_05"])
-    # validate's k-step prediction scores need the training runs (the black-box baseline);
-    # apply gives the free-run scores.
     expected.pop("greybox_skipped")
-    expected.pop("prediction")
+    assert set(expected["prediction"]) == {"0.1", "0.5", "1.0"}
+    assert expected["prediction"]["0.5"]["blackbox"] is not None
     assert data["model"]["kind"] == "greybox" and data["runs"] == {"run_05": expected}
+    assert data["horizons_s"] == trained["validate"]["horizons_s"]
+    assert "prediction:" not in result.stderr
     ident = data["model"]["id"]
     assert [p.name for p in plots.iterdir()] == [f"apply-{ident}_run_05.png"]
     art = read_artifact(tmp_path / "new" / "run_05" / f"apply-{ident}.h5", "apply")
     assert art.units["p"] == "Pa" and art.units["omega_m"] == "rad/s"
+    assert art.units["prediction/horizon_0.5/blackbox"] == "Pa"
+    assert art.attrs["scores"] == data["runs"]["run_05"]
+    assert art.attrs["prediction"] == {"run_05": expected["prediction"]}
+    assert [Path(p.path).name for p in art.parents] == ["greybox.h5", "torque.h5", "ingest.h5"]
+    assert "k-step prediction" in result.stdout
     assert all(len(line) <= 80 for line in result.stdout.splitlines())
+
+
+def test_a_complete_model_predicts_over_the_horizons_asked_for(trained, tmp_path):
+    model = trained["work"] / "run_09" / "greybox.h5"
+    result = _apply(model, trained["files"], tmp_path / "w", "--horizon", "0.2", "--json", "-")
+    assert result.exit_code == 0, result.output
+    runs = json.loads(result.stdout)["runs"]
+    assert all(set(runs[r]["prediction"]) == {"0.2"} for r in ("run_05", "run_09"))
+    refused = _apply(model, trained["files"], tmp_path / "w2", "--horizon", "0.005")
+    assert refused.exit_code == 2 and "--horizon" in refused.stderr
+    assert not (tmp_path / "w2").exists()
+
+
+def test_a_greybox_file_without_its_prediction_basis_applies_without_predictions(trained, tmp_path):
+    art = read_artifact(trained["work"] / "run_09" / "greybox.h5", "greybox")
+    old = tmp_path / "old" / "greybox.h5"
+    old.parent.mkdir()
+    model = read_complete_model(art)
+    write_greybox_artifact(model, recorded_config(art), old, parents=art.parents, command=None)
+    assert "prediction_basis" not in read_artifact(old, "greybox").attrs
+    result = _apply(old, trained["files"][:1], tmp_path / "w", "--json", "-")
+    assert result.exit_code == 0, result.output
+    scores = json.loads(result.stdout)["runs"]["run_05"]
+    assert scores["prediction"] is None
+    assert scores["p"] == trained["validate"]["run_05"]["p"]  # the free run as before
+    said = [line for line in result.stderr.splitlines() if line.startswith("prediction:")]
+    assert len(said) == 1 and "stores no prediction basis" in said[0]
+    applied = read_artifact(tmp_path / "w" / "run_05" / f"apply-{file_sha256(old)[:12]}.h5")
+    assert "stores no prediction basis" in applied.attrs["prediction_skipped"]["every run"]
 
 
 def test_apply_writes_beside_the_models_and_never_over_them(trained):

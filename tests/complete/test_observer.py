@@ -28,7 +28,8 @@ from hstid.configure import hst_params_from_config
 from hstid.data import Run
 from hstid.errors import InputError
 from hstid.physics.params import HstParams
-from hstid.stages.observe import check_measure, score_run, torque_means
+from hstid.complete.runs import torque_means
+from hstid.stages.observe import check_measure, score_run
 
 DT = 0.01
 N = 3000  # 30 s at 100 Hz
