@@ -151,6 +151,18 @@ def torque_means(
 
     ``TL = ηtm Dm Δp − μm ωm − Km sign ωm``, ``Td = μp ωp + Kp sign ωp + Dp Δp / ηtp`` with the
     pump displacement corrected as the model uses it (``pump_gain · Dp + pump_offset · Dp_max``).
+
+    Parameters
+    ----------
+    params : HstParams
+        Transmission parameters (SI).
+    runs : sequence of Run
+        Torque-stage runs (SI signals ``dp`` [Pa], ``omega_p``, ``omega_m`` [rad/s], ``D_p``,
+        ``D_m`` [m³/rad]).
+    pump_gain : float
+        Gain of the pump-map correction [1].
+    pump_offset : float
+        Offset of the pump-map correction, a fraction of ``Dp_max`` [1].
     """
     tl, td = [], []
     for r in runs:

@@ -4,15 +4,15 @@ hstid estimates every black-box model on normalised signals, ũ_j = (u_j − ū_
 ỹ = (y − ȳ)/s_y (:class:`~hstid.estimators.scaling.ScaledModel`). The functions here fold
 that normalisation into the coefficients, so that the model reads as an equation in y and
 u_j in their SI units (Ljung 1999, eq. 4.33 for the polynomial forms; Billings 2013, §3.2
-for the NARX terms), the lags in samples:
+for the NARX terms), the lags in samples. :func:`in_si` gives, by the model's family:
 
-* :func:`polynomial_in_si` — ARX, ARMAX, OE: ``A(q) y(t) = Σ_j B_j(q)/F_j(q) u_j(t) + k +
+* ARX, ARMAX, OE: ``A(q) y(t) = Σ_j B_j(q)/F_j(q) u_j(t) + k +
   C(q)/D(q) e(t)`` with ``B_j^SI = (s_y/s_j) B_j`` (A, C, D, F are unchanged) and the
   constant ``k = A(1) ȳ − Σ_j B_j^SI(1)/F_j(1) ū_j``; ``B_j`` holds the delay as ``nk_j``
   leading zeros (MATLAB ``idpoly``'s convention).
-* :func:`narx_in_si` — polynomial NARX: every product of normalised factors expanded into
+* polynomial NARX: every product of normalised factors expanded into
   monomials of the SI signals and the coefficients of equal monomials summed.
-* :func:`network_in_si` — neural NARX: the weights as trained, with the one affine map from
+* neural NARX: the weights as trained, with the one affine map from
   each SI regressor to the network's input and from its output to SI (the fit's
   normalisation and the network's own composed).
 
@@ -33,7 +33,7 @@ from .neural import NeuralNarxModel
 from .polynomial import PolynomialModel
 from .scaling import ScaledModel
 
-__all__ = ["in_si", "polynomial_in_si", "narx_in_si", "network_in_si", "monomial_name"]
+__all__ = ["in_si", "monomial_name"]
 
 #: The polynomial model's equations, in words (q⁻¹ the backward shift by one sample).
 POLYNOMIAL_EQUATION = "A(q) y(t) = sum_j B_j(q)/F_j(q) u_j(t) + k + C(q)/D(q) e(t)"
@@ -49,13 +49,14 @@ def in_si(
     std_errors: Mapping[str, float | None] | None = None,
     noise_variance: float | None = None,
 ) -> dict[str, Any]:
-    """The model in SI terms, by its family (:func:`polynomial_in_si`, :func:`narx_in_si`,
-    :func:`network_in_si`).
+    """The model in SI terms, by its family (module docstring; what each form holds:
+    :func:`_polynomial_in_si`, :func:`_narx_in_si`, :func:`_network_in_si`).
 
     Parameters
     ----------
     model : ScaledModel
-        A fitted model and the normalisation it was estimated on.
+        A fitted model (a PolynomialModel, NarxModel or NeuralNarxModel) and the normalisation
+        it was estimated on.
     units : mapping of str -> str
         SI unit of each signal name (``"dp" -> "Pa"``).
     inputs : sequence of str
@@ -63,22 +64,24 @@ def in_si(
     output : str
         Name of the output signal.
     std_errors : mapping of str -> float, optional
-        Standard errors of the normalised parameters by name [1].
+        Standard errors of the normalised parameters by name (a polynomial model's ``a1``,
+        ``b2_1``; a NARX term's name) [1]; not used for a neural NARX.
     noise_variance : float, optional
-        Variance of the estimation residual in normalised units [1].
+        Variance of the estimation residual in normalised units [1]; not used for a neural
+        NARX.
     """
     inner = model.inner
     args = (model, units, list(inputs), output)
     if isinstance(inner, PolynomialModel):
-        return polynomial_in_si(*args, std_errors=std_errors, noise_variance=noise_variance)
+        return _polynomial_in_si(*args, std_errors=std_errors, noise_variance=noise_variance)
     if isinstance(inner, NarxModel):
-        return narx_in_si(*args, std_errors=std_errors, noise_variance=noise_variance)
+        return _narx_in_si(*args, std_errors=std_errors, noise_variance=noise_variance)
     if isinstance(inner, NeuralNarxModel):
-        return network_in_si(*args)
+        return _network_in_si(*args)
     raise TypeError(f"no SI form for a {type(inner).__name__}")
 
 
-def polynomial_in_si(
+def _polynomial_in_si(
     model: ScaledModel,
     units: Mapping[str, str],
     inputs: Sequence[str],
@@ -87,24 +90,8 @@ def polynomial_in_si(
     std_errors: Mapping[str, float | None] | None = None,
     noise_variance: float | None = None,
 ) -> dict[str, Any]:
-    """An ARX, ARMAX or OE model as ``A(q) y(t) = Σ_j B_j(q)/F_j(q) u_j(t) + k + C(q)/D(q) e(t)``
-    in SI (module docstring).
-
-    Parameters
-    ----------
-    model : ScaledModel
-        The fitted model (a PolynomialModel) and the normalisation it was estimated on.
-    units : mapping of str -> str
-        SI unit of each signal name.
-    inputs : sequence of str
-        Names of the input signals, in the model's order.
-    output : str
-        Name of the output signal.
-    std_errors : mapping of str -> float, optional
-        Standard errors of the normalised parameters by name (``a1``, ``b2_1``; a NARX
-        term's name) [1].
-    noise_variance : float, optional
-        Variance of the estimation residual in normalised units [1].
+    """:func:`in_si` of an ARX, ARMAX or OE model (its parameters there): the model as
+    ``A(q) y(t) = Σ_j B_j(q)/F_j(q) u_j(t) + k + C(q)/D(q) e(t)`` in SI (module docstring).
 
     Returns
     -------
@@ -164,7 +151,7 @@ def polynomial_in_si(
     }
 
 
-def narx_in_si(
+def _narx_in_si(
     model: ScaledModel,
     units: Mapping[str, str],
     inputs: Sequence[str],
@@ -173,24 +160,9 @@ def narx_in_si(
     std_errors: Mapping[str, float | None] | None = None,
     noise_variance: float | None = None,
 ) -> dict[str, Any]:
-    """A polynomial NARX model as ``y(k) = Σ_m c_m · Π_(s,l) s(k − l)`` in SI signals: the
-    normalised terms expanded and equal monomials summed.
-
-    Parameters
-    ----------
-    model : ScaledModel
-        The fitted model (a NarxModel) and the normalisation it was estimated on.
-    units : mapping of str -> str
-        SI unit of each signal name.
-    inputs : sequence of str
-        Names of the input signals, in the model's order.
-    output : str
-        Name of the output signal.
-    std_errors : mapping of str -> float, optional
-        Standard errors of the normalised parameters by name (``a1``, ``b2_1``; a NARX
-        term's name) [1].
-    noise_variance : float, optional
-        Variance of the estimation residual in normalised units [1].
+    """:func:`in_si` of a polynomial NARX model (its parameters there): the model as
+    ``y(k) = Σ_m c_m · Π_(s,l) s(k − l)`` in SI signals, the normalised terms expanded and
+    equal monomials summed.
 
     Returns
     -------
@@ -256,23 +228,12 @@ def narx_in_si(
     }
 
 
-def network_in_si(
+def _network_in_si(
     model: ScaledModel, units: Mapping[str, str], inputs: Sequence[str], output: str
 ) -> dict[str, Any]:
-    """A neural NARX model: the layers as trained and the affine maps that take each SI
-    regressor to the network's input, ``x = (r − offset)/scale``, and its output to SI,
-    ``y = output_offset + output_scale · z``.
-
-    Parameters
-    ----------
-    model : ScaledModel
-        The fitted model (a NeuralNarxModel) and the normalisation it was estimated on.
-    units : mapping of str -> str
-        SI unit of each signal name.
-    inputs : sequence of str
-        Names of the input signals, in the model's order.
-    output : str
-        Name of the output signal.
+    """:func:`in_si` of a neural NARX model (its parameters there): the layers as trained and
+    the affine maps that take each SI regressor to the network's input,
+    ``x = (r − offset)/scale``, and its output to SI, ``y = output_offset + output_scale · z``.
 
     Returns
     -------
