@@ -123,9 +123,8 @@ def apply(
     A fit (fit.h5) gets on each run the scores hstid fit gives its runs, a complete model
     (greybox.h5) the free-run and k-step prediction scores of hstid validate (a greybox.h5
     written without its training runs' prediction basis: free-run only). Each run's scores and
-    simulated signals
-    go to W/<run>/apply-<id>.h5, <id> the first 12 hex digits of the model file's SHA-256: never
-    over the model's own artifacts nor another model's results. The config must give the
+    simulated signals go to W/<run>/apply-<id>.h5, <id> the first 12 hex digits of the model
+    file's SHA-256: never over the model's own artifacts nor another model's results. The config must give the
     signals the model was made with: one whose [ingest] or [filter] settings differ is
     refused; differing torque sections are warned about.
     """
@@ -148,10 +147,6 @@ def apply(
         chains, runs = prepare_torque_runs(files, workdir, cfg, force)
         torque_paths = {c[2].run: c[2].path for c in chains}
         complete = saved.complete is not None
-        ingested = None
-        if complete:  # the observer's speed readings, and the artifacts they come from
-            held = chain_runs(chains, "ingest")
-            ingested = {c[-1].run: (held[c[-1].run], c[0].path) for c in chains}
         with progress(len(runs), f"apply {saved.id}") as advance:
             applied = apply_model(
                 saved,
@@ -162,7 +157,7 @@ def apply(
                 command=command_line(),
                 on_run=lambda _r: advance(),
                 horizons=horizons if complete else None,
-                ingested=ingested,
+                ingested=_ingested(chains) if complete else None,
             )
     _print_scores(saved, applied)
     _print_skips(applied)
@@ -180,6 +175,12 @@ def apply(
     err.print(f"artifacts: {workdir}/<run>/{apply_artifact_name(saved)} ({len(applied)} run(s))")
     if shown:
         err.print(f"plots: {plots} ({len(shown)} PNG)")
+
+
+def _ingested(chains) -> dict:
+    """Each run's ingest-stage run and artifact (the observer's speed readings), by name."""
+    held = chain_runs(chains, "ingest")
+    return {c[-1].run: (held[c[-1].run], c[0].path) for c in chains}
 
 
 def _print_scores(model: SavedModel, applied: list[AppliedRun]) -> None:
