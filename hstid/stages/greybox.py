@@ -6,7 +6,9 @@ simulation error or by maximum likelihood through the observer) and writes ``gre
 records a skip key (:func:`greybox_skip_key`: the training runs' torque artifacts, the config
 sections the complete model reads, the hstid version) and reuses an artifact whose key
 matches, the model rebuilt from its arrays (:func:`read_complete_model`) so that it simulates
-bit for bit like the model that was estimated.
+bit for bit like the model that was estimated. Given the training runs' ingest runs, it also
+stores the model's :class:`PredictionBasis`, what the observer's k-step predictions take from
+the training runs, so that ``hstid apply`` predicts new runs as ``hstid validate`` does.
 """
 
 from __future__ import annotations
