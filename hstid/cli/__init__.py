@@ -106,6 +106,11 @@ COMMANDS: dict[str, tuple[str, str, str]] = {
         "simulate",
         "Simulate the virtual forwarder's test campaign and write it in an ingest format plus truth.h5.",
     ),
+    "catalog": (
+        "catalog",
+        "catalog",
+        "Gather every run's metadata and every model's scores in a workdir into one Parquet table.",
+    ),
     "report": (
         "report",
         "report",
