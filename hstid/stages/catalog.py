@@ -136,7 +136,7 @@ class Catalog:
         """What a CI job compares: ``rows``, ``columns`` (names in order), ``machines``,
         ``runs`` (distinct machine and run), ``models`` (distinct ``<model_kind>/<family>``),
         ``skipped`` (path, reason) and ``path`` (where it was written)."""
-        rows = self.table.to_pylist()
+        rows = self._keys()
         return {
             "format": CATALOG_SCHEMA,
             "path": None if path is None else str(path),
@@ -154,7 +154,7 @@ class Catalog:
         """Per machine (None for runs outside a fleet layout): ``runs``, ``rows``, ``first`` and
         ``last`` date (None without dates) and ``models`` (``<model_kind>/<family>``)."""
         groups: dict[Any, list[dict]] = {}
-        for r in self.table.to_pylist():
+        for r in self._keys():
             groups.setdefault(r["machine"], []).append(r)
         out = []
         for machine in sorted(groups, key=lambda m: (m is not None, m or "")):
@@ -172,6 +172,10 @@ class Catalog:
                 }
             )
         return out
+
+    def _keys(self) -> list[dict[str, Any]]:
+        """The rows' machine, date, run, model kind and family (what the summaries count)."""
+        return self.table.select(["machine", "date", "run", "model_kind", "family"]).to_pylist()
 
 
 def build_catalog(workdir: str | Path) -> Catalog:
