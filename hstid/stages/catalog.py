@@ -265,19 +265,24 @@ class _Found:
         self.units: dict[str, str] = {}
 
     def add(self, path: Path) -> None:
-        """Read one file into the record, or note it skipped."""
-        stage = "artifact"
+        """Read one file into the record, or note it skipped (and nothing of it kept)."""
+        stage, n_scores, models = "artifact", len(self.scores), set(self.models)
         try:
             head = read_header(path)
             stage = head.stage
             if stage in READ_STAGES:
                 getattr(self, f"_add_{stage}")(path, head)
+            return
         except HstidError as exc:
-            self.skipped.append(Skipped(path, _one_line(str(exc)).removeprefix(f"{path}: ")))
+            reason = _one_line(str(exc)).removeprefix(f"{path}: ")
         except (KeyError, TypeError, ValueError, AttributeError, IndexError) as exc:
             # A record of this hstid's schema lacking what its writer puts there: hand-made or
             # from a foreign tool, so passed over like an unreadable file.
-            self.skipped.append(Skipped(path, f"malformed {stage} record ({_reason(exc)})"))
+            reason = f"malformed {stage} record ({_reason(exc)})"
+        del self.scores[n_scores:]
+        for sha in set(self.models) - models:
+            del self.models[sha]
+        self.skipped.append(Skipped(path, reason))
 
     def _add_ingest(self, path: Path, head: Artifact) -> None:
         a = head.attrs

@@ -20,7 +20,7 @@ from hstid.cli import app
 from hstid.complete.discovery.report import DiscoveryReport
 from hstid.config import load_config
 from hstid.errors import InputError
-from hstid.io.artifacts import file_sha256, read_artifact, read_header
+from hstid.io.artifacts import file_sha256, read_artifact, read_header, write_artifact
 from hstid.stages.catalog import COLUMNS, build_catalog, write_catalog
 from hstid.stages.common import read_run, recorded_config
 from hstid.stages.discover import write_discover_artifact
@@ -222,11 +222,16 @@ def test_an_unreadable_or_foreign_h5_is_skipped_with_its_reason(work, tmp_path):
     (w / "run_05" / "notes.h5").write_text("not HDF5")
     fit = (w / "run_09" / "fit-arx.h5").read_bytes()
     (w / "run_09" / "fit-cut.h5").write_bytes(fit[: len(fit) // 3])
+    # An apply record without its scores (not what hstid writes): nothing of it is kept.
+    model = {"kind": "fit", "sha256": "0" * 64, "trained_on": ["run_09"]}
+    attrs = {"run": "run_05", "model": model}
+    write_artifact(w / "run_05" / "apply-0.h5", stage="apply", datasets={}, attrs=attrs)
     found = build_catalog(w)
     reasons = {s.path.name: s.reason for s in found.skipped}
-    assert reasons.keys() == {"notes.h5", "fit-cut.h5"}
+    assert reasons.keys() == {"notes.h5", "fit-cut.h5", "apply-0.h5"}
     assert reasons["notes.h5"] == "not an HDF5 file"
     assert "damaged or unreadable" in reasons["fit-cut.h5"]
+    assert reasons["apply-0.h5"] == "malformed apply record (KeyError: 'scores')"
     assert found.table.num_rows == build_catalog(work["w"]).table.num_rows
 
 
