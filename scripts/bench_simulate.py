@@ -13,7 +13,11 @@
    governor, a constant load: no tables, effects, ground or envelope checks); and the HST model
    alone with given Td and TL (what the grey-box optimiser calls). Each also as a batch of
    ``--sets`` parameter sets (parallel over sets): worth it when its cost per run is below one
-   run alone.
+   run alone. Kernel and limit are timed alike: compiled by a first call, then the best of
+   ``--repeat`` calls; the one run through ``run_plant`` as ``hstid simulate`` calls it, which
+   adds a few microseconds (the parameter vector, the output array, numba's dispatch) to the
+   kernel's milliseconds. A batch's threads wait for each other, so on cores busy with other
+   work the batch's time is the slowest thread's.
 """
 
 from __future__ import annotations

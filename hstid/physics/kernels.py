@@ -47,7 +47,7 @@ from .effects import (
     sag_factor,
     swashplate_lag_step,
 )
-from .maps import bilinear_scalar
+from .maps import _segment, bilinear_scalar
 
 __all__ = [
     "I_JPD",
@@ -96,7 +96,9 @@ OMEGA_LIMIT = 1.0e4
 P_LOW, P_HIGH = -1.0e8, 1.0e9
 
 
-@njit(cache=True)
+# Inlined (numba IR) into the callers' substep loops: one function then holds the loop, and the
+# reference counting of the array arguments bound at every call can be pruned or made void.
+@njit(cache=True, inline="always")
 def hst_substep(x, dp_cmd, dm, p_ret, td, tl, theta, eff, vpd, vps, vmd, vms, h):
     """Advance the state ``x`` (4,) in place by one substep ``h`` [s] (see the module docstring).
 
@@ -133,12 +135,8 @@ def hst_substep(x, dp_cmd, dm, p_ret, td, tl, theta, eff, vpd, vps, vmd, vms, h)
     algebraic = eff[_E_TAU] <= 0.0 and abs(d_new - target) <= 1e-15
     dd_dp = cmd * (df_ov * f_sag + f_ov * df_sag) if algebraic else 0.0
 
-    nvp, nvm = len(vpd), len(vps)
-    tab_vp = theta[N_SCALARS : N_SCALARS + nvp * nvm].reshape((nvp, nvm))
-    off = N_SCALARS + nvp * nvm
-    tab_vm = theta[off : off + len(vmd) * len(vms)].reshape((len(vmd), len(vms)))
-    eta_vp = bilinear_scalar(vpd, vps, tab_vp, d_new, abs(wp))
-    eta_vm = bilinear_scalar(vmd, vms, tab_vm, dm, abs(wm))
+    eta_vp = _efficiency(vpd, vps, theta, N_SCALARS, d_new, abs(wp))
+    eta_vm = _efficiency(vmd, vms, theta, N_SCALARS + len(vpd) * len(vps), dm, abs(wm))
 
     # Shafts with the pressure at the start of the step (eqs 3.13, 3.14).
     t_pump = d_new * dpress / theta[I_ETP]
@@ -486,3 +484,21 @@ def _implicit_pressure(p, p_ret, c_h, q_p, dq_p, q_m, g_leak, theta, eff):
         if same:
             break
     return p_new
+
+
+@njit(cache=True, inline="always")
+def _efficiency(disp_axis, speed_axis, theta, offset, d, w):
+    """:func:`~hstid.physics.maps.bilinear_scalar` of the efficiency table that ``theta`` holds
+    row-major from ``offset`` (rows along ``disp_axis`` [m³/rad], columns along ``speed_axis``
+    [rad/s]) at displacement ``d`` and speed ``w``: the same arithmetic, read in place, so a
+    substep makes no array view of the table.
+    """
+    i, wx = _segment(disp_axis, d)
+    j, wy = _segment(speed_axis, w)
+    a = offset + i * speed_axis.shape[0] + j
+    b = a + speed_axis.shape[0]
+    v00 = theta[a]
+    v01 = theta[a + 1]
+    v10 = theta[b]
+    v11 = theta[b + 1]
+    return (1.0 - wx) * ((1.0 - wy) * v00 + wy * v01) + wx * ((1.0 - wy) * v10 + wy * v11)

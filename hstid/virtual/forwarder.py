@@ -16,13 +16,20 @@ One compiled loop per run. Each substep it
 
 A stump's resistance fades as the vehicle crawls (``v1``): a wheel at walking pace deflects
 and rolls around it, so a big stump in high gear cannot stall the machine for ever.
+
+Speed: the substep loop works on views of its array arguments that hold no reference
+(:func:`_unowned`). numba otherwise counts a reference, with an atomic operation, each time the
+inlined substep binds an array, which took more time than the physics; between the threads of a
+batch, which share the tables, those counts also contend for the same cache lines.
 """
 
 from __future__ import annotations
 
 import math
 
-from numba import njit, prange
+from numba import njit, prange, types
+from numba.core import cgutils
+from numba.extending import intrinsic
 
 from ..physics.effects import delayed_sample
 from ..physics.kernels import hst_substep
@@ -103,6 +110,11 @@ def forwarder_kernel(
         return pressure as their mean over the interval that starts there (what acted on
         the plant during that interval: what a zero-order-hold replay needs).
     """
+    # Views without reference counting for the arrays the substep loop passes on.
+    theta, eff = _unowned(theta), _unowned(eff)
+    vpd, vps, vmd, vms = _unowned(vpd), _unowned(vps), _unowned(vmd), _unowned(vms)
+    g_roll, g_stump, g_slope = _unowned(g_roll), _unowned(g_stump), _unowned(g_slope)
+    dp_cmd = _unowned(dp_cmd)
     n = dp_cmd.shape[0]
     h = dt / n_sub
     x = x0.copy()
@@ -217,3 +229,25 @@ def _lookup(table, pos, ds):
         return table[table.shape[0] - 1]
     w = f - i
     return table[i] + w * (table[i + 1] - table[i])
+
+
+@intrinsic
+def _unowned(typingctx, array):
+    """A view of ``array`` (same data, shape and strides) that holds no reference to its memory.
+
+    numba counts references on every array variable with atomic operations, and a loop that
+    binds arrays to a function's arguments each substep (:func:`hst_substep` is inlined) pays
+    them each substep. The view has no memory-info pointer, so those operations do nothing.
+    It is valid while ``array`` lives: only for the arguments of the kernel, which its caller
+    holds for the whole call.
+    """
+    if not isinstance(array, types.Array):
+        return None
+
+    def codegen(context, builder, signature, args):
+        view = context.make_array(array)(context, builder, value=args[0])
+        view.meminfo = cgutils.get_null_value(view.meminfo.type)
+        view.parent = cgutils.get_null_value(view.parent.type)
+        return view._getvalue()
+
+    return array(array), codegen
