@@ -16,8 +16,9 @@
    run alone. Kernel and limit are timed alike: compiled by a first call, then the best of
    ``--repeat`` calls; the one run through ``run_plant`` as ``hstid simulate`` calls it, which
    adds a few microseconds (the parameter vector, the output array, numba's dispatch) to the
-   kernel's milliseconds. A batch's threads wait for each other, so on cores busy with other
-   work the batch's time is the slowest thread's.
+   kernel's milliseconds. Both are also given in the CPU time of their thread, which on cores
+   busy with other work leaves out the waits for a core (a longer call waits more often). A
+   batch's threads wait for each other, so there the batch's time is the slowest thread's.
 """
 
 from __future__ import annotations
@@ -76,14 +77,15 @@ def main(argv: list[str] | None = None) -> int:
 
     rec = run_plant(plant)  # compile
     run_plant_batch(plant, thetas[:2])
-    t_one = _best(lambda: run_plant(plant), args.repeat)
+    t_one, cpu_one = _best_clocks(lambda: run_plant(plant), args.repeat)
     t_batch = _best(lambda: run_plant_batch(plant, thetas), args.repeat)
-    _report("virtual forwarder (closed loop)", args.duration, t_one, t_batch, args.sets)
+    _report("virtual forwarder (closed loop)", args.duration, t_one, t_batch, args.sets, cpu_one)
     _limit_loop(10, plant.dt, plant.substeps)  # compile
-    t_limit = _best(lambda: _limit_loop(n, plant.dt, plant.substeps), args.repeat)
+    t_limit, cpu_limit = _best_clocks(lambda: _limit_loop(n, plant.dt, plant.substeps), args.repeat)
     print(
         f"  limit loop   {t_limit * 1e3:8.1f} ms   {args.duration / t_limit:8.0f}x real time "
-        f"(the kernel reaches {t_limit / t_one:.2f} of it)"
+        f"{_cpu(args.duration, cpu_limit)} (the kernel reaches {t_limit / t_one:.2f} of it, "
+        f"{cpu_limit / cpu_one:.2f} in CPU time)"
     )
 
     u = np.column_stack([plant.dp_cmd, plant.dm, rec[:, 6]])
@@ -144,18 +146,38 @@ def _trim(plant, n: int) -> None:
 
 
 def _best(fn, repeat: int) -> float:
-    best = np.inf
+    return _best_clocks(fn, repeat)[0]
+
+
+def _best_clocks(fn, repeat: int) -> tuple[float, float]:
+    """Shortest wall time and shortest CPU time of the calling thread [s] of ``repeat`` calls
+    of ``fn``: the CPU time leaves out the waits for a core that other work on the machine
+    causes (meaningful for a single-threaded ``fn`` only)."""
+    wall = cpu = np.inf
     for _ in range(repeat):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.thread_time()
         fn()
-        best = min(best, time.perf_counter() - t0)
-    return best
+        cpu = min(cpu, time.thread_time() - c0)
+        wall = min(wall, time.perf_counter() - t0)
+    return wall, cpu
 
 
-def _report(what: str, duration: float, t_one: float, t_batch: float, sets: int) -> None:
+def _cpu(duration: float, cpu: float) -> str:
+    return f"(CPU {cpu * 1e3:.1f} ms: {duration / cpu:.0f}x)"
+
+
+def _report(
+    what: str,
+    duration: float,
+    t_one: float,
+    t_batch: float,
+    sets: int,
+    cpu_one: float | None = None,
+) -> None:
     per_run = t_batch / sets
+    cpu = "" if cpu_one is None else " " + _cpu(duration, cpu_one)
     print(f"{what}:")
-    print(f"  one run      {t_one * 1e3:8.1f} ms   {duration / t_one:8.0f}x real time")
+    print(f"  one run      {t_one * 1e3:8.1f} ms   {duration / t_one:8.0f}x real time{cpu}")
     print(
         f"  batch of {sets:<3d} {t_batch * 1e3:8.1f} ms   {duration / per_run:8.0f}x real time per run "
         f"({per_run * 1e3:.1f} ms/run, {t_one / per_run:.2f}x cheaper than one run alone)"

@@ -18,9 +18,9 @@ A stump's resistance fades as the vehicle crawls (``v1``): a wheel at walking pa
 and rolls around it, so a big stump in high gear cannot stall the machine for ever.
 
 Speed: the substep loop works on views of its array arguments that hold no reference
-(:func:`_unowned`). numba otherwise counts a reference, with an atomic operation, each time the
-inlined substep binds an array, which took more time than the physics; between the threads of a
-batch, which share the tables, those counts also contend for the same cache lines.
+(:func:`_unowned`). numba would otherwise count a reference, with an atomic operation, each time
+the inlined substep binds an array, at a cost above the physics'; and the threads of a batch,
+which share the tables, would contend for the same cache lines.
 """
 
 from __future__ import annotations
