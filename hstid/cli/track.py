@@ -66,7 +66,7 @@ def track(
         typer.Option(
             "--parameters",
             metavar="NAME[,NAME...]",
-            help=f"Parameters to track, comma-separated: {', '.join(TRACKED)}; default: both.",
+            help=f"Parameters to track, comma-separated: {', '.join(TRACKED)}; default: all.",
         ),
     ] = None,
     force: Annotated[

@@ -17,8 +17,21 @@ does at a constant pedal; on a single operating point (one flow, one pressure) t
 confounded, and their correlation (:attr:`RunEstimate.correlation`) goes to -1 with standard
 errors that say so. A bias of the tables or of the current-to-displacement map is absorbed
 into ``s`` and is the same run after run on one machine: the trend, not the level, is the
-signal. The swashplate's lag is not tracked: in steady segments (the displacement is held)
-it does not enter the flow balance.
+signal.
+
+Swashplate lag (§2.3). In steady segments the displacement is held and a lag does not enter the
+balance; where the command moves it does. With the pump's displacement following its command
+through a first-order lag ``τ`` = ``swashplate_lag`` [s], the actual displacement is
+``Dp − τ·dDp/dt`` to first order, and the balance with the hose's compliance flow (eq 3.15)::
+
+    Dm·ωm / ηvm + c · Δp + (V/β) · dΔp/dt − s · Dp·ωp·ηvp  =  −τ · s · (dDp/dt)·ωp·ηvp
+
+gives ``τ`` by least squares over the samples where the command moves (:class:`TransientSettings`),
+with ``s`` and ``c`` from the steady fit and V/β the config's; the fit runs the command through
+the exact lag (:func:`first_order_lag`), of which the right-hand side is the expansion. Only
+runs whose pedal changes (the speed steps of runs 8 and 9, §5.2.2) carry it; a run at a
+constant pedal gives NaN. The level absorbs the filters' smoothing of the speeds; again the
+trend is the signal.
 """
 
 from __future__ import annotations
@@ -27,12 +40,15 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
+from scipy.optimize import minimize_scalar
+from scipy.signal import lfilter
 
 from ..physics.maps import bilinear
 
 __all__ = [
     "TRACKED",
     "SteadySettings",
+    "TransientSettings",
     "FlowTables",
     "RunEstimate",
     "Trend",
@@ -44,7 +60,9 @@ __all__ = [
 ]
 
 #: The tracked parameters with their units.
-TRACKED = {"eta_vp_scale": "1", "leakage_coeff": "m3/(s*Pa)"}
+TRACKED = {"eta_vp_scale": "1", "leakage_coeff": "m3/(s*Pa)", "swashplate_lag": "s"}
+#: The parameters of the steady flow balance (the rest come from the transients).
+STEADY = ("eta_vp_scale", "leakage_coeff")
 
 
 @dataclass(frozen=True)
@@ -80,6 +98,36 @@ class SteadySettings:
 
 
 @dataclass(frozen=True)
+class TransientSettings:
+    """Which samples carry the swashplate's lag: the pump command moving, the flows read.
+
+    Attributes
+    ----------
+    min_disp_rate : float
+        Smallest |dDp/dt| relative to the pump's largest tabulated displacement [1/s].
+    smooth_s : float
+        Moving-average window of the derivatives [s].
+    min_samples : int
+        Fewest such samples for an estimate.
+    after_s : float
+        Samples after the command stops moving that still count [s]: the displacement catches
+        up within a few lags.
+    max_lag : float
+        Upper end of the lag's search [s].
+    hac_window_s : float
+        Window of the standard error's autocorrelation correction [s]: as long as the filtered
+        speeds stay correlated (their cut-offs of 2.5–5 Hz, zero-phase, Appendix C.3).
+    """
+
+    min_disp_rate: float = 0.05
+    smooth_s: float = 0.1
+    min_samples: int = 50
+    after_s: float = 0.5
+    max_lag: float = 1.0
+    hac_window_s: float = 0.5
+
+
+@dataclass(frozen=True)
 class FlowTables:
     """The volumetric-efficiency tables of the flow balance, SI (Tables 6.1, 6.2).
 
@@ -103,13 +151,16 @@ class RunEstimate:
     ----------
     values, std_errors : dict of str -> float
         ``eta_vp_scale`` [1] and ``leakage_coeff`` [m³/(s·Pa)], NaN when too few samples are
-        steady.
+        steady; ``swashplate_lag`` [s], NaN when too few samples have the command moving (or
+        the steady fit failed).
     correlation : float
-        Correlation of the two estimates (near -1: confounded).
+        Correlation of the two steady estimates (near -1: confounded).
     n_steady : int
-        Samples used.
+        Samples of the steady fit.
     steady_fraction : float
         Their share of the run.
+    n_transient : int
+        Samples of the lag's fit.
     """
 
     values: dict[str, float]
@@ -117,11 +168,17 @@ class RunEstimate:
     correlation: float
     n_steady: int
     steady_fraction: float
+    n_transient: int = 0
 
     @property
     def ok(self) -> bool:
-        """Whether the run gave an estimate."""
-        return all(math.isfinite(v) for v in self.values.values())
+        """Whether the run gave the steady flow balance."""
+        return all(math.isfinite(self.values[k]) for k in STEADY)
+
+    def has(self, parameter: str) -> bool:
+        """Whether the run estimated ``parameter`` (a finite value and standard error)."""
+        v, s = self.values.get(parameter, math.nan), self.std_errors.get(parameter, math.nan)
+        return math.isfinite(v) and math.isfinite(s)
 
 
 def steady_mask(
@@ -154,8 +211,12 @@ def estimate_flow_balance(
     fs: float,
     tables: FlowTables,
     settings: SteadySettings = SteadySettings(),
+    *,
+    compliance: float | None = None,
+    transient: TransientSettings = TransientSettings(),
 ) -> RunEstimate:
-    """Least-squares ``eta_vp_scale`` and ``leakage_coeff`` of one run (module docstring).
+    """Least-squares ``eta_vp_scale`` and ``leakage_coeff`` of one run, then ``swashplate_lag``
+    (module docstring).
 
     Parameters
     ----------
@@ -169,6 +230,9 @@ def estimate_flow_balance(
         Sample rate [Hz].
     tables : FlowTables
     settings : SteadySettings
+    compliance : float, optional
+        The hose's V/β [m³/Pa] (eq 3.15); None: the lag is not estimated (NaN).
+    transient : TransientSettings
 
     Returns
     -------
@@ -184,27 +248,106 @@ def estimate_flow_balance(
     n = int(mask.sum())
     if n < settings.min_samples:
         return _no_estimate(n, n / max(len(dp), 1))
-    q_pump = (
-        D_p[mask]
-        * omega_p[mask]
-        * bilinear(tables.vp_disp, tables.vp_speed, tables.eta_vp, D_p[mask], np.abs(omega_p[mask]))
-    )
-    q_motor = (
-        D_m[mask]
-        * np.abs(omega_m[mask])
-        / bilinear(tables.vm_disp, tables.vm_speed, tables.eta_vm, D_m[mask], np.abs(omega_m[mask]))
-    )
-    theta, cov = _least_squares(np.column_stack([q_pump, -dp[mask]]), q_motor)
+    q_pump = D_p * omega_p * _eta_vp(tables, D_p, omega_p)
+    q_motor = D_m * np.abs(omega_m) / _eta_vm(tables, D_m, omega_m)
+    theta, cov = _least_squares(np.column_stack([q_pump[mask], -dp[mask]]), q_motor[mask])
     se = np.sqrt(np.diag(cov))
     corr = float(cov[0, 1] / (se[0] * se[1])) if se.all() else float("nan")
-    names = list(TRACKED)
-    return RunEstimate(
-        values={k: float(v) for k, v in zip(names, theta)},
-        std_errors={k: float(v) for k, v in zip(names, se)},
-        correlation=corr,
-        n_steady=n,
-        steady_fraction=n / len(dp),
+    values = {k: float(v) for k, v in zip(STEADY, theta)}
+    std_errors = {k: float(v) for k, v in zip(STEADY, se)}
+    lag, lag_se, n_transient = math.nan, math.nan, 0
+    if compliance is not None:
+        lag, lag_se, n_transient = _lag_estimate(
+            D_p, omega_p, omega_m, dp, q_motor, values, fs, compliance, tables, transient
+        )
+    values["swashplate_lag"], std_errors["swashplate_lag"] = lag, lag_se
+    return RunEstimate(values, std_errors, corr, n, n / len(dp), n_transient)
+
+
+def _lag_estimate(
+    D_p, omega_p, omega_m, dp, q_motor, steady, fs, compliance, tables, settings
+) -> tuple[float, float, int]:
+    """``swashplate_lag`` [s], its standard error and the samples used (module docstring); NaN
+    with too few samples where the command moves.
+
+    The lagged displacement is the command through the exact first-order lag (not its
+    first-order expansion, which falls short when the lag is a good part of a ramp's length);
+    ``τ`` minimises the squared flow residual over the samples where the command moves and the
+    ``settings.after_s`` after them, where the displacement still catches up. Its standard error
+    is that of the linearised fit (Gauss–Newton at the minimum, Newey–West).
+    """
+    width = max(1, int(round(settings.smooth_s * fs)))
+    d_rate = _smoothed(np.gradient(D_p) * fs, width)
+    dp_rate = _smoothed(np.gradient(dp) * fs, width)
+    moving = np.abs(d_rate) > settings.min_disp_rate * float(tables.vp_disp[-1])
+    n_moving = int(moving.sum())
+    if n_moving < settings.min_samples:
+        return math.nan, math.nan, n_moving
+    after = max(1, int(round(settings.after_s * fs)))
+    s = SteadySettings()
+    mask = (
+        (np.convolve(moving, np.ones(after + 1), mode="full")[: len(moving)] > 0)
+        & (omega_p > s.min_omega_p)
+        & (np.abs(omega_m) > s.min_omega_m)
+        & (dp > s.dp_range[0])
+        & (dp < s.dp_range[1])
     )
+    scale, leak = steady["eta_vp_scale"], steady["leakage_coeff"]
+    demand = (q_motor + leak * dp + compliance * dp_rate)[mask]
+    speed = omega_p[mask]
+
+    def residual(tau: float) -> np.ndarray:
+        lagged = first_order_lag(D_p, tau, fs)[mask]
+        return demand - scale * lagged * speed * _eta_vp(tables, lagged, speed)
+
+    best = minimize_scalar(
+        lambda tau: float(np.sum(residual(tau) ** 2)),
+        bounds=(0.0, settings.max_lag),
+        method="bounded",
+        options={"xatol": 1e-4},
+    )
+    tau = float(best.x)
+    h = 1e-3
+    jac = (residual(max(tau - h, 0.0)) - residual(tau + h)) / (tau + h - max(tau - h, 0.0))
+    window = max(1, int(round(settings.hac_window_s * fs)))
+    return tau, _hac_std_error(jac, residual(tau), window), int(mask.sum())
+
+
+def _hac_std_error(x: np.ndarray, r: np.ndarray, window: int) -> float:
+    """Standard error of a one-regressor least-squares coefficient with regressor ``x`` and
+    residuals ``r``, heteroscedasticity- and autocorrelation-consistent (Newey–West, Bartlett
+    weights over ``window`` lags): the residuals of filtered signals stay correlated over the
+    filters' time scale, beyond what a lag-one correction describes."""
+    u = x * r
+    n = len(u)
+    s = float(np.sum(u * u))
+    for lag in range(1, min(window, n - 1) + 1):
+        s += 2.0 * (1.0 - lag / (window + 1)) * float(np.sum(u[lag:] * u[:-lag]))
+    xx = float(np.sum(x * x))
+    if xx == 0.0:
+        return math.nan
+    return math.sqrt(max(s, 0.0) * n / max(n - 1, 1)) / xx
+
+
+def first_order_lag(x: np.ndarray, tau: float, fs: float) -> np.ndarray:
+    """``x`` [any unit] through a first-order lag of time constant ``tau`` [s] at ``fs`` [Hz],
+    discretised exactly for a signal held over each sample, starting at rest at ``x[0]``;
+    ``x`` itself for ``tau`` = 0."""
+    if tau <= 0.0:
+        return np.asarray(x, float)
+    a = -math.expm1(-1.0 / (fs * tau))
+    y, _ = lfilter([a], [1.0, a - 1.0], x, zi=[(1.0 - a) * x[0]])
+    return y
+
+
+def _eta_vp(tables: FlowTables, D_p, omega_p) -> np.ndarray:
+    """The pump's volumetric efficiency (Table 6.1) at each sample."""
+    return bilinear(tables.vp_disp, tables.vp_speed, tables.eta_vp, D_p, np.abs(omega_p))
+
+
+def _eta_vm(tables: FlowTables, D_m, omega_m) -> np.ndarray:
+    """The motor's volumetric efficiency (Table 6.2) at each sample."""
+    return bilinear(tables.vm_disp, tables.vm_speed, tables.eta_vm, D_m, np.abs(omega_m))
 
 
 @dataclass(frozen=True)
@@ -273,18 +416,24 @@ class AlarmRule:
     min_change : dict of str -> float
         Practical threshold per parameter (in its unit, over the series' span):
         ``eta_vp_scale`` 0.01 (1 % of the pump's flow), ``leakage_coeff`` 3e-12 m³/(s·Pa)
-        (1.8 L/min at 100 bar).
+        (1.8 L/min at 100 bar), ``swashplate_lag`` 0.03 s (a pedal step's response visibly
+        slower).
     direction : dict of str -> int
-        The sign of a worn parameter's trend: -1 for ``eta_vp_scale``, +1 for ``leakage_coeff``.
+        The sign of a worn parameter's trend: -1 for ``eta_vp_scale``, +1 for ``leakage_coeff``
+        and ``swashplate_lag``.
     min_points : int
     """
 
     k_sigma: float = 3.0
     min_change: dict[str, float] = field(
-        default_factory=lambda: {"eta_vp_scale": 0.01, "leakage_coeff": 3.0e-12}
+        default_factory=lambda: {
+            "eta_vp_scale": 0.01,
+            "leakage_coeff": 3.0e-12,
+            "swashplate_lag": 0.03,
+        }
     )
     direction: dict[str, int] = field(
-        default_factory=lambda: {"eta_vp_scale": -1, "leakage_coeff": 1}
+        default_factory=lambda: {"eta_vp_scale": -1, "leakage_coeff": 1, "swashplate_lag": 1}
     )
     min_points: int = 4
 

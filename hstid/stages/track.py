@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from ..config import Config, load_config
-from ..configure import efficiency_table_si
+from ..configure import efficiency_table_si, hst_params_from_config
 from ..errors import InputError
 from ..fleet.track import (
     TRACKED,
@@ -97,6 +97,12 @@ def flow_tables(config: Config) -> FlowTables:
     )
 
 
+def hose_compliance(config: Config) -> float:
+    """The hose's V/β [m³/Pa] of the config (eq 6.1, §6.2)."""
+    params = hst_params_from_config(config)
+    return params.V / params.beta
+
+
 def track_run(
     torque_path: Path,
     out_path: Path,
@@ -110,7 +116,7 @@ def track_run(
     is intact, of that run and made from that artifact as it is now. The artifact holds one
     dataset per parameter: ``[value, std_error]`` in its unit."""
     sha = file_sha256(torque_path)
-    key = skip_key(torque_sha256=sha, config=config.section_hash("efficiency"))
+    key = skip_key(torque_sha256=sha, config=config.section_hash("efficiency", "hose"))
     art = reusable(out_path, "track", key, run=run, parents={torque_path: sha}, force=force)
     if art is not None:
         a = art.attrs
@@ -120,13 +126,21 @@ def track_run(
             _real(a["correlation"]),
             a["n_steady"],
             a["steady_fraction"],
+            a["n_transient"],
         )
         return StageResult(a["run"], "track", out_path, True, {}), est
     torque = read_artifact(torque_path, "torque")
     run = run_of(torque)
     s = run.signals
     est = estimate_flow_balance(
-        s["D_p"], s["D_m"], s["omega_p"], s["omega_m"], s["dp"], run.fs, flow_tables(config)
+        s["D_p"],
+        s["D_m"],
+        s["omega_p"],
+        s["omega_m"],
+        s["dp"],
+        run.fs,
+        flow_tables(config),
+        compliance=hose_compliance(config),
     )
     attrs = {
         "run": run.name,
@@ -137,6 +151,7 @@ def track_run(
         "correlation": est.correlation,
         "n_steady": est.n_steady,
         "steady_fraction": est.steady_fraction,
+        "n_transient": est.n_transient,
     }
     parent = parent_record(torque_path, out_path, sha256=sha, schema=torque.schema)
     write_artifact(
@@ -263,7 +278,7 @@ def _machine_track(machine, items, done, parameters, rule: AlarmRule) -> Machine
     start = min(f.day for f in items)
     series, trends, alarms = {}, {}, []
     for p in parameters:
-        rows = [(f, e.values[p], e.std_errors[p]) for f, (_, e) in zip(items, done) if e.ok]
+        rows = [(f, e.values[p], e.std_errors[p]) for f, (_, e) in zip(items, done) if e.has(p)]
         series[p] = [(f.day.isoformat(), v, s) for f, v, s in rows]
         weeks = [(f.day - start).days / 7.0 for f, _, _ in rows]
         trend, first = track_alarm(p, weeks, [v for _, v, _ in rows], [s for _, _, s in rows], rule)

@@ -42,7 +42,7 @@ def test_track_writes_the_json_the_plots_and_per_machine_artifacts(fleet, tmp_pa
     for m in ("m001", "m002"):
         entry = report["machines"][m]
         assert set(entry) == {"alarms", "params"}
-        assert set(entry["params"]) == {"eta_vp_scale", "leakage_coeff"}
+        assert set(entry["params"]) == {"eta_vp_scale", "leakage_coeff", "swashplate_lag"}
         for date, value, se in entry["params"]["eta_vp_scale"]:
             assert date.startswith("2026-") and 0.5 < value < 1.5 and se > 0
         assert (work / "track" / f"{m}.png").stat().st_size > 0

@@ -137,3 +137,52 @@ def test_the_trend_scatter_is_zero_when_the_sigmas_explain_the_residuals():
 def test_the_rule_says_what_it_does():
     text = AlarmRule().describe()
     assert "3 standard errors" in text and "eta_vp_scale falls" in text
+
+
+def _stepped_run(rng, tau: float, seconds: float = 40.0):
+    """A run whose pump command ramps between stroke levels every 8 s; the actual displacement
+    follows it through a first-order lag ``tau`` [s], the pressure through the hose's
+    compliance (eq 3.15) with scale 1 and no leakage; motor speed read with 0.5 % noise."""
+    tables = _tables()
+    t = np.arange(0.0, seconds, 1.0 / FS)
+    levels = np.array([0.5, 0.8, 0.4, 0.7, 0.55]) * tables.vp_disp[-1]
+    knots_t, knots_d = [0.0], [levels[0]]
+    for k in range(1, len(levels)):
+        knots_t += [8.0 * k, 8.0 * k + 0.6]
+        knots_d += [levels[k - 1], levels[k]]
+    d_cmd = np.interp(t, knots_t, knots_d)
+    d_act = d_cmd.copy()
+    a = 1.0 - np.exp(-1.0 / (FS * tau)) if tau > 0 else 1.0
+    for k in range(1, t.size):
+        d_act[k] = d_act[k - 1] + a * (d_cmd[k] - d_act[k - 1])
+    dp = 1.2e7 + 3.0e6 * np.sin(2 * np.pi * 0.07 * t + rng.uniform(0, 2 * np.pi))
+    omega_p = np.full_like(t, 150.0)
+    d_m = np.full_like(t, 1.5e-5)
+    eta = bilinear(tables.vp_disp, tables.vp_speed, tables.eta_vp, d_act, omega_p)
+    q_motor = d_act * omega_p * eta - COMPLIANCE * np.gradient(dp) * FS
+    omega_m = q_motor * ETA_VM / d_m * (1.0 + 0.005 * rng.standard_normal(t.size))
+    return (d_cmd, d_m, omega_p, omega_m, dp), tables
+
+
+#: V/β of the synthetic hose [m³/Pa] (600 cm³ at 4.6e8 Pa).
+COMPLIANCE = 6.0e-4 / 4.6e8
+
+
+@pytest.mark.parametrize("tau", [0.05, 0.1, 0.2])
+def test_the_swashplate_lag_is_recovered_where_the_command_moves(tau):
+    signals, tables = _stepped_run(np.random.default_rng(5), tau)
+    est = estimate_flow_balance(*signals, FS, tables, compliance=COMPLIANCE)
+    assert est.has("swashplate_lag") and est.n_transient >= 50
+    assert est.values["swashplate_lag"] == pytest.approx(tau, rel=0.05), est
+
+
+def test_a_run_at_a_constant_command_gives_no_lag():
+    signals, tables = _run(np.random.default_rng(2), 0.96, 6.0e-12)
+    est = estimate_flow_balance(*signals, FS, tables, compliance=COMPLIANCE)
+    assert est.ok and not est.has("swashplate_lag") and est.n_transient < 50
+
+
+def test_without_the_hose_compliance_the_lag_is_not_estimated():
+    signals, tables = _stepped_run(np.random.default_rng(5), 0.1)
+    est = estimate_flow_balance(*signals, FS, tables)
+    assert est.ok and not est.has("swashplate_lag")
