@@ -266,6 +266,7 @@ class MLResult:
     success: bool
     message: str
     warnings: list[str] = field(default_factory=list)
+    effects: np.ndarray | None = None
 
     def model(self, run_name: str, dt: float, substeps: int) -> ObserverModel:
         """The observer's model of one training run at the estimate.
@@ -289,6 +290,7 @@ class MLResult:
             substeps,
             self.pump["pump_gain"],
             self.pump["pump_offset"],
+            self.effects,
         )
 
 
@@ -348,6 +350,7 @@ def estimate_ml(
     max_iterations: int = 60,
     tolerance: float = 2e-2,
     on_iteration: Callable[[dict], None] | None = None,
+    effects: np.ndarray | None = None,
 ) -> MLResult:
     """Maximum-likelihood estimate of ``spec``'s parameters through the observer's filter.
 
@@ -376,6 +379,9 @@ def estimate_ml(
         standard error, above the ripple of the bilinear tables).
     on_iteration : callable, optional
         Called after every iteration with ``{"iteration", "neg_log_likelihood", "time"}``.
+    effects : ndarray (N_EFFECT_PARAMS,), optional
+        Effect vector (SI, :mod:`hstid.physics.effects`) the observer acts with, held at its
+        values (none of its parameters is estimated); None: every effect off.
 
     Returns
     -------
@@ -387,7 +393,17 @@ def estimate_ml(
     first = None
     if spec.physical and spec.noise:
         first = _physical_first(
-            runs, params0, noise0, spec, dt, substeps, pump0, means0, max_iterations, tolerance
+            runs,
+            params0,
+            noise0,
+            spec,
+            dt,
+            substeps,
+            pump0,
+            means0,
+            max_iterations,
+            tolerance,
+            effects,
         )
         params0, pump0, means0 = first.params, first.pump, first.run_means
     pump0 = {"pump_gain": 1.0, "pump_offset": 0.0, **(pump0 or {})}
@@ -395,7 +411,7 @@ def estimate_ml(
     names = spec.names(runs)
     x0, lo, hi, units = _start_and_box(spec, phys, runs, params0, noise0, pump0, means0)
     tr = ParameterScaling(x0, lo, hi)
-    unpack = _Unpacker(spec, phys, runs, params0, noise0, pump0, means0, dt, substeps)
+    unpack = _Unpacker(spec, phys, runs, params0, noise0, pump0, means0, dt, substeps, effects)
     count = {"evaluations": 0}
 
     def terms(z: np.ndarray) -> list[_Innovations] | None:
@@ -465,6 +481,7 @@ def estimate_ml(
         success=bool(success),
         message=message,
         warnings=warnings,
+        effects=None if effects is None else np.asarray(effects, dtype=float),
     )
 
 
@@ -537,8 +554,11 @@ def _run_start(run: MLRun, params0: HstParams, pump0, means0) -> dict[str, float
 class _Unpacker:
     """Free values → the observer's model of every run (parameters, pump map, means, noise)."""
 
-    def __init__(self, spec, phys, runs, params0, noise0, pump0, means0, dt, substeps) -> None:
+    def __init__(
+        self, spec, phys, runs, params0, noise0, pump0, means0, dt, substeps, effects
+    ) -> None:
         self.spec, self.phys, self.runs = spec, phys, runs
+        self.effects = None if effects is None else np.asarray(effects, dtype=float)
         self.params0, self.noise0, self.pump0 = params0, noise0, dict(pump0)
         self.means0 = {r.name: _run_start(r, params0, pump0, means0) for r in runs}
         self.dt, self.substeps = float(dt), int(substeps)
@@ -577,6 +597,7 @@ class _Unpacker:
                 self.substeps,
                 pump["pump_gain"],
                 pump["pump_offset"],
+                self.effects,
             )
             for r in self.runs
         ]
@@ -701,7 +722,9 @@ def robust_window(noise: ObserverNoise, dt: float) -> int:
     return max(1, int(math.ceil(tau / dt))) if math.isfinite(tau) else 2**31
 
 
-def _physical_first(runs, params0, noise0, spec, dt, substeps, pump0, means0, iterations, tol):
+def _physical_first(
+    runs, params0, noise0, spec, dt, substeps, pump0, means0, iterations, tol, effects
+):
     """Start values of the joint estimate: the physical parameters and torque means estimated
     with the noises held at ``noise0``. Started together, a noise intensity an order of
     magnitude off pulls the physics along with it (a large motor-torque noise and a large
@@ -718,6 +741,7 @@ def _physical_first(runs, params0, noise0, spec, dt, substeps, pump0, means0, it
         means0=means0,
         max_iterations=iterations,
         tolerance=tol,
+        effects=effects,
     )
     return first
 

@@ -34,7 +34,7 @@ from ..configure import current_map_from_config, hst_params_from_config
 from ..data import Run
 from ..errors import ConfigError, InputError
 from ..estimators.scaling import Normalisation, ScaledModel
-from ..physics.effects import effect_vector
+from ..physics.effects import EFFECTS, effect_vector
 from ..estimators.families import estimate_family, experiment_of
 from ..units import PA_PER_BAR, RAD_S_PER_RPM
 from ..validation.metrics import compare, fit_percent, is_bounded, rmse
@@ -42,7 +42,7 @@ from .estimation import GreyBoxResult, GreyBoxSpec, estimate_greybox
 from .governor import GOVERNOR_INPUTS, fit_governor
 from .inputs import GreyBoxInputs
 from .ml import MLRun, MLSpec, describe, estimate_ml
-from .observer import ObserverNoise
+from .observer import UNSUPPORTED_EFFECTS, ObserverNoise
 from .runs import governor_data, greybox_inputs, observer_inputs, observer_readings
 from .simulation import GreyBoxTrajectory, simulate_greybox
 
@@ -271,17 +271,28 @@ ML_NOISE = ("flow_std", "motor_torque_std", "pump_torque_std", "tl_std", "td_std
 
 
 def check_ml_config(config: Config) -> None:
-    """Refuse a config the maximum-likelihood estimate cannot honour: effects in
-    ``[greybox.effects]`` (its observer model runs without them).
+    """Refuse a config the maximum-likelihood estimate cannot honour: an effect of
+    ``[greybox.effects]`` the observer cannot act with (:data:`UNSUPPORTED_EFFECTS`), or an
+    effect parameter among ``[greybox] free`` (the estimate holds the effects at their values).
 
     Parameters
     ----------
     config : Config
     """
-    if config.greybox.effects:
+    gcfg = config.greybox
+    unsupported = [e for e in gcfg.effects if e in UNSUPPORTED_EFFECTS]
+    if unsupported:
         raise ConfigError(
-            f"{config.source}: [greybox.effects] {', '.join(config.greybox.effects)}: "
-            "the maximum-likelihood estimate does not take effects; use --method simulation"
+            f"{config.source}: [greybox.effects] {unsupported[0]}: the maximum-likelihood "
+            f"estimate cannot act with it ({UNSUPPORTED_EFFECTS[unsupported[0]]}); "
+            "use --method simulation"
+        )
+    freed = [n for n in gcfg.free if n.split(".")[0] in EFFECTS]
+    if freed:
+        raise ConfigError(
+            f"{config.source}: [greybox] free: {freed[0]}: the maximum-likelihood estimate holds "
+            "the effects at their [greybox.effects] values; remove it from free or use "
+            "--method simulation"
         )
 
 
@@ -345,6 +356,7 @@ def estimate_complete_model_ml(
     model = complete_model_without_estimate(runs, config, train, method="ml")
     data = ml_runs(runs, ingested, train, config)
     dt = 1.0 / runs[train[0]].fs
+    effects = effect_vector(gcfg.effect_objects())
     ml = estimate_ml(
         data,
         hst_params_from_config(config),
@@ -354,8 +366,9 @@ def estimate_complete_model_ml(
         substeps=config.observer_settings.substeps,
         max_iterations=gcfg.max_evaluations,
         on_iteration=on_iteration,
+        effects=effects,
     )
-    model.result = _as_greybox_result(ml)
+    model.result = _as_greybox_result(ml, effects)
     return model
 
 
@@ -459,8 +472,9 @@ def validate_runs(model: CompleteModel, runs: Mapping[str, Run]) -> list[RunVali
     return out
 
 
-def _as_greybox_result(ml) -> GreyBoxResult:
-    """A :class:`~hstid.complete.estimation.GreyBoxResult` holding the maximum-likelihood estimate."""
+def _as_greybox_result(ml, effects: np.ndarray) -> GreyBoxResult:
+    """A :class:`~hstid.complete.estimation.GreyBoxResult` holding the maximum-likelihood estimate
+    made with the effect vector ``effects`` (SI)."""
     record = describe(ml)
     se = {n: (float(v) if np.isfinite(v) else float("nan")) for n, v in ml.std_errors.items()}
     return GreyBoxResult(
@@ -474,7 +488,7 @@ def _as_greybox_result(ml) -> GreyBoxResult:
         covariance=np.where(np.isfinite(ml.covariance), ml.covariance, np.nan),
         correlation=ml.correlation,
         pump=dict(ml.pump),
-        effect_vector=effect_vector(),
+        effect_vector=np.asarray(effects, dtype=float),
         cost_history=[ml.neg_log_likelihood_start, ml.neg_log_likelihood],
         n_evaluations=ml.n_evaluations,
         n_iterations=ml.n_iterations,

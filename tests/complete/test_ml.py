@@ -27,6 +27,7 @@ from hstid.complete.observer import (
 from hstid.config import DEFAULT_OBSERVER, default_config
 from hstid.complete.model import observer_noise_from_config
 from hstid.configure import hst_params_from_config
+from hstid.physics.effects import effect_vector
 from hstid.physics.params import HstParams
 
 DT = 0.01
@@ -223,3 +224,33 @@ def test_joint_estimate_from_the_thesis_values_reaches_the_truth():
         for n in ("V_over_beta", "J_mw"):
             assert abs(res.estimates[n] / truth[n] - 1.0) < 0.05, (seed, n, res.estimates[n])
         assert res.neg_log_likelihood < neg_log_likelihood(model, run)[0] + 25.0, seed
+
+
+def test_the_estimate_acts_with_the_effects_it_is_given():
+    """A leakage in the data (eq 3.8): the estimate made with it holds it, its models act with
+    it, and its likelihood is not that of the model without it."""
+    run, model, _ = _simulated(21, 600)
+    effects = effect_vector(["leakage:coeff=2e-11"])
+    with_leak = estimate_ml(
+        [run],
+        _start(),
+        _noise(),
+        MLSpec(physical=("V_over_beta",)),
+        dt=DT,
+        substeps=SUBSTEPS,
+        max_iterations=3,
+        effects=effects,
+    )
+    without = estimate_ml(
+        [run],
+        _start(),
+        _noise(),
+        MLSpec(physical=("V_over_beta",)),
+        dt=DT,
+        substeps=SUBSTEPS,
+        max_iterations=3,
+    )
+    assert np.array_equal(with_leak.effects, effects)
+    assert np.array_equal(with_leak.model("a", DT, SUBSTEPS).effects_si(), effects)
+    assert without.effects is None
+    assert with_leak.neg_log_likelihood != without.neg_log_likelihood

@@ -355,8 +355,26 @@ def test_discover_refuses_a_config_it_cannot_write_before_work(tmp_path, target)
 
 
 @pytest.mark.parametrize("command", ["greybox", "validate", "observe"])
-def test_the_ml_estimate_refuses_configured_effects_before_work(tmp_path, command):
-    cfg = _config_file(tmp_path, "relief_valve = { p_crack_bar = 260.0 }")
+@pytest.mark.parametrize(
+    "effects, free, expected",
+    [
+        ("swashplate_lag = { tau = 0.1 }", None, "cannot act with it"),
+        (
+            "relief_valve = { p_crack_bar = 260.0 }",
+            '["V_over_beta", "relief_valve.p_crack_bar"]',
+            "holds the effects at their [greybox.effects] values",
+        ),
+    ],
+)
+def test_the_ml_estimate_refuses_effects_it_cannot_honour_before_work(
+    tmp_path, command, effects, free, expected
+):
+    cfg = _config_file(tmp_path, effects)
+    if free is not None:
+        text = cfg.read_text()
+        start = text.index("\nfree = [") + 1
+        end = text.index("\n", start)
+        cfg.write_text(text[:start] + f"free = {free}" + text[end:])
     result = runner.invoke(
         app,
         [
@@ -374,5 +392,5 @@ def test_the_ml_estimate_refuses_configured_effects_before_work(tmp_path, comman
     )
     assert result.exit_code == 2, result.output
     line = result.stderr.strip()
-    assert "\n" not in line and "the maximum-likelihood estimate does not take effects" in line
+    assert "\n" not in line and expected in line, line
     assert not (tmp_path / "w").exists()
