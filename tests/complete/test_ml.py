@@ -227,28 +227,22 @@ def test_joint_estimate_from_the_thesis_values_reaches_the_truth():
 
 
 def test_the_estimate_acts_with_the_effects_it_is_given():
-    """A leakage in the data (eq 3.8): the estimate made with it holds it, its models act with
+    """The data have no leakage (eq 3.8); an estimate told of one holds it, its models act with
     it, and its likelihood is not that of the model without it."""
-    run, model, _ = _simulated(21, 600)
+    run, _, _ = _simulated(21, 600)
     effects = effect_vector(["leakage:coeff=2e-11"])
-    with_leak = estimate_ml(
-        [run],
-        _start(),
-        _noise(),
-        MLSpec(physical=("V_over_beta",)),
-        dt=DT,
-        substeps=SUBSTEPS,
-        max_iterations=3,
-        effects=effects,
-    )
-    without = estimate_ml(
-        [run],
-        _start(),
-        _noise(),
-        MLSpec(physical=("V_over_beta",)),
-        dt=DT,
-        substeps=SUBSTEPS,
-        max_iterations=3,
+    with_leak, without = (
+        estimate_ml(
+            [run],
+            _start(),
+            _noise(),
+            MLSpec(physical=("V_over_beta",)),
+            dt=DT,
+            substeps=SUBSTEPS,
+            max_iterations=3,
+            effects=e,
+        )
+        for e in (effects, None)
     )
     assert np.array_equal(with_leak.effects, effects)
     assert np.array_equal(with_leak.model("a", DT, SUBSTEPS).effects_si(), effects)
