@@ -1,10 +1,11 @@
 """``hstid observe``: the ground-torque observer on every run (thesis §3.7, §6.4, §8).
 
-``hstid observe FILE... --train NAME[,NAME] --workdir W [--measure p,n_p,n_m | n_p,n_m]
-[--json F] [--plots DIR]`` prepares the runs (ingest, filter, torque), estimates the complete
-model on the training run(s) (or reuses an up-to-date ``W/<train>/greybox.h5``), filters and
-smooths every run with the observer and writes ``W/<run>/observe.h5``. ``--measure n_p,n_m``
-is a virtual pressure sensor: the filter never sees p.
+``hstid observe FILE... --train NAME[,NAME] --workdir W [--scheduler S]
+[--measure p,n_p,n_m | n_p,n_m] [--json F] [--plots DIR]`` prepares the runs (ingest, filter,
+torque), estimates the complete model on the training run(s) (or reuses an up-to-date
+``W/<train>/greybox.h5``), filters and smooths every run with the observer and writes
+``W/<run>/observe.h5``. ``--measure n_p,n_m`` is a virtual pressure sensor: the filter never
+sees p.
 """
 
 from __future__ import annotations
@@ -38,10 +39,12 @@ from ._options import (
     Nominal,
     ObservedFiles,
     ObserverMethod,
+    SchedulerOption,
     Separator,
     UnitRows,
     Workdir,
 )
+from ..stages.scheduler import parse_scheduler
 from .greybox import check_greybox_before_work, check_method
 
 __all__ = ["observe", "check_observer_options"]
@@ -108,9 +111,15 @@ def observe(
     decimal: Decimal = None,
     header_row: HeaderRow = None,
     unit_rows: UnitRows = None,
+    scheduler: SchedulerOption = "serial",
 ) -> None:
-    """Estimate the ground torque TL, the engine torque and the pressure online (a Kalman filter on the HST model)."""
+    """Estimate the ground torque TL, the engine torque and the pressure online (a Kalman filter on the HST model).
+
+    With --scheduler processes[:N] or a Dask scheduler's address, each file's ingest, filter
+    and torques are a task of their own; the estimate and the filter run here.
+    """
     check_outputs(folders=[workdir, plots], files=[json_file])
+    where = parse_scheduler(scheduler)
     layout = dict(separator=separator, decimal=decimal, header_row=header_row, unit_rows=unit_rows)
     cfg, train_names, sensors = check_observer_options(
         files, workdir, config, train, measure, method, layout
@@ -136,6 +145,7 @@ def observe(
             on_greybox=lambda *_: advance(),
             on_run=lambda _r: advance(),
             method=method,
+            scheduler=where,
         )
     measured = list(results[0].result.measure) if results else sensors
     _print_scores(results, measured)

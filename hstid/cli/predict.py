@@ -1,7 +1,7 @@
 """``hstid predict``: the complete model's k-step pressure prediction from the observer (§7.2, §8).
 
-``hstid predict FILE... --train NAME[,NAME] --workdir W --horizon S[,S...] [--measure p,n_p,n_m |
-n_p,n_m] [--json F] [--plots DIR]`` runs the observer stage as ``hstid observe`` does (writing
+``hstid predict FILE... --train NAME[,NAME] --workdir W --horizon S[,S...] [--scheduler S]
+[--measure p,n_p,n_m | n_p,n_m] [--json F] [--plots DIR]`` runs the observer stage as ``hstid observe`` does (writing
 ``W/<run>/observe.h5``), runs the model forward from the filtered state at every instant over
 each horizon, scores it like MATLAB's ``predict(sys, data, k)`` beside persistence and a direct
 k-step ARX predictor (:mod:`hstid.complete.predict`), and writes ``W/<run>/predict.h5``.
@@ -35,10 +35,12 @@ from ._options import (
     Nominal,
     ObservedFiles,
     ObserverMethod,
+    SchedulerOption,
     Separator,
     UnitRows,
     Workdir,
 )
+from ..stages.scheduler import parse_scheduler
 from .observe import check_observer_options
 
 __all__ = ["predict"]
@@ -99,9 +101,15 @@ def predict(
     decimal: Decimal = None,
     header_row: HeaderRow = None,
     unit_rows: UnitRows = None,
+    scheduler: SchedulerOption = "serial",
 ) -> None:
-    """Predict the pressure over each horizon from the observer's state, beside persistence and an ARX predictor."""
+    """Predict the pressure over each horizon from the observer's state, beside persistence and an ARX predictor.
+
+    With --scheduler processes[:N] or a Dask scheduler's address, each file's ingest, filter
+    and torques are a task of their own; the estimate, the filter and the predictions run here.
+    """
     check_outputs(folders=[workdir, plots], files=[json_file])
+    where = parse_scheduler(scheduler)
     horizons = check_horizons(horizon)
     layout = dict(separator=separator, decimal=decimal, header_row=header_row, unit_rows=unit_rows)
     cfg, train_names, sensors = check_observer_options(
@@ -130,6 +138,7 @@ def predict(
             on_observed=lambda _r: advance(),
             on_run=lambda _r: advance(),
             method=method,
+            scheduler=where,
         )
     _print_scores(results, sensors)
     if json_file is not None:

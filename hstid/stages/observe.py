@@ -52,7 +52,8 @@ from ..validation.metrics import fit_percent
 from .common import read_run, run_artifact_path, speed_reading_rates
 from .fit import fit_run_name
 from .greybox import build_complete_model
-from .pipeline import chain_runs, prepare_runs
+from .pipeline import chain_runs, prepare_runs_on
+from .scheduler import SERIAL, Scheduler
 
 __all__ = [
     "ObserveRun",
@@ -393,6 +394,7 @@ def observe_files(
     on_greybox=None,
     on_run=None,
     method: str = "simulation",
+    scheduler: Scheduler = SERIAL,
 ) -> tuple[list[ObserveRun], list[Path], Path | None]:
     """The stage: prepare the runs (ingest, filter, torque; up-to-date artifacts reused), build
     the complete model on the training runs (``greybox.h5``, reused when up to date) unless
@@ -422,6 +424,10 @@ def observe_files(
         How the grey-box estimate is made (:func:`~hstid.stages.greybox.build_complete_model`);
         a ``greybox.h5`` made by the other method is not reused.
 
+    scheduler : Scheduler
+        Where each file's ingest, filter and torques run (:mod:`hstid.stages.scheduler`); the
+        estimate and the filter run here.
+
     Returns
     -------
     results : list of ObserveRun
@@ -432,8 +438,15 @@ def observe_files(
     """
     measure = check_measure(measure)
     workdir = Path(workdir)
-    chains = prepare_runs(
-        files, workdir, config, through="torque", force=force, command=command, on_run=on_prepared
+    chains = prepare_runs_on(
+        scheduler,
+        files,
+        workdir,
+        config,
+        through="torque",
+        force=force,
+        command=command,
+        on_run=on_prepared,
     )
     runs = chain_runs(chains, "torque")
     train = list(train or config.greybox.train)

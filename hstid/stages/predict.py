@@ -50,6 +50,7 @@ from ..errors import InputError
 from ..io.artifacts import ParentRecord, read_header
 from .common import read_run, run_artifact_path, speed_reading_rates
 from .observe import model_of_record, observe_files, observe_run, observer_model, write_run_artifact
+from .scheduler import SERIAL, Scheduler
 
 #: The horizons ``hstid validate`` predicts over unless told (``--horizon``) [s].
 DEFAULT_HORIZONS = "0.1,0.5,1.0"
@@ -286,13 +287,14 @@ def predict_files(
     on_observed=None,
     on_run=None,
     method: str = "simulation",
+    scheduler: Scheduler = SERIAL,
 ) -> tuple[list[PredictRun], list[Path], Path | None, list[BlackBoxPredictor]]:
     """The stage: the observer stage on ``files`` (``W/<run>/observe.h5``), the black boxes on
     the training runs, then per run the predictions over ``horizons`` and ``W/<run>/predict.h5``.
 
     Parameters
     ----------
-    files, workdir, config, train, nominal, measure, force, command, method
+    files, workdir, config, train, nominal, measure, force, command, method, scheduler
         As :func:`~hstid.stages.observe.observe_files`.
     horizons : sequence of (str, float)
         Each horizon as written and in seconds (:func:`check_horizons`).
@@ -325,6 +327,7 @@ def predict_files(
         on_greybox=on_greybox,
         on_run=on_observed,
         method=method,
+        scheduler=scheduler,
     )
     train = list(train or config.greybox.train)
     art = {

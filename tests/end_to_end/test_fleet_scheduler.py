@@ -1,9 +1,10 @@
-"""``--scheduler processes:2`` through the CLI: ``hstid track`` on a small simulated fleet and
-``hstid fit`` on bundled runs give the JSON of the serial call, every per-run stage a task on a
-local cluster of two worker processes.
+"""``--scheduler processes:2`` through the CLI: ``hstid track`` on a small simulated fleet,
+``hstid fit`` and ``hstid observe`` on bundled runs give the JSON of the serial call, every
+per-run stage a task on a local cluster of two worker processes.
 
 Four machines, four weeks, one run a week at a fifth of its length, seed 37 (16 runs); fit on
-runs 5, 8 and 9 of the bundled campaign with ARX models.
+runs 5, 8 and 9 of the bundled campaign with ARX models; the observer with the config's nominal
+parameters on runs 5 and 9.
 """
 
 from __future__ import annotations
@@ -45,6 +46,16 @@ def test_fit_on_two_processes_gives_the_serial_scores(tmp_path: Path):
     }
     assert reports["serial"] == reports["processes:2"]
     assert set(reports["serial"]["scores"]) == {"run_05", "run_08", "run_09"}
+
+
+def test_observe_on_two_processes_gives_the_serial_json(tmp_path: Path):
+    files = [str(BUNDLED / f"run_{k:02d}.csv.gz") for k in (5, 9)]
+    args = [*files, "--train", "run_09", "--nominal"]
+    reports = {
+        s: report.read_bytes() for s, (report, _) in _both(tmp_path, "observe", args).items()
+    }
+    assert reports["serial"] == reports["processes:2"]
+    assert set(json.loads(reports["serial"])["runs"]) == {"run_05", "run_09"}
 
 
 def _both(tmp_path: Path, command: str, args: list[str]) -> dict[str, tuple[Path, Path]]:

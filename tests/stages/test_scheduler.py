@@ -66,10 +66,12 @@ def test_parse_scheduler_refuses_a_bad_value_in_one_line(text, says):
     assert says in message and "\n" not in message and repr(text) in message
 
 
-@pytest.mark.parametrize("command", ["track", "fit", "validate", "discover"])
+@pytest.mark.parametrize("command", ["track", "fit", "validate", "discover", "observe", "predict"])
 def test_a_bad_scheduler_is_refused_before_any_work(command, tmp_path):
+    required = ["--horizon", "0.5"] if command == "predict" else []
     r = CliRunner().invoke(
-        app, [command, "nothing.csv", "-w", str(tmp_path / "w"), "--scheduler", "threads:2"]
+        app,
+        [command, "nothing.csv", "-w", str(tmp_path / "w"), "--scheduler", "threads:2", *required],
     )
     assert r.exit_code == 2
     assert "hstid: error: --scheduler 'threads:2': not one of" in r.output
