@@ -20,7 +20,8 @@ pump-map gain and offset, the run's TL and Td means, the noise intensities of ``
   readings: μp, J_pd, Td and the engine governor no longer act on the estimate, and μp is not
   estimated.
 - ``fixed=truth``: every parameter the estimate does not free (efficiency tables, torque
-  efficiencies, Coulomb frictions, J_pd, maps) at the plant's value in the run's gear.
+  efficiencies, Coulomb frictions, J_pd, maps) at the plant's value in the run's gear; V too,
+  so that V/β (free, β the config's) starts at V_true/β_config.
 - ``tl_tau=0.25``: TL's correlation time [s] (``[observer] tl_time_constant``) set to this.
 - ``free=J_pd``: the pump-side inertia J_pd estimated as well.
 - ``flow_floor=3e-7``: the lower bound of the flow noise [m³/s] given as this number, where the
@@ -42,8 +43,11 @@ import time
 from pathlib import Path
 
 import numpy as np
+from typer.testing import CliRunner
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from hstid.cli import app  # noqa: E402
 
 from hstid.complete.ml import MLRun, MLSpec, estimate_ml  # noqa: E402
 from hstid.complete.model import (  # noqa: E402
@@ -57,6 +61,7 @@ from hstid.config import load_config  # noqa: E402
 from hstid.configure import hst_params_from_config  # noqa: E402
 from hstid.io.artifacts import read_artifact  # noqa: E402
 from hstid.stages.pipeline import chain_runs, prepare_runs  # noqa: E402
+from hstid.virtual.settings import default_settings_path  # noqa: E402
 
 TRAIN = "run_09"
 #: Campaigns: name -> (simulate arguments, settings overrides of [ground]).
@@ -100,10 +105,6 @@ RATIOS = ("V_over_beta", "J_mw", "mu_m", "mu_p", "J_pd")
 
 def hstid(*args: str) -> None:
     """Run an ``hstid`` command in-process; raise with its output if it fails."""
-    from typer.testing import CliRunner
-
-    from hstid.cli import app
-
     r = CliRunner().invoke(app, list(args))
     if r.exit_code != 0:
         raise RuntimeError(f"hstid {' '.join(args)} failed ({r.exit_code}): {r.output[-500:]}")
@@ -126,8 +127,6 @@ def simulate(name: str, root: Path) -> Path:
 
 def ground_settings(ground: dict[str, str]) -> str:
     """The bundled virtual-forwarder settings with some ``[ground]`` keys replaced."""
-    from hstid.virtual.settings import default_settings_path
-
     out, section = [], ""
     for line in default_settings_path().read_text().splitlines():
         if line.startswith("["):
@@ -177,7 +176,7 @@ def estimate(folder: Path, changes: dict, work: Path) -> dict:
         params = params.replace(J_pd=PUMP_INERTIA)
         dt = 1.0 / runs[TRAIN].fs
         noise = dataclasses.replace(noise, pump_torque_std=PUMP_WALK * PUMP_INERTIA / dt)
-        physical = tuple(n for n in ML_PHYSICAL if n != "mu_p")
+        physical = tuple(n for n in physical if n != "mu_p")
     t0 = time.perf_counter()
     res = estimate_ml(
         [MLRun(inputs, readings, TRAIN)],

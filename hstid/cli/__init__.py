@@ -99,7 +99,7 @@ COMMANDS: dict[str, tuple[str, str, str]] = {
     "track": (
         "track",
         "track",
-        "Track each machine's pump efficiency and leakage run by run and alarm on a drift.",
+        "Track each machine's pump efficiency, leakage and swashplate lag run by run and alarm on a drift.",
     ),
     "simulate": (
         "simulate",

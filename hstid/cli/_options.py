@@ -230,7 +230,7 @@ UnitRows = Annotated[
 ]
 
 #: ``--scheduler`` of the commands whose per-run stages are tasks (track, fit, validate,
-#: discover); parsed by :func:`hstid.stages.scheduler.parse_scheduler`.
+#: discover, observe, predict); parsed by :func:`hstid.stages.scheduler.parse_scheduler`.
 SchedulerOption = Annotated[
     str,
     typer.Option(

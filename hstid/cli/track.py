@@ -79,7 +79,7 @@ def track(
     no_wait: NoWait = False,
     scheduler: SchedulerOption = "serial",
 ) -> None:
-    """Track each machine's pump efficiency and leakage run by run and alarm on a drift."""
+    """Track each machine's pump efficiency, leakage and swashplate lag run by run and alarm on a drift."""
     check_outputs(folders=[workdir, plots], files=[json_file])
     where = parse_scheduler(scheduler)
     cfg = load_user_config(config) if config else None

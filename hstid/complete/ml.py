@@ -380,8 +380,8 @@ def estimate_ml(
     on_iteration : callable, optional
         Called after every iteration with ``{"iteration", "neg_log_likelihood", "time"}``.
     effects : ndarray (N_EFFECT_PARAMS,), optional
-        Effect vector (SI, :mod:`hstid.physics.effects`) the observer acts with, held at its
-        values (none of its parameters is estimated); None: every effect off.
+        Effect vector [SI, per parameter] (:mod:`hstid.physics.effects`) the observer acts with,
+        held at its values (none of its parameters is estimated); None: every effect off.
 
     Returns
     -------

@@ -280,14 +280,14 @@ def check_ml_config(config: Config) -> None:
     config : Config
     """
     gcfg = config.greybox
-    unsupported = [e for e in gcfg.effects if e in UNSUPPORTED_EFFECTS]
+    unsupported = [e for e in gcfg.effects or () if e in UNSUPPORTED_EFFECTS]
     if unsupported:
         raise ConfigError(
             f"{config.source}: [greybox.effects] {unsupported[0]}: the maximum-likelihood "
             f"estimate cannot act with it ({UNSUPPORTED_EFFECTS[unsupported[0]]}); "
             "use --method simulation"
         )
-    freed = [n for n in gcfg.free if n.split(".")[0] in EFFECTS]
+    freed = [n for n in gcfg.free or () if n.split(".")[0] in EFFECTS]
     if freed:
         raise ConfigError(
             f"{config.source}: [greybox] free: {freed[0]}: the maximum-likelihood estimate holds "

@@ -108,7 +108,7 @@ class TransientSettings:
     smooth_s : float
         Moving-average window of the derivatives [s].
     min_samples : int
-        Fewest such samples for an estimate.
+        Fewest such samples (the command moving, the flows read) for an estimate.
     after_s : float
         Samples after the command stops moving that still count [s]: the displacement catches
         up within a few lags.
@@ -258,17 +258,18 @@ def estimate_flow_balance(
     lag, lag_se, n_transient = math.nan, math.nan, 0
     if compliance is not None:
         lag, lag_se, n_transient = _lag_estimate(
-            D_p, omega_p, omega_m, dp, q_motor, values, fs, compliance, tables, transient
+            D_p, omega_p, omega_m, dp, q_motor, values, fs, compliance, tables, settings, transient
         )
     values["swashplate_lag"], std_errors["swashplate_lag"] = lag, lag_se
     return RunEstimate(values, std_errors, corr, n, n / len(dp), n_transient)
 
 
 def _lag_estimate(
-    D_p, omega_p, omega_m, dp, q_motor, steady, fs, compliance, tables, settings
+    D_p, omega_p, omega_m, dp, q_motor, steady, fs, compliance, tables, flows, settings
 ) -> tuple[float, float, int]:
     """``swashplate_lag`` [s], its standard error and the samples used (module docstring); NaN
-    with too few samples where the command moves.
+    with too few samples where the command moves and the flows are read (``flows``: the steady
+    fit's speed and Δp limits), or with the lag at an end of its search range.
 
     The lagged displacement is the command through the exact first-order lag (not its
     first-order expansion, which falls short when the lag is a good part of a ramp's length);
@@ -280,18 +281,18 @@ def _lag_estimate(
     d_rate = _smoothed(np.gradient(D_p) * fs, width)
     dp_rate = _smoothed(np.gradient(dp) * fs, width)
     moving = np.abs(d_rate) > settings.min_disp_rate * float(tables.vp_disp[-1])
-    n_moving = int(moving.sum())
-    if n_moving < settings.min_samples:
-        return math.nan, math.nan, n_moving
     after = max(1, int(round(settings.after_s * fs)))
-    s = SteadySettings()
-    mask = (
-        (np.convolve(moving, np.ones(after + 1), mode="full")[: len(moving)] > 0)
-        & (omega_p > s.min_omega_p)
+    s = flows
+    read = (
+        (omega_p > s.min_omega_p)
         & (np.abs(omega_m) > s.min_omega_m)
         & (dp > s.dp_range[0])
         & (dp < s.dp_range[1])
     )
+    mask = (np.convolve(moving, np.ones(after + 1), mode="full")[: len(moving)] > 0) & read
+    n = int(mask.sum())
+    if int((moving & read).sum()) < settings.min_samples:
+        return math.nan, math.nan, n
     scale, leak = steady["eta_vp_scale"], steady["leakage_coeff"]
     demand = (q_motor + leak * dp + compliance * dp_rate)[mask]
     speed = omega_p[mask]
@@ -307,10 +308,12 @@ def _lag_estimate(
         options={"xatol": 1e-4},
     )
     tau = float(best.x)
+    if not _LAG_EDGE < tau < settings.max_lag - _LAG_EDGE:
+        return math.nan, math.nan, n
     h = 1e-3
     jac = (residual(max(tau - h, 0.0)) - residual(tau + h)) / (tau + h - max(tau - h, 0.0))
     window = max(1, int(round(settings.hac_window_s * fs)))
-    return tau, _hac_std_error(jac, residual(tau), window), int(mask.sum())
+    return tau, _hac_std_error(jac, residual(tau), window), n
 
 
 def _hac_std_error(x: np.ndarray, r: np.ndarray, window: int) -> float:
@@ -327,6 +330,10 @@ def _hac_std_error(x: np.ndarray, r: np.ndarray, window: int) -> float:
     if xx == 0.0:
         return math.nan
     return math.sqrt(max(s, 0.0) * n / max(n - 1, 1)) / xx
+
+
+#: A lag this close to an end of its search range [s] is the search failing, not an estimate.
+_LAG_EDGE = 1e-3
 
 
 def first_order_lag(x: np.ndarray, tau: float, fs: float) -> np.ndarray:

@@ -30,11 +30,12 @@ import numpy as np
 
 from ..complete.model import INITIAL_STATE_POLICY, CompleteModel, validate_runs
 from ..complete.observer import UNSUPPORTED_EFFECTS
-from ..config import Config
+from ..config import Config, canonical_hash
 from ..data import Run
 from ..errors import HstidError, InputError
 from ..io.artifacts import file_sha256, parent_record, read_artifact, read_header, write_artifact
 from ..validation.metrics import CompareResult
+from .common import keyed_path, skip_key
 from .fit import SCORE_POLICY, FitReport, ModelScore, read_fit_report, score_model
 from .greybox import PredictionBasis, read_complete_model, read_prediction_basis
 from .observe import observer_effects_problem
@@ -52,6 +53,7 @@ __all__ = [
     "prediction_problem",
     "check_model_horizons",
     "predict_saved_model",
+    "apply_key",
     "apply_artifact_name",
     "apply_to_run",
     "apply_model",
@@ -342,6 +344,20 @@ def _every_run(predictions: ModelPredictions) -> bool:
     return EVERY_RUN in predictions.skipped
 
 
+def apply_key(
+    model: SavedModel, config: Config, horizons: Sequence[tuple[str, float]] | None
+) -> str:
+    """The producer key of one run's apply artifact (:func:`~hstid.stages.common.keyed_path`):
+    the model's id, the horizons as written and the whole config, hashed. A call with other
+    horizons or another config writes ``apply-<model-id>-<key>.h5`` beside the first."""
+    return skip_key(
+        stage="apply",
+        model=model.id,
+        horizons=None if horizons is None else [label for label, _ in horizons],
+        config=canonical_hash(config.to_dict()),
+    )
+
+
 def apply_artifact_name(model: SavedModel) -> str:
     """``apply-<model id>.h5``: one file per model and run, beside the run's other artifacts."""
     return f"apply-{model.id}.h5"
@@ -425,14 +441,15 @@ def apply_model(
             else None
         )
         applied = apply_to_run(model, name, run, predictions)
-        path = Path(workdir) / name / apply_artifact_name(model)
+        key = apply_key(model, config, horizons if predicts else None)
+        path = keyed_path(Path(workdir) / name / apply_artifact_name(model), "apply", key)
         model_parent = parent_record(model.path, path, sha256=model.sha256, schema=model.schema)
         own = [ingested[name][1]] if predictions is not None and predictions.runs else []
         write_artifact(
             path,
             stage="apply",
             datasets=applied.datasets(),
-            attrs=applied.attrs(model),
+            attrs={**applied.attrs(model), "producer_key": key},
             config=config,
             parents=[model_parent, parents[name], *own],
             command=command,

@@ -430,10 +430,9 @@ class _Found:
     def _run_columns(self, key: tuple[Path, str]) -> dict[str, Any]:
         base, run = key
         machine = _relative(base, self.w) if base != self.w else None
-        dated = _DATED.match(run)
         return {
             "machine": machine,
-            "date": date.fromisoformat(dated.group(1)) if dated else None,
+            "date": _run_date(run),
             "run": run,
             **self.runs.get(key, {}),
             **self.tracks.get(key, {}),
@@ -561,3 +560,15 @@ def _umask() -> int:
     mask = os.umask(0)
     os.umask(mask)
     return mask
+
+
+def _run_date(run: str) -> date | None:
+    """The date a fleet run's name starts with (``<YYYY-MM-DD>_<run>``); None for a name without
+    one or with a date that does not exist (``2024-13-01_x``)."""
+    dated = _DATED.match(run)
+    if not dated:
+        return None
+    try:
+        return date.fromisoformat(dated.group(1))
+    except ValueError:
+        return None

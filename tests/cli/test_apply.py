@@ -123,6 +123,12 @@ def test_a_complete_model_predicts_over_the_horizons_asked_for(trained, tmp_path
     refused = _apply(model, trained["files"], tmp_path / "w2", "--horizon", "0.005")
     assert refused.exit_code == 2 and "--horizon" in refused.stderr
     assert not (tmp_path / "w2").exists()
+    # Other horizons are another call: its results go beside the first call's, not over them.
+    first = sorted((tmp_path / "w" / "run_05").glob("apply-*.h5"))
+    again = _apply(model, trained["files"][:1], tmp_path / "w", "--horizon", "0.5")
+    assert again.exit_code == 0, again.output
+    both = sorted((tmp_path / "w" / "run_05").glob("apply-*.h5"))
+    assert len(first) == 1 and len(both) == 2 and first[0] in both
 
 
 def test_a_greybox_file_without_its_prediction_basis_applies_without_predictions(trained, tmp_path):
@@ -136,7 +142,7 @@ def test_a_greybox_file_without_its_prediction_basis_applies_without_predictions
     assert result.exit_code == 0, result.output
     scores = json.loads(result.stdout)["runs"]["run_05"]
     assert scores["prediction"] is None
-    assert scores["p"] == trained["validate"]["run_05"]["p"]  # the free run as before
+    assert scores["p"] == trained["validate"]["run_05"]["p"]  # the free run validate scored
     said = [line for line in result.stderr.splitlines() if line.startswith("prediction:")]
     assert len(said) == 1 and "stores no prediction basis" in said[0]
     applied = read_artifact(tmp_path / "w" / "run_05" / f"apply-{file_sha256(old)[:12]}.h5")

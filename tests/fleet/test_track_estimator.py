@@ -27,9 +27,17 @@ def _tables() -> FlowTables:
     return FlowTables(t.vp_disp, t.vp_speed, t.eta_vp, t.vm_disp, t.vm_speed, flat)
 
 
-def _run(rng, scale: float, leakage: float, noise: float = 0.01, seconds: float = 60.0):
+def _run(
+    rng,
+    scale: float,
+    leakage: float,
+    noise: float = 0.01,
+    seconds: float = 60.0,
+    strokes=(0.6, 0.8),
+):
     """Steady-ish signals whose flows balance with ``scale`` and ``leakage``, motor speed read
-    with white noise of ``noise`` relative."""
+    with white noise of ``noise`` relative; the pump's stroke jumps from ``strokes[0]`` to
+    ``strokes[1]`` (fractions of the full stroke) half-way."""
     tables = _tables()
     t = np.arange(0.0, seconds, 1.0 / FS)
     phase = rng.uniform(0, 2 * np.pi, 3)
@@ -39,7 +47,7 @@ def _run(rng, scale: float, leakage: float, noise: float = 0.01, seconds: float 
         + 1.5e6 * np.sin(2 * np.pi * 0.13 * t + phase[1])
     )
     omega_p = 150.0 + 8.0 * np.sin(2 * np.pi * 0.03 * t + phase[2])
-    d_p = np.where(t < seconds / 2, 0.6, 0.8) * tables.vp_disp[-1]
+    d_p = np.where(t < seconds / 2, *strokes) * tables.vp_disp[-1]
     d_m = np.full_like(t, 1.5e-5)
     q_pump = d_p * omega_p * bilinear(tables.vp_disp, tables.vp_speed, tables.eta_vp, d_p, omega_p)
     q_motor = scale * q_pump - leakage * dp
@@ -177,7 +185,7 @@ def test_the_swashplate_lag_is_recovered_where_the_command_moves(tau):
 
 
 def test_a_run_at_a_constant_command_gives_no_lag():
-    signals, tables = _run(np.random.default_rng(2), 0.96, 6.0e-12)
+    signals, tables = _run(np.random.default_rng(2), 0.96, 6.0e-12, strokes=(0.7, 0.7))
     est = estimate_flow_balance(*signals, FS, tables, compliance=COMPLIANCE)
     assert est.ok and not est.has("swashplate_lag") and est.n_transient < 50
 

@@ -21,7 +21,7 @@ from hstid.complete.discovery.report import DiscoveryReport
 from hstid.config import load_config
 from hstid.errors import InputError
 from hstid.io.artifacts import file_sha256, read_artifact, read_header, write_artifact
-from hstid.stages.catalog import COLUMNS, build_catalog, write_catalog
+from hstid.stages.catalog import COLUMNS, _run_date, build_catalog, write_catalog
 from hstid.stages.common import read_run, recorded_config
 from hstid.stages.discover import write_discover_artifact
 from hstid.stages.fit import read_fit_report
@@ -270,3 +270,8 @@ def test_an_empty_workdir_or_no_folder_is_refused(tmp_path):
         build_catalog(tmp_path)
     with pytest.raises(InputError, match="not a folder"):
         build_catalog(tmp_path / "missing")
+
+
+def test_a_run_name_with_a_date_that_does_not_exist_has_no_date():
+    assert _run_date("2026-01-05_run_01").isoformat() == "2026-01-05"
+    assert _run_date("2024-13-01_run_01") is None and _run_date("run_01") is None
