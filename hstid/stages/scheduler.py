@@ -131,7 +131,7 @@ def map_on_client(
     **kwargs: Any,
 ) -> list[T]:
     """:func:`map_tasks` on the workers of an open ``distributed.Client`` (one that serves
-    several calls: a benchmark, a long session)."""
+    several calls: a benchmark, an interactive notebook)."""
     from distributed import as_completed  # as in open_client: paid only off the serial path
 
     # The keywords bound first: none of them can be taken for one of Client.map's own.
